@@ -1,0 +1,74 @@
+"""Protocol files: one YAML file per experiment, validated before anything is built or moves.
+
+Sections so far: ``name``, ``description``, ``robot`` (planners.problem.RobotConfig), ``task``
+(the config class registered for ``task.type`` in planners.tasks) and ``solver``
+(planners.problem.SolverConfig).  Every error names the file, the field and what is allowed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from planners.problem import RobotConfig, SolverConfig
+from planners.schema import ConfigError, parse, to_dict
+from planners.tasks import TASKS
+
+SECTIONS = ("name", "description", "robot", "task", "solver")
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    robot: RobotConfig
+    task: Any
+    solver: SolverConfig
+    description: str = ""
+    path: Path | None = field(default=None, compare=False)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "description": self.description, "robot": to_dict(self.robot),
+                "task": to_dict(self.task), "solver": to_dict(self.solver)}
+
+
+def load(path: str | Path) -> Protocol:
+    path = Path(path)
+    src = str(path)
+    if not path.is_file():
+        raise ConfigError(src, "<file>", "no such protocol file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(src, "<file>", f"not valid YAML: {exc}") from None
+    return from_mapping(data, src, path)
+
+
+def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
+    if not isinstance(data, dict):
+        raise ConfigError(src, "<top>", "a protocol is a mapping with sections "
+                          + ", ".join(SECTIONS))
+    unknown = [k for k in data if k not in SECTIONS]
+    if unknown:
+        raise ConfigError(src, str(unknown[0]), "unknown section; allowed: " + ", ".join(SECTIONS))
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(src, "name", "missing: a short name for the experiment, e.g. exp2")
+    task_data = data.get("task")
+    if not isinstance(task_data, dict):
+        raise ConfigError(src, "task", "missing: a mapping with at least 'type'")
+    kind = task_data.get("type")
+    if kind not in TASKS:
+        raise ConfigError(src, "task.type", f"{kind!r} is not a known task; allowed: "
+                          + ", ".join(TASKS))
+    task = parse(TASKS[kind][0], task_data, src, "task")
+    robot = parse(RobotConfig, data.get("robot"), src, "robot")
+    if len(task.torque_weights) != len(robot.actuated_joints):
+        raise ConfigError(src, "task.torque_weights",
+                          f"needs one weight per actuated joint ({len(robot.actuated_joints)})")
+    solver = parse(SolverConfig, data.get("solver"), src, "solver")
+    desc = data.get("description", "")
+    if not isinstance(desc, str):
+        raise ConfigError(src, "description", "expected text")
+    return Protocol(name=name, description=desc, robot=robot, task=task, solver=solver, path=path)

@@ -1,0 +1,86 @@
+"""Per-stage derivative functions, generated as C once and cached, mapped over the stages.
+
+Every constraint of stage k depends nonlinearly on z_k only (the next stage enters the
+dynamics defect linearly), so the constraint Jacobian is block-bidiagonal with a constant
+upper band and the Lagrangian Hessian is block-diagonal.  We therefore differentiate *one*
+stage symbolically (SX), compile those few functions to C, and assemble the NLP's
+``grad_f``, ``jac_g`` and ``hess_lag`` from mapped calls — instead of letting CasADi
+differentiate N expanded copies (thesis' FORCES approach: derivatives per stage, §5.2).
+
+The shared library is cached under ``$CIO_CACHE`` (default ``<repo>/.cache/casadi``) keyed by a
+hash of the generated source, so a changed task or robot recompiles and nothing else does.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+REPO = Path(__file__).resolve().parent.parent
+NAMES = ("sg", "sjac", "sl", "sgl", "sh", "tg", "tjac", "tl", "tgl", "th")
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("CIO_CACHE", REPO / ".cache" / "casadi"))
+
+
+def stage_functions(stage_fn: ca.Function, terminal_fn: ca.Function) -> dict[str, ca.Function]:
+    """SX functions of one stage and of the terminal stage, with their derivatives."""
+    nz, npar = stage_fn.size1_in(0), stage_fn.size1_in(2)
+    z, zn, p, sigma = ca.SX.sym("z", nz), ca.SX.sym("zn", nz), ca.SX.sym("p", npar), ca.SX.sym("sigma")
+    g, l = stage_fn(z, zn, p)
+    if ca.depends_on(ca.jacobian(g, zn), ca.vertcat(z, zn)):
+        raise ValueError("stage constraints must depend on the next stage linearly")
+    mu = ca.SX.sym("mu", g.numel())
+    gT, lT = terminal_fn(z, p)
+    muT = ca.SX.sym("muT", gT.numel())
+    opts = {"cse": True}
+    H = ca.triu(ca.hessian(sigma * l + ca.dot(mu, g), z)[0])
+    HT = ca.triu(ca.hessian(sigma * lT + ca.dot(muT, gT), z)[0])
+    return {
+        "sg": ca.Function("sg", [z, zn, p], [g], opts),
+        "sjac": ca.Function("sjac", [z, p], [ca.jacobian(g, z)], opts),
+        "sl": ca.Function("sl", [z, p], [l], opts),
+        "sgl": ca.Function("sgl", [z, p], [ca.gradient(l, z)], opts),
+        "sh": ca.Function("sh", [z, p, sigma, mu], [H], opts),
+        "tg": ca.Function("tg", [z, p], [gT], opts),
+        "tjac": ca.Function("tjac", [z, p], [ca.jacobian(gT, z)], opts),
+        "tl": ca.Function("tl", [z, p], [lT], opts),
+        "tgl": ca.Function("tgl", [z, p], [ca.gradient(lT, z)], opts),
+        "th": ca.Function("th", [z, p, sigma, muT], [HT], opts),
+    }
+
+
+def compiled(functions: dict[str, ca.Function], compiler: str = "gcc",
+             flags: tuple[str, ...] = ("-O1",), log=print) -> dict[str, ca.Function]:
+    """The same functions from a cached C shared library (compiled on first use).
+
+    Falls back to the SX virtual machine, with a warning, when no C compiler is available.
+    """
+    if shutil.which(compiler) is None:
+        warnings.warn(f"no C compiler '{compiler}' found: NLP derivatives run interpreted (slow)")
+        return functions
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator("cio_stage.c", {"with_header": False})
+        for name in NAMES:
+            cg.add(functions[name])
+        cg.generate(tmp + os.sep)
+        src = Path(tmp, "cio_stage.c").read_bytes()
+        key = hashlib.sha256(src + compiler.encode() + " ".join(flags).encode()
+                             + ca.__version__.encode()).hexdigest()[:16]
+        lib = cache_dir() / f"cio_stage_{key}.so"
+        if not lib.exists():
+            lib.parent.mkdir(parents=True, exist_ok=True)
+            log(f"compiling NLP derivatives ({len(src) / 1e6:.1f} MB of C, once per problem "
+                f"structure) -> {lib}")
+            part = lib.with_suffix(f".{os.getpid()}.part")
+            subprocess.run([compiler, *flags, "-fPIC", "-shared", str(Path(tmp, "cio_stage.c")),
+                            "-o", str(part)], check=True)
+            part.replace(lib)           # atomic: parallel builds never load a half-written .so
+    return {name: ca.external(name, str(lib)) for name in NAMES}

@@ -1,0 +1,54 @@
+"""The pushed block of chapter 6: planar 3-DOF, Coulomb friction with the table (6.1)–(6.3)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from planners.contact import plane_axes
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class Block:
+    """A box sliding on the table, pushed on one vertical face.
+
+    Generalised coordinates q_o = (x, y, θ) are those of the centre of the pushed face (the
+    virtual contact plane of §5.2), not of the centre of mass; ``length`` is the extent along
+    the push normal x_O, ``width`` along the face (y_O), ``height`` vertical.
+    """
+
+    length: float = 0.23
+    width: float = 0.23
+    height: float = 0.29
+
+    q_names = ("x", "y", "yaw")
+    nq = 3
+
+    def axes(self, q_o):
+        return plane_axes(q_o[2])
+
+    def face_point(self, q_o):
+        return ca.vertcat(q_o[0], q_o[1], 0)
+
+    def centre(self, q_o):
+        """Centre of the footprint: half a length behind the face along the normal."""
+        n, _ = self.axes(q_o)
+        return self.face_point(q_o)[:2] + 0.5 * self.length * n[:2]
+
+    @staticmethod
+    def breakaway_force(mu_s, mass):
+        """F_s = μ_s m g (§6.1)."""
+        return mu_s * mass * GRAVITY
+
+    def acceleration(self, q_o, v_o, contact_force, friction, mass):
+        """Translational rows of (6.1): m q̈_o = n (J_N,oᵀλ along n) − n F_f.
+
+        ``contact_force`` is the generalised force J_N,oᵀ λ on (x, y, θ).  The rotation row is not
+        integrated: the task keeps q̇_o3 ≡ 0 and instead requires the moment of the contact force
+        to vanish (see PushBlock.interval_constraints), which is what (6.1) with q̇_o3 = 0 implies.
+        """
+        n, _ = self.axes(q_o)
+        a_xy = (contact_force[:2] - n[:2] * friction) / mass
+        return ca.vertcat(a_xy, 0)

@@ -1,0 +1,201 @@
+"""From configuration to a plan: build the robot, the task and its NLP once, then solve.
+
+``PlanningProblem`` is the one object the CLI, the lab runner and the benchmarks use:
+
+    problem = PlanningProblem(robot_cfg, task_cfg, solver_cfg)   # builds (timed)
+    plan = problem.plan(seed=0)                                  # solves (timed)
+    plan = problem.plan(warm=previous_plan, target=(0.0, -1.2))  # re-solve, no rebuild
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from planners import solve as S
+from planners.ocp import MultipleShooting
+from planners.plan import Plan
+from planners.robot import RobotModel, RobotModelError
+from planners.schema import ConfigError, option, to_dict
+from planners.tasks import TASKS
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    urdf: str = option("data/robots/anypulator.urdf", doc="URDF path (relative to the repository)")
+    actuated_joints: tuple[str, ...] = option(("J1", "J2", "J3", "J4", "J5"))
+    locked_joints: dict[str, float] = option(default_factory=lambda: {"J6": 0.0})
+    tool_frame: str = option("tool_frame")
+    tool_radius: float = option(0.025, lo=0.0, hi=0.5, doc="radius of the tool's spherical head [m]")
+    velocity_limit: float = option(12.0, lo=0.01, hi=1000.0, doc="|q̇| limit [rad/s] (§5.2)")
+    torque_limit: float = option(30.0, lo=0.01, hi=10000.0, doc="|τ| limit [N·m] (§5.2)")
+    q_start: tuple[float, ...] = option((0.0, -1.2, 2.5, -1.05, 0.0),
+                                        doc="start configuration of the actuated joints [rad]")
+
+    def validate(self):
+        if len(self.q_start) != len(self.actuated_joints):
+            return "q_start", (f"needs one value per actuated joint ({len(self.actuated_joints)}),"
+                               f" got {len(self.q_start)}")
+        return None
+
+    def urdf_path(self) -> Path:
+        p = Path(self.urdf)
+        return p if p.is_absolute() else REPO / p
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    hessian: str = option("exact", choices=("exact", "limited-memory"))
+    schedule: tuple[float, ...] = option(S.DEFAULT_SCHEDULE, lo=0.0, hi=10.0,
+                                         doc="relaxation ε ladder of the homotopy")
+    two_stage: bool = option(False, doc="solve without restitution first, then with (§6.1)")
+    restarts: int = option(8, lo=1, hi=1000, doc="multi-start attempts before giving up")
+    time_budget_s: float = option(600.0, lo=1.0, hi=1e6, doc="wall-time budget for all attempts")
+    noise: float = option(1.0, lo=0.0, hi=100.0, doc="scale of the random guess perturbation")
+    max_iter: int = option(1500, lo=10, hi=100000, doc="IPOPT iterations per solve")
+
+
+def build_robot(cfg: RobotConfig, source: str = "<protocol>") -> RobotModel:
+    try:
+        robot = RobotModel(cfg.urdf_path(), cfg.actuated_joints, cfg.locked_joints,
+                           cfg.tool_frame, cfg.velocity_limit, cfg.torque_limit)
+    except RobotModelError as exc:
+        raise ConfigError(source, "robot", str(exc)) from None
+    q = np.asarray(cfg.q_start)
+    bad = [robot.joint_names[i] for i in np.flatnonzero((q < robot.q_lower) | (q > robot.q_upper))]
+    if bad:
+        raise ConfigError(source, "robot.q_start", f"outside the URDF joint limits for {bad}")
+    return robot
+
+
+class PlanningProblem:
+    """Robot + task + transcription + IPOPT, built once."""
+
+    def __init__(self, robot_cfg: RobotConfig, task_cfg, solver_cfg: SolverConfig = SolverConfig(),
+                 source: str = "<protocol>"):
+        t0 = time.perf_counter()
+        self.robot_cfg, self.task_cfg, self.solver_cfg, self.source = (
+            robot_cfg, task_cfg, solver_cfg, source)
+        self.robot = build_robot(robot_cfg, source)
+        task_cls = TASKS[task_cfg.type][1]
+        try:
+            self.task = task_cls(self.robot, task_cfg, robot_cfg.q_start, robot_cfg.tool_radius)
+        except ValueError as exc:
+            raise ConfigError(source, "task", str(exc)) from None
+        self.ocp = MultipleShooting(self.task, task_cfg.stages, task_cfg.horizon, task_cfg.substeps)
+        self.planner = S.Planner(self.ocp, S.SolverSettings(hessian=solver_cfg.hessian,
+                                                            max_iter=solver_cfg.max_iter))
+        self.build_time_s = time.perf_counter() - t0
+
+    # -- one attempt ---------------------------------------------------------------------------
+    def _attempt(self, x0, pvec, lbx, ubx, hessian, on_step, lam=None, schedule=None):
+        sched = tuple(schedule or self.solver_cfg.schedule)
+        if self.solver_cfg.two_stage and lam is None:
+            p_off = pvec.copy()
+            p_off[self.task.params.index("restitution")] = 0.0
+            first = S.homotopy(self.planner, x0, p_off, lbx, ubx, sched, hessian=hessian,
+                               on_step=on_step)
+            if not first.success:
+                return first
+            second = S.homotopy(self.planner, first.x, pvec, lbx, ubx, sched[-2:],
+                                first.lam_x, first.lam_g, hessian=hessian, on_step=on_step)
+            return replace(second, iterations=first.iterations + second.iterations,
+                           solve_time_s=first.solve_time_s + second.solve_time_s,
+                           history=first.history + second.history)
+        lx, lg = lam if lam is not None else (None, None)
+        return S.homotopy(self.planner, x0, pvec, lbx, ubx, sched, lx, lg, hessian=hessian,
+                          on_step=on_step)
+
+    def plan(self, seed: int = 0, warm: Plan | None = None, hessian: str | None = None,
+             on_step: Callable[[dict], None] | None = None, **param_overrides) -> Plan:
+        """Solve; restart from fresh random guesses until success or the budget is spent.
+
+        ``param_overrides`` are NLP run-time parameters (mu_s, mass, eps_n, restitution,
+        window, terminal_weight) or ``target=(x, y)``; ``x_init`` replaces the initial state.
+        """
+        N, T = self.ocp.N, self.ocp.T
+        x_init = param_overrides.pop("x_init", None)
+        if "target" in param_overrides:
+            tx, ty = param_overrides.pop("target")
+            param_overrides.update(target_x=tx, target_y=ty)
+        values = self.task.parameter_values(**param_overrides)
+        pvec = self.task.params.vector(values)
+        lbx, ubx = (a.ravel() for a in self.task.variable_bounds(N, x_init))
+        t0 = time.perf_counter()
+        attempts, best = [], None
+        rng = np.random.default_rng(seed)
+        for attempt in range(self.solver_cfg.restarts):
+            if warm is not None and attempt == 0:
+                x0 = self.stages_from_plan(warm).ravel()
+                result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step,
+                                       schedule=self.solver_cfg.schedule[-2:])
+            else:
+                x0 = self.task.initial_guess(N, T, rng, self.solver_cfg.noise, x_init).ravel()
+                result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
+            res = S.residuals(self.ocp, result.x, pvec, self.task.params.index("restitution"),
+                              lbx, ubx)
+            ok = result.success and S.residuals_ok(res, values["restitution"] > 0.5)
+            attempts.append({"attempt": attempt, "success": bool(ok), "status": result.return_status,
+                             "iterations": result.iterations, "solve_time_s": result.solve_time_s})
+            score = (ok, -sum(v for k, v in res.items() if k not in ("min_gap",)))
+            if best is None or score > best[0]:
+                best = (score, result, res, ok)
+            if ok or time.perf_counter() - t0 > self.solver_cfg.time_budget_s:
+                break
+        _, result, res, ok = best
+        plan = self.to_plan(result.x, pvec, values)
+        plan.residuals = res
+        plan.status = "solved" if ok and plan.within_target else (
+            "outside_target" if ok else _failure_word(result.return_status))
+        plan.solver = {
+            "status": result.return_status, "iterations": sum(a["iterations"] for a in attempts),
+            "build_time_s": self.build_time_s, "solve_time_s": time.perf_counter() - t0,
+            "objective": self.ocp.objective(result.x, pvec), "hessian": hessian or self.solver_cfg.hessian,
+            "attempts": attempts, "history": result.history, "seed": seed,
+            "warm_start": warm is not None, "size": self.ocp.count(),
+        }
+        return plan
+
+    # -- conversions ---------------------------------------------------------------------------
+    def stages_from_plan(self, plan: Plan) -> np.ndarray:
+        L, nr = self.task.layout, self.robot.nq
+        if plan.N != self.ocp.N or plan.q.shape[1] != nr:
+            raise ValueError(f"warm-start plan has {plan.N} stages × {plan.q.shape[1]} joints, "
+                             f"the problem {self.ocp.N} × {nr}")
+        Z = np.zeros((plan.N, L.nz))
+        Z[:, L.slice("tau")] = plan.tau
+        Z[:, L.slice("q")] = np.hstack([plan.q, plan.q_obj])
+        Z[:, L.slice("v")] = np.hstack([plan.v, plan.v_obj])
+        Z[:, L.slice("lam")] = plan.lam[:, None]
+        Z[:, L.slice("extra")] = plan.friction[:, None]
+        return Z
+
+    def to_plan(self, x: np.ndarray, pvec: np.ndarray, values: dict) -> Plan:
+        L, nr = self.task.layout, self.robot.nq
+        Z = self.ocp.stages(x)
+        q, v = Z[:, L.slice("q")], Z[:, L.slice("v")]
+        sig = self.ocp.signals(x, pvec)
+        return Plan(
+            t=np.arange(self.ocp.N) * self.ocp.h, tau=Z[:, L.slice("tau")], q=q[:, :nr],
+            v=v[:, :nr], q_obj=q[:, nr:], v_obj=v[:, nr:], lam=Z[:, L.slice("lam")][:, 0],
+            friction=Z[:, L.slice("extra")][:, 0], phi=sig["phi"], psi=sig["psi"],
+            joint_names=self.robot.joint_names, object_coordinates=self.task.block.q_names,
+            signals={k: v for k, v in sig.items() if k not in ("phi", "psi")},
+            task={**to_dict(self.task_cfg), "parameters": values},
+            source={"protocol": self.source, "robot": to_dict(self.robot_cfg)},
+            target=(values["target_x"], values["target_y"]), window=values["window"])
+
+
+def _failure_word(ipopt_status: str) -> str:
+    s = ipopt_status.lower()
+    if "infeasible" in s:
+        return "infeasible"
+    if "maximum" in s or "exceeded" in s:
+        return "max_iterations"
+    return "failed"
+

@@ -1,0 +1,186 @@
+"""Solve strategies for the contact-implicit NLP: relaxation homotopy, multi-start, two-stage
+restitution solve (§6.1), warm start from a stored plan.
+
+One IPOPT solver is built per Hessian mode and reused for every solve: initial state, target,
+μ_s, mass, ε_N, the restitution switch and the relaxation ε are all run-time data.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from planners.compiled import compiled, stage_functions
+from planners.ocp import MultipleShooting
+
+#: ε ladder for φλ ≤ ε and the other products; the last rung is what the residual checks see.
+DEFAULT_SCHEDULE = (1e-3, 1e-5, 1e-7)
+
+#: a plan is usable only if every residual is below these (SI units of each product)
+TOLERANCES = {"dynamics": 1e-6, "complementarity": 1e-6, "restitution": 1e-6,
+              "friction": 1e-6, "min_gap": -1e-6, "bounds": 1e-6}
+
+
+@dataclass
+class SolveResult:
+    """One NLP solve (or a whole strategy, with the totals)."""
+
+    x: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    success: bool
+    return_status: str
+    iterations: int
+    solve_time_s: float
+    objective: float
+    history: list[dict] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    hessian: str = "exact"              # "exact" or "limited-memory" (BFGS, what FORCES used)
+    max_iter: int = 1500
+    tol: float = 1e-8
+    constr_viol_tol: float = 1e-9
+    print_level: int = 0
+    linear_solver: str = "mumps"
+    compile: bool = True                # per-stage derivatives as cached C (planners.compiled)
+    warm_mu_init: float = 1e-4
+
+
+class Planner:
+    """A transcribed task with its IPOPT solvers; build once, solve many times.
+
+    Two IPOPT instances share the compiled derivatives: a cold one (default barrier start)
+    and a warm one that starts from given primal and dual values with a small barrier
+    parameter, which is what homotopy steps and re-solves need.
+    """
+
+    def __init__(self, ocp: MultipleShooting, settings: SolverSettings = SolverSettings(),
+                 log=None):
+        self.ocp, self.settings = ocp, settings
+        self._solvers: dict[tuple[str, bool], ca.Function] = {}
+        t0 = time.perf_counter()
+        self.plain = stage_functions(ocp.stage_fn, ocp.terminal_fn)
+        log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.funcs = compiled(self.plain, log=log) if settings.compile else self.plain
+        self.build_time_s = time.perf_counter() - t0
+        self.solver(settings.hessian, warm=False)   # build eagerly: build time is reported apart
+
+    def solver(self, hessian: str, warm: bool) -> ca.Function:
+        key = (hessian, warm)
+        if key not in self._solvers:
+            t0 = time.perf_counter()
+            s = self.settings
+            nlp, derivs = self.ocp.nlp(self.funcs, self.plain)
+            opts = {
+                "ipopt.print_level": s.print_level, "print_time": False,
+                "ipopt.max_iter": s.max_iter, "ipopt.tol": s.tol,
+                "ipopt.constr_viol_tol": s.constr_viol_tol,
+                "ipopt.acceptable_tol": 1e-6, "ipopt.acceptable_constr_viol_tol": 1e-9,
+                "ipopt.acceptable_iter": 10,
+                "ipopt.linear_solver": s.linear_solver, "ipopt.mu_strategy": "adaptive",
+                "ipopt.hessian_approximation": hessian, "ipopt.sb": "yes",
+                "error_on_fail": False, "calc_lam_p": False, **derivs,
+            }
+            if hessian != "exact":
+                del opts["hess_lag"]
+            if warm:
+                opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": s.warm_mu_init,
+                             "ipopt.warm_start_bound_push": 1e-9,
+                             "ipopt.warm_start_bound_frac": 1e-9,
+                             "ipopt.warm_start_slack_bound_push": 1e-9,
+                             "ipopt.warm_start_slack_bound_frac": 1e-9,
+                             "ipopt.warm_start_mult_bound_push": 1e-9})
+            self._solvers[key] = ca.nlpsol("cio", "ipopt", nlp, opts)
+            self.build_time_s += time.perf_counter() - t0
+        return self._solvers[key]
+
+    def solve(self, x0, p, lbx, ubx, relax: float, lam_x0=None, lam_g0=None,
+              hessian: str | None = None, warm: bool = False) -> SolveResult:
+        """One IPOPT run at relaxation ε = ``relax``."""
+        warm = warm and lam_x0 is not None
+        solver = self.solver(hessian or self.settings.hessian, warm)
+        lbg, ubg = self.ocp.constraint_bounds(relax)
+        args = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        if warm:
+            args.update(lam_x0=lam_x0, lam_g0=lam_g0)
+        t0 = time.perf_counter()
+        out = solver(**args)
+        dt = time.perf_counter() - t0
+        stats = solver.stats()
+        return SolveResult(
+            x=np.asarray(out["x"], float).ravel(), lam_x=np.asarray(out["lam_x"], float).ravel(),
+            lam_g=np.asarray(out["lam_g"], float).ravel(), success=bool(stats["success"]),
+            return_status=str(stats["return_status"]), iterations=int(stats["iter_count"]),
+            solve_time_s=dt, objective=float(out["f"]),
+            history=[{"relax": relax, "status": str(stats["return_status"]),
+                      "iterations": int(stats["iter_count"]), "time_s": dt}])
+
+
+def residuals(ocp: MultipleShooting, x: np.ndarray, p: np.ndarray, restitution_index: int,
+              lbx: np.ndarray, ubx: np.ndarray) -> dict[str, float]:
+    """Unrelaxed residuals of a solution, grouped as the plan file reports them.
+
+    The restitution product is always measured (switch forced on), so a plan solved without
+    the law shows how far it is from satisfying it.
+    """
+    p_on = np.array(p, float)
+    p_on[restitution_index] = 1.0
+    worst = ocp.evaluate(x, p_on)
+    sig = ocp.signals(x, p)
+    fric = max(worst.get("friction", 0.0), worst.get("breakaway", 0.0),
+               worst.get("slide_direction", 0.0))
+    comp_names = [n for n in worst if n not in ("dynamics", "restitution", "friction",
+                                                 "breakaway", "slide_direction")]
+    bound_viol = float(np.max(np.maximum(0.0, np.maximum(lbx - x, x - ubx))))
+    return {
+        "dynamics": worst.get("dynamics", 0.0),
+        "complementarity": worst.get("gap_force", 0.0),
+        "restitution": worst.get("restitution", 0.0),
+        "friction": fric,
+        "min_gap": float(np.min(sig["phi"])) if "phi" in sig else 0.0,
+        "other": max([worst[n] for n in comp_names if n != "gap_force"], default=0.0),
+        "bounds": bound_viol,
+    }
+
+
+def residuals_ok(res: dict[str, float], restitution_on: bool) -> bool:
+    t = TOLERANCES
+    ok = (res["dynamics"] <= t["dynamics"] and res["complementarity"] <= t["complementarity"]
+          and res["friction"] <= t["friction"] and res["min_gap"] >= t["min_gap"]
+          and res["other"] <= 1e-6 and res["bounds"] <= t["bounds"])
+    if restitution_on:
+        ok = ok and res["restitution"] <= t["restitution"]
+    return ok
+
+
+def homotopy(planner: Planner, x0, p, lbx, ubx, schedule=DEFAULT_SCHEDULE,
+             lam_x0=None, lam_g0=None, hessian: str | None = None,
+             on_step: Callable[[dict], None] | None = None) -> SolveResult:
+    """Relax every complementarity product to ε and shrink ε, warm-starting each solve.
+
+    Stops at the first failed rung (keeping the last good iterate in ``x``).
+    """
+    x, lx, lg = np.asarray(x0, float), lam_x0, lam_g0
+    total_it, total_t, hist = 0, 0.0, []
+    last = None
+    for i, eps in enumerate(schedule):
+        r = planner.solve(x, p, lbx, ubx, eps, lx, lg, hessian=hessian, warm=lx is not None)
+        total_it += r.iterations
+        total_t += r.solve_time_s
+        hist += r.history
+        if on_step:
+            on_step(r.history[-1])
+        if not r.success:
+            if last is None:
+                last = r
+            return replace(last, x=r.x if last is r else last.x, success=False,
+                           return_status=r.return_status, iterations=total_it,
+                           solve_time_s=total_t, history=hist)
+        x, lx, lg, last = r.x, r.lam_x, r.lam_g, r
+    return replace(last, iterations=total_it, solve_time_s=total_t, history=hist)

@@ -1,0 +1,260 @@
+"""ANYpulator-block task of chapter 6: strike a block so that it slides into a target window.
+
+Stage vector z_k = [τ (robot), q_r, q_o, q̇_r, q̇_o, λ, F_f].  The constraints are those of
+§5.2 and §6.1; complementarity products are declared as such and relaxed by the transcription.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planners.contact import PointPlaneContact
+from planners.objects.block import Block
+from planners.ocp import (INF, Constraint, Layout, ParamSet, Stage, bounded, complementarity,
+                          eq, stack_bounds)
+from planners.robot import RobotModel
+from planners.schema import option
+
+
+@dataclass(frozen=True)
+class BlockConfig:
+    size: tuple[float, ...] = option((0.23, 0.23, 0.29), length=3, lo=0.01, hi=3.0,
+                                     doc="length along the push, width along the face, height [m]")
+    mass: float = option(1.4, lo=0.01, hi=100.0, doc="block mass [kg]")
+    mu_s: float = option(0.13, lo=0.0, hi=2.0, doc="static friction coefficient block–table")
+    start: tuple[float, ...] = option((0.0, -0.665), length=2,
+                                      doc="block centre at the start, x y in {I} [m]")
+    yaw: float = option(0.0, lo=-math.pi, hi=math.pi,
+                        doc="block yaw [rad]; 0 pushes along -y of {I} (Fig 5.5)")
+
+
+@dataclass(frozen=True)
+class PushBlockConfig:
+    type: str = option("push_block", choices=("push_block",))
+    block: BlockConfig = option(default_factory=BlockConfig)
+    displacement: float = option(0.6, lo=0.0, hi=50.0,
+                                 doc="requested travel of the block centre along the push [m]")
+    window: float = option(0.10, lo=0.001, hi=5.0,
+                           doc="half-width of the target window around the requested position [m]")
+    horizon: float = option(1.5, lo=0.1, hi=20.0, doc="time horizon T [s]")
+    stages: int = option(40, lo=3, hi=400, doc="number of stages N")
+    substeps: int = option(2, lo=1, hi=20, doc="semi-implicit Euler steps per interval")
+    restitution: bool = option(True, doc="Newton's restitution law (4.19) on/off")
+    epsilon_n: float = option(0.0, lo=0.0, hi=1.0, doc="restitution coefficient ε_N")
+    min_tool_height: float = option(0.05, lo=0.0, hi=2.0, doc="lower bound on z_E [m]")
+    terminal_weight: float = option(
+        1000.0, lo=0.0, hi=1e6,
+        doc="weight [1/m²] of the squared distance of the final block centre to the target")
+    torque_weights: tuple[float, ...] = option((1, 1, 1, 1, 1), lo=0.0, doc="diag R of (5.14)")
+    velocity_weights: tuple[float, ...] = option((0, 0, 0, 1, 1), lo=0.0, doc="diag Q of (5.14)")
+    max_contact_force: float = option(500.0, lo=1.0, hi=1e5, doc="upper bound on λ [N]")
+
+    def validate(self):
+        if len(self.torque_weights) != len(self.velocity_weights):
+            return "velocity_weights", "needs as many entries as torque_weights"
+        return None
+
+    def target(self) -> np.ndarray:
+        """Requested final block centre."""
+        yaw = self.block.yaw
+        n = np.array([math.sin(yaw), -math.cos(yaw)])
+        return np.asarray(self.block.start) + self.displacement * n
+
+
+class PushBlock:
+    """The task description consumed by planners.ocp.MultipleShooting."""
+
+    def __init__(self, robot: RobotModel, config: PushBlockConfig, q_start, tool_radius: float):
+        if len(config.torque_weights) != robot.nq:
+            raise ValueError(f"torque_weights has {len(config.torque_weights)} entries, "
+                             f"the robot has {robot.nq} actuated joints")
+        self.robot, self.config = robot, config
+        self.q_start = np.asarray(q_start, float)
+        self.block = Block(*config.block.size)
+        self.contact = PointPlaneContact(tool_radius)
+        nr = robot.nq
+        self.nr = nr
+        self.layout = Layout(nu=nr, nq=nr + 3, nv=nr + 3, nc=1, ne=1, extra_names=("F_f",))
+        self.params = ParamSet(("mu_s", "mass", "eps_n", "restitution", "target_x", "target_y",
+                                "window", "terminal_weight"))
+        q = ca.SX.sym("q", nr + 3)
+        phi = self._gap(q)
+        self.gap_fn = ca.Function("phi", [q], [phi])
+        self.jn_fn = ca.Function("J_N", [q], [ca.jacobian(phi, q)])   # J_N = ∂φ/∂q by AD
+
+    # -- geometry --------------------------------------------------------------------------
+    def _split_q(self, q):
+        return q[:self.nr], q[self.nr:]
+
+    def _gap(self, q):
+        q_r, q_o = self._split_q(q)
+        n, _ = self.block.axes(q_o)
+        return self.contact.gap(self.robot.cs_fk_tool(q_r), self.block.face_point(q_o), n)
+
+    def lateral(self, q):
+        q_r, q_o = self._split_q(q)
+        _, t = self.block.axes(q_o)
+        return self.contact.lateral(self.robot.cs_fk_tool(q_r), self.block.face_point(q_o), t)
+
+    def normal_velocity(self, q, v):
+        """γ = J_N(q) q̇, the rate of change of the gap."""
+        return ca.mtimes(self.jn_fn(q), v)
+
+    # -- Task protocol ---------------------------------------------------------------------
+    def acceleration(self, s: Stage, p):
+        """(5.15): arm by the articulated-body algorithm, block by (6.1), coupled by J_Nᵀλ."""
+        q_r, q_o = self._split_q(s.q)
+        v_r, v_o = s.v[:self.nr], s.v[self.nr:]
+        gen_force = ca.mtimes(self.jn_fn(s.q).T, s.lam)          # J_Nᵀ λ on [q_r; q_o]
+        a_r = self.robot.cs_aba(q_r, v_r, s.tau + gen_force[:self.nr])
+        mass = p[self.params.index("mass")]
+        a_o = self.block.acceleration(q_o, v_o, gen_force[self.nr:], s.extra[0], mass)
+        return ca.vertcat(a_r, a_o)
+
+    def point_constraints(self, s: Stage, p) -> list[Constraint]:
+        c = self.config
+        q_r, q_o = self._split_q(s.q)
+        phi = self.gap_fn(s.q)
+        psi = self.lateral(s.q)
+        z_e = self.robot.cs_fk_tool(q_r)[2]
+        lam = s.lam[0]
+        return [
+            bounded("gap", phi, 0.0, INF),                                   # φ ≥ 0 (4.2)
+            bounded("tool_height", z_e, c.min_tool_height, INF),            # §5.2
+            complementarity("gap_force", phi * lam),                         # φλ = 0 (4.2)
+            bounded("face_height", lam * (self.block.height - z_e), 0.0, INF),       # (6.4)
+            bounded("face_width", lam * ((self.block.width / 2) ** 2 - psi ** 2), 0.0, INF),
+        ]
+
+    def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:
+        q_r, q_o = self._split_q(s.q)
+        lam, f_f = s.lam[0], s.extra[0]
+        ix = self.params.index
+        mu, mass, eps_n, on = p[ix("mu_s")], p[ix("mass")], p[ix("eps_n")], p[ix("restitution")]
+        # Newton's restitution law through the transition function (4.19): γ_{k+1} = J_N(c_1) c_2.
+        gamma_next = self.normal_velocity(nxt.q, nxt.v)
+        gamma_now = self.normal_velocity(s.q, s.v)
+        # Coulomb friction (6.3) on the velocity at the end of the interval, the time-stepping form:
+        # the block either ends the interval sliding with F_f = F_s, or at rest with F_f fixed by
+        # the dynamics (F_f = λ + m v_k / h ≤ F_s, so the fourth product of (6.3) is implied).
+        n, t = self.block.axes(q_o)
+        v_dir_next = ca.dot(n[:2], nxt.v[self.nr:self.nr + 2])
+        slack = self.block.breakaway_force(mu, mass) - f_f
+        # No tangential tool motion while in contact (6.5), along z and along the face.
+        v_tool = ca.mtimes(self.robot.cs_jac_tool(q_r), s.v[:self.nr])
+        v_face = ca.vertcat(s.v[self.nr:self.nr + 2], 0)
+        psi = self.lateral(s.q)
+        return [
+            complementarity("restitution", on * lam * (gamma_next + eps_n * gamma_now),
+                            two_sided=True),
+            bounded("slide_direction", v_dir_next, 0.0, INF),
+            bounded("breakaway", slack, 0.0, INF),
+            complementarity("friction", v_dir_next * slack),
+            complementarity("no_rotation", lam * psi, two_sided=True),       # (6.1) with q̇_o3 = 0
+            complementarity("tangential_z", lam * v_tool[2], two_sided=True),            # (6.5)
+            complementarity("tangential_face", lam * ca.dot(t, v_tool - v_face), two_sided=True),
+        ]
+
+    def terminal_constraints(self, s: Stage, p) -> list[Constraint]:
+        q_r, q_o = self._split_q(s.q)
+        ix = self.params.index
+        target = ca.vertcat(p[ix("target_x")], p[ix("target_y")])
+        window = p[ix("window")]
+        offset = self.block.centre(q_o) - target
+        return [
+            bounded("window_low", offset + window, 0.0, INF),                # relaxed terminal
+            bounded("window_high", window - offset, 0.0, INF),               # conditions §5.3.1
+            eq("holding_torque", s.tau - self.robot.cs_gravity(q_r)),        # arm at rest, held
+        ]
+
+    def stage_cost(self, s: Stage, p):
+        """(5.14): normalised torques and wrist velocities."""
+        c, r = self.config, self.robot
+        R = np.asarray(c.torque_weights) / r.tau_max ** 2
+        Q = np.asarray(c.velocity_weights) / r.v_max ** 2
+        v_r = s.v[:self.nr]
+        return ca.dot(R * s.tau, s.tau) + ca.dot(Q * v_r, v_r)
+
+    def terminal_cost(self, s: Stage, p):
+        """Where the plan lands: w ‖c_N − target‖², so plans land on the request, not the edge."""
+        ix = self.params.index
+        target = ca.vertcat(p[ix("target_x")], p[ix("target_y")])
+        d = self.block.centre(s.q[self.nr:]) - target
+        return p[ix("terminal_weight")] * ca.dot(d, d)
+
+    def signals(self, s: Stage, p) -> dict:
+        q_r, q_o = self._split_q(s.q)
+        tool = self.robot.cs_fk_tool(q_r)
+        centre = self.block.centre(q_o)
+        return {"phi": self.gap_fn(s.q), "psi": self.lateral(s.q),
+                "gamma": self.normal_velocity(s.q, s.v),
+                "tool_x": tool[0], "tool_y": tool[1], "tool_z": tool[2],
+                "block_x": centre[0], "block_y": centre[1]}
+
+    # -- problem instance ------------------------------------------------------------------
+    def face_start(self) -> np.ndarray:
+        b = self.config.block
+        n = np.array([math.sin(b.yaw), -math.cos(b.yaw)])
+        xy = np.asarray(b.start) - 0.5 * self.block.length * n
+        return np.array([xy[0], xy[1], b.yaw])
+
+    def parameter_values(self, **overrides) -> dict[str, float]:
+        c = self.config
+        target = c.target()
+        values = {"mu_s": c.block.mu_s, "mass": c.block.mass, "eps_n": c.epsilon_n,
+                  "restitution": 1.0 if c.restitution else 0.0, "target_x": target[0],
+                  "target_y": target[1], "window": c.window, "terminal_weight": c.terminal_weight}
+        values.update(overrides)
+        return values
+
+    def initial_state(self) -> np.ndarray:
+        return np.concatenate([self.q_start, self.face_start(), np.zeros(self.nr + 3)])
+
+    def variable_bounds(self, N: int, x_init: np.ndarray | None = None):
+        """(N, nz) bounds: limits everywhere, x_init at stage 1, rest and no force at stage N."""
+        r, c, L = self.robot, self.config, self.layout
+        x_init = self.initial_state() if x_init is None else np.asarray(x_init, float)
+        yaw = x_init[self.nr + 2]
+        q_lo = np.r_[r.q_lower, -INF, -INF, yaw]
+        q_hi = np.r_[r.q_upper, INF, INF, yaw]
+        v_lo = np.r_[-r.v_max, -INF, -INF, 0.0]
+        v_hi = np.r_[r.v_max, INF, INF, 0.0]
+        lb, ub = stack_bounds(L, N, {
+            "tau": (-r.tau_max, r.tau_max), "q": (q_lo, q_hi), "v": (v_lo, v_hi),
+            "lam": (0.0, c.max_contact_force), "extra": (0.0, INF)})
+        xs = slice(L.slice("q").start, L.slice("v").stop)
+        lb[0, xs] = ub[0, xs] = x_init
+        v = L.slice("v")
+        lb[-1, v] = ub[-1, v] = 0.0                       # arm and block at rest at the end
+        for name in ("lam", "extra"):
+            lb[-1, L.slice(name)] = ub[-1, L.slice(name)] = 0.0
+        return lb, ub
+
+    def initial_guess(self, N: int, horizon: float, rng: np.random.Generator | None = None,
+                      noise: float = 1.0, x_init: np.ndarray | None = None) -> np.ndarray:
+        """The thesis's guess: boundary values interpolated linearly, plus seeded noise (§5.2)."""
+        L = self.layout
+        x0 = self.initial_state() if x_init is None else np.asarray(x_init, float)
+        target = self.config.target()
+        n = np.array([math.sin(x0[self.nr + 2]), -math.cos(x0[self.nr + 2])])
+        face_goal = target - 0.5 * self.block.length * n
+        s = np.linspace(0.0, 1.0, N)
+        Z = np.zeros((N, L.nz))
+        Z[:, L.slice("tau")] = np.asarray(self.robot.gravity(self.q_start))
+        Z[:, L.slice("q")][:, :self.nr] = self.q_start
+        Z[:, L.slice("q").start + self.nr:L.slice("q").start + self.nr + 2] = (
+            x0[self.nr:self.nr + 2] + np.outer(s, face_goal - x0[self.nr:self.nr + 2]))
+        Z[:, L.slice("q").start + self.nr + 2] = x0[self.nr + 2]
+        Z[:, L.slice("extra")] = 0.0
+        if rng is not None and noise > 0:
+            scale = np.zeros(L.nz)
+            scale[L.slice("tau")] = 1.0 * noise
+            scale[L.slice("q")][:self.nr] = 0.05 * noise
+            scale[L.slice("v")][:self.nr] = 0.2 * noise
+            scale[L.slice("lam")] = 1.0 * noise
+            Z = Z + rng.standard_normal(Z.shape) * scale
+        lb, ub = self.variable_bounds(N, x0)
+        return np.clip(Z, lb, ub)

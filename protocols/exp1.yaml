@@ -1,0 +1,37 @@
+# Experiment 1 of thesis §6.2: push the 1.4 kg block by 0.7 m from the common start.
+# (In the thesis this experiment showed single impulsive push of about 50 N.)
+name: exp1
+description: ANYpulator-block push, block displacement 0.7 m (thesis §6.2, experiment 1)
+
+robot:
+  urdf: data/robots/anypulator.urdf
+  actuated_joints: [J1, J2, J3, J4, J5]
+  locked_joints: {J6: 0.0}          # 5-DOF model of §5.2
+  tool_frame: tool_frame
+  tool_radius: 0.025                # spherical head of the push tool [m]
+  velocity_limit: 12.0              # [rad/s] §5.2
+  torque_limit: 30.0                # [N·m] §5.2
+  q_start: [0.0, -1.2, 2.5, -1.05, 0.0]   # [rad]: tool 15 cm behind the block face
+
+task:
+  type: push_block
+  block:
+    size: [0.23, 0.23, 0.29]        # length along the push, width, height [m]
+    mass: 1.4                       # [kg]
+    mu_s: 0.13                      # identified in §6.1
+    start: [0.0, -0.665]            # block centre in {I} [m]
+    yaw: 0.0                        # pushes along -y of {I}
+  displacement: 0.7                  # [m]
+  window: 0.10                      # target window half-width [m] (x_desired ± 10 cm)
+  horizon: 1.5                      # T [s]
+  stages: 40                        # N
+  substeps: 2                       # semi-implicit Euler steps per interval (§6.1)
+  restitution: true                 # Newton's law (4.19), ε_N below
+  epsilon_n: 0.0
+  min_tool_height: 0.05             # [m]
+  terminal_weight: 1000.0           # [1/m²] pulls the plan to the window centre
+
+solver:
+  hessian: exact                    # or limited-memory
+  schedule: [1.0e-3, 1.0e-5, 1.0e-7]  # relaxation homotopy on the complementarity products
+  restarts: 8

@@ -1,0 +1,73 @@
+"""The contact-implicit planner on the thesis's three experiments (§6.2), and its failures."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("name", ["exp1", "exp2", "exp3"])
+def test_experiment_plan_is_solved_and_physical(solved_plans, name):
+    proto, problem, plan = solved_plans[name]
+    r = plan.residuals
+    assert plan.status == "solved", plan.solver["attempts"]
+    assert r["complementarity"] <= 1e-6          # max |φλ|
+    assert r["dynamics"] <= 1e-6
+    assert r["restitution"] <= 1e-6              # restitution law holds at the end of the solve
+    assert r["friction"] <= 1e-6
+    assert plan.phi.min() >= -1e-6
+    assert plan.lam.min() >= -1e-6
+    # the block centre ends inside the window and within 2 cm of the request
+    final = plan.final_object_position
+    assert np.all(np.abs(final - np.asarray(plan.target)) <= proto.task.window)
+    start = np.asarray(proto.task.block.start)
+    travelled = np.linalg.norm(final - start)
+    assert abs(travelled - proto.task.displacement) <= 0.02
+    # it is a push: contact happens and the block is at rest at the end
+    assert plan.contact_stages
+    assert np.allclose(plan.v_obj[-1], 0.0, atol=1e-9)
+    assert np.allclose(plan.v[-1], 0.0, atol=1e-9)
+
+
+def test_plans_obey_limits_and_friction_law(solved_plans):
+    proto, problem, plan = solved_plans["exp2"]
+    robot = problem.robot
+    assert np.all(np.abs(plan.tau) <= robot.tau_max + 1e-6)
+    assert np.all(np.abs(plan.v) <= robot.v_max + 1e-6)
+    assert np.all(plan.signals["tool_z"] >= proto.task.min_tool_height - 1e-6)
+    # Coulomb (6.2): while the block slides at the end of an interval, friction is F_s = μ m g
+    F_s = proto.task.block.mu_s * proto.task.block.mass * 9.81
+    n = np.array([np.sin(proto.task.block.yaw), -np.cos(proto.task.block.yaw)])
+    v_dir = plan.v_obj[:, :2] @ n
+    sliding = np.flatnonzero(v_dir[1:] > 1e-3)
+    assert len(sliding) > 5
+    np.testing.assert_allclose(plan.friction[sliding], F_s, atol=1e-3)
+    # contact only when the gap is closed, and only on the face (6.4)
+    for k in plan.contact_stages:
+        assert abs(plan.phi[k]) <= 1e-6
+        assert abs(plan.psi[k]) <= proto.task.block.size[1] / 2
+
+
+def test_warm_resolve_with_new_target_does_not_rebuild(solved_plans):
+    proto, problem, plan = solved_plans["exp2"]
+    solver_before = problem.planner.solver(problem.solver_cfg.hessian, warm=False)
+    target = np.asarray(plan.target) + np.array([0.0, -0.03])
+    again = problem.plan(warm=plan, target=tuple(target))
+    assert problem.planner.solver(problem.solver_cfg.hessian, warm=False) is solver_before
+    assert again.status == "solved"
+    assert np.linalg.norm(again.final_object_position - target) <= 0.02
+    assert again.solver["warm_start"] is True
+
+
+def test_unreachable_target_fails_explicitly(solved_plans):
+    proto, _, _ = solved_plans["exp2"]
+    from planners.problem import PlanningProblem
+
+    task = dataclasses.replace(proto.task, displacement=5.0)
+    solver = dataclasses.replace(proto.solver, restarts=1)
+    problem = PlanningProblem(proto.robot, task, solver)
+    plan = problem.plan(seed=0)
+    assert plan.status != "solved"
+    assert not plan.usable
+    assert set(plan.residuals) >= {"dynamics", "complementarity", "restitution", "friction", "min_gap"}
