@@ -62,6 +62,8 @@ class Plan:
     window: float = 0.0
     time_scale: float = 1.0
     version: str = field(default_factory=package_version)
+    #: IPOPT multipliers of the final solve (lam_x, lam_g), for warm re-solves of the same NLP
+    warm_start: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def usable(self) -> bool:
@@ -132,6 +134,7 @@ def save(plan: Plan, path: str | Path) -> Path:
         "task": _plain(plan.task), "source": _plain(plan.source),
         "arrays": {name: np.asarray(getattr(plan, name)).tolist() for name in _ARRAYS},
         "signals": {k: np.asarray(v).tolist() for k, v in plan.signals.items()},
+        "warm_start": {k: np.asarray(v).tolist() for k, v in plan.warm_start.items()},
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(doc, indent=1, allow_nan=True))
@@ -186,7 +189,8 @@ def load(path: str | Path, require_usable: bool = False) -> Plan:
                 task=doc.get("task", {}), source=doc.get("source", {}),
                 target=tuple(doc.get("target", ())), window=float(doc.get("window", 0.0)),
                 time_scale=float(doc.get("time_scale", 1.0)),
-                version=str(doc.get("version", "0+unknown")))
+                version=str(doc.get("version", "0+unknown")),
+                warm_start={k: np.asarray(v, float) for k, v in doc.get("warm_start", {}).items()})
     if require_usable and not plan.usable:
         raise PlanError(src, "status", f"plan is {plan.status!r}, not 'solved': it must not be run")
     return plan
@@ -240,4 +244,4 @@ def time_scaled(plan: Plan, k: float, gravity: Callable[[np.ndarray], np.ndarray
         plan, t=plan.t * k, v=plan.v / k, v_obj=plan.v_obj / k,
         tau=g + (plan.tau - g) / k ** 2, lam=plan.lam / k ** 2, friction=plan.friction / k ** 2,
         signals={n: (s / k if n == "gamma" else s.copy()) for n, s in plan.signals.items()},
-        time_scale=plan.time_scale * k)
+        time_scale=plan.time_scale * k, warm_start={})

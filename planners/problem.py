@@ -111,6 +111,20 @@ class PlanningProblem:
         return S.homotopy(self.planner, x0, pvec, lbx, ubx, sched, lx, lg, hessian=hessian,
                           on_step=on_step)
 
+    def _warm_attempt(self, warm: Plan, pvec, lbx, ubx, hessian, on_step):
+        """Re-solve from a stored plan: with its multipliers, one solve at the final ε;
+        without them (another NLP size), the last two rungs of the homotopy."""
+        x0 = self.stages_from_plan(warm).ravel()
+        lam = (warm.warm_start.get("lam_x"), warm.warm_start.get("lam_g"))
+        n_g = self.ocp.n_constraints
+        if lam[0] is not None and lam[0].size == x0.size and lam[1].size == n_g:
+            result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step, lam=lam,
+                                   schedule=self.solver_cfg.schedule[-1:])
+            if result.success:
+                return result
+        return self._attempt(x0, pvec, lbx, ubx, hessian, on_step,
+                             schedule=self.solver_cfg.schedule[-2:])
+
     def plan(self, seed: int = 0, warm: Plan | None = None, hessian: str | None = None,
              on_step: Callable[[dict], None] | None = None, **param_overrides) -> Plan:
         """Solve; restart from fresh random guesses until success or the budget is spent.
@@ -131,9 +145,7 @@ class PlanningProblem:
         rng = np.random.default_rng(seed)
         for attempt in range(self.solver_cfg.restarts):
             if warm is not None and attempt == 0:
-                x0 = self.stages_from_plan(warm).ravel()
-                result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step,
-                                       schedule=self.solver_cfg.schedule[-2:])
+                result = self._warm_attempt(warm, pvec, lbx, ubx, hessian, on_step)
             else:
                 x0 = self.task.initial_guess(N, T, rng, self.solver_cfg.noise, x_init).ravel()
                 result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
@@ -150,6 +162,7 @@ class PlanningProblem:
         _, result, res, ok = best
         plan = self.to_plan(result.x, pvec, values)
         plan.residuals = res
+        plan.warm_start = {"lam_x": result.lam_x, "lam_g": result.lam_g}
         plan.status = "solved" if ok and plan.within_target else (
             "outside_target" if ok else _failure_word(result.return_status))
         plan.solver = {
