@@ -79,6 +79,33 @@ def cmd_plan(args) -> int:
     return 0 if plan.usable else EXIT_FAILED
 
 
+def cmd_friction_id(args) -> int:
+    import numpy as np
+
+    from calibration import friction as F
+    from calibration import wizard
+
+    pull = None
+    if args.rig == "sim":
+        from calibration.sim_pull import PullTest
+        test = PullTest(mu_s=args.sim_mu, mass=args.mass or 1.4)
+        rng = np.random.default_rng(args.seed)
+        pull = lambda: test.run(rng)                           # noqa: E731
+        args.mass = args.mass or 1.4
+    try:
+        cal = wizard.run(sys.stdin, sys.stderr if args.reading or pull else sys.stdout,
+                         mass=args.mass, unit=args.unit, readings=args.reading or None, pull=pull,
+                         pulls=args.pulls, min_pulls=args.min_pulls,
+                         max_relative_std=args.max_spread, note=args.note,
+                         source="sim" if pull else "wizard")
+    except wizard.WizardAbort as exc:
+        _eprint(f"error: {exc}; nothing written")
+        return EXIT_BAD_INPUT
+    path = F.save(cal, args.out)
+    print(f"wrote {path}: μ_s = {cal.mu_s:.4f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lab", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -89,6 +116,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warm", metavar="PLAN", help="warm-start from a stored plan")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_plan)
+
+    f = sub.add_parser("friction-id", help="identify μ_s block–table by pull tests (§6.1)")
+    f.add_argument("--mass", type=float, help="block mass [kg] (asked if not given)")
+    f.add_argument("--reading", type=float, action="append",
+                   help="a breakaway reading (repeat the flag for each pull; non-interactive)")
+    f.add_argument("--unit", choices=("kg", "N"), default="kg", help="unit of the scale readings")
+    f.add_argument("--note", help="operator note (asked if not given interactively)")
+    f.add_argument("--out", default=str(REPO / "data" / "calibration" / "friction.yaml"))
+    f.add_argument("--min-pulls", type=int, default=3)
+    f.add_argument("--max-spread", type=float, default=0.10,
+                   help="largest std of μ_s relative to the mean before asking for more pulls")
+    f.add_argument("--rig", choices=("operator", "sim"), default="operator",
+                   help="sim: pull the simulated block instead of asking for readings")
+    f.add_argument("--sim-mu", type=float, default=0.13, help="true μ_s of the simulated table")
+    f.add_argument("--pulls", type=int, default=5, help="pulls of the simulated test")
+    f.add_argument("--seed", type=int, default=0)
+    f.set_defaults(func=cmd_friction_id)
     return ap
 
 
