@@ -1,0 +1,31 @@
+"""Device drivers of the lab workbench and their emulators.
+
+* :mod:`drivers.mit_protocol` -- MIT-mode actuator frames (pure functions).
+* :mod:`drivers.drive_config` -- drive models, joint limits, bus settings.
+* :mod:`drivers.drive_bus` -- N drives on one python-can bus (lifecycle,
+  synchronous cycle with lock-step hook, watchdog, clamps, e-stop).
+* :mod:`drivers.ati_netft` -- ATI Net F/T RDT client over UDP.
+* :mod:`drivers.plant`, :mod:`drivers.emulators`, :mod:`drivers.ati_emulator`
+  -- the simulated rig's devices.
+"""
+
+from .ati_netft import FTCalibration, FTSample, FTStats, NetFT
+from .drive_bus import BusState, CycleResult, DriveBus, JointCommand, JointState
+from .drive_config import (BusConfig, ConfigError, DriveBusConfig, DriveSpec, JointLimits,
+                           ReplyMargin)
+from .faults import (BusErrorFault, BusSilentFault, DriveFault, EmergencyStop, LifecycleError,
+                     NonFiniteCommandFault, OutOfRangeFault, WatchdogFault)
+from .mit_protocol import (MINI_CHEETAH, DriveModel, MitCommand, MitReply, ProtocolError,
+                           load_drive_models, pack_command, pack_reply, unpack_command,
+                           unpack_reply)
+from .plant import IdealJointPlant, JointPlant
+
+__all__ = [
+    "BusConfig", "BusErrorFault", "BusSilentFault", "BusState", "ConfigError", "CycleResult",
+    "DriveBus", "DriveBusConfig", "DriveFault", "DriveModel", "DriveSpec", "EmergencyStop",
+    "FTCalibration", "FTSample", "FTStats", "IdealJointPlant", "JointCommand", "JointLimits",
+    "JointPlant", "JointState", "LifecycleError", "MINI_CHEETAH", "MitCommand", "MitReply",
+    "NetFT", "NonFiniteCommandFault", "OutOfRangeFault", "ProtocolError", "ReplyMargin",
+    "WatchdogFault", "load_drive_models", "pack_command", "pack_reply", "unpack_command",
+    "unpack_reply",
+]

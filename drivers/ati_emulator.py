@@ -1,0 +1,171 @@
+"""Emulated ATI Net F/T on UDP (loopback by default, ephemeral port).
+
+Streams ``wrench_source() + sensor_bias + noise`` (seeded Gaussian) minus the
+software bias, in counts, as RDT records.  Honours start (0x0002, with sample
+count), stop (0x0000) and set-bias (0x0042).  Emission is lock-step by default
+(:meth:`AtiEmulator.emit`, e.g. as an :class:`~drivers.emulators.EmulatedRig`
+step callback) or free-running at ``rate_hz`` in its own thread.  Packet drops
+are injected by skipping rdt_sequence numbers.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+from .ati_netft import (CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP, FTCalibration, RdtRecord,
+                        pack_record, unpack_request)
+
+
+class AtiEmulator:
+    def __init__(self, wrench_source: Callable[[], np.ndarray], *,
+                 noise_std: float | np.ndarray = 0.0, sensor_bias: np.ndarray | None = None,
+                 seed: int = 0, calibration: FTCalibration = FTCalibration(),
+                 host: str = "127.0.0.1", port: int = 0, rate_hz: float | None = None,
+                 first_rdt_sequence: int = 1):
+        self.wrench_source = wrench_source
+        self.noise_std = np.broadcast_to(np.asarray(noise_std, dtype=float), (6,)).copy()
+        self.sensor_bias = np.zeros(6) if sensor_bias is None else np.asarray(sensor_bias, float)
+        self.calibration = calibration
+        self.rate_hz = rate_hz
+        self._rng = np.random.default_rng(seed)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind((host, port))
+        self._sock.settimeout(0.05)
+        self.address: tuple[str, int] = self._sock.getsockname()
+        self._lock = threading.Condition()
+        self._client: tuple[str, int] | None = None
+        self._streaming = False
+        self._remaining = 0          # 0: infinite
+        self._tare = np.zeros(6)
+        self._rdt_seq = first_rdt_sequence
+        self._ft_seq = 0
+        self._drop_next = 0
+        self.drop_every: int | None = None  # drop every n-th packet when set
+        self.commands: list[tuple[int, int]] = []
+        self.sent = 0
+        self.dropped = 0
+        self.bad_requests = 0
+        self._stop = threading.Event()
+        self._cmd_thread = threading.Thread(target=self._command_loop, name="ati-emu-cmd",
+                                            daemon=True)
+        self._cmd_thread.start()
+        self._stream_thread = None
+        if rate_hz is not None:
+            self._stream_thread = threading.Thread(target=self._stream_loop,
+                                                   name="ati-emu-stream", daemon=True)
+            self._stream_thread.start()
+
+    # -------------------------------------------------------------- control
+    @property
+    def streaming(self) -> bool:
+        return self._streaming
+
+    def drop_next(self, k: int = 1) -> None:
+        """Skip the next ``k`` rdt_sequence numbers (those packets are not sent)."""
+        with self._lock:
+            self._drop_next += int(k)
+
+    def wait_streaming(self, streaming: bool = True, timeout: float = 2.0) -> bool:
+        """Wait until a start (or stop) request has been processed."""
+        with self._lock:
+            return self._lock.wait_for(lambda: self._streaming == streaming, timeout)
+
+    def wait_for_command(self, command: int, n: int = 1, timeout: float = 2.0) -> bool:
+        """Wait until ``n`` requests with ``command`` have been processed."""
+        with self._lock:
+            return self._lock.wait_for(
+                lambda: sum(1 for c, _ in self.commands if c == command) >= n, timeout)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._cmd_thread.join(timeout=2.0)
+        if self._stream_thread is not None:
+            self._stream_thread.join(timeout=2.0)
+        self._sock.close()
+
+    def __enter__(self) -> "AtiEmulator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------- emission
+    def reading(self) -> np.ndarray:
+        """What the sensor measures now (before the software bias)."""
+        noise = self._rng.standard_normal(6) * self.noise_std
+        return np.asarray(self.wrench_source(), dtype=float) + self.sensor_bias + noise
+
+    def emit(self, n: int = 1) -> int:
+        """Produce ``n`` samples (if streaming); returns datagrams actually sent."""
+        sent = 0
+        for _ in range(n):
+            with self._lock:
+                if not self._streaming or self._client is None:
+                    return sent
+                seq = self._rdt_seq
+                self._rdt_seq = (self._rdt_seq + 1) % (1 << 32)
+                self._ft_seq = (self._ft_seq + 1) % (1 << 32)
+                drop = self._drop_next > 0 or (self.drop_every is not None
+                                               and seq % self.drop_every == 0)
+                if self._drop_next > 0:
+                    self._drop_next -= 1
+                w = self.reading() - self._tare
+                rec = RdtRecord(seq, self._ft_seq, 0, self.calibration.to_counts(w))
+                client = self._client
+                if self._remaining:
+                    self._remaining -= 1
+                    if self._remaining == 0:
+                        self._streaming = False
+                        self._lock.notify_all()
+            if drop:
+                self.dropped += 1
+                continue
+            self._sock.sendto(pack_record(rec), client)
+            self.sent += 1
+            sent += 1
+        return sent
+
+    # ------------------------------------------------------------- threads
+    def _command_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self._sock.recvfrom(64)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            try:
+                cmd, count = unpack_request(data)
+            except ValueError:
+                self.bad_requests += 1
+                continue
+            with self._lock:
+                if cmd == CMD_START_REALTIME:
+                    self._client = addr
+                    self._remaining = count
+                    self._streaming = True
+                elif cmd == CMD_STOP:
+                    self._streaming = False
+                elif cmd == CMD_SET_BIAS:
+                    self._tare = self.reading()
+                else:
+                    self.bad_requests += 1
+                self.commands.append((cmd, count))
+                self._lock.notify_all()
+
+    def _stream_loop(self) -> None:
+        period = 1.0 / float(self.rate_hz)
+        nxt = time.monotonic()
+        while not self._stop.is_set():
+            nxt += period
+            self.emit(1)
+            delay = nxt - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                nxt = time.monotonic()

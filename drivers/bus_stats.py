@@ -1,0 +1,92 @@
+"""Per-cycle timing statistics and frame counters of the drive bus."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class FrameCounters:
+    sent: int = 0
+    received: int = 0
+    malformed_length: int = 0   # reply with a length other than 6 or 8
+    unknown_id: int = 0         # reply naming a drive id that is not configured
+    foreign_id: int = 0         # frame on an arbitration id other than host_id
+    error_frames: int = 0
+    duplicates: int = 0         # second reply of one drive within a cycle
+    stale: int = 0              # frames already queued when a cycle started
+    clamped: int = 0            # commands changed by the per-joint clamps
+    send_errors: int = 0
+
+
+class CycleStats:
+    """Ring buffers of the last ``window`` cycles (wall-clock, monotonic ns):
+
+    * period: start-to-start time of consecutive ``cycle()`` calls; jitter is
+      ``period - nominal``;
+    * latency: first command sent -> last reply received (with the lock-step
+      hook this includes the simulated world step);
+    * duration: whole ``cycle()`` time.
+
+    Plus :class:`FrameCounters` and missed replies per drive.
+    """
+
+    def __init__(self, drive_names: list[str], nominal_period_s: float, window: int = 10000):
+        self.nominal_period_ns = int(round(nominal_period_s * 1e9))
+        self.window = int(window)
+        self.frames = FrameCounters()
+        self.missed_replies: dict[str, int] = {n: 0 for n in drive_names}
+        self.cycles = 0
+        self._period = np.zeros(self.window, dtype=np.int64)
+        self._latency = np.zeros(self.window, dtype=np.int64)
+        self._duration = np.zeros(self.window, dtype=np.int64)
+        self._n_period = 0
+        self._n_latency = 0
+        self._n_duration = 0
+        self._last_start_ns: int | None = None
+
+    def record_cycle(self, start_ns: int, end_ns: int, latency_ns: int | None) -> None:
+        w = self.window
+        if self._last_start_ns is not None:
+            self._period[self._n_period % w] = start_ns - self._last_start_ns
+            self._n_period += 1
+        self._last_start_ns = start_ns
+        if latency_ns is not None:
+            self._latency[self._n_latency % w] = latency_ns
+            self._n_latency += 1
+        self._duration[self._n_duration % w] = end_ns - start_ns
+        self._n_duration += 1
+        self.cycles += 1
+
+    def break_period(self) -> None:
+        """Next cycle does not count a period (after arm/pauses)."""
+        self._last_start_ns = None
+
+    def periods_ns(self) -> np.ndarray:
+        return self._period[: min(self._n_period, self.window)].copy()
+
+    def latencies_ns(self) -> np.ndarray:
+        return self._latency[: min(self._n_latency, self.window)].copy()
+
+    def durations_ns(self) -> np.ndarray:
+        return self._duration[: min(self._n_duration, self.window)].copy()
+
+    def summary(self) -> dict[str, float | int | dict]:
+        """Plain dict (for logs / metadata): medians, p99 and max in ns."""
+        out: dict[str, float | int | dict] = {"cycles": self.cycles}
+        p = self.periods_ns()
+        if p.size:
+            jit = p - self.nominal_period_ns
+            out.update(period_mean_ns=float(p.mean()), period_std_ns=float(p.std()),
+                       jitter_p99_abs_ns=float(np.percentile(np.abs(jit), 99)),
+                       jitter_max_abs_ns=int(np.abs(jit).max()))
+        for name, arr in (("latency", self.latencies_ns()), ("duration", self.durations_ns())):
+            if arr.size:
+                out[f"{name}_median_ns"] = float(np.median(arr))
+                out[f"{name}_p99_ns"] = float(np.percentile(arr, 99))
+                out[f"{name}_max_ns"] = int(arr.max())
+        out["frames"] = dict(vars(self.frames))
+        out["missed_replies"] = dict(self.missed_replies)
+        return out

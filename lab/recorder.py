@@ -1,0 +1,426 @@
+"""MCAP run recorder: one file per run / repetition, JSON-encoded messages.
+
+Topics (schema name in brackets; Foxglove schemas where one fits):
+
+=========================  ==========================================
+``/can/tx``, ``/can/rx``   every command / reply frame [lab.CanFrame]
+``/joint_states``          decoded drive replies [foxglove.JointStates]
+``/controller/reference``  clamped references sent [lab.JointReference]
+``/ft/wrench``             F/T samples [lab.Wrench]
+``/events``                arm, fault, e-stop, ... [foxglove.Log + kind, drive]
+=========================  ==========================================
+
+Timestamps: ``log_time`` / ``publish_time`` in ns from the recorder's clock
+(monotonic by default, sim time in simulation; the wall-clock/monotonic pair
+at start is in the ``recording`` metadata record); message ``timestamp`` fields
+use the Foxglove ``{sec, nsec}`` layout.
+
+Crash safety: messages go into chunks that are closed and flushed to the OS
+every ``chunk_size`` bytes (default 64 KiB) and optionally every
+``flush_every`` messages, so a process killed with SIGKILL leaves a file whose
+messages up to the last complete chunk read back with :func:`read_messages`
+(a stream reader that stops cleanly at the truncation).  Protocol,
+calibration and plan go in as metadata (``add_metadata``) or attachments
+(``add_attachment``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, BinaryIO, Callable, Iterator, Mapping, Sequence
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Chunk, Footer, Metadata
+from mcap.records import Message as McapMessage
+from mcap.records import Channel as McapChannel
+from mcap.records import Schema as McapSchema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+_TIME = {"type": "object", "title": "time",
+         "properties": {"sec": {"type": "integer", "minimum": 0},
+                        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "foxglove.JointStates": {
+        "title": "foxglove.JointStates", "description": "The state of a set of joints",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "joints": {"type": "array", "items": {
+                "title": "foxglove.JointState", "type": "object",
+                "properties": {"name": {"type": "string"},
+                               "position": {"type": "number"},
+                               "velocity": {"type": "number"},
+                               "effort": {"type": "number"}}}}}},
+    "lab.JointReference": {
+        "title": "lab.JointReference",
+        "description": "Per-joint MIT references after clamping: tau = kp (position - q) + "
+                       "kd (velocity - v) + effort (thesis eq. 4.13)",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "joints": {"type": "array", "items": {
+                "type": "object",
+                "properties": {"name": {"type": "string"}, "position": {"type": "number"},
+                               "velocity": {"type": "number"}, "kp": {"type": "number"},
+                               "kd": {"type": "number"}, "effort": {"type": "number"}}}}}},
+    "lab.CanFrame": {
+        "title": "lab.CanFrame", "type": "object",
+        "properties": {"timestamp": _TIME, "direction": {"type": "string", "enum": ["tx", "rx"]},
+                       "id": {"type": "integer"}, "dlc": {"type": "integer"},
+                       "data": {"type": "string", "description": "hex"}}},
+    "lab.Wrench": {
+        "title": "lab.Wrench", "type": "object",
+        "description": "Force [N] and torque [N m] in the sensor frame",
+        "properties": {
+            "timestamp": _TIME, "frame_id": {"type": "string"},
+            "force": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
+            "torque": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
+            "rdt_sequence": {"type": "integer"}, "ft_sequence": {"type": "integer"},
+            "status": {"type": "integer"}}},
+    "foxglove.Log": {
+        "title": "foxglove.Log", "type": "object",
+        "description": "A log message (plus lab fields kind, drive)",
+        "properties": {
+            "timestamp": _TIME,
+            "level": {"type": "integer", "description": "1 DEBUG 2 INFO 3 WARNING 4 ERROR 5 FATAL"},
+            "message": {"type": "string"}, "name": {"type": "string"},
+            "file": {"type": "string"}, "line": {"type": "integer", "minimum": 0},
+            "kind": {"type": "string"}, "drive": {"type": ["string", "null"]}}},
+}
+
+TOPICS: dict[str, str] = {
+    "/can/tx": "lab.CanFrame",
+    "/can/rx": "lab.CanFrame",
+    "/joint_states": "foxglove.JointStates",
+    "/controller/reference": "lab.JointReference",
+    "/ft/wrench": "lab.Wrench",
+    "/events": "foxglove.Log",
+}
+
+_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+
+
+def _num(x) -> float | None:
+    """float, or None (JSON null) for NaN/inf, which JSON cannot carry."""
+    x = float(x)
+    return x if x - x == 0.0 else None
+
+
+def stamp(t_ns: int) -> dict[str, int]:
+    """ns -> Foxglove ``{sec, nsec}``."""
+    t = int(t_ns)
+    return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
+
+
+def run_file_path(directory: str | os.PathLike, run: str, repetition: int | None = None,
+                  when: datetime | None = None) -> Path:
+    """``<directory>/<run>[_rep<NNN>]_<UTC timestamp>.mcap`` (one file per run
+    or repetition)."""
+    when = when or datetime.now(timezone.utc)
+    rep = "" if repetition is None else f"_rep{repetition:03d}"
+    return Path(directory) / f"{run}{rep}_{when.strftime('%Y%m%dT%H%M%S%fZ')}.mcap"
+
+
+class Recorder:
+    """Incremental MCAP writer (thread safe: the F/T reader thread and the
+    control loop may log concurrently).
+
+    Implements the drive bus' ``BusRecorder`` protocol.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, chunk_size: int = 64 * 1024,
+                 flush_every: int | None = None, compression: str = "zstd",
+                 time_ns: Callable[[], int] = time.monotonic_ns, profile: str = "",
+                 fsync: bool = False):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._time_ns = time_ns
+        self._fh: BinaryIO = open(self.path, "wb")
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE, "": CompressionType.NONE}[compression]
+        # The writer's own chunking is disabled in favour of ours (it finalises a
+        # chunk only when full but never flushes the file object).
+        self._w = Writer(self._fh, chunk_size=1 << 62, compression=comp)
+        self._w.start(profile=profile, library="cio-lab recorder")
+        self.chunk_size = int(chunk_size)
+        self.flush_every = flush_every
+        self.fsync = fsync
+        self._lock = threading.Lock()
+        self._schema_defs: dict[str, dict[str, Any]] = dict(SCHEMAS)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self._pending_bytes = 0
+        self._pending_msgs = 0
+        self.messages_written = 0      # added to the writer
+        self.messages_flushed = 0      # in complete chunks on disk
+        self.chunks_written = 0
+        self._closed = False
+        self.add_metadata("recording", {
+            "wall_start_utc": datetime.now(timezone.utc).isoformat(),
+            "clock_start_ns": str(self._time_ns()),
+            "monotonic_start_ns": str(time.monotonic_ns()),
+            "chunk_size": str(self.chunk_size),
+        })
+
+    # ------------------------------------------------------------- generic
+    def log(self, topic: str, msg: Mapping[str, Any], t_ns: int | None = None,
+            schema_name: str | None = None) -> None:
+        """Write one JSON message; ``schema_name`` required for unknown topics
+        (a schema of that name must be in :data:`SCHEMAS` or registered with
+        :meth:`register_schema`)."""
+        t = self._time_ns() if t_ns is None else int(t_ns)
+        data = json.dumps(msg, separators=(",", ":"), allow_nan=True).encode()
+        with self._lock:
+            self._check_open()
+            ch = self._channels.get(topic)
+            if ch is None:
+                ch = self._register_channel(topic, schema_name or TOPICS.get(topic))
+            seq = self._seq[ch] = self._seq[ch] + 1
+            self._w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=seq)
+            self.messages_written += 1
+            self._pending_msgs += 1
+            self._pending_bytes += len(data) + 31
+            if self._pending_bytes >= self.chunk_size or (
+                    self.flush_every is not None and self._pending_msgs >= self.flush_every):
+                self._flush_locked()
+
+    def register_schema(self, name: str, schema: Mapping[str, Any]) -> None:
+        """Make a JSON schema available to :meth:`log` for this recorder."""
+        with self._lock:
+            self._schema_defs[name] = dict(schema)
+
+    # ------------------------------------------------------------ typed API
+    def log_can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
+        self.log(f"/can/{direction}", {"timestamp": stamp(t_ns), "direction": direction,
+                                       "id": int(arbitration_id), "dlc": len(data),
+                                       "data": bytes(data).hex()}, t_ns)
+
+    def log_joint_states(self, names: Sequence[str], positions: Sequence[float],
+                         velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
+        # foxglove.JointState: position/velocity/effort are optional -> omitted if NaN
+        joints = [{k: x for k, x in (("name", n), ("position", _num(p)), ("velocity", _num(v)),
+                                     ("effort", _num(e))) if x is not None}
+                  for n, p, v, e in zip(names, positions, velocities, efforts)]
+        self.log("/joint_states", {"timestamp": stamp(t_ns), "joints": joints}, t_ns)
+
+    def log_reference(self, names: Sequence[str], positions: Sequence[float],
+                      velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
+                      torque_ff: Sequence[float], t_ns: int) -> None:
+        joints = [{"name": n, "position": float(p), "velocity": float(v), "kp": float(a),
+                   "kd": float(b), "effort": float(e)}
+                  for n, p, v, a, b, e in zip(names, positions, velocities, kp, kd, torque_ff)]
+        self.log("/controller/reference", {"timestamp": stamp(t_ns), "joints": joints}, t_ns)
+
+    def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
+                   ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
+        w = [_num(x) for x in wrench]
+        self.log("/ft/wrench", {"timestamp": stamp(t_ns), "frame_id": frame_id,
+                                "force": {"x": w[0], "y": w[1], "z": w[2]},
+                                "torque": {"x": w[3], "y": w[4], "z": w[5]},
+                                "rdt_sequence": int(rdt_sequence),
+                                "ft_sequence": int(ft_sequence), "status": int(status)}, t_ns)
+
+    def log_ft_sample(self, sample) -> None:
+        """Adapter for ``drivers.ati_netft.NetFT(on_sample=recorder.log_ft_sample)``."""
+        self.log_wrench(sample.t_ns, sample.wrench, sample.rdt_sequence, sample.ft_sequence,
+                        sample.status)
+
+    def log_event(self, kind: str, message: str, t_ns: int | None = None,
+                  drive: str | None = None, level: str = "info") -> None:
+        t = self._time_ns() if t_ns is None else int(t_ns)
+        self.log("/events", {"timestamp": stamp(t), "level": _LEVELS.get(level, 0),
+                             "message": message, "name": "lab", "file": "", "line": 0,
+                             "kind": kind, "drive": drive}, t)
+        if level in ("error", "fatal"):
+            self.flush()  # faults reach the disk at once
+
+    # ----------------------------------------------------- metadata, files
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        bad = {k: v for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)}
+        if bad:
+            raise TypeError(f"metadata {name!r}: keys and values must be str, got {bad}")
+        with self._lock:
+            self._check_open()
+            self._w.add_metadata(name, dict(data))
+            self._fh.flush()
+
+    def add_attachment(self, name: str, media_type: str, data: bytes,
+                       t_ns: int | None = None) -> None:
+        t = self._time_ns() if t_ns is None else int(t_ns)
+        with self._lock:
+            self._check_open()
+            self._w.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type,
+                                   data=bytes(data))
+            self._fh.flush()
+
+    # ------------------------------------------------------------ lifecycle
+    def flush(self) -> None:
+        """Close the current chunk and push it to the OS."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def close(self) -> None:
+        """Finish the file (summary, footer).  Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._flush_locked()
+            self._w.finish()
+            self._fh.flush()
+            if self.fsync:
+                os.fsync(self._fh.fileno())
+            self._fh.close()
+            self._closed = True
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ internals
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"recorder {self.path} is closed")
+
+    def _register_channel(self, topic: str, schema_name: str | None) -> int:
+        if schema_name is None or schema_name not in self._schema_defs:
+            raise ValueError(f"topic {topic!r}: unknown schema {schema_name!r}")
+        sid = self._schemas.get(schema_name)
+        if sid is None:
+            sid = self._w.register_schema(schema_name, "jsonschema",
+                                          json.dumps(self._schema_defs[schema_name]).encode())
+            self._schemas[schema_name] = sid
+        ch = self._w.register_channel(topic, "json", sid)
+        self._channels[topic] = ch
+        self._seq[ch] = 0
+        return ch
+
+    def _flush_locked(self) -> None:
+        if self._pending_msgs:
+            self._w.flush()  # finalise the chunk, write it out, flush the file object
+            self.chunks_written += 1
+            self.messages_flushed += self._pending_msgs
+            if self.fsync:
+                os.fsync(self._fh.fileno())
+        self._pending_msgs = 0
+        self._pending_bytes = 0
+
+
+# ============================================================== reading
+@dataclass
+class RecordingContents:
+    messages: list[tuple[str, int, dict]] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, tuple[str, bytes]] = field(default_factory=dict)
+    complete: bool = False  # footer reached (file closed properly)
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class _StrictFile:
+    """File wrapper whose short reads count as end of file (a truncated record
+    then ends the stream instead of being parsed half)."""
+
+    def __init__(self, fh: BinaryIO):
+        self._fh = fh
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._fh.read(n)
+        if n is not None and n >= 0 and len(data) < n:
+            return b""
+        return data
+
+
+def _iter_records(path: str | os.PathLike, state: dict) -> Iterator[Any]:
+    with open(path, "rb") as fh:
+        magic = fh.read(len(MCAP_MAGIC))
+        if len(magic) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(magic):
+            return  # killed before the header was written: nothing to read
+        if magic != MCAP_MAGIC:
+            raise ValueError(f"{path}: not an MCAP file (magic {magic!r})")
+        reader = StreamReader(_StrictFile(fh), skip_magic=True, emit_chunks=True,
+                              record_size_limit=1 << 31)
+        it = reader.records
+        while True:
+            try:
+                rec = next(it)
+            except StopIteration:
+                return
+            except (McapError, ValueError, struct.error, UnicodeDecodeError):
+                return  # truncated / torn tail: stop cleanly
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except Exception:  # noqa: BLE001 - torn or corrupt last chunk
+                    return
+                yield from inner
+            else:
+                if isinstance(rec, Footer):
+                    state["complete"] = fh.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+                yield rec
+
+
+def _decode_stream(path) -> Iterator[tuple[str, Any]]:
+    state: dict = {}
+    schemas: dict[int, McapSchema] = {}
+    channels: dict[int, McapChannel] = {}
+    for rec in _iter_records(path, state):
+        if isinstance(rec, McapSchema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, McapChannel):
+            channels[rec.id] = rec
+        elif isinstance(rec, McapMessage):
+            ch = channels.get(rec.channel_id)
+            if ch is None:
+                continue
+            if ch.message_encoding != "json":
+                yield "message", (ch.topic, rec.log_time, {"_raw": rec.data})
+                continue
+            yield "message", (ch.topic, rec.log_time, json.loads(rec.data))
+        elif isinstance(rec, Metadata):
+            yield "metadata", (rec.name, dict(rec.metadata))
+        elif isinstance(rec, Attachment):
+            yield "attachment", (rec.name, rec.media_type, rec.data)
+    yield "end", state.get("complete", False)
+
+
+def read_messages(path: str | os.PathLike) -> Iterator[tuple[str, int, dict]]:
+    """Yield ``(topic, log_time_ns, decoded dict)`` in file order from a
+    complete or truncated MCAP (stops cleanly at the last complete record /
+    chunk; a torn chunk is dropped whole)."""
+    for kind, payload in _decode_stream(path):
+        if kind == "message":
+            yield payload
+
+
+def read_recording(path: str | os.PathLike) -> RecordingContents:
+    """Everything readable in one pass: messages, metadata, attachments and
+    whether the file is complete (closed properly)."""
+    out = RecordingContents()
+    for kind, payload in _decode_stream(path):
+        if kind == "message":
+            out.messages.append(payload)
+        elif kind == "metadata":
+            out.metadata[payload[0]] = payload[1]
+        elif kind == "attachment":
+            out.attachments[payload[0]] = (payload[1], payload[2])
+        elif kind == "end":
+            out.complete = bool(payload)
+    return out
+
+
+__all__ = ["Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
+           "read_recording", "run_file_path", "stamp"]
