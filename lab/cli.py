@@ -106,6 +106,93 @@ def cmd_friction_id(args) -> int:
     return 0
 
 
+def cmd_sim(args) -> int:
+    """Track a plan (given, or planned now) in pybullet and report what became of the block."""
+    from lab import protocol as P
+    from lab import sim as S
+    from planners import plan as plan_file
+
+    proto = P.load(args.protocol)
+    if args.plan:
+        if args.no_restitution:
+            _eprint("error: --no-restitution chooses how to plan; it cannot apply to --plan")
+            return EXIT_BAD_INPUT
+        plan = plan_file.load(args.plan, require_usable=True)      # refused before any motion
+        source = str(args.plan)
+    else:
+        off = args.no_restitution
+        _eprint(f"planning {proto.name} (restitution {'off' if off else 'on'}) …")
+        bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
+        try:
+            plan = S.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
+                                   on_step=bar)
+        finally:
+            bar.close()
+        source = f"plan of {args.protocol}"
+        if not plan.usable:
+            _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved': "
+                    "it is not run")
+            return EXIT_FAILED
+    _eprint(f"simulating {proto.name} in pybullet ({proto.sim.block_model} block) …")
+    from lab.world import WorldError
+    try:
+        with _stdout_to_stderr():               # pybullet's C code may print to fd 1
+            out = S.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
+                             seed=args.seed, gui=args.gui, source=source)
+    except WorldError as exc:
+        _eprint(f"error: {exc}")
+        return EXIT_BAD_INPUT
+    doc = {"protocol": proto.name, "plan": source, "plan_status": plan.status,
+           "restitution": bool(plan.task.get("restitution", proto.task.restitution)),
+           **out.summary()}
+    if args.json:
+        print(json.dumps(doc, default=float))
+    else:
+        (fx, fy, th), (px, py) = out.final_block_pose, out.planned_final_block_position
+        print(f"{proto.name}: block at rest at ({fx:.3f}, {fy:.3f}) m, θ {th:+.3f} rad; plan "
+              f"({px:.3f}, {py:.3f}) m; error {out.error_m:.3f} m: "
+              f"{'inside' if out.within_target else 'OUTSIDE'} the ±{out.window:.2f} m window"
+              + ("" if out.upright else f"; the block TIPPED ({out.max_tilt_rad:.2f} rad)"))
+        print(f"  impulse: plan {out.impulse_plan_Ns:.3f} N·s, sim {out.impulse_sim_Ns:.3f} N·s "
+              f"(ratio {out.impulse_ratio:.2f})")
+        print("  max tracking error [rad]: "
+              + " ".join(f"{e:.3f}" for e in out.max_tracking_error_rad))
+        print(f"  {out.simulated_time_s:.2f} s simulated in {out.sim_wall_time_s:.2f} s")
+    return 0 if out.success else EXIT_FAILED
+
+
+class _stdout_to_stderr:
+    """Send file descriptor 1 to stderr for a while, so that stdout carries only our JSON."""
+
+    def __enter__(self):
+        import os
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        os.dup2(2, 1)
+
+    def __exit__(self, *exc):
+        import os
+        sys.stdout.flush()
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+
+
+def cmd_report(args) -> int:
+    from lab import report
+
+    try:
+        rep = report.build_report(args.run_dirs, args.out)
+    except report.ReportError as exc:
+        _eprint(f"error: {exc}")
+        return EXIT_BAD_INPUT
+    n = len(rep.repetitions)
+    truncated = sum(not f.complete for r in rep.runs for f in r.files)
+    _eprint(f"{len(rep.runs)} run folder(s), {n} execute repetition(s), "
+            f"{len(rep.figures)} figure(s)" + (f", {truncated} truncated file(s)" if truncated else ""))
+    print(rep.html)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lab", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -133,6 +220,27 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--pulls", type=int, default=5, help="pulls of the simulated test")
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=cmd_friction_id)
+
+    s = sub.add_parser("sim", help="track a plan in pybullet (plans first if no --plan)",
+                       description="Exit 0: the block came to rest upright inside the "
+                                   "target window; 1: it did not (or the plan is not solved); "
+                                   "2: bad input.")
+    s.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
+    s.add_argument("--plan", metavar="PATH", help="plan file to track (default: plan now)")
+    s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    s.add_argument("--gui", action="store_true", help="pybullet GUI, paced to real time")
+    s.add_argument("--seed", type=int, default=0,
+                   help="seed of the planner's initial guesses and of the sim's randomisation")
+    s.add_argument("--no-restitution", action="store_true",
+                   help="plan without Newton's restitution law (the ablation of §6.2)")
+    s.set_defaults(func=cmd_sim)
+    r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
+                       description="Reads only the MCAP files of each run folder; prints the "
+                                   "path of the HTML report. Exit 2: bad input.")
+    r.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/")
+    r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/, or "
+                                                "report-<UTC>/ next to the first of several)")
+    r.set_defaults(func=cmd_report)
     return ap
 
 

@@ -1,8 +1,10 @@
 """Protocol files: one YAML file per experiment, validated before anything is built or moves.
 
 Sections so far: ``name``, ``description``, ``robot`` (planners.problem.RobotConfig), ``task``
-(the config class registered for ``task.type`` in planners.tasks) and ``solver``
-(planners.problem.SolverConfig).  Every error names the file, the field and what is allowed.
+(the config class registered for ``task.type`` in planners.tasks), ``solver``
+(planners.problem.SolverConfig), ``controller`` (lab.controller.ControllerConfig) and ``sim``
+(lab.sim.SimConfig); the last two are optional.  Every error names the file, the field and
+what is allowed.
 """
 from __future__ import annotations
 
@@ -12,11 +14,13 @@ from typing import Any
 
 import yaml
 
+from lab.controller import ControllerConfig
+from lab.sim import SimConfig
 from planners.problem import RobotConfig, SolverConfig
 from planners.schema import ConfigError, parse, to_dict
 from planners.tasks import TASKS
 
-SECTIONS = ("name", "description", "robot", "task", "solver")
+SECTIONS = ("name", "description", "robot", "task", "solver", "controller", "sim")
 
 
 @dataclass(frozen=True)
@@ -26,11 +30,14 @@ class Protocol:
     task: Any
     solver: SolverConfig
     description: str = ""
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
     path: Path | None = field(default=None, compare=False)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "description": self.description, "robot": to_dict(self.robot),
-                "task": to_dict(self.task), "solver": to_dict(self.solver)}
+                "task": to_dict(self.task), "solver": to_dict(self.solver),
+                "controller": to_dict(self.controller), "sim": to_dict(self.sim)}
 
 
 def load(path: str | Path) -> Protocol:
@@ -68,7 +75,17 @@ def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
         raise ConfigError(src, "task.torque_weights",
                           f"needs one weight per actuated joint ({len(robot.actuated_joints)})")
     solver = parse(SolverConfig, data.get("solver"), src, "solver")
+    controller = parse(ControllerConfig, data.get("controller"), src, "controller")
+    if len(controller.kp) != len(robot.actuated_joints):
+        raise ConfigError(src, "controller.kp", f"needs one gain per actuated joint "
+                          f"({len(robot.actuated_joints)}), got {len(controller.kp)}")
+    sim = parse(SimConfig, data.get("sim"), src, "sim")
+    ratio = sim.physics_rate_hz / controller.rate_hz
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        raise ConfigError(src, "sim.physics_rate_hz", f"{sim.physics_rate_hz} Hz must be a whole "
+                          f"multiple of controller.rate_hz ({controller.rate_hz} Hz)")
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise ConfigError(src, "description", "expected text")
-    return Protocol(name=name, description=desc, robot=robot, task=task, solver=solver, path=path)
+    return Protocol(name=name, description=desc, robot=robot, task=task, solver=solver,
+                    controller=controller, sim=sim, path=path)

@@ -1,0 +1,313 @@
+"""A plan tracked in pybullet, and what became of the block (the simulations of §5.2 and §6.2).
+
+:func:`simulate` runs one plan in a fresh :class:`lab.world.World` under the tracking
+controller (4.13)–(4.15), past the horizon until the block has come to rest, and returns a
+:class:`SimOutcome`: time series, the block's final pose against the plan's, the contact impulse
+∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  :func:`ablation` does thesis
+§6.2's comparison (Figs 6.4/6.5): the same experiment planned with and without Newton's
+restitution law (4.19), both simulated.  :class:`Randomization` perturbs a repetition (friction,
+mass, placement, yaw, force-sensor noise), seeded.
+
+pybullet is imported only when a world is built, so loading protocols stays light.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from lab.controller import ControllerConfig, TrackingController
+from planners.plan import Plan, PlanError
+from planners.schema import option
+
+
+# ------------------------------------------------------------------------------ configuration
+@dataclass(frozen=True)
+class Randomization:
+    """Spreads for repetitions (all 0: the nominal experiment).  Physical parameters are drawn
+    uniformly in ±spread (bounded, so μ and m stay physical); the force-sensor noise is a
+    Gaussian standard deviation per sample."""
+
+    mu_s: float = option(0.0, lo=0.0, hi=1.0, doc="± block–table friction coefficient")
+    mass: float = option(0.0, lo=0.0, hi=10.0, doc="± block mass [kg]")
+    placement: float = option(0.0, lo=0.0, hi=0.5, doc="± offset of the block centre, x and y [m]")
+    yaw: float = option(0.0, lo=0.0, hi=math.pi, doc="± block yaw [rad]")
+    force_noise: float = option(0.0, lo=0.0, hi=1000.0,
+                                doc="σ of the measured normal force's noise [N]")
+
+    def sample(self, rng: np.random.Generator, mu_s: float, mass: float) -> "Perturbation":
+        """One draw around the nominal μ and m (always five uniforms, so that a seed gives the
+        same placement whatever the spreads)."""
+        u = rng.uniform(-1.0, 1.0, size=5)
+        return Perturbation(mu_s=max(0.0, mu_s + self.mu_s * u[0]),
+                            mass=max(0.05 * mass, mass + self.mass * u[1]),
+                            offset=(self.placement * u[2], self.placement * u[3]),
+                            yaw_offset=self.yaw * u[4], force_noise=self.force_noise)
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """The values one repetition ran with."""
+
+    mu_s: float
+    mass: float
+    offset: tuple[float, float]
+    yaw_offset: float
+    force_noise: float
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Protocol section ``sim``: the simulated world and when a run is over."""
+
+    physics_rate_hz: float = option(1000.0, lo=10.0, hi=1e6, doc="pybullet step rate [Hz]")
+    block_model: str = option("free", choices=("free", "planar"),
+                              doc="free: a rigid box on the table (it can tip); planar: the "
+                                  "planner's 3-DOF block (6.1) with Coulomb friction μ m g")
+    mu_s: float | None = option(None, lo=0.0, hi=2.0,
+                                doc="block–table friction override (default task.block.mu_s)")
+    tool_friction: float = option(0.0, lo=0.0, hi=2.0,
+                                  doc="tool–block friction; 0 = frictionless as in the plan")
+    solver_iterations: int = option(50, lo=1, hi=10000, doc="pybullet constraint iterations")
+    rest_speed: float = option(1e-3, lo=0.0, hi=1.0, doc="block 'at rest' below this [m/s]")
+    rest_time: float = option(0.1, lo=0.0, hi=10.0, doc="... for this long [s]")
+    max_settle_s: float = option(3.0, lo=0.0, hi=60.0,
+                                 doc="cap on the time simulated past the horizon [s]")
+    upright_tilt: float = option(0.1, lo=0.0, hi=math.pi,
+                                 doc="the block counts as upright below this tilt [rad]")
+    randomization: Randomization = option(default_factory=Randomization)
+
+
+# ------------------------------------------------------------------------------ outcome
+@dataclass
+class SimOutcome:
+    """One simulated run.  Time series are sampled at the control ticks t_j: q, q̇ and the block
+    pose measured at t_j, τ commanded at t_j (held over the period), F_n the mean tool–block
+    normal force over that period."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    q_ref: np.ndarray
+    normal_force: np.ndarray
+    normal_force_measured: np.ndarray     # with the sensor noise of the randomisation
+    block_pose: np.ndarray                # (x, y, θ) per tick
+    block_tilt: np.ndarray
+    tool_position: np.ndarray
+    final_block_pose: np.ndarray
+    planned_final_block_position: np.ndarray
+    target: np.ndarray
+    window: float
+    impulse_plan_Ns: float
+    impulse_sim_Ns: float
+    max_tracking_error_rad: np.ndarray
+    max_abs_torque: np.ndarray
+    torque_limit: float
+    saturated_steps: int
+    at_rest: bool
+    upright: bool
+    sim_wall_time_s: float
+    simulated_time_s: float
+    horizon_s: float
+    seed: int
+    perturbation: Perturbation
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def error_m(self) -> float:
+        """Distance of the final block centre from where the plan left it [m]."""
+        return float(np.linalg.norm(self.final_block_pose[:2] - self.planned_final_block_position))
+
+    @property
+    def within_target(self) -> bool:
+        """Final centre inside target ± window on both axes (the plan's own criterion)."""
+        return bool(np.all(np.abs(self.final_block_pose[:2] - self.target) <= self.window + 1e-9))
+
+    @property
+    def success(self) -> bool:
+        return self.within_target and self.at_rest and self.upright
+
+    @property
+    def impulse_ratio(self) -> float:
+        return self.impulse_sim_Ns / self.impulse_plan_Ns if self.impulse_plan_Ns > 0 else math.nan
+
+    @property
+    def max_tilt_rad(self) -> float:
+        return float(np.max(self.block_tilt)) if len(self.block_tilt) else 0.0
+
+    def summary(self) -> dict[str, Any]:
+        """The fields `lab sim --json` prints (plain data)."""
+        return {
+            "final_block_pose": self.final_block_pose.tolist(),
+            "planned_final_block_position": self.planned_final_block_position.tolist(),
+            "target": self.target.tolist(), "window": self.window,
+            "error_m": self.error_m, "within_target": self.within_target,
+            "at_rest": self.at_rest, "upright": self.upright, "success": self.success,
+            "max_block_tilt_rad": self.max_tilt_rad,
+            "impulse_plan_Ns": self.impulse_plan_Ns, "impulse_sim_Ns": self.impulse_sim_Ns,
+            "impulse_ratio": self.impulse_ratio,
+            "impulse_measured_Ns": float(np.sum(self.normal_force_measured) * self._dt),
+            "max_normal_force_N": float(np.max(self.normal_force, initial=0.0)),
+            "max_tracking_error_rad": self.max_tracking_error_rad.tolist(),
+            "max_abs_torque_Nm": self.max_abs_torque.tolist(), "torque_limit_Nm": self.torque_limit,
+            "saturated_steps": self.saturated_steps,
+            "sim_wall_time_s": self.sim_wall_time_s, "simulated_time_s": self.simulated_time_s,
+            "horizon_s": self.horizon_s, "seed": self.seed,
+            "perturbation": {"mu_s": self.perturbation.mu_s, "mass": self.perturbation.mass,
+                             "offset": list(self.perturbation.offset),
+                             "yaw_offset": self.perturbation.yaw_offset,
+                             "force_noise": self.perturbation.force_noise},
+            "settings": self.settings,
+        }
+
+    @property
+    def _dt(self) -> float:
+        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
+
+
+# ------------------------------------------------------------------------------ running
+def check_plan(plan: Plan, robot, task, source: str = "<plan>") -> None:
+    """Refuse a plan that must not move the arm, or that belongs to another set-up."""
+    if not plan.usable:
+        raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
+                        "be run")
+    if tuple(plan.joint_names) != tuple(robot.actuated_joints):
+        raise PlanError(source, "joint_names", f"plan is for joints {list(plan.joint_names)}, the "
+                        f"protocol's robot has {list(robot.actuated_joints)}")
+    if not np.allclose(plan.q[0], robot.q_start, atol=1e-6):
+        raise PlanError(source, "arrays.q", f"plan starts at q = {plan.q[0].round(4).tolist()}, "
+                        f"the protocol's robot.q_start is {list(robot.q_start)}")
+    start = np.array([plan.signals["block_x"][0], plan.signals["block_y"][0]])
+    if not np.allclose(start, task.block.start, atol=1e-6):
+        raise PlanError(source, "signals.block_x/y", f"plan's block starts at {start.round(4)}, "
+                        f"the protocol's task.block.start is {list(task.block.start)}")
+
+
+def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerConfig(),
+             sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
+             source: str = "<plan>") -> SimOutcome:
+    """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc."""
+    from lab.world import BlockSpec, World
+
+    check_plan(plan, robot, task, source)
+    rng = np.random.default_rng(seed)
+    mu = task.block.mu_s if sim.mu_s is None else sim.mu_s
+    pert = sim.randomization.sample(rng, mu, task.block.mass)
+    block = BlockSpec.from_task(task, mu=pert.mu_s, mass=pert.mass, offset=pert.offset,
+                                yaw_offset=pert.yaw_offset)
+    ctrl = TrackingController(plan, controller, robot.torque_limit)
+    t_wall = time.perf_counter()
+    world = World(robot, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
+                  control_dt=controller.dt, tool_friction=sim.tool_friction,
+                  solver_iterations=sim.solver_iterations, block_model=sim.block_model, gui=gui,
+                  source=source)
+    dt = world.dt
+    t_end = plan.horizon + sim.max_settle_s
+    rest_needed = max(1, int(math.ceil(sim.rest_time / dt - 1e-9)))
+    rows: dict[str, list] = {k: [] for k in
+                             ("t", "q", "v", "tau", "q_ref", "F", "pose", "tilt", "tool")}
+    still, at_rest = 0, False
+    try:
+        while True:
+            t = world.t
+            q, v, _ = world.joint_state()
+            tau = ctrl.torque(t, q, v)
+            rows["t"].append(t), rows["q"].append(q), rows["v"].append(v)
+            rows["tau"].append(tau), rows["q_ref"].append(ctrl.last_reference.q)
+            rows["pose"].append(world.block_pose()), rows["tilt"].append(world.block_tilt())
+            rows["tool"].append(world.tool_position())
+            world.set_torques(tau)
+            world.step()
+            rows["F"].append(world.last_normal_force)
+            if gui:                                   # watchable: pace to real time
+                time.sleep(max(0.0, world.t - (time.perf_counter() - t_wall)))
+            if world.t >= plan.horizon - 1e-12:
+                still = still + 1 if world.block_speed() < sim.rest_speed else 0
+                if still >= rest_needed:
+                    at_rest = True
+                    break
+            if world.t >= t_end - 1e-12:
+                break
+        final = world.block_pose()
+        tilt = world.block_tilt()
+        impulse = world.impulse
+        simulated = world.t
+    finally:
+        world.close()
+    wall = time.perf_counter() - t_wall
+    arr = {k: np.asarray(v, float) for k, v in rows.items()}
+    noise = rng.standard_normal(len(arr["F"])) * pert.force_noise
+    err = np.abs(arr["q_ref"] - arr["q"])
+    return SimOutcome(
+        t=arr["t"], q=arr["q"], v=arr["v"], tau=arr["tau"], q_ref=arr["q_ref"],
+        normal_force=arr["F"], normal_force_measured=arr["F"] + noise, block_pose=arr["pose"],
+        block_tilt=arr["tilt"], tool_position=arr["tool"], final_block_pose=final,
+        planned_final_block_position=plan.final_object_position.copy(),
+        target=np.asarray(plan.target, float), window=plan.window,
+        impulse_plan_Ns=plan.impulse(), impulse_sim_Ns=float(impulse),
+        max_tracking_error_rad=err.max(axis=0), max_abs_torque=np.abs(arr["tau"]).max(axis=0),
+        torque_limit=float(robot.torque_limit), saturated_steps=ctrl.saturated_steps,
+        at_rest=at_rest, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
+        simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
+        settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
+                  "control_rate_hz": controller.rate_hz, "mu_s": block.mu, "mass": block.mass,
+                  "tool_friction": sim.tool_friction})
+
+
+# ------------------------------------------------------------------------------ with planning
+def plan_protocol(proto, *, seed: int = 0, restitution: bool | None = None,
+                  on_step=None) -> Plan:
+    """Plan a protocol's experiment (``restitution`` overrides task.restitution)."""
+    from planners.problem import PlanningProblem
+
+    task = proto.task if restitution is None else replace(proto.task, restitution=restitution)
+    problem = PlanningProblem(proto.robot, task, proto.solver, source=str(proto.path))
+    plan = problem.plan(seed=seed, on_step=on_step)
+    plan.source["protocol_name"] = proto.name
+    return plan
+
+
+def simulate_protocol(proto, plan: Plan | None = None, *, seed: int = 0,
+                      restitution: bool | None = None, gui: bool = False,
+                      source: str | None = None) -> tuple[Plan, SimOutcome]:
+    """Plan (unless ``plan`` is given) and simulate a protocol's experiment."""
+    if plan is None:
+        plan = plan_protocol(proto, seed=seed, restitution=restitution)
+        source = source or f"plan of {proto.path}"
+    out = simulate(plan, proto.robot, proto.task, proto.controller, proto.sim, seed=seed,
+                   gui=gui, source=source or "<plan>")
+    return plan, out
+
+
+@dataclass
+class Ablation:
+    """Thesis §6.2 (Figs 6.4/6.5): one experiment planned with and without restitution."""
+
+    name: str
+    with_restitution: tuple[Plan, SimOutcome | None]
+    without_restitution: tuple[Plan, SimOutcome | None]
+
+    def rows(self) -> list[tuple[str, Plan, SimOutcome | None]]:
+        return [("with restitution", *self.with_restitution),
+                ("without restitution", *self.without_restitution)]
+
+
+def ablation(proto, *, seed: int = 0, plans: dict[bool, Plan] | None = None,
+             sim: SimConfig | None = None) -> Ablation:
+    """Plan ``proto`` with restitution on and off and simulate both (a plan that is not solved
+    is reported with outcome None: it is never run)."""
+    proto = proto if sim is None else replace(proto, sim=sim)
+    plans = dict(plans or {})
+    result = {}
+    for on in (True, False):
+        plan = plans.get(on) or plan_protocol(proto, seed=seed, restitution=on)
+        task = replace(proto.task, restitution=on)
+        out = (simulate(plan, proto.robot, task, proto.controller, proto.sim, seed=seed,
+                        source=f"{proto.name} plan, restitution {'on' if on else 'off'}")
+               if plan.usable else None)
+        result[on] = (plan, out)
+    return Ablation(proto.name, result[True], result[False])
