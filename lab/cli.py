@@ -193,6 +193,32 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    import dataclasses
+
+    from drivers.faults import DriveFault, EmergencyStop
+    from lab import protocol as P
+    from lab.runner import RunAborted, Runner
+
+    proto = P.load(args.protocol)                      # every field checked before anything moves
+    if args.rig:
+        proto = dataclasses.replace(proto, rig=dataclasses.replace(proto.rig, kind=args.rig))
+    runner = Runner(proto, gui=args.gui, quiet=args.quiet)
+    _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")
+    try:
+        summary = runner.run()
+    except EmergencyStop as exc:
+        _eprint(f"E-STOP: {exc}. Everything recorded until now is in {runner.run_dir}")
+        return 130
+    except (DriveFault, RunAborted) as exc:
+        _eprint(f"stopped: {exc}\nrecorded so far: {runner.run_dir}")
+        return EXIT_FAILED
+    print(f"run complete: {summary.run_dir}")
+    if summary.report:
+        print(f"report: {summary.report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lab", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -241,6 +267,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/, or "
                                                 "report-<UTC>/ next to the first of several)")
     r.set_defaults(func=cmd_report)
+
+    u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
+    u.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
+    u.add_argument("--rig", choices=("sim", "hardware"), help="override the protocol's rig.kind")
+    u.add_argument("--gui", action="store_true", help="show the simulated rig (needs a display)")
+    u.add_argument("--quiet", action="store_true", help="no progress bars")
+    u.set_defaults(func=cmd_run)
     return ap
 
 

@@ -15,12 +15,16 @@ from typing import Any
 import yaml
 
 from lab.controller import ControllerConfig
+from lab.procedure import Step, parse_steps
+from lab.rig import RigConfig
 from lab.sim import SimConfig
 from planners.problem import RobotConfig, SolverConfig
 from planners.schema import ConfigError, parse, to_dict
 from planners.tasks import TASKS
 
-SECTIONS = ("name", "description", "robot", "task", "solver", "controller", "sim")
+SECTIONS = ("name", "description", "seed", "robot", "task", "solver", "controller", "sim", "rig",
+            "calibration", "steps")
+DEFAULT_CALIBRATION = "data/calibration/friction.yaml"
 
 
 @dataclass(frozen=True)
@@ -32,12 +36,19 @@ class Protocol:
     description: str = ""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    rig: RigConfig = field(default_factory=RigConfig)
+    calibration: str = DEFAULT_CALIBRATION
+    steps: tuple[Step, ...] = ()
+    seed: int = 0
     path: Path | None = field(default=None, compare=False)
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "description": self.description, "robot": to_dict(self.robot),
-                "task": to_dict(self.task), "solver": to_dict(self.solver),
-                "controller": to_dict(self.controller), "sim": to_dict(self.sim)}
+        return {"name": self.name, "description": self.description, "seed": self.seed,
+                "robot": to_dict(self.robot), "task": to_dict(self.task),
+                "solver": to_dict(self.solver), "controller": to_dict(self.controller),
+                "sim": to_dict(self.sim), "rig": to_dict(self.rig),
+                "calibration": self.calibration,
+                "steps": [{s.name: to_dict(s.config)} for s in self.steps]}
 
 
 def load(path: str | Path) -> Protocol:
@@ -87,5 +98,22 @@ def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise ConfigError(src, "description", "expected text")
+    rig = parse(RigConfig, data.get("rig"), src, "rig")
+    if len(rig.drive_ids) != len(robot.actuated_joints):
+        raise ConfigError(src, "rig.drive_ids", f"needs one CAN id per actuated joint "
+                          f"({len(robot.actuated_joints)}), got {len(rig.drive_ids)}")
+    if len(set(rig.drive_ids)) != len(rig.drive_ids):
+        raise ConfigError(src, "rig.drive_ids", "CAN ids must be distinct")
+    if max(controller.kd) > rig.kd_max or max(controller.kp) > rig.kp_max:
+        raise ConfigError(src, "controller", f"gains exceed the drives' MIT ranges (Kp ≤ "
+                          f"{rig.kp_max}, Kd ≤ {rig.kd_max}: see rig.kp_max, rig.kd_max)")
+    calibration = data.get("calibration", DEFAULT_CALIBRATION)
+    if not isinstance(calibration, str) or not calibration:
+        raise ConfigError(src, "calibration", "expected the path of a friction calibration file")
+    seed = data.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(src, "seed", f"expected a whole number ≥ 0, got {seed!r}")
+    steps = parse_steps(data.get("steps"), src)
     return Protocol(name=name, description=desc, robot=robot, task=task, solver=solver,
-                    controller=controller, sim=sim, path=path)
+                    controller=controller, sim=sim, rig=rig, calibration=calibration,
+                    steps=steps, seed=seed, path=path)

@@ -86,6 +86,19 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "torque": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
             "rdt_sequence": {"type": "integer"}, "ft_sequence": {"type": "integer"},
             "status": {"type": "integer"}}},
+    "lab.BlockPose": {
+        "title": "lab.BlockPose", "type": "object",
+        "description": "Block footprint centre x, y [m] and yaw [rad] in {I} (simulation ground truth)",
+        "properties": {"timestamp": _TIME, "x": {"type": "number"}, "y": {"type": "number"},
+                       "yaw": {"type": "number"}}},
+    "lab.Outcome": {
+        "title": "lab.Outcome", "type": "object",
+        "description": "Result of one repetition: final block centre against the plan [m]",
+        "properties": {"final_position": {"type": "array", "items": {"type": "number"}},
+                       "planned_final_position": {"type": "array", "items": {"type": "number"}},
+                       "target": {"type": "array", "items": {"type": "number"}},
+                       "window": {"type": "number"}, "error_m": {"type": "number"},
+                       "within_target": {"type": "boolean"}}},
     "foxglove.Log": {
         "title": "foxglove.Log", "type": "object",
         "description": "A log message (plus lab fields kind, drive)",
@@ -104,6 +117,8 @@ TOPICS: dict[str, str] = {
     "/controller/reference": "lab.JointReference",
     "/ft/wrench": "lab.Wrench",
     "/events": "foxglove.Log",
+    "/block/pose": "lab.BlockPose",
+    "/outcome": "lab.Outcome",
 }
 
 _LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}

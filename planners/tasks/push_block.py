@@ -120,13 +120,20 @@ class PushBlock:
         phi = self.gap_fn(s.q)
         psi = self.lateral(s.q)
         z_e = self.robot.cs_fk_tool(q_r)[2]
-        lam = s.lam[0]
+        lam, f_f = s.lam[0], s.extra[0]
+        mass = p[self.params.index("mass")]
+        b, r = self.block, self.contact.radius
+        # No tipping about the leading bottom edge, moments in the block's accelerating frame:
+        # push λ at height z_E against gravity at L/2 and the inertial force m a = λ − F_f at H/2.
+        tipping = mass * 9.81 * b.length / 2 + (lam - f_f) * b.height / 2 - lam * z_e
         return [
             bounded("gap", phi, 0.0, INF),                                   # φ ≥ 0 (4.2)
             bounded("tool_height", z_e, c.min_tool_height, INF),            # §5.2
             complementarity("gap_force", phi * lam),                         # φλ = 0 (4.2)
-            bounded("face_height", lam * (self.block.height - z_e), 0.0, INF),       # (6.4)
-            bounded("face_width", lam * ((self.block.width / 2) ** 2 - psi ** 2), 0.0, INF),
+            # (6.4), with the whole spherical head on the face (not on its top edge)
+            bounded("face_height", lam * (b.height - r - z_e), 0.0, INF),
+            bounded("face_width", lam * ((b.width / 2) ** 2 - psi ** 2), 0.0, INF),
+            bounded("no_tipping", tipping, 0.0, INF),
         ]
 
     def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:

@@ -1,0 +1,275 @@
+"""The rig: the one interface the lab procedure talks to (drives, F/T sensor, block, clock).
+
+Like python-can's Bus in front of its backends, :class:`Rig` is one class with two
+back-ends chosen by the protocol's ``rig.kind``:
+
+* ``sim`` (default) — the pybullet :class:`lab.world.World` behind emulated MIT-mode drives on
+  a python-can *virtual* bus and an emulated ATI Net F/T on UDP loopback, all in lock-step with
+  a simulated clock: every byte path of a hardware run is exercised, deterministically and
+  faster than real time;
+* ``hardware`` — the same :class:`drivers.drive_bus.DriveBus` on SocketCAN, the same
+  :class:`drivers.ati_netft.NetFT` client on the sensor's address, a fixed-rate real-time clock,
+  and the operator for what only a person can do (placing and measuring the block).
+"""
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from drivers.ati_netft import FTCalibration, NetFT
+from drivers.drive_bus import BusState, DriveBus, JointCommand
+from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
+from drivers.mit_protocol import DriveModel
+from lab.clock import RealTimeClock, SimClock
+from lab.controller import DriveCommand
+from lab.recorder import stamp
+from planners.problem import RobotConfig
+from planners.robot import RobotModel
+from planners.schema import option
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Protocol section ``rig``."""
+
+    kind: str = option("sim", choices=("sim", "hardware"))
+    # drives (both kinds): MIT-mode ranges of the drive model, one CAN id per actuated joint
+    drive_ids: tuple[int, ...] = option((1, 2, 3, 4, 5), lo=1, hi=2047)
+    p_range: float = option(12.5, lo=0.1, hi=1000.0, doc="MIT position range ± [rad]")
+    v_range: float = option(30.0, lo=0.1, hi=1000.0, doc="MIT velocity range ± [rad/s]")
+    t_range: float = option(40.0, lo=0.1, hi=1000.0, doc="MIT torque range ± [N·m]")
+    kp_max: float = option(500.0, lo=1.0, hi=1e5)
+    kd_max: float = option(20.0, lo=0.1, hi=1e4)
+    watchdog_cycles: int = option(5, lo=1, hi=1000)
+    damping_kd: float = option(2.0, lo=0.0, hi=100.0, doc="Kd of the safe (damping) state")
+    # hardware only
+    can_interface: str = option("socketcan")
+    can_channel: str = option("can0")
+    ft_address: str = option("192.168.1.1", doc="ATI Net F/T address")
+    ft_counts_per_force: float = option(1e6, lo=1.0)
+    ft_counts_per_torque: float = option(1e6, lo=1.0)
+    # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are
+    #  the protocol's `sim` section, lab.sim.SimConfig; the loop rate is controller.rate_hz)
+
+
+def bus_config(robot: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
+               interface: str) -> DriveBusConfig:
+    """Drive-bus configuration from the robot's limits and the rig's drive model."""
+    if len(rig.drive_ids) != robot.nq:
+        raise ValueError(f"rig.drive_ids has {len(rig.drive_ids)} ids, the robot "
+                         f"{robot.nq} actuated joints")
+    model = DriveModel("arm_drive", -rig.p_range, rig.p_range, -rig.v_range, rig.v_range,
+                       0.0, rig.kp_max, 0.0, rig.kd_max, -rig.t_range, rig.t_range)
+    drives = tuple(
+        DriveSpec(name, can_id, model, JointLimits(float(lo), float(hi), float(vm), float(tm)))
+        for name, can_id, lo, hi, vm, tm in zip(robot.joint_names, rig.drive_ids, robot.q_lower,
+                                                robot.q_upper, robot.v_max, robot.tau_max))
+    bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
+                    reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
+                    damping_kd=rig.damping_kd)
+    return DriveBusConfig(bus=bus, drives=drives)
+
+
+class Rig:
+    """Drives + F/T sensor + clock, and the block as far as the rig can handle it."""
+
+    kind = "abstract"
+
+    def __init__(self, bus: DriveBus, ft: NetFT, clock, joint_names):
+        self.bus, self.ft, self.clock = bus, ft, clock
+        self.joint_names = tuple(joint_names)
+        self.recorder = None
+        self._ft_count = 0
+
+    # -- recording -------------------------------------------------------------------------
+    def attach(self, recorder) -> None:
+        """Route frames, states, references, F/T samples and events to ``recorder`` (or None)."""
+        self.recorder = recorder
+        self.bus.recorder = recorder
+        self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
+
+    def event(self, kind: str, message: str, level: str = "info") -> None:
+        if self.recorder is not None:
+            self.recorder.log_event(kind, message, self.clock.now_ns(), level=level)
+
+    # -- motion ----------------------------------------------------------------------------
+    def start(self) -> None:
+        self.bus.configure()
+        self.ft.start()
+        self._after_cycle()
+        self.ft.bias()
+
+    def arm(self) -> None:
+        """Enter motor mode (once: the arm stays armed and held between motions)."""
+        if self.bus.state is not BusState.ARMED:
+            self.bus.arm()
+            self.event("arm", "drives armed")
+
+    @property
+    def armed(self) -> bool:
+        return self.bus.state is BusState.ARMED
+
+    def read(self):
+        """Latest joint positions and velocities (a read cycle unless the drives are armed)."""
+        if self.bus.state is BusState.ARMED:
+            st = self.bus.last_states
+            return (np.array([s.position for s in st]), np.array([s.velocity for s in st]))
+        r = self.bus.read_states()
+        return r.q, r.v
+
+    def cycle(self, cmd: DriveCommand):
+        """One control period: send the commands, collect the replies (q, q̇, τ)."""
+        commands = [JointCommand(float(p), float(v), float(kp), float(kd), float(t))
+                    for p, v, kp, kd, t in zip(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff)]
+        r = self.bus.cycle(commands)
+        self._after_cycle()
+        return r.q, r.v, r.tau
+
+    def _after_cycle(self) -> None:
+        self.clock.wait_next()
+
+    def wrench(self) -> np.ndarray:
+        s = self.ft.latest()
+        return np.zeros(6) if s is None else np.asarray(s.wrench, float)
+
+    def disarm(self) -> None:
+        if self.armed:
+            self.bus.disarm()
+            self.event("disarm", "drives disarmed")
+
+    def estop(self, reason: str) -> None:
+        self.bus.estop(reason)
+
+    def close(self) -> None:
+        for closer in (self.ft.stop, self.bus.close):
+            try:
+                closer()
+            except Exception:            # closing must not mask the error that brought us here
+                pass
+
+    # -- the block -------------------------------------------------------------------------
+    def place_block(self, centre, yaw, ask: Callable[[str], str]) -> None:
+        raise NotImplementedError
+
+    def remove_block(self, ask: Callable[[str], str]) -> None:
+        raise NotImplementedError
+
+    def block_final_pose(self, ask: Callable[[str], str]) -> np.ndarray:
+        raise NotImplementedError
+
+    @property
+    def simulated(self) -> bool:
+        return self.kind == "sim"
+
+
+class SimRig(Rig):
+    """pybullet world behind emulated devices, stepped in lock-step with a simulated clock."""
+
+    kind = "sim"
+
+    def __init__(self, robot_cfg: RobotConfig, robot: RobotModel, block, rig: RigConfig,
+                 sim, rate_hz: float, seed: int = 0, gui: bool = False):
+        from drivers.ati_emulator import AtiEmulator
+        from drivers.emulators import EmulatedRig
+        from lab.world import World
+
+        self.sim = sim
+        self.world = World(robot_cfg, block, physics_dt=1.0 / sim.physics_rate_hz,
+                           control_dt=1.0 / rate_hz, tool_friction=sim.tool_friction,
+                           solver_iterations=sim.solver_iterations, block_model=sim.block_model,
+                           gui=gui)
+        clock = SimClock(rate_hz)
+        channel = f"sim-{uuid.uuid4().hex}"
+        cfg = bus_config(robot, rig, rate_hz, channel, "virtual")
+        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock)
+        bus = DriveBus(cfg, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
+        sigma = sim.randomization.force_noise
+        noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
+        self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
+        ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
+        super().__init__(bus, ft, clock, robot.joint_names)
+        self._block = block
+
+    def _tool_wrench(self) -> np.ndarray:
+        """What the sensor on the tool feels: the contact force (normal) on the tool."""
+        return np.r_[self.world.contact_force_on_tool(), 0.0, 0.0, 0.0]
+
+    def start(self) -> None:
+        from drivers.ati_netft import CMD_SET_BIAS
+        self.bus.configure()
+        self.ft.start()
+        self.ati.wait_streaming()
+        self.ft.bias()
+        self.ati.wait_for_command(CMD_SET_BIAS, 1)
+
+    def _after_cycle(self) -> None:
+        # lock-step F/T: one sample per period, waited for by count (no clock, no sleep)
+        self._ft_count += self.ati.emit(1)
+        if not self.ft.wait_for_samples(self._ft_count, timeout=2.0):
+            raise RuntimeError("the emulated F/T sensor stopped answering")
+
+    def cycle(self, cmd: DriveCommand):
+        out = super().cycle(cmd)
+        if self.recorder is not None and self.emulated.steps % 10 == 0:
+            x, y, yaw = self.world.block_pose()
+            t = self.clock.now_ns()
+            self.recorder.log("/block/pose", {"timestamp": stamp(t), "x": float(x),
+                                              "y": float(y), "yaw": float(yaw)}, t)
+        return out
+
+    def place_block(self, centre, yaw, ask=None) -> None:
+        self.world.place_block(centre, yaw)
+        self.event("block_placed", f"block at ({centre[0]:.4f}, {centre[1]:.4f}) m, "
+                                   f"yaw {yaw:.4f} rad")
+
+    def remove_block(self, ask=None) -> None:
+        self.world.remove_block()
+
+    def block_final_pose(self, ask=None) -> np.ndarray:
+        """Ground truth (the runner has waited until the block is at rest)."""
+        return self.world.block_pose()
+
+    def block_at_rest(self, speed: float) -> bool:
+        return self.world.block_speed() < speed
+
+    def close(self) -> None:
+        super().close()
+        for closer in (self.ati.close, self.emulated.close, self.world.close):
+            try:
+                closer()
+            except Exception:
+                pass
+
+
+class HardwareRig(Rig):
+    """SocketCAN drives, the Net F/T on the network, the operator for the block."""
+
+    kind = "hardware"
+
+    def __init__(self, robot: RobotModel, rig: RigConfig, rate_hz: float):
+        cfg = bus_config(robot, rig, rate_hz, rig.can_channel, rig.can_interface)
+        clock = RealTimeClock(rate_hz)
+        bus = DriveBus(cfg, time_ns=clock.now_ns)
+        ft = NetFT(rig.ft_address, calibration=FTCalibration(rig.ft_counts_per_force,
+                                                              rig.ft_counts_per_torque),
+                   time_ns=clock.now_ns)
+        super().__init__(bus, ft, clock, robot.joint_names)
+
+    def place_block(self, centre, yaw, ask) -> None:
+        ask(f"Place the block against the tool: centre ({centre[0]:.3f}, {centre[1]:.3f}) m, "
+            f"yaw {yaw:.3f} rad. Press Enter when it is in place")
+
+    def remove_block(self, ask) -> None:
+        ask("Remove the block from the table (time-scaling runs are without it). Press Enter")
+
+    def block_final_pose(self, ask) -> np.ndarray:
+        while True:
+            text = ask("Measured final block centre 'x y' in {I} [m]: ")
+            try:
+                x, y = (float(v) for v in text.replace(",", " ").split())
+                return np.array([x, y, np.nan])
+            except ValueError:
+                print(f"  '{text}': type two numbers, e.g. 0.01 -1.22")

@@ -1,0 +1,456 @@
+"""`lab run`: the experimental procedure of §6.1–6.2 on a rig, from one protocol file.
+
+friction → plan → place_block → time_scaling → execute (R repetitions) → report.  Everything
+a run produces lands in ``data/runs/<UTC>-<name>/``: the protocol and calibration as used, the
+plan, one MCAP per step and repetition, ``summary.json`` and the report.  Nothing moves before
+the protocol, the calibration and the plan are known to be good; on the hardware rig every
+motion step asks first; Ctrl-C is an e-stop at any moment and what was recorded is kept.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import yaml
+
+from calibration import friction as F
+from drivers.faults import DriveFault, EmergencyStop
+from lab import protocol as P
+from lab.controller import ControllerConfig, DriveCommand, TrackingController
+from lab.motion import min_jerk, min_jerk_duration, solve_ik
+from lab.procedure import Placement
+from lab.recorder import Recorder
+from planners import plan as plan_file
+from planners.plan import Plan, reference
+from planners.problem import PlanningProblem, build_robot
+from planners.schema import ConfigError, to_dict
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+class RunAborted(RuntimeError):
+    """The procedure stopped on purpose (failed plan, tracking limit, operator said no)."""
+
+
+@dataclass
+class Repetition:
+    repetition: int
+    final_position: list
+    planned_final_position: list
+    target: list
+    error_m: float
+    within_target: bool
+    peak_force_N: float
+    impulse_measured_Ns: float
+    impulse_plan_Ns: float
+    max_tracking_error_rad: list
+    mcap: str
+    mu_s: float
+    mass: float
+
+
+@dataclass
+class RunSummary:
+    run_dir: str
+    protocol: str
+    rig: str
+    calibration: dict = field(default_factory=dict)
+    plan: dict = field(default_factory=dict)
+    time_scaling: list = field(default_factory=list)
+    repetitions: list = field(default_factory=list)
+    step_times_s: dict = field(default_factory=dict)
+    status: str = "running"
+    message: str = ""
+    report: str = ""
+
+    def write(self, path: Path) -> None:
+        path.write_text(json.dumps(dataclasses.asdict(self), indent=1, default=float))
+
+
+def _bar(total: int, desc: str, quiet: bool):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, file=sys.stderr, disable=quiet, leave=True)
+
+
+class Runner:
+    """Carries out a protocol on a rig.  ``ask`` talks to the operator (input() by default)."""
+
+    def __init__(self, protocol: P.Protocol, *, runs_dir: Path | None = None,
+                 ask: Callable[[str], str] = input, quiet: bool = False, gui: bool = False,
+                 on_cycle: Callable[["Runner", str, int], None] | None = None,
+                 log: Callable[[str], None] | None = None):
+        self.proto = protocol
+        self.ask = ask
+        self.quiet, self.gui = quiet, gui
+        self.on_cycle = on_cycle              # test hook: (runner, step name, cycle index)
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        base = runs_dir or REPO / "data" / "runs"
+        self.run_dir = base / f"{stamp}-{protocol.name}"
+        n = 1
+        while self.run_dir.exists():
+            n += 1
+            self.run_dir = base / f"{stamp}-{protocol.name}-{n}"
+        self.robot = build_robot(protocol.robot, str(protocol.path))
+        self.summary = RunSummary(str(self.run_dir), protocol.name, protocol.rig.kind)
+        self.rig = None
+        self.plan: Plan | None = None
+        self.task_cfg = protocol.task
+        self.calibration: F.FrictionCalibration | None = None
+        self.rng = np.random.default_rng(protocol.seed)
+        self.rate_hz = protocol.controller.rate_hz
+
+    # ------------------------------------------------------------------ the whole procedure
+    def run(self) -> RunSummary:
+        self.run_dir.mkdir(parents=True)
+        (self.run_dir / "protocol.yaml").write_text(
+            yaml.safe_dump(self.proto.to_dict(), sort_keys=False, allow_unicode=True))
+        s = self.summary
+        try:
+            for step in self.proto.steps:
+                t0 = time.perf_counter()
+                getattr(self, f"step_{step.name}")(step.config)
+                s.step_times_s[step.name] = time.perf_counter() - t0
+            s.status = "completed"
+        except EmergencyStop as exc:
+            s.status, s.message = "estop", str(exc)
+            raise
+        except DriveFault as exc:
+            s.status, s.message = "fault", str(exc)
+            raise
+        except RunAborted as exc:
+            s.status, s.message = "aborted", str(exc)
+            raise
+        except KeyboardInterrupt:
+            s.status, s.message = "estop", "Ctrl-C"
+            raise
+        finally:
+            if self.rig is not None:
+                self.rig.close()
+            s.write(self.run_dir / "summary.json")
+        return s
+
+    # ------------------------------------------------------------------ steps
+    def step_friction(self, cfg) -> None:
+        path = Path(self.proto.calibration)
+        path = path if path.is_absolute() else REPO / path
+        try:
+            cal = F.load(path)
+        except ConfigError as exc:
+            raise RunAborted(f"{exc}. Run `lab friction-id` first (or `lab friction-id --rig "
+                             "sim`), then start the protocol again") from None
+        self.calibration = cal
+        (self.run_dir / "calibration.yaml").write_text(cal.to_yaml())
+        block = replace(self.task_cfg.block, mu_s=cal.mu_s, mass=cal.block_mass)
+        self.task_cfg = replace(self.task_cfg, block=block)
+        self.summary.calibration = {"path": str(path), **dataclasses.asdict(cal)}
+        self.log(f"friction: μ_s = {cal.mu_s:g} for a {cal.block_mass:g} kg block ({path})")
+
+    def step_plan(self, cfg) -> None:
+        key = self._plan_key(cfg.seed)
+        cached = REPO / "data" / "plans" / "cache" / f"{self.proto.name}-{key}.plan.json"
+        plan = None
+        if cfg.cache and cached.is_file():
+            try:
+                plan = plan_file.load(cached, require_usable=True)
+                self.log(f"plan: cached {cached.name}")
+            except plan_file.PlanError:
+                plan = None
+        if plan is None:
+            self.log("plan: building the NLP …")
+            problem = PlanningProblem(self.proto.robot, self.task_cfg, self.proto.solver,
+                                      source=str(self.proto.path))
+            bar = _bar(len(self.proto.solver.schedule) * self.proto.solver.restarts, "planning",
+                       self.quiet)
+            try:
+                plan = problem.plan(seed=cfg.seed, on_step=lambda h: bar.update(1))
+            finally:
+                bar.close()
+            plan.source["protocol_name"] = self.proto.name
+            if plan.usable:
+                plan_file.save(plan, cached)
+        plan_file.save(plan, self.run_dir / "plan.plan.json")
+        self.summary.plan = {**plan.summary(), "cache_key": key}
+        if not plan.usable:
+            raise RunAborted(f"the plan is {plan.status!r} (residuals {plan.residuals}); "
+                             "nothing will be run")
+        self.plan = plan
+        self.log(f"plan: {plan.status}, block to {np.round(plan.final_object_position, 3)} m, "
+                 f"contact at stages {plan.contact_stages}")
+
+    def step_place_block(self, cfg) -> None:
+        rig = self._rig()
+        with self._recording("place_block", 1) as rec:
+            self._arm_at_start(rec)
+            self._place(cfg.placement, rec)
+
+    def step_time_scaling(self, cfg) -> None:
+        rig = self._rig()
+        limits = np.broadcast_to(np.asarray(cfg.max_tracking_error_rad, float),
+                                 (self.robot.nq,))
+        rig.remove_block(self.ask)
+        bar = _bar(len(cfg.ladder), "time scaling", self.quiet)
+        try:
+            for k in cfg.ladder:
+                self._confirm(f"Run the plan without the block at time scale k = {k:g}?")
+                scaled = plan_file.time_scaled(self.plan, k, self.robot.gravity)
+                with self._recording("time_scaling", None, k=k, plan=scaled) as rec:
+                    self._arm_at_start(rec)
+                    err, _ = self._track(scaled, rec, "time_scaling")
+                ok = bool(np.all(err <= limits))
+                self.summary.time_scaling.append({"k": k, "max_tracking_error_rad": err.tolist(),
+                                                  "limit_rad": limits.tolist(), "ok": ok})
+                bar.set_postfix_str(f"k={k:g} max err {err.max():.3f} rad")
+                bar.update(1)
+                if not ok:
+                    bad = [f"{n}: {e:.4f} > {lim:.4f}" for n, e, lim in
+                           zip(self.robot.joint_names, err, limits) if e > lim]
+                    raise RunAborted(f"time scaling stopped at k = {k:g}: tracking error above "
+                                     f"the protocol's limit ({'; '.join(bad)})")
+        finally:
+            bar.close()
+
+    def step_execute(self, cfg) -> None:
+        self._rig()
+        bar = _bar(cfg.repetitions, "repetitions", self.quiet)
+        try:
+            for rep in range(1, cfg.repetitions + 1):
+                self._confirm(f"Repetition {rep}/{cfg.repetitions}: place the block and run?")
+                result = self._repetition(rep, cfg)
+                self.summary.repetitions.append(dataclasses.asdict(result))
+                self.summary.write(self.run_dir / "summary.json")   # earlier ones survive a stop
+                bar.set_postfix_str(f"error {result.error_m * 100:.1f} cm")
+                bar.update(1)
+        finally:
+            bar.close()
+        self._print_table()
+
+    def step_report(self, cfg) -> None:
+        from lab import report
+        html = report.build_report([self.run_dir])
+        self.summary.report = str(html)
+
+    # ------------------------------------------------------------------ pieces
+    def _plan_key(self, seed: int) -> str:
+        # the planner's own source is part of the key: a changed formulation never reuses a plan
+        code = hashlib.sha256(b"".join(p.read_bytes() for p in
+                                       sorted((REPO / "planners").rglob("*.py")))).hexdigest()
+        doc = {"robot": to_dict(self.proto.robot), "task": to_dict(self.task_cfg),
+               "solver": to_dict(self.proto.solver), "seed": seed, "planner_code": code,
+               "version": plan_file.package_version()}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+    def _rig(self):
+        if self.rig is None:
+            from lab.rig import HardwareRig, SimRig
+            from lab.world import BlockSpec
+            if self.proto.rig.kind == "sim":
+                block = BlockSpec.from_task(self.task_cfg)
+                self.rig = SimRig(self.proto.robot, self.robot, block, self.proto.rig,
+                                  self.proto.sim, self.rate_hz, seed=self.proto.seed,
+                                  gui=self.gui)
+            else:
+                self.rig = HardwareRig(self.robot, self.proto.rig, self.rate_hz)
+                self.rig.bus.install_sigint_handler()
+            self.rig.start()
+        return self.rig
+
+    def _confirm(self, question: str) -> None:
+        if self.rig is not None and not self.rig.simulated:
+            answer = self.ask(question + " [y/N] ").strip().lower()
+            if answer not in ("y", "yes"):
+                raise RunAborted(f"the operator declined: {question}")
+
+    class _Recording:
+        def __init__(self, runner, path: Path, meta: dict, plan: Plan | None):
+            self.runner, self.path, self.meta, self.plan = runner, path, meta, plan
+
+        def __enter__(self):
+            r = self.runner
+            rig = r.rig
+            self.rec = Recorder(self.path, time_ns=rig.clock.now_ns)
+            self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
+            self.rec.add_attachment("protocol.yaml", "application/yaml",
+                                    (r.run_dir / "protocol.yaml").read_bytes())
+            cal = r.run_dir / "calibration.yaml"
+            if cal.is_file():
+                self.rec.add_attachment("calibration.yaml", "application/yaml", cal.read_bytes())
+            if self.plan is not None:
+                tmp = r.run_dir / ".plan-attachment.json"
+                plan_file.save(self.plan, tmp)
+                self.rec.add_attachment("plan.json", "application/json", tmp.read_bytes())
+                tmp.unlink()
+            rig.attach(self.rec)
+            return self.rec
+
+        def __exit__(self, exc_type, exc, tb):
+            rig = self.runner.rig
+            if exc is not None:
+                kind = "estop" if isinstance(exc, (EmergencyStop, KeyboardInterrupt)) else "fault"
+                self.rec.log_event(kind, f"{type(exc).__name__}: {exc}", rig.clock.now_ns(),
+                                   level="error")
+            rig.attach(None)
+            self.rec.close()
+            return False
+
+    def _recording(self, step: str, repetition: int | None, k: float = 1.0,
+                   plan: Plan | None = None):
+        name = (f"{step}_rep{repetition:02d}.mcap" if repetition is not None
+                else f"{step}_k{k:.2f}.mcap")
+        meta = {"protocol": self.proto.name, "step": step, "repetition": repetition or "",
+                "k": k, "rig": self.proto.rig.kind}
+        return self._Recording(self, self.run_dir / name, meta, plan or self.plan)
+
+    # motion primitives --------------------------------------------------------------------
+    def _command(self, q_ref, v_ref, tau_ff) -> DriveCommand:
+        c = self.proto.controller
+        return DriveCommand(np.asarray(q_ref, float), np.asarray(v_ref, float),
+                            np.asarray(c.kp, float), np.asarray(c.kd, float),
+                            np.clip(tau_ff, -self.robot.tau_max, self.robot.tau_max))
+
+    def _cycle(self, cmd: DriveCommand, step: str, i: int):
+        if self.on_cycle is not None:
+            self.on_cycle(self, step, i)
+        return self.rig.cycle(cmd)
+
+    def _hold(self, q, seconds: float, step: str = "hold"):
+        n = int(round(seconds * self.rate_hz))
+        g = self.robot.gravity(q)
+        out = None
+        for i in range(n):
+            out = self._cycle(self._command(q, np.zeros_like(q), g), step, i)
+        return out
+
+    def _move(self, q_from, q_to, fraction: float, step: str = "move") -> None:
+        """Minimum-jerk joint path with gravity feed-forward, then a short hold."""
+        T = min_jerk_duration(q_from, q_to, self.robot.v_max, fraction)
+        n = int(round(T * self.rate_hz))
+        for i in range(1, n + 1):
+            q, v = min_jerk(q_from, q_to, T, i / self.rate_hz)
+            self._cycle(self._command(q, v, self.robot.gravity(q)), step, i)
+        self._hold(q_to, 0.3, step)
+
+    def _arm_at_start(self, rec) -> None:
+        """Arm the drives where the arm is and bring it to the plan's start at rest."""
+        rig = self.rig
+        q_now, _ = rig.read()
+        rig.arm()
+        self._hold(q_now, 0.05)
+        self._move(q_now, np.asarray(self.proto.robot.q_start), 0.1)
+
+    def _place(self, placement: Placement, rec, perturbation=None) -> None:
+        """IK to the block's start face, place the block against the tool, return to start."""
+        b = self.task_cfg.block
+        n = np.array([math.sin(b.yaw), -math.cos(b.yaw), 0.0])
+        face = np.r_[b.start, 0.0] - 0.5 * b.size[0] * n
+        tool = face - (self.proto.robot.tool_radius + placement.gap) * n
+        tool[2] = placement.contact_height
+        q_start = np.asarray(self.proto.robot.q_start)
+        ik = solve_ik(self.robot, tool, q_start)
+        self._confirm(f"Move the tool to the block's start face {np.round(tool, 3).tolist()} m?")
+        self.rig.remove_block(self.ask)
+        self._move(q_start, ik.q, placement.speed_fraction, "place")
+        centre, yaw = np.asarray(b.start, float), float(b.yaw)
+        if perturbation is not None:                     # simulation: the seeded placement error
+            centre = centre + np.asarray(perturbation.offset)
+            yaw = yaw + perturbation.yaw_offset
+        self.rig.place_block(centre, yaw, self.ask)
+        self._hold(ik.q, 0.2, "place")
+        self._move(ik.q, q_start, placement.speed_fraction, "place")
+
+    def _track(self, plan: Plan, rec, step: str, extra_s: float = 0.5,
+               until: Callable[[], bool] | None = None, timeout_s: float = 0.0):
+        """Run the plan with feed-forward + PID (4.13); returns max |q_ref − q| per joint and the
+        normal force samples [N] along the push normal."""
+        rate = self.rate_hz
+        ctrl = TrackingController(plan, self.proto.controller, self.robot.tau_max)
+        yaw = self.task_cfg.block.yaw
+        n = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+        q, v = self.rig.read()
+        err = np.zeros(self.robot.nq)
+        forces = []
+        rec.log_event("trajectory_start", f"k = {plan.time_scale:g}", self.rig.clock.now_ns())
+        steps = int(round((plan.horizon + extra_s) * rate))
+        i = 0
+        while True:
+            t = i / rate
+            q, v, _ = self._cycle(ctrl.drive_command(t, q), step, i)
+            i += 1
+            err = np.maximum(err, np.abs(reference(plan, i / rate).q - q))
+            forces.append(float(-self.rig.wrench()[:3] @ n))   # force on the tool is −nλ
+            if i >= steps and (until is None or until() or i >= steps + timeout_s * rate):
+                break
+        rec.log_event("trajectory_end", f"{i} cycles", self.rig.clock.now_ns())
+        return err, np.asarray(forces)
+
+    def _repetition(self, rep: int, cfg) -> Repetition:
+        rig = self.rig
+        sim = self.proto.sim
+        mu, mass = self.task_cfg.block.mu_s, self.task_cfg.block.mass
+        perturbation = None
+        if rig.simulated:
+            perturbation = sim.randomization.sample(self.rng, sim.mu_s or mu, mass)
+            mu, mass = perturbation.mu_s, perturbation.mass
+            rig.world.set_block_properties(mu=mu, mass=mass)
+        with self._recording("execute", rep) as rec:
+            self._arm_at_start(rec)
+            self._place(cfg.placement, rec, perturbation)
+            hold_needed = max(1, int(round(sim.rest_time * self.rate_hz)))
+            still = {"n": 0}
+
+            def at_rest() -> bool:
+                if not rig.simulated:
+                    return True
+                still["n"] = still["n"] + 1 if rig.block_at_rest(sim.rest_speed) else 0
+                return still["n"] >= hold_needed
+            err, force = self._track(self.plan, rec, "execute", until=at_rest,
+                                     timeout_s=sim.max_settle_s)
+            final = rig.block_final_pose(self.ask)
+            plan = self.plan
+            planned = plan.final_object_position
+            target = np.asarray(plan.target)
+            dt = 1.0 / self.rate_hz
+            result = Repetition(
+                repetition=rep, final_position=final[:2].tolist(),
+                planned_final_position=planned.tolist(), target=target.tolist(),
+                error_m=float(np.linalg.norm(final[:2] - planned)),
+                within_target=bool(np.all(np.abs(final[:2] - target) <= plan.window)),
+                peak_force_N=float(force.max(initial=0.0)),
+                impulse_measured_Ns=float(force.sum() * dt), impulse_plan_Ns=plan.impulse(),
+                max_tracking_error_rad=err.tolist(), mcap=f"execute_rep{rep:02d}.mcap",
+                mu_s=mu, mass=mass)
+            rec.log("/outcome", {"final_position": result.final_position,
+                                 "planned_final_position": result.planned_final_position,
+                                 "target": result.target, "window": plan.window,
+                                 "error_m": result.error_m,
+                                 "within_target": result.within_target},
+                    rig.clock.now_ns())
+            self._move(rig.read()[0], np.asarray(self.proto.robot.q_start), 0.1)
+            rig.disarm()
+        return result
+
+    def _print_table(self) -> None:
+        reps = self.summary.repetitions
+        if not reps:
+            return
+        lines = [f"{'rep':>3}  {'final x':>8} {'final y':>8}  {'error':>8}  {'in window':>9}  "
+                 f"{'peak F':>7}  {'∫F dt':>7}  {'∫λ dt':>7}"]
+        for r in reps:
+            lines.append(f"{r['repetition']:>3}  {r['final_position'][0]:>8.3f} "
+                         f"{r['final_position'][1]:>8.3f}  {r['error_m'] * 100:>6.1f} cm  "
+                         f"{'yes' if r['within_target'] else 'NO':>9}  {r['peak_force_N']:>5.1f} N"
+                         f"  {r['impulse_measured_Ns']:>5.2f}Ns  {r['impulse_plan_Ns']:>5.2f}Ns")
+        errs = [r["error_m"] for r in reps]
+        lines.append(f"error: mean {np.mean(errs) * 100:.1f} cm, std "
+                     f"{np.std(errs, ddof=1) * 100 if len(errs) > 1 else 0:.1f} cm, "
+                     f"{sum(r['within_target'] for r in reps)}/{len(reps)} inside the window")
+        self.log("\n".join(lines))

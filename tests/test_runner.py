@@ -1,0 +1,109 @@
+"""`lab run` end to end on the simulated rig, and the ways a run must stop (issue: lab run)."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from drivers.faults import EmergencyStop
+from lab import protocol as P
+from lab.recorder import read_recording
+from lab.runner import RunAborted, Runner
+
+pytestmark = pytest.mark.slow
+
+
+def _short_protocol(tmp_path, repo, **edits):
+    data = yaml.safe_load((repo / "protocols" / "exp3.yaml").read_text())
+    data["steps"] = ["friction", "plan",
+                     {"time_scaling": {"ladder": [2.0, 1.0],
+                                       "max_tracking_error_rad": edits.pop("limit", [0.5])}},
+                     {"execute": {"repetitions": edits.pop("repetitions", 2)}}]
+    data.update(edits)
+    path = tmp_path / "short.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return P.load(path)
+
+
+def test_short_protocol_end_to_end_and_report_from_mcap(tmp_path, repo):
+    proto = _short_protocol(tmp_path, repo)
+    summary = Runner(proto, runs_dir=tmp_path / "runs", quiet=True).run()
+    run_dir = tmp_path / "runs" / summary.run_dir.split("/")[-1]
+    assert summary.status == "completed"
+    for name in ("protocol.yaml", "calibration.yaml", "plan.plan.json", "summary.json",
+                 "time_scaling_k2.00.mcap", "time_scaling_k1.00.mcap",
+                 "execute_rep01.mcap", "execute_rep02.mcap"):
+        assert (run_dir / name).is_file(), name
+    doc = json.loads((run_dir / "summary.json").read_text())
+    assert len(doc["repetitions"]) == 2
+    for rep in doc["repetitions"]:
+        # the block lands inside the ±10 cm window around the target
+        assert rep["within_target"], rep
+        assert rep["error_m"] < 0.10
+        # the measured push is of the size the plan predicts
+        assert rep["impulse_measured_Ns"] == pytest.approx(rep["impulse_plan_Ns"], rel=0.35)
+    assert doc["calibration"]["mu_s"] == 0.13
+    # every byte path: CAN frames both ways, joint states, F/T samples, the outcome
+    rec = read_recording(run_dir / "execute_rep01.mcap")
+    topics = {t for t, _, _ in rec.messages}
+    assert {"/can/tx", "/can/rx", "/joint_states", "/controller/reference", "/ft/wrench",
+            "/outcome", "/events"} <= topics
+    assert rec.complete and "plan.json" in rec.attachments and rec.metadata["run"]["step"] == "execute"
+    # the report is made from the MCAP files alone
+    (run_dir / "plan.plan.json").unlink()
+    (run_dir / "summary.json").rename(run_dir / "summary.moved")
+    r = subprocess.run([sys.executable, "-m", "lab.cli", "report", str(run_dir)],
+                       capture_output=True, text=True, cwd=repo, timeout=300)
+    assert r.returncode == 0, r.stderr
+    html = list(run_dir.glob("report/*.html"))
+    assert html and "data:image/png;base64" in html[0].read_text()
+
+
+def test_failing_time_scaling_step_stops_the_protocol(tmp_path, repo):
+    proto = _short_protocol(tmp_path, repo, limit=[1e-5])
+    runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True)
+    with pytest.raises(RunAborted, match="time scaling stopped at k = 2"):
+        runner.run()
+    doc = json.loads((runner.run_dir / "summary.json").read_text())
+    assert doc["status"] == "aborted" and doc["repetitions"] == []
+    assert not list(runner.run_dir.glob("execute_*.mcap"))
+
+
+def test_estop_during_a_repetition_keeps_earlier_ones(tmp_path, repo):
+    proto = _short_protocol(tmp_path, repo, repetitions=3)
+    proto = P.from_mapping({**yaml.safe_load(open(proto.path)),
+                            "steps": ["friction", "plan", {"execute": {"repetitions": 3}}]},
+                           str(proto.path), proto.path)
+    def on_cycle(runner, step, i):
+        if step == "execute" and i == 300 and len(runner.summary.repetitions) == 1:
+            runner.rig.estop("test e-stop")
+
+    runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True, on_cycle=on_cycle)
+    with pytest.raises(EmergencyStop):
+        runner.run()
+    doc = json.loads((runner.run_dir / "summary.json").read_text())
+    assert doc["status"] == "estop" and len(doc["repetitions"]) == 1
+    first = read_recording(runner.run_dir / "execute_rep01.mcap")
+    assert first.complete and any(t == "/outcome" for t, _, _ in first.messages)
+    partial = read_recording(runner.run_dir / "execute_rep02.mcap")
+    kinds = [m.get("kind") for t, _, m in partial.messages if t == "/events"]
+    assert "estop" in kinds
+    # after the e-stop only the safe sequence left the host: damping (Kp = 0, τ_ff = 0), exit
+    from drivers.mit_protocol import special_frame_kind, unpack_command
+    from lab.rig import bus_config
+    model = bus_config(proto.robot, runner.robot, proto.rig, "x", "virtual").drives[0].model
+    t_stop = min(lt for t, lt, m in partial.messages if t == "/events" and m.get("kind") == "estop")
+    after = [bytes.fromhex(m["data"]) for t, lt, m in partial.messages
+             if t == "/can/tx" and lt >= t_stop]
+    before = [m for t, lt, m in partial.messages if t == "/can/tx" and lt < t_stop]
+    assert before and after
+    for data in after:
+        kind = special_frame_kind(data)
+        if kind is None:
+            cmd = unpack_command(data, model)
+            assert abs(cmd.kp) <= model.kp_step and abs(cmd.torque) <= model.t_step
+        else:
+            assert kind == "exit_motor_mode"
+    assert not (runner.run_dir / "execute_rep03.mcap").exists()
