@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/lab plan protocols/exp2.yaml
+	$(VENV)/bin/lab run protocols/exp2.yaml
 
 test: $(STAMP)
 	$(PY) -m pytest -q

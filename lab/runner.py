@@ -81,6 +81,39 @@ def _bar(total: int, desc: str, quiet: bool):
     return tqdm(total=total, desc=desc, file=sys.stderr, disable=quiet, leave=True)
 
 
+def push_normal(yaw: float) -> np.ndarray:
+    """x_O of the block frame in {I}: the push direction n (Fig 5.5)."""
+    return np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+
+
+def track(rig, plan: Plan, controller: ControllerConfig, tau_max, normal: np.ndarray,
+          extra_s: float = 0.5, until: Callable[[], bool] | None = None, timeout_s: float = 0.0,
+          on_cycle: Callable[[int], None] | None = None):
+    """Run a plan on a rig with feed-forward + PID (4.13), the drives closing the PD loop.
+
+    Runs the horizon plus ``extra_s`` and then, while ``until`` is false, up to ``timeout_s``
+    more.  Returns the max |q_ref − q| per joint and the contact force along the push normal
+    per period, from the F/T sensor (the force on the tool is −n λ).
+    """
+    rate = controller.rate_hz
+    ctrl = TrackingController(plan, controller, tau_max)
+    q, v = rig.read()
+    err = np.zeros(len(q))
+    forces = []
+    steps = int(round((plan.horizon + extra_s) * rate))
+    i = 0
+    while True:
+        if on_cycle is not None:
+            on_cycle(i)
+        q, v, _ = rig.cycle(ctrl.drive_command(i / rate, q))
+        i += 1
+        err = np.maximum(err, np.abs(reference(plan, i / rate).q - q))
+        forces.append(float(-rig.wrench()[:3] @ normal))
+        if i >= steps and (until is None or until() or i >= steps + timeout_s * rate):
+            break
+    return err, np.asarray(forces)
+
+
 class Runner:
     """Carries out a protocol on a rig.  ``ask`` talks to the operator (input() by default)."""
 
@@ -350,7 +383,7 @@ class Runner:
     def _place(self, placement: Placement, rec, perturbation=None) -> None:
         """IK to the block's start face, place the block against the tool, return to start."""
         b = self.task_cfg.block
-        n = np.array([math.sin(b.yaw), -math.cos(b.yaw), 0.0])
+        n = push_normal(b.yaw)
         face = np.r_[b.start, 0.0] - 0.5 * b.size[0] * n
         tool = face - (self.proto.robot.tool_radius + placement.gap) * n
         tool[2] = placement.contact_height
@@ -367,30 +400,14 @@ class Runner:
         self._hold(ik.q, 0.2, "place")
         self._move(ik.q, q_start, placement.speed_fraction, "place")
 
-    def _track(self, plan: Plan, rec, step: str, extra_s: float = 0.5,
-               until: Callable[[], bool] | None = None, timeout_s: float = 0.0):
-        """Run the plan with feed-forward + PID (4.13); returns max |q_ref − q| per joint and the
-        normal force samples [N] along the push normal."""
-        rate = self.rate_hz
-        ctrl = TrackingController(plan, self.proto.controller, self.robot.tau_max)
-        yaw = self.task_cfg.block.yaw
-        n = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
-        q, v = self.rig.read()
-        err = np.zeros(self.robot.nq)
-        forces = []
+    def _track(self, plan: Plan, rec, step: str, until: Callable[[], bool] | None = None,
+               timeout_s: float = 0.0):
         rec.log_event("trajectory_start", f"k = {plan.time_scale:g}", self.rig.clock.now_ns())
-        steps = int(round((plan.horizon + extra_s) * rate))
-        i = 0
-        while True:
-            t = i / rate
-            q, v, _ = self._cycle(ctrl.drive_command(t, q), step, i)
-            i += 1
-            err = np.maximum(err, np.abs(reference(plan, i / rate).q - q))
-            forces.append(float(-self.rig.wrench()[:3] @ n))   # force on the tool is −nλ
-            if i >= steps and (until is None or until() or i >= steps + timeout_s * rate):
-                break
-        rec.log_event("trajectory_end", f"{i} cycles", self.rig.clock.now_ns())
-        return err, np.asarray(forces)
+        out = track(self.rig, plan, self.proto.controller, self.robot.tau_max,
+                    push_normal(self.task_cfg.block.yaw), until=until, timeout_s=timeout_s,
+                    on_cycle=(lambda i: self.on_cycle(self, step, i)) if self.on_cycle else None)
+        rec.log_event("trajectory_end", f"{plan.horizon:g} s plan", self.rig.clock.now_ns())
+        return out
 
     def _repetition(self, rep: int, cfg) -> Repetition:
         rig = self.rig

@@ -35,3 +35,23 @@ solver:
   hessian: exact                    # or limited-memory
   schedule: [1.0e-3, 1.0e-5, 1.0e-7]  # relaxation homotopy on the complementarity products
   restarts: 8
+
+rig:
+  kind: sim                         # sim: pybullet behind emulated CAN drives + F/T; or hardware
+  drive_ids: [1, 2, 3, 4, 5]        # CAN id per actuated joint
+  can_interface: socketcan          # hardware only
+  can_channel: can0
+  ft_address: 192.168.1.1           # ATI Net F/T (hardware only)
+
+calibration: data/calibration/friction.yaml   # μ_s of the block on this table (§6.1)
+
+steps:                              # the procedure of §6.1–6.2, in this order
+  - friction                        # use the calibration (or stop: run `lab friction-id`)
+  - plan                            # solve, or reuse the cached plan of this protocol+calibration
+  - place_block                     # IK to the block's start face, operator places the block
+  - time_scaling:                   # the plan without the block at k = 4 … 1, (6.6)
+      ladder: [4.0, 3.0, 2.0, 1.5, 1.25, 1.0]
+      max_tracking_error_rad: [0.25]
+  - execute:                        # 3 experiments × 5 repetitions in the thesis
+      repetitions: 5
+  - report

@@ -1,0 +1,43 @@
+"""The simulated rig: the same plan through emulated CAN drives and F/T as in the direct sim."""
+import numpy as np
+import pytest
+
+from lab.rig import SimRig
+from lab.runner import push_normal, track
+from lab.sim import simulate
+from lab.world import BlockSpec
+
+pytestmark = pytest.mark.slow
+
+
+def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
+    proto, problem, plan = solved_plans["exp2"]
+    direct = simulate(plan, proto.robot, proto.task, proto.controller, proto.sim)
+
+    rig = SimRig(proto.robot, problem.robot, BlockSpec.from_task(proto.task), proto.rig,
+                 proto.sim, proto.controller.rate_hz)
+    try:
+        rig.start()
+        q0, v0 = rig.read()
+        np.testing.assert_allclose(q0, plan.q[0], atol=rig.bus.config.drives[0].model.p_step)
+        rig.arm()
+        still = {"n": 0}
+
+        def at_rest():
+            still["n"] = still["n"] + 1 if rig.block_at_rest(proto.sim.rest_speed) else 0
+            return still["n"] >= int(proto.sim.rest_time * proto.controller.rate_hz)
+
+        err, force = track(rig, plan, proto.controller, problem.robot.tau_max,
+                           push_normal(proto.task.block.yaw), until=at_rest,
+                           timeout_s=proto.sim.max_settle_s)
+        final = rig.world.block_pose()
+        stats = rig.bus.stats
+    finally:
+        rig.close()
+    # the block ends within 1 cm of where the direct pybullet run leaves it
+    assert np.linalg.norm(final[:2] - direct.final_block_pose[:2]) <= 0.01
+    # and the push was measured by the emulated F/T sensor over UDP (noise-free here)
+    dt = 1.0 / proto.controller.rate_hz
+    assert force.sum() * dt == pytest.approx(direct.impulse_sim_Ns, rel=0.1)
+    assert set(stats.missed_replies.values()) == {0}
+    print(f"rig vs direct: {np.linalg.norm(final[:2] - direct.final_block_pose[:2]) * 1e3:.2f} mm")
