@@ -90,20 +90,26 @@ def test_estop_during_a_repetition_keeps_earlier_ones(tmp_path, repo):
     partial = read_recording(runner.run_dir / "execute_rep02.mcap")
     kinds = [m.get("kind") for t, _, m in partial.messages if t == "/events"]
     assert "estop" in kinds
-    # after the e-stop only the safe sequence left the host: damping (Kp = 0, τ_ff = 0), exit
+    # after the e-stop only the safe sequence left the host — damping (Kp = 0, τ_ff = 0), then
+    # exit motor mode on every drive — and the trajectory's commands stopped within one cycle
     from drivers.mit_protocol import special_frame_kind, unpack_command
     from lab.rig import bus_config
-    model = bus_config(proto.robot, runner.robot, proto.rig, "x", "virtual").drives[0].model
+    model = bus_config(runner.robot, proto.rig, proto.controller.rate_hz, "x",
+                       "virtual").drives[0].model
+    tx = [(lt, m["id"], bytes.fromhex(m["data"])) for t, lt, m in partial.messages
+          if t == "/can/tx"]
+
+    def is_safe(data):
+        if special_frame_kind(data) == "exit_motor_mode":
+            return True
+        cmd = unpack_command(data, model) if special_frame_kind(data) is None else None
+        return cmd is not None and cmd.kp <= model.kp_step and abs(cmd.torque) <= model.t_step
+    last_cmd = max(i for i, (_, _, d) in enumerate(tx) if not is_safe(d))
+    tail = tx[last_cmd + 1:]
+    assert tail and all(is_safe(d) for _, _, d in tail)
+    assert {i for _, i, d in tail if special_frame_kind(d) == "exit_motor_mode"} == set(
+        proto.rig.drive_ids)
+    assert tail[0][0] - tx[last_cmd][0] <= 1_000_000          # within one 1 ms cycle
     t_stop = min(lt for t, lt, m in partial.messages if t == "/events" and m.get("kind") == "estop")
-    after = [bytes.fromhex(m["data"]) for t, lt, m in partial.messages
-             if t == "/can/tx" and lt >= t_stop]
-    before = [m for t, lt, m in partial.messages if t == "/can/tx" and lt < t_stop]
-    assert before and after
-    for data in after:
-        kind = special_frame_kind(data)
-        if kind is None:
-            cmd = unpack_command(data, model)
-            assert abs(cmd.kp) <= model.kp_step and abs(cmd.torque) <= model.t_step
-        else:
-            assert kind == "exit_motor_mode"
+    assert tx[-1][0] <= t_stop
     assert not (runner.run_dir / "execute_rep03.mcap").exists()
