@@ -13,6 +13,7 @@ import hashlib
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
@@ -293,7 +294,8 @@ class Runner:
                                   gui=self.gui)
             else:
                 self.rig = HardwareRig(self.robot, self.proto.rig, self.rate_hz)
-                self.rig.bus.install_sigint_handler()
+            if threading.current_thread() is threading.main_thread():
+                self.rig.bus.install_sigint_handler()       # Ctrl-C = e-stop, on every rig
             self.rig.start()
         return self.rig
 
@@ -376,6 +378,9 @@ class Runner:
         """Arm the drives where the arm is and bring it to the plan's start at rest."""
         rig = self.rig
         q_now, _ = rig.read()
+        if not rig.armed:
+            self._confirm(f"Arm the drives and move the arm to its start configuration "
+                          f"{np.round(self.proto.robot.q_start, 3).tolist()} rad?")
         rig.arm()
         self._hold(q_now, 0.05)
         self._move(q_now, np.asarray(self.proto.robot.q_start), 0.1)
