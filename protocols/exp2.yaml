@@ -28,6 +28,7 @@ task:
   substeps: 2                       # semi-implicit Euler steps per interval (§6.1)
   restitution: true                 # Newton's law (4.19), ε_N below
   epsilon_n: 0.0
+  substep_gap: true                 # φ ≥ 0 also at the intermediate Euler sub-step point
   min_tool_height: 0.05             # [m]
   terminal_weight: 1000.0           # [1/m²] pulls the plan to the window centre
 

@@ -182,3 +182,32 @@ def test_protocol_controller_errors_name_file_and_field(tmp_path, repo, section,
         P.load(path)
     assert str(path) in str(exc.value) and f"'{field}'" in str(exc.value)
     assert message in str(exc.value)
+
+
+def test_integrator_timing_reads_velocity_and_torque_half_a_substep_ahead():
+    """Semi-implicit Euler stores q̇_k at t_k − h_s/2 and applies τ_k over [t_k − h_s/2, …):
+    with ``integrator`` timing the controller samples q̇ and τ at t + h_s/2, q at t."""
+    from planners.plan import Plan, reference
+
+    N, nr = 6, 2
+    t = np.linspace(0.0, 0.5, N)
+    rng = np.random.default_rng(4)
+    plan = Plan(t=t, tau=rng.normal(size=(N, nr)), q=rng.normal(size=(N, nr)),
+                v=rng.normal(size=(N, nr)), q_obj=np.zeros((N, 3)), v_obj=np.zeros((N, 3)),
+                lam=np.zeros(N), friction=np.zeros(N), phi=np.ones(N), psi=np.zeros(N),
+                joint_names=("a", "b"), object_coordinates=("x", "y", "yaw"), status="solved",
+                task={"substeps": 2})
+    cfg = ControllerConfig(kp=(1.0, 1.0), kd=(1.0, 1.0), ki=(0.0, 0.0))
+    lead = plan.h / 4
+    ctrl = TrackingController(plan, cfg, tau_max=1e3)
+    assert ctrl.lead == pytest.approx(lead)
+    for tq in (0.013, 0.2, 0.31):
+        cmd = ctrl.drive_command(tq, np.zeros(nr))
+        np.testing.assert_allclose(cmd.p_ref, reference(plan, tq).q)
+        np.testing.assert_allclose(cmd.v_ref, reference(plan, tq + lead).v)
+        np.testing.assert_allclose(cmd.tau_ff, reference(plan, tq + lead).tau)
+    literal = TrackingController(plan, ControllerConfig(kp=(1.0, 1.0), kd=(1.0, 1.0),
+                                                        ki=(0.0, 0.0), timing="stage"), 1e3)
+    assert literal.lead == 0.0
+    np.testing.assert_allclose(literal.drive_command(0.2, np.zeros(nr)).v_ref,
+                               reference(plan, 0.2).v)

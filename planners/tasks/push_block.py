@@ -51,6 +51,8 @@ class PushBlockConfig:
     torque_weights: tuple[float, ...] = option((1, 1, 1, 1, 1), lo=0.0, doc="diag R of (5.14)")
     velocity_weights: tuple[float, ...] = option((0, 0, 0, 1, 1), lo=0.0, doc="diag Q of (5.14)")
     max_contact_force: float = option(500.0, lo=1.0, hi=1e5, doc="upper bound on λ [N]")
+    substep_gap: bool = option(True, doc="φ ≥ 0 also at the integrator's intermediate sub-step "
+                                         "point q_{k+1} − h_s q̇_{k+1}, not only at the stages")
 
     def validate(self):
         if len(self.torque_weights) != len(self.velocity_weights):
@@ -137,6 +139,7 @@ class PushBlock:
         ]
 
     def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:
+        c = self.config
         q_r, q_o = self._split_q(s.q)
         lam, f_f = s.lam[0], s.extra[0]
         ix = self.params.index
@@ -154,7 +157,17 @@ class PushBlock:
         v_tool = ca.mtimes(self.robot.cs_jac_tool(q_r), s.v[:self.nr])
         v_face = ca.vertcat(s.v[self.nr:self.nr + 2], 0)
         psi = self.lateral(s.q)
-        return [
+        extra = []
+        if c.substep_gap and c.substeps > 1:
+            # Non-penetration at the integrator's sub-step point too: the last semi-implicit Euler
+            # step is q_{k+1} = q' + h_s q̇_{k+1}, so q' is known exactly without another ABA.
+            # Checked only at the stages, a plan could arrive at φ_k = 0 closing at 2 m/s, pass
+            # ~2 cm through the face at t_k + h_s with λ_k = 0 and be back at φ_{k+1} = 0: an
+            # impact the tracked arm does make, with 1.4–1.6x the planned impulse.  (With
+            # substeps > 2 the earlier sub-step points stay unchecked.)
+            hs = c.horizon / (c.stages - 1) / c.substeps
+            extra.append(bounded("substep_gap", self.gap_fn(nxt.q - hs * nxt.v), 0.0, INF))
+        return extra + [
             complementarity("restitution", on * lam * (gamma_next + eps_n * gamma_now),
                             two_sided=True),
             bounded("slide_direction", v_dir_next, 0.0, INF),
