@@ -222,10 +222,10 @@ class Runner:
                  f"contact at stages {plan.contact_stages}")
 
     def step_place_block(self, cfg) -> None:
-        rig = self._rig()
-        with self._recording("place_block", 1) as rec:
-            self._arm_at_start(rec)
-            self._place(cfg.placement, rec)
+        self._rig()
+        with self._recording("place_block", 1):
+            self._arm_at_start()
+            self._place(cfg.placement)
 
     def step_time_scaling(self, cfg) -> None:
         rig = self._rig()
@@ -238,7 +238,7 @@ class Runner:
                 self._confirm(f"Run the plan without the block at time scale k = {k:g}?")
                 scaled = plan_file.time_scaled(self.plan, k, self.robot.gravity)
                 with self._recording("time_scaling", None, k=k, plan=scaled) as rec:
-                    self._arm_at_start(rec)
+                    self._arm_at_start()
                     err, _ = self._track(scaled, rec, "time_scaling")
                 ok = bool(np.all(err <= limits))
                 self.summary.time_scaling.append({"k": k, "max_tracking_error_rad": err.tolist(),
@@ -374,7 +374,7 @@ class Runner:
             self._cycle(self._command(q, v, self.robot.gravity(q)), step, i)
         self._hold(q_to, 0.3, step)
 
-    def _arm_at_start(self, rec) -> None:
+    def _arm_at_start(self) -> None:
         """Arm the drives where the arm is and bring it to the plan's start at rest."""
         rig = self.rig
         q_now, _ = rig.read()
@@ -385,7 +385,7 @@ class Runner:
         self._hold(q_now, 0.05)
         self._move(q_now, np.asarray(self.proto.robot.q_start), 0.1)
 
-    def _place(self, placement: Placement, rec, perturbation=None) -> None:
+    def _place(self, placement: Placement, perturbation=None) -> None:
         """IK to the block's start face, place the block against the tool, return to start."""
         b = self.task_cfg.block
         n = push_normal(b.yaw)
@@ -424,8 +424,8 @@ class Runner:
             mu, mass = perturbation.mu_s, perturbation.mass
             rig.world.set_block_properties(mu=mu, mass=mass)
         with self._recording("execute", rep) as rec:
-            self._arm_at_start(rec)
-            self._place(cfg.placement, rec, perturbation)
+            self._arm_at_start()
+            self._place(cfg.placement, perturbation)
             hold_needed = max(1, int(round(sim.rest_time * self.rate_hz)))
             still = {"n": 0}
 

@@ -6,7 +6,6 @@ experiment checks track the planned trajectories, planned once per session (conf
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 from dataclasses import replace
