@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from lab.sim import Randomization
 from planners.schema import ConfigError, option, parse
 
 
@@ -60,11 +61,19 @@ class TimeScalingStep:
 
 @dataclass(frozen=True)
 class ExecuteStep:
-    """R repetitions at k = 1.  In simulation the seeded variation between repetitions and the
-    'at rest' criterion come from the protocol's ``sim`` section (lab.sim.SimConfig)."""
+    """R repetitions at k = 1.  In simulation each repetition draws its friction, mass and
+    placement error from ``randomization`` (seeded by the protocol's ``seed``); the 'at rest'
+    criterion and the sensor noise come from the protocol's ``sim`` section."""
 
     repetitions: int = option(5, lo=1, hi=1000)
     placement: Placement = option(default_factory=Placement)
+    randomization: Randomization = option(default_factory=Randomization)
+
+    def validate(self):
+        if self.randomization.force_noise:
+            return ("randomization.force_noise", "the F/T sensor's noise is a property of the "
+                    "simulated rig: set sim.randomization.force_noise instead")
+        return None
 
 
 @dataclass(frozen=True)

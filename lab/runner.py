@@ -420,7 +420,7 @@ class Runner:
         mu, mass = self.task_cfg.block.mu_s, self.task_cfg.block.mass
         perturbation = None
         if rig.simulated:
-            perturbation = sim.randomization.sample(self.rng, sim.mu_s or mu, mass)
+            perturbation = cfg.randomization.sample(self.rng, sim.mu_s or mu, mass)
             mu, mass = perturbation.mu_s, perturbation.mass
             rig.world.set_block_properties(mu=mu, mass=mass)
         with self._recording("execute", rep) as rec:

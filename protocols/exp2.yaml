@@ -37,6 +37,12 @@ solver:
   schedule: [1.0e-3, 1.0e-5, 1.0e-7]  # relaxation homotopy on the complementarity products
   restarts: 8
 
+sim:                                # the simulated rig (pybullet)
+  physics_rate_hz: 1000.0
+  block_model: free                 # a rigid box on the table (it can tip)
+  randomization:
+    force_noise: 0.5                # F/T sensor noise σ [N]
+
 rig:
   kind: sim                         # sim: pybullet behind emulated CAN drives + F/T; or hardware
   drive_ids: [1, 2, 3, 4, 5]        # CAN id per actuated joint
@@ -55,4 +61,9 @@ steps:                              # the procedure of §6.1–6.2, in this orde
       max_tracking_error_rad: [0.25]
   - execute:                        # 3 experiments × 5 repetitions in the thesis
       repetitions: 5
+      randomization:                # simulation: seeded by `seed`, uniform within ± these
+        mu_s: 0.01                  # friction coefficient
+        mass: 0.02                  # [kg]
+        placement: 0.005            # block placement error, x and y [m]
+        yaw: 0.01                   # placement yaw error [rad]
   - report
