@@ -36,7 +36,7 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
         rig.close()
     # the block ends within 1 cm of where the direct pybullet run leaves it
     assert np.linalg.norm(final[:2] - direct.final_block_pose[:2]) <= 0.01
-    # and the push was measured by the emulated F/T sensor over UDP (noise-free here)
+    # and the push was measured by the emulated F/T sensor over UDP (σ = 0.5 N noise)
     dt = 1.0 / proto.controller.rate_hz
     assert force.sum() * dt == pytest.approx(direct.impulse_sim_Ns, rel=0.1)
     assert set(stats.missed_replies.values()) == {0}
