@@ -57,3 +57,18 @@ def test_unreachable_target_exits_nonzero_and_plan_not_usable(tmp_path, repo):
     from planners.plan import PlanError
     with pytest.raises(PlanError):
         plan_file.load(out, require_usable=True)
+
+
+def test_run_with_bad_protocol_fails_before_any_motion(tmp_path, repo):
+    data = yaml.safe_load((repo / "protocols" / "exp2.yaml").read_text())
+    data["steps"][3] = {"time_scaling": {"ladder": [4.0, 2.0]}}      # must end at k = 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    runs = repo / "data" / "runs"
+    before = set(runs.iterdir()) if runs.is_dir() else set()
+    r = _lab("run", str(bad), "--quiet", cwd=repo)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert str(bad) in r.stderr and "steps[3].time_scaling.ladder" in r.stderr
+    assert "k = 1" in r.stderr
+    after = set(runs.iterdir()) if runs.is_dir() else set()
+    assert after == before                       # no run folder, no rig, nothing moved
