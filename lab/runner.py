@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import sys
 import threading
 import time
@@ -31,6 +30,7 @@ from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.procedure import Placement
 from lab.recorder import Recorder
 from planners import plan as plan_file
+from planners.objects.block import push_normal
 from planners.plan import Plan, reference
 from planners.problem import PlanningProblem, build_robot
 from planners.schema import ConfigError, to_dict
@@ -80,11 +80,6 @@ class RunSummary:
 def _bar(total: int, desc: str, quiet: bool):
     from tqdm import tqdm
     return tqdm(total=total, desc=desc, file=sys.stderr, disable=quiet, leave=True)
-
-
-def push_normal(yaw: float) -> np.ndarray:
-    """x_O of the block frame in {I}: the push direction n (Fig 5.5)."""
-    return np.array([math.sin(yaw), -math.cos(yaw), 0.0])
 
 
 def track(rig, plan: Plan, controller: ControllerConfig, tau_max, normal: np.ndarray,

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from lab.rig import SimRig
-from lab.runner import push_normal, track
+from lab.runner import track
+from planners.objects.block import push_normal
 from lab.sim import simulate
 from lab.world import BlockSpec
 

@@ -3,11 +3,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import casadi as ca
+import numpy as np
 
 from planners.contact import plane_axes
 
 GRAVITY = 9.81
+
+
+def push_normal(yaw: float) -> np.ndarray:
+    """x_O of a block at ``yaw`` in {I}: the direction it is pushed in (Fig 5.5), numerically."""
+    return np.array([math.sin(yaw), -math.cos(yaw), 0.0])
 
 
 @dataclass(frozen=True)

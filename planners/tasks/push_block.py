@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from planners.contact import PointPlaneContact
-from planners.objects.block import Block
+from planners.objects.block import GRAVITY, Block, push_normal
 from planners.ocp import (INF, Constraint, Layout, ParamSet, Stage, bounded, complementarity,
                           eq, stack_bounds)
 from planners.robot import RobotModel
@@ -61,9 +61,7 @@ class PushBlockConfig:
 
     def target(self) -> np.ndarray:
         """Requested final block centre."""
-        yaw = self.block.yaw
-        n = np.array([math.sin(yaw), -math.cos(yaw)])
-        return np.asarray(self.block.start) + self.displacement * n
+        return np.asarray(self.block.start) + self.displacement * push_normal(self.block.yaw)[:2]
 
 
 class PushBlock:
@@ -127,7 +125,7 @@ class PushBlock:
         b, r = self.block, self.contact.radius
         # No tipping about the leading bottom edge, moments in the block's accelerating frame:
         # push λ at height z_E against gravity at L/2 and the inertial force m a = λ − F_f at H/2.
-        tipping = mass * 9.81 * b.length / 2 + (lam - f_f) * b.height / 2 - lam * z_e
+        tipping = mass * GRAVITY * b.length / 2 + (lam - f_f) * b.height / 2 - lam * z_e
         return [
             bounded("gap", phi, 0.0, INF),                                   # φ ≥ 0 (4.2)
             bounded("tool_height", z_e, c.min_tool_height, INF),            # §5.2
@@ -217,8 +215,7 @@ class PushBlock:
     # -- problem instance ------------------------------------------------------------------
     def face_start(self) -> np.ndarray:
         b = self.config.block
-        n = np.array([math.sin(b.yaw), -math.cos(b.yaw)])
-        xy = np.asarray(b.start) - 0.5 * self.block.length * n
+        xy = np.asarray(b.start) - 0.5 * self.block.length * push_normal(b.yaw)[:2]
         return np.array([xy[0], xy[1], b.yaw])
 
     def parameter_values(self, **overrides) -> dict[str, float]:
@@ -259,7 +256,7 @@ class PushBlock:
         L = self.layout
         x0 = self.initial_state() if x_init is None else np.asarray(x_init, float)
         target = self.config.target()
-        n = np.array([math.sin(x0[self.nr + 2]), -math.cos(x0[self.nr + 2])])
+        n = push_normal(x0[self.nr + 2])[:2]
         face_goal = target - 0.5 * self.block.length * n
         s = np.linspace(0.0, 1.0, N)
         Z = np.zeros((N, L.nz))
