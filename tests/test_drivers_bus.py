@@ -373,6 +373,9 @@ def test_estop_while_packing_sends_no_command(make):
 
 def test_sigint_handler_triggers_estop(make):
     s = make().armed()
+    # a process started in the background inherits SIGINT ignored: give it Python's default
+    # handler, so that "the previous handler" below is the KeyboardInterrupt one
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
     prev = signal.getsignal(signal.SIGINT)
     s.bus.install_sigint_handler()
     try:
@@ -391,7 +394,9 @@ def test_sigint_handler_triggers_estop(make):
             signal.raise_signal(signal.SIGINT)
     finally:
         s.bus.uninstall_sigint_handler()
-    assert signal.getsignal(signal.SIGINT) is prev
+        restored = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, outer)
+    assert restored is prev
 
 
 def test_estop_from_another_thread_waits_for_cycle_and_stops_next(make):

@@ -230,7 +230,8 @@ def test_randomisation_is_seeded_and_bounded():
 
 
 def test_protocol_sim_section(tmp_path, repo):
-    assert P.load(repo / "protocols" / "exp1.yaml").sim == S.SimConfig()
+    shipped = P.load(repo / "protocols" / "exp1.yaml").sim
+    assert shipped == S.SimConfig(randomization=S.Randomization(force_noise=0.5))
     data = yaml.safe_load((repo / "protocols" / "exp2.yaml").read_text())
     data["sim"] = {"block_model": "planar", "mu_s": 0.2, "physics_rate_hz": 4000,
                    "randomization": {"placement": 0.01, "force_noise": 1.0}}
