@@ -62,7 +62,6 @@ import base64
 import html
 import math
 import re
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -185,15 +184,8 @@ class Run:
 
 
 def plan_from_bytes(data: bytes, source: str = "plan.json attachment") -> Plan:
-    """Parse plan-file content (``*.plan.json`` bytes) with :func:`planners.plan.load`."""
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / "attached.plan.json"
-        p.write_bytes(data)
-        try:
-            return plan_file.load(p)
-        except PlanError as exc:
-            message = str(exc).split(f"field '{exc.field}': ", 1)[-1]
-            raise PlanError(source, exc.field, message) from None
+    """Parse plan-file content (``*.plan.json`` bytes) with :func:`planners.plan.loads`."""
+    return plan_file.loads(data, source)
 
 
 _REP = re.compile(r"rep(\d+)")

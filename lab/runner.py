@@ -315,10 +315,8 @@ class Runner:
             if cal.is_file():
                 self.rec.add_attachment("calibration.yaml", "application/yaml", cal.read_bytes())
             if self.plan is not None:
-                tmp = r.run_dir / ".plan-attachment.json"
-                plan_file.save(self.plan, tmp)
-                self.rec.add_attachment("plan.json", "application/json", tmp.read_bytes())
-                tmp.unlink()
+                self.rec.add_attachment("plan.json", "application/json",
+                                        plan_file.dumps(self.plan).encode())
             rig.attach(self.rec)
             return self.rec
 

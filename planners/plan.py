@@ -122,9 +122,8 @@ class Plan:
 _ARRAYS = ("t", "tau", "q", "v", "q_obj", "v_obj", "lam", "friction", "phi", "psi")
 
 
-def save(plan: Plan, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def dumps(plan: Plan) -> str:
+    """The plan file's text (what :func:`save` writes, what :func:`loads` reads)."""
     doc = {
         "format": FORMAT, "version": plan.version, "status": plan.status,
         "usable": plan.usable, "summary": _plain(plan.summary()),
@@ -136,8 +135,14 @@ def save(plan: Plan, path: str | Path) -> Path:
         "signals": {k: np.asarray(v).tolist() for k, v in plan.signals.items()},
         "warm_start": {k: np.asarray(v).tolist() for k, v in plan.warm_start.items()},
     }
+    return json.dumps(doc, indent=1, allow_nan=True)
+
+
+def save(plan: Plan, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, allow_nan=True))
+    tmp.write_text(dumps(plan))
     tmp.replace(path)                      # never leave a half-written plan behind
     return path
 
@@ -145,13 +150,23 @@ def save(plan: Plan, path: str | Path) -> Path:
 def load(path: str | Path, require_usable: bool = False) -> Plan:
     """Read and validate a plan file; ``require_usable`` refuses anything not solved."""
     path = Path(path)
-    src = str(path)
     if not path.is_file():
-        raise PlanError(src, "<file>", "no such plan file")
+        raise PlanError(str(path), "<file>", "no such plan file")
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        text = path.read_text()
+    except OSError as exc:
+        raise PlanError(str(path), "<file>", f"cannot be read: {exc}") from None
+    return loads(text, str(path), require_usable)
+
+
+def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) -> Plan:
+    """Parse and validate plan-file text; ``src`` names it in errors."""
+    try:
+        doc = json.loads(text)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise PlanError(src, "<file>", f"not a readable JSON plan: {exc}") from None
+    if not isinstance(doc, dict):
+        raise PlanError(src, "<file>", "not a JSON plan object")
     if doc.get("format") != FORMAT:
         raise PlanError(src, "format", f"expected {FORMAT!r}, got {doc.get('format')!r}")
     arrays = doc.get("arrays")

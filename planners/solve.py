@@ -176,11 +176,8 @@ def homotopy(planner: Planner, x0, p, lbx, ubx, schedule=DEFAULT_SCHEDULE,
         hist += r.history
         if on_step:
             on_step(r.history[-1])
-        if not r.success:
-            if last is None:
-                last = r
-            return replace(last, x=r.x if last is r else last.x, success=False,
-                           return_status=r.return_status, iterations=total_it,
-                           solve_time_s=total_t, history=hist)
+        if not r.success:                      # keep the last good rung's iterate, if any
+            return replace(last or r, success=False, return_status=r.return_status,
+                           iterations=total_it, solve_time_s=total_t, history=hist)
         x, lx, lg, last = r.x, r.lam_x, r.lam_g, r
     return replace(last, iterations=total_it, solve_time_s=total_t, history=hist)
