@@ -1,9 +1,11 @@
 """Planner benchmark for exp1–3 (issue: planner core).  Prints markdown tables.
 
     .venv/bin/python bench/bench_planner.py [--seeds 20] [--lbfgs-seeds 5] [--only exp2]
+    .venv/bin/python bench/bench_planner.py --warm-only
 
 Per experiment: build time; cold solve from the default guess (interpolation, no noise);
-warm re-solve with the target moved by 3 cm; multi-start over seeds (each seed = one
+warm re-solve with the target moved by ±1/3/5 cm, contact-mode branch NLP against the relaxed
+MPCC side by side (``--warm-only`` runs just that); multi-start over seeds (each seed = one
 `plan()` call with its restarts, budget 30 s); exact Hessian against limited-memory BFGS on
 the same seeds.  Then where an iteration's time goes, for the evaluation strategies measured
 side by side on one problem: CasADi AD of the mapped MX NLP, the same expanded to SX, and the
@@ -50,7 +52,7 @@ def experiment(name: str, seeds: int, lbfgs_seeds: int) -> dict:
 
     # multi-start over seeds, exact Hessian
     results = []
-    ref = None
+    ref = problem.plan(seed=0) if seeds == 0 else None
     for seed in range(seeds):
         plan = problem.plan(seed=seed)
         results.append((plan.usable, plan.solver["solve_time_s"], plan.solver["iterations"],
@@ -63,15 +65,7 @@ def experiment(name: str, seeds: int, lbfgs_seeds: int) -> dict:
               file=sys.stderr, flush=True)
     row["multi"] = results
 
-    # warm re-solve with a changed target (3 cm further), from a solved plan
-    warm_runs = []
-    if ref is not None:
-        for shift in (-0.03, 0.03, -0.01):
-            target = (ref.target[0], ref.target[1] + shift)
-            w = problem.plan(warm=ref, target=target)
-            warm_runs.append((w.usable, w.solver["solve_time_s"], w.solver["iterations"],
-                              float(np.linalg.norm(w.final_object_position - np.asarray(target)))))
-    row["warm"] = warm_runs
+    row["warm"] = warm_resolves(problem, ref) if ref is not None else {}
 
     # limited-memory BFGS on the first seeds, same problem, same guesses
     lb = []
@@ -81,6 +75,67 @@ def experiment(name: str, seeds: int, lbfgs_seeds: int) -> dict:
     row["lbfgs"] = lb
     row["exact_same_seeds"] = results[:lbfgs_seeds]
     return row
+
+
+SHIFTS = (-0.05, -0.03, -0.01, 0.01, 0.03, 0.05)
+
+
+def warm_resolves(problem: PlanningProblem, ref, repeats: int = 3) -> dict[str, list[tuple]]:
+    """Re-solve ``ref`` with its target moved along the push by each of SHIFTS, two ways, side by
+    side: the default warm path (contact-mode branch NLP, planners.modes) and the relaxed MPCC at
+    the final ε from the same primal-dual start.  Time = median of ``repeats`` runs."""
+    from planners import solve as S
+    out: dict[str, list[tuple]] = {"branch (default)": [], "relaxed MPCC": []}
+    x0 = problem.stages_from_plan(ref).ravel()
+    lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
+    for shift in SHIFTS:
+        target = (ref.target[0], ref.target[1] + shift)
+        times, w = [], None
+        for _ in range(repeats):
+            w = problem.plan(warm=ref, target=target)
+            times.append(w.solver["solve_time_s"])
+        miss = float(np.linalg.norm(w.final_object_position - np.asarray(target)))
+        out["branch (default)"].append((w.usable, med(times), w.solver["iterations"], miss,
+                                        w.solver["objective"]))
+        p = problem.task.params.vector(problem.task.parameter_values(
+            target_x=target[0], target_y=target[1]))
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            r = S.homotopy(problem.planner, x0, p, lbx, ubx, problem.solver_cfg.schedule[-1:],
+                           ref.warm_start["lam_x"], ref.warm_start["lam_g"])
+            times.append(time.perf_counter() - t0)
+        res = problem._residuals(r.x, p, lbx, ubx)
+        pl = problem.to_plan(r.x, p, problem.task.parameter_values(target_x=target[0],
+                                                                    target_y=target[1]))
+        out["relaxed MPCC"].append((r.success and S.residuals_ok(res, True), med(times),
+                                    r.iterations, float(np.linalg.norm(
+                                        pl.final_object_position - np.asarray(target))),
+                                    problem.ocp.objective(r.x, p)))
+        print(f"  {problem.source} warm shift {shift * 100:+.0f} cm: branch "
+              f"{out['branch (default)'][-1][1]:.2f} s {w.solver['iterations']} it, MPCC "
+              f"{out['relaxed MPCC'][-1][1]:.2f} s {r.iterations} it", file=sys.stderr, flush=True)
+    return out
+
+
+def warm_table(rows) -> None:
+    print("\nWarm re-solve from the seed-0 plan with the target moved by "
+          f"{', '.join(f'{s * 100:+.0f}' for s in SHIFTS)} cm along the push "
+          "(time: median of 3 runs per shift):\n")
+    print("| exp | strategy | usable | median s | max s | median it | max it | max miss cm | "
+          "objective vs MPCC |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        mpcc = [w[4] for w in r["warm"].get("relaxed MPCC", [])]
+        for label, runs in r["warm"].items():
+            if not runs:
+                continue
+            rel = max(abs(w[4] - m) / abs(m) for w, m in zip(runs, mpcc))
+            print(f"| {r['name']} | {label} | {sum(w[0] for w in runs)}/{len(runs)} | "
+                  f"{med([w[1] for w in runs]):.2f} | {max(w[1] for w in runs):.2f} | "
+                  f"{med([w[2] for w in runs]):.0f} | {max(w[2] for w in runs)} | "
+                  f"{max(w[3] for w in runs) * 100:.1f} | "
+                  f"{'—' if label == 'relaxed MPCC' else f'max rel. diff {rel:.1e}'} |")
 
 
 def iteration_profile(name: str, iters: int = 40) -> list[tuple]:
@@ -144,24 +199,32 @@ def main() -> None:
     ap.add_argument("--lbfgs-seeds", type=int, default=5)
     ap.add_argument("--only", nargs="*", default=["exp1", "exp2", "exp3"])
     ap.add_argument("--profile-iters", type=int, default=40)
+    ap.add_argument("--warm-only", action="store_true",
+                    help="only the warm re-solve comparison (one cold plan per experiment)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
           f"python {platform.python_version()}, casadi {ca.__version__}, "
           f"cores available {len(__import__('os').sched_getaffinity(0))}")
+    if args.warm_only:
+        rows = []
+        for n in args.only:
+            proto = P.load(REPO / "protocols" / f"{n}.yaml")
+            problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=n)
+            rows.append({"name": n, "warm": warm_resolves(problem, problem.plan(seed=0))})
+        warm_table(rows)
+        return
     rows = [experiment(n, args.seeds, args.lbfgs_seeds) for n in args.only]
-    print("\n| exp | size (vars/eq/ineq) | build s | cold (default guess) | warm re-solve, target ±3 cm/1 cm (median s, it) | multi-start success | median s per seed | max s per seed | first attempt succeeds |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| exp | size (vars/eq/ineq) | build s | cold (default guess) | multi-start success | median s per seed | max s per seed | first attempt succeeds |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         s = r["size"]
         m = r["multi"]
         ok = [x for x in m if x[0]]
-        warm_ok = [w for w in r["warm"] if w[0]]
-        warm = (f"{med([w[1] for w in r['warm']]):.2f} s, {med([w[2] for w in r['warm']]):.0f} it"
-                f" ({len(warm_ok)}/{len(r['warm'])} solved, max miss {max([w[3] for w in r['warm']], default=float('nan')) * 100:.1f} cm)")
         print(f"| {r['name']} | {s['variables']}/{s['equalities']}/{s['inequalities']} | "
               f"{r['build_s']:.1f} | {r['cold'][0]}, {r['cold'][1]:.1f} s, {r['cold'][2]} it | "
-              f"{warm} | {len(ok)}/{len(m)} | {med([x[1] for x in m]):.1f} | "
+              f"{len(ok)}/{len(m)} | {med([x[1] for x in m]):.1f} | "
               f"{max(x[1] for x in m):.1f} | {sum(x[4] for x in m)}/{len(m)} |")
+    warm_table(rows)
     print("\n| exp | Hessian | seeds solved | median solve s | median iterations |")
     print("|---|---|---|---|---|")
     for r in rows:

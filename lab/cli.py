@@ -33,7 +33,9 @@ class _Progress:
                         disable=quiet, leave=False)
 
     def __call__(self, step: dict) -> None:
-        self.bar.set_postfix_str(f"ε={step['relax']:.0e} {step['status']} {step['iterations']} it")
+        where = (f"contact mode {step['branch']}" if "branch" in step   # warm re-solve
+                 else f"ε={step['relax']:.0e}")
+        self.bar.set_postfix_str(f"{where} {step['status']} {step['iterations']} it")
         self.bar.update(1)
 
     def close(self) -> None:

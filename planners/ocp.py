@@ -39,6 +39,10 @@ class Constraint:
     #: None for a plain constraint; "one_sided" for a product of two non-negative factors
     #: (relaxed to expr ≤ ε); "two_sided" for a product with a free factor (|expr| ≤ ε).
     complementarity: str | None = None
+    #: the product's non-negative factors, by name: a stage-vector block ("lam", "extra") or a
+    #: constraint "name ≥ 0" of the same stage.  Two for one-sided products; one for two-sided
+    #: ones (the product vanishes with it).  planners.modes fixes them to pick a branch.
+    factors: tuple[str, ...] = ()
 
 
 def eq(name: str, expr) -> Constraint:
@@ -49,9 +53,16 @@ def bounded(name: str, expr, lb: float = -INF, ub: float = INF) -> Constraint:
     return Constraint(name, expr, lb, ub)
 
 
-def complementarity(name: str, product, two_sided: bool = False) -> Constraint:
+def complementarity(name: str, product, factors: tuple[str, ...],
+                    two_sided: bool = False) -> Constraint:
+    """0 ≤ a ⟂ b ≥ 0 written as the product a·b (``factors=(a, b)``), or λ·γ = 0 with
+    λ ≥ 0 and γ free (``factors=(λ,)``, ``two_sided=True``)."""
+    if len(factors) != (1 if two_sided else 2):
+        raise ValueError(f"complementarity '{name}': a {'two' if two_sided else 'one'}-sided "
+                         f"product names {'one factor' if two_sided else 'two factors'}, "
+                         f"got {factors}")
     return Constraint(name, product, -INF if not two_sided else 0.0, 0.0,
-                      "two_sided" if two_sided else "one_sided")
+                      "two_sided" if two_sided else "one_sided", tuple(factors))
 
 
 # ---------------------------------------------------------------------------- stage layout
@@ -146,12 +157,17 @@ class _ConstraintRows:
     lb: list[float] = field(default_factory=list)
     ub: list[float] = field(default_factory=list)
     kind: list[str] = field(default_factory=list)   # "dynamics", "plain", "one_sided", "two_sided"
+    factors: list[tuple[str, ...]] = field(default_factory=list)
 
     def add(self, c: Constraint, n: int) -> None:
         self.names += [c.name] * n
         self.lb += [c.lb] * n
         self.ub += [c.ub] * n
         self.kind += [c.complementarity or "plain"] * n
+        self.factors += [c.factors] * n
+
+    def rows_of(self, name: str) -> list[int]:
+        return [i for i, n in enumerate(self.names) if n == name]
 
 
 class MultipleShooting:
@@ -291,25 +307,27 @@ class MultipleShooting:
         """Decision vector → array (N, nz) of stage vectors."""
         return np.asarray(x, float).reshape(self.N, self.layout.nz)
 
+    def constraint_values(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """g(x, p), in the NLP's row order."""
+        Zs = self.stages(x)
+        parts = [self.stage_fn(Zs[k], Zs[k + 1], p)[0] for k in range(self.N - 1)]
+        parts.append(self.terminal_fn(Zs[-1], p)[0])
+        return np.concatenate([np.asarray(g, float).ravel() for g in parts])
+
     def evaluate(self, x: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
         """Per-constraint-name maximum violation of the *unrelaxed* problem at x."""
-        Zs = self.stages(x)
+        g = self.constraint_values(x, p)
         worst: dict[str, float] = {}
-
-        def account(g, rows: _ConstraintRows):
-            g = np.asarray(g, float).ravel()
-            for val, name, lo, hi, kind in zip(g, rows.names, rows.lb, rows.ub, rows.kind):
+        rows = [(self.stage_rows, k * len(self.stage_rows.names)) for k in range(self.N - 1)]
+        rows.append((self.terminal_rows, (self.N - 1) * len(self.stage_rows.names)))
+        for r, offset in rows:
+            for i, (name, lo, hi, kind) in enumerate(zip(r.names, r.lb, r.ub, r.kind)):
+                val = g[offset + i]
                 if kind in ("one_sided", "two_sided"):
                     viol = abs(val) if kind == "two_sided" else max(val, 0.0)
                 else:
                     viol = max(lo - val, val - hi, 0.0)
                 worst[name] = max(worst.get(name, 0.0), viol)
-
-        for k in range(self.N - 1):
-            g, _ = self.stage_fn(Zs[k], Zs[k + 1], p)
-            account(g, self.stage_rows)
-        g, _ = self.terminal_fn(Zs[-1], p)
-        account(g, self.terminal_rows)
         return worst
 
     def signals(self, x: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:

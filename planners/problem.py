@@ -112,18 +112,30 @@ class PlanningProblem:
                           on_step=on_step)
 
     def _warm_attempt(self, warm: Plan, pvec, lbx, ubx, hessian, on_step):
-        """Re-solve from a stored plan: with its multipliers, one solve at the final ε;
-        without them (another NLP size), the last two rungs of the homotopy."""
+        """Re-solve from a stored plan.  With its multipliers: first on its contact mode
+        (S.branch_solve, the fast path), then the relaxed MPCC at the final ε; without them
+        (another NLP size), the last two rungs of the homotopy."""
         x0 = self.stages_from_plan(warm).ravel()
         lam = (warm.warm_start.get("lam_x"), warm.warm_start.get("lam_g"))
         n_g = self.ocp.n_constraints
         if lam[0] is not None and lam[0].size == x0.size and lam[1].size == n_g:
-            result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step, lam=lam,
-                                   schedule=self.solver_cfg.schedule[-1:])
-            if result.success:
+            result = S.branch_solve(self.planner, x0, pvec, lbx, ubx, *lam, hessian=hessian,
+                                    on_step=on_step)
+            if result.success and S.residuals_ok(self._residuals(result.x, pvec, lbx, ubx),
+                                                 pvec[self.task.params.index("restitution")] > 0.5):
                 return result
+            mpcc = self._attempt(x0, pvec, lbx, ubx, hessian, on_step, lam=lam,
+                                 schedule=self.solver_cfg.schedule[-1:])
+            mpcc = replace(mpcc, iterations=mpcc.iterations + result.iterations,
+                           solve_time_s=mpcc.solve_time_s + result.solve_time_s,
+                           history=result.history + mpcc.history)
+            if mpcc.success:
+                return mpcc
         return self._attempt(x0, pvec, lbx, ubx, hessian, on_step,
                              schedule=self.solver_cfg.schedule[-2:])
+
+    def _residuals(self, x, pvec, lbx, ubx) -> dict[str, float]:
+        return S.residuals(self.ocp, x, pvec, self.task.params.index("restitution"), lbx, ubx)
 
     def plan(self, seed: int = 0, warm: Plan | None = None, hessian: str | None = None,
              on_step: Callable[[dict], None] | None = None, **param_overrides) -> Plan:
@@ -149,8 +161,7 @@ class PlanningProblem:
             else:
                 x0 = self.task.initial_guess(N, T, rng, self.solver_cfg.noise, x_init).ravel()
                 result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
-            res = S.residuals(self.ocp, result.x, pvec, self.task.params.index("restitution"),
-                              lbx, ubx)
+            res = self._residuals(result.x, pvec, lbx, ubx)
             ok = result.success and S.residuals_ok(res, values["restitution"] > 0.5)
             attempts.append({"attempt": attempt, "success": bool(ok), "status": result.return_status,
                              "iterations": result.iterations, "solve_time_s": result.solve_time_s})

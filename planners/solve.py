@@ -1,8 +1,9 @@
 """Solve strategies for the contact-implicit NLP: relaxation homotopy, multi-start, two-stage
-restitution solve (§6.1), warm start from a stored plan.
+restitution solve (§6.1), warm start from a stored plan, contact-mode (branch) re-solve.
 
-One IPOPT solver is built per Hessian mode and reused for every solve: initial state, target,
-μ_s, mass, ε_N, the restitution switch and the relaxation ε are all run-time data.
+One IPOPT solver is built per Hessian mode and start kind, and reused for every solve: initial
+state, target, μ_s, mass, ε_N, the restitution switch, the relaxation ε and the contact mode
+are all run-time data (parameters and bounds).
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from planners import modes as M
 from planners.compiled import compiled, stage_functions
 from planners.ocp import MultipleShooting
 
@@ -50,6 +52,11 @@ class SolverSettings:
     linear_solver: str = "mumps"
     compile: bool = True                # per-stage derivatives as cached C (planners.compiled)
     warm_mu_init: float = 1e-4
+    #: branch NLPs start next to their solution: a monotone barrier from a small μ keeps the
+    #: iterates there (the adaptive rule lets μ collapse and then creeps; bench/RESULTS.md)
+    branch_mu_init: float = 1e-7
+    branch_tol: float = 1e-6           # stationarity; feasibility stays at constr_viol_tol
+    branch_rounds: int = 4              # mode switches tried before giving up on a branch
 
 
 class Planner:
@@ -69,10 +76,14 @@ class Planner:
         log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.funcs = compiled(self.plain, log=log) if settings.compile else self.plain
         self.build_time_s = time.perf_counter() - t0
-        self.solver(settings.hessian, warm=False)   # build eagerly: build time is reported apart
+        self.pairs = M.pairs(ocp)
+        for start in ("cold", "warm", "branch"):    # eagerly: build time is reported apart
+            self.solver(settings.hessian, start)
 
-    def solver(self, hessian: str, warm: bool) -> ca.Function:
-        key = (hessian, warm)
+    def solver(self, hessian: str, start: str) -> ca.Function:
+        """IPOPT for one Hessian mode and start: "cold", "warm" (primal-dual start, small μ)
+        or "branch" (warm, monotone μ from ``branch_mu_init``)."""
+        key = (hessian, start)
         if key not in self._solvers:
             t0 = time.perf_counter()
             s = self.settings
@@ -89,23 +100,29 @@ class Planner:
             }
             if hessian != "exact":
                 del opts["hess_lag"]
-            if warm:
+            if start != "cold":
                 opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": s.warm_mu_init,
                              "ipopt.warm_start_bound_push": 1e-9,
                              "ipopt.warm_start_bound_frac": 1e-9,
                              "ipopt.warm_start_slack_bound_push": 1e-9,
                              "ipopt.warm_start_slack_bound_frac": 1e-9,
                              "ipopt.warm_start_mult_bound_push": 1e-9})
+            if start == "branch":
+                opts.update({"ipopt.mu_strategy": "monotone", "ipopt.mu_init": s.branch_mu_init,
+                             "ipopt.tol": s.branch_tol})
             self._solvers[key] = ca.nlpsol("cio", "ipopt", nlp, opts)
             self.build_time_s += time.perf_counter() - t0
         return self._solvers[key]
 
     def solve(self, x0, p, lbx, ubx, relax: float, lam_x0=None, lam_g0=None,
-              hessian: str | None = None, warm: bool = False) -> SolveResult:
-        """One IPOPT run at relaxation ε = ``relax``."""
+              hessian: str | None = None, warm: bool = False, lbg=None, ubg=None,
+              start: str | None = None) -> SolveResult:
+        """One IPOPT run at relaxation ε = ``relax`` (or with explicit ``lbg``/``ubg``)."""
         warm = warm and lam_x0 is not None
-        solver = self.solver(hessian or self.settings.hessian, warm)
-        lbg, ubg = self.ocp.constraint_bounds(relax)
+        solver = self.solver(hessian or self.settings.hessian,
+                             start or ("warm" if warm else "cold"))
+        if lbg is None:
+            lbg, ubg = self.ocp.constraint_bounds(relax)
         args = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         if warm:
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)
@@ -181,3 +198,41 @@ def homotopy(planner: Planner, x0, p, lbx, ubx, schedule=DEFAULT_SCHEDULE,
                            iterations=total_it, solve_time_s=total_t, history=hist)
         x, lx, lg, last = r.x, r.lam_x, r.lam_g, r
     return replace(last, iterations=total_it, solve_time_s=total_t, history=hist)
+
+
+def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
+                 hessian: str | None = None,
+                 on_step: Callable[[dict], None] | None = None) -> SolveResult:
+    """Re-solve from a neighbouring solution on its contact mode (planners.modes).
+
+    Solve the branch NLP of the mode at ``x0``; where the answer is biactive and not strongly
+    stationary, flip those pairs and solve again, up to ``branch_rounds`` times.  Success means
+    a strongly stationary point of the MPCC with every product exactly zero.
+    """
+    ocp, prs = planner.ocp, planner.pairs
+    x, lx, lg = np.asarray(x0, float), lam_x0, lam_g0
+    g0 = ocp.constraint_values(x, p)
+    zero = M.modes_at(prs, x, g0)
+    lx, lg = M.branch_multipliers(prs, zero, x, g0, lx, lg)
+    lbg0, ubg0 = ocp.constraint_bounds(0.0)
+    total_it, total_t, hist, r = 0, 0.0, [], None
+    for round_ in range(planner.settings.branch_rounds):
+        blx, bux, blg, bug = M.branch_bounds(prs, zero, lbx, ubx, lbg0, ubg0)
+        r = planner.solve(x, p, blx, bux, 0.0, lx, lg, hessian=hessian, warm=True,
+                          lbg=blg, ubg=bug, start="branch")
+        total_it += r.iterations
+        total_t += r.solve_time_s
+        flips = (M.switches(prs, zero, r.x, ocp.constraint_values(r.x, p), r.lam_x, r.lam_g)
+                 if r.success else [])
+        step = {"relax": 0.0, "branch": round_, "status": r.return_status,
+                "iterations": r.iterations, "time_s": r.solve_time_s, "switched": len(flips)}
+        hist.append(step)
+        if on_step:
+            on_step(step)
+        if not r.success or not flips:
+            break
+        zero[flips] = 1 - zero[flips]
+        x, lx, lg = r.x, r.lam_x, r.lam_g
+    else:
+        r = replace(r, success=False, return_status="mode_switches_exhausted")
+    return replace(r, iterations=total_it, solve_time_s=total_t, history=hist)

@@ -51,10 +51,10 @@ def test_plans_obey_limits_and_friction_law(solved_plans):
 
 def test_warm_resolve_with_new_target_does_not_rebuild(solved_plans):
     proto, problem, plan = solved_plans["exp2"]
-    solver_before = problem.planner.solver(problem.solver_cfg.hessian, warm=False)
+    solver_before = problem.planner.solver(problem.solver_cfg.hessian, "cold")
     target = np.asarray(plan.target) + np.array([0.0, -0.03])
     again = problem.plan(warm=plan, target=tuple(target))
-    assert problem.planner.solver(problem.solver_cfg.hessian, warm=False) is solver_before
+    assert problem.planner.solver(problem.solver_cfg.hessian, "cold") is solver_before
     assert again.status == "solved"
     assert np.linalg.norm(again.final_object_position - target) <= 0.02
     assert again.solver["warm_start"] is True
@@ -71,3 +71,46 @@ def test_unreachable_target_fails_explicitly(solved_plans):
     assert plan.status != "solved"
     assert not plan.usable
     assert set(plan.residuals) >= {"dynamics", "complementarity", "restitution", "friction", "min_gap"}
+
+
+def test_every_complementarity_row_knows_its_factors(solved_plans):
+    from planners import modes as M
+
+    _, problem, _ = solved_plans["exp2"]
+    ocp, L = problem.ocp, problem.task.layout
+    prs = problem.planner.pairs
+    assert len(prs) == ocp.count()["complementarity"]
+    ngs, nz = len(ocp.stage_rows.names), L.nz
+    gap = [p for p in prs if p.name == "gap_force"]
+    assert len(gap) == ocp.N
+    for k, p in enumerate(gap):                       # φ_k ⟂ λ_k of the same stage
+        rows = ocp.stage_rows if k < ocp.N - 1 else ocp.terminal_rows
+        lam = M.Factor("x", k * nz + L.slice("lam").start)
+        assert p.factors == (M.Factor("g", k * ngs + rows.rows_of("gap")[0]), lam)
+    assert {len(p.factors) for p in prs if p.name == "restitution"} == {1}
+
+
+def test_contact_mode_resolve_matches_the_relaxed_mpcc_in_fewer_iterations(solved_plans):
+    """exp2 with the target 3 cm further: the branch re-solve (default warm path) and the relaxed
+    MPCC at the final ε, both from the same plan, reach the same optimum; the branch one has
+    every product exactly zero and needs a fraction of the iterations."""
+    from planners import solve as S
+
+    proto, problem, plan = solved_plans["exp2"]
+    target = np.asarray(plan.target) + np.array([0.0, -0.03])
+    branch = problem.plan(warm=plan, target=tuple(target))
+    assert branch.status == "solved"
+    assert all("branch" in h for h in branch.solver["history"])
+    assert branch.residuals["complementarity"] <= 1e-8      # exact, not relaxed to ε
+    assert branch.residuals["restitution"] <= 1e-8
+    assert np.linalg.norm(branch.final_object_position - target) <= 0.02
+
+    values = problem.task.parameter_values(target_x=target[0], target_y=target[1])
+    p = problem.task.params.vector(values)
+    lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
+    mpcc = S.homotopy(problem.planner, problem.stages_from_plan(plan).ravel(), p, lbx, ubx,
+                      proto.solver.schedule[-1:], plan.warm_start["lam_x"],
+                      plan.warm_start["lam_g"])
+    assert mpcc.success
+    assert branch.solver["objective"] == pytest.approx(problem.ocp.objective(mpcc.x, p), rel=1e-3)
+    assert branch.solver["iterations"] < mpcc.iterations / 2

@@ -129,7 +129,7 @@ class PushBlock:
         return [
             bounded("gap", phi, 0.0, INF),                                   # φ ≥ 0 (4.2)
             bounded("tool_height", z_e, c.min_tool_height, INF),            # §5.2
-            complementarity("gap_force", phi * lam),                         # φλ = 0 (4.2)
+            complementarity("gap_force", phi * lam, ("gap", "lam")),                         # φλ = 0 (4.2)
             # (6.4), with the whole spherical head on the face (not on its top edge)
             bounded("face_height", lam * (b.height - r - z_e), 0.0, INF),
             bounded("face_width", lam * ((b.width / 2) ** 2 - psi ** 2), 0.0, INF),
@@ -167,13 +167,15 @@ class PushBlock:
             extra.append(bounded("substep_gap", self.gap_fn(nxt.q - hs * nxt.v), 0.0, INF))
         return extra + [
             complementarity("restitution", on * lam * (gamma_next + eps_n * gamma_now),
-                            two_sided=True),
+                            ("lam",), two_sided=True),
             bounded("slide_direction", v_dir_next, 0.0, INF),
             bounded("breakaway", slack, 0.0, INF),
-            complementarity("friction", v_dir_next * slack),
-            complementarity("no_rotation", lam * psi, two_sided=True),       # (6.1) with q̇_o3 = 0
-            complementarity("tangential_z", lam * v_tool[2], two_sided=True),            # (6.5)
-            complementarity("tangential_face", lam * ca.dot(t, v_tool - v_face), two_sided=True),
+            complementarity("friction", v_dir_next * slack, ("slide_direction", "breakaway")),
+            # (6.1) with q̇_o3 = 0, and no tangential tool motion in contact (6.5)
+            complementarity("no_rotation", lam * psi, ("lam",), two_sided=True),
+            complementarity("tangential_z", lam * v_tool[2], ("lam",), two_sided=True),
+            complementarity("tangential_face", lam * ca.dot(t, v_tool - v_face), ("lam",),
+                            two_sided=True),
         ]
 
     def terminal_constraints(self, s: Stage, p) -> list[Constraint]:
