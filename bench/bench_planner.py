@@ -40,7 +40,7 @@ def experiment(name: str, seeds: int, lbfgs_seeds: int) -> dict:
     proto = P.load(REPO / "protocols" / f"{name}.yaml")
     solver_cfg = dataclasses.replace(proto.solver, time_budget_s=30.0)
     t0 = time.perf_counter()
-    problem = PlanningProblem(proto.robot, proto.task, solver_cfg)
+    problem = PlanningProblem(proto.robot, proto.task, solver_cfg, source=name)
     build = time.perf_counter() - t0
     row = {"name": name, "build_s": build, "size": problem.ocp.count()}
 
@@ -81,40 +81,52 @@ SHIFTS = (-0.05, -0.03, -0.01, 0.01, 0.03, 0.05)
 
 
 def warm_resolves(problem: PlanningProblem, ref, repeats: int = 3) -> dict[str, list[tuple]]:
-    """Re-solve ``ref`` with its target moved along the push by each of SHIFTS, two ways, side by
-    side: the default warm path (contact-mode branch NLP, planners.modes) and the relaxed MPCC at
-    the final ε from the same primal-dual start.  Time = median of ``repeats`` runs."""
+    """Re-solve ``ref`` with its target moved along the push by each of SHIFTS.
+
+    Side by side from the same primal-dual start: the contact-mode branch NLP (the default warm
+    attempt, planners.modes) and the relaxed MPCC at the final ε; and ``plan(warm=ref)`` end to
+    end, which falls back to cold restarts when the warm answer lands more than
+    ``land_tolerance`` from the request.  Time = median of ``repeats`` runs.
+    Rows: (usable, median s, iterations, miss m, objective, attempts).
+    """
     from planners import solve as S
-    out: dict[str, list[tuple]] = {"branch (default)": [], "relaxed MPCC": []}
+    out: dict[str, list[tuple]] = {"branch NLP (warm attempt)": [], "relaxed MPCC, final ε": [],
+                                   "plan(warm=…) end to end": []}
     x0 = problem.stages_from_plan(ref).ravel()
+    lam = (ref.warm_start["lam_x"], ref.warm_start["lam_g"])
     lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
+    strategies = {
+        "branch NLP (warm attempt)": lambda p: S.branch_solve(problem.planner, x0, p, lbx, ubx, *lam),
+        "relaxed MPCC, final ε": lambda p: S.homotopy(problem.planner, x0, p, lbx, ubx,
+                                                      problem.solver_cfg.schedule[-1:], *lam),
+    }
     for shift in SHIFTS:
         target = (ref.target[0], ref.target[1] + shift)
-        times, w = [], None
+        values = problem.task.parameter_values(target_x=target[0], target_y=target[1])
+        p = problem.task.params.vector(values)
+        for label, run in strategies.items():
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                r = run(p)
+                times.append(time.perf_counter() - t0)
+            ok = r.success and S.residuals_ok(problem._residuals(r.x, p, lbx, ubx), True)
+            out[label].append((ok, med(times), r.iterations, problem._miss(r.x, p, values),
+                               problem.ocp.objective(r.x, p), 1))
+        times = []
         for _ in range(repeats):
             w = problem.plan(warm=ref, target=target)
             times.append(w.solver["solve_time_s"])
-        miss = float(np.linalg.norm(w.final_object_position - np.asarray(target)))
-        out["branch (default)"].append((w.usable, med(times), w.solver["iterations"], miss,
-                                        w.solver["objective"]))
-        p = problem.task.params.vector(problem.task.parameter_values(
-            target_x=target[0], target_y=target[1]))
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            r = S.homotopy(problem.planner, x0, p, lbx, ubx, problem.solver_cfg.schedule[-1:],
-                           ref.warm_start["lam_x"], ref.warm_start["lam_g"])
-            times.append(time.perf_counter() - t0)
-        res = problem._residuals(r.x, p, lbx, ubx)
-        pl = problem.to_plan(r.x, p, problem.task.parameter_values(target_x=target[0],
-                                                                    target_y=target[1]))
-        out["relaxed MPCC"].append((r.success and S.residuals_ok(res, True), med(times),
-                                    r.iterations, float(np.linalg.norm(
-                                        pl.final_object_position - np.asarray(target))),
-                                    problem.ocp.objective(r.x, p)))
-        print(f"  {problem.source} warm shift {shift * 100:+.0f} cm: branch "
-              f"{out['branch (default)'][-1][1]:.2f} s {w.solver['iterations']} it, MPCC "
-              f"{out['relaxed MPCC'][-1][1]:.2f} s {r.iterations} it", file=sys.stderr, flush=True)
+            if len(w.solver["attempts"]) > 1:
+                break                                   # a cold restart: seconds, once is enough
+        out["plan(warm=…) end to end"].append((
+            w.usable, med(times), w.solver["iterations"],
+            float(np.linalg.norm(w.final_object_position - np.asarray(target))),
+            w.solver["objective"], len(w.solver["attempts"])))
+        b, m, e = (out[k][-1] for k in out)
+        print(f"  {problem.source} warm shift {shift * 100:+.0f} cm: branch {b[1]:.2f} s {b[2]} it, "
+              f"MPCC {m[1]:.2f} s {m[2]} it, plan() {e[1]:.2f} s ({e[5]} attempt(s), "
+              f"miss {e[3] * 100:.1f} cm)", file=sys.stderr, flush=True)
     return out
 
 
@@ -123,10 +135,10 @@ def warm_table(rows) -> None:
           f"{', '.join(f'{s * 100:+.0f}' for s in SHIFTS)} cm along the push "
           "(time: median of 3 runs per shift):\n")
     print("| exp | strategy | usable | median s | max s | median it | max it | max miss cm | "
-          "objective vs MPCC |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "cold restarts | objective vs relaxed MPCC |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        mpcc = [w[4] for w in r["warm"].get("relaxed MPCC", [])]
+        mpcc = [w[4] for w in r["warm"].get("relaxed MPCC, final ε", [])]
         for label, runs in r["warm"].items():
             if not runs:
                 continue
@@ -135,7 +147,8 @@ def warm_table(rows) -> None:
                   f"{med([w[1] for w in runs]):.2f} | {max(w[1] for w in runs):.2f} | "
                   f"{med([w[2] for w in runs]):.0f} | {max(w[2] for w in runs)} | "
                   f"{max(w[3] for w in runs) * 100:.1f} | "
-                  f"{'—' if label == 'relaxed MPCC' else f'max rel. diff {rel:.1e}'} |")
+                  f"{sum(w[5] > 1 for w in runs)} | "
+                  f"{'—' if label.startswith('relaxed') else f'max rel. diff {rel:.1e}'} |")
 
 
 def iteration_profile(name: str, iters: int = 40) -> list[tuple]:

@@ -58,6 +58,11 @@ class SolverConfig:
     time_budget_s: float = option(600.0, lo=1.0, hi=1e6, doc="wall-time budget for all attempts")
     noise: float = option(1.0, lo=0.0, hi=100.0, doc="scale of the random guess perturbation")
     max_iter: int = option(1500, lo=10, hi=100000, doc="IPOPT iterations per solve")
+    land_tolerance: float = option(
+        0.02, lo=0.0, hi=10.0,
+        doc="a solved plan whose block lands farther than this from the requested target [m] "
+            "is kept only if no restart lands closer (a warm re-solve can stop in a local "
+            "optimum of its old contact mode)")
 
 
 def build_robot(cfg: RobotConfig, source: str = "<protocol>") -> RobotModel:
@@ -134,6 +139,14 @@ class PlanningProblem:
         return self._attempt(x0, pvec, lbx, ubx, hessian, on_step,
                              schedule=self.solver_cfg.schedule[-2:])
 
+    def _miss(self, x, pvec, values) -> float:
+        """Distance [m] of the final object position (as Plan.final_object_position) from the
+        requested target."""
+        sig = np.asarray(self.ocp.signal_fn(self.ocp.stages(x)[-1], pvec), float).ravel()
+        names = self.ocp.signal_names
+        final = sig[[names.index("block_x"), names.index("block_y")]]
+        return float(np.linalg.norm(final - np.array([values["target_x"], values["target_y"]])))
+
     def _residuals(self, x, pvec, lbx, ubx) -> dict[str, float]:
         return S.residuals(self.ocp, x, pvec, self.task.params.index("restitution"), lbx, ubx)
 
@@ -163,12 +176,17 @@ class PlanningProblem:
                 result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
             res = self._residuals(result.x, pvec, lbx, ubx)
             ok = result.success and S.residuals_ok(res, values["restitution"] > 0.5)
+            miss = self._miss(result.x, pvec, values)
+            lands = ok and miss <= self.solver_cfg.land_tolerance
             attempts.append({"attempt": attempt, "success": bool(ok), "status": result.return_status,
-                             "iterations": result.iterations, "solve_time_s": result.solve_time_s})
-            score = (ok, -sum(v for k, v in res.items() if k not in ("min_gap",)))
+                             "iterations": result.iterations, "solve_time_s": result.solve_time_s,
+                             "strategy": "warm" if warm is not None and attempt == 0 else "cold",
+                             "miss_m": miss})
+            score = (ok, lands, -miss if ok else 0.0,
+                     -sum(v for k, v in res.items() if k not in ("min_gap",)))
             if best is None or score > best[0]:
                 best = (score, result, res, ok)
-            if ok or time.perf_counter() - t0 > self.solver_cfg.time_budget_s:
+            if lands or time.perf_counter() - t0 > self.solver_cfg.time_budget_s:
                 break
         _, result, res, ok = best
         plan = self.to_plan(result.x, pvec, values)

@@ -114,3 +114,21 @@ def test_contact_mode_resolve_matches_the_relaxed_mpcc_in_fewer_iterations(solve
     assert mpcc.success
     assert branch.solver["objective"] == pytest.approx(problem.ocp.objective(mpcc.x, p), rel=1e-3)
     assert branch.solver["iterations"] < mpcc.iterations / 2
+
+
+def test_a_solved_plan_landing_off_target_is_kept_only_if_no_restart_lands_closer(solved_plans):
+    """With land_tolerance 0 no answer is close enough: every restart runs and the plan returned
+    is the one that lands closest (a warm re-solve can stop in its old mode's local optimum)."""
+    _, problem, plan = solved_plans["exp2"]
+    saved = problem.solver_cfg
+    problem.solver_cfg = dataclasses.replace(saved, land_tolerance=0.0, restarts=2)
+    try:
+        target = np.asarray(plan.target) + np.array([0.0, 0.01])
+        again = problem.plan(warm=plan, target=tuple(target))
+    finally:
+        problem.solver_cfg = saved
+    attempts = again.solver["attempts"]
+    assert [a["strategy"] for a in attempts] == ["warm", "cold"]
+    assert again.status == "solved"
+    miss = np.linalg.norm(again.final_object_position - target)
+    assert miss == pytest.approx(min(a["miss_m"] for a in attempts if a["success"]), abs=1e-9)
