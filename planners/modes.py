@@ -5,7 +5,7 @@ velocity ⟂ friction slack of (6.3)) holds on one of two branches: a = 0 ≤ b 
 A *mode* picks one branch for every pair (which stages touch, which stages slide).  Holding
 the chosen factor at zero and dropping the product turns the MPCC into an ordinary NLP, free
 of the degenerate products that make IPOPT crawl: from a plan for a target 1–5 cm away the
-relaxed MPCC took 34–482 iterations, the branch NLPs 13–93 in all, to the same objective
+relaxed MPCC took 20–482 iterations, the branch NLPs 11–93 in all, to the same objective
 within 3e-5 (bench/bench_planner.py --warm-only, bench/RESULTS.md).  The two-sided products
 λ·γ = 0 (restitution (4.19), no rotation, (6.5)) follow their guard: dropped where λ is held at
 zero, γ = 0 (as λ·γ = 0) where λ is free.
