@@ -75,6 +75,7 @@ class Planner:
         self.plain = stage_functions(ocp.stage_fn, ocp.terminal_fn)
         log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.funcs = compiled(self.plain, log=log) if settings.compile else self.plain
+        self._nlp = ocp.nlp(self.funcs, self.plain)     # shared by every IPOPT instance
         self.build_time_s = time.perf_counter() - t0
         self.pairs = M.pairs(ocp)
         for start in ("cold", "warm", "branch"):    # eagerly: build time is reported apart
@@ -87,7 +88,7 @@ class Planner:
         if key not in self._solvers:
             t0 = time.perf_counter()
             s = self.settings
-            nlp, derivs = self.ocp.nlp(self.funcs, self.plain)
+            nlp, derivs = self._nlp
             opts = {
                 "ipopt.print_level": s.print_level, "print_time": False,
                 "ipopt.max_iter": s.max_iter, "ipopt.tol": s.tol,
