@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import math
 import statistics
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
 import yaml
 
-from planners.schema import ConfigError, option, parse
+from planners.schema import ConfigError, check_field, option, parse
+from planners.textfile import load_yaml
 
 GRAVITY = 9.81
 DEFAULT_PATH = Path(__file__).resolve().parent.parent / "data" / "calibration" / "friction.yaml"
@@ -98,8 +99,18 @@ def load(path: str | Path = DEFAULT_PATH) -> FrictionCalibration:
     if not path.is_file():
         raise ConfigError(str(path), "<file>", "no friction calibration here: run `lab friction-id`"
                           " (or `lab friction-id --rig sim` on the simulated rig)")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(str(path), "<file>", f"not valid YAML: {exc}") from None
-    return parse(FrictionCalibration, data, str(path))
+    return parse(FrictionCalibration, load_yaml(path, "friction calibration"), str(path))
+
+
+def calibrated_task(task, cal: FrictionCalibration, source: str):
+    """The task with the block's μ_s and mass from the calibration, each inside the range the
+    task allows (an error names the calibration file and its field)."""
+    block, values = task.block, {}
+    for name, cal_field in (("mu_s", "mu_s"), ("mass", "block_mass")):
+        try:
+            values[name] = check_field(type(block), name, getattr(cal, cal_field), source,
+                                       cal_field)
+        except ConfigError as exc:
+            raise ConfigError(source, cal_field, f"{exc.message} (the range of the protocol's "
+                              f"task.block.{name})") from None
+    return replace(task, block=replace(block, **values))

@@ -12,7 +12,9 @@ from planners.plan import PlanError
 from planners.schema import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent
-EXIT_FAILED, EXIT_BAD_INPUT = 1, 2
+#: exit codes (README): 0 done; 1 not achieved; 2 bad input, nothing ran; 3 crashed (a bug:
+#: drives stopped, summary.json says crashed); 130 e-stop; 128 + N stopped by signal N
+EXIT_FAILED, EXIT_BAD_INPUT, EXIT_CRASHED, EXIT_ESTOP = 1, 2, 3, 130
 
 
 def _eprint(*args) -> None:
@@ -42,13 +44,28 @@ class _Progress:
         self.bar.close()
 
 
+def _out_path(path: Path, flag: str) -> Path:
+    """An output file named on the command line: not a folder, not under a file."""
+    if path.is_dir() or any(p.exists() and not p.is_dir() for p in path.parents):
+        raise ConfigError("command line", flag, f"{path} cannot be written: expected a file "
+                          "path whose folders are folders")
+    return path
+
+
+def _json(doc) -> str:
+    """One JSON object for stdout: NaN and infinities as null (bare NaN is not JSON)."""
+    from planners.plan import plain
+    return json.dumps(plain(doc), allow_nan=False)
+
+
 def cmd_plan(args) -> int:
-    from lab import protocol as P
+    from lab import preflight
     from planners import plan as plan_file
     from planners.problem import PlanningProblem
 
-    proto = P.load(args.protocol)
-    warm = plan_file.load(args.warm) if args.warm else None
+    proto = preflight.protocol(args.protocol)
+    warm = preflight.warm_plan(args.warm, proto) if args.warm else None
+    out = _out_path(Path(args.out) if args.out else default_plan_path(proto.name), "--out")
     _eprint(f"building the NLP for {proto.name} …")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(args.protocol))
     size = problem.ocp.count()
@@ -60,11 +77,10 @@ def cmd_plan(args) -> int:
     finally:
         bar.close()
     plan.source["protocol_name"] = proto.name
-    out = Path(args.out) if args.out else default_plan_path(proto.name)
     plan_file.save(plan, out)
     summary = {**plan.summary(), "plan_path": str(out)}
     if args.json:
-        print(json.dumps(summary, default=float))
+        print(_json(summary))
     else:
         r = plan.residuals
         print(f"{proto.name}: {plan.status} after {summary['iterations']} iterations, "
@@ -87,6 +103,7 @@ def cmd_friction_id(args) -> int:
     from calibration import friction as F
     from calibration import wizard
 
+    _check_friction_args(args)
     pull = None
     if args.rig == "sim":
         from calibration.sim_pull import PullTest
@@ -108,18 +125,37 @@ def cmd_friction_id(args) -> int:
     return 0
 
 
+def _check_friction_args(args) -> None:
+    """`lab friction-id` flags, checked before the first question (exit 2)."""
+    import math
+
+    def bad(flag, message):
+        raise ConfigError("lab friction-id", flag, message)
+    for flag, value, hi in (("--mass", args.mass, 1000.0), ("--sim-mu", args.sim_mu, 5.0),
+                            ("--max-spread", args.max_spread, 10.0)):
+        if value is not None and not (math.isfinite(value) and 0 < value <= hi):
+            bad(flag, f"{value!r}: expected a number above 0 and at most {hi:g}")
+    for value in args.reading or ():
+        if not (math.isfinite(value) and value > 0):
+            bad("--reading", f"{value!r}: a breakaway reading is a positive number")
+    for flag, value in (("--pulls", args.pulls), ("--min-pulls", args.min_pulls)):
+        if not 1 <= value <= 1000:
+            bad(flag, f"{value}: expected a whole number from 1 to 1000")
+    _out_path(Path(args.out), "--out")
+
+
 def cmd_sim(args) -> int:
     """Track a plan (given, or planned now) in pybullet and report what became of the block."""
-    from lab import protocol as P
+    from lab import preflight
     from lab import sim as S
-    from planners import plan as plan_file
 
-    proto = P.load(args.protocol)
+    proto = preflight.protocol(args.protocol)
+    model = preflight.robot_model(proto)
     if args.plan:
         if args.no_restitution:
             _eprint("error: --no-restitution chooses how to plan; it cannot apply to --plan")
             return EXIT_BAD_INPUT
-        plan = plan_file.load(args.plan, require_usable=True)      # refused before any motion
+        plan = preflight.plan(args.plan, proto, model)      # refused before any motion
         source = str(args.plan)
     else:
         off = args.no_restitution
@@ -148,7 +184,7 @@ def cmd_sim(args) -> int:
            "restitution": bool(plan.task.get("restitution", proto.task.restitution)),
            **out.summary()}
     if args.json:
-        print(json.dumps(doc, default=float))
+        print(_json(doc))
     else:
         (fx, fy, th), (px, py) = out.final_block_pose, out.planned_final_block_position
         print(f"{proto.name}: block at rest at ({fx:.3f}, {fy:.3f}) m, θ {th:+.3f} rad; plan "
@@ -196,25 +232,30 @@ def cmd_report(args) -> int:
 
 
 def cmd_run(args) -> int:
-    import dataclasses
+    import signal
+    import traceback
 
     from drivers.faults import DriveFault, EmergencyStop
-    from lab import protocol as P
+    from lab import preflight
     from lab.runner import RunAborted, Runner
 
-    proto = P.load(args.protocol)                      # every field checked before anything moves
-    if args.rig:
-        proto = dataclasses.replace(proto, rig=dataclasses.replace(proto.rig, kind=args.rig))
-    runner = Runner(proto, gui=args.gui, quiet=args.quiet)
+    proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
+    runner = Runner(proto, gui=args.gui, quiet=args.quiet)  # ... and robot, calibration: no folder yet
     _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")
     try:
         summary = runner.run()
     except EmergencyStop as exc:
         _eprint(f"E-STOP: {exc}. Everything recorded until now is in {runner.run_dir}")
-        return 130
+        sig = runner.stop_signal
+        return 128 + signal.Signals[sig].value if sig else EXIT_ESTOP
     except (DriveFault, RunAborted) as exc:
         _eprint(f"stopped: {exc}\nrecorded so far: {runner.run_dir}")
         return EXIT_FAILED
+    except Exception as exc:                  # a bug: safe stop done, summary.json says crashed
+        traceback.print_exc(file=sys.stderr)
+        _eprint(f"CRASHED: {type(exc).__name__}: {exc}; drives stopped, recorded so far: "
+                f"{runner.run_dir}")
+        return EXIT_CRASHED
     print(f"run complete: {summary.run_dir}")
     if summary.report:
         print(f"report: {summary.report}")
@@ -289,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         _eprint("interrupted")
-        return 130
+        return EXIT_ESTOP
     _eprint(f"done in {time.perf_counter() - t0:.1f} s")
     return code
 

@@ -32,41 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lab.config import GAZEBO_KD, GAZEBO_KP, ControllerConfig  # noqa: F401  (re-exported)
 from planners.plan import Plan, Reference, reference
-from planners.schema import option
-
-GAZEBO_KP = (20.0, 50.0, 50.0, 50.0, 50.0)
-GAZEBO_KD = (10.0, 15.0, 15.0, 1.0, 1.0)
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Protocol section ``controller``: per-joint gains and the loop rate."""
-
-    kp: tuple[float, ...] = option(GAZEBO_KP, lo=0.0, hi=1e5, doc="position gains [N·m/rad]")
-    kd: tuple[float, ...] = option(GAZEBO_KD, lo=0.0, hi=1e4, doc="velocity gains [N·m·s/rad]")
-    ki: tuple[float, ...] = option((), lo=0.0, hi=1e5,
-                                   doc="integral gains [N·m/(rad·s)], small if any; "
-                                       "empty = no integral term")
-    integral_limit: float = option(5.0, lo=0.0, hi=1e4,
-                                   doc="anti-windup bound on |k_i ∫e dt| per joint [N·m]")
-    rate_hz: float = option(1000.0, lo=1.0, hi=1e5, doc="control rate [Hz]")
-    timing: str = option("integrator", choices=("integrator", "stage"),
-                         doc="integrator: q̇_opt and τ_opt read h_s/2 ahead, where the plan's "
-                             "semi-implicit Euler puts them (module doc); stage: (4.14)–(4.15) "
-                             "at the stage times")
-
-    def validate(self):
-        if len(self.kd) != len(self.kp):
-            return "kd", f"needs one gain per joint, as kp ({len(self.kp)}), got {len(self.kd)}"
-        if self.ki and len(self.ki) != len(self.kp):
-            return "ki", f"needs one gain per joint, as kp ({len(self.kp)}), got {len(self.ki)}"
-        return None
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.rate_hz
-
 
 @dataclass(frozen=True)
 class DriveCommand:

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from lab.sim import Randomization
+from lab.config import Randomization
 from planners.schema import ConfigError, option, parse
 
 

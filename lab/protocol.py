@@ -1,29 +1,36 @@
 """Protocol files: one YAML file per experiment, validated before anything is built or moves.
 
-Sections so far: ``name``, ``description``, ``robot`` (planners.problem.RobotConfig), ``task``
-(the config class registered for ``task.type`` in planners.tasks), ``solver``
-(planners.problem.SolverConfig), ``controller`` (lab.controller.ControllerConfig) and ``sim``
-(lab.sim.SimConfig); the last two are optional.  Every error names the file, the field and
-what is allowed.
+Sections: ``name`` (also the run folder's name: letters, digits, ``.``, ``_``, ``-``),
+``description``, ``seed``, ``robot`` (planners.config.RobotConfig), ``task`` (the config class
+registered for ``task.type`` in planners.tasks), ``solver`` (planners.config.SolverConfig),
+``controller``, ``sim``, ``rig`` (lab.config), ``calibration`` and ``steps`` (lab.procedure).
+``name``, ``robot``, ``task`` and ``solver`` are required — they define the experiment and are
+never filled in silently; the others have defaults (the thesis's gains, the simulated rig,
+data/calibration/friction.yaml, the whole procedure).  Every error names the file, the field
+and what is allowed.  This module imports only the schema (no hardware, physics or solver
+library); the checks that need the robot model or other files are in lab.preflight.
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from lab.controller import ControllerConfig
+from lab.config import ControllerConfig, RigConfig, SimConfig
 from lab.procedure import Step, parse_steps
-from lab.rig import RigConfig
-from lab.sim import SimConfig
-from planners.problem import RobotConfig, SolverConfig
+from planners.config import REPO, RobotConfig, SolverConfig
 from planners.schema import ConfigError, parse, to_dict
-from planners.tasks import TASKS
+from planners.tasks import TASK_CONFIGS
+from planners.textfile import load_yaml
 
 SECTIONS = ("name", "description", "seed", "robot", "task", "solver", "controller", "sim", "rig",
             "calibration", "steps")
+REQUIRED = {"robot": "the arm: URDF, actuated and locked joints, tool, limits, start configuration",
+            "task": "a mapping with at least 'type'",
+            "solver": "Hessian mode, relaxation schedule, restarts"}
+#: a protocol name is part of file and folder names: no separators, no dots first, short
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 DEFAULT_CALIBRATION = "data/calibration/friction.yaml"
 
 
@@ -42,6 +49,11 @@ class Protocol:
     seed: int = 0
     path: Path | None = field(default=None, compare=False)
 
+    def calibration_path(self) -> Path:
+        """The friction calibration file (a relative path is relative to the repository)."""
+        p = Path(self.calibration)
+        return p if p.is_absolute() else REPO / p
+
     def to_dict(self) -> dict:
         return {"name": self.name, "description": self.description, "seed": self.seed,
                 "robot": to_dict(self.robot), "task": to_dict(self.task),
@@ -53,14 +65,7 @@ class Protocol:
 
 def load(path: str | Path) -> Protocol:
     path = Path(path)
-    src = str(path)
-    if not path.is_file():
-        raise ConfigError(src, "<file>", "no such protocol file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(src, "<file>", f"not valid YAML: {exc}") from None
-    return from_mapping(data, src, path)
+    return from_mapping(load_yaml(path, "protocol"), str(path), path)
 
 
 def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
@@ -73,47 +78,74 @@ def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
     name = data.get("name")
     if not isinstance(name, str) or not name.strip():
         raise ConfigError(src, "name", "missing: a short name for the experiment, e.g. exp2")
-    task_data = data.get("task")
-    if not isinstance(task_data, dict):
-        raise ConfigError(src, "task", "missing: a mapping with at least 'type'")
+    if not NAME.fullmatch(name):
+        raise ConfigError(src, "name", f"{name[:80]!r} cannot name a run folder: 1–64 letters, "
+                          "digits, '.', '_' or '-', starting with a letter or digit")
+    for section, what in REQUIRED.items():
+        if not isinstance(data.get(section), dict):
+            raise ConfigError(src, section, f"missing: a required section ({what})")
+    task_data = data["task"]
     kind = task_data.get("type")
-    if kind not in TASKS:
+    if kind not in TASK_CONFIGS:
         raise ConfigError(src, "task.type", f"{kind!r} is not a known task; allowed: "
-                          + ", ".join(TASKS))
-    task = parse(TASKS[kind][0], task_data, src, "task")
-    robot = parse(RobotConfig, data.get("robot"), src, "robot")
-    if len(task.torque_weights) != len(robot.actuated_joints):
-        raise ConfigError(src, "task.torque_weights",
-                          f"needs one weight per actuated joint ({len(robot.actuated_joints)})")
-    solver = parse(SolverConfig, data.get("solver"), src, "solver")
-    controller = parse(ControllerConfig, data.get("controller"), src, "controller")
-    if len(controller.kp) != len(robot.actuated_joints):
-        raise ConfigError(src, "controller.kp", f"needs one gain per actuated joint "
-                          f"({len(robot.actuated_joints)}), got {len(controller.kp)}")
-    sim = parse(SimConfig, data.get("sim"), src, "sim")
-    ratio = sim.physics_rate_hz / controller.rate_hz
-    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-        raise ConfigError(src, "sim.physics_rate_hz", f"{sim.physics_rate_hz} Hz must be a whole "
-                          f"multiple of controller.rate_hz ({controller.rate_hz} Hz)")
+                          + ", ".join(TASK_CONFIGS))
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise ConfigError(src, "description", "expected text")
-    rig = parse(RigConfig, data.get("rig"), src, "rig")
-    if len(rig.drive_ids) != len(robot.actuated_joints):
-        raise ConfigError(src, "rig.drive_ids", f"needs one CAN id per actuated joint "
-                          f"({len(robot.actuated_joints)}), got {len(rig.drive_ids)}")
-    if len(set(rig.drive_ids)) != len(rig.drive_ids):
-        raise ConfigError(src, "rig.drive_ids", "CAN ids must be distinct")
-    if max(controller.kd) > rig.kd_max or max(controller.kp) > rig.kp_max:
-        raise ConfigError(src, "controller", f"gains exceed the drives' MIT ranges (Kp ≤ "
-                          f"{rig.kp_max}, Kd ≤ {rig.kd_max}: see rig.kp_max, rig.kd_max)")
     calibration = data.get("calibration", DEFAULT_CALIBRATION)
-    if not isinstance(calibration, str) or not calibration:
+    if not isinstance(calibration, str) or not calibration or not calibration.isprintable():
         raise ConfigError(src, "calibration", "expected the path of a friction calibration file")
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(src, "seed", f"expected a whole number ≥ 0, got {seed!r}")
-    steps = parse_steps(data.get("steps"), src)
-    return Protocol(name=name, description=desc, robot=robot, task=task, solver=solver,
-                    controller=controller, sim=sim, rig=rig, calibration=calibration,
-                    steps=steps, seed=seed, path=path)
+    proto = Protocol(
+        name=name, description=desc, robot=parse(RobotConfig, data["robot"], src, "robot"),
+        task=parse(TASK_CONFIGS[kind], task_data, src, "task"),
+        solver=parse(SolverConfig, data["solver"], src, "solver"),
+        controller=parse(ControllerConfig, data.get("controller"), src, "controller"),
+        sim=parse(SimConfig, data.get("sim"), src, "sim"),
+        rig=parse(RigConfig, data.get("rig"), src, "rig"), calibration=calibration,
+        steps=parse_steps(data.get("steps"), src), seed=seed, path=path)
+    check_sections(proto, src)
+    return proto
+
+
+def _per_joint(values, n: int, src: str, where: str, what: str, one_for_all: bool = False):
+    if len(values) == n or (one_for_all and len(values) == 1):
+        return
+    allowed = f"one {what} per actuated joint ({n})" + (" or one for all" if one_for_all else "")
+    raise ConfigError(src, where, f"needs {allowed}, got {len(values)}")
+
+
+def _largest(limit) -> float:
+    """A limit given as one number or one per joint, as its largest value."""
+    return max(limit) if isinstance(limit, (tuple, list)) else float(limit)
+
+
+def check_sections(proto: Protocol, src: str) -> None:
+    """The rules that join sections, each stated once (a section's own rules are its
+    ``validate``).  Also run after ``lab run --rig`` replaces the rig kind."""
+    robot, ctrl, rig, n = proto.robot, proto.controller, proto.rig, len(proto.robot.actuated_joints)
+    _per_joint(proto.task.torque_weights, n, src, "task.torque_weights", "weight")
+    _per_joint(ctrl.kp, n, src, "controller.kp", "gain")
+    _per_joint(rig.drive_ids, n, src, "rig.drive_ids", "CAN id")
+    if len(set(rig.drive_ids)) != len(rig.drive_ids):
+        raise ConfigError(src, "rig.drive_ids", "CAN ids must be distinct")
+    ratio = proto.sim.physics_rate_hz / ctrl.rate_hz
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        raise ConfigError(src, "sim.physics_rate_hz", f"{proto.sim.physics_rate_hz} Hz must be a "
+                          f"whole multiple of controller.rate_hz ({ctrl.rate_hz} Hz)")
+    if max(ctrl.kd) > rig.kd_max or max(ctrl.kp) > rig.kp_max:
+        raise ConfigError(src, "controller", f"gains exceed the drives' MIT ranges (Kp ≤ "
+                          f"{rig.kp_max}, Kd ≤ {rig.kd_max}: see rig.kp_max, rig.kd_max)")
+    for limit, rng, unit in (("torque_limit", "t_range", "N·m"),
+                             ("velocity_limit", "v_range", "rad/s")):
+        value = getattr(robot, limit)
+        if value is not None and _largest(value) > getattr(rig, rng):
+            raise ConfigError(src, f"robot.{limit}", f"{_largest(value):g} {unit} is beyond what "
+                              f"the drives encode (rig.{rng} = ±{getattr(rig, rng):g} {unit})")
+    for i, step in enumerate(proto.steps):
+        limits = getattr(step.config, "max_tracking_error_rad", None)
+        if limits is not None:
+            _per_joint(limits, n, src, f"steps[{i}].{step.name}.max_tracking_error_rad",
+                       "limit", one_for_all=True)

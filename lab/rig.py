@@ -14,7 +14,6 @@ back-ends chosen by the protocol's ``rig.kind``:
 from __future__ import annotations
 
 import uuid
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -24,35 +23,11 @@ from drivers.drive_bus import BusState, DriveBus, JointCommand
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
 from drivers.mit_protocol import DriveModel
 from lab.clock import RealTimeClock, SimClock
+from lab.config import RigConfig
 from lab.controller import DriveCommand
 from lab.recorder import stamp
 from planners.problem import RobotConfig
 from planners.robot import RobotModel
-from planners.schema import option
-
-
-@dataclass(frozen=True)
-class RigConfig:
-    """Protocol section ``rig``."""
-
-    kind: str = option("sim", choices=("sim", "hardware"))
-    # drives (both kinds): MIT-mode ranges of the drive model, one CAN id per actuated joint
-    drive_ids: tuple[int, ...] = option((1, 2, 3, 4, 5), lo=1, hi=2047)
-    p_range: float = option(12.5, lo=0.1, hi=1000.0, doc="MIT position range ± [rad]")
-    v_range: float = option(30.0, lo=0.1, hi=1000.0, doc="MIT velocity range ± [rad/s]")
-    t_range: float = option(40.0, lo=0.1, hi=1000.0, doc="MIT torque range ± [N·m]")
-    kp_max: float = option(500.0, lo=1.0, hi=1e5)
-    kd_max: float = option(20.0, lo=0.1, hi=1e4)
-    watchdog_cycles: int = option(5, lo=1, hi=1000)
-    damping_kd: float = option(2.0, lo=0.0, hi=100.0, doc="Kd of the safe (damping) state")
-    # hardware only
-    can_interface: str = option("socketcan")
-    can_channel: str = option("can0")
-    ft_address: str = option("192.168.1.1", doc="ATI Net F/T address")
-    ft_counts_per_force: float = option(1e6, lo=1.0)
-    ft_counts_per_torque: float = option(1e6, lo=1.0)
-    # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are
-    #  the protocol's `sim` section, lab.sim.SimConfig; the loop rate is controller.rate_hz)
 
 
 def bus_config(robot: RobotModel, rig: RigConfig, rate_hz: float, channel: str,

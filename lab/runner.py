@@ -4,17 +4,20 @@ friction → plan → place_block → time_scaling → execute (R repetitions) �
 a run produces lands in ``data/runs/<UTC>-<name>/``: the protocol and calibration as used, the
 plan, one MCAP per step and repetition, ``summary.json`` and the report.  Nothing moves before
 the protocol, the calibration and the plan are known to be good; on the hardware rig every
-motion step asks first; Ctrl-C is an e-stop at any moment and what was recorded is kept.
+motion step asks first; SIGINT (Ctrl-C), SIGTERM and SIGHUP are an e-stop at any moment, and
+what was recorded is kept.
 """
 from __future__ import annotations
 
 import dataclasses
 import hashlib
 import json
+import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field, replace
+import traceback
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -24,15 +27,17 @@ import yaml
 
 from calibration import friction as F
 from drivers.faults import DriveFault, EmergencyStop
+from lab import preflight
 from lab import protocol as P
 from lab.controller import ControllerConfig, DriveCommand, TrackingController
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.procedure import Placement
 from lab.recorder import Recorder
+from lab.sim import check_plan
 from planners import plan as plan_file
 from planners.objects.block import push_normal
 from planners.plan import Plan, reference
-from planners.problem import PlanningProblem, build_robot
+from planners.problem import PlanningProblem
 from planners.schema import ConfigError, to_dict
 
 REPO = Path(__file__).resolve().parent.parent
@@ -72,6 +77,7 @@ class RunSummary:
     status: str = "running"
     message: str = ""
     report: str = ""
+    traceback: str = ""            # when status is "crashed"
 
     def write(self, path: Path) -> None:
         path.write_text(json.dumps(dataclasses.asdict(self), indent=1, default=float))
@@ -129,7 +135,8 @@ class Runner:
         while self.run_dir.exists():
             n += 1
             self.run_dir = base / f"{stamp}-{protocol.name}-{n}"
-        self.robot = build_robot(protocol.robot, str(protocol.path))
+        # validation before anything: robot model, calibration (a ConfigError, no folder yet)
+        self.robot = preflight.for_run(protocol).robot
         self.summary = RunSummary(str(self.run_dir), protocol.name, protocol.rig.kind)
         self.rig = None
         self.plan: Plan | None = None
@@ -140,10 +147,14 @@ class Runner:
 
     # ------------------------------------------------------------------ the whole procedure
     def run(self) -> RunSummary:
+        """Carry out the steps.  summary.json always ends with the outcome: ``completed``,
+        ``estop`` (a signal or an e-stop), ``fault`` (a drive fault), ``aborted`` (a step
+        stopped the procedure) or ``crashed`` (any other exception, with its text)."""
         self.run_dir.mkdir(parents=True)
         (self.run_dir / "protocol.yaml").write_text(
             yaml.safe_dump(self.proto.to_dict(), sort_keys=False, allow_unicode=True))
         s = self.summary
+        previous = self._catch_stop_signals()
         try:
             for step in self.proto.steps:
                 t0 = time.perf_counter()
@@ -162,25 +173,69 @@ class Runner:
         except KeyboardInterrupt:
             s.status, s.message = "estop", "Ctrl-C"
             raise
+        except BaseException as exc:
+            s.status, s.message = "crashed", f"{type(exc).__name__}: {exc}"
+            s.traceback = traceback.format_exc()
+            raise
         finally:
-            if self.rig is not None:
-                self.rig.close()
-            s.write(self.run_dir / "summary.json")
+            self._stop_signal = self._stop_signal or "closing"    # a late signal: no raise
+            try:
+                if self.rig is not None:
+                    self.rig.close()
+            finally:
+                for signum, handler in previous.items():
+                    signal.signal(signum, handler)
+                s.write(self.run_dir / "summary.json")
         return s
+
+    #: signals that stop a run through the e-stop sequence: Ctrl-C, kill, a closed terminal
+    STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+    def _catch_stop_signals(self) -> dict:
+        """Install the e-stop handler for STOP_SIGNALS (main thread only); the old handlers."""
+        self._stop_signal = None
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        previous = {}
+        for name in self.STOP_SIGNALS:
+            signum = getattr(signal, name, None)
+            if signum is not None:
+                previous[signum] = signal.signal(signum, self._on_stop_signal)
+        return previous
+
+    def _on_stop_signal(self, signum, frame) -> None:
+        """E-stop: the safe sequence (damping, then drives off) at once — or, inside a bus
+        operation, as soon as it ends, which then raises EmergencyStop itself; otherwise
+        EmergencyStop is raised here, wherever the procedure is (planning, operator prompt)."""
+        if self._stop_signal is not None:
+            return                                    # the stop is under way
+        name = self._stop_signal = signal.Signals(signum).name
+        rig = self.rig
+        reached = None
+        if rig is not None:
+            rig.estop(name)
+            fault = rig.bus.fault
+            if fault is None:                         # deferred to the end of the bus operation
+                return
+            reached = fault.safe_state_reached
+        raise EmergencyStop(name, safe_state_reached=reached)
+
+    @property
+    def stop_signal(self) -> str | None:
+        """The name of the signal that stopped the run, if one did."""
+        sig = getattr(self, "_stop_signal", None)
+        return sig if sig in self.STOP_SIGNALS else None
 
     # ------------------------------------------------------------------ steps
     def step_friction(self, cfg) -> None:
-        path = Path(self.proto.calibration)
-        path = path if path.is_absolute() else REPO / path
+        path = self.proto.calibration_path()
         try:
-            cal = F.load(path)
-        except ConfigError as exc:
+            cal, self.task_cfg = preflight.calibrated_task(self.proto)
+        except ConfigError as exc:            # checked at construction: changed since then
             raise RunAborted(f"{exc}. Run `lab friction-id` first (or `lab friction-id --rig "
                              "sim`), then start the protocol again") from None
         self.calibration = cal
         (self.run_dir / "calibration.yaml").write_text(cal.to_yaml())
-        block = replace(self.task_cfg.block, mu_s=cal.mu_s, mass=cal.block_mass)
-        self.task_cfg = replace(self.task_cfg, block=block)
         self.summary.calibration = {"path": str(path), **dataclasses.asdict(cal)}
         self.log(f"friction: μ_s = {cal.mu_s:g} for a {cal.block_mass:g} kg block ({path})")
 
@@ -191,6 +246,7 @@ class Runner:
         if cfg.cache and cached.is_file():
             try:
                 plan = plan_file.load(cached, require_usable=True)
+                check_plan(plan, self.proto.robot, self.task_cfg, str(cached), self.robot)
                 self.log(f"plan: cached {cached.name}")
             except plan_file.PlanError:
                 plan = None

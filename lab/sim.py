@@ -19,66 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from lab.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
 from lab.controller import ControllerConfig, TrackingController
 from planners.plan import Plan, PlanError
-from planners.schema import option
-
-
-# ------------------------------------------------------------------------------ configuration
-@dataclass(frozen=True)
-class Randomization:
-    """Spreads for repetitions (all 0: the nominal experiment).  Physical parameters are drawn
-    uniformly in ±spread (bounded, so μ and m stay physical); the force-sensor noise is a
-    Gaussian standard deviation per sample."""
-
-    mu_s: float = option(0.0, lo=0.0, hi=1.0, doc="± block–table friction coefficient")
-    mass: float = option(0.0, lo=0.0, hi=10.0, doc="± block mass [kg]")
-    placement: float = option(0.0, lo=0.0, hi=0.5, doc="± offset of the block centre, x and y [m]")
-    yaw: float = option(0.0, lo=0.0, hi=math.pi, doc="± block yaw [rad]")
-    force_noise: float = option(0.0, lo=0.0, hi=1000.0,
-                                doc="σ of the measured normal force's noise [N]")
-
-    def sample(self, rng: np.random.Generator, mu_s: float, mass: float) -> "Perturbation":
-        """One draw around the nominal μ and m (always five uniforms, so that a seed gives the
-        same placement whatever the spreads)."""
-        u = rng.uniform(-1.0, 1.0, size=5)
-        return Perturbation(mu_s=max(0.0, mu_s + self.mu_s * u[0]),
-                            mass=max(0.05 * mass, mass + self.mass * u[1]),
-                            offset=(self.placement * u[2], self.placement * u[3]),
-                            yaw_offset=self.yaw * u[4], force_noise=self.force_noise)
-
-
-@dataclass(frozen=True)
-class Perturbation:
-    """The values one repetition ran with."""
-
-    mu_s: float
-    mass: float
-    offset: tuple[float, float]
-    yaw_offset: float
-    force_noise: float
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Protocol section ``sim``: the simulated world and when a run is over."""
-
-    physics_rate_hz: float = option(1000.0, lo=10.0, hi=1e6, doc="pybullet step rate [Hz]")
-    block_model: str = option("free", choices=("free", "planar"),
-                              doc="free: a rigid box on the table (it can tip); planar: the "
-                                  "planner's 3-DOF block (6.1) with Coulomb friction μ m g")
-    mu_s: float | None = option(None, lo=0.0, hi=2.0,
-                                doc="block–table friction override (default task.block.mu_s)")
-    tool_friction: float = option(0.0, lo=0.0, hi=2.0,
-                                  doc="tool–block friction; 0 = frictionless as in the plan")
-    solver_iterations: int = option(50, lo=1, hi=10000, doc="pybullet constraint iterations")
-    rest_speed: float = option(1e-3, lo=0.0, hi=1.0, doc="block 'at rest' below this [m/s]")
-    rest_time: float = option(0.1, lo=0.0, hi=10.0, doc="... for this long [s]")
-    max_settle_s: float = option(3.0, lo=0.0, hi=60.0,
-                                 doc="cap on the time simulated past the horizon [s]")
-    upright_tilt: float = option(0.1, lo=0.0, hi=math.pi,
-                                 doc="the block counts as upright below this tilt [rad]")
-    randomization: Randomization = option(default_factory=Randomization)
 
 
 # ------------------------------------------------------------------------------ outcome
@@ -170,8 +113,16 @@ class SimOutcome:
 
 
 # ------------------------------------------------------------------------------ running
-def check_plan(plan: Plan, robot, task, source: str = "<plan>") -> None:
-    """Refuse a plan that must not move the arm, or that belongs to another set-up."""
+def _limit(value, n: int):
+    """A per-joint limit given as one number, one per joint, or None (not given)."""
+    return None if value is None else np.broadcast_to(np.asarray(value, float), (n,))
+
+
+def check_plan(plan: Plan, robot, task, source: str = "<plan>", model=None) -> None:
+    """Refuse a plan that must not move the arm, or that belongs to another set-up: not solved,
+    other joints, start or horizon, or torques, velocities or positions beyond the limits.
+    ``robot`` is the protocol's RobotConfig; with ``model`` (its RobotModel) the limits are the
+    model's, URDF joint limits included."""
     if not plan.usable:
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
@@ -185,6 +136,27 @@ def check_plan(plan: Plan, robot, task, source: str = "<plan>") -> None:
     if not np.allclose(start, task.block.start, atol=1e-6):
         raise PlanError(source, "signals.block_x/y", f"plan's block starts at {start.round(4)}, "
                         f"the protocol's task.block.start is {list(task.block.start)}")
+    horizon = task.horizon * plan.time_scale
+    if abs(plan.horizon - horizon) > 1e-6 * max(1.0, horizon):
+        raise PlanError(source, "arrays.t", f"plan lasts {plan.horizon:g} s, the protocol's "
+                        f"task.horizon is {task.horizon:g} s (× time scale {plan.time_scale:g})")
+    n = plan.q.shape[1]
+    tau_max = model.tau_max if model is not None else _limit(robot.torque_limit, n)
+    v_max = model.v_max if model is not None else _limit(robot.velocity_limit, n)
+    bounds = [("tau", plan.tau, -tau_max, tau_max, "robot.torque_limit", "N·m"),
+              ("v", plan.v, -v_max, v_max, "robot.velocity_limit", "rad/s")]
+    if model is not None:
+        bounds.append(("q", plan.q, model.q_lower, model.q_upper, "the URDF joint limits", "rad"))
+    for name, x, lo, hi, what, unit in bounds:
+        if lo is None:
+            continue
+        slack = 1e-6 * (1.0 + np.abs(hi))
+        bad = np.flatnonzero(np.any((x < lo - slack) | (x > hi + slack), axis=0))
+        if bad.size:
+            j = int(bad[0])
+            raise PlanError(source, f"arrays.{name}", f"joint {plan.joint_names[j]} spans "
+                            f"{x[:, j].min():.4g} … {x[:, j].max():.4g} {unit}, beyond {what} "
+                            f"({lo[j]:.4g} … {hi[j]:.4g} {unit}): the plan is not for this robot")
 
 
 def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerConfig(),

@@ -16,6 +16,8 @@ from typing import Callable
 
 import numpy as np
 
+from planners.textfile import read_text
+
 FORMAT = "cio-plan/1"
 #: a stage counts as "in contact" when λ exceeds this [N]
 CONTACT_THRESHOLD = 1e-3
@@ -126,11 +128,11 @@ def dumps(plan: Plan) -> str:
     """The plan file's text (what :func:`save` writes, what :func:`loads` reads)."""
     doc = {
         "format": FORMAT, "version": plan.version, "status": plan.status,
-        "usable": plan.usable, "summary": _plain(plan.summary()),
+        "usable": plan.usable, "summary": plain(plan.summary()),
         "joint_names": list(plan.joint_names), "object_coordinates": list(plan.object_coordinates),
         "target": list(plan.target), "window": plan.window, "time_scale": plan.time_scale,
-        "solver": _plain(plan.solver), "residuals": _plain(plan.residuals),
-        "task": _plain(plan.task), "source": _plain(plan.source),
+        "solver": plain(plan.solver), "residuals": plain(plan.residuals),
+        "task": plain(plan.task), "source": plain(plan.source),
         "arrays": {name: np.asarray(getattr(plan, name)).tolist() for name in _ARRAYS},
         "signals": {k: np.asarray(v).tolist() for k, v in plan.signals.items()},
         "warm_start": {k: np.asarray(v).tolist() for k, v in plan.warm_start.items()},
@@ -147,16 +149,49 @@ def save(plan: Plan, path: str | Path) -> Path:
     return path
 
 
+#: a plan file of 400 stages with its multipliers is a few MB
+MAX_PLAN_BYTES = 64 << 20
+
+
 def load(path: str | Path, require_usable: bool = False) -> Plan:
     """Read and validate a plan file; ``require_usable`` refuses anything not solved."""
-    path = Path(path)
-    if not path.is_file():
-        raise PlanError(str(path), "<file>", "no such plan file")
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise PlanError(str(path), "<file>", f"cannot be read: {exc}") from None
+    text = read_text(path, "plan", MAX_PLAN_BYTES, error=PlanError)
     return loads(text, str(path), require_usable)
+
+
+def _array(value, src: str, where: str, shape: tuple) -> np.ndarray:
+    """A finite float array of ``shape`` (None: any length) from JSON lists of numbers."""
+    try:
+        a = np.asarray(value)
+    except (ValueError, TypeError):
+        raise PlanError(src, where, "expected a rectangular array of numbers (rows of equal "
+                        "length)") from None
+    if a.size and a.dtype.kind not in "iuf":
+        raise PlanError(src, where, "expected numbers only")
+    a = a.astype(float)
+    if a.ndim != len(shape) or any(n is not None and m != n for m, n in zip(a.shape, shape)):
+        want = "(" + ", ".join("any" if n is None else str(n) for n in shape) + ")"
+        raise PlanError(src, where, f"shape {a.shape}, expected {want}")
+    if not np.all(np.isfinite(a)):
+        raise PlanError(src, where, "contains NaN or infinite values")
+    return a
+
+
+def _field(doc: dict, name: str, kind: type, src: str, default=None):
+    value = doc.get(name, default)
+    if not isinstance(value, kind):
+        what = {dict: "a JSON object", list: "a JSON list", str: "text"}.get(kind, kind.__name__)
+        raise PlanError(src, name, "missing" if name not in doc else f"expected {what}")
+    return value
+
+
+def _number(doc: dict, name: str, src: str, default: float, lo: float, positive: bool = False):
+    x = doc.get(name, default)
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) \
+            or x < lo or (positive and x <= 0):
+        raise PlanError(src, name, f"expected a finite number {'> 0' if positive else f'≥ {lo}'}"
+                        f", got {x!r}")
+    return float(x)
 
 
 def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) -> Plan:
@@ -165,61 +200,69 @@ def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) 
         doc = json.loads(text)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise PlanError(src, "<file>", f"not a readable JSON plan: {exc}") from None
+    except RecursionError:
+        raise PlanError(src, "<file>", "nested too deeply to be a plan") from None
     if not isinstance(doc, dict):
         raise PlanError(src, "<file>", "not a JSON plan object")
     if doc.get("format") != FORMAT:
-        raise PlanError(src, "format", f"expected {FORMAT!r}, got {doc.get('format')!r}")
-    arrays = doc.get("arrays")
-    if not isinstance(arrays, dict):
-        raise PlanError(src, "arrays", "missing")
-    data = {}
+        raise PlanError(src, "format", f"expected {FORMAT!r}, got {str(doc.get('format'))[:80]!r}")
+    names = {}
+    for key in ("joint_names", "object_coordinates"):
+        names[key] = _field(doc, key, list, src)
+        if not names[key] or not all(isinstance(n, str) and n for n in names[key]):
+            raise PlanError(src, key, "expected a non-empty list of names")
+    nr, no = len(names["joint_names"]), len(names["object_coordinates"])
+    arrays = _field(doc, "arrays", dict, src)
     for name in _ARRAYS:
         if name not in arrays:
             raise PlanError(src, f"arrays.{name}", "missing")
-        a = np.asarray(arrays[name], float)
-        if not np.all(np.isfinite(a)):
-            raise PlanError(src, f"arrays.{name}", "contains NaN or infinite values")
-        data[name] = a
-    N = len(data["t"])
-    if N < 2 or np.any(np.diff(data["t"]) <= 0):
+    t = _array(arrays["t"], src, "arrays.t", (None,))
+    N = len(t)
+    if N < 2 or np.any(np.diff(t) <= 0):
         raise PlanError(src, "arrays.t", "needs at least 2 strictly increasing stage times")
-    nr = len(doc.get("joint_names", []))
-    for name in ("tau", "q", "v"):
-        if data[name].shape != (N, nr):
-            raise PlanError(src, f"arrays.{name}",
-                            f"shape {data[name].shape}, expected ({N}, {nr}) for joints "
-                            f"{doc.get('joint_names')}")
-    no = len(doc.get("object_coordinates", []))
-    for name in ("q_obj", "v_obj"):
-        if data[name].shape != (N, no):
-            raise PlanError(src, f"arrays.{name}", f"shape {data[name].shape}, expected ({N}, {no})")
-    for name in ("lam", "friction", "phi", "psi"):
-        if data[name].shape != (N,):
-            raise PlanError(src, f"arrays.{name}", f"shape {data[name].shape}, expected ({N},)")
-    plan = Plan(**data, joint_names=tuple(doc["joint_names"]),
-                object_coordinates=tuple(doc["object_coordinates"]),
-                status=str(doc.get("status", "unsolved")),
-                signals={k: np.asarray(v, float) for k, v in doc.get("signals", {}).items()},
-                solver=doc.get("solver", {}), residuals=doc.get("residuals", {}),
-                task=doc.get("task", {}), source=doc.get("source", {}),
-                target=tuple(doc.get("target", ())), window=float(doc.get("window", 0.0)),
-                time_scale=float(doc.get("time_scale", 1.0)),
-                version=str(doc.get("version", "0+unknown")),
-                warm_start={k: np.asarray(v, float) for k, v in doc.get("warm_start", {}).items()})
+    shapes = {"tau": (N, nr), "q": (N, nr), "v": (N, nr), "q_obj": (N, no), "v_obj": (N, no)}
+    data = {name: t if name == "t" else _array(arrays[name], src, f"arrays.{name}",
+                                                   shapes.get(name, (N,))) for name in _ARRAYS}
+    signals = {str(k): _array(v, src, f"signals.{k}", (N,))
+               for k, v in _field(doc, "signals", dict, src).items()}
+    for name in ("block_x", "block_y"):            # the final object position
+        if name not in signals:
+            raise PlanError(src, f"signals.{name}", "missing")
+    target = _field(doc, "target", list, src, default=[])
+    target = tuple(_array(target, src, "target", (len(target),))) if target else ()
+    task = _field(doc, "task", dict, src, default={})
+    substeps = task.get("substeps")
+    if substeps is not None and (isinstance(substeps, bool) or not isinstance(substeps, int)
+                                 or substeps < 1):
+        raise PlanError(src, "task.substeps", f"expected a whole number ≥ 1, got {substeps!r}")
+    warm = _field(doc, "warm_start", dict, src, default={})
+    plan = Plan(**data, joint_names=tuple(names["joint_names"]),
+                object_coordinates=tuple(names["object_coordinates"]),
+                status=_field(doc, "status", str, src, default="unsolved"), signals=signals,
+                solver=_field(doc, "solver", dict, src, default={}),
+                residuals=_field(doc, "residuals", dict, src, default={}),
+                task=task, source=_field(doc, "source", dict, src, default={}),
+                target=target, window=_number(doc, "window", src, 0.0, 0.0),
+                time_scale=_number(doc, "time_scale", src, 1.0, 0.0, positive=True),
+                version=_field(doc, "version", str, src, default="0+unknown"),
+                warm_start={str(k): _array(v, src, f"warm_start.{k}", (None,))
+                            for k, v in warm.items()})
     if require_usable and not plan.usable:
         raise PlanError(src, "status", f"plan is {plan.status!r}, not 'solved': it must not be run")
     return plan
 
 
-def _plain(x):
+def plain(x):
+    """JSON-ready plain data: numpy values and arrays as Python ones, every non-finite float as
+    None (JSON has no NaN; ``json.dumps(plain(x), allow_nan=False)`` always works)."""
     if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
+        return {str(k): plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
+        return [plain(v) for v in x]
     if isinstance(x, np.ndarray):
-        return x.tolist()
+        return plain(x.tolist())
     if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
+        return plain(x.item())
     if isinstance(x, float) and not math.isfinite(x):
         return None
     return x

@@ -9,60 +9,18 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
-from pathlib import Path
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
 
 from planners import solve as S
+from planners.config import REPO, RobotConfig, SolverConfig  # noqa: F401  (re-exported)
 from planners.ocp import MultipleShooting
 from planners.plan import Plan
 from planners.robot import RobotModel, RobotModelError
-from planners.schema import ConfigError, option, to_dict
+from planners.schema import ConfigError, to_dict
 from planners.tasks import TASKS
-
-REPO = Path(__file__).resolve().parent.parent
-
-
-@dataclass(frozen=True)
-class RobotConfig:
-    urdf: str = option("data/robots/anypulator.urdf", doc="URDF path (relative to the repository)")
-    actuated_joints: tuple[str, ...] = option(("J1", "J2", "J3", "J4", "J5"))
-    locked_joints: dict[str, float] = option(default_factory=lambda: {"J6": 0.0})
-    tool_frame: str = option("tool_frame")
-    tool_radius: float = option(0.025, lo=0.0, hi=0.5, doc="radius of the tool's spherical head [m]")
-    velocity_limit: float = option(12.0, lo=0.01, hi=1000.0, doc="|q̇| limit [rad/s] (§5.2)")
-    torque_limit: float = option(30.0, lo=0.01, hi=10000.0, doc="|τ| limit [N·m] (§5.2)")
-    q_start: tuple[float, ...] = option((0.0, -1.2, 2.5, -1.05, 0.0),
-                                        doc="start configuration of the actuated joints [rad]")
-
-    def validate(self):
-        if len(self.q_start) != len(self.actuated_joints):
-            return "q_start", (f"needs one value per actuated joint ({len(self.actuated_joints)}),"
-                               f" got {len(self.q_start)}")
-        return None
-
-    def urdf_path(self) -> Path:
-        p = Path(self.urdf)
-        return p if p.is_absolute() else REPO / p
-
-
-@dataclass(frozen=True)
-class SolverConfig:
-    hessian: str = option("exact", choices=("exact", "limited-memory"))
-    schedule: tuple[float, ...] = option(S.DEFAULT_SCHEDULE, lo=0.0, hi=10.0,
-                                         doc="relaxation ε ladder of the homotopy")
-    two_stage: bool = option(False, doc="solve without restitution first, then with (§6.1)")
-    restarts: int = option(8, lo=1, hi=1000, doc="multi-start attempts before giving up")
-    time_budget_s: float = option(600.0, lo=1.0, hi=1e6, doc="wall-time budget for all attempts")
-    noise: float = option(1.0, lo=0.0, hi=100.0, doc="scale of the random guess perturbation")
-    max_iter: int = option(1500, lo=10, hi=100000, doc="IPOPT iterations per solve")
-    land_tolerance: float = option(
-        0.02, lo=0.0, hi=10.0,
-        doc="a solved plan whose block lands farther than this from the requested target [m] "
-            "is kept only if no restart lands closer (a warm re-solve can stop in a local "
-            "optimum of its old contact mode)")
 
 
 def build_robot(cfg: RobotConfig, source: str = "<protocol>") -> RobotModel:

@@ -140,6 +140,13 @@ def parse(cls: type[T], data: Any, source: str, path: str = "") -> T:
     return obj
 
 
+def check_field(cls: type, name: str, value: Any, source: str, path: str) -> Any:
+    """``value`` checked against the type and range of field ``name`` of ``cls``, errors naming
+    ``source`` and ``path`` (a value from another file that will take that field's place)."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return _convert(value, typing.get_type_hints(cls)[name], source, path, f.metadata)
+
+
 def to_dict(obj: Any) -> Any:
     """Plain-data form of a config dataclass (tuples become lists), for JSON/YAML output."""
     if dataclasses.is_dataclass(obj):

@@ -17,10 +17,8 @@ import numpy as np
 
 from planners import modes as M
 from planners.compiled import compiled, stage_functions
+from planners.config import DEFAULT_SCHEDULE  # noqa: F401  (the ε ladder, re-exported)
 from planners.ocp import MultipleShooting
-
-#: ε ladder for φλ ≤ ε and the other products; the last rung is what the residual checks see.
-DEFAULT_SCHEDULE = (1e-3, 1e-5, 1e-7)
 
 #: a plan is usable only if every residual is below these (SI units of each product)
 TOLERANCES = {"dynamics": 1e-6, "complementarity": 1e-6, "restitution": 1e-6,

@@ -2,7 +2,16 @@
 
 A new task (ball, door, planar examples) is a module here with its config and a class
 implementing planners.ocp.Task; the transcription and the solvers do not change.
+``TASK_CONFIGS`` holds the config classes alone (light: what protocol validation needs);
+``TASKS`` adds the task classes, imported (with CasADi) on first use.
 """
-from planners.tasks.push_block import PushBlock, PushBlockConfig
+from planners.tasks.push_block_config import PushBlockConfig
 
-TASKS = {"push_block": (PushBlockConfig, PushBlock)}
+TASK_CONFIGS = {"push_block": PushBlockConfig}
+
+
+def __getattr__(name: str):
+    if name == "TASKS":
+        from planners.tasks.push_block import PushBlock
+        return {"push_block": (PushBlockConfig, PushBlock)}
+    raise AttributeError(f"module 'planners.tasks' has no attribute {name!r}")

@@ -1,0 +1,132 @@
+"""Protocol sections ``controller``, ``sim`` and ``rig``: configuration only.
+
+Plain dataclasses on planners.schema, importing no hardware, physics or solver library, so
+that validating a protocol stays light; lab.controller, lab.sim and lab.rig re-export them.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planners.schema import option
+
+GAZEBO_KP = (20.0, 50.0, 50.0, 50.0, 50.0)
+GAZEBO_KD = (10.0, 15.0, 15.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Protocol section ``controller``: per-joint gains and the loop rate."""
+
+    kp: tuple[float, ...] = option(GAZEBO_KP, lo=0.0, hi=1e5, doc="position gains [N·m/rad]")
+    kd: tuple[float, ...] = option(GAZEBO_KD, lo=0.0, hi=1e4, doc="velocity gains [N·m·s/rad]")
+    ki: tuple[float, ...] = option((), lo=0.0, hi=1e5,
+                                   doc="integral gains [N·m/(rad·s)], small if any; "
+                                       "empty = no integral term")
+    integral_limit: float = option(5.0, lo=0.0, hi=1e4,
+                                   doc="anti-windup bound on |k_i ∫e dt| per joint [N·m]")
+    rate_hz: float = option(1000.0, lo=1.0, hi=1e5, doc="control rate [Hz]")
+    timing: str = option("integrator", choices=("integrator", "stage"),
+                         doc="integrator: q̇_opt and τ_opt read h_s/2 ahead, where the plan's "
+                             "semi-implicit Euler puts them (module doc); stage: (4.14)–(4.15) "
+                             "at the stage times")
+
+    def validate(self):
+        if len(self.kd) != len(self.kp):
+            return "kd", f"needs one gain per joint, as kp ({len(self.kp)}), got {len(self.kd)}"
+        if self.ki and len(self.ki) != len(self.kp):
+            return "ki", f"needs one gain per joint, as kp ({len(self.kp)}), got {len(self.ki)}"
+        return None
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Spreads for repetitions (all 0: the nominal experiment).  Physical parameters are drawn
+    uniformly in ±spread (bounded, so μ and m stay physical); the force-sensor noise is a
+    Gaussian standard deviation per sample."""
+
+    mu_s: float = option(0.0, lo=0.0, hi=1.0, doc="± block–table friction coefficient")
+    mass: float = option(0.0, lo=0.0, hi=10.0, doc="± block mass [kg]")
+    placement: float = option(0.0, lo=0.0, hi=0.5, doc="± offset of the block centre, x and y [m]")
+    yaw: float = option(0.0, lo=0.0, hi=math.pi, doc="± block yaw [rad]")
+    force_noise: float = option(0.0, lo=0.0, hi=1000.0,
+                                doc="σ of the measured normal force's noise [N]")
+
+    def sample(self, rng: np.random.Generator, mu_s: float, mass: float) -> "Perturbation":
+        """One draw around the nominal μ and m (always five uniforms, so that a seed gives the
+        same placement whatever the spreads)."""
+        u = rng.uniform(-1.0, 1.0, size=5)
+        return Perturbation(mu_s=max(0.0, mu_s + self.mu_s * u[0]),
+                            mass=max(0.05 * mass, mass + self.mass * u[1]),
+                            offset=(self.placement * u[2], self.placement * u[3]),
+                            yaw_offset=self.yaw * u[4], force_noise=self.force_noise)
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """The values one repetition ran with."""
+
+    mu_s: float
+    mass: float
+    offset: tuple[float, float]
+    yaw_offset: float
+    force_noise: float
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Protocol section ``sim``: the simulated world and when a run is over."""
+
+    physics_rate_hz: float = option(1000.0, lo=10.0, hi=1e6, doc="pybullet step rate [Hz]")
+    block_model: str = option("free", choices=("free", "planar"),
+                              doc="free: a rigid box on the table (it can tip); planar: the "
+                                  "planner's 3-DOF block (6.1) with Coulomb friction μ m g")
+    mu_s: float | None = option(None, lo=0.0, hi=2.0,
+                                doc="block–table friction override (default task.block.mu_s)")
+    tool_friction: float = option(0.0, lo=0.0, hi=2.0,
+                                  doc="tool–block friction; 0 = frictionless as in the plan")
+    solver_iterations: int = option(50, lo=1, hi=10000, doc="pybullet constraint iterations")
+    rest_speed: float = option(1e-3, lo=0.0, hi=1.0, doc="block 'at rest' below this [m/s]")
+    rest_time: float = option(0.1, lo=0.0, hi=10.0, doc="... for this long [s]")
+    max_settle_s: float = option(3.0, lo=0.0, hi=60.0,
+                                 doc="cap on the time simulated past the horizon [s]")
+    upright_tilt: float = option(0.1, lo=0.0, hi=math.pi,
+                                 doc="the block counts as upright below this tilt [rad]")
+    randomization: Randomization = option(default_factory=Randomization)
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Protocol section ``rig``."""
+
+    kind: str = option("sim", choices=("sim", "hardware"))
+    # drives (both kinds): MIT-mode ranges of the drive model, one CAN id per actuated joint
+    drive_ids: tuple[int, ...] = option((1, 2, 3, 4, 5), lo=1, hi=127,
+                                        doc="standard (11-bit) CAN ids; the drives' replies "
+                                            "carry the id in one byte and 0 is the host")
+    p_range: float = option(12.5, lo=0.1, hi=1000.0, doc="MIT position range ± [rad]")
+    v_range: float = option(30.0, lo=0.1, hi=1000.0, doc="MIT velocity range ± [rad/s]")
+    t_range: float = option(40.0, lo=0.1, hi=1000.0, doc="MIT torque range ± [N·m]")
+    kp_max: float = option(500.0, lo=1.0, hi=1e5)
+    kd_max: float = option(20.0, lo=0.1, hi=1e4)
+    watchdog_cycles: int = option(5, lo=1, hi=1000)
+    damping_kd: float = option(2.0, lo=0.0, hi=100.0, doc="Kd of the safe (damping) state")
+    # hardware only
+    can_interface: str = option("socketcan")
+    can_channel: str = option("can0")
+    ft_address: str = option("192.168.1.1", doc="ATI Net F/T address")
+    ft_counts_per_force: float = option(1e6, lo=1.0)
+    ft_counts_per_torque: float = option(1e6, lo=1.0)
+    # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are
+    #  the protocol's `sim` section, SimConfig above; the loop rate is controller.rate_hz)
+
+    def validate(self):
+        if self.damping_kd > self.kd_max:
+            return "damping_kd", f"{self.damping_kd} exceeds the drives' kd_max ({self.kd_max})"
+        return None

@@ -1,0 +1,77 @@
+"""Validation before anything: every file a command will use, checked in one pass.
+
+`lab plan`, `lab sim` and `lab run` call these before a run folder exists, a rig starts or a
+solver runs.  lab.protocol checks the protocol on its own (schema and the rules between its
+sections); here are the checks that need another file or the robot model: the URDF with the
+protocol's joints and start configuration, the friction calibration against the task's
+ranges, and a plan against the protocol's robot, limits and horizon.  Every error is a
+ConfigError or PlanError naming the file and the field (exit 2).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from calibration import friction as F
+from lab import protocol as P
+from planners import plan as plan_file
+from planners.plan import Plan, PlanError
+
+
+def protocol(path: str | Path, rig_kind: str | None = None) -> P.Protocol:
+    """The protocol, with ``rig_kind`` (``lab run --rig``) in place of its rig.kind."""
+    proto = P.load(path)
+    if rig_kind:
+        proto = dataclasses.replace(proto, rig=dataclasses.replace(proto.rig, kind=rig_kind))
+    return proto
+
+
+def robot_model(proto: P.Protocol):
+    """The RobotModel of the protocol's ``robot`` (URDF, joints, q_start inside the limits)."""
+    from planners.problem import build_robot
+    return build_robot(proto.robot, str(proto.path))
+
+
+def calibrated_task(proto: P.Protocol):
+    """(calibration, task with the calibrated block) — the calibration file must exist, parse
+    and lie inside the task's ranges."""
+    path = proto.calibration_path()
+    cal = F.load(path)
+    return cal, F.calibrated_task(proto.task, cal, str(path))
+
+
+def plan(path: str | Path, proto: P.Protocol, model=None) -> Plan:
+    """A solved plan file that fits the protocol (see lab.sim.check_plan)."""
+    from lab.sim import check_plan
+    p = plan_file.load(path, require_usable=True)
+    check_plan(p, proto.robot, proto.task, str(path), model)
+    return p
+
+
+def warm_plan(path: str | Path, proto: P.Protocol) -> Plan:
+    """A plan to warm-start the protocol's NLP from: same joints, same number of stages."""
+    p = plan_file.load(path)
+    if tuple(p.joint_names) != tuple(proto.robot.actuated_joints):
+        raise PlanError(str(path), "joint_names", f"plan is for joints {list(p.joint_names)}, "
+                        f"the protocol's robot has {list(proto.robot.actuated_joints)}")
+    if p.N != proto.task.stages:
+        raise PlanError(str(path), "arrays.t", f"plan has {p.N} stages, the protocol's "
+                        f"task.stages is {proto.task.stages}")
+    return p
+
+
+@dataclass
+class RunChecks:
+    """What `lab run` learnt before the run folder exists."""
+
+    robot: object                 # planners.robot.RobotModel
+    calibration: F.FrictionCalibration | None
+
+
+def for_run(proto: P.Protocol) -> RunChecks:
+    """Everything `lab run` reads, checked: the robot model, and the calibration if the
+    procedure has the friction step."""
+    model = robot_model(proto)
+    cal = calibrated_task(proto)[0] if any(s.name == "friction" for s in proto.steps) else None
+    return RunChecks(model, cal)

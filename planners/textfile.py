@@ -1,0 +1,110 @@
+"""Reading the files a person hands us: UTF-8 text of bounded size, and YAML that cannot bomb.
+
+Protocols, calibrations and plans come from people and other programs.  Whatever is wrong
+with such a file — binary, too large, duplicate keys, an alias bomb, nesting without end —
+becomes one error naming the file, the field and what is allowed, raised before anything is
+built (never a UnicodeDecodeError or a RecursionError from deep inside).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+from planners.schema import ConfigError
+
+#: protocol and calibration files are a few kB; anything this large is not one
+MAX_CONFIG_BYTES = 1 << 20
+#: YAML values after alias expansion (an exp*.yaml has about 200)
+MAX_YAML_VALUES = 100_000
+
+ErrorType = Callable[[str, str, str], Exception]
+
+
+def read_text(path: str | Path, kind: str, max_bytes: int = MAX_CONFIG_BYTES,
+              error: ErrorType = ConfigError) -> str:
+    """The file's text: it must exist, be at most ``max_bytes`` long and be UTF-8."""
+    path = Path(path)
+    src = str(path)
+    if not path.is_file():
+        raise error(src, "<file>", f"no such {kind} file")
+    try:
+        with path.open("rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise error(src, "<file>", f"cannot be read: {exc.strerror or exc}") from None
+    if len(data) > max_bytes:
+        raise error(src, "<file>", f"larger than {max_bytes} bytes: not a {kind} file")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(src, "<file>", f"not UTF-8 text (byte {exc.start}): a {kind} file is "
+                    "a text file") from None
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader; documents are checked as node graphs before any value is constructed."""
+
+
+def _key_text(node) -> str:
+    return str(node.value) if isinstance(node, yaml.ScalarNode) else f"<{node.tag}>"
+
+
+def _check_nodes(root, src: str) -> None:
+    """Duplicate keys, recursive aliases and the size after alias expansion, with field paths."""
+    sizes: dict[int, int] = {}
+    busy: set[int] = set()
+
+    def size(node, path: str) -> int:
+        key = id(node)
+        if key in sizes:                       # an alias of a node already counted
+            return sizes[key]
+        if key in busy:
+            raise ConfigError(src, path or "<top>", "a recursive YAML alias")
+        busy.add(key)
+        n = 1
+        if isinstance(node, yaml.SequenceNode):
+            for i, child in enumerate(node.value):
+                n += size(child, f"{path}[{i}]")
+        elif isinstance(node, yaml.MappingNode):
+            seen = set()
+            for k, v in node.value:
+                name = _key_text(k)
+                where = f"{path}.{name}" if path else name
+                if isinstance(k, yaml.ScalarNode) and k.tag != "tag:yaml.org,2002:merge":
+                    if name in seen:
+                        raise ConfigError(src, where, f"duplicate key (again on line "
+                                          f"{k.start_mark.line + 1}): each key may appear once")
+                    seen.add(name)
+                n += size(k, where) + size(v, where)
+        busy.discard(key)
+        sizes[key] = n
+        if n > MAX_YAML_VALUES:
+            raise ConfigError(src, path or "<top>", f"expands to more than {MAX_YAML_VALUES} "
+                              "values (YAML aliases): refused")
+        return n
+
+    size(root, "")
+
+
+def parse_yaml(text: str, src: str) -> Any:
+    """YAML text to plain data (None for an empty document), refusing what _check_nodes finds."""
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_nodes(node, src)
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        raise ConfigError(src, "<file>", f"not valid YAML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(src, "<file>", "nested too deeply to be a configuration file") from None
+    finally:
+        loader.dispose()
+
+
+def load_yaml(path: str | Path, kind: str) -> Any:
+    """A YAML configuration file (protocol, calibration) as plain data."""
+    return parse_yaml(read_text(path, kind), str(path))
