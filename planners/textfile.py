@@ -18,6 +18,8 @@ from planners.schema import ConfigError
 MAX_CONFIG_BYTES = 1 << 20
 #: YAML values after alias expansion (an exp*.yaml has about 200)
 MAX_YAML_VALUES = 100_000
+#: nesting of [ ] and { } (PyYAML's scanner takes quadratic time on deep flow nesting)
+MAX_FLOW_DEPTH = 64
 
 ErrorType = Callable[[str, str, str], Exception]
 
@@ -90,6 +92,15 @@ def _check_nodes(root, src: str) -> None:
 
 def parse_yaml(text: str, src: str) -> Any:
     """YAML text to plain data (None for an empty document), refusing what _check_nodes finds."""
+    depth = 0
+    for ch in text:                   # brackets in strings only make this stricter, never laxer
+        if ch in "[{":
+            depth += 1
+            if depth > MAX_FLOW_DEPTH:
+                raise ConfigError(src, "<file>", f"nested deeper than {MAX_FLOW_DEPTH} levels: "
+                                  "not a configuration file")
+        elif ch in "]}":
+            depth -= 1
     loader = _Loader(text)
     try:
         node = loader.get_single_node()
