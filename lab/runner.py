@@ -364,20 +364,30 @@ class Runner:
             r = self.runner
             rig = r.rig
             self.rec = Recorder(self.path, time_ns=rig.clock.now_ns)
-            self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
-            self.rec.add_attachment("protocol.yaml", "application/yaml",
-                                    (r.run_dir / "protocol.yaml").read_bytes())
-            cal = r.run_dir / "calibration.yaml"
-            if cal.is_file():
-                self.rec.add_attachment("calibration.yaml", "application/yaml", cal.read_bytes())
-            if self.plan is not None:
-                self.rec.add_attachment("plan.json", "application/json",
-                                        plan_file.dumps(self.plan).encode())
             rig.attach(self.rec)
+            try:                     # a stop signal here too leaves a closed file with the event
+                self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
+                self.rec.add_attachment("protocol.yaml", "application/yaml",
+                                        (r.run_dir / "protocol.yaml").read_bytes())
+                cal = r.run_dir / "calibration.yaml"
+                if cal.is_file():
+                    self.rec.add_attachment("calibration.yaml", "application/yaml",
+                                            cal.read_bytes())
+                if self.plan is not None:
+                    self.rec.add_attachment("plan.json", "application/json",
+                                            plan_file.dumps(self.plan).encode())
+            except BaseException as exc:
+                self.__exit__(type(exc), exc, exc.__traceback__)
+                raise
             return self.rec
 
         def __exit__(self, exc_type, exc, tb):
             rig = self.runner.rig
+            if exc is not None and not isinstance(exc, (DriveFault, RunAborted)):
+                try:                 # a crash: the safe sequence now, while this file records it
+                    rig.estop(f"{type(exc).__name__}: {exc}")
+                except Exception:    # noqa: BLE001 - the original exception is what matters
+                    pass
             if exc is not None:
                 kind = "estop" if isinstance(exc, (EmergencyStop, KeyboardInterrupt)) else "fault"
                 self.rec.log_event(kind, f"{type(exc).__name__}: {exc}", rig.clock.now_ns(),

@@ -1,0 +1,145 @@
+"""Every stop is a safe stop (issue 12, What 2): SIGINT, SIGTERM and SIGHUP during `lab run` are
+an e-stop — the safe sequence on the drives, the event in the open MCAP, summary.json with the
+outcome — and so is an unexpected exception anywhere in a step (outcome `crashed`)."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from drivers.faults import EmergencyStop
+from lab import protocol as P
+from lab.recorder import read_recording
+from lab.runner import Runner
+
+
+def _protocol(tmp_path, repo, steps, **edits):
+    data = yaml.safe_load((repo / "protocols" / "exp3.yaml").read_text())
+    data["steps"] = steps
+    data.update(edits)
+    path = tmp_path / "stop.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGINT"])
+def test_signal_before_the_rig_exists_stops_with_summary(tmp_path, repo, monkeypatch, sig):
+    """A signal while no drive is commanded (here: the friction step) still ends the run as an
+    e-stop with summary.json, and the process's own handlers come back afterwards."""
+    proto = P.load(_protocol(tmp_path, repo, ["friction"]))
+    signum = getattr(signal, sig)
+    before = signal.getsignal(signum)
+
+    def friction_then_signal(self, cfg):
+        os.kill(os.getpid(), signum)          # delivered in the main thread, inside the step
+
+    monkeypatch.setattr(Runner, "step_friction", friction_then_signal)
+    runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True)
+    with pytest.raises(EmergencyStop, match=sig):
+        runner.run()
+    doc = json.loads((runner.run_dir / "summary.json").read_text())
+    assert doc["status"] == "estop" and sig in doc["message"]
+    assert runner.stop_signal == sig
+    assert signal.getsignal(signum) is before
+
+
+@pytest.mark.parametrize("exc", [ZeroDivisionError("division by zero"), KeyError("block_x"),
+                                 TypeError("'NoneType' object is not subscriptable")])
+def test_unexpected_exception_leaves_crashed_summary(tmp_path, repo, monkeypatch, exc):
+    proto = P.load(_protocol(tmp_path, repo, ["friction"]))
+
+    def broken(self, cfg):
+        raise exc
+
+    monkeypatch.setattr(Runner, "step_friction", broken)
+    runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True)
+    with pytest.raises(type(exc)):
+        runner.run()
+    doc = json.loads((runner.run_dir / "summary.json").read_text())
+    assert doc["status"] == "crashed"
+    assert doc["message"] == f"{type(exc).__name__}: {exc}"
+    assert "Traceback" in doc["traceback"] and "broken" in doc["traceback"]
+
+
+def test_crash_exit_code(tmp_path, repo, monkeypatch, capsys):
+    from lab import cli
+    from lab import runner as runner_module
+
+    path = _protocol(tmp_path, repo, ["friction"])
+    monkeypatch.setattr(runner_module, "REPO", tmp_path)          # runs land in tmp_path/data
+    monkeypatch.setattr(Runner, "step_friction", lambda self, cfg: 1 / 0)
+    assert cli.main(["run", str(path), "--quiet"]) == cli.EXIT_CRASHED == 3
+    assert "CRASHED: ZeroDivisionError" in capsys.readouterr().err
+    (summary,) = (tmp_path / "data" / "runs").glob("*/summary.json")
+    assert json.loads(summary.read_text())["status"] == "crashed"
+
+
+def _safe_tail(rec, drive_ids):
+    """The frames sent last: exit motor mode to every drive, after the e-stop event."""
+    from drivers.mit_protocol import special_frame_kind
+    tx = [(lt, m["id"], bytes.fromhex(m["data"])) for t, lt, m in rec.messages if t == "/can/tx"]
+    exits = {i for _, i, d in tx[-len(drive_ids):] if special_frame_kind(d) == "exit_motor_mode"}
+    return exits == set(drive_ids)
+
+
+@pytest.mark.slow
+def test_crash_inside_execute_is_a_safe_stop(tmp_path, repo):
+    proto = P.load(_protocol(tmp_path, repo, ["friction", "plan", {"execute": {"repetitions": 1}}]))
+
+    def on_cycle(runner, step, i):
+        if step == "execute" and i == 200:
+            raise RuntimeError("a bug in a step")
+
+    runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True, on_cycle=on_cycle)
+    with pytest.raises(RuntimeError, match="a bug"):
+        runner.run()
+    doc = json.loads((runner.run_dir / "summary.json").read_text())
+    assert doc["status"] == "crashed" and "a bug in a step" in doc["message"]
+    rec = read_recording(runner.run_dir / "execute_rep01.mcap")
+    assert rec.complete
+    events = [m for t, _, m in rec.messages if t == "/events"]
+    assert any("a bug in a step" in e.get("message", "") for e in events)
+    assert _safe_tail(rec, proto.rig.drive_ids)        # the rig closed through the safe sequence
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGHUP", 129)])
+def test_signal_during_execute_is_an_estop(tmp_path, repo, sig, code):
+    path = _protocol(tmp_path, repo, ["friction", "plan", {"execute": {"repetitions": 1}}])
+    runs = repo / "data" / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    before = set(runs.iterdir())
+    proc = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(path), "--quiet"],
+                            cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run_dir = None
+    try:
+        deadline = time.monotonic() + 300
+        while proc.poll() is None and time.monotonic() < deadline:
+            new = [d for d in set(runs.iterdir()) - before if (d / "execute_rep01.mcap").exists()]
+            if new:                                  # execute has started: the rig is moving
+                run_dir = new[0]
+                break
+            time.sleep(0.02)
+        assert run_dir is not None, proc.communicate(timeout=60)[1][-2000:]
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == code, err[-2000:]
+        assert "E-STOP" in err and sig in err and "Traceback" not in err
+        doc = json.loads((run_dir / "summary.json").read_text())
+        assert doc["status"] == "estop" and sig in doc["message"]
+        rec = read_recording(run_dir / "execute_rep01.mcap")
+        assert rec.complete                              # closed properly after the stop
+        estops = [m for t, _, m in rec.messages if t == "/events" and m.get("kind") == "estop"]
+        assert estops and any(sig in m.get("message", "") for m in estops)
+        assert _safe_tail(rec, [1, 2, 3, 4, 5])
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        for d in set(runs.iterdir()) - before:
+            shutil.rmtree(d, ignore_errors=True)
