@@ -32,7 +32,7 @@ def _ask_float(prompt: str, inp, out, allow_empty: bool = False) -> float | None
             return None
         try:
             value = float(text.replace(",", "."))
-            if value > 0:
+            if 0 < value < float("inf"):              # nan and inf are not readings
                 return value
         except ValueError:
             pass

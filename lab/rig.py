@@ -26,7 +26,7 @@ from lab.clock import RealTimeClock, SimClock
 from lab.config import RigConfig
 from lab.controller import DriveCommand
 from lab.recorder import stamp
-from planners.problem import RobotConfig
+from planners.config import RobotConfig
 from planners.robot import RobotModel
 
 

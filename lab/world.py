@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
-from planners.problem import RobotConfig
+from planners.config import RobotConfig
 
 GRAVITY = 9.81
 TABLE_FRICTION = 1.0          # pybullet multiplies the two bodies' coefficients

@@ -108,7 +108,7 @@ def test_crash_inside_execute_is_a_safe_stop(tmp_path, repo):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGHUP", 129)])
+@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGHUP", 129), ("SIGINT", 130)])
 def test_signal_during_execute_is_an_estop(tmp_path, repo, sig, code):
     path = _protocol(tmp_path, repo, ["friction", "plan", {"execute": {"repetitions": 1}}])
     runs = repo / "data" / "runs"

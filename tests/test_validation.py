@@ -353,3 +353,14 @@ def test_protocol_import_is_light(repo):
     proto = load(repo / "protocols" / "exp2.yaml")
     assert isinstance(proto.robot, RobotConfig) and isinstance(proto.solver, SolverConfig)
     assert isinstance(proto.controller, ControllerConfig)
+
+
+def test_wizard_asks_again_for_nan_inf_or_negative_mass():
+    import io
+
+    from calibration import wizard
+    out = io.StringIO()
+    cal = wizard.run(io.StringIO("nan\ninf\n-1\n1.4\n"), out, readings=[0.19, 0.18, 0.185],
+                     note="test")
+    assert cal.block_mass == 1.4
+    assert out.getvalue().count("is not a positive number") == 3
