@@ -10,38 +10,37 @@ ConfigError or PlanError naming the file and the field (exit 2).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from pathlib import Path
 
-from calibration import friction as F
-from lab import protocol as P
+from calibration import friction
+from lab.protocol import Protocol, load as load_protocol
 from planners import plan as plan_file
 from planners.plan import Plan, PlanError
 
 
-def protocol(path: str | Path, rig_kind: str | None = None) -> P.Protocol:
+def protocol(path: str | Path, rig_kind: str | None = None) -> Protocol:
     """The protocol, with ``rig_kind`` (``lab run --rig``) in place of its rig.kind."""
-    proto = P.load(path)
+    proto = load_protocol(path)
     if rig_kind:
         proto = dataclasses.replace(proto, rig=dataclasses.replace(proto.rig, kind=rig_kind))
     return proto
 
 
-def robot_model(proto: P.Protocol):
+def robot_model(proto: Protocol):
     """The RobotModel of the protocol's ``robot`` (URDF, joints, q_start inside the limits)."""
     from planners.problem import build_robot
     return build_robot(proto.robot, str(proto.path))
 
 
-def calibrated_task(proto: P.Protocol):
+def calibrated_task(proto: Protocol):
     """(calibration, task with the calibrated block) — the calibration file must exist, parse
     and lie inside the task's ranges."""
     path = proto.calibration_path()
-    cal = F.load(path)
-    return cal, F.calibrated_task(proto.task, cal, str(path))
+    cal = friction.load(path)
+    return cal, friction.calibrated_task(proto.task, cal, str(path))
 
 
-def plan(path: str | Path, proto: P.Protocol, model=None) -> Plan:
+def plan(path: str | Path, proto: Protocol, model=None) -> Plan:
     """A solved plan file that fits the protocol (see lab.sim.check_plan)."""
     from lab.sim import check_plan
     p = plan_file.load(path, require_usable=True)
@@ -49,7 +48,7 @@ def plan(path: str | Path, proto: P.Protocol, model=None) -> Plan:
     return p
 
 
-def warm_plan(path: str | Path, proto: P.Protocol) -> Plan:
+def warm_plan(path: str | Path, proto: Protocol) -> Plan:
     """A plan to warm-start the protocol's NLP from: same joints, same number of stages."""
     p = plan_file.load(path)
     if tuple(p.joint_names) != tuple(proto.robot.actuated_joints):
@@ -61,17 +60,10 @@ def warm_plan(path: str | Path, proto: P.Protocol) -> Plan:
     return p
 
 
-@dataclass
-class RunChecks:
-    """What `lab run` learnt before the run folder exists."""
-
-    robot: object                 # planners.robot.RobotModel
-    calibration: F.FrictionCalibration | None
-
-
-def for_run(proto: P.Protocol) -> RunChecks:
-    """Everything `lab run` reads, checked: the robot model, and the calibration if the
-    procedure has the friction step."""
+def for_run(proto: Protocol):
+    """Everything `lab run` reads, checked: the robot model (returned), and the calibration if
+    the procedure has the friction step."""
     model = robot_model(proto)
-    cal = calibrated_task(proto)[0] if any(s.name == "friction" for s in proto.steps) else None
-    return RunChecks(model, cal)
+    if any(s.name == "friction" for s in proto.steps):
+        calibrated_task(proto)
+    return model

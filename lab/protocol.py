@@ -124,7 +124,7 @@ def _largest(limit) -> float:
 
 def check_sections(proto: Protocol, src: str) -> None:
     """The rules that join sections, each stated once (a section's own rules are its
-    ``validate``).  Also run after ``lab run --rig`` replaces the rig kind."""
+    ``validate``; those that need the robot model or another file are in lab.preflight)."""
     robot, ctrl, rig, n = proto.robot, proto.controller, proto.rig, len(proto.robot.actuated_joints)
     _per_joint(proto.task.torque_weights, n, src, "task.torque_weights", "weight")
     _per_joint(ctrl.kp, n, src, "controller.kp", "gain")

@@ -136,7 +136,7 @@ class Runner:
             n += 1
             self.run_dir = base / f"{stamp}-{protocol.name}-{n}"
         # validation before anything: robot model, calibration (a ConfigError, no folder yet)
-        self.robot = preflight.for_run(protocol).robot
+        self.robot = preflight.for_run(protocol)
         self.summary = RunSummary(str(self.run_dir), protocol.name, protocol.rig.kind)
         self.rig = None
         self.plan: Plan | None = None
