@@ -74,7 +74,8 @@ class RunSummary:
     report: str = ""
 
     def write(self, path: Path) -> None:
-        path.write_text(json.dumps(dataclasses.asdict(self), indent=1, default=float))
+        from files.atomic import write_atomic
+        write_atomic(path, json.dumps(dataclasses.asdict(self), indent=1, default=float))
 
 
 def _bar(total: int, desc: str, quiet: bool):

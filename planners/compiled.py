@@ -22,6 +22,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from files.atomic import atomic_path
+
 REPO = Path(__file__).resolve().parent.parent
 NAMES = ("sg", "sjac", "sl", "sgl", "sh", "tg", "tjac", "tl", "tgl", "th")
 
@@ -79,8 +81,7 @@ def compiled(functions: dict[str, ca.Function], compiler: str = "gcc",
             lib.parent.mkdir(parents=True, exist_ok=True)
             log(f"compiling NLP derivatives ({len(src) / 1e6:.1f} MB of C, once per problem "
                 f"structure) -> {lib}")
-            part = lib.with_suffix(f".{os.getpid()}.part")
-            subprocess.run([compiler, *flags, "-fPIC", "-shared", str(Path(tmp, "cio_stage.c")),
-                            "-o", str(part)], check=True)
-            part.replace(lib)           # atomic: parallel builds never load a half-written .so
+            with atomic_path(lib) as part:  # parallel builds never load a half-written .so
+                subprocess.run([compiler, *flags, "-fPIC", "-shared",
+                                str(Path(tmp, "cio_stage.c")), "-o", str(part)], check=True)
     return {name: ca.external(name, str(lib)) for name in NAMES}

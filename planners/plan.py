@@ -139,12 +139,8 @@ def dumps(plan: Plan) -> str:
 
 
 def save(plan: Plan, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(dumps(plan))
-    tmp.replace(path)                      # never leave a half-written plan behind
-    return path
+    from files.atomic import write_atomic
+    return write_atomic(path, dumps(plan))  # never a half-written plan, never a shared temp name
 
 
 def load(path: str | Path, require_usable: bool = False) -> Plan:
