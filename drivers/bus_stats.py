@@ -11,10 +11,12 @@ import numpy as np
 class FrameCounters:
     sent: int = 0
     received: int = 0
-    malformed_length: int = 0   # reply with a length other than 6 or 8
+    malformed_length: int = 0   # reply length (or DLC) not one the drive sends
     unknown_id: int = 0         # reply naming a drive id that is not configured
     foreign_id: int = 0         # frame on an arbitration id other than host_id
     error_frames: int = 0
+    extended_id: int = 0        # 29-bit frame: never a drive's reply
+    remote_frames: int = 0      # remote-transmission request: carries no reply
     duplicates: int = 0         # second reply of one drive within a cycle
     stale: int = 0              # frames already queued when a cycle started
     clamped: int = 0            # commands changed by the per-joint clamps

@@ -23,8 +23,15 @@ then exit motor mode -- and then raises a :class:`~drivers.faults.DriveFault`
 naming the drive and the reason):
 
 * commands are clamped to the per-joint limits before packing;
-* NaN / inf in any command field -> :class:`NonFiniteCommandFault`, nothing of
-  that cycle is sent;
+* NaN / inf in any command field -> :class:`NonFiniteCommandFault`, a field that
+  is no number (None, ...) or commands that do not match the drives ->
+  :class:`InvalidCommandFault`; nothing of that cycle is sent;
+* an 8-byte reply with a non-zero error code -> :class:`DriveErrorFault`, with a
+  temperature above ``bus.max_temperature_c`` -> :class:`OverTemperatureFault`
+  (temperature and error code go to the recorder whenever they change);
+* any other exception inside a cycle (lock-step hook, recorder, ...) ->
+  :class:`CycleErrorFault` (the exception is its ``__cause__``): the bus never
+  stays ARMED with the drives holding their last command;
 * a drive missing K consecutive replies -> :class:`WatchdogFault`;
 * no frame at all for K cycles -> :class:`BusSilentFault`;
 * a decoded reply outside joint limits + margin -> :class:`OutOfRangeFault`;
@@ -32,8 +39,13 @@ naming the drive and the reason):
 * :meth:`DriveBus.estop` (or SIGINT with :meth:`install_sigint_handler`) ->
   :class:`EmergencyStop`.
 
-Malformed frames (wrong length, unknown drive id, foreign arbitration id) are
-counted in :attr:`DriveBus.stats` and ignored.
+Only standard-id data frames on the host id, of a reply length the drive is
+configured for, naming a configured drive, are taken as replies; everything else
+(extended-id or remote frames, wrong length or DLC, unknown drive id, foreign
+arbitration id) is counted in :attr:`DriveBus.stats` and ignored.
+
+The safe-state damping of a joint never exceeds its own ``kd_max`` (clamped, with
+a warning and a ``safe_damping_clamped`` event).
 """
 
 from __future__ import annotations
@@ -43,6 +55,7 @@ import math
 import signal
 import threading
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable, Mapping, Protocol, Sequence
@@ -52,8 +65,9 @@ import numpy as np
 
 from .bus_stats import CycleStats
 from .drive_config import DriveBusConfig, DriveSpec
-from .faults import (BusErrorFault, BusSilentFault, DriveFault, EmergencyStop, LifecycleError,
-                     NonFiniteCommandFault, OutOfRangeFault, WatchdogFault)
+from .faults import (BusErrorFault, BusSilentFault, CycleErrorFault, DriveErrorFault, DriveFault,
+                     EmergencyStop, InvalidCommandFault, LifecycleError, NonFiniteCommandFault,
+                     OutOfRangeFault, OverTemperatureFault, WatchdogFault)
 from .mit_protocol import (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, REPLY_LENGTHS, ZERO_POSITION,
                            MitCommand, MitReply, pack_command, unpack_reply)
 
@@ -91,6 +105,7 @@ class JointState:
     fresh: bool = True
     temperature_raw: int | None = None
     error_code: int | None = None
+    temperature_c: float | None = None  # from temperature_raw with the drive model's offset
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,6 +143,10 @@ class BusRecorder(Protocol):
 
     def log_event(self, kind: str, message: str, t_ns: int, drive: str | None = None,
                   level: str = "info") -> None: ...
+
+    # optional (called only if the recorder has it): 8-byte reply status, on change
+    def log_drive_status(self, names: Sequence[str], temperatures_c: Sequence[float | None],
+                         error_codes: Sequence[int | None], t_ns: int) -> None: ...
 
 
 _FIELDS = ("position", "velocity", "kp", "kd", "torque_ff")
@@ -167,6 +186,8 @@ class DriveBus:
         self._by_name = {d.name: i for i, d in enumerate(self.drives)}
         self._clamps = [(d.limits.q_min, d.limits.q_max, d.limits.v_max, d.kp_max, d.kd_max,
                          d.limits.tau_max) for d in self.drives]
+        self._safe_kd, self._safe_kd_note = _safe_damping(config)
+        self._status: list[tuple[int | None, int | None]] = [(None, None)] * len(self.drives)
         self._missed = [0] * len(self.drives)
         self._silent = 0
         nan = float("nan")
@@ -183,6 +204,9 @@ class DriveBus:
         self._k = b.watchdog_cycles
         self._k_silent = b.k_silent
         self._margin = b.reply_margin
+        self._max_temp = b.max_temperature_c
+        self._lengths = [REPLY_LENGTHS if d.reply_length is None else (d.reply_length,)
+                         for d in self.drives]
 
     # ------------------------------------------------------------------ state
     @property
@@ -241,6 +265,8 @@ class DriveBus:
             self._drain_stale()
             self._state = BusState.CONFIGURED
             self._event("configured", f"{len(self.drives)} drives on {self.config.bus.channel}")
+            if self._safe_kd_note:
+                self._event("safe_damping_clamped", self._safe_kd_note, level="warning")
 
     def read_states(self) -> CycleResult:
         """CONFIGURED only: query every drive (exit-motor-mode frame, a no-op at
@@ -302,30 +328,43 @@ class DriveBus:
             if self._state is BusState.FAULTED and self._fault is not None:
                 raise self._fault.again()  # a loop that ignored the fault sees it again
             self._require(BusState.ARMED, action="send commands")
-            cmds = self._ordered(commands)
-            frames = self._pack_checked(cmds)
-            self._check_estop_pending()  # last chance before the frames go out
-            try:
-                replies, t_ns, latency = self._transact(frames, on_sent)
-            except can.CanError as e:
-                self._fail(BusErrorFault(f"send failed: {e}"))
-            except Exception as e:  # the hook (simulated world) or the bus broke mid-cycle
-                self._enter_fault(BusErrorFault(f"unexpected error during cycle: {e!r}"))
-                raise
-            self._check_estop_pending()
-            result = self._update_states(replies, t_ns, check=True)
-            self.stats.record_cycle(start, time.monotonic_ns(), latency)
-            return result
+            with self._faults_to_safe_state():
+                cmds = self._ordered(commands)
+                frames = self._pack_checked(cmds)
+                self._check_estop_pending()  # last chance before the frames go out
+                try:
+                    replies, t_ns, latency = self._transact(frames, on_sent)
+                except can.CanError as e:
+                    self._fail(BusErrorFault(f"send failed: {e}"))
+                self._check_estop_pending()
+                result = self._update_states(replies, t_ns, check=True)
+                self.stats.record_cycle(start, time.monotonic_ns(), latency)
+                return result
 
     def cycle_arrays(self, position, velocity=0.0, kp=0.0, kd=0.0, torque_ff=0.0,
                      on_sent: Callable[[], None] | None = None) -> CycleResult:
         """:meth:`cycle` from arrays (or scalars broadcast to all joints)."""
         n = len(self.drives)
-        cols = [np.broadcast_to(np.asarray(x, dtype=float), (n,))
-                for x in (position, velocity, kp, kd, torque_ff)]
+        if self._state is BusState.ARMED:
+            try:
+                cols = [np.broadcast_to(np.asarray(x, dtype=float), (n,))
+                        for x in (position, velocity, kp, kd, torque_ff)]
+            except (TypeError, ValueError) as e:
+                with self._operation():
+                    self._fail(InvalidCommandFault(f"command arrays for {n} drives: {e}"))
+        else:  # not armed: cycle() says why
+            cols = [np.zeros(n)] * 5
         cmds = [JointCommand(float(a), float(b), float(c), float(d), float(e))
                 for a, b, c, d, e in zip(*cols)]
         return self.cycle(cmds, on_sent)
+
+    def trip(self, fault: DriveFault) -> None:
+        """Put every drive in the safe state because of ``fault`` (raised by a layer
+        above: e.g. a stale sensor) and raise it; the bus is FAULTED afterwards."""
+        with self._operation():
+            if self._state is BusState.FAULTED and self._fault is not None:
+                raise self._fault.again()
+            self._fail(fault)
 
     def disarm(self) -> None:
         """ARMED -> CONFIGURED through the safe sequence (damping, exit)."""
@@ -411,11 +450,13 @@ class DriveBus:
             missing = [n for n in self.names if n not in commands]
             extra = [n for n in commands if n not in self._by_name]
             if missing or extra:
-                raise ValueError(f"commands by name: missing {missing}, unknown {extra}")
+                self._fail(InvalidCommandFault(
+                    f"commands by name: missing {missing}, unknown {extra}"))
             return [commands[n] for n in self.names]
         cmds = list(commands)
         if len(cmds) != len(self.drives):
-            raise ValueError(f"need {len(self.drives)} commands (one per drive), got {len(cmds)}")
+            self._fail(InvalidCommandFault(
+                f"need {len(self.drives)} commands (one per drive), got {len(cmds)}"))
         return cmds
 
     def _pack_checked(self, cmds: list[JointCommand]) -> list[bytes]:
@@ -423,13 +464,13 @@ class DriveBus:
         isfinite = math.isfinite
         rows = []
         for d, c in zip(self.drives, cmds):
-            row = (c.position, c.velocity, c.kp, c.kd, c.torque_ff)
-            if not isfinite(row[0] + row[1] + row[2] + row[3] + row[4]):  # fast path
-                for f, x in zip(_FIELDS, row):
-                    if not isfinite(x):
-                        self._fail(NonFiniteCommandFault(
-                            f"non-finite {f}={x!r} in command; nothing of this cycle was sent",
-                            d.name))
+            try:
+                row = (c.position, c.velocity, c.kp, c.kd, c.torque_ff)
+                ok = isfinite(row[0] + row[1] + row[2] + row[3] + row[4])  # fast path
+            except (AttributeError, TypeError):  # not a JointCommand, or a field is no number
+                ok = False
+            if not ok:
+                row = self._checked_row(d, c)
             rows.append(row)
         frames = []
         refs = []
@@ -450,6 +491,48 @@ class DriveBus:
             cols = list(zip(*refs))
             self.recorder.log_reference(self.names, *cols, t_ns=self._time_ns())
         return frames
+
+    def _checked_row(self, d: DriveSpec, c) -> tuple[float, ...]:
+        """The slow path of :meth:`_pack_checked`: say which field is wrong."""
+        out = []
+        for f in _FIELDS:
+            x = getattr(c, f, None)
+            try:
+                if isinstance(x, (str, bytes)):  # float("1") would pass: a string is a bug
+                    raise TypeError
+                xf = float(x)
+            except (TypeError, ValueError):
+                self._fail(InvalidCommandFault(
+                    f"{f}={x!r} in {type(c).__name__} is not a number; nothing of this cycle "
+                    "was sent", d.name))
+            if not math.isfinite(xf):
+                self._fail(NonFiniteCommandFault(
+                    f"non-finite {f}={x!r} in command; nothing of this cycle was sent", d.name))
+            out.append(xf)
+        return tuple(out)
+
+    @contextmanager
+    def _faults_to_safe_state(self):
+        """Whatever goes wrong inside a cycle ends in the safe state: drive faults
+        are raised as they are, CAN errors become :class:`BusErrorFault`, anything
+        else :class:`CycleErrorFault` (cause chained)."""
+        try:
+            yield
+        except DriveFault:
+            raise
+        except can.CanError as e:
+            self._fail_from(BusErrorFault(f"CAN error during cycle: {e}"), e)
+        except Exception as e:  # the hook (simulated world), the recorder, a bug
+            self._fail_from(CycleErrorFault(f"unexpected error during cycle: {e!r}"), e)
+        except BaseException as e:  # KeyboardInterrupt, SystemExit: safe first, then go on
+            self._enter_fault(CycleErrorFault(f"interrupted during cycle: {e!r}"))
+            raise
+
+    def _fail_from(self, fault: DriveFault, cause: BaseException):
+        try:
+            self._fail(fault)
+        except DriveFault as f:
+            raise f from cause
 
     def _drain_stale(self) -> None:
         """Frames queued before a transaction (late replies, other nodes) are
@@ -519,15 +602,24 @@ class DriveBus:
         if msg.is_error_frame:
             fr.error_frames += 1
             return False
+        if msg.is_extended_id:  # MIT drives reply on 11-bit ids: a 29-bit frame is another node's
+            fr.extended_id += 1
+            return False
+        if msg.is_remote_frame:
+            fr.remote_frames += 1
+            return False
         if self._host_id is not None and msg.arbitration_id != self._host_id:
             fr.foreign_id += 1
             return False
-        if len(data) not in REPLY_LENGTHS:
+        if len(data) not in REPLY_LENGTHS or msg.dlc != len(data):
             fr.malformed_length += 1
             return False
         i = self._by_id.get(data[0])
         if i is None:
             fr.unknown_id += 1
+            return False
+        if len(data) not in self._lengths[i]:
+            fr.malformed_length += 1
             return False
         if i in replies:
             fr.duplicates += 1
@@ -537,12 +629,14 @@ class DriveBus:
     def _update_states(self, replies: dict[int, tuple[MitReply, int]], t_ns: int,
                        check: bool) -> CycleResult:
         missing = []
+        status_changed = False
         for i, d in enumerate(self.drives):
             r = replies.get(i)
             if r is None:
                 old = self._last[i]
                 self._last[i] = JointState(d.name, old.position, old.velocity, old.torque,
-                                           old.t_ns, False, old.temperature_raw, old.error_code)
+                                           old.t_ns, False, old.temperature_raw, old.error_code,
+                                           old.temperature_c)
                 self._missed[i] += 1
                 self.stats.missed_replies[d.name] += 1
                 missing.append(d.name)
@@ -550,16 +644,24 @@ class DriveBus:
             rep, t_rx = r
             self._missed[i] = 0
             self._last[i] = JointState(d.name, rep.position, rep.velocity, rep.torque, t_rx, True,
-                                       rep.temperature_raw, rep.error_code)
-            if check:
-                why = self._out_of_range(d, rep)
-                if why:
-                    self._fail(OutOfRangeFault(why, d.name))
+                                       rep.temperature_raw, rep.error_code,
+                                       d.model.temperature_c(rep.temperature_raw))
+            status = (rep.temperature_raw, rep.error_code)
+            if status != self._status[i]:
+                self._status[i] = status
+                status_changed = rep.temperature_raw is not None or status_changed
+        s = self._last
         if self.recorder is not None and len(missing) < len(self.drives):
-            s = self._last
             self.recorder.log_joint_states(self.names, [x.position for x in s],
                                            [x.velocity for x in s], [x.torque for x in s], t_ns)
+            log_status = getattr(self.recorder, "log_drive_status", None)
+            if status_changed and log_status is not None:
+                log_status(self.names, [x.temperature_c for x in s], [x.error_code for x in s],
+                           t_ns)
         if check:
+            for i, d in enumerate(self.drives):
+                if i in replies:
+                    self._check_reply(d, s[i])
             self._silent = self._silent + 1 if len(replies) == 0 else 0
             if self._silent >= self._k_silent:
                 self._fail(BusSilentFault(f"no frame from any drive for {self._silent} "
@@ -570,7 +672,19 @@ class DriveBus:
                                              f"cycles (CAN id {d.can_id})", d.name))
         return CycleResult(t_ns, tuple(self._last), tuple(missing))
 
-    def _out_of_range(self, d: DriveSpec, r: MitReply) -> str | None:
+    def _check_reply(self, d: DriveSpec, st: JointState) -> None:
+        why = self._out_of_range(d, st)
+        if why:
+            self._fail(OutOfRangeFault(why, d.name))
+        if st.error_code:
+            self._fail(DriveErrorFault(f"drive reports error code {st.error_code} "
+                                       f"(0x{st.error_code:02x}) in its reply", d.name))
+        if st.temperature_c is not None and st.temperature_c > self._max_temp:
+            self._fail(OverTemperatureFault(
+                f"drive reports {st.temperature_c:.0f} °C (raw {st.temperature_raw}), above the "
+                f"limit {self._max_temp:g} °C", d.name))
+
+    def _out_of_range(self, d: DriveSpec, r) -> str | None:
         lim, m = d.limits, self._margin
         if not lim.q_min - m.position <= r.position <= lim.q_max + m.position:
             return (f"reply position {r.position:.4f} rad outside "
@@ -617,10 +731,8 @@ class DriveBus:
         ``safe_damping_cycles`` transactions, then exit motor mode.  Best
         effort: every frame is attempted even if some fail.  True if all sent."""
         b = self.config.bus
-        damp = [pack_command(MitCommand(0.0, 0.0, 0.0,
-                                        min(b.damping_kd if d.damping_kd is None else d.damping_kd,
-                                            d.model.kd_max), 0.0), d.model)
-                for d in self.drives]
+        damp = [pack_command(MitCommand(0.0, 0.0, 0.0, kd, 0.0), d.model)
+                for d, kd in zip(self.drives, self._safe_kd)]
         ok = True
         for frames in [damp] * b.safe_damping_cycles + [[EXIT_MOTOR_MODE] * len(self.drives)]:
             ok &= self._best_effort(frames)
@@ -667,3 +779,21 @@ class DriveBus:
                 self.recorder.log_event(kind, message, self._time_ns(), drive=drive, level=level)
             except Exception:  # noqa: BLE001 - logging must never block a safe stop
                 pass
+
+
+def _safe_damping(config: DriveBusConfig) -> tuple[list[float], str]:
+    """Safe-state Kd per drive, never above the joint's own ``kd_max``, and a note
+    naming the drives whose configured damping was clamped (warned once here)."""
+    kds, clamped = [], []
+    for d in config.drives:
+        want = config.bus.damping_kd if d.damping_kd is None else d.damping_kd
+        kd = min(want, d.kd_max)
+        if kd < want:
+            clamped.append(f"{d.name} {want:g} -> {kd:g}")
+        kds.append(kd)
+    note = ""
+    if clamped:
+        note = ("safe-state damping Kd clamped to the joints' kd_max [N m s/rad]: "
+                + ", ".join(clamped))
+        warnings.warn(note, stacklevel=3)
+    return kds, note

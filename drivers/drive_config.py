@@ -16,9 +16,12 @@ Example (YAML)::
       damping_kd: 1.0           # safe state: Kp=0, Kd=damping_kd, tau_ff=0
       safe_damping_cycles: 1
       reply_margin: {position: 0.2, velocity: 5.0, torque: 5.0}
+      max_temperature_c: 80     # 8-byte replies: a hotter drive faults the bus
     drives:
-      - {name: j1, can_id: 1, model: mini_cheetah,
+      - {name: j1, can_id: 1, model: mini_cheetah, reply_length: 8,
          q_min: -2.9, q_max: 2.9, v_max: 10.0, tau_max: 12.0}
+
+Every number must be finite; limits, gains, margins and times must not be negative.
 
 Units are SI (rad, rad/s, N m, N m/rad, N m s/rad, s).
 """
@@ -26,6 +29,7 @@ Units are SI (rad, rad/s, N m, N m/rad, N m s/rad, s).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
@@ -34,6 +38,20 @@ from .mit_protocol import DriveModel, load_drive_models
 
 class ConfigError(ValueError):
     """Invalid drive-bus configuration."""
+
+
+def _number(owner: str, name: str, x, *, lo: float | None = None, strict: bool = False,
+            optional: bool = False) -> None:
+    """Refuse a field that is not a finite number (bool is not one), or lies below ``lo``
+    (``strict``: at ``lo`` too)."""
+    if x is None and optional:
+        return
+    ok = isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
+    if ok and lo is not None:
+        ok = x > lo if strict else x >= lo
+    if not ok:
+        need = "a finite number" + ("" if lo is None else f" {'>' if strict else '>='} {lo:g}")
+        raise ConfigError(f"{owner}: field {name!r}: must be {need}, got {x!r}")
 
 
 @dataclass(frozen=True)
@@ -49,11 +67,15 @@ class JointLimits:
     kd_max: float | None = None
 
     def __post_init__(self) -> None:
-        vals = (self.q_min, self.q_max, self.v_max, self.tau_max)
-        if not all(math.isfinite(x) for x in vals):
-            raise ConfigError(f"joint limits must be finite: {self}")
-        if not self.q_min < self.q_max or self.v_max <= 0 or self.tau_max <= 0:
-            raise ConfigError(f"need q_min < q_max, v_max > 0, tau_max > 0: {self}")
+        who = "joint limits"
+        _number(who, "q_min", self.q_min)
+        _number(who, "q_max", self.q_max)
+        _number(who, "v_max", self.v_max, lo=0.0, strict=True)
+        _number(who, "tau_max", self.tau_max, lo=0.0, strict=True)
+        _number(who, "kp_max", self.kp_max, lo=0.0, optional=True)
+        _number(who, "kd_max", self.kd_max, lo=0.0, optional=True)
+        if not self.q_min < self.q_max:
+            raise ConfigError(f"{who}: need q_min < q_max, got {self.q_min} and {self.q_max}")
 
 
 @dataclass(frozen=True)
@@ -66,6 +88,10 @@ class ReplyMargin:
     velocity: float = 5.0
     torque: float = 5.0
 
+    def __post_init__(self) -> None:
+        for k in ("position", "velocity", "torque"):
+            _number("bus.reply_margin", k, getattr(self, k), lo=0.0)
+
 
 @dataclass(frozen=True)
 class DriveSpec:
@@ -76,8 +102,13 @@ class DriveSpec:
     model: DriveModel
     limits: JointLimits
     damping_kd: float | None = None  # None: BusConfig.damping_kd
+    reply_length: int | None = None  # 6 or 8 (8: temperature and error code); None: either
 
     def __post_init__(self) -> None:
+        _number(f"drive {self.name!r}", "damping_kd", self.damping_kd, lo=0.0, optional=True)
+        if self.reply_length not in (None, 6, 8):
+            raise ConfigError(f"drive {self.name!r}: field 'reply_length': must be 6 or 8, "
+                              f"got {self.reply_length!r}")
         if not 1 <= self.can_id <= 0x7FF:
             raise ConfigError(f"drive {self.name!r}: can_id {self.can_id} not in 1..0x7FF")
         if self.can_id > 0xFF:
@@ -113,14 +144,15 @@ class BusConfig:
     safe_damping_cycles: int = 1
     reply_margin: ReplyMargin = field(default_factory=ReplyMargin)
     bitrate: int | None = None  # passed to can.Bus when given (socketcan: set with ip link)
+    max_temperature_c: float = 80.0  # a drive reporting more (8-byte replies) faults the bus
 
     def __post_init__(self) -> None:
         if self.watchdog_cycles < 1 or self.safe_damping_cycles < 0:
             raise ConfigError("watchdog_cycles >= 1 and safe_damping_cycles >= 0 required")
-        if self.reply_timeout_s <= 0 or self.period_s <= 0:
-            raise ConfigError("reply_timeout_s and period_s must be > 0")
-        if self.damping_kd < 0:
-            raise ConfigError("damping_kd must be >= 0")
+        _number("bus", "period_s", self.period_s, lo=0.0, strict=True)
+        _number("bus", "reply_timeout_s", self.reply_timeout_s, lo=0.0, strict=True)
+        _number("bus", "damping_kd", self.damping_kd, lo=0.0)
+        _number("bus", "max_temperature_c", self.max_temperature_c)
 
     @property
     def k_silent(self) -> int:
@@ -150,8 +182,8 @@ class DriveBusConfig:
         all_models = dict(load_drive_models(cfg.get("drive_models", {})))
         all_models.update(models or {})
         b = dict(cfg.get("bus", {}))
-        margin = ReplyMargin(**b.pop("reply_margin", {}))
         try:
+            margin = ReplyMargin(**b.pop("reply_margin", {}))
             bus = BusConfig(reply_margin=margin, **b)
         except TypeError as e:
             raise ConfigError(f"bus section: {e}") from None
@@ -166,9 +198,9 @@ class DriveBusConfig:
                                   f"(known: {sorted(all_models)})") from None
             lim_keys = ("q_min", "q_max", "v_max", "tau_max", "kp_max", "kd_max")
             try:
-                lim = JointLimits(**{k: float(d.pop(k)) for k in lim_keys if k in d})
+                lim = JointLimits(**{k: d.pop(k) for k in lim_keys if k in d})
                 drives.append(DriveSpec(model=model, limits=lim, **d))
-            except TypeError as e:
+            except (TypeError, ConfigError) as e:
                 raise ConfigError(f"drives[{i}]: {e}") from None
         return cls(bus=bus, drives=tuple(drives))
 

@@ -38,6 +38,8 @@ class FaultMode(enum.Enum):
     WRONG_LENGTH = "wrong_length"    # answer with a 4-byte frame instead of the reply
     GARBAGE_ID = "garbage_id"        # answer with a reply naming an unknown drive id
     EXTRA_GARBAGE = "extra_garbage"  # correct reply plus a short frame and an unknown-id frame
+    EXTENDED_ID = "extended_id"      # the correct reply bytes, but in a 29-bit (extended) frame
+    WRONG_DLC = "wrong_dlc"          # reply bytes plus one, a length no MIT drive sends
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,14 @@ class DriveEmulator:
 
     def clear_fault(self) -> None:
         self.inject(FaultMode.NONE)
+
+    def report(self, temperature_c: float | None = None, error_code: int | None = None) -> None:
+        """What the following 8-byte replies say: temperature [°C] (encoded with the
+        model's offset) and error code (0: none).  None leaves a value as it is."""
+        if temperature_c is not None:
+            self.temperature_raw = self.model.temperature_raw(temperature_c)
+        if error_code is not None:
+            self.error_code = int(error_code) & 0xFF
 
     # ------------------------------------------------------------------ frames
     def handle(self, data: bytes) -> None:
@@ -156,11 +166,13 @@ class DriveEmulator:
             elif mode is FaultMode.EXTRA_GARBAGE:
                 out.append(self._msg(data[:3]))
                 out.append(self._msg(bytes((self.GARBAGE_DRIVE_ID,)) + data[1:]))
-            out.append(self._msg(data))
+            elif mode is FaultMode.WRONG_DLC:
+                data = data + b"\x00"
+            out.append(self._msg(data, extended=mode is FaultMode.EXTENDED_ID))
         return out
 
-    def _msg(self, data: bytes) -> can.Message:
-        return can.Message(arbitration_id=self.host_id, data=data, is_extended_id=False)
+    def _msg(self, data: bytes, extended: bool = False) -> can.Message:
+        return can.Message(arbitration_id=self.host_id, data=data, is_extended_id=extended)
 
     # ------------------------------------------------------------------ checks
     def kinds(self) -> list[str]:
@@ -202,8 +214,9 @@ class EmulatedRig:
         self.emulators: list[DriveEmulator] = []
         for d, j in zip(drives, idx):
             can_id, model = (d.can_id, d.model) if isinstance(d, DriveSpec) else d
+            length = getattr(d, "reply_length", None) or reply_length  # the drive's own, if set
             self.emulators.append(DriveEmulator(can_id, model, j, host_id=host_id,
-                                                reply_length=reply_length))
+                                                reply_length=length))
         self._by_id = {e.can_id: e for e in self.emulators}
         if len(self._by_id) != len(self.emulators):
             raise ValueError("duplicate CAN ids")

@@ -68,3 +68,35 @@ class EmergencyStop(DriveFault):
     """Software e-stop (API call or SIGINT)."""
 
     kind = "estop"
+
+
+class InvalidCommandFault(DriveFault, ValueError):
+    """A command field was not a number (None, a string, ...) or the commands did
+    not match the drives; nothing of that cycle was sent."""
+
+    kind = "invalid_command"
+
+
+class DriveErrorFault(DriveFault):
+    """A drive reported a non-zero error code in its 8-byte reply."""
+
+    kind = "drive_error"
+
+
+class OverTemperatureFault(DriveFault):
+    """A drive reported a temperature above the configured limit."""
+
+    kind = "over_temperature"
+
+
+class CycleErrorFault(DriveFault):
+    """An unexpected exception inside a cycle (the lock-step hook, the recorder, a
+    bug); the original exception is the ``__cause__``."""
+
+    kind = "cycle_error"
+
+
+class StaleSensorFault(DriveFault):
+    """A sensor the control loop depends on (the F/T sensor) stopped delivering."""
+
+    kind = "sensor_stale"

@@ -87,8 +87,14 @@ class DriveModel:
     kd_max: float
     t_min: float
     t_max: float
+    #: reply byte 6 -> degrees Celsius: ``raw - temperature_offset_c`` (CubeMars AK and
+    #: most MIT-mode firmwares send the temperature + 40 as one unsigned byte)
+    temperature_offset_c: float = 40.0
 
     def __post_init__(self) -> None:
+        if not math.isfinite(self.temperature_offset_c):
+            raise ProtocolError(f"drive model {self.name!r}: temperature_offset_c must be "
+                                f"finite, got {self.temperature_offset_c}")
         for lo, hi in (("p_min", "p_max"), ("v_min", "v_max"), ("kp_min", "kp_max"),
                        ("kd_min", "kd_max"), ("t_min", "t_max")):
             a, b = getattr(self, lo), getattr(self, hi)
@@ -101,12 +107,21 @@ class DriveModel:
         """Build from a configuration mapping (e.g. a YAML section); ``name``
         is used unless the mapping has its own ``name`` key."""
         keys = [f.name for f in fields(cls) if f.name != "name"]
-        missing = [k for k in keys if k not in d]
+        missing = [k for k in keys if k not in d and k not in _OPTIONAL_MODEL_KEYS]
         unknown = [k for k in d if k not in keys and k != "name"]
         if missing or unknown:
             raise ProtocolError(
                 f"drive model {name!r}: missing keys {missing}, unknown keys {unknown}")
-        return cls(name=str(d.get("name", name)), **{k: float(d[k]) for k in keys})
+        vals = {}
+        for k in keys:
+            if k not in d:
+                continue
+            try:
+                vals[k] = float(d[k])
+            except (TypeError, ValueError):
+                raise ProtocolError(f"drive model {name!r}: field {k!r}: must be a number, "
+                                    f"got {d[k]!r}") from None
+        return cls(name=str(d.get("name", name)), **vals)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -131,6 +146,17 @@ class DriveModel:
     @property
     def t_step(self) -> float:
         return (self.t_max - self.t_min) / ((1 << T_BITS) - 1)
+
+    def temperature_c(self, raw: int | None) -> float | None:
+        """Reply temperature byte -> degrees Celsius (None for 6-byte replies)."""
+        return None if raw is None else raw - self.temperature_offset_c
+
+    def temperature_raw(self, celsius: float) -> int:
+        """Degrees Celsius -> the reply's temperature byte (what a drive sends)."""
+        return min(max(int(round(celsius + self.temperature_offset_c)), 0), 0xFF)
+
+
+_OPTIONAL_MODEL_KEYS = ("temperature_offset_c",)
 
 
 def load_drive_models(section: Mapping[str, Mapping[str, Any]]) -> dict[str, DriveModel]:

@@ -8,6 +8,7 @@ Topics (schema name in brackets; Foxglove schemas where one fits):
 ``/controller/reference``  clamped references sent [lab.JointReference]
 ``/ft/wrench``             F/T samples [lab.Wrench]
 ``/events``                arm, fault, e-stop, ... [foxglove.Log + kind, drive]
+``/drives/status``         drive temperature, error code on change [lab.DriveStatus]
 =========================  ==========================================
 
 Timestamps: ``log_time`` / ``publish_time`` in ns from the recorder's clock
@@ -86,6 +87,14 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "torque": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
             "rdt_sequence": {"type": "integer"}, "ft_sequence": {"type": "integer"},
             "status": {"type": "integer"}}},
+    "lab.DriveStatus": {
+        "title": "lab.DriveStatus", "type": "object",
+        "description": "Temperature [°C] and error code of each drive (8-byte MIT replies), "
+                       "logged when they change",
+        "properties": {"timestamp": _TIME, "drives": {"type": "array", "items": {
+            "type": "object", "properties": {"name": {"type": "string"},
+                                             "temperature_c": {"type": ["number", "null"]},
+                                             "error_code": {"type": ["integer", "null"]}}}}}},
     "lab.BlockPose": {
         "title": "lab.BlockPose", "type": "object",
         "description": "Block footprint centre x, y [m] and yaw [rad] in {I} (simulation ground truth)",
@@ -117,6 +126,7 @@ TOPICS: dict[str, str] = {
     "/controller/reference": "lab.JointReference",
     "/ft/wrench": "lab.Wrench",
     "/events": "foxglove.Log",
+    "/drives/status": "lab.DriveStatus",
     "/block/pose": "lab.BlockPose",
     "/outcome": "lab.Outcome",
 }
@@ -235,6 +245,13 @@ class Recorder:
                    "kd": float(b), "effort": float(e)}
                   for n, p, v, a, b, e in zip(names, positions, velocities, kp, kd, torque_ff)]
         self.log("/controller/reference", {"timestamp": stamp(t_ns), "joints": joints}, t_ns)
+
+    def log_drive_status(self, names: Sequence[str], temperatures_c: Sequence[float | None],
+                         error_codes: Sequence[int | None], t_ns: int) -> None:
+        drives = [{"name": n, "temperature_c": None if t is None else _num(t),
+                   "error_code": None if e is None else int(e)}
+                  for n, t, e in zip(names, temperatures_c, error_codes)]
+        self.log("/drives/status", {"timestamp": stamp(t_ns), "drives": drives}, t_ns)
 
     def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
                    ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:

@@ -9,7 +9,7 @@ import pytest
 
 from drivers.drive_bus import BusState, DriveBus, JointCommand
 from drivers.emulators import EmulatedRig, FaultMode
-from drivers.faults import (BusSilentFault, EmergencyStop, LifecycleError,
+from drivers.faults import (BusSilentFault, EmergencyStop, InvalidCommandFault, LifecycleError,
                             NonFiniteCommandFault, OutOfRangeFault, WatchdogFault)
 from drivers.mit_protocol import EXIT_MOTOR_MODE, MINI_CHEETAH, special_frame_kind, unpack_command
 from drivers.plant import IdealJointPlant
@@ -106,10 +106,16 @@ def test_lifecycle_errors(make):
         b.read_states()
     with pytest.raises(LifecycleError, match="arm in state ARMED"):
         b.arm()
-    with pytest.raises(ValueError, match="need 5 commands"):
+    with pytest.raises(InvalidCommandFault, match="need 5 commands"):  # also a ValueError
         b.cycle(s.hold()[:4])
+    assert b.state is BusState.FAULTED and s.rig.all_in_safe_state()
+    b.reset_fault()
+    b.arm()
     with pytest.raises(ValueError, match="unknown"):
         b.cycle({**{n: JointCommand() for n in b.names}, "nope": JointCommand()})
+    assert b.state is BusState.FAULTED
+    b.reset_fault()
+    b.arm()
     b.cycle({n: JointCommand(0.0, 0.0, 5.0, 0.5) for n in b.names})
     b.disarm()
     assert b.state is BusState.CONFIGURED and s.rig.all_in_safe_state()
