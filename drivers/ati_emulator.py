@@ -70,6 +70,22 @@ class AtiEmulator:
         with self._lock:
             self._drop_next += int(k)
 
+    def restart(self, first_rdt_sequence: int = 1) -> None:
+        """A sensor reboot as the client sees it: both sequences start over."""
+        with self._lock:
+            self._rdt_seq = int(first_rdt_sequence) % (1 << 32)
+            self._ft_seq = 0
+
+    def send_stray(self, rdt_sequence: int, wrench=(0.0,) * 6) -> None:
+        """One record with an arbitrary rdt_sequence (a corrupted or foreign-stream
+        record), outside the emulator's own sequence."""
+        with self._lock:
+            client = self._client
+        if client is None:
+            raise RuntimeError("no client has started streaming")
+        rec = RdtRecord(int(rdt_sequence), 0, 0, self.calibration.to_counts(wrench))
+        self._sock.sendto(pack_record(rec), client)
+
     def wait_streaming(self, streaming: bool = True, timeout: float = 2.0) -> bool:
         """Wait until a start (or stop) request has been processed."""
         with self._lock:

@@ -15,6 +15,15 @@ Packet loss is computed from gaps in rdt_sequence (uint32, wraps).  A
 background thread receives datagrams, timestamps each sample with a pluggable
 clock (monotonic ns by default, a sim clock's ``now_ns`` in simulation) and
 appends it to a bounded buffer.
+
+Sequence discontinuities: a record more than ``resync_gap`` ahead of the last
+one, or behind it, does not fit the stream.  It is held back as a candidate;
+if the next record follows it (within ``resync_gap``) the stream has really
+moved -- a sensor restart (sequence behind: ``stats.restarts``) or a jump
+(ahead: ``stats.jumps``) -- and both are delivered; otherwise it was a stray
+record (``stats.stray``) or a late one (``stats.out_of_order``) and is dropped.
+So one bad record never stops the good ones, and :meth:`NetFT.latest` never
+stays at a bad value.  :meth:`NetFT.age_s` says how old the newest sample is.
 """
 
 from __future__ import annotations
@@ -122,6 +131,9 @@ class FTStats:
     buffer_overflow: int = 0  # oldest samples dropped from the bounded buffer
     status_errors: int = 0   # samples with a non-zero status word
     callback_errors: int = 0  # exceptions raised by on_sample
+    stray: int = 0           # records far off the stream that nothing followed (dropped)
+    restarts: int = 0        # resynchronised onto a sequence behind the old one (sensor restart)
+    jumps: int = 0           # resynchronised onto a sequence far ahead of the old one
 
 
 class NetFT:
@@ -138,7 +150,14 @@ class NetFT:
                  calibration: FTCalibration = FTCalibration(), buffer_size: int = 10000,
                  time_ns: Callable[[], int] = time.monotonic_ns,
                  on_sample: Callable[[FTSample], None] | None = None,
-                 local_address: tuple[str, int] | None = None, recv_timeout_s: float = 0.05):
+                 local_address: tuple[str, int] | None = None, recv_timeout_s: float = 0.05,
+                 resync_gap: int = 1000):
+        if not 1 <= int(resync_gap) < _SEQ_MOD // 2:
+            raise ValueError(f"resync_gap must be in 1..{_SEQ_MOD // 2 - 1}, got {resync_gap}")
+        self.resync_gap = int(resync_gap)
+        self._candidate: FTSample | None = None
+        self._candidate_counter = ""
+        self._start_ns: int | None = None
         self.address = (host, int(port))
         self.calibration = calibration
         self.time_ns = time_ns
@@ -179,6 +198,8 @@ class NetFT:
         self._stop.clear()
         self._error = None
         self._last_seq = None
+        self._candidate = None
+        self._start_ns = self.time_ns()
         self._thread = threading.Thread(target=self._reader, name="netft-reader", daemon=True)
         self._thread.start()
         self._send(CMD_START_REALTIME, sample_count)
@@ -215,6 +236,13 @@ class NetFT:
     # ---------------------------------------------------------------- reading
     def latest(self) -> FTSample | None:
         return self._latest
+
+    def age_s(self) -> float | None:
+        """Age of the newest sample [s] on the client's clock (since :meth:`start`
+        while none has arrived); None before :meth:`start`."""
+        s = self._latest
+        t = s.t_ns if s is not None else self._start_ns
+        return None if t is None else (self.time_ns() - t) * 1e-9
 
     def read_samples(self, max_n: int | None = None) -> list[FTSample]:
         """Remove and return buffered samples (oldest first)."""
@@ -256,6 +284,42 @@ class NetFT:
         except BaseException as e:  # noqa: BLE001 - surfaced through .error
             self._error = e
 
+    def _sequence(self, s: FTSample) -> list[FTSample]:
+        """The samples ``s`` lets through (0, 1, or 2 with a confirmed candidate)."""
+        st, gap = self.stats, self.resync_gap
+        seq = s.rdt_sequence
+        if self._last_seq is None:
+            self._last_seq = seq
+            return [s]
+        d = (seq - self._last_seq) % _SEQ_MOD
+        if d == 0:                                   # duplicate
+            st.out_of_order += 1
+            return []
+        if d <= gap:                                 # the stream goes on
+            st.lost += d - 1
+            self._last_seq = seq
+            self._candidate = None  # (it was counted as late or stray when it came)
+            return [s]
+        c = self._candidate
+        if c is not None and 1 <= (seq - c.rdt_sequence) % _SEQ_MOD <= gap:
+            # two records agree on a new stream: resynchronise onto it, deliver both
+            setattr(st, self._candidate_counter, getattr(st, self._candidate_counter) - 1)
+            behind = (self._last_seq - c.rdt_sequence) % _SEQ_MOD < _SEQ_MOD // 2
+            if behind:
+                st.restarts += 1
+            else:
+                st.jumps += 1
+            st.lost += (seq - c.rdt_sequence) % _SEQ_MOD - 1
+            self._last_seq = seq
+            self._candidate = None
+            return [c, s]
+        # off the stream: late (a little behind) or stray (far off); held as candidate
+        late = _SEQ_MOD - d <= gap
+        self._candidate_counter = "out_of_order" if late else "stray"
+        setattr(st, self._candidate_counter, getattr(st, self._candidate_counter) + 1)
+        self._candidate = s
+        return []
+
     @property
     def error(self) -> BaseException | None:
         """Exception that ended the reader thread, if any."""
@@ -276,17 +340,12 @@ class NetFT:
         cal = self.calibration
         new = []
         for r in records:
-            if self._last_seq is not None:
-                d = (r.rdt_sequence - self._last_seq) % _SEQ_MOD
-                if d == 0 or d >= _SEQ_MOD // 2:
-                    st.out_of_order += 1
-                    continue
-                st.lost += d - 1
-            self._last_seq = r.rdt_sequence
-            if r.status:
+            sample = FTSample(t_ns, r.rdt_sequence, r.ft_sequence, r.status,
+                              cal.to_wrench(r.counts))
+            new.extend(self._sequence(sample))
+        for s in new:
+            if s.status:
                 st.status_errors += 1
-            new.append(FTSample(t_ns, r.rdt_sequence, r.ft_sequence, r.status,
-                                cal.to_wrench(r.counts)))
         if not new:
             return
         if self.on_sample is not None:  # before waiters are woken: counted => delivered

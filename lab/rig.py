@@ -22,6 +22,7 @@ import numpy as np
 from drivers.ati_netft import FTCalibration, NetFT
 from drivers.drive_bus import BusState, DriveBus, JointCommand
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
+from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
 from lab.clock import RealTimeClock, SimClock
 from lab.controller import DriveCommand
@@ -51,6 +52,8 @@ class RigConfig:
     ft_address: str = option("192.168.1.1", doc="ATI Net F/T address")
     ft_counts_per_force: float = option(1e6, lo=1.0)
     ft_counts_per_torque: float = option(1e6, lo=1.0)
+    ft_max_age_s: float = option(0.1, lo=0.001, hi=10.0,
+                                 doc="fault (safe state) when the newest F/T sample is older [s]")
     # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are
     #  the protocol's `sim` section, lab.sim.SimConfig; the loop rate is controller.rate_hz)
 
@@ -257,6 +260,15 @@ class HardwareRig(Rig):
                                                               rig.ft_counts_per_torque),
                    time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot.joint_names)
+        self.ft_max_age_s = rig.ft_max_age_s
+
+    def cycle(self, cmd: DriveCommand):
+        out = super().cycle(cmd)
+        age = self.ft.age_s()  # a silent sensor must stop the arm, not feed it stale forces
+        if age is not None and age > self.ft_max_age_s:
+            self.bus.trip(StaleSensorFault(f"newest F/T sample is {age:.3f} s old "
+                                           f"(rig.ft_max_age_s {self.ft_max_age_s:g} s)"))
+        return out
 
     def place_block(self, centre, yaw, ask) -> None:
         ask(f"Place the block against the tool: centre ({centre[0]:.3f}, {centre[1]:.3f}) m, "

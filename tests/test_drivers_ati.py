@@ -168,3 +168,78 @@ def test_bounded_buffer_and_clean_stop(pair):
     assert not ft.running
     with pytest.raises(Exception, match="not started"):
         ft.bias()
+
+
+# ------------------------------------------------ resynchronisation, staleness
+def _seqs(ft):
+    return [s.rdt_sequence for s in ft.read_samples()]
+
+
+def test_one_stray_record_far_ahead_is_dropped_and_samples_keep_flowing(pair):
+    emu, ft, _ = pair()
+    ft.start()
+    assert emu.wait_streaming(True)
+    emu.emit(10)                                   # rdt 1..10
+    emu.send_stray(3_000_000_000, wrench=[1e3] * 6)
+    emu.emit(10)                                   # rdt 11..20
+    assert ft.wait_for_samples(20)
+    assert _seqs(ft) == list(range(1, 21))         # every good sample, the stray none
+    assert ft.latest().rdt_sequence == 20
+    np.testing.assert_allclose(ft.latest().wrench, WRENCH + SENSOR_BIAS, atol=6 * NOISE.max())
+    st = ft.stats
+    assert (st.stray, st.jumps, st.restarts, st.lost, st.out_of_order) == (1, 0, 0, 0, 0)
+    emu.send_stray(15)                             # a little behind: a late record
+    emu.emit(5)
+    emu.send_stray(2**31 + 30)                     # far behind: a stray
+    emu.emit(5)
+    assert ft.wait_for_samples(30)
+    assert _seqs(ft) == list(range(21, 31))
+    assert (ft.stats.out_of_order, ft.stats.stray, ft.stats.restarts) == (1, 2, 0)
+
+
+@pytest.mark.parametrize("before,after", [(5000, 1), (500, 1), (2**32 - 3, 1)])
+def test_sensor_restart_resynchronises(pair, before, after):
+    emu, ft, _ = pair(first_rdt_sequence=before)
+    ft.start()
+    assert emu.wait_streaming(True)
+    emu.emit(10)
+    emu.restart(after)                            # the sensor reboots: sequence starts over
+    emu.emit(30)
+    assert ft.wait_for_samples(40)
+    seqs = _seqs(ft)
+    assert seqs[10:] == list(range(after, after + 30))   # none lost, the first one included
+    assert ft.latest().rdt_sequence == after + 29
+    st = ft.stats
+    assert (st.restarts, st.jumps, st.stray, st.out_of_order, st.lost) == (1, 0, 0, 0, 0)
+
+
+def test_sequence_jump_ahead_resynchronises(pair):
+    emu, ft, _ = pair()
+    ft.start()
+    assert emu.wait_streaming(True)
+    emu.emit(10)
+    emu.restart(10_000_000)                        # e.g. a long outage: far ahead, then steady
+    emu.emit(10)
+    assert ft.wait_for_samples(20)
+    assert _seqs(ft)[10:] == list(range(10_000_000, 10_000_010))
+    assert (ft.stats.jumps, ft.stats.restarts, ft.stats.stray) == (1, 0, 0)
+
+
+def test_age_of_the_newest_sample(pair):
+    emu, ft, clock = pair()
+    assert ft.age_s() is None                      # not started
+    ft.start()
+    assert emu.wait_streaming(True)
+    for _ in range(3):
+        clock.tick()
+    assert ft.age_s() == pytest.approx(3 * clock.period_ns * 1e-9)   # silent since start
+    emu.emit(1)
+    assert ft.wait_for_samples(1)
+    assert ft.age_s() == 0.0
+    for _ in range(50):
+        clock.tick()
+    assert ft.age_s() == pytest.approx(50 * clock.period_ns * 1e-9)
+    emu.send_stray(2**31)                          # a stray never refreshes the age
+    emu.emit(1)
+    assert ft.wait_for_samples(2)
+    assert ft.age_s() == 0.0 and ft.latest().rdt_sequence == 2

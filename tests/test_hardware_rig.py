@@ -1,0 +1,56 @@
+"""The hardware rig's F/T watchdog: a sensor that stops streaming puts the drives in the safe
+state (virtual CAN drives and the UDP emulator stand in for the hardware)."""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from drivers.ati_emulator import AtiEmulator
+from drivers.ati_netft import CMD_SET_BIAS, NetFT
+from drivers.drive_bus import BusState
+from drivers.emulators import EmulatedRig
+from drivers.faults import StaleSensorFault
+from drivers.plant import IdealJointPlant
+from drivers.testing import unique_channel
+from lab.controller import DriveCommand
+from lab.rig import HardwareRig, RigConfig
+
+# what bus_config reads of a robot model (no URDF needed for the drive side)
+ROBOT = SimpleNamespace(nq=2, joint_names=("j1", "j2"), q_lower=[-2.0, -2.0],
+                        q_upper=[2.0, 2.0], v_max=[5.0, 5.0], tau_max=[10.0, 10.0])
+HOLD = DriveCommand(p_ref=np.zeros(2), v_ref=np.zeros(2), kp=np.full(2, 20.0),
+                    kd=np.full(2, 1.0), tau_ff=np.zeros(2))
+
+
+def test_rig_config_default_age_is_sane():
+    assert 0.005 <= RigConfig().ft_max_age_s <= 0.5
+
+
+def test_stale_ft_sample_faults_the_hardware_rig():
+    cfg = RigConfig(kind="hardware", drive_ids=(1, 2), can_interface="virtual",
+                    can_channel=unique_channel(), ft_address="127.0.0.1", ft_max_age_s=0.05)
+    rig = HardwareRig(ROBOT, cfg, rate_hz=500.0)
+    emu = AtiEmulator(lambda: np.zeros(6))
+    drives = EmulatedRig.from_config(IdealJointPlant(2), rig.bus.config)
+    rig.bus.on_sent = drives.on_sent          # drives answer in lock-step, no reply deadline
+    rig.ft = NetFT(*emu.address, time_ns=rig.clock.now_ns)
+    try:
+        rig.start()
+        assert emu.wait_streaming() and emu.wait_for_command(CMD_SET_BIAS)
+        rig.arm()
+        n = 0
+        for _ in range(100):                  # a sample every period: no fault
+            n += emu.emit(1)
+            assert rig.ft.wait_for_samples(n)
+            rig.cycle(HOLD)
+        assert rig.bus.state is BusState.ARMED and rig.ft.age_s() < 0.05
+        with pytest.raises(StaleSensorFault, match=r"newest F/T sample is 0\.0\d+ s old") as ei:
+            for k in range(10_000):           # the sensor falls silent; at 2 ms a cycle the
+                rig.cycle(HOLD)               # limit is reached after ~25 cycles
+        assert 20 <= k < 1000
+        assert ei.value.safe_state_reached
+        assert rig.bus.state is BusState.FAULTED and drives.all_in_safe_state()
+    finally:
+        rig.close()
+        drives.close()
+        emu.close()
