@@ -179,9 +179,36 @@ class _stdout_to_stderr:
         os.close(self._saved)
 
 
-def cmd_report(args) -> int:
-    from lab import report
+def cmd_recover(args) -> int:
+    """Rewrite the truncated MCAP files of run folders as complete, indexed ones."""
+    from lab import recovery
 
+    bad = [d for d in args.run_dirs if not Path(d).is_dir()]
+    if bad:
+        _eprint(f"error: {bad[0]}: not a run folder (a directory with the run's *.mcap files)")
+        return EXIT_BAD_INPUT
+    try:
+        done = [r for d in args.run_dirs for r in recovery.recover_run(d)]
+    except recovery.RecoveryError as exc:
+        _eprint(f"error: {exc}")
+        return EXIT_BAD_INPUT
+    for r in done:
+        print(f"{r.path}: {r.messages} messages, {r.attachments} attachments, {r.metadata} "
+              f"metadata recovered; original kept as {r.original}" if r.status == "recovered"
+              else f"{r.path}: complete, left alone")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from lab import recovery, report
+
+    for d in args.run_dirs:  # crashed runs first: their files become readable by any tool
+        try:
+            for r in recovery.recover_run(d):
+                if r.status == "recovered":
+                    _eprint(f"recovered {r.path} ({r.messages} messages; original {r.original})")
+        except recovery.RecoveryError as exc:
+            _eprint(f"warning: {exc}")
     try:
         rep = report.build_report(args.run_dirs, args.out)
     except report.ReportError as exc:
@@ -269,6 +296,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/, or "
                                                 "report-<UTC>/ next to the first of several)")
     r.set_defaults(func=cmd_report)
+    c = sub.add_parser("recover", help="make the MCAP files of a crashed run readable by any "
+                                       "MCAP tool (`lab report` does this by itself)",
+                       description="Rewrites each truncated *.mcap of RUN_DIR as a complete, "
+                                   "indexed MCAP with every record up to the last complete "
+                                   "chunk; the original is kept as *.mcap.orig. Complete files "
+                                   "are left alone. Exit 2: bad input.")
+    c.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/")
+    c.set_defaults(func=cmd_recover)
 
     u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
     u.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
