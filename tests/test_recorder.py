@@ -119,16 +119,17 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def test_sigkilled_recorder_leaves_readable_file(tmp_path):
-    p = tmp_path / "killed.mcap"
+def sigkill_writer(child: str, path, chunks: int = 4) -> int:
+    """Run ``child`` (a script printing ``CHUNK <chunks> <messages flushed>`` lines) on
+    ``path``, SIGKILL it once it reports ``chunks`` chunks; returns the messages flushed."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(p)], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-c", child, str(path)], stdout=subprocess.PIPE,
                             text=True, env=env, cwd=str(REPO))
     flushed = 0
     try:
         for line in proc.stdout:  # wait for the child's own report, never sleep
-            _, chunks, flushed = line.split()
-            if int(chunks) >= 4:
+            _, done, flushed = line.split()
+            if int(done) >= chunks:
                 break
         else:
             pytest.fail(f"child ended early with {proc.wait()}")
@@ -137,7 +138,12 @@ def test_sigkilled_recorder_leaves_readable_file(tmp_path):
         proc.wait(timeout=10)
         proc.stdout.close()
     assert proc.returncode == -signal.SIGKILL
-    flushed = int(flushed)
+    return int(flushed)
+
+
+def test_sigkilled_recorder_leaves_readable_file(tmp_path):
+    p = tmp_path / "killed.mcap"
+    flushed = sigkill_writer(CHILD, p)
     rc = read_recording(p)
     assert not rc.complete                            # no footer: it really died
     msgs = rc.messages

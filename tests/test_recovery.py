@@ -2,9 +2,6 @@
 that mcap.reader.make_reader reads, with every record up to the last complete chunk."""
 import json
 import os
-import signal
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
@@ -14,9 +11,8 @@ from mcap.reader import make_reader
 from lab import recovery
 from lab.cli import main
 from lab.recorder import read_recording
-from test_recorder import _write_sample
+from test_recorder import _write_sample, sigkill_writer
 
-REPO = Path(__file__).resolve().parents[1]
 
 CHILD = textwrap.dedent("""
     import sys
@@ -42,22 +38,7 @@ def _killed_run(run_dir: Path) -> tuple[Path, int]:
     """A run folder with one MCAP whose writer was SIGKILLed after >= 4 chunks; and how
     many messages the writer had flushed in complete chunks."""
     path = run_dir / "execute_rep01.mcap"
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE,
-                            text=True, env=env, cwd=str(REPO))
-    try:
-        for line in proc.stdout:  # the child's own report, never a sleep
-            _, chunks, flushed = line.split()
-            if int(chunks) >= 4:
-                break
-        else:
-            pytest.fail(f"child ended early with {proc.wait()}")
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-        proc.stdout.close()
-    assert proc.returncode == -signal.SIGKILL
-    return path, int(flushed)
+    return path, sigkill_writer(CHILD, path)
 
 
 def _standard_read(path):
