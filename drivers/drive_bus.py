@@ -297,20 +297,21 @@ class DriveBus:
             self._check_estop_pending()
             self._missed = [0] * len(self.drives)
             self._silent = 0
-            try:
-                replies, t_ns, _ = self._transact([ENTER_MOTOR_MODE] * len(self.drives))
-            except can.CanError as e:
-                self._fail(BusErrorFault(f"send failed while arming: {e}"))
-            self._state = BusState.ARMED
-            missing = [self.names[i] for i in range(len(self.drives)) if i not in replies]
-            if missing:
-                self._fail(WatchdogFault(f"no reply to enter-motor-mode (missing: {missing})",
-                                         missing[0]))
-            self._event("armed", "motor mode entered on all drives")
-            self.stats.break_period()
-            result = self._update_states(replies, t_ns, check=True)
-            self._check_estop_pending()
-            return result
+            with self._faults_to_safe_state():  # enter-motor-mode may have reached the drives
+                try:
+                    replies, t_ns, _ = self._transact([ENTER_MOTOR_MODE] * len(self.drives))
+                except can.CanError as e:
+                    self._fail(BusErrorFault(f"send failed while arming: {e}"))
+                self._state = BusState.ARMED
+                missing = [self.names[i] for i in range(len(self.drives)) if i not in replies]
+                if missing:
+                    self._fail(WatchdogFault(f"no reply to enter-motor-mode (missing: {missing})",
+                                             missing[0]))
+                self._event("armed", "motor mode entered on all drives")
+                self.stats.break_period()
+                result = self._update_states(replies, t_ns, check=True)
+                self._check_estop_pending()
+                return result
 
     def cycle(self, commands: Sequence[JointCommand] | Mapping[str, JointCommand],
               on_sent: Callable[[], None] | None = None) -> CycleResult:

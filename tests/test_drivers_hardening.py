@@ -205,6 +205,20 @@ def test_exception_in_hook_or_recorder_faults_to_safe_state(make):
     assert_only_safe_sequence(frames[5:], s.ids)
     assert s.bus.state is BusState.FAULTED and s.rig.all_in_safe_state()
 
+    s.bus.reset_fault()
+
+    def broken():                                 # the hook breaks while arming
+        raise OSError("udp gone")
+
+    s.bus.on_sent = broken
+    with pytest.raises(CycleErrorFault, match="udp gone"):
+        s.bus.arm()
+    assert s.bus.state is BusState.FAULTED
+    s.rig.on_sent()            # the emulators read what went out: enter, damping, exit
+    assert s.rig.all_in_safe_state() and s.rig.emulator(1).kinds()[-3:] == [
+        "enter_motor_mode", "command", "exit_motor_mode"]
+    s.bus.on_sent = s.rig.on_sent
+
     class BrokenRecorder:
         def log_can_frame(self, *a):
             pass
