@@ -187,28 +187,24 @@ def cmd_recover(args) -> int:
     if bad:
         _eprint(f"error: {bad[0]}: not a run folder (a directory with the run's *.mcap files)")
         return EXIT_BAD_INPUT
-    try:
-        done = [r for d in args.run_dirs for r in recovery.recover_run(d)]
-    except recovery.RecoveryError as exc:
-        _eprint(f"error: {exc}")
-        return EXIT_BAD_INPUT
+    done = [r for d in args.run_dirs for r in recovery.recover_run(d)]
     for r in done:
-        print(f"{r.path}: {r.messages} messages, {r.attachments} attachments, {r.metadata} "
-              f"metadata recovered; original kept as {r.original}" if r.status == "recovered"
-              else f"{r.path}: complete, left alone")
-    return 0
+        if r.status == "not_mcap":
+            _eprint(f"error: {r.error}")
+        else:
+            print(f"{r.path}: {r.messages} messages, {r.attachments} attachments, {r.metadata} "
+                  f"metadata recovered; original kept as {r.original}"
+                  if r.status == "recovered" else f"{r.path}: complete, left alone")
+    return EXIT_BAD_INPUT if any(r.status == "not_mcap" for r in done) else 0
 
 
 def cmd_report(args) -> int:
     from lab import recovery, report
 
     for d in args.run_dirs:  # crashed runs first: their files become readable by any tool
-        try:
-            for r in recovery.recover_run(d):
-                if r.status == "recovered":
-                    _eprint(f"recovered {r.path} ({r.messages} messages; original {r.original})")
-        except recovery.RecoveryError as exc:
-            _eprint(f"warning: {exc}")
+        for r in recovery.recover_run(d):  # (files that are no MCAP are the report's to judge)
+            if r.status == "recovered":
+                _eprint(f"recovered {r.path} ({r.messages} messages; original {r.original})")
     try:
         rep = report.build_report(args.run_dirs, args.out)
     except report.ReportError as exc:

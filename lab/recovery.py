@@ -6,14 +6,16 @@ but seeking readers such as ``mcap.reader.make_reader`` and the tools built on t
 refuse it.  :func:`recover_file` rewrites such a file as a complete, indexed MCAP with
 every record up to the last complete chunk -- schemas, channels, messages, metadata and
 attachments -- keeps the original beside it as ``<name>.orig`` and swaps the new file
-in with one atomic rename.  Complete files are left alone, so recovering twice is a
-no-op.
+in with one atomic rename.  The new file carries a ``recovery`` metadata record (the
+original's name and size, what was kept), so a reader can still tell that the run was
+cut short.  Complete files are left alone, so recovering twice is a no-op.
 """
 from __future__ import annotations
 
 import os
 import shutil
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 
 from mcap.reader import make_reader
@@ -31,8 +33,9 @@ class RecoveryError(ValueError):
 @dataclass(frozen=True)
 class Recovery:
     path: str
-    status: str               # "complete" (left alone) or "recovered"
+    status: str               # "complete" (left alone), "recovered" or "not_mcap"
     original: str = ""        # where the truncated original was kept
+    error: str = ""           # why a file could not be recovered
     messages: int = 0         # messages in the recovered file
     attachments: int = 0
     metadata: int = 0
@@ -70,8 +73,14 @@ def recover_file(path: str | os.PathLike) -> Recovery:
 
 def recover_run(run_dir: str | os.PathLike) -> list[Recovery]:
     """:func:`recover_file` on every ``*.mcap`` of a run folder (the files `lab report`
-    reads)."""
-    return [recover_file(p) for p in sorted(Path(run_dir).glob("*.mcap"))]
+    reads); a file that is no MCAP at all is listed as ``not_mcap`` and left alone."""
+    out = []
+    for p in sorted(Path(run_dir).glob("*.mcap")):
+        try:
+            out.append(recover_file(p))
+        except RecoveryError as exc:
+            out.append(Recovery(str(p), "not_mcap", error=str(exc)))
+    return out
 
 
 def _copy(src: Path, out, counts: dict) -> None:
@@ -106,6 +115,11 @@ def _copy(src: Path, out, counts: dict) -> None:
         elif isinstance(rec, Metadata):
             w.add_metadata(rec.name, dict(rec.metadata))
             counts["metadata"] += 1
+    w.add_metadata("recovery", {"original_name": src.name,
+                                "original_bytes": str(src.stat().st_size),
+                                "complete_chunks_only": "true",
+                                "messages": str(counts["messages"]),
+                                "recovered_utc": datetime.now(timezone.utc).isoformat()})
     w.finish()
 
 

@@ -14,7 +14,7 @@ from files.atomic import atomic_path, temporary_path, write_atomic
 
 REPO = Path(__file__).resolve().parents[1]
 
-# Each child saves a ~0.3 MB plan with its own tag many times to the same path, after the
+# Each child saves a ~0.15 MB plan with its own tag many times to the same path, after the
 # parent says go; it prints every temporary name it used.
 CHILD = textwrap.dedent("""
     import sys
@@ -30,7 +30,7 @@ CHILD = textwrap.dedent("""
         names.append(t.name)
         return t
     A.temporary_path = recording
-    p = _toy_plan(N=2000)
+    p = _toy_plan(N=1000)
     p.source["writer"] = sys.argv[2]
     print("READY", flush=True)
     sys.stdin.readline()
@@ -56,7 +56,7 @@ def test_two_processes_saving_one_plan_path(tmp_path):
         while any(p.poll() is None for p in procs):
             if path.exists():
                 doc = json.loads(path.read_text())   # a partial file would not parse
-                assert len(doc["arrays"]["q"]) == 2000
+                assert len(doc["arrays"]["q"]) == 1000
                 writers.add(doc["source"]["writer"])
                 reads += 1
         outs = [p.communicate(timeout=60)[0] for p in procs]

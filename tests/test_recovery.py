@@ -73,6 +73,8 @@ def test_sigkilled_run_recovered_for_make_reader(tmp_path, capsys):
                                                           "foxglove.Log"}
     assert len(summary.channels) == 2 and summary.attachment_indexes
     assert meta["protocol"] == {"name": "exp2", "repetition": "1"} and "recording" in meta
+    assert meta["recovery"]["original_bytes"] == str(len(original))   # it says it was cut
+    assert meta["recovery"]["messages"] == str(len(msgs))
     assert att == {"plan.json": ("application/json", b'{"knots": [1, 2, 3]}')}
     assert read_recording(path).complete
     orig = path.with_name(path.name + ".orig")
@@ -98,6 +100,7 @@ def test_torn_chunk_cut_anywhere_recovers_the_readable_prefix(tmp_path):
         assert r.status == "recovered" and r.messages == len(expected.messages)
         _, msgs, meta, att = _standard_read(cut)
         assert msgs == expected.messages
+        assert meta.pop("recovery")["original_name"] == "cut.mcap"
         assert meta == expected.metadata and att == expected.attachments
         sizes.add(len(msgs))
         for p in tmp_path.glob("cut.mcap*"):
@@ -111,8 +114,11 @@ def test_empty_file_becomes_a_valid_empty_mcap_and_bad_input_exits_2(tmp_path, c
     summary, msgs, _, _ = _standard_read(tmp_path / "a.mcap")
     assert msgs == [] and summary.statistics.message_count == 0
     (tmp_path / "b.mcap").write_bytes(b"not an mcap file at all")
+    (tmp_path / "c.mcap").write_bytes(b"")
     assert main(["recover", str(tmp_path)]) == 2
     assert "b.mcap: not an MCAP file" in capsys.readouterr().err
+    assert recovery.is_complete(tmp_path / "c.mcap")   # the others are still done
+    assert (tmp_path / "b.mcap").read_bytes() == b"not an mcap file at all"
     assert main(["recover", str(tmp_path / "nope")]) == 2
     assert "not a run folder" in capsys.readouterr().err
 
