@@ -13,16 +13,19 @@ from .ati_netft import FTCalibration, FTSample, FTStats, NetFT
 from .drive_bus import BusState, CycleResult, DriveBus, JointCommand, JointState
 from .drive_config import (BusConfig, ConfigError, DriveBusConfig, DriveSpec, JointLimits,
                            ReplyMargin)
-from .faults import (BusErrorFault, BusSilentFault, DriveFault, EmergencyStop, LifecycleError,
-                     NonFiniteCommandFault, OutOfRangeFault, WatchdogFault)
+from .faults import (BusErrorFault, BusSilentFault, CycleErrorFault, DriveErrorFault, DriveFault,
+                     EmergencyStop, InvalidCommandFault, LifecycleError, NonFiniteCommandFault,
+                     OutOfRangeFault, OverTemperatureFault, StaleSensorFault, WatchdogFault)
 from .mit_protocol import (MINI_CHEETAH, DriveModel, MitCommand, MitReply, ProtocolError,
                            load_drive_models, pack_command, pack_reply, unpack_command,
                            unpack_reply)
 from .plant import IdealJointPlant, JointPlant
 
 __all__ = [
-    "BusConfig", "BusErrorFault", "BusSilentFault", "BusState", "ConfigError", "CycleResult",
-    "DriveBus", "DriveBusConfig", "DriveFault", "DriveModel", "DriveSpec", "EmergencyStop",
+    "BusConfig", "BusErrorFault", "BusSilentFault", "BusState", "ConfigError", "CycleErrorFault",
+    "CycleResult", "DriveBus", "DriveBusConfig", "DriveErrorFault", "DriveFault", "DriveModel",
+    "DriveSpec", "EmergencyStop", "InvalidCommandFault", "OverTemperatureFault",
+    "StaleSensorFault",
     "FTCalibration", "FTSample", "FTStats", "IdealJointPlant", "JointCommand", "JointLimits",
     "JointPlant", "JointState", "LifecycleError", "MINI_CHEETAH", "MitCommand", "MitReply",
     "NetFT", "NonFiniteCommandFault", "OutOfRangeFault", "ProtocolError", "ReplyMargin",

@@ -98,7 +98,7 @@ class DriveEmulator:
     def clear_fault(self) -> None:
         self.inject(FaultMode.NONE)
 
-    def report(self, temperature_c: float | None = None, error_code: int | None = None) -> None:
+    def set_status(self, temperature_c: float | None = None, error_code: int | None = None) -> None:
         """What the following 8-byte replies say: temperature [°C] (encoded with the
         model's offset) and error code (0: none).  None leaves a value as it is."""
         if temperature_c is not None:

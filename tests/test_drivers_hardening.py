@@ -107,13 +107,13 @@ def test_status_bytes_decoded_recorded_and_faults(make, tmp_path):
     for _ in range(3):
         r = s.bus.cycle(s.hold())
     assert [st.temperature_c for st in r.states] == [25.0] * 5   # raw 65 - 40
-    s.rig.emulator(3).report(temperature_c=79.0)
+    s.rig.emulator(3).set_status(temperature_c=79.0)
     _rx(s)
     r = s.bus.cycle(s.hold())
     reply = dict((d[0], d) for _, d in _rx(s))[3]
     assert len(reply) == 8 and reply[6] == 119 and reply[7] == 0
     assert r.states[2].temperature_c == 79.0 and s.bus.state is BusState.ARMED
-    s.rig.emulator(3).report(temperature_c=81.0)
+    s.rig.emulator(3).set_status(temperature_c=81.0)
     s.host_frames()
     with pytest.raises(OverTemperatureFault, match=r"81 °C.*limit 80") as ei:
         s.bus.cycle(s.hold())
@@ -132,7 +132,7 @@ def test_status_bytes_decoded_recorded_and_faults(make, tmp_path):
 def test_error_code_faults_at_once_and_at_arm(make):
     s = make(reply_length=8).armed()
     s.bus.cycle(s.hold())
-    s.rig.emulator(5).report(error_code=0x11)
+    s.rig.emulator(5).set_status(error_code=0x11)
     s.host_frames()
     with pytest.raises(DriveErrorFault, match="error code 17 \\(0x11\\)") as ei:
         s.bus.cycle(s.hold())
@@ -142,7 +142,7 @@ def test_error_code_faults_at_once_and_at_arm(make):
     with pytest.raises(DriveErrorFault, match="j5"):
         s.bus.arm()                                  # a drive in error is never armed
     assert s.rig.all_in_safe_state()
-    s.rig.emulator(5).report(error_code=0)
+    s.rig.emulator(5).set_status(error_code=0)
     s.bus.reset_fault()
     s.bus.arm()
     assert s.bus.cycle(s.hold()).missing == ()
