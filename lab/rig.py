@@ -46,6 +46,8 @@ class RigConfig:
     kd_max: float = option(20.0, lo=0.1, hi=1e4)
     watchdog_cycles: int = option(5, lo=1, hi=1000)
     damping_kd: float = option(2.0, lo=0.0, hi=100.0, doc="Kd of the safe (damping) state")
+    max_temperature_c: float = option(80.0, lo=0.0, hi=200.0,
+                                      doc="a drive reporting more (8-byte replies) faults the bus")
     # hardware only
     can_interface: str = option("socketcan")
     can_channel: str = option("can0")
@@ -72,7 +74,7 @@ def bus_config(robot: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
                                                 robot.q_upper, robot.v_max, robot.tau_max))
     bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
                     reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
-                    damping_kd=rig.damping_kd)
+                    damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c)
     return DriveBusConfig(bus=bus, drives=drives)
 
 

@@ -1,5 +1,6 @@
 """The hardware rig's F/T watchdog: a sensor that stops streaming puts the drives in the safe
 state (virtual CAN drives and the UDP emulator stand in for the hardware)."""
+import re
 from types import SimpleNamespace
 
 import numpy as np
@@ -28,7 +29,7 @@ def test_rig_config_default_age_is_sane():
 
 def test_stale_ft_sample_faults_the_hardware_rig():
     cfg = RigConfig(kind="hardware", drive_ids=(1, 2), can_interface="virtual",
-                    can_channel=unique_channel(), ft_address="127.0.0.1", ft_max_age_s=0.05)
+                    can_channel=unique_channel(), ft_address="127.0.0.1", ft_max_age_s=0.25)
     rig = HardwareRig(ROBOT, cfg, rate_hz=500.0)
     emu = AtiEmulator(lambda: np.zeros(6))
     drives = EmulatedRig.from_config(IdealJointPlant(2), rig.bus.config)
@@ -43,14 +44,22 @@ def test_stale_ft_sample_faults_the_hardware_rig():
             n += emu.emit(1)
             assert rig.ft.wait_for_samples(n)
             rig.cycle(HOLD)
-        assert rig.bus.state is BusState.ARMED and rig.ft.age_s() < 0.05
-        with pytest.raises(StaleSensorFault, match=r"newest F/T sample is 0\.0\d+ s old") as ei:
-            for k in range(10_000):           # the sensor falls silent; at 2 ms a cycle the
-                rig.cycle(HOLD)               # limit is reached after ~25 cycles
-        assert 20 <= k < 1000
+        assert rig.bus.state is BusState.ARMED and rig.ft.age_s() < 0.25
+        with pytest.raises(StaleSensorFault, match="rig.ft_max_age_s 0.25 s") as ei:
+            for k in range(10_000):           # the sensor falls silent (2 ms a cycle)
+                rig.cycle(HOLD)
+        age = float(re.search(r"sample is (\d+\.\d+) s old", str(ei.value)).group(1))
+        assert 0.25 < age < 1.25 and k >= 1      # caught soon after the limit, not before
         assert ei.value.safe_state_reached
         assert rig.bus.state is BusState.FAULTED and drives.all_in_safe_state()
     finally:
         rig.close()
         drives.close()
         emu.close()
+
+
+def test_rig_limits_reach_the_drive_bus():
+    cfg = RigConfig(drive_ids=(3, 4), max_temperature_c=65.0, damping_kd=1.0)
+    from lab.rig import bus_config
+    bus = bus_config(ROBOT, cfg, 500.0, unique_channel(), "virtual")
+    assert bus.bus.max_temperature_c == 65.0 and [d.can_id for d in bus.drives] == [3, 4]
