@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
-from files.atomic import atomic_path
+from planners.atomic import atomic_path
 from lab.recorder import MCAP_MAGIC, _iter_records
 
 

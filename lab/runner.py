@@ -74,7 +74,7 @@ class RunSummary:
     report: str = ""
 
     def write(self, path: Path) -> None:
-        from files.atomic import write_atomic
+        from planners.atomic import write_atomic
         write_atomic(path, json.dumps(dataclasses.asdict(self), indent=1, default=float))
 
 

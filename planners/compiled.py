@@ -22,7 +22,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from files.atomic import atomic_path
+from planners.atomic import atomic_path
 
 REPO = Path(__file__).resolve().parent.parent
 NAMES = ("sg", "sjac", "sl", "sgl", "sh", "tg", "tjac", "tl", "tgl", "th")

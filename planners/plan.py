@@ -139,7 +139,7 @@ def dumps(plan: Plan) -> str:
 
 
 def save(plan: Plan, path: str | Path) -> Path:
-    from files.atomic import write_atomic
+    from planners.atomic import write_atomic
     return write_atomic(path, dumps(plan))  # never a half-written plan, never a shared temp name
 
 

@@ -1,4 +1,4 @@
-"""files.atomic: concurrent writers of one path (plans, caches, summaries) never leave a
+"""planners.atomic: concurrent writers of one path (plans, caches, summaries) never leave a
 partial file and never share a temporary name."""
 import json
 import os
@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from files import atomic
-from files.atomic import atomic_path, temporary_path, write_atomic
+from planners import atomic
+from planners.atomic import atomic_path, temporary_path, write_atomic
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 CHILD = textwrap.dedent("""
     import sys
     sys.path.insert(0, sys.argv[3])
-    import files.atomic as A
+    import planners.atomic as A
     from planners import plan as plan_file
     from test_plan_file import _toy_plan
 

@@ -1,1 +1,0 @@
-"""Small file-system helpers shared by every layer (standard library only)."""
