@@ -117,12 +117,16 @@ class RigConfig:
     kd_max: float = option(20.0, lo=0.1, hi=1e4)
     watchdog_cycles: int = option(5, lo=1, hi=1000)
     damping_kd: float = option(2.0, lo=0.0, hi=100.0, doc="Kd of the safe (damping) state")
+    max_temperature_c: float = option(80.0, lo=0.0, hi=200.0,
+                                      doc="a drive reporting more (8-byte replies) faults the bus")
     # hardware only
     can_interface: str = option("socketcan")
     can_channel: str = option("can0")
     ft_address: str = option("192.168.1.1", doc="ATI Net F/T address")
     ft_counts_per_force: float = option(1e6, lo=1.0)
     ft_counts_per_torque: float = option(1e6, lo=1.0)
+    ft_max_age_s: float = option(0.1, lo=0.001, hi=10.0,
+                                 doc="fault (safe state) when the newest F/T sample is older [s]")
     # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are
     #  the protocol's `sim` section, SimConfig above; the loop rate is controller.rate_hz)
 

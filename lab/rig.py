@@ -21,6 +21,7 @@ import numpy as np
 from drivers.ati_netft import FTCalibration, NetFT
 from drivers.drive_bus import BusState, DriveBus, JointCommand
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
+from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
 from lab.clock import RealTimeClock, SimClock
 from lab.config import RigConfig
@@ -44,7 +45,7 @@ def bus_config(robot: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
                                                 robot.q_upper, robot.v_max, robot.tau_max))
     bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
                     reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
-                    damping_kd=rig.damping_kd)
+                    damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c)
     return DriveBusConfig(bus=bus, drives=drives)
 
 
@@ -232,6 +233,15 @@ class HardwareRig(Rig):
                                                               rig.ft_counts_per_torque),
                    time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot.joint_names)
+        self.ft_max_age_s = rig.ft_max_age_s
+
+    def cycle(self, cmd: DriveCommand):
+        out = super().cycle(cmd)
+        age = self.ft.age_s()  # a silent sensor must stop the arm, not feed it stale forces
+        if age is not None and age > self.ft_max_age_s:
+            self.bus.trip(StaleSensorFault(f"newest F/T sample is {age:.3f} s old "
+                                           f"(rig.ft_max_age_s {self.ft_max_age_s:g} s)"))
+        return out
 
     def place_block(self, centre, yaw, ask) -> None:
         ask(f"Place the block against the tool: centre ({centre[0]:.3f}, {centre[1]:.3f}) m, "

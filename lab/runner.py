@@ -80,7 +80,8 @@ class RunSummary:
     traceback: str = ""            # when status is "crashed"
 
     def write(self, path: Path) -> None:
-        path.write_text(json.dumps(dataclasses.asdict(self), indent=1, default=float))
+        from planners.atomic import write_atomic
+        write_atomic(path, json.dumps(dataclasses.asdict(self), indent=1, default=float))
 
 
 def _bar(total: int, desc: str, quiet: bool):
