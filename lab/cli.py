@@ -44,10 +44,10 @@ class _Progress:
         self.bar.close()
 
 
-def _out_path(path: Path, flag: str) -> Path:
+def _out_path(path: Path, command: str, flag: str) -> Path:
     """An output file named on the command line: not a folder, not under a file."""
     if path.is_dir() or any(p.exists() and not p.is_dir() for p in path.parents):
-        raise ConfigError("command line", flag, f"{path} cannot be written: expected a file "
+        raise ConfigError(f"lab {command}", flag, f"{path} cannot be written: expected a file "
                           "path whose folders are folders")
     return path
 
@@ -65,7 +65,8 @@ def cmd_plan(args) -> int:
 
     proto = preflight.protocol(args.protocol)
     warm = preflight.warm_plan(args.warm, proto) if args.warm else None
-    out = _out_path(Path(args.out) if args.out else default_plan_path(proto.name), "--out")
+    out = _out_path(Path(args.out) if args.out else default_plan_path(proto.name), "plan",
+                    "--out")
     _eprint(f"building the NLP for {proto.name} …")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(args.protocol))
     size = problem.ocp.count()
@@ -141,7 +142,7 @@ def _check_friction_args(args) -> None:
     for flag, value in (("--pulls", args.pulls), ("--min-pulls", args.min_pulls)):
         if not 1 <= value <= 1000:
             bad(flag, f"{value}: expected a whole number from 1 to 1000")
-    _out_path(Path(args.out), "--out")
+    _out_path(Path(args.out), "friction-id", "--out")
 
 
 def cmd_sim(args) -> int:

@@ -313,9 +313,13 @@ def test_friction_id_flags(tmp_path, capsys, flags, field):
     assert not out.exists()
 
 
-def test_friction_id_out_is_a_folder(tmp_path, capsys):
+def test_output_paths_that_cannot_be_written(tmp_path, repo, capsys, monkeypatch):
     _expect_exit_2(capsys, ["friction-id", "--mass", "1.4", "--reading", "0.2", "--out",
-                            str(tmp_path)], "command line", "--out", "cannot be written")
+                            str(tmp_path)], "lab friction-id", "--out", "cannot be written")
+    (tmp_path / "a_file").write_text("")
+    monkeypatch.chdir(repo)
+    _expect_exit_2(capsys, ["plan", "protocols/exp2.yaml", "--out",
+                            str(tmp_path / "a_file" / "p.plan.json")], "lab plan", "--out")
 
 
 def test_json_output_has_no_bare_nan():
