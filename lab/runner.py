@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -145,6 +146,8 @@ class Runner:
         self.calibration: F.FrictionCalibration | None = None
         self.rng = np.random.default_rng(protocol.seed)
         self.rate_hz = protocol.controller.rate_hz
+        self._stop_signal = self._held = None       # see run(): stop signals
+        self._holding = False
 
     # ------------------------------------------------------------------ the whole procedure
     def run(self) -> RunSummary:
@@ -194,7 +197,7 @@ class Runner:
 
     def _catch_stop_signals(self) -> dict:
         """Install the e-stop handler for STOP_SIGNALS (main thread only); the old handlers."""
-        self._stop_signal = None
+        self._stop_signal = self._held = None
         if threading.current_thread() is not threading.main_thread():
             return {}
         previous = {}
@@ -204,10 +207,27 @@ class Runner:
                 previous[signum] = signal.signal(signum, self._on_stop_signal)
         return previous
 
+    @contextmanager
+    def _signals_held(self, deliver: bool = True):
+        """Stop signals wait while an MCAP file opens or closes, then take effect (unless
+        ``deliver`` is false: the file closes because the run is already stopping)."""
+        outer = self._holding
+        self._holding = True
+        try:
+            yield
+        finally:
+            self._holding = outer
+        if deliver and not outer and self._held is not None:
+            signum, self._held = self._held, None
+            self._on_stop_signal(signum, None)
+
     def _on_stop_signal(self, signum, frame) -> None:
         """E-stop: the safe sequence (damping, then drives off) at once — or, inside a bus
         operation, as soon as it ends, which then raises EmergencyStop itself; otherwise
         EmergencyStop is raised here, wherever the procedure is (planning, operator prompt)."""
+        if self._holding:
+            self._held = self._held or signum
+            return
         if self._stop_signal is not None:
             return                                    # the stop is under way
         name = self._stop_signal = signal.Signals(signum).name
@@ -224,7 +244,7 @@ class Runner:
     @property
     def stop_signal(self) -> str | None:
         """The name of the signal that stopped the run, if one did."""
-        sig = getattr(self, "_stop_signal", None)
+        sig = self._stop_signal
         return sig if sig in self.STOP_SIGNALS else None
 
     # ------------------------------------------------------------------ steps
@@ -346,8 +366,6 @@ class Runner:
                                   gui=self.gui)
             else:
                 self.rig = HardwareRig(self.robot, self.proto.rig, self.rate_hz)
-            if threading.current_thread() is threading.main_thread():
-                self.rig.bus.install_sigint_handler()       # Ctrl-C = e-stop, on every rig
             self.rig.start()
         return self.rig
 
@@ -360,41 +378,46 @@ class Runner:
     class _Recording:
         def __init__(self, runner, path: Path, meta: dict, plan: Plan | None):
             self.runner, self.path, self.meta, self.plan = runner, path, meta, plan
+            self.rec = None
 
         def __enter__(self):
             r = self.runner
             rig = r.rig
-            self.rec = Recorder(self.path, time_ns=rig.clock.now_ns)
-            rig.attach(self.rec)
-            try:                     # a stop signal here too leaves a closed file with the event
-                self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
-                self.rec.add_attachment("protocol.yaml", "application/yaml",
-                                        (r.run_dir / "protocol.yaml").read_bytes())
-                cal = r.run_dir / "calibration.yaml"
-                if cal.is_file():
-                    self.rec.add_attachment("calibration.yaml", "application/yaml",
-                                            cal.read_bytes())
-                if self.plan is not None:
-                    self.rec.add_attachment("plan.json", "application/json",
-                                            plan_file.dumps(self.plan).encode())
-            except BaseException as exc:
-                self.__exit__(type(exc), exc, exc.__traceback__)
+            try:
+                with r._signals_held():      # a stop signal waits until the file is consistent
+                    self.rec = Recorder(self.path, time_ns=rig.clock.now_ns)
+                    rig.attach(self.rec)
+                    self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
+                    self.rec.add_attachment("protocol.yaml", "application/yaml",
+                                            (r.run_dir / "protocol.yaml").read_bytes())
+                    cal = r.run_dir / "calibration.yaml"
+                    if cal.is_file():
+                        self.rec.add_attachment("calibration.yaml", "application/yaml",
+                                                cal.read_bytes())
+                    if self.plan is not None:
+                        self.rec.add_attachment("plan.json", "application/json",
+                                                plan_file.dumps(self.plan).encode())
+            except BaseException as exc:     # the held signal's EmergencyStop, or a real error
+                if self.rec is not None:
+                    self.__exit__(type(exc), exc, exc.__traceback__)
                 raise
             return self.rec
 
         def __exit__(self, exc_type, exc, tb):
             rig = self.runner.rig
-            if exc is not None and not isinstance(exc, (DriveFault, RunAborted)):
-                try:                 # a crash: the safe sequence now, while this file records it
-                    rig.estop(f"{type(exc).__name__}: {exc}")
-                except Exception:    # noqa: BLE001 - the original exception is what matters
-                    pass
-            if exc is not None:
-                kind = "estop" if isinstance(exc, (EmergencyStop, KeyboardInterrupt)) else "fault"
-                self.rec.log_event(kind, f"{type(exc).__name__}: {exc}", rig.clock.now_ns(),
-                                   level="error")
-            rig.attach(None)
-            self.rec.close()
+            with self.runner._signals_held(deliver=exc is None):
+                if exc is not None and not isinstance(exc, (DriveFault, RunAborted)):
+                    try:             # a crash: the safe sequence now, while this file records it
+                        rig.estop(f"{type(exc).__name__}: {exc}")
+                    except Exception:  # noqa: BLE001 - the original exception is what matters
+                        pass
+                if exc is not None:
+                    kind = ("estop" if isinstance(exc, (EmergencyStop, KeyboardInterrupt))
+                            else "fault")
+                    self.rec.log_event(kind, f"{type(exc).__name__}: {exc}", rig.clock.now_ns(),
+                                       level="error")
+                rig.attach(None)
+                self.rec.close()
             return False
 
     def _recording(self, step: str, repetition: int | None, k: float = 1.0,
