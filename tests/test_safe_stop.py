@@ -108,8 +108,11 @@ def test_crash_inside_execute_is_a_safe_stop(tmp_path, repo):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGHUP", 129), ("SIGINT", 130)])
-def test_signal_during_execute_is_an_estop(tmp_path, repo, sig, code):
+@pytest.mark.parametrize("sig, code, moving", [("SIGTERM", 143, False), ("SIGHUP", 129, False),
+                                               ("SIGINT", 130, False), ("SIGTERM", 143, True)])
+def test_signal_during_execute_is_an_estop(tmp_path, repo, sig, code, moving):
+    """The signal as soon as execute opens its MCAP, or (``moving``) once the recorder has
+    flushed a 64 KiB chunk of CAN frames and joint states: the arm is moving."""
     path = _protocol(tmp_path, repo, ["friction", "plan", {"execute": {"repetitions": 1}}])
     runs = repo / "data" / "runs"
     runs.mkdir(parents=True, exist_ok=True)
@@ -121,8 +124,8 @@ def test_signal_during_execute_is_an_estop(tmp_path, repo, sig, code):
         deadline = time.monotonic() + 300
         while proc.poll() is None and time.monotonic() < deadline:
             new = [d for d in set(runs.iterdir()) - before if (d / "execute_rep01.mcap").exists()]
-            if new:                                  # execute has started: the rig is moving
-                run_dir = new[0]
+            if new and (not moving or (new[0] / "execute_rep01.mcap").stat().st_size > 200_000):
+                run_dir = new[0]                     # execute has started (and is moving)
                 break
             time.sleep(0.02)
         assert run_dir is not None, proc.communicate(timeout=60)[1][-2000:]
@@ -137,6 +140,8 @@ def test_signal_during_execute_is_an_estop(tmp_path, repo, sig, code):
         estops = [m for t, _, m in rec.messages if t == "/events" and m.get("kind") == "estop"]
         assert estops and any(sig in m.get("message", "") for m in estops)
         assert _safe_tail(rec, [1, 2, 3, 4, 5])
+        if moving:                                       # it was stopped in motion
+            assert sum(t == "/joint_states" for t, _, _ in rec.messages) > 100
     finally:
         if proc.poll() is None:
             proc.kill()
