@@ -159,6 +159,8 @@ def cmd_sim(args) -> int:
               f"(ratio {out.impulse_ratio:.2f})")
         print("  max tracking error [rad]: "
               + " ".join(f"{e:.3f}" for e in out.max_tracking_error_rad))
+        for link, impulse in sorted(out.other_link_contacts.items()):
+            print(f"  link {link} TOUCHED the block (impulse {impulse:.3f} N·s): not the tool")
         print(f"  {out.simulated_time_s:.2f} s simulated in {out.sim_wall_time_s:.2f} s")
     return 0 if out.success else EXIT_FAILED
 

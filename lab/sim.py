@@ -106,7 +106,7 @@ class SimOutcome:
     impulse_sim_Ns: float
     max_tracking_error_rad: np.ndarray
     max_abs_torque: np.ndarray
-    torque_limit: float
+    torque_limit: np.ndarray              # per joint [N·m]
     saturated_steps: int
     at_rest: bool
     upright: bool
@@ -116,6 +116,7 @@ class SimOutcome:
     seed: int
     perturbation: Perturbation
     settings: dict = field(default_factory=dict)
+    other_link_contacts: dict = field(default_factory=dict)   # link -> impulse [N·s]
 
     @property
     def error_m(self) -> float:
@@ -129,7 +130,9 @@ class SimOutcome:
 
     @property
     def success(self) -> bool:
-        return self.within_target and self.at_rest and self.upright
+        """Inside the window, at rest, upright, and touched by the tool only."""
+        return (self.within_target and self.at_rest and self.upright
+                and not self.other_link_contacts)
 
     @property
     def impulse_ratio(self) -> float:
@@ -153,7 +156,10 @@ class SimOutcome:
             "impulse_measured_Ns": float(np.sum(self.normal_force_measured) * self._dt),
             "max_normal_force_N": float(np.max(self.normal_force, initial=0.0)),
             "max_tracking_error_rad": self.max_tracking_error_rad.tolist(),
-            "max_abs_torque_Nm": self.max_abs_torque.tolist(), "torque_limit_Nm": self.torque_limit,
+            "max_abs_torque_Nm": self.max_abs_torque.tolist(),
+            "torque_limit_Nm": self.torque_limit.tolist(),
+            "other_link_contacts": [{"link": k, "impulse_Ns": v}
+                                    for k, v in sorted(self.other_link_contacts.items())],
             "saturated_steps": self.saturated_steps,
             "sim_wall_time_s": self.sim_wall_time_s, "simulated_time_s": self.simulated_time_s,
             "horizon_s": self.horizon_s, "seed": self.seed,
@@ -192,6 +198,7 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
              source: str = "<plan>") -> SimOutcome:
     """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc."""
     from lab.world import BlockSpec, World
+    from planners.problem import build_robot
 
     check_plan(plan, robot, task, source)
     rng = np.random.default_rng(seed)
@@ -199,7 +206,8 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
     pert = sim.randomization.sample(rng, mu, task.block.mass)
     block = BlockSpec.from_task(task, mu=pert.mu_s, mass=pert.mass, offset=pert.offset,
                                 yaw_offset=pert.yaw_offset)
-    ctrl = TrackingController(plan, controller, robot.torque_limit)
+    tau_max = build_robot(robot, source).tau_max
+    ctrl = TrackingController(plan, controller, tau_max)
     t_wall = time.perf_counter()
     world = World(robot, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
                   control_dt=controller.dt, tool_friction=sim.tool_friction,
@@ -235,6 +243,7 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
         final = world.block_pose()
         tilt = world.block_tilt()
         impulse = world.impulse
+        others = dict(world.other_link_impulse)
         simulated = world.t
     finally:
         world.close()
@@ -250,12 +259,13 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
         target=np.asarray(plan.target, float), window=plan.window,
         impulse_plan_Ns=plan.impulse(), impulse_sim_Ns=float(impulse),
         max_tracking_error_rad=err.max(axis=0), max_abs_torque=np.abs(arr["tau"]).max(axis=0),
-        torque_limit=float(robot.torque_limit), saturated_steps=ctrl.saturated_steps,
+        torque_limit=tau_max, saturated_steps=ctrl.saturated_steps,
         at_rest=at_rest, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
         simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
                   "control_rate_hz": controller.rate_hz, "mu_s": block.mu, "mass": block.mass,
-                  "tool_friction": sim.tool_friction})
+                  "tool_friction": sim.tool_friction},
+        other_link_contacts=others)
 
 
 # ------------------------------------------------------------------------------ with planning

@@ -6,7 +6,8 @@ One :class:`World` is one pybullet physics client (DIRECT unless ``gui``), holdi
   block–table coefficient exactly the block's μ);
 * the arm: the protocol's URDF with its base fixed at the origin of {I}, the locked joints turned
   into fixed joints at their values (J6 = 0, the 5-DOF model of §5.2), inertias read from the
-  file, the only collision shape the tool's spherical head (radius ``tool_radius`` at {E});
+  file, the tool's spherical head of radius ``tool_radius`` at {E} and whatever collision
+  shapes the URDF gives the other links (contacts of those with the block are recorded by link);
   pybullet's default velocity motors are disabled and the actuated joints are torque-driven;
 * the block: a box of the task's size and mass with its footprint centre at the task's start
   (plus an optional placement offset), yawed like {O} (x_O along the push, Fig 5.5), restitution
@@ -35,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
-from planners.problem import RobotConfig
+from planners.problem import RobotConfig, build_robot
 
 GRAVITY = 9.81
 TABLE_FRICTION = 1.0          # pybullet multiplies the two bodies' coefficients
@@ -110,7 +111,8 @@ def prepare_urdf(cfg: RobotConfig, source: str = "<protocol>") -> tuple[str, dic
       the joint origin), exactly what pinocchio's reduced model does for the planner;
     * leaf links without an ``<inertial>`` behind fixed joints (the tool frame) are removed
       — pybullet would give them 1 kg — and their offset from the parent is returned instead;
-    * the tool head's collision sphere gets the protocol's ``tool_radius``.
+    * the tool head's collision sphere gets the protocol's ``tool_radius`` (a tool link
+      without one gets a sphere of that radius at the tool frame).
     """
     path = cfg.urdf_path()
     try:
@@ -155,7 +157,10 @@ def prepare_urdf(cfg: RobotConfig, source: str = "<protocol>") -> tuple[str, dic
                          f"in {path}")
     spheres = links[tool["link"]].findall("collision/geometry/sphere")
     if not spheres:
-        raise WorldError(f"{path}: link {tool['link']!r} (the tool) has no collision sphere")
+        # the URDF gives no head: the protocol's tool_radius declares it, centred at {E}
+        col = ET.SubElement(links[tool["link"]], "collision")
+        ET.SubElement(col, "origin", xyz=" ".join(f"{v:.17g}" for v in tool["offset"]))
+        spheres = [ET.SubElement(ET.SubElement(col, "geometry"), "sphere")]
     for s in spheres:
         s.set("radius", repr(float(cfg.tool_radius)))
     return ET.tostring(root, encoding="unicode"), tool
@@ -181,7 +186,7 @@ class World:
         self.robot_cfg, self.block_spec, self.block_model = robot, block, block_model
         self.joint_names = tuple(robot.actuated_joints)
         self.n_joints = len(self.joint_names)
-        self.tau_max = float(robot.torque_limit)
+        self.tau_max = build_robot(robot, source).tau_max   # per joint, URDF's by default
         if gui and sys.platform.startswith("linux") and not (
                 os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             # pybullet's GUI would exit() the whole process without an X server
@@ -228,6 +233,8 @@ class World:
             raise WorldError(f"{source}: field 'robot.actuated_joints': {missing} not in the URDF")
         self.joint_ids = [names[n] for n in self.joint_names]
         self.tool_link = names.get("link:" + tool["link"], -1)
+        self.link_names = {i: n[5:] for n, i in names.items() if n.startswith("link:")}
+        self.link_names[-1] = c(pb.getBodyInfo, self.robot)[0].decode()
         self.tool_offset = np.asarray(tool["offset"], float)
         for link in range(-1, c(pb.getNumJoints, self.robot)):
             # the rigid-body model of the planner has no link damping (pybullet's default 0.04)
@@ -303,6 +310,7 @@ class World:
         self.impulse = 0.0                 # ∫ F_n dt of the tool–block contact since reset [N·s]
         self.last_normal_force = 0.0       # mean F_n over the last period [N]
         self.last_contact_force = np.zeros(3)   # mean force on the tool, {I} [N]
+        self.other_link_impulse: dict[str, float] = {}   # link -> ∫ F_n dt with the block [N·s]
 
     # -- JointPlant ------------------------------------------------------------------------
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -332,6 +340,7 @@ class World:
             self._call(pb.stepSimulation)
             fn, fv = self._contact_force_now()
             force, vec = force + fn, vec + fv
+            self._record_other_contacts()
         self._tau_applied = self._tau.copy()
         self.last_normal_force = force / self.substeps
         self.last_contact_force = vec / self.substeps
@@ -394,6 +403,15 @@ class World:
         # contactNormalOnB points from the block to the tool: the push on the tool
         vec = sum((p[9] * np.asarray(p[7]) for p in pts), np.zeros(3))
         return float(fn), vec
+
+    def _record_other_contacts(self) -> None:
+        """Every contact of the block with a link other than the tool: the plan never has one,
+        so each is a failure of the run, kept by link name with its impulse."""
+        for p in self._call(pb.getContactPoints, bodyA=self.robot, bodyB=self.block):
+            if p[3] != self.tool_link:
+                name = self.link_names.get(p[3], str(p[3]))
+                self.other_link_impulse[name] = (self.other_link_impulse.get(name, 0.0)
+                                                 + p[9] * self.physics_dt)
 
     # -- block handling (the runner's placement procedure) ---------------------------------
     def _block_joint_targets(self, centre, yaw) -> list[float]:

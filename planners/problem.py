@@ -32,15 +32,28 @@ class RobotConfig:
     locked_joints: dict[str, float] = option(default_factory=lambda: {"J6": 0.0})
     tool_frame: str = option("tool_frame")
     tool_radius: float = option(0.025, lo=0.0, hi=0.5, doc="radius of the tool's spherical head [m]")
-    velocity_limit: float = option(12.0, lo=0.01, hi=1000.0, doc="|q̇| limit [rad/s] (§5.2)")
-    torque_limit: float = option(30.0, lo=0.01, hi=10000.0, doc="|τ| limit [N·m] (§5.2)")
+    # Limits per actuated joint, or one number for all; left out: the URDF's.  The URDF's
+    # limits are a ceiling: a protocol may ask for less, never for more (build_robot checks).
+    velocity_limit: float | tuple[float, ...] | None = option(
+        None, lo=0.01, hi=1000.0, doc="|q̇| limit [rad/s] (§5.2); default the URDF's velocity")
+    torque_limit: float | tuple[float, ...] | None = option(
+        None, lo=0.01, hi=10000.0, doc="|τ| limit [N·m] (§5.2); default the URDF's effort")
+    q_min: tuple[float, ...] | None = option(
+        None, doc="lower position limit per actuated joint [rad]; default the URDF's")
+    q_max: tuple[float, ...] | None = option(
+        None, doc="upper position limit per actuated joint [rad]; default the URDF's")
     q_start: tuple[float, ...] = option((0.0, -1.2, 2.5, -1.05, 0.0),
                                         doc="start configuration of the actuated joints [rad]")
 
     def validate(self):
-        if len(self.q_start) != len(self.actuated_joints):
-            return "q_start", (f"needs one value per actuated joint ({len(self.actuated_joints)}),"
-                               f" got {len(self.q_start)}")
+        n = len(self.actuated_joints)
+        for name in ("q_start", "velocity_limit", "torque_limit", "q_min", "q_max"):
+            value = getattr(self, name)
+            if isinstance(value, tuple) and len(value) != n:
+                return name, f"needs one value per actuated joint ({n}), got {len(value)}"
+        if self.q_min is not None and self.q_max is not None and any(
+                lo >= hi for lo, hi in zip(self.q_min, self.q_max)):
+            return "q_max", "every entry must be above the same joint's q_min"
         return None
 
     def urdf_path(self) -> Path:
@@ -68,9 +81,11 @@ class SolverConfig:
 def build_robot(cfg: RobotConfig, source: str = "<protocol>") -> RobotModel:
     try:
         robot = RobotModel(cfg.urdf_path(), cfg.actuated_joints, cfg.locked_joints,
-                           cfg.tool_frame, cfg.velocity_limit, cfg.torque_limit)
+                           cfg.tool_frame, cfg.velocity_limit, cfg.torque_limit,
+                           cfg.q_min, cfg.q_max)
     except RobotModelError as exc:
-        raise ConfigError(source, "robot", str(exc)) from None
+        raise ConfigError(source, "robot" + (f".{exc.option}" if exc.option else ""),
+                          str(exc)) from None
     q = np.asarray(cfg.q_start)
     bad = [robot.joint_names[i] for i in np.flatnonzero((q < robot.q_lower) | (q > robot.q_upper))]
     if bad:

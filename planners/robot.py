@@ -25,7 +25,12 @@ from planners import rbd
 
 
 class RobotModelError(ValueError):
-    """The URDF, a joint or frame name, a joint type or a limit cannot be used."""
+    """The URDF, a joint or frame name, a joint type or a limit cannot be used; ``option``
+    names the constructor argument at fault, if one is."""
+
+    def __init__(self, message: str, option: str | None = None):
+        super().__init__(message)
+        self.option = option
 
 
 def _names(names) -> str:
@@ -43,7 +48,8 @@ class RobotModel:
                  locked_joints: Mapping[str, float] = MappingProxyType({}),
                  tool_frame: str = "tool_frame",
                  velocity_limit: float | Sequence[float] | None = None,
-                 torque_limit: float | Sequence[float] | None = None):
+                 torque_limit: float | Sequence[float] | None = None,
+                 q_min: Sequence[float] | None = None, q_max: Sequence[float] | None = None):
         self.urdf_path = Path(urdf_path)
         locked = dict(locked_joints)
         full = self._load_urdf()
@@ -60,8 +66,7 @@ class RobotModel:
         self._tool_body = tool.parentJoint - 1           # index in self._tree.bodies
         self._tool_point = np.array(tool.placement.translation)
 
-        self.q_lower = np.array(self.pin_model.lowerPositionLimit, dtype=float)
-        self.q_upper = np.array(self.pin_model.upperPositionLimit, dtype=float)
+        self.q_lower, self.q_upper = self._position_limits(q_min, q_max)
         self.v_max = self._limit(velocity_limit, self.pin_model.velocityLimit, "velocity_limit")
         self.tau_max = self._limit(torque_limit, self.pin_model.effortLimit, "torque_limit")
         self.gravity_vector = np.array(self.pin_model.gravity.linear, dtype=float)
@@ -69,8 +74,8 @@ class RobotModel:
 
     # --- construction helpers -----------------------------------------------------------------
 
-    def _error(self, message: str) -> RobotModelError:
-        return RobotModelError(f"{self.urdf_path}: {message}")
+    def _error(self, message: str, option: str | None = None) -> RobotModelError:
+        return RobotModelError(f"{self.urdf_path}: {message}", option)
 
     def _load_urdf(self):
         if not self.urdf_path.is_file():
@@ -129,22 +134,55 @@ class RobotModel:
             raise self._error(f"tool frame '{name}' is fixed to the base, it cannot move")
         return fid
 
-    def _limit(self, given, from_urdf, option: str) -> np.ndarray:
-        if given is None:
-            values = np.array(from_urdf, dtype=float)
-            source = f"URDF limits (pass {option} to override)"
-        else:
-            values = np.array(given, dtype=float)
-            if values.ndim == 0:
-                values = np.full(self.nq, float(values))
-            source = option
+    def _per_joint(self, given, option: str) -> np.ndarray:
+        values = np.array(given, dtype=float)
+        if values.ndim == 0:
+            values = np.full(self.nq, float(values))
         if values.shape != (self.nq,):
             raise self._error(f"{option} needs 1 or {self.nq} values (one per joint "
-                              f"{_names(self.joint_names)}), got {values.size}")
+                              f"{_names(self.joint_names)}), got {values.size}", option)
+        return values
+
+    def _limit(self, given, from_urdf, option: str) -> np.ndarray:
+        """|q̇| or |τ| bound per joint: the URDF's, or a lower one asked for (the URDF's is a
+        ceiling wherever it gives one, i.e. is positive and finite)."""
+        urdf = np.array(from_urdf, dtype=float)
+        if given is None:
+            values = urdf
+            source = f"URDF limits (pass {option} to override)"
+        else:
+            values = self._per_joint(given, option)
+            source = option
+            ceiling = np.isfinite(urdf) & (urdf > 0)
+            above = [f"{n} {v:g} > {u:g}" for n, v, u, c in
+                     zip(self.joint_names, values, urdf, ceiling) if c and v > u]
+            if above:
+                raise self._error(f"{option} above the URDF's limit for {', '.join(above)}: "
+                                  f"a protocol may only ask for less", option)
         if not np.all(np.isfinite(values) & (values > 0)):
             raise self._error(f"{source} must be positive and finite for every joint, got "
-                              f"{dict(zip(self.joint_names, values.tolist()))}")
+                              f"{dict(zip(self.joint_names, values.tolist()))}", option)
         return values
+
+    def _position_limits(self, q_min, q_max) -> tuple[np.ndarray, np.ndarray]:
+        """Joint position range: the URDF's, or a narrower one asked for."""
+        lo = np.array(self.pin_model.lowerPositionLimit, dtype=float)
+        hi = np.array(self.pin_model.upperPositionLimit, dtype=float)
+        for option, given, urdf, outside in (("q_min", q_min, lo, np.less),
+                                             ("q_max", q_max, hi, np.greater)):
+            if given is None:
+                continue
+            values = self._per_joint(given, option)
+            bad = [f"{n} {v:g} vs {u:g}" for n, v, u in zip(self.joint_names, values, urdf)
+                   if outside(v, u)]
+            if bad:
+                raise self._error(f"{option} outside the URDF's joint range for "
+                                  f"{', '.join(bad)}: a protocol may only narrow it", option)
+            urdf[:] = values
+        if not np.all(lo < hi):
+            raise self._error(f"position limits need q_min < q_max for every joint, got "
+                              f"{lo.tolist()} and {hi.tolist()}", "q_max")
+        return lo, hi
 
     def _vec(self, x, name: str) -> np.ndarray:
         x = np.asarray(x, dtype=float)
@@ -210,6 +248,16 @@ class RobotModel:
     def _tool_position(self, q: ca.SX) -> ca.SX:
         pose = rbd.forward_kinematics(self._tree, q)[self._tool_body]
         return pose.point(ca.DM(self._tool_point))
+
+    def frame_points(self, q: ca.SX, points: Sequence[tuple[str, np.ndarray]]) -> ca.SX:
+        """Positions in {I} (3 × k) of points given in the frames of links or frames, at q."""
+        poses = rbd.forward_kinematics(self._tree, q)
+        cols = []
+        for frame, point in points:
+            f = self.pin_model.frames[self.pin_model.getFrameId(frame)]
+            local = ca.DM(f.placement.act(np.asarray(point, float)))
+            cols.append(poses[f.parentJoint - 1].point(local) if f.parentJoint > 0 else local)
+        return ca.horzcat(*cols)
 
     @cached_property
     def cs_fk_tool(self) -> ca.Function:

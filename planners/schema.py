@@ -75,6 +75,9 @@ def _convert(value: Any, tp: Any, source: str, path: str, meta: Mapping[str, Any
         if value is None and type(None) in args:
             return None
         inner = [a for a in args if a is not type(None)]
+        if len(inner) > 1 and isinstance(value, Sequence) and not isinstance(value, str):
+            # e.g. float | tuple[float, ...]: a list takes the list alternative
+            inner = [a for a in inner if typing.get_origin(a) in (tuple, list)] or inner
         return _convert(value, inner[0], source, path, meta)
     if dataclasses.is_dataclass(tp):
         return parse(tp, value, source, path)

@@ -314,7 +314,7 @@ def test_controller_never_commands_beyond_the_limits(outcomes, solved_plans):
                              kd=tuple(10 * k for k in proto.controller.kd))
     out = S.simulate(plan, proto.robot, proto.task, stiff, proto.sim)
     assert out.saturated_steps > 0                       # it does saturate ...
-    assert np.max(out.max_abs_torque) == out.torque_limit   # ... exactly at the limit
+    assert np.any(out.max_abs_torque == out.torque_limit)   # ... exactly at the limit
     assert np.all(np.abs(out.tau) <= out.torque_limit)
 
 
