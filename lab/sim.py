@@ -191,6 +191,15 @@ def check_plan(plan: Plan, robot, task, source: str = "<plan>") -> None:
     if not np.allclose(start, task.block.start, atol=1e-6):
         raise PlanError(source, "signals.block_x/y", f"plan's block starts at {start.round(4)}, "
                         f"the protocol's task.block.start is {list(task.block.start)}")
+    from planners.clearance import Clearance
+    from planners.problem import build_robot
+    yaw = plan.q_obj[:, 2]
+    centres = np.c_[plan.signals["block_x"], plan.signals["block_y"]]
+    close = Clearance(build_robot(robot, source)).check(plan.q, centres, yaw, task.block.size)
+    if close:
+        raise PlanError(source, "arrays.q", "links other than the tool come nearer to the block "
+                        "than their margin: " + ", ".join(f"{k} {v * 1000:.0f} mm" for k, v in
+                                                          sorted(close.items())))
 
 
 def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerConfig(),

@@ -50,13 +50,14 @@ def _segment(a: np.ndarray, b: np.ndarray, r: float) -> tuple[np.ndarray, float]
 
 
 def tool_links(root: ET.Element, tool_frame: str) -> set[str]:
-    """The tool frame's link and the links it hangs from by fixed joints: the tool itself."""
-    parent = {j.find("child").get("link"): (j.find("parent").get("link"), j.get("type"))
-              for j in root.findall("joint")}
-    out, link = {tool_frame}, tool_frame
-    while link in parent and parent[link][1] == "fixed":
-        link = parent[link][0]
-        out.add(link)
+    """The tool: the tool frame's link and, if that is a massless frame on a fixed joint, the
+    link it is fixed to (the one that carries the head, as lab.world.prepare_urdf sees it)."""
+    out = {tool_frame}
+    frame = next((lk for lk in root.findall("link") if lk.get("name") == tool_frame), None)
+    for j in root.findall("joint"):
+        if (j.find("child").get("link") == tool_frame and j.get("type") == "fixed"
+                and frame is not None and frame.find("inertial") is None):
+            out.add(j.find("parent").get("link"))
     return out
 
 

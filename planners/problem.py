@@ -191,24 +191,28 @@ class PlanningProblem:
                 result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
             res = self._residuals(result.x, pvec, lbx, ubx)
             ok = result.success and S.residuals_ok(res, values["restitution"] > 0.5)
+            # another link nearer to the object than its margin: not a plan to run; re-plan
+            close = self.task.links_too_close(self.ocp.stages(result.x)) if ok else {}
+            ok = ok and not close
             miss = self._miss(result.x, pvec, values)
             lands = ok and miss <= self.solver_cfg.land_tolerance
             attempts.append({"attempt": attempt, "success": bool(ok), "status": result.return_status,
                              "iterations": result.iterations, "solve_time_s": result.solve_time_s,
                              "strategy": "warm" if warm is not None and attempt == 0 else "cold",
-                             "miss_m": miss})
+                             "miss_m": miss, "links_too_close": close})
             score = (ok, lands, -miss if ok else 0.0,
                      -sum(v for k, v in res.items() if k not in ("min_gap",)))
             if best is None or score > best[0]:
-                best = (score, result, res, ok)
+                best = (score, result, res, ok, close)
             if lands or time.perf_counter() - t0 > self.solver_cfg.time_budget_s:
                 break
-        _, result, res, ok = best
+        _, result, res, ok, close = best
         plan = self.to_plan(result.x, pvec, values)
         plan.residuals = res
         plan.warm_start = {"lam_x": result.lam_x, "lam_g": result.lam_g}
         plan.status = "solved" if ok and plan.within_target else (
-            "outside_target" if ok else _failure_word(result.return_status))
+            "outside_target" if ok else "link_collision" if close
+            else _failure_word(result.return_status))
         plan.solver = {
             "status": result.return_status, "iterations": sum(a["iterations"] for a in attempts),
             "build_time_s": self.build_time_s, "solve_time_s": time.perf_counter() - t0,

@@ -298,9 +298,27 @@ def test_limits_from_urdf_and_per_joint_override():
     np.testing.assert_allclose(robot.tau_max, [150, 150, 150, 28, 28])
     np.testing.assert_allclose(robot.v_max, [3.15, 3.15, 3.15, 3.2, 3.2])
     override = RobotModel(case.urdf, case.actuated, case.locked, case.tool,
-                          velocity_limit=[1, 2, 3, 4, 5], torque_limit=10)
-    np.testing.assert_array_equal(override.v_max, [1, 2, 3, 4, 5])
+                          velocity_limit=[1, 2, 3, 3.2, 0.5], torque_limit=10,
+                          q_min=[-1, -2, -3, -1, -1], q_max=[1, 2, 3, 1, 1])
+    np.testing.assert_array_equal(override.v_max, [1, 2, 3, 3.2, 0.5])
     np.testing.assert_array_equal(override.tau_max, np.full(5, 10.0))
+    np.testing.assert_array_equal(override.q_lower, [-1, -2, -3, -1, -1])
+
+
+@pytest.mark.parametrize("kwargs, option, words", [
+    (dict(torque_limit=[150, 150, 150, 28, 30]), "torque_limit", "wrist_2_joint 30 > 28"),
+    (dict(torque_limit=30), "torque_limit", "wrist_1_joint 30 > 28"),
+    (dict(velocity_limit=[3.15, 3.15, 3.2, 3.2, 3.2]), "velocity_limit", "elbow_joint 3.2 > 3.15"),
+    (dict(q_min=[-7, -1, -1, -1, -1]), "q_min", "shoulder_pan_joint -7 vs -6.28319"),
+    (dict(q_max=[1, 1, 3.5, 1, 1]), "q_max", "elbow_joint 3.5 vs 3.14159"),
+    (dict(q_min=[1, 0, 0, 0, 0], q_max=[0.5, 1, 1, 1, 1]), "q_max", "q_min < q_max"),
+])
+def test_urdf_limits_are_a_ceiling(kwargs, option, words):
+    """A URDF is taken at its word: a protocol may ask for less than its limits, never more."""
+    case = CASES["ur5_wrist3_locked"](None)
+    with pytest.raises(RobotModelError) as exc:
+        RobotModel(case.urdf, case.actuated, case.locked, case.tool, **kwargs)
+    assert exc.value.option == option and words in str(exc.value)
 
 
 ANY5 = ["J1", "J2", "J3", "J4", "J5"]

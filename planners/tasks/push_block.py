@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from planners.clearance import Clearance
 from planners.contact import PointPlaneContact
 from planners.objects.block import GRAVITY, Block, push_normal
 from planners.ocp import (INF, Constraint, Layout, ParamSet, Stage, bounded, complementarity,
@@ -75,6 +76,7 @@ class PushBlock:
         self.q_start = np.asarray(q_start, float)
         self.block = Block(*config.block.size)
         self.contact = PointPlaneContact(tool_radius)
+        self.clearance = Clearance(robot)       # the other links' capsules, kept off the block
         nr = robot.nq
         self.nr = nr
         self.layout = Layout(nu=nr, nq=nr + 3, nv=nr + 3, nc=1, ne=1, extra_names=("F_f",))
@@ -134,7 +136,26 @@ class PushBlock:
             bounded("face_height", lam * (b.height - r - z_e), 0.0, INF),
             bounded("face_width", lam * ((b.width / 2) ** 2 - psi ** 2), 0.0, INF),
             bounded("no_tipping", tipping, 0.0, INF),
-        ]
+        ] + self._clearance(q_r, q_o)
+
+    def _clearance(self, q_r, q_o) -> list[Constraint]:
+        """Minimum distance of the other links from the block (none if the URDF gives them no
+        collision primitives)."""
+        if not self.clearance.capsules:
+            return []
+        b = self.block
+        d = self.clearance.distances(q_r, self.block.centre(q_o), b.axes(q_o)[0],
+                                     (b.length, b.width, b.height))
+        return [bounded("link_clearance", d, self.clearance.margin, INF)]
+
+    def links_too_close(self, Z: np.ndarray) -> dict[str, float]:
+        """Links other than the tool nearer to the block than the margin along the stage
+        values Z (N × nz), between the stages too, by forward kinematics: {link: distance}."""
+        L, b = self.layout, self.block
+        q = Z[:, L.slice("q")]
+        yaw = q[:, self.nr + 2]
+        centres = q[:, self.nr:self.nr + 2] + 0.5 * b.length * np.c_[np.sin(yaw), -np.cos(yaw)]
+        return self.clearance.check(q[:, :self.nr], centres, yaw, (b.length, b.width, b.height))
 
     def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:
         c = self.config

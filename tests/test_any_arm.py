@@ -1,0 +1,202 @@
+"""Any arm's URDF taken at its word (issue 12, item 5): per-joint limits from the URDF as a
+ceiling, the tool sphere from tool_radius, other links' contacts with the block found in sim
+and kept away by the planner.  The second arm is the UR5 of protocols/ur5_push.yaml."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import casadi as ca
+import numpy as np
+import pybullet as pb
+import pytest
+import yaml
+
+from lab import protocol as P
+from lab import sim as S
+from lab.world import BlockSpec, World
+from planners.clearance import Clearance, box_distance
+from planners.plan import PlanError
+from planners.problem import build_robot
+from planners.schema import ConfigError
+
+UR5_TAU = [150.0, 150.0, 150.0, 28.0, 28.0]     # effort of ur5_robot.urdf, actuated joints
+UR5_VEL = [3.15, 3.15, 3.15, 3.2, 3.2]
+
+
+@pytest.fixture(scope="module")
+def ur5(repo):
+    return P.load(repo / "protocols" / "ur5_push.yaml")
+
+
+def _protocol(tmp_path, repo, name, edit):
+    data = yaml.safe_load((repo / "protocols" / f"{name}.yaml").read_text())
+    edit(data["robot"])
+    path = tmp_path / "edited.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_limits_default_to_the_urdf_per_joint(ur5):
+    robot = build_robot(ur5.robot, "ur5")
+    np.testing.assert_array_equal(robot.tau_max, UR5_TAU)
+    np.testing.assert_array_equal(robot.v_max, UR5_VEL)
+
+
+@pytest.mark.parametrize("name", ["exp1", "exp2", "exp3"])
+def test_anypulator_protocols_keep_their_limits(repo, name):
+    """The three protocols state 30 N·m and 12 rad/s, which are the URDF's own values."""
+    proto = P.load(repo / "protocols" / f"{name}.yaml")
+    robot = build_robot(proto.robot)
+    np.testing.assert_array_equal(robot.tau_max, np.full(5, 30.0))
+    np.testing.assert_array_equal(robot.v_max, np.full(5, 12.0))
+    default = build_robot(dataclasses.replace(proto.robot, torque_limit=None, velocity_limit=None))
+    np.testing.assert_array_equal(default.tau_max, robot.tau_max)
+    np.testing.assert_array_equal(default.v_max, robot.v_max)
+
+
+def test_per_joint_lists_and_a_broadcast_number(tmp_path, repo):
+    path = _protocol(tmp_path, repo, "ur5_push",
+                     lambda r: r.update(torque_limit=[100, 120, 90, 20, 10], velocity_limit=2.0))
+    robot = build_robot(P.load(path).robot, str(path))
+    np.testing.assert_array_equal(robot.tau_max, [100, 120, 90, 20, 10])
+    np.testing.assert_array_equal(robot.v_max, np.full(5, 2.0))
+
+
+@pytest.mark.parametrize("edit, field, words", [
+    (lambda r: r.update(torque_limit=[150, 150, 150, 28]), "robot.torque_limit",
+     "one value per actuated joint (5), got 4"),
+    (lambda r: r.update(velocity_limit=[1, "fast", 1, 1, 1]), "robot.velocity_limit[1]",
+     "expected a number"),
+    (lambda r: r.update(q_min=[0, 0, 0, 0, 0], q_max=[1, 1, 0, 1, 1]), "robot.q_max",
+     "above the same joint's q_min"),
+])
+def test_bad_limit_lists_named_at_load(tmp_path, repo, edit, field, words):
+    path = _protocol(tmp_path, repo, "ur5_push", edit)
+    with pytest.raises(ConfigError) as info:
+        P.load(path)
+    assert str(path) in str(info.value) and f"'{field}'" in str(info.value)
+    assert words in str(info.value)
+
+
+@pytest.mark.parametrize("edit, field, words", [
+    (lambda r: r.update(torque_limit=30.0), "robot.torque_limit", "wrist_1_joint 30 > 28"),
+    (lambda r: r.update(velocity_limit=[3, 3, 3, 3, 4]), "robot.velocity_limit",
+     "wrist_2_joint 4 > 3.2"),
+    (lambda r: r.update(q_max=[7, 1, 1, 1, 1]), "robot.q_max", "shoulder_pan_joint 7"),
+])
+def test_above_the_urdf_is_exit_2_before_anything(tmp_path, repo, capsys, edit, field, words):
+    """`lab sim` refuses with the file and the field, before planning or building a world."""
+    from lab.cli import main
+
+    path = _protocol(tmp_path, repo, "ur5_push", edit)
+    assert main(["sim", str(path), "--json"]) == 2
+    err = capsys.readouterr()
+    assert err.out == ""
+    assert str(path) in err.err and f"'{field}'" in err.err and words in err.err
+    assert "planning ur5_push" in err.err and "simulating" not in err.err
+
+
+def test_world_attaches_the_tool_sphere_and_uses_the_urdf_limits(ur5):
+    """ur5_push.urdf gives the rod's head no collision shape: tool_radius declares it at {E}."""
+    robot = build_robot(ur5.robot)
+    with World(ur5.robot, BlockSpec.from_task(ur5.task)) as w:
+        shapes = pb.getCollisionShapeData(w.robot, w.tool_link, physicsClientId=w.client)
+        assert [s[2] for s in shapes] == [pb.GEOM_SPHERE]
+        assert shapes[0][3][0] == pytest.approx(ur5.robot.tool_radius)
+        np.testing.assert_allclose(w.tool_position(), robot.fk_tool(ur5.robot.q_start), atol=1e-9)
+        np.testing.assert_array_equal(w.tau_max, UR5_TAU)
+        w.set_torques(np.full(5, 1e3))
+        np.testing.assert_array_equal(w._tau, UR5_TAU)          # clipped per joint
+
+
+def test_contacts_of_other_links_are_recorded_by_name(ur5):
+    """The block put where the wrist is: every contact is found, none is the tool's."""
+    robot = build_robot(ur5.robot)
+    robot.fk_tool(ur5.robot.q_start)                         # forward kinematics of every frame
+    wrist = robot.pin_data.oMf[robot.pin_model.getFrameId("wrist_3_link")].translation.copy()
+    with World(ur5.robot, BlockSpec.from_task(ur5.task)) as w:
+        w.place_block(wrist[:2], 0.0)
+        for _ in range(20):
+            w.set_torques(robot.gravity(w.joint_state()[0]))
+            w.step()
+        assert w.impulse == 0.0                                  # not the tool ...
+        assert {"wrist_3_link", "wrist_2_link"} & set(w.other_link_impulse)   # ... the wrist
+        assert all(v >= 0 for v in w.other_link_impulse.values())
+        assert "push_rod" not in w.other_link_impulse
+
+
+def test_box_distance_numeric_and_symbolic_agree():
+    rng = np.random.default_rng(1)
+    size, centre, yaw = (0.23, 0.23, 0.29), np.array([0.1, -0.8]), 0.3
+    normal = np.array([math.sin(yaw), -math.cos(yaw)])
+    pts = np.c_[rng.uniform(-0.3, 0.5, 200), rng.uniform(-1.1, -0.5, 200), rng.uniform(-0.1, 0.5, 200)]
+    num = box_distance(pts, centre, normal, size)
+    p = ca.SX.sym("p", 3)
+    fn = ca.Function("d", [p], [box_distance(p, ca.DM(centre), ca.DM(normal), size)])
+    sym = np.array([float(fn(x)) for x in pts])
+    np.testing.assert_allclose(sym, num, atol=1e-5)
+    # a point 5 cm above the top centre, one 2 cm in front of the face, one inside
+    local = np.array([[0, 0, 0.34], [0.135, 0, 0.1], [0.05, 0.02, 0.1]])
+    R = np.array([[normal[0], -normal[1]], [normal[1], normal[0]]])
+    world = np.c_[(local[:, :2] @ R.T) + centre, local[:, 2]]
+    np.testing.assert_allclose(box_distance(world, centre, normal, size), [0.05, 0.02, -0.065],
+                               atol=1e-12)
+
+
+def test_clearance_from_the_urdf_collision_cylinders(ur5):
+    clear = Clearance(build_robot(ur5.robot))
+    links = {c.link for c in clear.capsules}
+    assert {"upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
+            "wrist_3_link"} <= links
+    assert "push_rod" not in links and "tool_frame" not in links       # the tool is the tool
+    q = np.tile(ur5.robot.q_start, (3, 1))
+    far = clear.check(q, np.tile(ur5.task.block.start, (3, 1)), np.zeros(3), ur5.task.block.size)
+    assert far == {}
+    onto_wrist = clear.check(q, np.tile([0.0, -0.30], (3, 1)), np.zeros(3), ur5.task.block.size)
+    assert "wrist_3_link" in onto_wrist and onto_wrist["wrist_3_link"] < 0
+
+
+# ------------------------------------------------------------------------------ slow: plan, sim
+@pytest.fixture(scope="module")
+def ur5_plan(ur5):
+    from planners.problem import PlanningProblem
+    problem = PlanningProblem(ur5.robot, ur5.task, ur5.solver, source=str(ur5.path))
+    return problem, problem.plan(seed=0)
+
+
+@pytest.mark.slow
+def test_ur5_plans_and_tracks_inside_the_window_within_its_urdf_limits(ur5, ur5_plan):
+    problem, plan = ur5_plan
+    assert plan.status == "solved"
+    assert np.all(np.abs(plan.tau) <= np.array(UR5_TAU) + 1e-6)
+    assert np.all(np.abs(plan.v) <= np.array(UR5_VEL) + 1e-6)
+    # the NLP kept every other link its margin from the block, between the stages too
+    Z = problem.stages_from_plan(plan)
+    assert problem.task.links_too_close(Z) == {}
+    out = S.simulate(plan, ur5.robot, ur5.task, ur5.controller, ur5.sim)
+    assert out.within_target and out.at_rest and out.upright and out.success
+    assert out.other_link_contacts == {}
+    assert out.impulse_sim_Ns > 0.5 * plan.impulse()          # the tool did the push
+    assert np.all(np.abs(out.tau) <= np.array(UR5_TAU))       # every commanded torque
+    assert out.saturated_steps == 0
+    assert out.summary()["torque_limit_Nm"] == UR5_TAU
+
+
+@pytest.mark.slow
+def test_a_plan_that_hits_the_block_with_another_link_is_refused(ur5, ur5_plan):
+    """The same arm motion with the block 0.5 m nearer the base: the wrist would strike it.
+    It is refused before any world is built (and the planner's own check says the same)."""
+    problem, plan = ur5_plan
+    shift = np.array([0.0, 0.5])
+    moved = dataclasses.replace(plan, q_obj=plan.q_obj + np.r_[shift, 0.0],
+                                signals={**plan.signals,
+                                         "block_x": plan.signals["block_x"] + shift[0],
+                                         "block_y": plan.signals["block_y"] + shift[1]})
+    block = dataclasses.replace(ur5.task.block, start=tuple(np.add(ur5.task.block.start, shift)))
+    task = dataclasses.replace(ur5.task, block=block)
+    with pytest.raises(PlanError) as info:
+        S.simulate(moved, ur5.robot, task, ur5.controller, ur5.sim, source="moved")
+    assert "wrist" in str(info.value) and "'arrays.q'" in str(info.value)
+    Z = problem.stages_from_plan(moved)
+    assert any(k.startswith("wrist") for k in problem.task.links_too_close(Z))
