@@ -186,7 +186,6 @@ class World:
         self.robot_cfg, self.block_spec, self.block_model = robot, block, block_model
         self.joint_names = tuple(robot.actuated_joints)
         self.n_joints = len(self.joint_names)
-        self.tau_max = build_robot(robot, source).tau_max   # per joint, URDF's by default
         if gui and sys.platform.startswith("linux") and not (
                 os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             # pybullet's GUI would exit() the whole process without an X server
@@ -218,6 +217,7 @@ class World:
           rollingFriction=0.0, spinningFriction=0.0)
         # arm
         text, tool = prepare_urdf(self.robot_cfg, source)
+        self.tau_max = build_robot(self.robot_cfg, source).tau_max   # per joint; URDF's default
         with tempfile.TemporaryDirectory() as tmp:
             urdf = Path(tmp) / "robot.urdf"
             urdf.write_text(text)

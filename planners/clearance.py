@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-SPACING = 0.04              # sample points along a capsule's axis [m]
+SPACING = 0.08              # sample points along a capsule's axis [m]
 DEFAULT_MARGIN = 0.01       # clearance every other link keeps from the block [m]
 
 
