@@ -200,3 +200,21 @@ def test_a_plan_that_hits_the_block_with_another_link_is_refused(ur5, ur5_plan):
     assert "wrist" in str(info.value) and "'arrays.q'" in str(info.value)
     Z = problem.stages_from_plan(moved)
     assert any(k.startswith("wrist") for k in problem.task.links_too_close(Z))
+
+
+@pytest.mark.slow
+def test_the_planner_does_not_call_a_plan_too_close_to_the_block_solved(ur5_plan):
+    """With a margin no link can keep (10 m), the warm re-solve from the solved plan is found
+    too close after the solve, every restart is spent and the plan is marked, never run."""
+    problem, plan = ur5_plan
+    saved = problem.solver_cfg, problem.task.clearance.margin
+    try:
+        problem.solver_cfg = dataclasses.replace(problem.solver_cfg, restarts=1)
+        problem.task.clearance.margin = 10.0
+        refused = problem.plan(seed=0, warm=plan)
+    finally:
+        problem.solver_cfg, problem.task.clearance.margin = saved
+    assert refused.status == "link_collision" and not refused.usable
+    close = refused.solver["attempts"][0]["links_too_close"]
+    assert {"forearm_link", "wrist_3_link"} <= set(close)
+    assert all(d < 10.0 for d in close.values())
