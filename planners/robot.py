@@ -168,17 +168,17 @@ class RobotModel:
         """Joint position range: the URDF's, or a narrower one asked for."""
         lo = np.array(self.pin_model.lowerPositionLimit, dtype=float)
         hi = np.array(self.pin_model.upperPositionLimit, dtype=float)
-        for option, given, urdf, outside in (("q_min", q_min, lo, np.less),
-                                             ("q_max", q_max, hi, np.greater)):
+        for option, given, bound, outside in (("q_min", q_min, lo, np.less),
+                                              ("q_max", q_max, hi, np.greater)):
             if given is None:
                 continue
             values = self._per_joint(given, option)
-            bad = [f"{n} {v:g} vs {u:g}" for n, v, u in zip(self.joint_names, values, urdf)
+            bad = [f"{n} {v:g} vs {u:g}" for n, v, u in zip(self.joint_names, values, bound)
                    if outside(v, u)]
             if bad:
                 raise self._error(f"{option} outside the URDF's joint range for "
                                   f"{', '.join(bad)}: a protocol may only narrow it", option)
-            urdf[:] = values
+            bound[:] = values                  # lo / hi narrowed in place
         if not np.all(lo < hi):
             raise self._error(f"position limits need q_min < q_max for every joint, got "
                               f"{lo.tolist()} and {hi.tolist()}", "q_max")
