@@ -203,6 +203,27 @@ def test_a_plan_that_hits_the_block_with_another_link_is_refused(ur5, ur5_plan):
 
 
 @pytest.mark.slow
+def test_sim_reports_the_link_that_hit_the_block(ur5, ur5_plan, monkeypatch):
+    """Were such a plan tracked (the refusal switched off), the sim names the links that
+    touched the block and does not call it a success, whatever the tool did."""
+    _, plan = ur5_plan
+    shift = np.array([0.0, 0.45])
+    moved = dataclasses.replace(plan, q_obj=plan.q_obj + np.r_[shift, 0.0],
+                                signals={**plan.signals,
+                                         "block_x": plan.signals["block_x"] + shift[0],
+                                         "block_y": plan.signals["block_y"] + shift[1]})
+    block = dataclasses.replace(ur5.task.block, start=tuple(np.add(ur5.task.block.start, shift)))
+    monkeypatch.setattr(S, "check_plan", lambda *a, **k: None)
+    out = S.simulate(moved, ur5.robot, dataclasses.replace(ur5.task, block=block),
+                     ur5.controller, ur5.sim)
+    assert any(k.startswith("wrist") for k in out.other_link_contacts)
+    assert all(v >= 0.0 for v in out.other_link_contacts.values())
+    assert not out.success
+    listed = {c["link"] for c in out.summary()["other_link_contacts"]}
+    assert listed == set(out.other_link_contacts)
+
+
+@pytest.mark.slow
 def test_the_planner_does_not_call_a_plan_too_close_to_the_block_solved(ur5_plan):
     """With a margin no link can keep (10 m), the warm re-solve from the solved plan is found
     too close after the solve, every restart is spent and the plan is marked, never run."""
