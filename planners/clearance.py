@@ -27,6 +27,8 @@ import pinocchio as pin
 
 SPACING = 0.08              # sample points along a capsule's axis [m]
 DEFAULT_MARGIN = 0.01       # clearance every other link keeps from the block [m]
+CHECK_TOLERANCE = 1e-3      # of the margin, a solved plan may miss (IPOPT's constraint tolerance
+                            # and the points between the stages) before it is refused [m]
 
 
 @dataclass(frozen=True)
@@ -168,4 +170,4 @@ class Clearance:
             return {}
         best = plan_clearance(self.robot, self.capsules, np.asarray(q, float),
                               np.asarray(centres, float), np.asarray(yaws, float), size)
-        return {k: v for k, v in best.items() if v < self.margin - 1e-6}
+        return {k: v for k, v in best.items() if v < self.margin - CHECK_TOLERANCE}
