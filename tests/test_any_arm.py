@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import xml.etree.ElementTree as ET
 
 import casadi as ca
 import numpy as np
@@ -239,3 +240,18 @@ def test_the_planner_does_not_call_a_plan_too_close_to_the_block_solved(ur5_plan
     close = refused.solver["attempts"][0]["links_too_close"]
     assert {"forearm_link", "wrist_3_link"} <= set(close)
     assert all(d < 10.0 for d in close.values())
+
+
+def test_ur5_push_urdf_is_what_its_script_writes(repo):
+    """data/robots/ur5_push.urdf is generated, not edited: the script still writes it."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("make_ur5_push",
+                                                  repo / "data" / "robots" / "make_ur5_push.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.text() == (repo / "data" / "robots" / "ur5_push.urdf").read_text()
+    root = ET.fromstring(script.text())
+    efforts = {j.get("name"): float(j.find("limit").get("effort"))
+               for j in root.findall("joint") if j.get("type") == "revolute"}
+    assert efforts == {"shoulder_pan_joint": 150, "shoulder_lift_joint": 150, "elbow_joint": 150,
+                       "wrist_1_joint": 28, "wrist_2_joint": 28, "wrist_3_joint": 28}

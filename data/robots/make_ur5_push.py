@@ -127,7 +127,8 @@ def build(source: Path) -> ET.Element:
     return out
 
 
-def main() -> None:
+def text() -> str:
+    """The URDF file's contents, from the installed example-robot-data."""
     source = ur5_source()
     root = build(source)
     ET.indent(root)
@@ -137,8 +138,11 @@ def main() -> None:
             f"  cylinders; a {ROD_LENGTH:.2f} m push rod with a r = {HEAD_RADIUS} m head on the "
             f"flange, tool_frame at the head's\n  centre, the head's collision sphere left to the "
             f"protocol's tool_radius).  Do not edit: re-run the script.\n")
-    text = ET.tostring(root, encoding="unicode")
-    OUT.write_text(f'<?xml version="1.0"?>\n<!--{head}-->\n{text}\n')
+    return f'<?xml version="1.0"?>\n<!--{head}-->\n{ET.tostring(root, encoding="unicode")}\n'
+
+
+def main() -> None:
+    OUT.write_text(text())
     print(f"wrote {OUT}")
 
 
