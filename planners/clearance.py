@@ -147,8 +147,9 @@ class Clearance:
     """The other links' capsules of a :class:`planners.robot.RobotModel`, kept ``margin`` from
     the block: an NLP constraint per stage, and a check of a solved trajectory."""
 
-    def __init__(self, robot, margin: float = DEFAULT_MARGIN):
-        self.robot, self.margin = robot, float(margin)
+    def __init__(self, robot, margin: float | None = None):
+        self.robot = robot
+        self.margin = float(DEFAULT_MARGIN if margin is None else margin)
         self.capsules = link_capsules(robot.urdf_path, robot.tool_frame)
         self.radii = np.concatenate([np.full(len(c.points), c.radius) for c in self.capsules]
                                     ) if self.capsules else np.zeros(0)
