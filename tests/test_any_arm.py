@@ -184,18 +184,24 @@ def test_ur5_plans_and_tracks_inside_the_window_within_its_urdf_limits(ur5, ur5_
     assert out.summary()["torque_limit_Nm"] == UR5_TAU
 
 
+def _block_moved(proto, plan, dy: float):
+    """The plan's arm motion with the block (plan and protocol alike) moved dy along +y,
+    towards the base, where the wrist passes."""
+    shift = np.array([0.0, dy])
+    moved = dataclasses.replace(plan, q_obj=plan.q_obj + np.r_[shift, 0.0],
+                                signals={**plan.signals,
+                                         "block_x": plan.signals["block_x"] + shift[0],
+                                         "block_y": plan.signals["block_y"] + shift[1]})
+    block = dataclasses.replace(proto.task.block, start=tuple(np.add(proto.task.block.start, shift)))
+    return moved, dataclasses.replace(proto.task, block=block)
+
+
 @pytest.mark.slow
 def test_a_plan_that_hits_the_block_with_another_link_is_refused(ur5, ur5_plan):
     """The same arm motion with the block 0.5 m nearer the base: the wrist would strike it.
     It is refused before any world is built (and the planner's own check says the same)."""
     problem, plan = ur5_plan
-    shift = np.array([0.0, 0.5])
-    moved = dataclasses.replace(plan, q_obj=plan.q_obj + np.r_[shift, 0.0],
-                                signals={**plan.signals,
-                                         "block_x": plan.signals["block_x"] + shift[0],
-                                         "block_y": plan.signals["block_y"] + shift[1]})
-    block = dataclasses.replace(ur5.task.block, start=tuple(np.add(ur5.task.block.start, shift)))
-    task = dataclasses.replace(ur5.task, block=block)
+    moved, task = _block_moved(ur5, plan, 0.5)
     with pytest.raises(PlanError) as info:
         S.simulate(moved, ur5.robot, task, ur5.controller, ur5.sim, source="moved")
     assert "wrist" in str(info.value) and "'arrays.q'" in str(info.value)
@@ -207,16 +213,9 @@ def test_a_plan_that_hits_the_block_with_another_link_is_refused(ur5, ur5_plan):
 def test_sim_reports_the_link_that_hit_the_block(ur5, ur5_plan, monkeypatch):
     """Were such a plan tracked (the refusal switched off), the sim names the links that
     touched the block and does not call it a success, whatever the tool did."""
-    _, plan = ur5_plan
-    shift = np.array([0.0, 0.45])
-    moved = dataclasses.replace(plan, q_obj=plan.q_obj + np.r_[shift, 0.0],
-                                signals={**plan.signals,
-                                         "block_x": plan.signals["block_x"] + shift[0],
-                                         "block_y": plan.signals["block_y"] + shift[1]})
-    block = dataclasses.replace(ur5.task.block, start=tuple(np.add(ur5.task.block.start, shift)))
+    moved, task = _block_moved(ur5, ur5_plan[1], 0.45)
     monkeypatch.setattr(S, "check_plan", lambda *a, **k: None)
-    out = S.simulate(moved, ur5.robot, dataclasses.replace(ur5.task, block=block),
-                     ur5.controller, ur5.sim)
+    out = S.simulate(moved, ur5.robot, task, ur5.controller, ur5.sim)
     assert any(k.startswith("wrist") for k in out.other_link_contacts)
     assert all(v >= 0.0 for v in out.other_link_contacts.values())
     assert not out.success
