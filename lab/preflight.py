@@ -29,7 +29,19 @@ def protocol(path: str | Path, rig_kind: str | None = None) -> Protocol:
 def robot_model(proto: Protocol):
     """The RobotModel of the protocol's ``robot`` (URDF, joints, q_start inside the limits)."""
     from planners.problem import build_robot
-    return build_robot(proto.robot, str(proto.path))
+    from planners.schema import ConfigError
+    model = build_robot(proto.robot, str(proto.path))
+    # the limits may come from the URDF (not written in the protocol): the drives must still
+    # be able to encode them, or a saturated MIT field would silently cap the torque
+    for limit, values, rng, unit in (("torque_limit", model.tau_max, "t_range", "N·m"),
+                                     ("velocity_limit", model.v_max, "v_range", "rad/s")):
+        top = float(max(values))
+        if top > getattr(proto.rig, rng):
+            raise ConfigError(str(proto.path), f"robot.{limit}", f"{top:g} {unit} (from the URDF "
+                              f"unless the protocol sets it) is beyond what the drives encode "
+                              f"(rig.{rng} = ±{getattr(proto.rig, rng):g} {unit}): ask for less "
+                              f"or widen rig.{rng}")
+    return model
 
 
 def calibrated_task(proto: Protocol):

@@ -23,17 +23,30 @@ class RobotConfig:
     locked_joints: dict[str, float] = option(default_factory=lambda: {"J6": 0.0})
     tool_frame: str = option("tool_frame")
     tool_radius: float = option(0.025, lo=0.0, hi=0.5, doc="radius of the tool's spherical head [m]")
-    velocity_limit: float = option(12.0, lo=0.01, hi=1000.0, doc="|q̇| limit [rad/s] (§5.2)")
-    torque_limit: float = option(30.0, lo=0.01, hi=10000.0, doc="|τ| limit [N·m] (§5.2)")
+    # Limits per actuated joint, or one number for all; left out: the URDF's.  The URDF's
+    # limits are a ceiling: a protocol may ask for less, never for more (build_robot checks).
+    velocity_limit: float | tuple[float, ...] | None = option(
+        None, lo=0.01, hi=1000.0, doc="|q̇| limit [rad/s] (§5.2); default the URDF's velocity")
+    torque_limit: float | tuple[float, ...] | None = option(
+        None, lo=0.01, hi=10000.0, doc="|τ| limit [N·m] (§5.2); default the URDF's effort")
+    q_min: tuple[float, ...] | None = option(
+        None, doc="lower position limit per actuated joint [rad]; default the URDF's")
+    q_max: tuple[float, ...] | None = option(
+        None, doc="upper position limit per actuated joint [rad]; default the URDF's")
     q_start: tuple[float, ...] = option((0.0, -1.2, 2.5, -1.05, 0.0),
                                         doc="start configuration of the actuated joints [rad]")
 
     def validate(self):
         if not self.actuated_joints:
             return "actuated_joints", "needs at least one joint"
-        if len(self.q_start) != len(self.actuated_joints):
-            return "q_start", (f"needs one value per actuated joint ({len(self.actuated_joints)}),"
-                               f" got {len(self.q_start)}")
+        n = len(self.actuated_joints)
+        for name in ("q_start", "velocity_limit", "torque_limit", "q_min", "q_max"):
+            value = getattr(self, name)
+            if isinstance(value, tuple) and len(value) != n:
+                return name, f"needs one value per actuated joint ({n}), got {len(value)}"
+        if self.q_min is not None and self.q_max is not None and any(
+                lo >= hi for lo, hi in zip(self.q_min, self.q_max)):
+            return "q_max", "every entry must be above the same joint's q_min"
         return None
 
     def urdf_path(self) -> Path:
