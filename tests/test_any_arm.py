@@ -95,7 +95,7 @@ def test_above_the_urdf_is_exit_2_before_anything(tmp_path, repo, capsys, edit, 
     err = capsys.readouterr()
     assert err.out == ""
     assert str(path) in err.err and f"'{field}'" in err.err and words in err.err
-    assert "planning ur5_push" in err.err and "simulating" not in err.err
+    assert "planning" not in err.err and "simulating" not in err.err   # refused in preflight
 
 
 def test_world_attaches_the_tool_sphere_and_uses_the_urdf_limits(ur5):

@@ -331,7 +331,7 @@ def test_json_output_has_no_bare_nan():
         tool_position=np.zeros((2, 3)), final_block_pose=np.array([0.0, np.nan, np.inf]),
         planned_final_block_position=np.zeros(2), target=np.zeros(2), window=0.1,
         impulse_plan_Ns=0.0, impulse_sim_Ns=0.0, max_tracking_error_rad=np.zeros(5),
-        max_abs_torque=np.zeros(5), torque_limit=30.0, saturated_steps=0, at_rest=True,
+        max_abs_torque=np.zeros(5), torque_limit=np.full(5, 30.0), saturated_steps=0, at_rest=True,
         upright=True, sim_wall_time_s=0.0, simulated_time_s=0.0, horizon_s=1.5, seed=0,
         perturbation=Perturbation(0.13, 1.4, (0.0, 0.0), 0.0, 0.0))
     assert math.isnan(out.impulse_ratio)               # 0/0: the case that printed bare NaN
