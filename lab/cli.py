@@ -179,8 +179,45 @@ class _stdout_to_stderr:
         os.close(self._saved)
 
 
+def cmd_sweep(args) -> int:
+    from lab import protocol as P
+    from lab import sweep as W
+    from lab import sweep_spec as SP
+
+    proto = P.load(args.protocol)
+    vary = SP.parse_vary(args.vary, args.mode)            # bad fields: exit 2, nothing made
+    for flag, value in (("--samples", args.samples), ("--workers", args.workers)):
+        if value is not None and value < 1:
+            raise ConfigError(flag, flag[2:], f"{value} < 1: expected a whole number ≥ 1")
+    samples = args.samples or SP.DEFAULT_SAMPLES[args.mode]
+    sweep = W.prepare(proto, SP.SweepSpec(args.mode, samples, vary, proto.seed), args.plan)
+    session = W.run(sweep, sweeps_dir=Path(args.sweeps_dir) if args.sweeps_dir else None,
+                    resume=args.resume, scheduler=args.scheduler, workers=args.workers,
+                    quiet=args.quiet or args.json)
+    doc = W.summarize(session.folder, session)
+    if args.json:
+        print(json.dumps(doc, default=float))
+    else:
+        e = doc["error_m"]
+        print(f"{proto.name} {args.mode}: {doc['done']}/{doc['samples']} rows ok, "
+              f"{doc['failed']} failed ({session.computed} computed now on {session.workers} "
+              f"workers in {session.wall_s:.1f} s)")
+        if e["mean"] is not None:
+            print(f"  error: mean {e['mean'] * 100:.1f} cm, std {e['std'] * 100:.1f} cm, "
+                  f"5/50/95 % {e['p5'] * 100:.1f} / {e['p50'] * 100:.1f} / "
+                  f"{e['p95'] * 100:.1f} cm; inside the window {doc['p_inside_window']:.0%}")
+        print(f"  table: {doc['table']}")
+    return 0 if doc["failed"] == 0 else EXIT_FAILED
+
+
 def cmd_report(args) -> int:
     from lab import report
+    from lab import sweep as W
+
+    if all(W.is_sweep_dir(d) for d in args.run_dirs):
+        from lab import sweep_figures
+        print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))
+        return 0
 
     try:
         rep = report.build_report(args.run_dirs, args.out)
@@ -269,6 +306,30 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/, or "
                                                 "report-<UTC>/ next to the first of several)")
     r.set_defaults(func=cmd_report)
+
+    w = sub.add_parser("sweep", help="many plan + simulate runs on Dask: predicted error "
+                                     "distribution, parameter grid, multi-start",
+                       description="Rows stream into data/sweeps/<UTC>-<name>-<mode>/"
+                                   "results.parquet; the same sweep again resumes it. Exit 1: "
+                                   "some rows failed; 2: bad input.")
+    w.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
+    w.add_argument("--mode", choices=("predict", "grid", "multistart"), required=True)
+    w.add_argument("--samples", type=int, help="rows per point (predict 100, grid 1) or cold "
+                                               "seeds (multistart 8)")
+    w.add_argument("--vary", action="append", default=[], metavar="FIELD=LO:HI[:STEPS]",
+                   help="predict: mu_s, mass, offset_x, offset_y, yaw_offset, force_noise "
+                        "(uniform in LO..HI, or STEPS values); grid: displacement, mu_s, mass, "
+                        "length, width, height (STEPS values each)")
+    w.add_argument("--plan", metavar="PATH", help="predict with this plan file (default: the "
+                                                  "protocol's plan from the plan cache)")
+    w.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. "
+                                                          "tcp://host:8786 (default: LocalCluster)")
+    w.add_argument("--workers", type=int, help="LocalCluster worker processes (default: cores)")
+    w.add_argument("--resume", metavar="DIR", help="continue this sweep folder")
+    w.add_argument("--sweeps-dir", metavar="DIR", help="where sweep folders go (data/sweeps)")
+    w.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    w.add_argument("--quiet", action="store_true", help="no progress bar")
+    w.set_defaults(func=cmd_sweep)
 
     u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
     u.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")

@@ -9,7 +9,6 @@ motion step asks first; Ctrl-C is an e-stop at any moment and what was recorded 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import sys
 import threading
@@ -24,6 +23,7 @@ import yaml
 
 from calibration import friction as F
 from drivers.faults import DriveFault, EmergencyStop
+from lab import plan_cache
 from lab import protocol as P
 from lab.controller import ControllerConfig, DriveCommand, TrackingController
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
@@ -33,7 +33,7 @@ from planners import plan as plan_file
 from planners.objects.block import push_normal
 from planners.plan import Plan, reference
 from planners.problem import PlanningProblem, build_robot
-from planners.schema import ConfigError, to_dict
+from planners.schema import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -186,7 +186,7 @@ class Runner:
 
     def step_plan(self, cfg) -> None:
         key = self._plan_key(cfg.seed)
-        cached = REPO / "data" / "plans" / "cache" / f"{self.proto.name}-{key}.plan.json"
+        cached = plan_cache.path(self.proto.name, key)
         plan = None
         if cfg.cache and cached.is_file():
             try:
@@ -270,13 +270,7 @@ class Runner:
 
     # ------------------------------------------------------------------ pieces
     def _plan_key(self, seed: int) -> str:
-        # the planner's own source is part of the key: a changed formulation never reuses a plan
-        code = hashlib.sha256(b"".join(p.read_bytes() for p in
-                                       sorted((REPO / "planners").rglob("*.py")))).hexdigest()
-        doc = {"robot": to_dict(self.proto.robot), "task": to_dict(self.task_cfg),
-               "solver": to_dict(self.proto.solver), "seed": seed, "planner_code": code,
-               "version": plan_file.package_version()}
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+        return plan_cache.key(self.proto.robot, self.task_cfg, self.proto.solver, seed)
 
     def _rig(self):
         if self.rig is None:

@@ -189,14 +189,17 @@ def check_plan(plan: Plan, robot, task, source: str = "<plan>") -> None:
 
 def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerConfig(),
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
-             source: str = "<plan>") -> SimOutcome:
-    """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc."""
+             source: str = "<plan>", perturbation: Perturbation | None = None) -> SimOutcome:
+    """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc.
+    ``perturbation`` gives the world's values instead of a draw from ``sim.randomization``
+    (the seed then only drives the force-sensor noise)."""
     from lab.world import BlockSpec, World
 
     check_plan(plan, robot, task, source)
     rng = np.random.default_rng(seed)
     mu = task.block.mu_s if sim.mu_s is None else sim.mu_s
-    pert = sim.randomization.sample(rng, mu, task.block.mass)
+    pert = sim.randomization.sample(rng, mu, task.block.mass)   # drawn always: same noise stream
+    pert = pert if perturbation is None else perturbation
     block = BlockSpec.from_task(task, mu=pert.mu_s, mass=pert.mass, offset=pert.offset,
                                 yaw_offset=pert.yaw_offset)
     ctrl = TrackingController(plan, controller, robot.torque_limit)

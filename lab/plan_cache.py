@@ -1,0 +1,43 @@
+"""The solved-plan cache, ``data/plans/cache/<protocol>-<key>.plan.json``.
+
+The key hashes the robot, the task as planned (after calibration), the solver settings, the
+seed, the planner's own source and the package version, so a changed formulation never reuses
+a plan.  `lab run`'s plan step and `lab sweep` share it: a sweep reuses the plan a run made and
+the other way round.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from planners import plan as plan_file
+from planners.schema import to_dict
+
+REPO = Path(__file__).resolve().parent.parent
+CACHE_DIR = REPO / "data" / "plans" / "cache"
+
+
+def key(robot_cfg, task_cfg, solver_cfg, seed: int, **extra) -> str:
+    """``extra``: what else the plan depends on (e.g. the plan a warm start came from)."""
+    code = hashlib.sha256(b"".join(p.read_bytes() for p in
+                                   sorted((REPO / "planners").rglob("*.py")))).hexdigest()
+    doc = {"robot": to_dict(robot_cfg), "task": to_dict(task_cfg),
+           "solver": to_dict(solver_cfg), "seed": seed, "planner_code": code,
+           "version": plan_file.package_version(), **extra}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def path(name: str, plan_key: str, cache_dir: Path | None = None) -> Path:
+    return (cache_dir or CACHE_DIR) / f"{name}-{plan_key}.plan.json"
+
+
+def load(name: str, plan_key: str, cache_dir: Path | None = None):
+    """The cached usable plan, or None."""
+    p = path(name, plan_key, cache_dir)
+    if not p.is_file():
+        return None
+    try:
+        return plan_file.load(p, require_usable=True)
+    except plan_file.PlanError:
+        return None
