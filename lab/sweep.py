@@ -338,6 +338,8 @@ def run(sweep: Sweep, *, sweeps_dir: Path | None = None, resume: str | None = No
                 bar.close()
     table.compact()
     wall = time.perf_counter() - t0
+    if not (computed or lost):                 # nothing to do: the folder was complete
+        return Session(folder, n_workers, computed, lost, wall)
     with open(folder / SESSIONS, "a") as f:
         f.write(json.dumps({"utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                             "scheduler": scheduler or ("client" if client else "local"),
