@@ -242,7 +242,7 @@ def cmd_run(args) -> int:
     proto = P.load(args.protocol)                      # every field checked before anything moves
     if args.rig:
         proto = dataclasses.replace(proto, rig=dataclasses.replace(proto.rig, kind=args.rig))
-    runner = Runner(proto, gui=args.gui, quiet=args.quiet)
+    runner = Runner(proto, gui=args.gui, quiet=args.quiet, predict=args.predict)
     _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")
     try:
         summary = runner.run()
@@ -336,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--rig", choices=("sim", "hardware"), help="override the protocol's rig.kind")
     u.add_argument("--gui", action="store_true", help="show the simulated rig (needs a display)")
     u.add_argument("--quiet", action="store_true", help="no progress bars")
+    u.add_argument("--predict", type=int, default=0, metavar="N",
+                   help="before the repetitions, predict their final error from N simulated "
+                        "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")
     u.set_defaults(func=cmd_run)
     return ap
 

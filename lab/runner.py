@@ -68,6 +68,7 @@ class RunSummary:
     plan: dict = field(default_factory=dict)
     time_scaling: list = field(default_factory=list)
     repetitions: list = field(default_factory=list)
+    predicted: dict = field(default_factory=dict)      # lab.sweep.prediction_for_run
     step_times_s: dict = field(default_factory=dict)
     status: str = "running"
     message: str = ""
@@ -116,8 +117,9 @@ class Runner:
     def __init__(self, protocol: P.Protocol, *, runs_dir: Path | None = None,
                  ask: Callable[[str], str] = input, quiet: bool = False, gui: bool = False,
                  on_cycle: Callable[["Runner", str, int], None] | None = None,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, predict: int = 0):
         self.proto = protocol
+        self.predict = predict                # rows of a predicted distribution (0: look one up)
         self.ask = ask
         self.quiet, self.gui = quiet, gui
         self.on_cycle = on_cycle              # test hook: (runner, step name, cycle index)
@@ -249,6 +251,14 @@ class Runner:
             bar.close()
 
     def step_execute(self, cfg) -> None:
+        from lab import sweep
+        self.summary.predicted = sweep.prediction_for_run(
+            self.proto, self.task_cfg, self.plan, self.summary.plan["cache_key"], self.predict,
+            quiet=self.quiet) or {}
+        if self.summary.predicted:
+            lo, hi = self.summary.predicted["band_m"]
+            self.log(f"predicted: final error within {lo * 100:.1f}–{hi * 100:.1f} cm (90 %), "
+                     f"{self.summary.predicted['sweep_dir']}")
         self._rig()
         bar = _bar(cfg.repetitions, "repetitions", self.quiet)
         try:

@@ -112,7 +112,7 @@ def predict_sweep(client, exp3, tmp_path_factory):
             busy = {w: keys for w, keys in c.processing().items() if keys}
             if busy:
                 addr, keys = next(iter(busy.items()))
-                pid = c.scheduler_info(n_workers=-1)["workers"][addr]["pid"]
+                pid = c.run(os.getpid, workers=[addr])[addr]
                 os.kill(pid, signal.SIGKILL)
                 killed.update(addr=addr, pid=pid, keys=list(keys))
     session = W.run(sweep, sweeps_dir=sweeps, client=client, quiet=True, on_row=on_row,
@@ -127,8 +127,7 @@ def test_worker_killed_mid_task_loses_and_duplicates_no_row(predict_sweep, clien
     assert sorted(seen) == list(range(8))                  # every row arrived exactly once
     assert session.computed == 8 and session.lost == 0
     assert sorted(_ids(session.folder)) == list(range(8))
-    assert killed["pid"] not in {w["pid"] for w in
-                                 client.scheduler_info(n_workers=-1)["workers"].values()}
+    assert killed["pid"] not in set(client.run(os.getpid).values())       # a new process
     df = ST.Table(session.folder).read()
     assert (df["status"] == "ok").all()
     assert df["worker"].nunique() >= 2
@@ -257,3 +256,44 @@ def test_cli_json_on_a_separately_started_scheduler(tmp_path, repo):
     df = pd.read_parquet(doc["table"])
     assert sorted(df["row"]) == [0, 1, 2]
     assert doc["error_m"]["p50"] == pytest.approx(np.percentile(df["error_m"], 50))
+
+
+# ------------------------------------------------------------------------------ a run's band
+@pytest.mark.slow
+def test_measured_repetitions_against_the_predicted_band(predict_sweep, exp3, tmp_path):
+    from lab.recorder import Recorder
+    from lab.sweep_figures import predicted_overlay
+    _, session, _, _ = predict_sweep
+    df = ST.Table(session.folder).read()
+    p5, p95 = np.percentile(df["error_m"], [5, 95])
+    planned = np.array([df["planned_x"][0], df["planned_y"][0]])
+    target = [df["target_x"][0], df["target_y"][0]]
+    # five repetitions along the push (−y): three inside the band, one short of it, one far
+    errors = [0.5 * (p5 + p95), p5 + 0.2 * (p95 - p5), p95 - 0.1 * (p95 - p5), 0.0, 0.08]
+    run = tmp_path / "run"
+    run.mkdir()
+    for i, e in enumerate(errors, 1):
+        rec = Recorder(run / f"execute_rep{i:02d}.mcap")
+        final = planned + np.array([0.0, e])              # +y: short of the plan
+        rec.log("/outcome", {"final_position": final.tolist(),
+                             "planned_final_position": planned.tolist(), "target": target,
+                             "window": 0.1, "error_m": e, "within_target": True}, 1000 * i)
+        rec.close()
+    png, verdict = predicted_overlay(run, session.folder / ST.RESULTS)
+    assert png.is_file() and png.stat().st_size > 10_000
+    assert verdict["band_m"] == pytest.approx([p5, p95])
+    assert verdict["inside"] == [True, True, True, False, bool(p95 >= 0.08)]
+    assert verdict["n"] == 5 and verdict["n_inside"] == sum(verdict["inside"])
+    assert verdict["measured_along_m"] == pytest.approx([-e for e in errors])   # short: < 0
+    assert "of 5 measured repetitions inside the predicted 90 % band" in verdict["text"]
+    # without a table: the run's summary names the plan, a predict sweep of that plan is found
+    key = W.prepare(exp3, SP.SweepSpec("predict", 8)).plan_key
+    (run / "summary.json").write_text(json.dumps({"plan": {"cache_key": key}}))
+    _, again = predicted_overlay(run, sweeps_dir=session.folder.parent)
+    assert again["band_m"] == verdict["band_m"] and again["samples"] == 8
+    assert predicted_overlay(tmp_path / "nothing") == (None, None)
+    # and `lab run`'s execute step finds the same sweep for its summary
+    found = W.prediction_for_run(exp3, W.planned_task(exp3), None, key, 0,
+                                 sweeps_dir=session.folder.parent)
+    assert found["sweep_dir"] == str(session.folder)
+    assert found["band_m"] == pytest.approx([p5, p95])
