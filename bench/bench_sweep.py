@@ -53,10 +53,19 @@ def rss_mb() -> float:
     return psutil.Process().memory_info().rss / 2 ** 20
 
 
+def noop_ms(client, n: int = 200) -> float:
+    """Wall time per trivial task through the scheduler: Dask's own cost per task."""
+    from distributed import wait
+    t0 = time.perf_counter()
+    wait([client.submit(abs, -i, key=f"noop-{i}-{time.monotonic_ns()}") for i in range(n)])
+    return (time.perf_counter() - t0) / n * 1e3
+
+
 def on_cluster(proto, spec, workers: int, base: Path) -> dict:
     t0 = time.perf_counter()
     with W.connect(workers=workers) as client:
         start = time.perf_counter() - t0
+        noop = noop_ms(client)
         sweep = W.prepare(proto, spec)
         session = W.run(sweep, sweeps_dir=base / f"w{workers}-{spec.mode}", client=client,
                         quiet=True)
@@ -68,7 +77,7 @@ def on_cluster(proto, spec, workers: int, base: Path) -> dict:
             "start_s": start, "wall_s": session.wall_s, "rows_per_s": rate,
             "task_median_s": float(np.median(task)), "task_p90_s": _q(task, 90),
             "cost_per_row_s": session.wall_s * workers / session.computed,
-            "rss_mb": mem, "plan_solve_s": df.drop_duplicates("point")["plan_solve_s"].tolist(),
+            "rss_mb": mem, "noop_ms": noop, "plan_solve_s": df.drop_duplicates("point")["plan_solve_s"].tolist(),
             "folder": session.folder}
 
 
@@ -77,8 +86,8 @@ def main(argv=None) -> int:
     ap.add_argument("--protocol", default=str(REPO / "protocols" / "exp2.yaml"))
     ap.add_argument("--rows", type=int, default=24, help="predict rows per cluster size")
     ap.add_argument("--direct", type=int, default=8, help="rows called directly")
-    ap.add_argument("--grid", type=int, default=4, help="grid points over displacement "
-                                                         "(0: skip the grid)")
+    ap.add_argument("--grid", type=int, default=3, help="grid points over displacement, "
+                                                         "odd (0: skip the grid)")
     args = ap.parse_args(argv)
     proto = P.load(args.protocol)
     os.environ.setdefault("CIO_CACHE", str(REPO / ".cache" / "casadi"))
@@ -100,6 +109,7 @@ def main(argv=None) -> int:
         if args.grid:
             d = proto.task.displacement
             vary = SP.parse_vary([f"displacement={d - 0.05}:{d + 0.05}:{args.grid}"], "grid")
+            assert args.grid % 2, "an odd number of points keeps the protocol's own as the root"
             results.append(on_cluster(proto, SP.SweepSpec("grid", 1, vary, proto.seed), 2,
                                       Path(tmp)))
         from lab import sweep_figures
@@ -112,20 +122,22 @@ def main(argv=None) -> int:
           f"{med * 1e3:.0f} ms, p90 {_q(t_direct, 90) * 1e3:.0f} ms, process RSS "
           f"{rss_direct:.0f} MB")
     print("| mode | workers | rows | cluster start s | wall s | rows/s | task median ms | "
-          "task p90 ms | wall×workers per row ms | overhead per row vs direct ms | "
-          "RSS per worker MB |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "task p90 ms | wall×workers per row ms | outside the task per row ms | "
+          "no-op task ms | RSS per worker MB |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
-        over = (r["cost_per_row_s"] - med) * 1e3 if r["mode"] == "predict" else float("nan")
+        over = (r["cost_per_row_s"] - r["task_median_s"]) * 1e3
         print(f"| {r['mode']} | {r['workers']} | {r['rows']} | {r['start_s']:.1f} | "
               f"{r['wall_s']:.1f} | {r['rows_per_s']:.2f} | {r['task_median_s'] * 1e3:.0f} | "
               f"{r['task_p90_s'] * 1e3:.0f} | {r['cost_per_row_s'] * 1e3:.0f} | {over:.0f} | "
+              f"{r['noop_ms']:.1f} | "
               + " / ".join(f"{m:.0f}" for m in r["rss_mb"]) + " |")
     grid = [r for r in results if r["mode"] == "grid"]
     if grid:
         solves = [s for s in grid[0]["plan_solve_s"] if np.isfinite(s)]
         print(f"grid: {len(solves)} points, plan solve per point [s]: "
-              + ", ".join(f"{s:.2f}" for s in solves) + " (the root from the plan cache)")
+              + ", ".join(f"{s:.2f}" for s in solves) + " (the middle one, the protocol's own, "
+              "from the plan cache)")
     if fig is not None:
         print(f"figure: {fig}")
     return 0

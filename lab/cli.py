@@ -302,7 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
                        description="Reads only the MCAP files of each run folder; prints the "
                                    "path of the HTML report. Exit 2: bad input.")
-    r.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/")
+    r.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/ "
+                   "(or sweep folders data/sweeps/<UTC>-<protocol>-<mode>/)")
     r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/, or "
                                                 "report-<UTC>/ next to the first of several)")
     r.set_defaults(func=cmd_report)

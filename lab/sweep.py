@@ -130,7 +130,8 @@ def find_folder(sweeps_dir: Path, predicate: Callable[[dict], bool]) -> Path | N
     return None
 
 
-def open_folder(sweep: Sweep, sweeps_dir: Path, resume: str | None = None) -> Path:
+def existing_folder(sweep: Sweep, sweeps_dir: Path, resume: str | None = None) -> Path | None:
+    """The folder of this sweep if there is one (``resume``: it must be this sweep's)."""
     if resume is not None:
         d = Path(resume)
         if not is_sweep_dir(d):
@@ -140,9 +141,10 @@ def open_folder(sweep: Sweep, sweeps_dir: Path, resume: str | None = None) -> Pa
             raise ConfigError(str(d), "--resume", "that folder holds another sweep definition "
                               f"({old.get('sweep')}); run without --resume for a new one")
         return d
-    found = find_folder(sweeps_dir, lambda doc: doc.get("hash") == sweep.hash)
-    if found is not None:
-        return found
+    return find_folder(sweeps_dir, lambda doc: doc.get("hash") == sweep.hash)
+
+
+def new_folder(sweep: Sweep, sweeps_dir: Path) -> Path:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     d = sweeps_dir / f"{stamp}-{sweep.name}"
     d.mkdir(parents=True)
@@ -172,8 +174,13 @@ def connect(scheduler: str | None = None, workers: int | None = None, timeout_s:
 
     plugin = QuietStdout()
     if scheduler is not None:
-        with Client(scheduler, timeout=timeout_s) as client:
+        try:
+            client = Client(scheduler, timeout=timeout_s)
             client.wait_for_workers(1, timeout=timeout_s)
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError("--scheduler", "scheduler", f"no scheduler with a worker at "
+                              f"{scheduler} within {timeout_s:g} s ({exc})") from None
+        with client:
             client.register_plugin(plugin, name=QuietStdout.name)
             yield client
         return
@@ -295,9 +302,9 @@ def run(sweep: Sweep, *, sweeps_dir: Path | None = None, resume: str | None = No
     from distributed import as_completed
     from tqdm import tqdm
 
-    folder = open_folder(sweep, sweeps_dir or SWEEPS_DIR, resume)
-    table = Table(folder)
-    done = table.done()
+    sweeps_dir = sweeps_dir or SWEEPS_DIR
+    folder = existing_folder(sweep, sweeps_dir, resume)
+    done = Table(folder).done() if folder is not None else set()
     todo = [r for r in range(sweep.spec.rows) if r not in done]
     t0 = time.perf_counter()
     computed = lost = 0
@@ -306,12 +313,14 @@ def run(sweep: Sweep, *, sweeps_dir: Path | None = None, resume: str | None = No
         with (contextlib.nullcontext(client) if client is not None
               else connect(scheduler, workers)) as c:
             n_workers = worker_count(c)
+            folder = folder or new_folder(sweep, sweeps_dir)     # only once a cluster is up
+            table = Table(folder)
             best = _best_objective(folder)
             bar = tqdm(total=sweep.spec.rows, initial=len(done), desc=f"sweep {sweep.name}",
                        unit="row", file=sys.stderr, disable=quiet)
             flush_n = flush_every or max(1, min(50, len(todo) // 20))
             buffer: list[T.Row] = []
-            last_flush = time.monotonic()
+            last_flush = t_submit = time.monotonic()
             try:
                 for fut in as_completed(_submit(c, sweep, todo)):
                     if fut.status != "finished":           # Dask gave up (KilledWorker, …)
@@ -336,7 +345,9 @@ def run(sweep: Sweep, *, sweeps_dir: Path | None = None, resume: str | None = No
             finally:
                 table.append(buffer)
                 bar.close()
-    table.compact()
+                compute_s = time.monotonic() - t_submit
+    folder = folder or new_folder(sweep, sweeps_dir)             # a sweep of no rows
+    Table(folder).compact()
     wall = time.perf_counter() - t0
     if not (computed or lost):                 # nothing to do: the folder was complete
         return Session(folder, n_workers, computed, lost, wall)
@@ -344,7 +355,7 @@ def run(sweep: Sweep, *, sweeps_dir: Path | None = None, resume: str | None = No
         f.write(json.dumps({"utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                             "scheduler": scheduler or ("client" if client else "local"),
                             "workers": n_workers, "rows_computed": computed, "lost": lost,
-                            "wall_s": wall}) + "\n")
+                            "wall_s": wall, "compute_s": compute_s}) + "\n")
     return Session(folder, n_workers, computed, lost, wall)
 
 

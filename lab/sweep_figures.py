@@ -128,14 +128,14 @@ def sensitivity(df, title: str, path: Path) -> Path | None:
 
 
 def throughput(sessions: list[dict], path: Path) -> Path | None:
-    pts = [(s["workers"], s["rows_computed"] / s["wall_s"]) for s in sessions
-           if s.get("workers") and s.get("rows_computed") and s.get("wall_s")]
+    pts = [(s["workers"], s["rows_computed"] / s["compute_s"]) for s in sessions
+           if s.get("workers") and s.get("rows_computed") and s.get("compute_s")]
     if not pts:
         return None
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 4))
     w, r = np.array(pts, float).T
-    ax.plot(w, r, "o", label="session (rows / wall s, cluster start included)")
+    ax.plot(w, r, "o", label="session (rows / s, submission to last row)")
     one = r[w == w.min()].mean() / w.min()
     ws = np.arange(1, w.max() + 1)
     ax.plot(ws, one * ws, "k:", label="linear in workers")

@@ -297,3 +297,9 @@ def test_measured_repetitions_against_the_predicted_band(predict_sweep, exp3, tm
                                  sweeps_dir=session.folder.parent)
     assert found["sweep_dir"] == str(session.folder)
     assert found["band_m"] == pytest.approx([p5, p95])
+
+
+def test_unreachable_scheduler_is_bad_input(tmp_path):
+    with pytest.raises(ConfigError, match="no scheduler with a worker at tcp://127.0.0.1:9"):
+        with W.connect("tcp://127.0.0.1:9", timeout_s=1.0):
+            pass
