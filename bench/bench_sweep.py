@@ -115,7 +115,7 @@ def main(argv=None) -> int:
         from lab import sweep_figures
         fig = sweep_figures.throughput([s for r in results if r["mode"] == "predict"
                                         for s in ST.sessions(r["folder"])],
-                                       REPO / "bench" / "sweep_throughput.png")
+                                       Path(tempfile.gettempdir()) / "sweep_throughput.png")
     med = statistics.median(t_direct)
     print(f"lab sweep benchmark: {proto.name}, {os.cpu_count()} cores, Dask LocalCluster of "
           f"single-threaded worker processes; direct call: {args.direct} rows, median "
