@@ -98,8 +98,7 @@ def prepare(proto, spec: SP.SweepSpec, plan_path: str | None = None, plan=None,
             raise ConfigError("--plan", "plan", "a fixed plan is for --mode predict only")
         if plan is None:
             plan = plan_file.load(plan_path, require_usable=True)
-        from planners.problem import build_robot
-        check_plan(plan, build_robot(proto.robot, str(proto.path)), task, str(plan_path))
+        check_plan(plan, proto.robot, task, str(plan_path or "the run's plan"))
         text = plan_file.dumps(plan)
         if plan_key is None:                      # a plan file: known by its content
             plan_key = "file-" + SP.definition_hash({"plan": text})

@@ -155,6 +155,12 @@ def test_predict_statistics_and_resume(predict_sweep, client, exp3):
     again = W.run(W.prepare(exp3, SP.SweepSpec("predict", 8, seed=exp3.seed)),
                   sweeps_dir=folder.parent, client=client, quiet=True)
     assert again.folder == folder and again.computed == 0
+    # `lab run --predict` hands over its plan and cache key: the same sweep, the same folder
+    from lab import plan_cache
+    plan = plan_cache.load(exp3.name, sweep.plan_key)
+    handed = W.prepare(exp3, SP.SweepSpec("predict", 8, seed=exp3.seed), plan=plan,
+                       plan_key=sweep.plan_key)
+    assert handed.hash == sweep.hash
     # a stop that lost rows 1, 4, 6: only those are recomputed, to the same values (pure)
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -184,6 +190,13 @@ def test_grid_replans_warm_from_the_neighbour(client, exp3, tmp_path):
     assert (df["error_m"] < 0.10).all()
     doc = ST.summarize(session.folder)
     assert doc["plans"] == 2 and doc["plan_success_rate"] == 1.0
+    # the root came from the plan cache; the one worker that planned built one problem
+    assert sorted(client.run(_problems_built).values())[-1] == 1
+
+
+def _problems_built():
+    from lab import sweep_tasks
+    return len(sweep_tasks._PROBLEMS)
 
 
 @pytest.mark.slow
@@ -199,6 +212,7 @@ def test_multistart_keeps_the_best_plan(client, exp3, tmp_path):
     from planners import plan as plan_file
     best = plan_file.load(doc["best_plan"], require_usable=True)
     assert best.solver["objective"] == pytest.approx(solved["plan_objective"].min())
+    assert max(client.run(_problems_built).values()) == 1     # restarts = 1: same structure
 
 
 @pytest.mark.slow
