@@ -190,8 +190,9 @@ def test_grid_replans_warm_from_the_neighbour(client, exp3, tmp_path):
     assert (df["error_m"] < 0.10).all()
     doc = ST.summarize(session.folder)
     assert doc["plans"] == 2 and doc["plan_success_rate"] == 1.0
-    # the root came from the plan cache; the one worker that planned built one problem
-    assert sorted(client.run(_problems_built).values())[-1] == 1
+    # the root came from the plan cache (so may the second, from an earlier run): at most
+    # the one worker that planned built one problem
+    assert max(client.run(_problems_built).values()) <= 1
 
 
 def _problems_built():
