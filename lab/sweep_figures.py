@@ -291,7 +291,8 @@ def predicted_overlay(run_dir, sweep_table=None, out_dir=None, sweeps_dir=None):
     a.plot([], [], color="tab:red", lw=2, label="measured, outside")
     a.set_xlabel("final error [cm]")
     a.set_ylabel("predicted rows")
-    a.set_title(verdict["text"], fontsize=8)
+    fig.suptitle(verdict["text"], fontsize=9)
+    a.set_title("final error: predicted rows and the measured repetitions", fontsize=8)
     a.legend(fontsize=8)
     b.scatter(pred["final_x"], pred["final_y"], s=8, alpha=0.4, label="predicted")
     b.scatter(final[:, 0], final[:, 1], s=50, c=["tab:green" if o else "tab:red"
