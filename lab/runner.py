@@ -10,7 +10,6 @@ what was recorded is kept.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import signal
 import sys
@@ -29,6 +28,7 @@ import yaml
 from calibration import friction as F
 from drivers.faults import DriveFault, EmergencyStop
 from lab import preflight
+from lab import plan_cache
 from lab import protocol as P
 from lab.controller import ControllerConfig, DriveCommand, TrackingController
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
@@ -39,7 +39,7 @@ from planners import plan as plan_file
 from planners.objects.block import push_normal
 from planners.plan import Plan, reference
 from planners.problem import PlanningProblem
-from planners.schema import ConfigError, to_dict
+from planners.schema import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -74,6 +74,7 @@ class RunSummary:
     plan: dict = field(default_factory=dict)
     time_scaling: list = field(default_factory=list)
     repetitions: list = field(default_factory=list)
+    predicted: dict = field(default_factory=dict)      # lab.sweep.prediction_for_run
     step_times_s: dict = field(default_factory=dict)
     status: str = "running"
     message: str = ""
@@ -124,8 +125,9 @@ class Runner:
     def __init__(self, protocol: P.Protocol, *, runs_dir: Path | None = None,
                  ask: Callable[[str], str] = input, quiet: bool = False, gui: bool = False,
                  on_cycle: Callable[["Runner", str, int], None] | None = None,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, predict: int = 0):
         self.proto = protocol
+        self.predict = predict                # rows of a predicted distribution (0: look one up)
         self.ask = ask
         self.quiet, self.gui = quiet, gui
         self.on_cycle = on_cycle              # test hook: (runner, step name, cycle index)
@@ -262,7 +264,7 @@ class Runner:
 
     def step_plan(self, cfg) -> None:
         key = self._plan_key(cfg.seed)
-        cached = REPO / "data" / "plans" / "cache" / f"{self.proto.name}-{key}.plan.json"
+        cached = plan_cache.path(self.proto.name, key)
         plan = None
         if cfg.cache and cached.is_file():
             try:
@@ -326,6 +328,14 @@ class Runner:
             bar.close()
 
     def step_execute(self, cfg) -> None:
+        from lab import sweep
+        self.summary.predicted = sweep.prediction_for_run(
+            self.proto, self.task_cfg, self.plan, self.summary.plan["cache_key"], self.predict,
+            quiet=self.quiet) or {}
+        if self.summary.predicted:
+            lo, hi = self.summary.predicted["band_m"]
+            self.log(f"predicted: final error within {lo * 100:.1f}–{hi * 100:.1f} cm (90 %), "
+                     f"{self.summary.predicted['sweep_dir']}")
         self._rig()
         bar = _bar(cfg.repetitions, "repetitions", self.quiet)
         try:
@@ -347,13 +357,7 @@ class Runner:
 
     # ------------------------------------------------------------------ pieces
     def _plan_key(self, seed: int) -> str:
-        # the planner's own source is part of the key: a changed formulation never reuses a plan
-        code = hashlib.sha256(b"".join(p.read_bytes() for p in
-                                       sorted((REPO / "planners").rglob("*.py")))).hexdigest()
-        doc = {"robot": to_dict(self.proto.robot), "task": to_dict(self.task_cfg),
-               "solver": to_dict(self.proto.solver), "seed": seed, "planner_code": code,
-               "version": plan_file.package_version()}
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+        return plan_cache.key(self.proto.robot, self.task_cfg, self.proto.solver, seed)
 
     def _rig(self):
         if self.rig is None:
