@@ -422,7 +422,9 @@ def test_estop_from_another_thread_waits_for_cycle_and_stops_next(make):
 
 # ------------------------------------------------------ timing and deadline
 def test_stats_and_no_waiting_in_lockstep(make):
-    s = make().armed()
+    # a long reply deadline: waited on, 200 cycles would take 50 s; in lock-step the replies are
+    # there when cycle() looks, so even a loaded machine stays far below (no tight timing)
+    s = make(reply_timeout_s=0.25).armed()
     t0 = time.perf_counter()
     for _ in range(200):
         s.bus.cycle(s.hold())
@@ -432,7 +434,6 @@ def test_stats_and_no_waiting_in_lockstep(make):
     assert st["latency_median_ns"] > 0 and st["latency_p99_ns"] >= st["latency_median_ns"]
     assert "period_std_ns" in st and "jitter_p99_abs_ns" in st
     assert st["frames"]["sent"] == 5 * 201 and st["frames"]["received"] == 5 * 201
-    # 200 cycles of a 0.8 ms deadline would be >= 0.16 s if it were waited on
     assert elapsed < 200 * s.cfg.bus.reply_timeout_s
 
 
