@@ -82,12 +82,15 @@ class Rig:
         self.bus, self.ft, self.clock = bus, ft, clock
         self.joint_names = tuple(joint_names)
         self.recorder = None
+        self.scene = None                 # lab.replay3d.Scene while a recording is attached
         self._ft_count = 0
+        self._cycles = 0
 
     # -- recording -------------------------------------------------------------------------
-    def attach(self, recorder) -> None:
-        """Route frames, states, references, F/T samples and events to ``recorder`` (or None)."""
-        self.recorder = recorder
+    def attach(self, recorder, scene=None) -> None:
+        """Route frames, states, references, F/T samples and events to ``recorder`` (or None),
+        and the 3D scene's transforms to ``scene`` (a :class:`lab.replay3d.Scene`)."""
+        self.recorder, self.scene = recorder, scene
         self.bus.recorder = recorder
         self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
 
@@ -97,10 +100,18 @@ class Rig:
 
     # -- motion ----------------------------------------------------------------------------
     def start(self) -> None:
+        """Configure the drives (read-only), start the F/T stream and tare it."""
         self.bus.configure()
         self.ft.start()
-        self._after_cycle()
+        self._sensor_streaming()
         self.ft.bias()
+        self._sensor_biased()
+
+    def _sensor_streaming(self) -> None:
+        self._after_cycle()                      # let the first samples arrive
+
+    def _sensor_biased(self) -> None:
+        pass
 
     def arm(self) -> None:
         """Enter motor mode (once: the arm stays armed and held between motions)."""
@@ -122,9 +133,13 @@ class Rig:
 
     def cycle(self, cmd: DriveCommand):
         """One control period: send the commands, collect the replies (q, q̇, τ)."""
-        commands = [JointCommand(float(p), float(v), float(kp), float(kd), float(t))
-                    for p, v, kp, kd, t in zip(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff)]
+        commands = [JointCommand(p, v, kp, kd, t) for p, v, kp, kd, t in
+                    zip(cmd.p_ref.tolist(), cmd.v_ref.tolist(), cmd.kp.tolist(),
+                        cmd.kd.tolist(), cmd.tau_ff.tolist())]
         r = self.bus.cycle(commands)
+        self._cycles += 1
+        if self.scene is not None and self._cycles % self.scene.every == 0:
+            self.scene.log_state(self.clock.now_ns(), r.q, self.block_pose())
         self._after_cycle()
         return r.q, r.v, r.tau
 
@@ -150,19 +165,33 @@ class Rig:
             except Exception:            # closing must not mask the error that brought us here
                 pass
 
-    # -- the block -------------------------------------------------------------------------
+    # -- the procedure's questions and the block ---------------------------------------------
+    def confirm(self, question: str, ask: Callable[[str], str]) -> bool:
+        """May the next motion go ahead?  (The operator's answer on the arm.)"""
+        raise NotImplementedError
+
+    def perturb(self, randomization, rng: np.random.Generator, mu_s: float, mass: float):
+        """Apply a repetition's seeded variation (``lab.sim.Randomization``) and return the
+        :class:`lab.sim.Perturbation` it ran with, or None where nothing can be varied."""
+        return None
+
+    def rest_check(self, rest_speed: float, rest_time: float) -> Callable[[], bool] | None:
+        """A predicate true once the block is at rest (for :func:`lab.tracking.track`), or None
+        where the rig cannot see the block (the plan's horizon is then the end)."""
+        return None
+
     def place_block(self, centre, yaw, ask: Callable[[str], str]) -> None:
         raise NotImplementedError
 
     def remove_block(self, ask: Callable[[str], str]) -> None:
         raise NotImplementedError
 
-    def block_final_pose(self, ask: Callable[[str], str]) -> np.ndarray:
+    def block_pose(self) -> np.ndarray | None:
+        """(x, y, θ) of the block as far as the rig knows it now, None if it is not placed."""
         raise NotImplementedError
 
-    @property
-    def simulated(self) -> bool:
-        return self.kind == "sim"
+    def block_final_pose(self, ask: Callable[[str], str]) -> np.ndarray:
+        raise NotImplementedError
 
 
 class SimRig(Rig):
@@ -191,18 +220,17 @@ class SimRig(Rig):
         self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
         ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot.joint_names)
-        self._block = block
+        self._placed = True               # the world starts with the block at its start
 
     def _tool_wrench(self) -> np.ndarray:
         """What the sensor on the tool feels: the contact force (normal) on the tool."""
         return np.r_[self.world.contact_force_on_tool(), 0.0, 0.0, 0.0]
 
-    def start(self) -> None:
-        from drivers.ati_netft import CMD_SET_BIAS
-        self.bus.configure()
-        self.ft.start()
+    def _sensor_streaming(self) -> None:
         self.ati.wait_streaming()
-        self.ft.bias()
+
+    def _sensor_biased(self) -> None:
+        from drivers.ati_netft import CMD_SET_BIAS
         self.ati.wait_for_command(CMD_SET_BIAS, 1)
 
     def _after_cycle(self) -> None:
@@ -220,20 +248,34 @@ class SimRig(Rig):
                                               "y": float(y), "yaw": float(yaw)}, t)
         return out
 
+    def confirm(self, question: str, ask=None) -> bool:
+        return True                       # nobody to ask: the simulated procedure runs through
+
+    def perturb(self, randomization, rng, mu_s, mass):
+        p = randomization.sample(rng, self.sim.mu_s or mu_s, mass)
+        self.world.set_block_properties(mu=p.mu_s, mass=p.mass)
+        return p
+
+    def rest_check(self, rest_speed, rest_time):
+        from lab.tracking import settled
+        return settled(self.world.block_speed, rest_speed, rest_time, 1e9 / self.clock.period_ns)
+
     def place_block(self, centre, yaw, ask=None) -> None:
         self.world.place_block(centre, yaw)
+        self._placed = True
         self.event("block_placed", f"block at ({centre[0]:.4f}, {centre[1]:.4f}) m, "
                                    f"yaw {yaw:.4f} rad")
 
     def remove_block(self, ask=None) -> None:
         self.world.remove_block()
+        self._placed = False
+
+    def block_pose(self) -> np.ndarray | None:
+        return self.world.block_pose() if self._placed else None
 
     def block_final_pose(self, ask=None) -> np.ndarray:
         """Ground truth (the runner has waited until the block is at rest)."""
         return self.world.block_pose()
-
-    def block_at_rest(self, speed: float) -> bool:
-        return self.world.block_speed() < speed
 
     def close(self) -> None:
         super().close()
@@ -257,13 +299,23 @@ class HardwareRig(Rig):
                                                               rig.ft_counts_per_torque),
                    time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot.joint_names)
+        self._placed: np.ndarray | None = None
+
+    def confirm(self, question: str, ask) -> bool:
+        return ask(question + " [y/N] ").strip().lower() in ("y", "yes")
 
     def place_block(self, centre, yaw, ask) -> None:
         ask(f"Place the block against the tool: centre ({centre[0]:.3f}, {centre[1]:.3f}) m, "
             f"yaw {yaw:.3f} rad. Press Enter when it is in place")
+        self._placed = np.array([centre[0], centre[1], yaw], float)
 
     def remove_block(self, ask) -> None:
         ask("Remove the block from the table (time-scaling runs are without it). Press Enter")
+        self._placed = None
+
+    def block_pose(self) -> np.ndarray | None:
+        """Where the block was placed (no sensor sees it move)."""
+        return self._placed
 
     def block_final_pose(self, ask) -> np.ndarray:
         while True:
@@ -273,3 +325,13 @@ class HardwareRig(Rig):
                 return np.array([x, y, np.nan])
             except ValueError:
                 print(f"  '{text}': type two numbers, e.g. 0.01 -1.22")
+
+
+def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
+    """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated)."""
+    rate_hz = proto.controller.rate_hz
+    if proto.rig.kind == "sim":
+        from lab.world import BlockSpec
+        return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
+                      rate_hz, seed=proto.seed, gui=gui)
+    return HardwareRig(robot_model, proto.rig, rate_hz)

@@ -25,13 +25,14 @@ import yaml
 from calibration import friction as F
 from drivers.faults import DriveFault, EmergencyStop
 from lab import protocol as P
-from lab.controller import ControllerConfig, DriveCommand, TrackingController
+from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.procedure import Placement
 from lab.recorder import Recorder
+from lab.tracking import track
 from planners import plan as plan_file
 from planners.objects.block import push_normal
-from planners.plan import Plan, reference
+from planners.plan import Plan
 from planners.problem import PlanningProblem, build_robot
 from planners.schema import ConfigError, to_dict
 
@@ -80,34 +81,6 @@ class RunSummary:
 def _bar(total: int, desc: str, quiet: bool):
     from tqdm import tqdm
     return tqdm(total=total, desc=desc, file=sys.stderr, disable=quiet, leave=True)
-
-
-def track(rig, plan: Plan, controller: ControllerConfig, tau_max, normal: np.ndarray,
-          extra_s: float = 0.5, until: Callable[[], bool] | None = None, timeout_s: float = 0.0,
-          on_cycle: Callable[[int], None] | None = None):
-    """Run a plan on a rig with feed-forward + PID (4.13), the drives closing the PD loop.
-
-    Runs the horizon plus ``extra_s`` and then, while ``until`` is false, up to ``timeout_s``
-    more.  Returns the max |q_ref − q| per joint and the contact force along the push normal
-    per period, from the F/T sensor (the force on the tool is −n λ).
-    """
-    rate = controller.rate_hz
-    ctrl = TrackingController(plan, controller, tau_max)
-    q, v = rig.read()
-    err = np.zeros(len(q))
-    forces = []
-    steps = int(round((plan.horizon + extra_s) * rate))
-    i = 0
-    while True:
-        if on_cycle is not None:
-            on_cycle(i)
-        q, v, _ = rig.cycle(ctrl.drive_command(i / rate, q))
-        i += 1
-        err = np.maximum(err, np.abs(reference(plan, i / rate).q - q))
-        forces.append(float(-rig.wrench()[:3] @ normal))
-        if i >= steps and (until is None or until() or i >= steps + timeout_s * rate):
-            break
-    return err, np.asarray(forces)
 
 
 class Runner:
@@ -234,7 +207,7 @@ class Runner:
                 scaled = plan_file.time_scaled(self.plan, k, self.robot.gravity)
                 with self._recording("time_scaling", None, k=k, plan=scaled) as rec:
                     self._arm_at_start()
-                    err, _ = self._track(scaled, rec, "time_scaling")
+                    err = self._track(scaled, rec, "time_scaling").max_tracking_error
                 ok = bool(np.all(err <= limits))
                 self.summary.time_scaling.append({"k": k, "max_tracking_error_rad": err.tolist(),
                                                   "limit_rad": limits.tolist(), "ok": ok})
@@ -280,25 +253,16 @@ class Runner:
 
     def _rig(self):
         if self.rig is None:
-            from lab.rig import HardwareRig, SimRig
-            from lab.world import BlockSpec
-            if self.proto.rig.kind == "sim":
-                block = BlockSpec.from_task(self.task_cfg)
-                self.rig = SimRig(self.proto.robot, self.robot, block, self.proto.rig,
-                                  self.proto.sim, self.rate_hz, seed=self.proto.seed,
-                                  gui=self.gui)
-            else:
-                self.rig = HardwareRig(self.robot, self.proto.rig, self.rate_hz)
+            from lab.rig import open_rig
+            self.rig = open_rig(self.proto, self.robot, self.task_cfg, gui=self.gui)
             if threading.current_thread() is threading.main_thread():
                 self.rig.bus.install_sigint_handler()       # Ctrl-C = e-stop, on every rig
             self.rig.start()
         return self.rig
 
     def _confirm(self, question: str) -> None:
-        if self.rig is not None and not self.rig.simulated:
-            answer = self.ask(question + " [y/N] ").strip().lower()
-            if answer not in ("y", "yes"):
-                raise RunAborted(f"the operator declined: {question}")
+        if self.rig is not None and not self.rig.confirm(question, self.ask):
+            raise RunAborted(f"the operator declined: {question}")
 
     class _Recording:
         def __init__(self, runner, path: Path, meta: dict, plan: Plan | None):
@@ -391,7 +355,7 @@ class Runner:
         self.rig.remove_block(self.ask)
         self._move(q_start, ik.q, placement.speed_fraction, "place")
         centre, yaw = np.asarray(b.start, float), float(b.yaw)
-        if perturbation is not None:                     # simulation: the seeded placement error
+        if perturbation is not None:                     # the rig's seeded placement error
             centre = centre + np.asarray(perturbation.offset)
             yaw = yaw + perturbation.yaw_offset
         self.rig.place_block(centre, yaw, self.ask)
@@ -402,7 +366,8 @@ class Runner:
                timeout_s: float = 0.0):
         rec.log_event("trajectory_start", f"k = {plan.time_scale:g}", self.rig.clock.now_ns())
         out = track(self.rig, plan, self.proto.controller, self.robot.tau_max,
-                    push_normal(self.task_cfg.block.yaw), until=until, timeout_s=timeout_s,
+                    push_normal(self.task_cfg.block.yaw), extra_s=0.5, until=until,
+                    timeout_s=timeout_s,
                     on_cycle=(lambda i: self.on_cycle(self, step, i)) if self.on_cycle else None)
         rec.log_event("trajectory_end", f"{plan.horizon:g} s plan", self.rig.clock.now_ns())
         return out
@@ -411,24 +376,16 @@ class Runner:
         rig = self.rig
         sim = self.proto.sim
         mu, mass = self.task_cfg.block.mu_s, self.task_cfg.block.mass
-        perturbation = None
-        if rig.simulated:
-            perturbation = cfg.randomization.sample(self.rng, sim.mu_s or mu, mass)
+        perturbation = rig.perturb(cfg.randomization, self.rng, mu, mass)
+        if perturbation is not None:
             mu, mass = perturbation.mu_s, perturbation.mass
-            rig.world.set_block_properties(mu=mu, mass=mass)
         with self._recording("execute", rep) as rec:
             self._arm_at_start()
             self._place(cfg.placement, perturbation)
-            hold_needed = max(1, int(round(sim.rest_time * self.rate_hz)))
-            still = {"n": 0}
-
-            def at_rest() -> bool:
-                if not rig.simulated:
-                    return True
-                still["n"] = still["n"] + 1 if rig.block_at_rest(sim.rest_speed) else 0
-                return still["n"] >= hold_needed
-            err, force = self._track(self.plan, rec, "execute", until=at_rest,
-                                     timeout_s=sim.max_settle_s)
+            run = self._track(self.plan, rec, "execute",
+                              until=rig.rest_check(sim.rest_speed, sim.rest_time),
+                              timeout_s=sim.max_settle_s)
+            err, force = run.max_tracking_error, run.force
             final = rig.block_final_pose(self.ask)
             plan = self.plan
             planned = plan.final_object_position

@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from lab.controller import ControllerConfig, TrackingController
+from lab.controller import ControllerConfig
+from lab.tracking import settled, track
+from planners.objects.block import push_normal
 from planners.plan import Plan, PlanError
 from planners.schema import option
 
@@ -187,6 +189,38 @@ def check_plan(plan: Plan, robot, task, source: str = "<plan>") -> None:
                         f"the protocol's task.block.start is {list(task.block.start)}")
 
 
+class DirectPlant:
+    """A pybullet world as a :class:`lab.tracking.Plant`: the drives' law
+    τ = τ_ff + k_p (q_ref − q) + k_d (q̇_ref − q̇) evaluated on the host from the world's own
+    state and applied as joint torques, saturated at ±τ_max (no bus, no sensor noise)."""
+
+    def __init__(self, world, tau_max, pace: bool = False):
+        self.world = world
+        self.tau_max = np.broadcast_to(np.asarray(tau_max, float), (world.n_joints,))
+        self.pace, self.t_wall = pace, time.perf_counter()
+        self.normal_force: list[float] = []       # mean tool–block F_n per period [N]
+        self.saturated_steps = 0
+
+    def read(self):
+        return self.world.joint_state()[:2]
+
+    def cycle(self, cmd):
+        w = self.world
+        q, v, _ = w.joint_state()
+        tau = cmd.tau_ff + cmd.kp * (cmd.p_ref - q) + cmd.kd * (cmd.v_ref - v)
+        out = np.clip(tau, -self.tau_max, self.tau_max)
+        self.saturated_steps += bool(np.any(out != tau))
+        w.set_torques(out)
+        w.step()
+        self.normal_force.append(w.last_normal_force)
+        if self.pace:                                 # watchable: pace to real time
+            time.sleep(max(0.0, w.t - (time.perf_counter() - self.t_wall)))
+        return w.joint_state()
+
+    def wrench(self) -> np.ndarray:
+        return np.r_[self.world.contact_force_on_tool(), 0.0, 0.0, 0.0]
+
+
 def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerConfig(),
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
              source: str = "<plan>") -> SimOutcome:
@@ -199,39 +233,21 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
     pert = sim.randomization.sample(rng, mu, task.block.mass)
     block = BlockSpec.from_task(task, mu=pert.mu_s, mass=pert.mass, offset=pert.offset,
                                 yaw_offset=pert.yaw_offset)
-    ctrl = TrackingController(plan, controller, robot.torque_limit)
     t_wall = time.perf_counter()
     world = World(robot, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
                   control_dt=controller.dt, tool_friction=sim.tool_friction,
                   solver_iterations=sim.solver_iterations, block_model=sim.block_model, gui=gui,
                   source=source)
-    dt = world.dt
-    t_end = plan.horizon + sim.max_settle_s
-    rest_needed = max(1, int(math.ceil(sim.rest_time / dt - 1e-9)))
-    rows: dict[str, list] = {k: [] for k in
-                             ("t", "q", "v", "tau", "q_ref", "F", "pose", "tilt", "tool")}
-    still, at_rest = 0, False
+    rows: dict[str, list] = {"pose": [], "tilt": [], "tool": []}
+
+    def observe(i: int) -> None:                     # the block and the tool at t_i
+        rows["pose"].append(world.block_pose()), rows["tilt"].append(world.block_tilt())
+        rows["tool"].append(world.tool_position())
     try:
-        while True:
-            t = world.t
-            q, v, _ = world.joint_state()
-            tau = ctrl.torque(t, q, v)
-            rows["t"].append(t), rows["q"].append(q), rows["v"].append(v)
-            rows["tau"].append(tau), rows["q_ref"].append(ctrl.last_reference.q)
-            rows["pose"].append(world.block_pose()), rows["tilt"].append(world.block_tilt())
-            rows["tool"].append(world.tool_position())
-            world.set_torques(tau)
-            world.step()
-            rows["F"].append(world.last_normal_force)
-            if gui:                                   # watchable: pace to real time
-                time.sleep(max(0.0, world.t - (time.perf_counter() - t_wall)))
-            if world.t >= plan.horizon - 1e-12:
-                still = still + 1 if world.block_speed() < sim.rest_speed else 0
-                if still >= rest_needed:
-                    at_rest = True
-                    break
-            if world.t >= t_end - 1e-12:
-                break
+        plant = DirectPlant(world, robot.torque_limit, pace=gui)
+        rest = settled(world.block_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
+        run = track(plant, plan, controller, robot.torque_limit, push_normal(task.block.yaw),
+                    until=rest, timeout_s=sim.max_settle_s, on_cycle=observe)
         final = world.block_pose()
         tilt = world.block_tilt()
         impulse = world.impulse
@@ -240,18 +256,19 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
         world.close()
     wall = time.perf_counter() - t_wall
     arr = {k: np.asarray(v, float) for k, v in rows.items()}
-    noise = rng.standard_normal(len(arr["F"])) * pert.force_noise
-    err = np.abs(arr["q_ref"] - arr["q"])
+    force = np.asarray(plant.normal_force, float)
+    noise = rng.standard_normal(len(force)) * pert.force_noise
     return SimOutcome(
-        t=arr["t"], q=arr["q"], v=arr["v"], tau=arr["tau"], q_ref=arr["q_ref"],
-        normal_force=arr["F"], normal_force_measured=arr["F"] + noise, block_pose=arr["pose"],
+        t=run.t, q=run.q, v=run.v, tau=run.tau, q_ref=run.q_ref,
+        normal_force=force, normal_force_measured=force + noise, block_pose=arr["pose"],
         block_tilt=arr["tilt"], tool_position=arr["tool"], final_block_pose=final,
         planned_final_block_position=plan.final_object_position.copy(),
         target=np.asarray(plan.target, float), window=plan.window,
         impulse_plan_Ns=plan.impulse(), impulse_sim_Ns=float(impulse),
-        max_tracking_error_rad=err.max(axis=0), max_abs_torque=np.abs(arr["tau"]).max(axis=0),
-        torque_limit=float(robot.torque_limit), saturated_steps=ctrl.saturated_steps,
-        at_rest=at_rest, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
+        max_tracking_error_rad=run.max_tracking_error,
+        max_abs_torque=np.abs(run.tau).max(axis=0),
+        torque_limit=float(robot.torque_limit), saturated_steps=plant.saturated_steps,
+        at_rest=rest.done, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
         simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
                   "control_rate_hz": controller.rate_hz, "mu_s": block.mu, "mass": block.mass,

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from lab.rig import SimRig
-from lab.runner import track
+from lab.tracking import track
 from planners.objects.block import push_normal
 from lab.sim import simulate
 from lab.world import BlockSpec
@@ -22,15 +22,11 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
         q0, v0 = rig.read()
         np.testing.assert_allclose(q0, plan.q[0], atol=rig.bus.config.drives[0].model.p_step)
         rig.arm()
-        still = {"n": 0}
-
-        def at_rest():
-            still["n"] = still["n"] + 1 if rig.block_at_rest(proto.sim.rest_speed) else 0
-            return still["n"] >= int(proto.sim.rest_time * proto.controller.rate_hz)
-
-        err, force = track(rig, plan, proto.controller, problem.robot.tau_max,
-                           push_normal(proto.task.block.yaw), until=at_rest,
-                           timeout_s=proto.sim.max_settle_s)
+        run = track(rig, plan, proto.controller, problem.robot.tau_max,
+                    push_normal(proto.task.block.yaw), extra_s=0.5,
+                    until=rig.rest_check(proto.sim.rest_speed, proto.sim.rest_time),
+                    timeout_s=proto.sim.max_settle_s)
+        force = run.force
         final = rig.world.block_pose()
         stats = rig.bus.stats
     finally:
