@@ -13,10 +13,10 @@ from pathlib import Path
 
 import yaml
 
+from planners.constants import GRAVITY, REPO
 from planners.schema import ConfigError, option, parse
 
-GRAVITY = 9.81
-DEFAULT_PATH = Path(__file__).resolve().parent.parent / "data" / "calibration" / "friction.yaml"
+DEFAULT_PATH = REPO / "data" / "calibration" / "friction.yaml"
 
 
 @dataclass(frozen=True)

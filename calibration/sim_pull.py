@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from planners.constants import GRAVITY
+
 
 @dataclass(frozen=True)
 class PullTest:
@@ -25,7 +27,7 @@ class PullTest:
         """One pull; returns the breakaway reading in N."""
         cid = pb.connect(pb.DIRECT)
         try:
-            pb.setGravity(0, 0, -9.81, physicsClientId=cid)
+            pb.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
             pb.setTimeStep(self.step_s, physicsClientId=cid)
             plane = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid),
                                        physicsClientId=cid)
@@ -40,7 +42,7 @@ class PullTest:
             for _ in range(200):                                   # settle on the table
                 pb.stepSimulation(physicsClientId=cid)
             x0 = np.array(pb.getBasePositionAndOrientation(box, physicsClientId=cid)[0])
-            limit = 3.0 * max(self.mu_s, 0.05) * self.mass * 9.81
+            limit = 3.0 * max(self.mu_s, 0.05) * self.mass * GRAVITY
             force, t = 0.0, 0.0
             while force < limit:
                 t += self.step_s

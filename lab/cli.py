@@ -8,10 +8,10 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from planners.constants import REPO
 from planners.plan import PlanError
 from planners.schema import ConfigError
 
-REPO = Path(__file__).resolve().parent.parent
 EXIT_FAILED, EXIT_BAD_INPUT = 1, 2
 
 
@@ -43,11 +43,11 @@ class _Progress:
 
 
 def cmd_plan(args) -> int:
-    from lab import protocol as P
+    from lab import protocol
     from planners import plan as plan_file
     from planners.problem import PlanningProblem
 
-    proto = P.load(args.protocol)
+    proto = protocol.load(args.protocol)
     warm = plan_file.load(args.warm) if args.warm else None
     _eprint(f"building the NLP for {proto.name} …")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(args.protocol))
@@ -84,7 +84,7 @@ def cmd_plan(args) -> int:
 def cmd_friction_id(args) -> int:
     import numpy as np
 
-    from calibration import friction as F
+    from calibration import friction
     from calibration import wizard
 
     pull = None
@@ -103,18 +103,18 @@ def cmd_friction_id(args) -> int:
     except wizard.WizardAbort as exc:
         _eprint(f"error: {exc}; nothing written")
         return EXIT_BAD_INPUT
-    path = F.save(cal, args.out)
+    path = friction.save(cal, args.out)
     print(f"wrote {path}: μ_s = {cal.mu_s:.4f}")
     return 0
 
 
 def cmd_sim(args) -> int:
     """Track a plan (given, or planned now) in pybullet and report what became of the block."""
-    from lab import protocol as P
-    from lab import sim as S
+    from lab import protocol
+    from lab import sim
     from planners import plan as plan_file
 
-    proto = P.load(args.protocol)
+    proto = protocol.load(args.protocol)
     if args.plan:
         if args.no_restitution:
             _eprint("error: --no-restitution chooses how to plan; it cannot apply to --plan")
@@ -126,7 +126,7 @@ def cmd_sim(args) -> int:
         _eprint(f"planning {proto.name} (restitution {'off' if off else 'on'}) …")
         bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
         try:
-            plan = S.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
+            plan = sim.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
                                    on_step=bar)
         finally:
             bar.close()
@@ -139,7 +139,7 @@ def cmd_sim(args) -> int:
     from lab.world import WorldError
     try:
         with _stdout_to_stderr():               # pybullet's C code may print to fd 1
-            out = S.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
+            out = sim.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
                              seed=args.seed, gui=args.gui, source=source)
     except WorldError as exc:
         _eprint(f"error: {exc}")
@@ -199,10 +199,10 @@ def cmd_run(args) -> int:
     import dataclasses
 
     from drivers.faults import DriveFault, EmergencyStop
-    from lab import protocol as P
+    from lab import protocol
     from lab.runner import RunAborted, Runner
 
-    proto = P.load(args.protocol)                      # every field checked before anything moves
+    proto = protocol.load(args.protocol)                      # every field checked before anything moves
     if args.rig:
         proto = dataclasses.replace(proto, rig=dataclasses.replace(proto.rig, kind=args.rig))
     runner = Runner(proto, gui=args.gui, quiet=args.quiet)

@@ -1,6 +1,6 @@
-"""MCAP run recorder: one file per run / repetition, JSON-encoded messages.
+"""MCAP run recorder: one file per step / repetition (:func:`run_file_name`).
 
-Topics (schema name in brackets; Foxglove schemas where one fits):
+Topics (schema name in brackets; Foxglove schemas where one fits), JSON-encoded:
 
 =========================  ==========================================
 ``/can/tx``, ``/can/rx``   every command / reply frame [lab.CanFrame]
@@ -8,7 +8,13 @@ Topics (schema name in brackets; Foxglove schemas where one fits):
 ``/controller/reference``  clamped references sent [lab.JointReference]
 ``/ft/wrench``             F/T samples [lab.Wrench]
 ``/events``                arm, fault, e-stop, ... [foxglove.Log + kind, drive]
+``/block/pose``            block centre and yaw, 100 Hz (simulated rig) [lab.BlockPose]
+``/outcome``               one repetition's result, once [lab.Outcome]
 =========================  ==========================================
+
+and, for Foxglove's 3D panel (:mod:`lab.replay3d`), ``/robot_description`` (JSON) and the
+protobuf-encoded ``/tf`` [foxglove.FrameTransforms] and ``/scene`` [foxglove.SceneUpdate]
+written through :meth:`Recorder.log_foxglove`; :func:`read_messages` decodes both encodings.
 
 Timestamps: ``log_time`` / ``publish_time`` in ns from the recorder's clock
 (monotonic by default, sim time in simulation; the wall-clock/monotonic pair
@@ -43,6 +49,8 @@ from mcap.records import Channel as McapChannel
 from mcap.records import Schema as McapSchema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
+
+from lab.protobuf_decode import Decoder
 
 _TIME = {"type": "object", "title": "time",
          "properties": {"sec": {"type": "integer", "minimum": 0},
@@ -136,13 +144,11 @@ def stamp(t_ns: int) -> dict[str, int]:
     return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
 
 
-def run_file_path(directory: str | os.PathLike, run: str, repetition: int | None = None,
-                  when: datetime | None = None) -> Path:
-    """``<directory>/<run>[_rep<NNN>]_<UTC timestamp>.mcap`` (one file per run
-    or repetition)."""
-    when = when or datetime.now(timezone.utc)
-    rep = "" if repetition is None else f"_rep{repetition:03d}"
-    return Path(directory) / f"{run}{rep}_{when.strftime('%Y%m%dT%H%M%S%fZ')}.mcap"
+def run_file_name(step: str, repetition: int | None = None, k: float = 1.0) -> str:
+    """The one naming of a run's MCAP files: ``<step>_rep<NN>.mcap`` per repetition,
+    ``<step>_k<k>.mcap`` per time scale (e.g. ``execute_rep01.mcap``, ``time_scaling_k1.50.mcap``)."""
+    return (f"{step}_rep{repetition:02d}.mcap" if repetition is not None
+            else f"{step}_k{k:.2f}.mcap")
 
 
 class Recorder:
@@ -195,11 +201,21 @@ class Recorder:
         :meth:`register_schema`)."""
         t = self._time_ns() if t_ns is None else int(t_ns)
         data = json.dumps(msg, separators=(",", ":"), allow_nan=True).encode()
+        self._add(topic, data, t, lambda: self._register_channel(topic, schema_name
+                                                                 or TOPICS.get(topic)))
+
+    def log_foxglove(self, topic: str, message, t_ns: int) -> None:
+        """Write one foxglove-sdk message (``foxglove.messages.*``), protobuf-encoded with the
+        SDK's own schema, as Foxglove's panels read it."""
+        self._add(topic, message.encode(), int(t_ns),
+                  lambda: self._register_protobuf(topic, type(message).get_schema()))
+
+    def _add(self, topic: str, data: bytes, t: int, register: Callable[[], int]) -> None:
         with self._lock:
             self._check_open()
             ch = self._channels.get(topic)
             if ch is None:
-                ch = self._register_channel(topic, schema_name or TOPICS.get(topic))
+                ch = register()
             seq = self._seq[ch] = self._seq[ch] + 1
             self._w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=seq)
             self.messages_written += 1
@@ -317,7 +333,17 @@ class Recorder:
             sid = self._w.register_schema(schema_name, "jsonschema",
                                           json.dumps(self._schema_defs[schema_name]).encode())
             self._schemas[schema_name] = sid
-        ch = self._w.register_channel(topic, "json", sid)
+        return self._new_channel(topic, "json", sid)
+
+    def _register_protobuf(self, topic: str, schema) -> int:
+        sid = self._schemas.get(schema.name)
+        if sid is None:
+            sid = self._schemas[schema.name] = self._w.register_schema(
+                schema.name, schema.encoding, bytes(schema.data))
+        return self._new_channel(topic, "protobuf", sid)
+
+    def _new_channel(self, topic: str, encoding: str, schema_id: int) -> int:
+        ch = self._w.register_channel(topic, encoding, schema_id)
         self._channels[topic] = ch
         self._seq[ch] = 0
         return ch
@@ -392,6 +418,7 @@ def _decode_stream(path) -> Iterator[tuple[str, Any]]:
     state: dict = {}
     schemas: dict[int, McapSchema] = {}
     channels: dict[int, McapChannel] = {}
+    decoders: dict[int, Decoder] = {}
     for rec in _iter_records(path, state):
         if isinstance(rec, McapSchema):
             schemas[rec.id] = rec
@@ -401,10 +428,16 @@ def _decode_stream(path) -> Iterator[tuple[str, Any]]:
             ch = channels.get(rec.channel_id)
             if ch is None:
                 continue
-            if ch.message_encoding != "json":
+            if ch.message_encoding == "json":
+                yield "message", (ch.topic, rec.log_time, json.loads(rec.data))
+            elif ch.message_encoding == "protobuf" and ch.schema_id in schemas:
+                schema = schemas[ch.schema_id]
+                if schema.id not in decoders:
+                    decoders[schema.id] = Decoder(schema.data)
+                yield "message", (ch.topic, rec.log_time,
+                                  decoders[schema.id].decode(schema.name, rec.data))
+            else:
                 yield "message", (ch.topic, rec.log_time, {"_raw": rec.data})
-                continue
-            yield "message", (ch.topic, rec.log_time, json.loads(rec.data))
         elif isinstance(rec, Metadata):
             yield "metadata", (rec.name, dict(rec.metadata))
         elif isinstance(rec, Attachment):
@@ -438,4 +471,4 @@ def read_recording(path: str | os.PathLike) -> RecordingContents:
 
 
 __all__ = ["Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
-           "read_recording", "run_file_path", "stamp"]
+           "read_recording", "run_file_name", "stamp"]

@@ -73,6 +73,9 @@ def bus_config(robot: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
     return DriveBusConfig(bus=bus, drives=drives)
 
 
+SAMPLE_EVERY = 10       # control cycles between block poses and 3D transforms (100 Hz at 1 kHz)
+
+
 class Rig:
     """Drives + F/T sensor + clock, and the block as far as the rig can handle it."""
 
@@ -136,12 +139,19 @@ class Rig:
         commands = [JointCommand(p, v, kp, kd, t) for p, v, kp, kd, t in
                     zip(cmd.p_ref.tolist(), cmd.v_ref.tolist(), cmd.kp.tolist(),
                         cmd.kd.tolist(), cmd.tau_ff.tolist())]
+        sample = self.recorder is not None and self._cycles % SAMPLE_EVERY == 0
+        pose = self.block_pose() if sample else None          # at t, with the q sent back
         r = self.bus.cycle(commands)
         self._cycles += 1
-        if self.scene is not None and self._cycles % self.scene.every == 0:
-            self.scene.log_state(self.clock.now_ns(), r.q, self.block_pose())
+        if sample:
+            self._log_block(r.t_ns, pose)
+            if self.scene is not None:
+                self.scene.log_state(r.t_ns, r.q, pose)      # stamped as /joint_states
         self._after_cycle()
         return r.q, r.v, r.tau
+
+    def _log_block(self, t_ns: int, pose) -> None:
+        pass
 
     def _after_cycle(self) -> None:
         self.clock.wait_next()
@@ -220,7 +230,6 @@ class SimRig(Rig):
         self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
         ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot.joint_names)
-        self._placed = True               # the world starts with the block at its start
 
     def _tool_wrench(self) -> np.ndarray:
         """What the sensor on the tool feels: the contact force (normal) on the tool."""
@@ -239,14 +248,10 @@ class SimRig(Rig):
         if not self.ft.wait_for_samples(self._ft_count, timeout=2.0):
             raise RuntimeError("the emulated F/T sensor stopped answering")
 
-    def cycle(self, cmd: DriveCommand):
-        out = super().cycle(cmd)
-        if self.recorder is not None and self.emulated.steps % 10 == 0:
-            x, y, yaw = self.world.block_pose()
-            t = self.clock.now_ns()
-            self.recorder.log("/block/pose", {"timestamp": stamp(t), "x": float(x),
-                                              "y": float(y), "yaw": float(yaw)}, t)
-        return out
+    def _log_block(self, t_ns: int, pose) -> None:
+        x, y, yaw = pose
+        self.recorder.log("/block/pose", {"timestamp": stamp(t_ns), "x": float(x),
+                                          "y": float(y), "yaw": float(yaw)}, t_ns)
 
     def confirm(self, question: str, ask=None) -> bool:
         return True                       # nobody to ask: the simulated procedure runs through
@@ -262,16 +267,14 @@ class SimRig(Rig):
 
     def place_block(self, centre, yaw, ask=None) -> None:
         self.world.place_block(centre, yaw)
-        self._placed = True
         self.event("block_placed", f"block at ({centre[0]:.4f}, {centre[1]:.4f}) m, "
                                    f"yaw {yaw:.4f} rad")
 
     def remove_block(self, ask=None) -> None:
         self.world.remove_block()
-        self._placed = False
 
     def block_pose(self) -> np.ndarray | None:
-        return self.world.block_pose() if self._placed else None
+        return self.world.block_pose()          # ground truth (off the table when removed)
 
     def block_final_pose(self, ask=None) -> np.ndarray:
         """Ground truth (the runner has waited until the block is at rest)."""

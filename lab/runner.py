@@ -22,21 +22,22 @@ from typing import Callable
 import numpy as np
 import yaml
 
-from calibration import friction as F
+from calibration import friction
 from drivers.faults import DriveFault, EmergencyStop
-from lab import protocol as P
 from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.procedure import Placement
-from lab.recorder import Recorder
+from lab.protocol import Protocol
+from lab.recorder import Recorder, run_file_name
+from lab.replay3d import Scene
 from lab.tracking import track
 from planners import plan as plan_file
 from planners.objects.block import push_normal
 from planners.plan import Plan
+from planners.constants import REPO
 from planners.problem import PlanningProblem, build_robot
 from planners.schema import ConfigError, to_dict
 
-REPO = Path(__file__).resolve().parent.parent
 
 
 class RunAborted(RuntimeError):
@@ -86,7 +87,7 @@ def _bar(total: int, desc: str, quiet: bool):
 class Runner:
     """Carries out a protocol on a rig.  ``ask`` talks to the operator (input() by default)."""
 
-    def __init__(self, protocol: P.Protocol, *, runs_dir: Path | None = None,
+    def __init__(self, protocol: Protocol, *, runs_dir: Path | None = None,
                  ask: Callable[[str], str] = input, quiet: bool = False, gui: bool = False,
                  on_cycle: Callable[["Runner", str, int], None] | None = None,
                  log: Callable[[str], None] | None = None):
@@ -102,12 +103,12 @@ class Runner:
         while self.run_dir.exists():
             n += 1
             self.run_dir = base / f"{stamp}-{protocol.name}-{n}"
-        self.robot = build_robot(protocol.robot, str(protocol.path))
+        self.robot_model = build_robot(protocol.robot, str(protocol.path))
         self.summary = RunSummary(str(self.run_dir), protocol.name, protocol.rig.kind)
         self.rig = None
         self.plan: Plan | None = None
         self.task_cfg = protocol.task
-        self.calibration: F.FrictionCalibration | None = None
+        self.calibration: friction.FrictionCalibration | None = None
         self.rng = np.random.default_rng(protocol.seed)
         self.rate_hz = protocol.controller.rate_hz
 
@@ -146,7 +147,7 @@ class Runner:
         path = Path(self.proto.calibration)
         path = path if path.is_absolute() else REPO / path
         try:
-            cal = F.load(path)
+            cal = friction.load(path)
         except ConfigError as exc:
             raise RunAborted(f"{exc}. Run `lab friction-id` first (or `lab friction-id --rig "
                              "sim`), then start the protocol again") from None
@@ -198,13 +199,13 @@ class Runner:
     def step_time_scaling(self, cfg) -> None:
         rig = self._rig()
         limits = np.broadcast_to(np.asarray(cfg.max_tracking_error_rad, float),
-                                 (self.robot.nq,))
+                                 (self.robot_model.nq,))
         rig.remove_block(self.ask)
         bar = _bar(len(cfg.ladder), "time scaling", self.quiet)
         try:
             for k in cfg.ladder:
                 self._confirm(f"Run the plan without the block at time scale k = {k:g}?")
-                scaled = plan_file.time_scaled(self.plan, k, self.robot.gravity)
+                scaled = plan_file.time_scaled(self.plan, k, self.robot_model.gravity)
                 with self._recording("time_scaling", None, k=k, plan=scaled) as rec:
                     self._arm_at_start()
                     err = self._track(scaled, rec, "time_scaling").max_tracking_error
@@ -215,7 +216,7 @@ class Runner:
                 bar.update(1)
                 if not ok:
                     bad = [f"{n}: {e:.4f} > {lim:.4f}" for n, e, lim in
-                           zip(self.robot.joint_names, err, limits) if e > lim]
+                           zip(self.robot_model.joint_names, err, limits) if e > lim]
                     raise RunAborted(f"time scaling stopped at k = {k:g}: tracking error above "
                                      f"the protocol's limit ({'; '.join(bad)})")
         finally:
@@ -254,7 +255,7 @@ class Runner:
     def _rig(self):
         if self.rig is None:
             from lab.rig import open_rig
-            self.rig = open_rig(self.proto, self.robot, self.task_cfg, gui=self.gui)
+            self.rig = open_rig(self.proto, self.robot_model, self.task_cfg, gui=self.gui)
             if threading.current_thread() is threading.main_thread():
                 self.rig.bus.install_sigint_handler()       # Ctrl-C = e-stop, on every rig
             self.rig.start()
@@ -281,7 +282,8 @@ class Runner:
             if self.plan is not None:
                 self.rec.add_attachment("plan.json", "application/json",
                                         plan_file.dumps(self.plan).encode())
-            rig.attach(self.rec)
+            rig.attach(self.rec, Scene(self.rec, r.proto.robot, r.robot_model,
+                                       r.task_cfg.block.size, self.plan, rig.clock.now_ns()))
             return self.rec
 
         def __exit__(self, exc_type, exc, tb):
@@ -296,8 +298,7 @@ class Runner:
 
     def _recording(self, step: str, repetition: int | None, k: float = 1.0,
                    plan: Plan | None = None):
-        name = (f"{step}_rep{repetition:02d}.mcap" if repetition is not None
-                else f"{step}_k{k:.2f}.mcap")
+        name = run_file_name(step, repetition, k)
         meta = {"protocol": self.proto.name, "step": step, "repetition": repetition or "",
                 "k": k, "rig": self.proto.rig.kind}
         return self._Recording(self, self.run_dir / name, meta, plan or self.plan)
@@ -307,7 +308,7 @@ class Runner:
         c = self.proto.controller
         return DriveCommand(np.asarray(q_ref, float), np.asarray(v_ref, float),
                             np.asarray(c.kp, float), np.asarray(c.kd, float),
-                            np.clip(tau_ff, -self.robot.tau_max, self.robot.tau_max))
+                            np.clip(tau_ff, -self.robot_model.tau_max, self.robot_model.tau_max))
 
     def _cycle(self, cmd: DriveCommand, step: str, i: int):
         if self.on_cycle is not None:
@@ -316,7 +317,7 @@ class Runner:
 
     def _hold(self, q, seconds: float, step: str = "hold"):
         n = int(round(seconds * self.rate_hz))
-        g = self.robot.gravity(q)
+        g = self.robot_model.gravity(q)
         out = None
         for i in range(n):
             out = self._cycle(self._command(q, np.zeros_like(q), g), step, i)
@@ -324,11 +325,11 @@ class Runner:
 
     def _move(self, q_from, q_to, fraction: float, step: str = "move") -> None:
         """Minimum-jerk joint path with gravity feed-forward, then a short hold."""
-        T = min_jerk_duration(q_from, q_to, self.robot.v_max, fraction)
+        T = min_jerk_duration(q_from, q_to, self.robot_model.v_max, fraction)
         n = int(round(T * self.rate_hz))
         for i in range(1, n + 1):
             q, v = min_jerk(q_from, q_to, T, i / self.rate_hz)
-            self._cycle(self._command(q, v, self.robot.gravity(q)), step, i)
+            self._cycle(self._command(q, v, self.robot_model.gravity(q)), step, i)
         self._hold(q_to, 0.3, step)
 
     def _arm_at_start(self) -> None:
@@ -350,7 +351,7 @@ class Runner:
         tool = face - (self.proto.robot.tool_radius + placement.gap) * n
         tool[2] = placement.contact_height
         q_start = np.asarray(self.proto.robot.q_start)
-        ik = solve_ik(self.robot, tool, q_start)
+        ik = solve_ik(self.robot_model, tool, q_start)
         self._confirm(f"Move the tool to the block's start face {np.round(tool, 3).tolist()} m?")
         self.rig.remove_block(self.ask)
         self._move(q_start, ik.q, placement.speed_fraction, "place")
@@ -365,7 +366,7 @@ class Runner:
     def _track(self, plan: Plan, rec, step: str, until: Callable[[], bool] | None = None,
                timeout_s: float = 0.0):
         rec.log_event("trajectory_start", f"k = {plan.time_scale:g}", self.rig.clock.now_ns())
-        out = track(self.rig, plan, self.proto.controller, self.robot.tau_max,
+        out = track(self.rig, plan, self.proto.controller, self.robot_model.tau_max,
                     push_normal(self.task_cfg.block.yaw), extra_s=0.5, until=until,
                     timeout_s=timeout_s,
                     on_cycle=(lambda i: self.on_cycle(self, step, i)) if self.on_cycle else None)
@@ -398,7 +399,7 @@ class Runner:
                 within_target=bool(np.all(np.abs(final[:2] - target) <= plan.window)),
                 peak_force_N=float(force.max(initial=0.0)),
                 impulse_measured_Ns=float(force.sum() * dt), impulse_plan_Ns=plan.impulse(),
-                max_tracking_error_rad=err.tolist(), mcap=f"execute_rep{rep:02d}.mcap",
+                max_tracking_error_rad=err.tolist(), mcap=run_file_name("execute", rep),
                 mu_s=mu, mass=mass)
             rec.log("/outcome", {"final_position": result.final_position,
                                  "planned_final_position": result.planned_final_position,

@@ -35,9 +35,10 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
+from planners.constants import GRAVITY
+from planners.objects.block import block_axes, body_yaw, yaw_of_body
 from planners.problem import RobotConfig
 
-GRAVITY = 9.81
 TABLE_FRICTION = 1.0          # pybullet multiplies the two bodies' coefficients
 BLOCK_MODELS = ("free", "planar")
 PLANAR_LIFT = 1e-3            # the planar block floats this far above the table [m]
@@ -255,7 +256,7 @@ class World:
         half = [s / 2 for s in b.size]
         box = c(pb.createCollisionShape, pb.GEOM_BOX, halfExtents=half)
         vis = c(pb.createVisualShape, pb.GEOM_BOX, halfExtents=half, rgbaColor=(0.8, 0.6, 0.3, 1))
-        orn = pb.getQuaternionFromEuler((0, 0, b.yaw - math.pi / 2))
+        orn = pb.getQuaternionFromEuler((0, 0, body_yaw(b.yaw)))
         if self.block_model == "free":
             self.block = c(pb.createMultiBody, baseMass=b.mass, baseCollisionShapeIndex=box,
                            baseVisualShapeIndex=vis,
@@ -353,8 +354,7 @@ class World:
     def block_pose(self) -> np.ndarray:
         """(x, y, θ): footprint centre in {I} [m] and yaw of {O} [rad], θ wrapped to (−π, π]."""
         pos, orn = self._block_frame()
-        yaw = pb.getEulerFromQuaternion(orn)[2] + math.pi / 2
-        return np.array([pos[0], pos[1], math.atan2(math.sin(yaw), math.cos(yaw))])
+        return np.array([pos[0], pos[1], yaw_of_body(pb.getEulerFromQuaternion(orn)[2])])
 
     def block_height(self) -> float:
         """z of the block's centre [m]: half its height while it stands on the table."""
@@ -400,7 +400,7 @@ class World:
         """Carriage joint values (planar model) that put the block at (centre, yaw)."""
         b = self.block_spec
         th = b.yaw
-        n, t = np.array([math.sin(th), -math.cos(th)]), np.array([math.cos(th), math.sin(th)])
+        n, t = block_axes(th)
         d = np.asarray(centre, float) - np.asarray(b.centre, float)
         return [float(n @ d), float(t @ d), float(yaw) - th]
 
@@ -409,7 +409,7 @@ class World:
         θ [rad] of {O}."""
         half_h = self.block_spec.size[2] / 2
         if self.block_link < 0:
-            orn = pb.getQuaternionFromEuler((0.0, 0.0, float(yaw) - math.pi / 2))
+            orn = pb.getQuaternionFromEuler((0.0, 0.0, body_yaw(yaw)))
             self._call(pb.resetBasePositionAndOrientation, self.block,
                        (float(centre[0]), float(centre[1]), half_h), orn)
             self._call(pb.resetBaseVelocity, self.block, (0, 0, 0), (0, 0, 0))
@@ -448,7 +448,7 @@ class World:
             self._call(pb.resetBaseVelocity, self.block, (vx, vy, 0.0), (0.0, 0.0, float(omega)))
             return
         th = self.block_spec.yaw                      # the carriage axes are x_O, y_O at the start
-        n, t = (math.sin(th), -math.cos(th)), (math.cos(th), math.sin(th))
+        n, t = block_axes(th)
         for j, rate in enumerate((n[0] * vx + n[1] * vy, t[0] * vx + t[1] * vy, float(omega))):
             pos = self._call(pb.getJointState, self.block, j)[0]
             self._call(pb.resetJointState, self.block, j, pos, rate)

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import casadi as ca
 
-REPO = Path(__file__).resolve().parent.parent
+from planners.constants import REPO
+
 NAMES = ("sg", "sjac", "sl", "sgl", "sh", "tg", "tjac", "tl", "tgl", "th")
 
 

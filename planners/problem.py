@@ -22,7 +22,7 @@ from planners.robot import RobotModel, RobotModelError
 from planners.schema import ConfigError, option, to_dict
 from planners.tasks import TASKS
 
-REPO = Path(__file__).resolve().parent.parent
+from planners.constants import REPO
 
 
 @dataclass(frozen=True)

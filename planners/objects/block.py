@@ -10,12 +10,29 @@ import numpy as np
 
 from planners.contact import plane_axes
 
-GRAVITY = 9.81
+from planners.constants import GRAVITY
 
 
 def push_normal(yaw: float) -> np.ndarray:
     """x_O of a block at ``yaw`` in {I}: the direction it is pushed in (Fig 5.5), numerically."""
     return np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+
+
+def body_yaw(yaw: float) -> float:
+    """The block convention in one place: {O} at yaw θ is {I} turned by θ − π/2 about z, so that
+    x_O = push_normal(θ) (yaw 0 pushes along −y); a box body built along x_O has this yaw."""
+    return float(yaw) - math.pi / 2
+
+
+def block_axes(yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """x_O (the push normal) and y_O of {O} at ``yaw``, planar components in {I}."""
+    return push_normal(yaw)[:2], np.array([math.cos(yaw), math.sin(yaw)])
+
+
+def yaw_of_body(angle: float) -> float:
+    """θ of {O} from the body's rotation about z (inverse of :func:`body_yaw`), in (−π, π]."""
+    yaw = float(angle) + math.pi / 2
+    return math.atan2(math.sin(yaw), math.cos(yaw))
 
 
 @dataclass(frozen=True)
