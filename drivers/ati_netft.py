@@ -161,9 +161,11 @@ class NetFT:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def start(self, sample_count: int = 0) -> None:
+    def start(self, sample_count: int = 0, reader: bool = True) -> None:
         """Open the socket, start the reader thread, request high-speed
-        real-time streaming (``sample_count`` 0 = until stopped)."""
+        real-time streaming (``sample_count`` 0 = until stopped).  Without
+        ``reader`` (lock-step simulation) datagrams are received in the
+        caller's thread by :meth:`wait_for_samples`, with no thread hand-off."""
         if self.running:
             raise NetFTError("already streaming")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -179,8 +181,10 @@ class NetFT:
         self._stop.clear()
         self._error = None
         self._last_seq = None
-        self._thread = threading.Thread(target=self._reader, name="netft-reader", daemon=True)
-        self._thread.start()
+        if reader:
+            self._thread = threading.Thread(target=self._reader, name="netft-reader",
+                                            daemon=True)
+            self._thread.start()
         self._send(CMD_START_REALTIME, sample_count)
 
     def stop(self) -> None:
@@ -225,6 +229,18 @@ class NetFT:
     def wait_for_samples(self, total: int, timeout: float = 2.0) -> bool:
         """Block until ``stats.samples >= total`` (cumulative); False on timeout."""
         deadline = time.monotonic() + timeout
+        if self._thread is None and self._sock is not None:     # no reader: receive here
+            sock = self._sock
+            while self.stats.samples < total:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                try:
+                    data, addr = sock.recvfrom(4096)
+                except socket.timeout:
+                    continue
+                self._handle(data, addr)
+            return True
         with self._cond:
             while self.stats.samples < total:
                 left = deadline - time.monotonic()

@@ -1,4 +1,4 @@
-"""`lab` command line: plan (and, as the issues land, sim, run, report, friction-id)."""
+"""`lab` command line: plan, sim, run, report, friction-id (README: Using it)."""
 from __future__ import annotations
 
 import argparse
@@ -63,6 +63,11 @@ def cmd_plan(args) -> int:
     out = Path(args.out) if args.out else default_plan_path(proto.name)
     plan_file.save(plan, out)
     summary = {**plan.summary(), "plan_path": str(out)}
+    if args.mcap:                                  # to look at in Foxglove's 3D panel
+        from lab.replay3d import export_plan
+        b = proto.task.block
+        summary["mcap_path"] = str(export_plan(plan, proto.robot, problem.robot, args.mcap,
+                                               b.size, b.yaw))
     if args.json:
         print(json.dumps(summary, default=float))
     else:
@@ -78,6 +83,8 @@ def cmd_plan(args) -> int:
               f"restitution {r['restitution']:.1e}, friction {r['friction']:.1e}, "
               f"min φ {r['min_gap']:.1e}")
         print(f"  plan: {out}" + ("" if plan.usable else "  (NOT usable: it will not be run)"))
+        if args.mcap:
+            print(f"  3D replay: {summary['mcap_path']}")
     return 0 if plan.usable else EXIT_FAILED
 
 
@@ -230,6 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the random initial guesses")
     p.add_argument("--warm", metavar="PLAN", help="warm-start from a stored plan")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--mcap", metavar="PATH", help="also write the plan as an MCAP for "
+                                                  "Foxglove's 3D panel (README)")
     p.set_defaults(func=cmd_plan)
 
     f = sub.add_parser("friction-id", help="identify μ_s block–table by pull tests (§6.1)")

@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any, BinaryIO, Callable, Iterator, Mapping, Sequence
 
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Chunk, Footer, Metadata
+from mcap.records import Attachment, Chunk, Footer, MessageIndex, Metadata
 from mcap.records import Message as McapMessage
 from mcap.records import Channel as McapChannel
 from mcap.records import Schema as McapSchema
@@ -138,17 +138,78 @@ def _num(x) -> float | None:
     return x if x - x == 0.0 else None
 
 
+def _jf(x) -> str:
+    """A float as json.dumps(allow_nan=True) writes it."""
+    x = float(x)
+    if x - x == 0.0:
+        return repr(x)
+    return "NaN" if x != x else ("Infinity" if x > 0 else "-Infinity")
+
+
 def stamp(t_ns: int) -> dict[str, int]:
     """ns -> Foxglove ``{sec, nsec}``."""
     t = int(t_ns)
     return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
 
 
+_MESSAGE = struct.Struct("<BQHIQQ")     # MCAP message record: opcode, length, channel, seq, times
+
+
+class _MessageSink:
+    """``Writer.add_message`` at a fraction of its cost: the message record packed with one
+    ``struct`` call into the open chunk, chunk and file statistics kept as the writer keeps
+    them.  It relies on the mcap 1.x writer's internals (checked here); without them every
+    message goes through the public call."""
+
+    def __init__(self, writer: Writer):
+        self.w = writer
+        cb = getattr(writer, "_Writer__chunk_builder", None)
+        self.fast = (cb is not None and hasattr(getattr(cb, "record_writer", None), "_buffer")
+                     and hasattr(cb, "message_indices")
+                     and hasattr(getattr(writer, "_Writer__statistics", None),
+                                 "channel_message_counts"))
+
+    def add(self, ch: int, t: int, data: bytes, seq: int) -> None:
+        w = self.w
+        if not self.fast:
+            w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=seq)
+            return
+        cb, st = w._Writer__chunk_builder, w._Writer__statistics
+        buf = cb.record_writer._buffer
+        index = cb.message_indices.get(ch)
+        if index is None:
+            index = cb.message_indices[ch] = MessageIndex(channel_id=ch, records=[])
+        index.records.append((t, buf.tell()))
+        buf.write(_MESSAGE.pack(0x05, 22 + len(data), ch, seq, t, t))
+        buf.write(data)
+        if cb.num_messages == 0 or t < cb.message_start_time:
+            cb.message_start_time = t
+        if t > cb.message_end_time:
+            cb.message_end_time = t
+        cb.num_messages += 1
+        if st.message_count == 0 or t < st.message_start_time:
+            st.message_start_time = t
+        if t > st.message_end_time:
+            st.message_end_time = t
+        st.channel_message_counts[ch] += 1
+        st.message_count += 1
+
+
 def run_file_name(step: str, repetition: int | None = None, k: float = 1.0) -> str:
-    """The one naming of a run's MCAP files: ``<step>_rep<NN>.mcap`` per repetition,
-    ``<step>_k<k>.mcap`` per time scale (e.g. ``execute_rep01.mcap``, ``time_scaling_k1.50.mcap``)."""
+    """A file in a run folder (the runner's, the report's): ``<step>_rep<NN>.mcap`` per
+    repetition, ``<step>_k<k>.mcap`` per time scale (``execute_rep01.mcap``,
+    ``time_scaling_k1.50.mcap``)."""
     return (f"{step}_rep{repetition:02d}.mcap" if repetition is not None
             else f"{step}_k{k:.2f}.mcap")
+
+
+def run_file_path(directory: str | os.PathLike, run: str, repetition: int | None = None,
+                  when: datetime | None = None) -> Path:
+    """A recording outside a run folder: ``<directory>/<run>[_rep<NNN>]_<UTC timestamp>.mcap``
+    (one file per run or repetition)."""
+    when = when or datetime.now(timezone.utc)
+    rep = "" if repetition is None else f"_rep{repetition:03d}"
+    return Path(directory) / f"{run}{rep}_{when.strftime('%Y%m%dT%H%M%S%fZ')}.mcap"
 
 
 class Recorder:
@@ -172,6 +233,8 @@ class Recorder:
         # chunk only when full but never flushes the file object).
         self._w = Writer(self._fh, chunk_size=1 << 62, compression=comp)
         self._w.start(profile=profile, library="cio-lab recorder")
+        self._sink = _MessageSink(self._w)
+        self._names: dict[tuple, list[str]] = {}
         self.chunk_size = int(chunk_size)
         self.flush_every = flush_every
         self.fsync = fsync
@@ -201,23 +264,25 @@ class Recorder:
         :meth:`register_schema`)."""
         t = self._time_ns() if t_ns is None else int(t_ns)
         data = json.dumps(msg, separators=(",", ":"), allow_nan=True).encode()
-        self._add(topic, data, t, lambda: self._register_channel(topic, schema_name
-                                                                 or TOPICS.get(topic)))
+        self._add(topic, data, t, schema_name or TOPICS.get(topic))
 
     def log_foxglove(self, topic: str, message, t_ns: int) -> None:
         """Write one foxglove-sdk message (``foxglove.messages.*``), protobuf-encoded with the
         SDK's own schema, as Foxglove's panels read it."""
-        self._add(topic, message.encode(), int(t_ns),
-                  lambda: self._register_protobuf(topic, type(message).get_schema()))
+        self._add(topic, message.encode(), int(t_ns), type(message).get_schema)
 
-    def _add(self, topic: str, data: bytes, t: int, register: Callable[[], int]) -> None:
+    def _add(self, topic: str, data: bytes, t: int, schema) -> None:
+        """Append one message; ``schema``: a JSON schema's name, or the foxglove-sdk
+        ``get_schema`` of a protobuf message (used when the topic's channel is new)."""
         with self._lock:
-            self._check_open()
+            if self._closed:
+                self._check_open()
             ch = self._channels.get(topic)
             if ch is None:
-                ch = register()
+                ch = (self._register_protobuf(topic, schema()) if callable(schema)
+                      else self._register_channel(topic, schema))
             seq = self._seq[ch] = self._seq[ch] + 1
-            self._w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=seq)
+            self._sink.add(ch, t, data, seq)
             self.messages_written += 1
             self._pending_msgs += 1
             self._pending_bytes += len(data) + 31
@@ -232,34 +297,55 @@ class Recorder:
 
     # ------------------------------------------------------------ typed API
     def log_can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
-        self.log(f"/can/{direction}", {"timestamp": stamp(t_ns), "direction": direction,
-                                       "id": int(arbitration_id), "dlc": len(data),
-                                       "data": bytes(data).hex()}, t_ns)
+        if direction not in ("tx", "rx"):
+            raise ValueError(f"CAN direction {direction!r}: 'tx' or 'rx'")
+        self._log_text(f"/can/{direction}", t_ns, f'"direction":"{direction}",'
+                       f'"id":{int(arbitration_id)},"dlc":{len(data)},'
+                       f'"data":"{bytes(data).hex()}"')
 
     def log_joint_states(self, names: Sequence[str], positions: Sequence[float],
                          velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
         # foxglove.JointState: position/velocity/effort are optional -> omitted if NaN
-        joints = [{k: x for k, x in (("name", n), ("position", _num(p)), ("velocity", _num(v)),
-                                     ("effort", _num(e))) if x is not None}
-                  for n, p, v, e in zip(names, positions, velocities, efforts)]
-        self.log("/joint_states", {"timestamp": stamp(t_ns), "joints": joints}, t_ns)
+        joints = ",".join(
+            "{" + ",".join([f'"name":{n}'] + [f'"{k}":{x!r}' for k, x in
+                                               (("position", _num(p)), ("velocity", _num(v)),
+                                                ("effort", _num(e))) if x is not None]) + "}"
+            for n, p, v, e in zip(self._json_names(names), positions, velocities, efforts))
+        self._log_text("/joint_states", t_ns, '"joints":[' + joints + "]")
 
     def log_reference(self, names: Sequence[str], positions: Sequence[float],
                       velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
                       torque_ff: Sequence[float], t_ns: int) -> None:
-        joints = [{"name": n, "position": float(p), "velocity": float(v), "kp": float(a),
-                   "kd": float(b), "effort": float(e)}
-                  for n, p, v, a, b, e in zip(names, positions, velocities, kp, kd, torque_ff)]
-        self.log("/controller/reference", {"timestamp": stamp(t_ns), "joints": joints}, t_ns)
+        joints = ",".join(
+            f'{{"name":{n},"position":{_jf(p)},"velocity":{_jf(v)},"kp":{_jf(a)},'
+            f'"kd":{_jf(b)},"effort":{_jf(e)}}}'
+            for n, p, v, a, b, e in zip(self._json_names(names), positions, velocities, kp, kd,
+                                        torque_ff))
+        self._log_text("/controller/reference", t_ns, '"joints":[' + joints + "]")
 
     def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
                    ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
-        w = [_num(x) for x in wrench]
-        self.log("/ft/wrench", {"timestamp": stamp(t_ns), "frame_id": frame_id,
-                                "force": {"x": w[0], "y": w[1], "z": w[2]},
-                                "torque": {"x": w[3], "y": w[4], "z": w[5]},
-                                "rdt_sequence": int(rdt_sequence),
-                                "ft_sequence": int(ft_sequence), "status": int(status)}, t_ns)
+        w = ["null" if x is None else repr(x) for x in (_num(x) for x in wrench)]
+        self._log_text("/ft/wrench", t_ns,
+                       f'"frame_id":{json.dumps(frame_id)},'
+                       f'"force":{{"x":{w[0]},"y":{w[1]},"z":{w[2]}}},'
+                       f'"torque":{{"x":{w[3]},"y":{w[4]},"z":{w[5]}}},'
+                       f'"rdt_sequence":{int(rdt_sequence)},"ft_sequence":{int(ft_sequence)},'
+                       f'"status":{int(status)}')
+
+    # the per-cycle messages are formatted, not json.dumps'd (they are most of a cycle's cost)
+    def _log_text(self, topic: str, t_ns: int, fields: str) -> None:
+        """One message ``{"timestamp": {sec, nsec}, <fields>}`` on a known topic."""
+        t = int(t_ns)
+        text = f'{{"timestamp":{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}},{fields}}}'
+        self._add(topic, text.encode(), t, TOPICS[topic])
+
+    def _json_names(self, names: Sequence[str]) -> list[str]:
+        key = tuple(names)
+        out = self._names.get(key)
+        if out is None:
+            out = self._names[key] = [json.dumps(str(n)) for n in key]
+        return out
 
     def log_ft_sample(self, sample) -> None:
         """Adapter for ``drivers.ati_netft.NetFT(on_sample=recorder.log_ft_sample)``."""
@@ -471,4 +557,4 @@ def read_recording(path: str | os.PathLike) -> RecordingContents:
 
 
 __all__ = ["Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
-           "read_recording", "run_file_name", "stamp"]
+           "read_recording", "run_file_name", "run_file_path", "stamp"]

@@ -80,6 +80,7 @@ class Rig:
     """Drives + F/T sensor + clock, and the block as far as the rig can handle it."""
 
     kind = "abstract"
+    sensor_thread = True      # the F/T client reads datagrams in its own thread (live rigs)
 
     def __init__(self, bus: DriveBus, ft: NetFT, clock, joint_names):
         self.bus, self.ft, self.clock = bus, ft, clock
@@ -105,7 +106,7 @@ class Rig:
     def start(self) -> None:
         """Configure the drives (read-only), start the F/T stream and tare it."""
         self.bus.configure()
-        self.ft.start()
+        self.ft.start(reader=self.sensor_thread)
         self._sensor_streaming()
         self.ft.bias()
         self._sensor_biased()
@@ -208,11 +209,13 @@ class SimRig(Rig):
     """pybullet world behind emulated devices, stepped in lock-step with a simulated clock."""
 
     kind = "sim"
+    sensor_thread = False     # lock-step: each sample is received in the loop's thread
 
     def __init__(self, robot_cfg: RobotConfig, robot: RobotModel, block, rig: RigConfig,
                  sim, rate_hz: float, seed: int = 0, gui: bool = False):
         from drivers.ati_emulator import AtiEmulator
         from drivers.emulators import EmulatedRig
+        from drivers.loopback_bus import loopback_pair
         from lab.world import World
 
         self.sim = sim
@@ -222,9 +225,10 @@ class SimRig(Rig):
                            gui=gui)
         clock = SimClock(rate_hz)
         channel = f"sim-{uuid.uuid4().hex}"
-        cfg = bus_config(robot, rig, rate_hz, channel, "virtual")
-        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock)
-        bus = DriveBus(cfg, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
+        cfg = bus_config(robot, rig, rate_hz, channel, "loopback")
+        host_end, drive_end = loopback_pair(channel)          # in-process, no frame copies
+        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
+        bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
         sigma = sim.randomization.force_noise
         noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
         self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
@@ -233,7 +237,9 @@ class SimRig(Rig):
 
     def _tool_wrench(self) -> np.ndarray:
         """What the sensor on the tool feels: the contact force (normal) on the tool."""
-        return np.r_[self.world.contact_force_on_tool(), 0.0, 0.0, 0.0]
+        wrench = np.zeros(6)
+        wrench[:3] = self.world.contact_force_on_tool()
+        return wrench
 
     def _sensor_streaming(self) -> None:
         self.ati.wait_streaming()
@@ -282,7 +288,8 @@ class SimRig(Rig):
 
     def close(self) -> None:
         super().close()
-        for closer in (self.ati.close, self.emulated.close, self.world.close):
+        for closer in (self.ati.close, self.emulated.close, self.emulated.bus.shutdown,
+                       self.world.close):
             try:
                 closer()
             except Exception:
