@@ -1,9 +1,12 @@
 """The whole procedure in simulation: `lab run` of exp1–3 (5 repetitions each).
 
-    .venv/bin/python bench/bench_run.py [--only exp2] [--no-cache]
+    .venv/bin/python bench/bench_run.py [--only exp2] [--no-cache] [--rig-speed-only]
 
 Prints the wall time of each step of every run and the 3 experiments × 5 repetitions error
-table (the analogue of the thesis's Fig 6.18), then builds one report over all run folders.
+table (the analogue of the thesis's Fig 6.18), then builds one report over all run folders,
+and how fast the lock-step simulated rig runs against real time: the first run's plan tracked
+on a fresh SimRig, recorded as a run records it (MCAP with every frame and the 3D replay) and
+unrecorded, wall and CPU time per 1 kHz cycle.
 """
 from __future__ import annotations
 
@@ -24,11 +27,64 @@ from lab.runner import Runner          # noqa: E402
 REPO = Path(__file__).resolve().parent.parent
 
 
+def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
+    """Median wall/CPU per cycle of the plan tracked on the recorded and unrecorded SimRig."""
+    import tempfile
+
+    from lab.recorder import Recorder
+    from lab.replay3d import Scene
+    from lab.rig import open_rig
+    from lab.tracking import track
+    from planners import plan as plan_file
+    from planners.objects.block import push_normal
+
+    proto = P.load(REPO / "protocols" / f"{name}.yaml")
+    plan = plan_file.load(plan_path)
+    rows = {}
+    for recorded in (True, False):
+        samples = []
+        for _ in range(repeats):
+            runner = Runner(proto, quiet=True, log=lambda m: None)
+            rig = open_rig(proto, runner.robot_model, proto.task)
+            try:
+                rig.start()
+                rig.arm()
+                with tempfile.TemporaryDirectory() as tmp:
+                    rec = Recorder(Path(tmp) / "speed.mcap", time_ns=rig.clock.now_ns)
+                    if recorded:
+                        rig.attach(rec, Scene(rec, proto.robot, runner.robot_model,
+                                              proto.task.block.size, plan, rig.clock.now_ns()))
+                    n0, t0, c0 = rig.clock.cycles, time.perf_counter(), time.process_time()
+                    track(rig, plan, proto.controller, runner.robot_model.tau_max,
+                          push_normal(proto.task.block.yaw), extra_s=0.5)
+                    n = rig.clock.cycles - n0
+                    samples.append(((time.perf_counter() - t0) / n, (time.process_time() - c0) / n))
+                    rig.attach(None)
+                    rec.close()
+            finally:
+                rig.close()
+        rows[recorded] = np.median(np.array(samples), axis=0)
+    print(f"\nlock-step simulated rig, {name} plan tracked ({n} cycles at "
+          f"{proto.controller.rate_hz:g} Hz), median of {repeats}:")
+    print("| rig | wall µs/cycle | CPU µs/cycle | × real time (wall) |")
+    print("|---|---|---|---|")
+    period = 1.0 / proto.controller.rate_hz
+    for recorded in (True, False):
+        wall, cpu = rows[recorded]
+        print(f"| {'recorded (MCAP + 3D replay)' if recorded else 'unrecorded'} | "
+              f"{wall * 1e6:.0f} | {cpu * 1e6:.0f} | {period / wall:.1f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", nargs="*", default=["exp1", "exp2", "exp3"])
     ap.add_argument("--no-cache", action="store_true", help="plan again instead of the cache")
+    ap.add_argument("--rig-speed-only", metavar="PLAN", help="only the rig speed, on this plan "
+                                                            "of the first --only protocol")
     args = ap.parse_args()
+    if args.rig_speed_only:
+        rig_speed(args.only[0], Path(args.rig_speed_only))
+        return
     runs = []
     for name in args.only:
         proto = P.load(REPO / "protocols" / f"{name}.yaml")
@@ -68,6 +124,7 @@ def main() -> None:
               f"{ok}/{len(e)} |")
     rep = report.build_report([Path(s.run_dir) for _, s, _ in runs])
     print(f"\nreport over all runs: {rep}")
+    rig_speed(runs[0][0], Path(runs[0][1].run_dir) / "plan.plan.json")
 
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@
 Topics (foxglove-sdk schemas, protobuf-encoded, except the URDF text):
 
 ==========================  ===============================================================
-``/robot_description``      the protocol's URDF, once [lab.RobotDescription: ``data`` string,
-                            what the 3D panel's URDF layer reads from a topic]
+``/robot_description``      the protocol's URDF, once [std_msgs/String as JSON: the text in
+                            ``data``, what the 3D panel's URDF layer reads from a topic]
 ``/tf``                     every URDF joint's parent → child link transform, from forward
                             kinematics of the joint positions, and base → ``block``
                             [foxglove.FrameTransforms], at 100 Hz (``lab.rig.SAMPLE_EVERY``)
@@ -31,9 +31,10 @@ from planners.plan import Plan, reference
 
 BLOCK_FRAME = "block"
 
+ROBOT_DESCRIPTION = "std_msgs/String"     # the schema the URDF layer's topic source looks for
 ROBOT_DESCRIPTION_SCHEMA = {
-    "title": "lab.RobotDescription", "type": "object",
-    "description": "URDF of the arm (as std_msgs/String: the text in `data`)",
+    "title": ROBOT_DESCRIPTION, "type": "object",
+    "description": "URDF of the arm, the text in `data`",
     "properties": {"data": {"type": "string"}}}
 
 
@@ -63,9 +64,8 @@ class Scene:
                       for j in root.findall("joint")]
         self._frame_ids = {name: robot_model.pin_model.getFrameId(name)
                            for pair in self.links for name in pair}
-        recorder.register_schema("lab.RobotDescription", ROBOT_DESCRIPTION_SCHEMA)
-        recorder.log("/robot_description", {"data": urdf}, t_ns,
-                     schema_name="lab.RobotDescription")
+        recorder.register_schema(ROBOT_DESCRIPTION, ROBOT_DESCRIPTION_SCHEMA)
+        recorder.log("/robot_description", {"data": urdf}, t_ns, schema_name=ROBOT_DESCRIPTION)
         recorder.add_attachment("robot.urdf", "application/xml", urdf.encode(), t_ns)
         recorder.log_foxglove("/scene", self._scene(robot_cfg, block_size, plan, t_ns), t_ns)
 

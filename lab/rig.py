@@ -4,12 +4,16 @@ Like python-can's Bus in front of its backends, :class:`Rig` is one class with t
 back-ends chosen by the protocol's ``rig.kind``:
 
 * ``sim`` (default) — the pybullet :class:`lab.world.World` behind emulated MIT-mode drives on
-  a python-can *virtual* bus and an emulated ATI Net F/T on UDP loopback, all in lock-step with
-  a simulated clock: every byte path of a hardware run is exercised, deterministically and
-  faster than real time;
+  an in-process python-can link (:mod:`drivers.loopback_bus`) and an emulated ATI Net F/T on UDP
+  loopback, all in lock-step with a simulated clock: every byte of a hardware run is packed,
+  sent and decoded, deterministically and faster than real time;
 * ``hardware`` — the same :class:`drivers.drive_bus.DriveBus` on SocketCAN, the same
   :class:`drivers.ati_netft.NetFT` client on the sensor's address, a fixed-rate real-time clock,
   and the operator for what only a person can do (placing and measuring the block).
+
+Everything the runner needs is a method here — start, arm, confirm, perturb (a repetition's
+seeded variation), rest_check (the block at rest), place/remove the block, its pose, e-stop,
+close — so the runner never asks which kind it has; :func:`open_rig` builds the protocol's.
 """
 from __future__ import annotations
 
@@ -55,18 +59,19 @@ class RigConfig:
     #  the protocol's `sim` section, lab.sim.SimConfig; the loop rate is controller.rate_hz)
 
 
-def bus_config(robot: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
+def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
                interface: str) -> DriveBusConfig:
     """Drive-bus configuration from the robot's limits and the rig's drive model."""
-    if len(rig.drive_ids) != robot.nq:
+    if len(rig.drive_ids) != robot_model.nq:
         raise ValueError(f"rig.drive_ids has {len(rig.drive_ids)} ids, the robot "
-                         f"{robot.nq} actuated joints")
+                         f"{robot_model.nq} actuated joints")
     model = DriveModel("arm_drive", -rig.p_range, rig.p_range, -rig.v_range, rig.v_range,
                        0.0, rig.kp_max, 0.0, rig.kd_max, -rig.t_range, rig.t_range)
     drives = tuple(
         DriveSpec(name, can_id, model, JointLimits(float(lo), float(hi), float(vm), float(tm)))
-        for name, can_id, lo, hi, vm, tm in zip(robot.joint_names, rig.drive_ids, robot.q_lower,
-                                                robot.q_upper, robot.v_max, robot.tau_max))
+        for name, can_id, lo, hi, vm, tm in zip(robot_model.joint_names, rig.drive_ids,
+                                                robot_model.q_lower, robot_model.q_upper,
+                                                robot_model.v_max, robot_model.tau_max))
     bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
                     reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
                     damping_kd=rig.damping_kd)
@@ -211,7 +216,7 @@ class SimRig(Rig):
     kind = "sim"
     sensor_thread = False     # lock-step: each sample is received in the loop's thread
 
-    def __init__(self, robot_cfg: RobotConfig, robot: RobotModel, block, rig: RigConfig,
+    def __init__(self, robot_cfg: RobotConfig, robot_model: RobotModel, block, rig: RigConfig,
                  sim, rate_hz: float, seed: int = 0, gui: bool = False):
         from drivers.ati_emulator import AtiEmulator
         from drivers.emulators import EmulatedRig
@@ -225,7 +230,7 @@ class SimRig(Rig):
                            gui=gui)
         clock = SimClock(rate_hz)
         channel = f"sim-{uuid.uuid4().hex}"
-        cfg = bus_config(robot, rig, rate_hz, channel, "loopback")
+        cfg = bus_config(robot_model, rig, rate_hz, channel, "loopback")
         host_end, drive_end = loopback_pair(channel)          # in-process, no frame copies
         self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
         bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
@@ -233,7 +238,7 @@ class SimRig(Rig):
         noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
         self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
         ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
-        super().__init__(bus, ft, clock, robot.joint_names)
+        super().__init__(bus, ft, clock, robot_model.joint_names)
 
     def _tool_wrench(self) -> np.ndarray:
         """What the sensor on the tool feels: the contact force (normal) on the tool."""
@@ -301,14 +306,14 @@ class HardwareRig(Rig):
 
     kind = "hardware"
 
-    def __init__(self, robot: RobotModel, rig: RigConfig, rate_hz: float):
-        cfg = bus_config(robot, rig, rate_hz, rig.can_channel, rig.can_interface)
+    def __init__(self, robot_model: RobotModel, rig: RigConfig, rate_hz: float):
+        cfg = bus_config(robot_model, rig, rate_hz, rig.can_channel, rig.can_interface)
         clock = RealTimeClock(rate_hz)
         bus = DriveBus(cfg, time_ns=clock.now_ns)
         ft = NetFT(rig.ft_address, calibration=FTCalibration(rig.ft_counts_per_force,
                                                               rig.ft_counts_per_torque),
                    time_ns=clock.now_ns)
-        super().__init__(bus, ft, clock, robot.joint_names)
+        super().__init__(bus, ft, clock, robot_model.joint_names)
         self._placed: np.ndarray | None = None
 
     def confirm(self, question: str, ask) -> bool:

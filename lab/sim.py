@@ -172,17 +172,17 @@ class SimOutcome:
 
 
 # ------------------------------------------------------------------------------ running
-def check_plan(plan: Plan, robot, task, source: str = "<plan>") -> None:
+def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>") -> None:
     """Refuse a plan that must not move the arm, or that belongs to another set-up."""
     if not plan.usable:
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
-    if tuple(plan.joint_names) != tuple(robot.actuated_joints):
+    if tuple(plan.joint_names) != tuple(robot_cfg.actuated_joints):
         raise PlanError(source, "joint_names", f"plan is for joints {list(plan.joint_names)}, the "
-                        f"protocol's robot has {list(robot.actuated_joints)}")
-    if not np.allclose(plan.q[0], robot.q_start, atol=1e-6):
+                        f"protocol's robot has {list(robot_cfg.actuated_joints)}")
+    if not np.allclose(plan.q[0], robot_cfg.q_start, atol=1e-6):
         raise PlanError(source, "arrays.q", f"plan starts at q = {plan.q[0].round(4).tolist()}, "
-                        f"the protocol's robot.q_start is {list(robot.q_start)}")
+                        f"the protocol's robot.q_start is {list(robot_cfg.q_start)}")
     start = np.array([plan.signals["block_x"][0], plan.signals["block_y"][0]])
     if not np.allclose(start, task.block.start, atol=1e-6):
         raise PlanError(source, "signals.block_x/y", f"plan's block starts at {start.round(4)}, "
@@ -221,20 +221,20 @@ class DirectPlant:
         return np.r_[self.world.contact_force_on_tool(), 0.0, 0.0, 0.0]
 
 
-def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerConfig(),
+def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = ControllerConfig(),
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
              source: str = "<plan>") -> SimOutcome:
     """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc."""
     from lab.world import BlockSpec, World
 
-    check_plan(plan, robot, task, source)
+    check_plan(plan, robot_cfg, task, source)
     rng = np.random.default_rng(seed)
     mu = task.block.mu_s if sim.mu_s is None else sim.mu_s
     pert = sim.randomization.sample(rng, mu, task.block.mass)
     block = BlockSpec.from_task(task, mu=pert.mu_s, mass=pert.mass, offset=pert.offset,
                                 yaw_offset=pert.yaw_offset)
     t_wall = time.perf_counter()
-    world = World(robot, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
+    world = World(robot_cfg, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
                   control_dt=controller.dt, tool_friction=sim.tool_friction,
                   solver_iterations=sim.solver_iterations, block_model=sim.block_model, gui=gui,
                   source=source)
@@ -244,9 +244,9 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
         rows["pose"].append(world.block_pose()), rows["tilt"].append(world.block_tilt())
         rows["tool"].append(world.tool_position())
     try:
-        plant = DirectPlant(world, robot.torque_limit, pace=gui)
+        plant = DirectPlant(world, robot_cfg.torque_limit, pace=gui)
         rest = settled(world.block_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
-        run = track(plant, plan, controller, robot.torque_limit, push_normal(task.block.yaw),
+        run = track(plant, plan, controller, robot_cfg.torque_limit, push_normal(task.block.yaw),
                     until=rest, timeout_s=sim.max_settle_s, on_cycle=observe)
         final = world.block_pose()
         tilt = world.block_tilt()
@@ -267,7 +267,7 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
         impulse_plan_Ns=plan.impulse(), impulse_sim_Ns=float(impulse),
         max_tracking_error_rad=run.max_tracking_error,
         max_abs_torque=np.abs(run.tau).max(axis=0),
-        torque_limit=float(robot.torque_limit), saturated_steps=plant.saturated_steps,
+        torque_limit=float(robot_cfg.torque_limit), saturated_steps=plant.saturated_steps,
         at_rest=rest.done, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
         simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
