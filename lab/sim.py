@@ -1,9 +1,10 @@
 """A plan tracked in pybullet, and what became of the block (the simulations of §5.2 and §6.2).
 
 :func:`simulate` runs one plan in a fresh :class:`lab.world.World` under the tracking
-controller (4.13)–(4.15), past the horizon until the block has come to rest, and returns a
-:class:`SimOutcome`: time series, the block's final pose against the plan's, the contact impulse
-∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  :func:`ablation` does thesis
+controller (4.13)–(4.15) — the rigs' control loop :func:`lab.tracking.track`, on the world
+wrapped as a :class:`DirectPlant` — past the horizon until the block has come to rest, and
+returns a :class:`SimOutcome`: time series, the block's final pose against the plan's, the
+contact impulse ∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  :func:`ablation` does thesis
 §6.2's comparison (Figs 6.4/6.5): the same experiment planned with and without Newton's
 restitution law (4.19), both simulated.  :class:`Randomization` perturbs a repetition (friction,
 mass, placement, yaw, force-sensor noise), seeded.

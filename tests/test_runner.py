@@ -49,6 +49,7 @@ def test_short_protocol_end_to_end_and_report_from_mcap(tmp_path, repo):
     topics = {t for t, _, _ in rec.messages}
     assert {"/can/tx", "/can/rx", "/joint_states", "/controller/reference", "/ft/wrench",
             "/outcome", "/events"} <= topics
+    assert {"/tf", "/scene", "/robot_description"} <= topics      # 3D replay: test_replay3d.py
     assert rec.complete and "plan.json" in rec.attachments and rec.metadata["run"]["step"] == "execute"
     # the report is made from the MCAP files alone
     (run_dir / "plan.plan.json").unlink()
