@@ -231,7 +231,7 @@ class SimRig(Rig):
         clock = SimClock(rate_hz)
         channel = f"sim-{uuid.uuid4().hex}"
         cfg = bus_config(robot_model, rig, rate_hz, channel, "loopback")
-        host_end, drive_end = loopback_pair(channel)          # in-process, no frame copies
+        host_end, drive_end = self._link = loopback_pair(channel)   # in-process, no copies
         self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
         bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
         sigma = sim.randomization.force_noise
@@ -293,7 +293,7 @@ class SimRig(Rig):
 
     def close(self) -> None:
         super().close()
-        for closer in (self.ati.close, self.emulated.close, self.emulated.bus.shutdown,
+        for closer in (self.ati.close, self.emulated.close, *(end.shutdown for end in self._link),
                        self.world.close):
             try:
                 closer()
