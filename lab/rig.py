@@ -26,6 +26,7 @@ import numpy as np
 from drivers.ati_netft import FTCalibration, NetFT
 from drivers.drive_bus import BusState, DriveBus, JointCommand
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
+from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
 from lab.clock import RealTimeClock, SimClock
 from lab.controller import DriveCommand
@@ -49,12 +50,16 @@ class RigConfig:
     kd_max: float = option(20.0, lo=0.1, hi=1e4)
     watchdog_cycles: int = option(5, lo=1, hi=1000)
     damping_kd: float = option(2.0, lo=0.0, hi=100.0, doc="Kd of the safe (damping) state")
+    max_temperature_c: float = option(80.0, lo=0.0, hi=200.0,
+                                      doc="a drive reporting more (8-byte replies) faults the bus")
     # hardware only
     can_interface: str = option("socketcan")
     can_channel: str = option("can0")
     ft_address: str = option("192.168.1.1", doc="ATI Net F/T address")
     ft_counts_per_force: float = option(1e6, lo=1.0)
     ft_counts_per_torque: float = option(1e6, lo=1.0)
+    ft_max_age_s: float = option(0.1, lo=0.001, hi=10.0,
+                                 doc="fault (safe state) when the newest F/T sample is older [s]")
     # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are
     #  the protocol's `sim` section, lab.sim.SimConfig; the loop rate is controller.rate_hz)
 
@@ -74,7 +79,7 @@ def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float, channel:
                                                 robot_model.v_max, robot_model.tau_max))
     bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
                     reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
-                    damping_kd=rig.damping_kd)
+                    damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c)
     return DriveBusConfig(bus=bus, drives=drives)
 
 
@@ -314,7 +319,16 @@ class HardwareRig(Rig):
                                                               rig.ft_counts_per_torque),
                    time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot_model.joint_names)
+        self.ft_max_age_s = rig.ft_max_age_s
         self._placed: np.ndarray | None = None
+
+    def cycle(self, cmd: DriveCommand):
+        out = super().cycle(cmd)
+        age = self.ft.age_s()  # a silent sensor must stop the arm, not feed it stale forces
+        if age is not None and age > self.ft_max_age_s:
+            self.bus.trip(StaleSensorFault(f"newest F/T sample is {age:.3f} s old "
+                                           f"(rig.ft_max_age_s {self.ft_max_age_s:g} s)"))
+        return out
 
     def confirm(self, question: str, ask) -> bool:
         return ask(question + " [y/N] ").strip().lower() in ("y", "yes")
