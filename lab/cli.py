@@ -1,4 +1,4 @@
-"""`lab` command line: plan (and, as the issues land, sim, run, report, friction-id)."""
+"""`lab` command line: plan, sim, run, report, friction-id (README: Using it)."""
 from __future__ import annotations
 
 import argparse
@@ -8,10 +8,10 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from planners.constants import REPO
 from planners.plan import PlanError
 from planners.schema import ConfigError
 
-REPO = Path(__file__).resolve().parent.parent
 #: exit codes (README): 0 done; 1 not achieved; 2 bad input, nothing ran; 3 crashed (a bug:
 #: drives stopped, summary.json says crashed); 130 e-stop; 128 + N stopped by signal N
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_CRASHED, EXIT_ESTOP = 1, 2, 3, 130
@@ -80,6 +80,11 @@ def cmd_plan(args) -> int:
     plan.source["protocol_name"] = proto.name
     plan_file.save(plan, out)
     summary = {**plan.summary(), "plan_path": str(out)}
+    if args.mcap:                                  # to look at in Foxglove's 3D panel
+        from lab.replay3d import export_plan
+        b = proto.task.block
+        summary["mcap_path"] = str(export_plan(plan, proto.robot, problem.robot, args.mcap,
+                                               b.size, b.yaw))
     if args.json:
         print(_json(summary))
     else:
@@ -95,13 +100,15 @@ def cmd_plan(args) -> int:
               f"restitution {r['restitution']:.1e}, friction {r['friction']:.1e}, "
               f"min φ {r['min_gap']:.1e}")
         print(f"  plan: {out}" + ("" if plan.usable else "  (NOT usable: it will not be run)"))
+        if args.mcap:
+            print(f"  3D replay: {summary['mcap_path']}")
     return 0 if plan.usable else EXIT_FAILED
 
 
 def cmd_friction_id(args) -> int:
     import numpy as np
 
-    from calibration import friction as F
+    from calibration import friction
     from calibration import wizard
 
     _check_friction_args(args)
@@ -121,7 +128,7 @@ def cmd_friction_id(args) -> int:
     except wizard.WizardAbort as exc:
         _eprint(f"error: {exc}; nothing written")
         return EXIT_BAD_INPUT
-    path = F.save(cal, args.out)
+    path = friction.save(cal, args.out)
     print(f"wrote {path}: μ_s = {cal.mu_s:.4f}")
     return 0
 
@@ -148,7 +155,7 @@ def _check_friction_args(args) -> None:
 def cmd_sim(args) -> int:
     """Track a plan (given, or planned now) in pybullet and report what became of the block."""
     from lab import preflight
-    from lab import sim as S
+    from lab import sim
 
     proto = preflight.protocol(args.protocol)
     model = preflight.robot_model(proto)
@@ -163,8 +170,8 @@ def cmd_sim(args) -> int:
         _eprint(f"planning {proto.name} (restitution {'off' if off else 'on'}) …")
         bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
         try:
-            plan = S.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
-                                   on_step=bar)
+            plan = sim.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
+                                     on_step=bar)
         finally:
             bar.close()
         source = f"plan of {args.protocol}"
@@ -176,8 +183,8 @@ def cmd_sim(args) -> int:
     from lab.world import WorldError
     try:
         with _stdout_to_stderr():               # pybullet's C code may print to fd 1
-            out = S.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
-                             seed=args.seed, gui=args.gui, source=source)
+            out = sim.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
+                               seed=args.seed, gui=args.gui, source=source)
     except WorldError as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT
@@ -336,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the random initial guesses")
     p.add_argument("--warm", metavar="PLAN", help="warm-start from a stored plan")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--mcap", metavar="PATH", help="also write the plan as an MCAP for "
+                                                  "Foxglove's 3D panel (README)")
     p.set_defaults(func=cmd_plan)
 
     f = sub.add_parser("friction-id", help="identify μ_s block–table by pull tests (§6.1)")

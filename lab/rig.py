@@ -4,12 +4,16 @@ Like python-can's Bus in front of its backends, :class:`Rig` is one class with t
 back-ends chosen by the protocol's ``rig.kind``:
 
 * ``sim`` (default) — the pybullet :class:`lab.world.World` behind emulated MIT-mode drives on
-  a python-can *virtual* bus and an emulated ATI Net F/T on UDP loopback, all in lock-step with
-  a simulated clock: every byte path of a hardware run is exercised, deterministically and
-  faster than real time;
+  an in-process python-can link (:mod:`drivers.loopback_bus`) and an emulated ATI Net F/T on UDP
+  loopback, all in lock-step with a simulated clock: every byte of a hardware run is packed,
+  sent and decoded, deterministically and faster than real time;
 * ``hardware`` — the same :class:`drivers.drive_bus.DriveBus` on SocketCAN, the same
   :class:`drivers.ati_netft.NetFT` client on the sensor's address, a fixed-rate real-time clock,
   and the operator for what only a person can do (placing and measuring the block).
+
+Everything the runner needs is a method here — start, arm, confirm, perturb (a repetition's
+seeded variation), rest_check (the block at rest), place/remove the block, its pose, e-stop,
+close — so the runner never asks which kind it has; :func:`open_rig` builds the protocol's.
 """
 from __future__ import annotations
 
@@ -31,39 +35,47 @@ from planners.config import RobotConfig
 from planners.robot import RobotModel
 
 
-def bus_config(robot: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
+def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
                interface: str) -> DriveBusConfig:
     """Drive-bus configuration from the robot's limits and the rig's drive model."""
-    if len(rig.drive_ids) != robot.nq:
+    if len(rig.drive_ids) != robot_model.nq:
         raise ValueError(f"rig.drive_ids has {len(rig.drive_ids)} ids, the robot "
-                         f"{robot.nq} actuated joints")
+                         f"{robot_model.nq} actuated joints")
     model = DriveModel("arm_drive", -rig.p_range, rig.p_range, -rig.v_range, rig.v_range,
                        0.0, rig.kp_max, 0.0, rig.kd_max, -rig.t_range, rig.t_range)
     drives = tuple(
         DriveSpec(name, can_id, model, JointLimits(float(lo), float(hi), float(vm), float(tm)))
-        for name, can_id, lo, hi, vm, tm in zip(robot.joint_names, rig.drive_ids, robot.q_lower,
-                                                robot.q_upper, robot.v_max, robot.tau_max))
+        for name, can_id, lo, hi, vm, tm in zip(robot_model.joint_names, rig.drive_ids,
+                                                robot_model.q_lower, robot_model.q_upper,
+                                                robot_model.v_max, robot_model.tau_max))
     bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
                     reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
                     damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c)
     return DriveBusConfig(bus=bus, drives=drives)
 
 
+SAMPLE_EVERY = 10       # control cycles between block poses and 3D transforms (100 Hz at 1 kHz)
+
+
 class Rig:
     """Drives + F/T sensor + clock, and the block as far as the rig can handle it."""
 
     kind = "abstract"
+    sensor_thread = True      # the F/T client reads datagrams in its own thread (live rigs)
 
     def __init__(self, bus: DriveBus, ft: NetFT, clock, joint_names):
         self.bus, self.ft, self.clock = bus, ft, clock
         self.joint_names = tuple(joint_names)
         self.recorder = None
+        self.scene = None                 # lab.replay3d.Scene while a recording is attached
         self._ft_count = 0
+        self._cycles = 0
 
     # -- recording -------------------------------------------------------------------------
-    def attach(self, recorder) -> None:
-        """Route frames, states, references, F/T samples and events to ``recorder`` (or None)."""
-        self.recorder = recorder
+    def attach(self, recorder, scene=None) -> None:
+        """Route frames, states, references, F/T samples and events to ``recorder`` (or None),
+        and the 3D scene's transforms to ``scene`` (a :class:`lab.replay3d.Scene`)."""
+        self.recorder, self.scene = recorder, scene
         self.bus.recorder = recorder
         self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
 
@@ -73,10 +85,18 @@ class Rig:
 
     # -- motion ----------------------------------------------------------------------------
     def start(self) -> None:
+        """Configure the drives (read-only), start the F/T stream and tare it."""
         self.bus.configure()
-        self.ft.start()
-        self._after_cycle()
+        self.ft.start(reader=self.sensor_thread)
+        self._sensor_streaming()
         self.ft.bias()
+        self._sensor_biased()
+
+    def _sensor_streaming(self) -> None:
+        self._after_cycle()                      # let the first samples arrive
+
+    def _sensor_biased(self) -> None:
+        pass
 
     def arm(self) -> None:
         """Enter motor mode (once: the arm stays armed and held between motions)."""
@@ -98,11 +118,22 @@ class Rig:
 
     def cycle(self, cmd: DriveCommand):
         """One control period: send the commands, collect the replies (q, q̇, τ)."""
-        commands = [JointCommand(float(p), float(v), float(kp), float(kd), float(t))
-                    for p, v, kp, kd, t in zip(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff)]
+        commands = [JointCommand(p, v, kp, kd, t) for p, v, kp, kd, t in
+                    zip(cmd.p_ref.tolist(), cmd.v_ref.tolist(), cmd.kp.tolist(),
+                        cmd.kd.tolist(), cmd.tau_ff.tolist())]
+        sample = self.recorder is not None and self._cycles % SAMPLE_EVERY == 0
+        pose = self.block_pose() if sample else None          # at t, with the q sent back
         r = self.bus.cycle(commands)
+        self._cycles += 1
+        if sample:
+            self._log_block(r.t_ns, pose)
+            if self.scene is not None:
+                self.scene.log_state(r.t_ns, r.q, pose)      # stamped as /joint_states
         self._after_cycle()
         return r.q, r.v, r.tau
+
+    def _log_block(self, t_ns: int, pose) -> None:
+        pass
 
     def _after_cycle(self) -> None:
         self.clock.wait_next()
@@ -126,30 +157,46 @@ class Rig:
             except Exception:            # closing must not mask the error that brought us here
                 pass
 
-    # -- the block -------------------------------------------------------------------------
+    # -- the procedure's questions and the block ---------------------------------------------
+    def confirm(self, question: str, ask: Callable[[str], str]) -> bool:
+        """May the next motion go ahead?  (The operator's answer on the arm.)"""
+        raise NotImplementedError
+
+    def perturb(self, randomization, rng: np.random.Generator, mu_s: float, mass: float):
+        """Apply a repetition's seeded variation (``lab.sim.Randomization``) and return the
+        :class:`lab.sim.Perturbation` it ran with, or None where nothing can be varied."""
+        return None
+
+    def rest_check(self, rest_speed: float, rest_time: float) -> Callable[[], bool] | None:
+        """A predicate true once the block is at rest (for :func:`lab.tracking.track`), or None
+        where the rig cannot see the block (the plan's horizon is then the end)."""
+        return None
+
     def place_block(self, centre, yaw, ask: Callable[[str], str]) -> None:
         raise NotImplementedError
 
     def remove_block(self, ask: Callable[[str], str]) -> None:
         raise NotImplementedError
 
-    def block_final_pose(self, ask: Callable[[str], str]) -> np.ndarray:
+    def block_pose(self) -> np.ndarray | None:
+        """(x, y, θ) of the block as far as the rig knows it now, None if it is not placed."""
         raise NotImplementedError
 
-    @property
-    def simulated(self) -> bool:
-        return self.kind == "sim"
+    def block_final_pose(self, ask: Callable[[str], str]) -> np.ndarray:
+        raise NotImplementedError
 
 
 class SimRig(Rig):
     """pybullet world behind emulated devices, stepped in lock-step with a simulated clock."""
 
     kind = "sim"
+    sensor_thread = False     # lock-step: each sample is received in the loop's thread
 
-    def __init__(self, robot_cfg: RobotConfig, robot: RobotModel, block, rig: RigConfig,
+    def __init__(self, robot_cfg: RobotConfig, robot_model: RobotModel, block, rig: RigConfig,
                  sim, rate_hz: float, seed: int = 0, gui: bool = False):
         from drivers.ati_emulator import AtiEmulator
         from drivers.emulators import EmulatedRig
+        from drivers.loopback_bus import loopback_pair
         from lab.world import World
 
         self.sim = sim
@@ -159,26 +206,27 @@ class SimRig(Rig):
                            gui=gui)
         clock = SimClock(rate_hz)
         channel = f"sim-{uuid.uuid4().hex}"
-        cfg = bus_config(robot, rig, rate_hz, channel, "virtual")
-        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock)
-        bus = DriveBus(cfg, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
+        cfg = bus_config(robot_model, rig, rate_hz, channel, "loopback")
+        host_end, drive_end = self._link = loopback_pair(channel)   # in-process, no copies
+        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
+        bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
         sigma = sim.randomization.force_noise
         noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
         self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
         ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
-        super().__init__(bus, ft, clock, robot.joint_names)
-        self._block = block
+        super().__init__(bus, ft, clock, robot_model.joint_names)
 
     def _tool_wrench(self) -> np.ndarray:
         """What the sensor on the tool feels: the contact force (normal) on the tool."""
-        return np.r_[self.world.contact_force_on_tool(), 0.0, 0.0, 0.0]
+        wrench = np.zeros(6)
+        wrench[:3] = self.world.contact_force_on_tool()
+        return wrench
 
-    def start(self) -> None:
-        from drivers.ati_netft import CMD_SET_BIAS
-        self.bus.configure()
-        self.ft.start()
+    def _sensor_streaming(self) -> None:
         self.ati.wait_streaming()
-        self.ft.bias()
+
+    def _sensor_biased(self) -> None:
+        from drivers.ati_netft import CMD_SET_BIAS
         self.ati.wait_for_command(CMD_SET_BIAS, 1)
 
     def _after_cycle(self) -> None:
@@ -187,14 +235,22 @@ class SimRig(Rig):
         if not self.ft.wait_for_samples(self._ft_count, timeout=2.0):
             raise RuntimeError("the emulated F/T sensor stopped answering")
 
-    def cycle(self, cmd: DriveCommand):
-        out = super().cycle(cmd)
-        if self.recorder is not None and self.emulated.steps % 10 == 0:
-            x, y, yaw = self.world.block_pose()
-            t = self.clock.now_ns()
-            self.recorder.log("/block/pose", {"timestamp": stamp(t), "x": float(x),
-                                              "y": float(y), "yaw": float(yaw)}, t)
-        return out
+    def _log_block(self, t_ns: int, pose) -> None:
+        x, y, yaw = pose
+        self.recorder.log("/block/pose", {"timestamp": stamp(t_ns), "x": float(x),
+                                          "y": float(y), "yaw": float(yaw)}, t_ns)
+
+    def confirm(self, question: str, ask=None) -> bool:
+        return True                       # nobody to ask: the simulated procedure runs through
+
+    def perturb(self, randomization, rng, mu_s, mass):
+        p = randomization.sample(rng, self.sim.mu_s or mu_s, mass)
+        self.world.set_block_properties(mu=p.mu_s, mass=p.mass)
+        return p
+
+    def rest_check(self, rest_speed, rest_time):
+        from lab.tracking import settled
+        return settled(self.world.block_speed, rest_speed, rest_time, 1e9 / self.clock.period_ns)
 
     def place_block(self, centre, yaw, ask=None) -> None:
         self.world.place_block(centre, yaw)
@@ -204,16 +260,17 @@ class SimRig(Rig):
     def remove_block(self, ask=None) -> None:
         self.world.remove_block()
 
+    def block_pose(self) -> np.ndarray | None:
+        return self.world.block_pose()          # ground truth (off the table when removed)
+
     def block_final_pose(self, ask=None) -> np.ndarray:
         """Ground truth (the runner has waited until the block is at rest)."""
         return self.world.block_pose()
 
-    def block_at_rest(self, speed: float) -> bool:
-        return self.world.block_speed() < speed
-
     def close(self) -> None:
         super().close()
-        for closer in (self.ati.close, self.emulated.close, self.world.close):
+        for closer in (self.ati.close, self.emulated.close, *(end.shutdown for end in self._link),
+                       self.world.close):
             try:
                 closer()
             except Exception:
@@ -225,15 +282,16 @@ class HardwareRig(Rig):
 
     kind = "hardware"
 
-    def __init__(self, robot: RobotModel, rig: RigConfig, rate_hz: float):
-        cfg = bus_config(robot, rig, rate_hz, rig.can_channel, rig.can_interface)
+    def __init__(self, robot_model: RobotModel, rig: RigConfig, rate_hz: float):
+        cfg = bus_config(robot_model, rig, rate_hz, rig.can_channel, rig.can_interface)
         clock = RealTimeClock(rate_hz)
         bus = DriveBus(cfg, time_ns=clock.now_ns)
         ft = NetFT(rig.ft_address, calibration=FTCalibration(rig.ft_counts_per_force,
                                                               rig.ft_counts_per_torque),
                    time_ns=clock.now_ns)
-        super().__init__(bus, ft, clock, robot.joint_names)
+        super().__init__(bus, ft, clock, robot_model.joint_names)
         self.ft_max_age_s = rig.ft_max_age_s
+        self._placed: np.ndarray | None = None
 
     def cycle(self, cmd: DriveCommand):
         out = super().cycle(cmd)
@@ -243,12 +301,21 @@ class HardwareRig(Rig):
                                            f"(rig.ft_max_age_s {self.ft_max_age_s:g} s)"))
         return out
 
+    def confirm(self, question: str, ask) -> bool:
+        return ask(question + " [y/N] ").strip().lower() in ("y", "yes")
+
     def place_block(self, centre, yaw, ask) -> None:
         ask(f"Place the block against the tool: centre ({centre[0]:.3f}, {centre[1]:.3f}) m, "
             f"yaw {yaw:.3f} rad. Press Enter when it is in place")
+        self._placed = np.array([centre[0], centre[1], yaw], float)
 
     def remove_block(self, ask) -> None:
         ask("Remove the block from the table (time-scaling runs are without it). Press Enter")
+        self._placed = None
+
+    def block_pose(self) -> np.ndarray | None:
+        """Where the block was placed (no sensor sees it move)."""
+        return self._placed
 
     def block_final_pose(self, ask) -> np.ndarray:
         while True:
@@ -258,3 +325,13 @@ class HardwareRig(Rig):
                 return np.array([x, y, np.nan])
             except ValueError:
                 print(f"  '{text}': type two numbers, e.g. 0.01 -1.22")
+
+
+def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
+    """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated)."""
+    rate_hz = proto.controller.rate_hz
+    if proto.rig.kind == "sim":
+        from lab.world import BlockSpec
+        return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
+                      rate_hz, seed=proto.seed, gui=gui)
+    return HardwareRig(robot_model, proto.rig, rate_hz)

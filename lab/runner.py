@@ -25,23 +25,24 @@ from typing import Callable
 import numpy as np
 import yaml
 
-from calibration import friction as F
+from calibration import friction
 from drivers.faults import DriveFault, EmergencyStop
-from lab import preflight
-from lab import plan_cache
-from lab import protocol as P
-from lab.controller import ControllerConfig, DriveCommand, TrackingController
+from lab import plan_cache, preflight
+from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.procedure import Placement
-from lab.recorder import Recorder
+from lab.protocol import Protocol
+from lab.recorder import Recorder, run_file_name
+from lab.replay3d import Scene
 from lab.sim import check_plan
+from lab.tracking import track
 from planners import plan as plan_file
+from planners.constants import REPO
 from planners.objects.block import push_normal
-from planners.plan import Plan, reference
+from planners.plan import Plan
 from planners.problem import PlanningProblem
 from planners.schema import ConfigError
 
-REPO = Path(__file__).resolve().parent.parent
 
 
 class RunAborted(RuntimeError):
@@ -91,38 +92,10 @@ def _bar(total: int, desc: str, quiet: bool):
     return tqdm(total=total, desc=desc, file=sys.stderr, disable=quiet, leave=True)
 
 
-def track(rig, plan: Plan, controller: ControllerConfig, tau_max, normal: np.ndarray,
-          extra_s: float = 0.5, until: Callable[[], bool] | None = None, timeout_s: float = 0.0,
-          on_cycle: Callable[[int], None] | None = None):
-    """Run a plan on a rig with feed-forward + PID (4.13), the drives closing the PD loop.
-
-    Runs the horizon plus ``extra_s`` and then, while ``until`` is false, up to ``timeout_s``
-    more.  Returns the max |q_ref − q| per joint and the contact force along the push normal
-    per period, from the F/T sensor (the force on the tool is −n λ).
-    """
-    rate = controller.rate_hz
-    ctrl = TrackingController(plan, controller, tau_max)
-    q, v = rig.read()
-    err = np.zeros(len(q))
-    forces = []
-    steps = int(round((plan.horizon + extra_s) * rate))
-    i = 0
-    while True:
-        if on_cycle is not None:
-            on_cycle(i)
-        q, v, _ = rig.cycle(ctrl.drive_command(i / rate, q))
-        i += 1
-        err = np.maximum(err, np.abs(reference(plan, i / rate).q - q))
-        forces.append(float(-rig.wrench()[:3] @ normal))
-        if i >= steps and (until is None or until() or i >= steps + timeout_s * rate):
-            break
-    return err, np.asarray(forces)
-
-
 class Runner:
     """Carries out a protocol on a rig.  ``ask`` talks to the operator (input() by default)."""
 
-    def __init__(self, protocol: P.Protocol, *, runs_dir: Path | None = None,
+    def __init__(self, protocol: Protocol, *, runs_dir: Path | None = None,
                  ask: Callable[[str], str] = input, quiet: bool = False, gui: bool = False,
                  on_cycle: Callable[["Runner", str, int], None] | None = None,
                  log: Callable[[str], None] | None = None, predict: int = 0):
@@ -140,12 +113,12 @@ class Runner:
             n += 1
             self.run_dir = base / f"{stamp}-{protocol.name}-{n}"
         # validation before anything: robot model, calibration (a ConfigError, no folder yet)
-        self.robot = preflight.for_run(protocol)
+        self.robot_model = preflight.for_run(protocol)
         self.summary = RunSummary(str(self.run_dir), protocol.name, protocol.rig.kind)
         self.rig = None
         self.plan: Plan | None = None
         self.task_cfg = protocol.task
-        self.calibration: F.FrictionCalibration | None = None
+        self.calibration: friction.FrictionCalibration | None = None
         self.rng = np.random.default_rng(protocol.seed)
         self.rate_hz = protocol.controller.rate_hz
         self._stop_signal = self._held = None       # see run(): stop signals
@@ -269,7 +242,7 @@ class Runner:
         if cfg.cache and cached.is_file():
             try:
                 plan = plan_file.load(cached, require_usable=True)
-                check_plan(plan, self.proto.robot, self.task_cfg, str(cached), self.robot)
+                check_plan(plan, self.proto.robot, self.task_cfg, str(cached), self.robot_model)
                 self.log(f"plan: cached {cached.name}")
             except plan_file.PlanError:
                 plan = None
@@ -304,16 +277,16 @@ class Runner:
     def step_time_scaling(self, cfg) -> None:
         rig = self._rig()
         limits = np.broadcast_to(np.asarray(cfg.max_tracking_error_rad, float),
-                                 (self.robot.nq,))
+                                 (self.robot_model.nq,))
         rig.remove_block(self.ask)
         bar = _bar(len(cfg.ladder), "time scaling", self.quiet)
         try:
             for k in cfg.ladder:
                 self._confirm(f"Run the plan without the block at time scale k = {k:g}?")
-                scaled = plan_file.time_scaled(self.plan, k, self.robot.gravity)
+                scaled = plan_file.time_scaled(self.plan, k, self.robot_model.gravity)
                 with self._recording("time_scaling", None, k=k, plan=scaled) as rec:
                     self._arm_at_start()
-                    err, _ = self._track(scaled, rec, "time_scaling")
+                    err = self._track(scaled, rec, "time_scaling").max_tracking_error
                 ok = bool(np.all(err <= limits))
                 self.summary.time_scaling.append({"k": k, "max_tracking_error_rad": err.tolist(),
                                                   "limit_rad": limits.tolist(), "ok": ok})
@@ -321,7 +294,7 @@ class Runner:
                 bar.update(1)
                 if not ok:
                     bad = [f"{n}: {e:.4f} > {lim:.4f}" for n, e, lim in
-                           zip(self.robot.joint_names, err, limits) if e > lim]
+                           zip(self.robot_model.joint_names, err, limits) if e > lim]
                     raise RunAborted(f"time scaling stopped at k = {k:g}: tracking error above "
                                      f"the protocol's limit ({'; '.join(bad)})")
         finally:
@@ -361,23 +334,14 @@ class Runner:
 
     def _rig(self):
         if self.rig is None:
-            from lab.rig import HardwareRig, SimRig
-            from lab.world import BlockSpec
-            if self.proto.rig.kind == "sim":
-                block = BlockSpec.from_task(self.task_cfg)
-                self.rig = SimRig(self.proto.robot, self.robot, block, self.proto.rig,
-                                  self.proto.sim, self.rate_hz, seed=self.proto.seed,
-                                  gui=self.gui)
-            else:
-                self.rig = HardwareRig(self.robot, self.proto.rig, self.rate_hz)
+            from lab.rig import open_rig
+            self.rig = open_rig(self.proto, self.robot_model, self.task_cfg, gui=self.gui)
             self.rig.start()
         return self.rig
 
     def _confirm(self, question: str) -> None:
-        if self.rig is not None and not self.rig.simulated:
-            answer = self.ask(question + " [y/N] ").strip().lower()
-            if answer not in ("y", "yes"):
-                raise RunAborted(f"the operator declined: {question}")
+        if self.rig is not None and not self.rig.confirm(question, self.ask):
+            raise RunAborted(f"the operator declined: {question}")
 
     class _Recording:
         def __init__(self, runner, path: Path, meta: dict, plan: Plan | None):
@@ -390,7 +354,6 @@ class Runner:
             try:
                 with r._signals_held():      # a stop signal waits until the file is consistent
                     self.rec = Recorder(self.path, time_ns=rig.clock.now_ns)
-                    rig.attach(self.rec)
                     self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
                     self.rec.add_attachment("protocol.yaml", "application/yaml",
                                             (r.run_dir / "protocol.yaml").read_bytes())
@@ -401,6 +364,9 @@ class Runner:
                     if self.plan is not None:
                         self.rec.add_attachment("plan.json", "application/json",
                                                 plan_file.dumps(self.plan).encode())
+                    rig.attach(self.rec, Scene(self.rec, r.proto.robot, r.robot_model,
+                                               r.task_cfg.block.size, self.plan,
+                                               rig.clock.now_ns()))
             except BaseException as exc:     # the held signal's EmergencyStop, or a real error
                 if self.rec is not None:
                     self.__exit__(type(exc), exc, exc.__traceback__)
@@ -426,8 +392,7 @@ class Runner:
 
     def _recording(self, step: str, repetition: int | None, k: float = 1.0,
                    plan: Plan | None = None):
-        name = (f"{step}_rep{repetition:02d}.mcap" if repetition is not None
-                else f"{step}_k{k:.2f}.mcap")
+        name = run_file_name(step, repetition, k)
         meta = {"protocol": self.proto.name, "step": step, "repetition": repetition or "",
                 "k": k, "rig": self.proto.rig.kind}
         return self._Recording(self, self.run_dir / name, meta, plan or self.plan)
@@ -437,7 +402,7 @@ class Runner:
         c = self.proto.controller
         return DriveCommand(np.asarray(q_ref, float), np.asarray(v_ref, float),
                             np.asarray(c.kp, float), np.asarray(c.kd, float),
-                            np.clip(tau_ff, -self.robot.tau_max, self.robot.tau_max))
+                            np.clip(tau_ff, -self.robot_model.tau_max, self.robot_model.tau_max))
 
     def _cycle(self, cmd: DriveCommand, step: str, i: int):
         if self.on_cycle is not None:
@@ -446,7 +411,7 @@ class Runner:
 
     def _hold(self, q, seconds: float, step: str = "hold"):
         n = int(round(seconds * self.rate_hz))
-        g = self.robot.gravity(q)
+        g = self.robot_model.gravity(q)
         out = None
         for i in range(n):
             out = self._cycle(self._command(q, np.zeros_like(q), g), step, i)
@@ -454,11 +419,11 @@ class Runner:
 
     def _move(self, q_from, q_to, fraction: float, step: str = "move") -> None:
         """Minimum-jerk joint path with gravity feed-forward, then a short hold."""
-        T = min_jerk_duration(q_from, q_to, self.robot.v_max, fraction)
+        T = min_jerk_duration(q_from, q_to, self.robot_model.v_max, fraction)
         n = int(round(T * self.rate_hz))
         for i in range(1, n + 1):
             q, v = min_jerk(q_from, q_to, T, i / self.rate_hz)
-            self._cycle(self._command(q, v, self.robot.gravity(q)), step, i)
+            self._cycle(self._command(q, v, self.robot_model.gravity(q)), step, i)
         self._hold(q_to, 0.3, step)
 
     def _arm_at_start(self) -> None:
@@ -480,12 +445,12 @@ class Runner:
         tool = face - (self.proto.robot.tool_radius + placement.gap) * n
         tool[2] = placement.contact_height
         q_start = np.asarray(self.proto.robot.q_start)
-        ik = solve_ik(self.robot, tool, q_start)
+        ik = solve_ik(self.robot_model, tool, q_start)
         self._confirm(f"Move the tool to the block's start face {np.round(tool, 3).tolist()} m?")
         self.rig.remove_block(self.ask)
         self._move(q_start, ik.q, placement.speed_fraction, "place")
         centre, yaw = np.asarray(b.start, float), float(b.yaw)
-        if perturbation is not None:                     # simulation: the seeded placement error
+        if perturbation is not None:                     # the rig's seeded placement error
             centre = centre + np.asarray(perturbation.offset)
             yaw = yaw + perturbation.yaw_offset
         self.rig.place_block(centre, yaw, self.ask)
@@ -495,8 +460,9 @@ class Runner:
     def _track(self, plan: Plan, rec, step: str, until: Callable[[], bool] | None = None,
                timeout_s: float = 0.0):
         rec.log_event("trajectory_start", f"k = {plan.time_scale:g}", self.rig.clock.now_ns())
-        out = track(self.rig, plan, self.proto.controller, self.robot.tau_max,
-                    push_normal(self.task_cfg.block.yaw), until=until, timeout_s=timeout_s,
+        out = track(self.rig, plan, self.proto.controller, self.robot_model.tau_max,
+                    push_normal(self.task_cfg.block.yaw), extra_s=0.5, until=until,
+                    timeout_s=timeout_s,
                     on_cycle=(lambda i: self.on_cycle(self, step, i)) if self.on_cycle else None)
         rec.log_event("trajectory_end", f"{plan.horizon:g} s plan", self.rig.clock.now_ns())
         return out
@@ -505,24 +471,16 @@ class Runner:
         rig = self.rig
         sim = self.proto.sim
         mu, mass = self.task_cfg.block.mu_s, self.task_cfg.block.mass
-        perturbation = None
-        if rig.simulated:
-            perturbation = cfg.randomization.sample(self.rng, sim.mu_s or mu, mass)
+        perturbation = rig.perturb(cfg.randomization, self.rng, mu, mass)
+        if perturbation is not None:
             mu, mass = perturbation.mu_s, perturbation.mass
-            rig.world.set_block_properties(mu=mu, mass=mass)
         with self._recording("execute", rep) as rec:
             self._arm_at_start()
             self._place(cfg.placement, perturbation)
-            hold_needed = max(1, int(round(sim.rest_time * self.rate_hz)))
-            still = {"n": 0}
-
-            def at_rest() -> bool:
-                if not rig.simulated:
-                    return True
-                still["n"] = still["n"] + 1 if rig.block_at_rest(sim.rest_speed) else 0
-                return still["n"] >= hold_needed
-            err, force = self._track(self.plan, rec, "execute", until=at_rest,
-                                     timeout_s=sim.max_settle_s)
+            run = self._track(self.plan, rec, "execute",
+                              until=rig.rest_check(sim.rest_speed, sim.rest_time),
+                              timeout_s=sim.max_settle_s)
+            err, force = run.max_tracking_error, run.force
             final = rig.block_final_pose(self.ask)
             plan = self.plan
             planned = plan.final_object_position
@@ -535,7 +493,7 @@ class Runner:
                 within_target=bool(np.all(np.abs(final[:2] - target) <= plan.window)),
                 peak_force_N=float(force.max(initial=0.0)),
                 impulse_measured_Ns=float(force.sum() * dt), impulse_plan_Ns=plan.impulse(),
-                max_tracking_error_rad=err.tolist(), mcap=f"execute_rep{rep:02d}.mcap",
+                max_tracking_error_rad=err.tolist(), mcap=run_file_name("execute", rep),
                 mu_s=mu, mass=mass)
             rec.log("/outcome", {"final_position": result.final_position,
                                  "planned_final_position": result.planned_final_position,

@@ -23,8 +23,8 @@ from pathlib import Path
 import casadi as ca
 
 from planners.atomic import atomic_path
+from planners.constants import REPO
 
-REPO = Path(__file__).resolve().parent.parent
 NAMES = ("sg", "sjac", "sl", "sgl", "sh", "tg", "tjac", "tl", "tgl", "th")
 
 

@@ -49,6 +49,7 @@ def test_short_protocol_end_to_end_and_report_from_mcap(tmp_path, repo):
     topics = {t for t, _, _ in rec.messages}
     assert {"/can/tx", "/can/rx", "/joint_states", "/controller/reference", "/ft/wrench",
             "/outcome", "/events"} <= topics
+    assert {"/tf", "/scene", "/robot_description"} <= topics      # 3D replay: test_replay3d.py
     assert rec.complete and "plan.json" in rec.attachments and rec.metadata["run"]["step"] == "execute"
     # the report is made from the MCAP files alone
     (run_dir / "plan.plan.json").unlink()
@@ -93,7 +94,7 @@ def test_estop_during_a_repetition_keeps_earlier_ones(tmp_path, repo):
     # exit motor mode on every drive — and the trajectory's commands stopped within one cycle
     from drivers.mit_protocol import special_frame_kind, unpack_command
     from lab.rig import bus_config
-    model = bus_config(runner.robot, proto.rig, proto.controller.rate_hz, "x",
+    model = bus_config(runner.robot_model, proto.rig, proto.controller.rate_hz, "x",
                        "virtual").drives[0].model
     tx = [(lt, m["id"], bytes.fromhex(m["data"])) for t, lt, m in partial.messages
           if t == "/can/tx"]
