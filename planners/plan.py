@@ -19,6 +19,17 @@ import numpy as np
 FORMAT = "cio-plan/1"
 #: a stage counts as "in contact" when λ exceeds this [N]
 CONTACT_THRESHOLD = 1e-3
+#: slack on the window's edge [m]: a plan solved to land exactly on the edge counts as inside
+WINDOW_TOL = 1e-9
+
+
+def within_target(position, target, window: float) -> bool:
+    """The task's success criterion, the one definition (plans, `lab sim`, `lab run`, the
+    report): the block centre (x, y) inside target ± window on both axes."""
+    if target is None or len(target) == 0:
+        return False
+    return bool(np.all(np.abs(np.asarray(position, float)[:2] - np.asarray(target, float))
+                       <= window + WINDOW_TOL))
 
 
 class PlanError(ValueError):
@@ -92,10 +103,7 @@ class Plan:
 
     @property
     def within_target(self) -> bool:
-        if not self.target:
-            return False
-        return bool(np.all(np.abs(self.final_object_position - np.asarray(self.target))
-                           <= self.window + 1e-9))
+        return within_target(self.final_object_position, self.target, self.window)
 
     def impulse(self) -> float:
         """∫λ dt of the plan: λ_k held over each interval (ZOH) [N·s]."""
