@@ -19,11 +19,16 @@ from typing import Sequence
 
 import numpy as np
 
-from lab.report.force import contact_recorded, pre_contact, smooth_force
+from lab.report.force import contact_recorded, first_contact_s, pre_contact, smooth_force
 from lab.report.runs import RunFile
-from planners.plan import Plan, within_target
+from planners.plan import within_target
 
-__all__ = ["contact", "final_error", "recorded_contact", "recorded_tracking", "tracking",
+#: what the runner writes into each repetition's ``/outcome`` besides the positions; the report
+#: takes these numbers from there
+OUTCOME_FIELDS = ("error_m", "within_target", "peak_force_N", "impulse_measured_Ns",
+                  "max_tracking_error_rad", "max_tracking_error_per_joint_rad")
+
+__all__ = ["OUTCOME_FIELDS", "contact", "first_contact_s", "final_error", "recorded_contact", "recorded_tracking", "tracking",
            "tracking_errors", "within_target"]
 
 
@@ -32,11 +37,12 @@ def final_error(final, planned) -> float:
     return float(np.linalg.norm(np.asarray(final, float)[:2] - np.asarray(planned, float)[:2]))
 
 
-def contact(t: np.ndarray, force: np.ndarray, plan: Plan | None) -> dict[str, float]:
+def contact(t: np.ndarray, force: np.ndarray, t_contact: float) -> dict[str, float]:
     """Peak force and measured impulse from force samples (n, 1 or 3) at times ``t`` from the
-    trajectory start (NaN with fewer than 3 samples)."""
+    trajectory start, the first contact planned at ``t_contact`` (NaN with fewer than 3
+    samples)."""
     try:
-        est = smooth_force(t, force, pre_contact=pre_contact(t, plan))
+        est = smooth_force(t, force, pre_contact=pre_contact(t, t_contact))
     except ValueError:
         return {"peak_force_N": math.nan, "impulse_measured_Ns": math.nan}
     return {"peak_force_N": est.peak, "impulse_measured_Ns": est.impulse}

@@ -93,12 +93,20 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                        "yaw": {"type": "number"}}},
     "lab.Outcome": {
         "title": "lab.Outcome", "type": "object",
-        "description": "Result of one repetition: final block centre against the plan [m]",
+        "description": "Result of one repetition: final block centre against the plan [m], "
+                       "contact force and tracking (lab.metrics); of a time-scaling rung: "
+                       "its tracking error",
         "properties": {"final_position": {"type": "array", "items": {"type": "number"}},
                        "planned_final_position": {"type": "array", "items": {"type": "number"}},
                        "target": {"type": "array", "items": {"type": "number"}},
                        "window": {"type": "number"}, "error_m": {"type": "number"},
-                       "within_target": {"type": "boolean"}}},
+                       "within_target": {"type": "boolean"},
+                       "peak_force_N": {"type": "number"},
+                       "impulse_measured_Ns": {"type": "number"},
+                       "max_tracking_error_rad": {"type": "number"},
+                       "max_tracking_error_per_joint_rad": {"type": "array",
+                                                            "items": {"type": "number"}},
+                       "ok": {"type": "boolean"}}},
     "foxglove.Log": {
         "title": "foxglove.Log", "type": "object",
         "description": "A log message (plus lab fields kind, drive)",

@@ -25,6 +25,7 @@ import yaml
 from calibration import friction as F
 from drivers.faults import DriveFault, EmergencyStop
 from lab import protocol as P
+from lab import metrics
 from lab.controller import ControllerConfig, DriveCommand, TrackingController
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.procedure import Placement
@@ -53,7 +54,8 @@ class Repetition:
     peak_force_N: float
     impulse_measured_Ns: float
     impulse_plan_Ns: float
-    max_tracking_error_rad: list
+    max_tracking_error_rad: float
+    max_tracking_error_per_joint_rad: list
     mcap: str
     mu_s: float
     mass: float
@@ -82,14 +84,14 @@ def _bar(total: int, desc: str, quiet: bool):
     return tqdm(total=total, desc=desc, file=sys.stderr, disable=quiet, leave=True)
 
 
-def track(rig, plan: Plan, controller: ControllerConfig, tau_max, normal: np.ndarray,
+def track(rig, plan: Plan, controller: ControllerConfig, tau_max,
           extra_s: float = 0.5, until: Callable[[], bool] | None = None, timeout_s: float = 0.0,
           on_cycle: Callable[[int], None] | None = None):
     """Run a plan on a rig with feed-forward + PID (4.13), the drives closing the PD loop.
 
     Runs the horizon plus ``extra_s`` and then, while ``until`` is false, up to ``timeout_s``
-    more.  Returns the max |q_ref − q| per joint and the contact force along the push normal
-    per period, from the F/T sensor (the force on the tool is −n λ).
+    more.  Returns the max |q_ref − q| per joint and the F/T force vector (n, 3) [N] of each
+    period, the inputs of :mod:`lab.metrics`.
     """
     rate = controller.rate_hz
     ctrl = TrackingController(plan, controller, tau_max)
@@ -104,10 +106,10 @@ def track(rig, plan: Plan, controller: ControllerConfig, tau_max, normal: np.nda
         q, v, _ = rig.cycle(ctrl.drive_command(i / rate, q))
         i += 1
         err = np.maximum(err, np.abs(reference(plan, i / rate).q - q))
-        forces.append(float(-rig.wrench()[:3] @ normal))
+        forces.append(rig.wrench()[:3])
         if i >= steps and (until is None or until() or i >= steps + timeout_s * rate):
             break
-    return err, np.asarray(forces)
+    return err, np.asarray(forces, float).reshape(-1, 3)
 
 
 class Runner:
@@ -235,8 +237,10 @@ class Runner:
                 with self._recording("time_scaling", None, k=k, plan=scaled) as rec:
                     self._arm_at_start()
                     err, _ = self._track(scaled, rec, "time_scaling")
-                ok = bool(np.all(err <= limits))
-                self.summary.time_scaling.append({"k": k, "max_tracking_error_rad": err.tolist(),
+                    ok = bool(np.all(err <= limits))
+                    tracked = metrics.tracking(err)
+                    rec.log("/outcome", {**tracked, "ok": ok}, self.rig.clock.now_ns())
+                self.summary.time_scaling.append({"k": k, **tracked,
                                                   "limit_rad": limits.tolist(), "ok": ok})
                 bar.set_postfix_str(f"k={k:g} max err {err.max():.3f} rad")
                 bar.update(1)
@@ -402,7 +406,7 @@ class Runner:
                timeout_s: float = 0.0):
         rec.log_event("trajectory_start", f"k = {plan.time_scale:g}", self.rig.clock.now_ns())
         out = track(self.rig, plan, self.proto.controller, self.robot.tau_max,
-                    push_normal(self.task_cfg.block.yaw), until=until, timeout_s=timeout_s,
+                    until=until, timeout_s=timeout_s,
                     on_cycle=(lambda i: self.on_cycle(self, step, i)) if self.on_cycle else None)
         rec.log_event("trajectory_end", f"{plan.horizon:g} s plan", self.rig.clock.now_ns())
         return out
@@ -433,21 +437,18 @@ class Runner:
             plan = self.plan
             planned = plan.final_object_position
             target = np.asarray(plan.target)
-            dt = 1.0 / self.rate_hz
+            t_force = np.arange(1, len(force) + 1) / self.rate_hz    # from the trajectory start
             result = Repetition(
                 repetition=rep, final_position=final[:2].tolist(),
                 planned_final_position=planned.tolist(), target=target.tolist(),
-                error_m=float(np.linalg.norm(final[:2] - planned)),
-                within_target=bool(np.all(np.abs(final[:2] - target) <= plan.window)),
-                peak_force_N=float(force.max(initial=0.0)),
-                impulse_measured_Ns=float(force.sum() * dt), impulse_plan_Ns=plan.impulse(),
-                max_tracking_error_rad=err.tolist(), mcap=f"execute_rep{rep:02d}.mcap",
-                mu_s=mu, mass=mass)
+                error_m=metrics.final_error(final, planned),
+                within_target=metrics.within_target(final, target, plan.window),
+                **metrics.contact(t_force, force, metrics.first_contact_s(plan)), impulse_plan_Ns=plan.impulse(),
+                **metrics.tracking(err), mcap=f"execute_rep{rep:02d}.mcap", mu_s=mu, mass=mass)
             rec.log("/outcome", {"final_position": result.final_position,
                                  "planned_final_position": result.planned_final_position,
                                  "target": result.target, "window": plan.window,
-                                 "error_m": result.error_m,
-                                 "within_target": result.within_target},
+                                 **{k: getattr(result, k) for k in metrics.OUTCOME_FIELDS}},
                     rig.clock.now_ns())
             self._move(rig.read()[0], np.asarray(self.proto.robot.q_start), 0.1)
             rig.disarm()

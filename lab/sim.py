@@ -12,6 +12,7 @@ pybullet is imported only when a world is built, so loading protocols stays ligh
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -19,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from lab import metrics
 from lab.controller import ControllerConfig, TrackingController
 from planners.plan import Plan, PlanError
 from planners.schema import option
@@ -116,16 +118,22 @@ class SimOutcome:
     seed: int
     perturbation: Perturbation
     settings: dict = field(default_factory=dict)
+    first_contact_s: float = 0.0          # the plan's first contact [s]
 
     @property
     def error_m(self) -> float:
         """Distance of the final block centre from where the plan left it [m]."""
-        return float(np.linalg.norm(self.final_block_pose[:2] - self.planned_final_block_position))
+        return metrics.final_error(self.final_block_pose, self.planned_final_block_position)
 
     @property
     def within_target(self) -> bool:
         """Final centre inside target ± window on both axes (the plan's own criterion)."""
-        return bool(np.all(np.abs(self.final_block_pose[:2] - self.target) <= self.window + 1e-9))
+        return metrics.within_target(self.final_block_pose, self.target, self.window)
+
+    @functools.cached_property
+    def measured_contact(self) -> dict[str, float]:
+        """Peak force and impulse of the noisy normal force, as the runner measures them."""
+        return metrics.contact(self.t, self.normal_force_measured, self.first_contact_s)
 
     @property
     def success(self) -> bool:
@@ -150,7 +158,7 @@ class SimOutcome:
             "max_block_tilt_rad": self.max_tilt_rad,
             "impulse_plan_Ns": self.impulse_plan_Ns, "impulse_sim_Ns": self.impulse_sim_Ns,
             "impulse_ratio": self.impulse_ratio,
-            "impulse_measured_Ns": float(np.sum(self.normal_force_measured) * self._dt),
+            **self.measured_contact,
             "max_normal_force_N": float(np.max(self.normal_force, initial=0.0)),
             "max_tracking_error_rad": self.max_tracking_error_rad.tolist(),
             "max_abs_torque_Nm": self.max_abs_torque.tolist(), "torque_limit_Nm": self.torque_limit,
@@ -163,10 +171,6 @@ class SimOutcome:
                              "force_noise": self.perturbation.force_noise},
             "settings": self.settings,
         }
-
-    @property
-    def _dt(self) -> float:
-        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
 
 
 # ------------------------------------------------------------------------------ running
@@ -253,6 +257,7 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
         torque_limit=float(robot.torque_limit), saturated_steps=ctrl.saturated_steps,
         at_rest=at_rest, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
         simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
+        first_contact_s=metrics.first_contact_s(plan),
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
                   "control_rate_hz": controller.rate_hz, "mu_s": block.mu, "mass": block.mass,
                   "tool_friction": sim.tool_friction})

@@ -3,6 +3,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import yaml
 
@@ -26,10 +27,19 @@ def _short_protocol(tmp_path, repo, **edits):
     return P.load(path)
 
 
-def test_short_protocol_end_to_end_and_report_from_mcap(tmp_path, repo):
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory, repo):
+    """One short run on the sim rig (two rungs, two repetitions), shared by the tests below;
+    with summary.json as written (a test moves it away)."""
+    tmp_path = tmp_path_factory.mktemp("short")
     proto = _short_protocol(tmp_path, repo)
     summary = Runner(proto, runs_dir=tmp_path / "runs", quiet=True).run()
     run_dir = tmp_path / "runs" / summary.run_dir.split("/")[-1]
+    return summary, run_dir, json.loads((run_dir / "summary.json").read_text())
+
+
+def test_short_protocol_end_to_end_and_report_from_mcap(short_run, repo):
+    summary, run_dir, _ = short_run
     assert summary.status == "completed"
     for name in ("protocol.yaml", "calibration.yaml", "plan.plan.json", "summary.json",
                  "time_scaling_k2.00.mcap", "time_scaling_k1.00.mcap",
@@ -112,3 +122,56 @@ def test_estop_during_a_repetition_keeps_earlier_ones(tmp_path, repo):
     t_stop = min(lt for t, lt, m in partial.messages if t == "/events" and m.get("kind") == "estop")
     assert tx[-1][0] <= t_stop
     assert not (runner.run_dir / "execute_rep03.mcap").exists()
+
+
+def _same(a, b, what):
+    if isinstance(a, bool) or isinstance(b, (bool, np.bool_)):
+        assert bool(a) == bool(b), what
+    elif isinstance(a, (int, float)):
+        assert float(b) == pytest.approx(float(a), rel=1e-9, abs=1e-12), what
+    else:
+        assert str(a) == str(b), what
+
+
+def test_summary_json_and_csvs_agree_on_every_shared_name(short_run, tmp_path):
+    """One name, one number: every field summary.json shares with the report's CSVs (and the
+    pairs spelled differently) holds the same value, as the report computes it from the MCAP
+    files alone."""
+    import pandas as pd
+
+    from lab.report import build_report
+    _, run_dir, doc = short_run
+    rep = build_report([run_dir], tmp_path / "report")
+    reps = pd.read_csv(rep.csv["repetitions"]).set_index("repetition", drop=False)
+    joints = [c[len("max_err_"):-len("_rad")] for c in reps.columns if c.startswith("max_err_")]
+    shared = set()
+    for r in doc["repetitions"]:
+        row = reps.loc[r["repetition"]]
+        names = set(r) & set(reps.columns)
+        shared |= names
+        for name in names:
+            _same(r[name], row[name], f"repetition {r['repetition']}: {name}")
+        _same(r["final_position"][0], row["final_x"], "final_x")
+        _same(r["final_position"][1], row["final_y"], "final_y")
+        _same(r["mcap"], row["file"], "file")
+        for j, e in zip(joints, r["max_tracking_error_per_joint_rad"], strict=True):
+            _same(e, row[f"max_err_{j}_rad"], f"max_err_{j}_rad")
+    assert {"error_m", "within_target", "peak_force_N", "impulse_measured_Ns",
+            "impulse_plan_Ns", "max_tracking_error_rad"} <= shared
+    lad = pd.read_csv(rep.csv["time_scaling"]).set_index("k", drop=False)
+    assert sorted(lad.index) == sorted(t["k"] for t in doc["time_scaling"])
+    for t in doc["time_scaling"]:
+        names = set(t) & set(lad.columns)
+        assert {"k", "max_tracking_error_rad"} <= names
+        for name in names:
+            _same(t[name], lad.loc[t["k"], name], f"k = {t['k']}: {name}")
+        for j, e in zip(joints, t["max_tracking_error_per_joint_rad"], strict=True):
+            _same(e, lad.loc[t["k"], f"max_err_{j}_rad"], f"k = {t['k']}: max_err_{j}_rad")
+    s = pd.read_csv(rep.csv["summary"]).iloc[0]
+    errs = [r["error_m"] for r in doc["repetitions"]]
+    _same(doc["protocol"], s["protocol"], "protocol")
+    _same(len(doc["repetitions"]), s["repetitions"], "repetitions")
+    _same(sum(r["within_target"] for r in doc["repetitions"]), s["success_count"], "success")
+    _same(np.mean(errs), s["error_mean_m"], "error_mean_m")
+    _same(np.mean([r["impulse_measured_Ns"] for r in doc["repetitions"]]),
+          s["impulse_measured_mean_Ns"], "impulse_measured_mean_Ns")

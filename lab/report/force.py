@@ -223,10 +223,14 @@ def smooth_force(t: np.ndarray, force: np.ndarray, pre_contact: np.ndarray | Non
                          peak=float(mag[i]), peak_t=float(t[i]), floor=floor)
 
 
-def pre_contact(t: np.ndarray, plan: Plan | None) -> np.ndarray:
-    """Samples (times from the trajectory start) safely before the plan's first contact."""
-    t_contact = float(plan.t[plan.contact_stages[0]]) if plan is not None and \
+def first_contact_s(plan: Plan | None) -> float:
+    """Time of the plan's first contact stage [s] (0 without a plan or a contact)."""
+    return float(plan.t[plan.contact_stages[0]]) if plan is not None and \
         plan.contact_stages else 0.0
+
+
+def pre_contact(t: np.ndarray, t_contact: float) -> np.ndarray:
+    """Samples (times from the trajectory start) safely before the first planned contact."""
     return np.asarray(t) < t_contact - PRE_CONTACT_MARGIN_S
 
 
@@ -240,7 +244,7 @@ def force_estimate(f: RunFile) -> ForceEstimate | None:
         m = np.ones(len(f.t_ft), bool)
     t = f.t_ft[m]
     try:
-        return smooth_force(t, f.force[m], pre_contact=pre_contact(t, f.plan))
+        return smooth_force(t, f.force[m], pre_contact=pre_contact(t, first_contact_s(f.plan)))
     except ValueError:
         return None
 
