@@ -2,8 +2,10 @@
 reported from their MCAP files alone (figures, CSVs, self-contained HTML, KF/RTS force)."""
 from __future__ import annotations
 
+import html
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -402,3 +404,49 @@ def test_cli_empty_folder_and_success(tmp_path, plan, capsys):
     printed = capsys.readouterr().out.strip().splitlines()
     assert printed[-1] == str(out / "report.html")
     assert (out / "report.html").is_file() and (out / "repetitions.csv").is_file()
+
+
+# ------------------------------------------------------------------------------ in a browser
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+#: written into the page after load: the viewport, the page's width, each image and table
+_MEASURE = """<script>window.addEventListener("load", () => {
+  const vw = document.documentElement.clientWidth, out = {viewport: vw,
+    scroll_width: document.documentElement.scrollWidth, images: [], tables: []};
+  for (const im of document.images) out.images.push({alt: im.alt, loaded: im.complete &&
+    im.naturalWidth > 0, right: im.getBoundingClientRect().right});
+  for (const t of document.querySelectorAll("table")) out.tables.push({
+    right: t.getBoundingClientRect().right, scroll: t.scrollWidth, client: t.clientWidth});
+  const pre = document.createElement("pre");
+  pre.id = "measured"; pre.textContent = JSON.stringify(out); document.body.append(pre);
+});</script>"""
+
+
+def _measure_in_chromium(page: Path, tmp: Path, width: int) -> dict:
+    probe = tmp / f"probe_{width}.html"
+    probe.write_text(page.read_text().replace("</body>", _MEASURE + "</body>"))
+    r = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                        "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync",
+                        f"--user-data-dir={tmp / f'profile_{width}'}",
+                        f"--window-size={width},900", "--virtual-time-budget=10000",
+                        "--dump-dom", probe.as_uri()],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    found = re.search(r'<pre id="measured">(.*?)</pre>', r.stdout, re.S)
+    assert found, "the measuring script did not run: " + r.stdout[-500:]
+    return json.loads(html.unescape(found.group(1)))
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (`make test` installs it "
+                                               "as root: apt-get install -y chromium)")
+@pytest.mark.parametrize("width", [1280, 900])
+def test_report_page_in_headless_chromium(single, tmp_path, width):
+    """Every figure loads and nothing is wider than the window: no sideways scrolling."""
+    _, rep = single
+    m = _measure_in_chromium(rep.html, tmp_path, width)
+    assert len(m["images"]) == len(rep.figures)
+    assert all(im["loaded"] for im in m["images"]), m["images"]
+    assert m["scroll_width"] <= m["viewport"], m
+    assert all(im["right"] <= m["viewport"] + 0.5 for im in m["images"]), m["images"]
+    assert m["tables"] and all(t["scroll"] <= t["client"] and t["right"] <= m["viewport"] + 0.5
+                               for t in m["tables"]), m["tables"]

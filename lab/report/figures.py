@@ -142,10 +142,10 @@ def figure_ladder(run: Run, table: pd.DataFrame, path: Path) -> Path | None:
     ax = fig.subplots()
     cols = [c for c in table.columns if c.startswith("max_err_")]
     for c, col in enumerate(cols):
-        ax.plot(table["k"], table[col], "o-", color=_COLORS[c % 10],
+        ax.plot(table["k"], 1000 * table[col], "o-", color=_COLORS[c % 10],
                 label=col[len("max_err_"):-len("_rad")])
     ax.set_xlabel("time-scaling factor k (k = 1: the plan as solved)")
-    ax.set_ylabel("max |q_ref − q| [rad]")
+    ax.set_ylabel("max |q_ref − q| [mrad]")
     ax.set_xticks(sorted(table["k"].dropna().unique()))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, title="joint")

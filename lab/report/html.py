@@ -44,7 +44,10 @@ def _missing(v) -> bool:
 
 def num(digits: int, scale: float = 1.0) -> Callable[[object], str]:
     def f(v) -> str:
-        return "—" if _missing(v) else f"{float(v) * scale:.{digits}f}"
+        if _missing(v):
+            return "—"
+        out = f"{float(v) * scale:.{digits}f}"
+        return out[1:] if out.startswith("-") and not out.strip("-0.") else out   # no "-0.000"
     return f
 
 
@@ -125,10 +128,10 @@ def headline(protocol: str, reps: pd.DataFrame, runs: list[Run]) -> str:
     doc = (f.protocol_doc if f is not None else None) or {}
     plan = f.plan if f is not None else None
     task = doc.get("description") or protocol
-    goal = ""
+    goal = f" Rig: {f.rig}." if f is not None and f.rig else ""
     if plan is not None and plan.target:
         goal = (f" Target ({plan.target[0]:.3f}, {plan.target[1]:.3f}) m, window "
-                f"± {plan.window * CM:g} cm.")
+                f"± {plan.window * CM:g} cm." + goal)
     e = sub["error_m"].astype(float).dropna().to_numpy()
     inside = int((sub["within_target"] == True).sum())  # noqa: E712 - nullable booleans
     meas, planned = sub["impulse_measured_Ns"].mean(), sub["impulse_plan_Ns"].mean()
@@ -160,9 +163,9 @@ padding-bottom:.2em;margin-top:2em}h3{font-size:1em}
 .headline{background:#f4f7fb;border-left:4px solid #3a6ea5;padding:.4em 1em;margin:.8em 0}
 .headline p{margin:.3em 0}
 table{border-collapse:collapse;font-size:.82em;margin:.5em 0;width:100%;table-layout:auto}
-th,td{padding:.25em .4em;border-bottom:1px solid #e3e3e3;text-align:right;
-overflow-wrap:anywhere}
+th,td{padding:.25em .4em;border-bottom:1px solid #e3e3e3;text-align:right}
 th{background:#f3f3f3;font-weight:600;vertical-align:bottom}
+table.files td{overflow-wrap:anywhere}
 td:first-child,th:first-child{text-align:left}
 table.files td:last-child{text-align:left;font-size:.92em;color:#555}
 figure{margin:1.2em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
