@@ -15,6 +15,10 @@ run: $(STAMP)
 	$(VENV)/bin/lab run protocols/exp2.yaml
 
 test: $(STAMP)
+	@# the report's page test renders it in headless Chromium (Debian package; root installs it)
+	@command -v chromium >/dev/null || { [ "$$(id -u)" = 0 ] && apt-get update -q && \
+	  apt-get install -y -q chromium; } || echo "chromium not installed (needs root and apt):" \
+	  "the report's browser test will be skipped"
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

@@ -28,8 +28,8 @@ from planners.plan import within_target
 OUTCOME_FIELDS = ("error_m", "within_target", "peak_force_N", "impulse_measured_Ns",
                   "max_tracking_error_rad", "max_tracking_error_per_joint_rad")
 
-__all__ = ["OUTCOME_FIELDS", "contact", "first_contact_s", "final_error", "recorded_contact", "recorded_tracking", "tracking",
-           "tracking_errors", "within_target"]
+__all__ = ["OUTCOME_FIELDS", "contact", "final_error", "first_contact_s", "recorded_contact",
+           "recorded_tracking", "tracking", "tracking_errors", "within_target"]
 
 
 def final_error(final, planned) -> float:

@@ -24,8 +24,8 @@ import yaml
 
 from calibration import friction as F
 from drivers.faults import DriveFault, EmergencyStop
-from lab import protocol as P
 from lab import metrics
+from lab import protocol as P
 from lab.controller import ControllerConfig, DriveCommand, TrackingController
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.procedure import Placement
@@ -443,7 +443,8 @@ class Runner:
                 planned_final_position=planned.tolist(), target=target.tolist(),
                 error_m=metrics.final_error(final, planned),
                 within_target=metrics.within_target(final, target, plan.window),
-                **metrics.contact(t_force, force, metrics.first_contact_s(plan)), impulse_plan_Ns=plan.impulse(),
+                **metrics.contact(t_force, force, metrics.first_contact_s(plan)),
+                impulse_plan_Ns=plan.impulse(),
                 **metrics.tracking(err), mcap=f"execute_rep{rep:02d}.mcap", mu_s=mu, mass=mass)
             rec.log("/outcome", {"final_position": result.final_position,
                                  "planned_final_position": result.planned_final_position,
