@@ -450,3 +450,35 @@ def test_report_page_in_headless_chromium(single, tmp_path, width):
     assert all(im["right"] <= m["viewport"] + 0.5 for im in m["images"]), m["images"]
     assert m["tables"] and all(t["scroll"] <= t["client"] and t["right"] <= m["viewport"] + 0.5
                                for t in m["tables"]), m["tables"]
+
+
+def test_extra_sections_are_appended(tmp_path, plan):
+    """The hook for optional sections: a ready Section, and a function of the repetitions
+    table that draws its own figure (or returns None to add nothing)."""
+    d = make_run_dir(tmp_path, plan, errors=(0.02, 0.06), ladder=())
+    png = tmp_path / "overlay.png"
+
+    def overlay(reps: pd.DataFrame, out: Path):
+        from matplotlib.figure import Figure
+        fig = Figure(figsize=(4, 3))
+        fig.subplots().hist(reps["error_m"])
+        fig.savefig(png)
+        return R.Section("Predicted against measured", f"{len(reps)} repetitions",
+                         [(png, "look for the measured errors inside the predicted spread")])
+
+    rep = R.build_report([d], extra=[R.Section("Notes", "a plain paragraph"), overlay,
+                                     lambda reps, out: None])
+    text = rep.html.read_text()
+    assert text.index("<h2>Notes</h2>") < text.index("<h2>Predicted against measured</h2>")
+    assert "2 repetitions" in text and "inside the predicted spread" in text
+    assert text.count("data:image/png;base64,") == len(rep.figures) + 1
+
+
+def test_metrics_import_no_plotting_or_tables():
+    """Runner and `lab sim` use lab.metrics; it must not drag in matplotlib or pandas."""
+    code = ("import sys, lab.metrics, lab.runner, lab.sim; "
+            "print(sorted(m for m in ('matplotlib', 'pandas') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

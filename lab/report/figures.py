@@ -29,6 +29,16 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
+def _time_stack(fig: Figure, axes, title: str, path: Path) -> Path:
+    """Finish a column of panels over time: grids, one legend, one time axis, the title."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=3, loc="best")
+    axes[-1].set_xlabel("time from trajectory start [s]")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
 def figure_joints(run: Run, path: Path) -> Path | None:
     reps = [f for f in run.executes if len(f.t_js)]
     if not reps:
@@ -49,11 +59,8 @@ def figure_joints(run: Run, path: Path) -> Path | None:
         if plan is not None:
             ax.plot(plan.t, plan.q[:, j], "k.", ms=4, label="plan stages")
         ax.set_ylabel(f"{names[j]} [rad]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=3, loc="best")
-    axes[-1].set_xlabel("time from trajectory start [s]")
-    fig.suptitle(f"{run.name}: joint positions against references (cf. thesis Fig 6.6)")
-    return _save(fig, path)
+    return _time_stack(fig, axes, f"{run.name}: joint positions against references "
+                       "(cf. thesis Fig 6.6)", path)
 
 
 def figure_tool(run: Run, path: Path, robot) -> Path | None:
@@ -75,11 +82,8 @@ def figure_tool(run: Run, path: Path, robot) -> Path | None:
             ax.plot(plan.t, pt[:, a], "k--.", lw=1.0, ms=4, label="plan")
     for a, ax in enumerate(axes):
         ax.set_ylabel(f"tool {'xyz'[a]} [m]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=3, loc="best")
-    axes[-1].set_xlabel("time from trajectory start [s]")
-    fig.suptitle(f"{run.name}: tool position by forward kinematics vs plan (cf. Fig 6.7)")
-    return _save(fig, path)
+    return _time_stack(fig, axes, f"{run.name}: tool position by forward kinematics vs plan "
+                       "(cf. Fig 6.7)", path)
 
 
 def _zoh(plan: Plan) -> tuple[np.ndarray, np.ndarray]:
