@@ -31,11 +31,16 @@ class Section:
 
 @dataclass(frozen=True)
 class Col:
-    """A table column: heading with its unit, the CSV column it shows, how to print it."""
+    """A table column: heading with its unit, the CSV column(s) it shows, how to print them
+    (``fmt`` takes one value per name)."""
 
     heading: str
-    name: str
-    fmt: Callable[[object], str] = str
+    name: str | tuple[str, ...]
+    fmt: Callable[..., str] = str
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.name if isinstance(self.name, tuple) else (self.name,)
 
 
 def _missing(v) -> bool:
@@ -59,26 +64,40 @@ def text(v) -> str:
     return "—" if _missing(v) else str(v)
 
 
+def pair(f: Callable[[object], str], sep: str = " / ") -> Callable[[object, object], str]:
+    """Two values in one cell: "a / b"."""
+    return lambda a, b: f"{f(a)}{sep}{f(b)}"
+
+
+def _mean_std(digits: int, scale: float) -> Callable[[object, object], str]:
+    def f(mean, std) -> str:
+        if _missing(mean):
+            return "—"
+        show = num(digits, scale)
+        return show(mean) + ("" if _missing(std) else f" ± {show(std)}")
+    return f
+
+
 CM, MRAD, MM = 100.0, 1000.0, 1000.0
 SUMMARY_COLS = (
     Col("protocol", "protocol", text), Col("runs", "runs", text),
-    Col("repetitions", "repetitions", text), Col("with outcome", "with_outcome", text),
+    Col("repetitions (with outcome)", ("repetitions", "with_outcome"),
+        lambda n, k: f"{n} ({k})"),
     Col("inside window", "success_count", text),
-    Col("final error, mean [cm]", "error_mean_m", num(1, CM)),
-    Col("std [cm]", "error_std_m", num(1, CM)),
-    Col("min [cm]", "error_min_m", num(1, CM)), Col("max [cm]", "error_max_m", num(1, CM)),
-    Col("impulse measured, mean [N·s]", "impulse_measured_mean_Ns", num(2)),
-    Col("impulse planned [N·s]", "impulse_plan_mean_Ns", num(2)),
+    Col("final error, mean ± std [cm]", ("error_mean_m", "error_std_m"), _mean_std(1, CM)),
+    Col("final error, min – max [cm]", ("error_min_m", "error_max_m"), pair(num(1, CM), " – ")),
+    Col("impulse, measured / planned [N·s]", ("impulse_measured_mean_Ns", "impulse_plan_mean_Ns"),
+        pair(num(2))),
     Col("peak force, mean [N]", "peak_force_mean_N", num(1)),
     Col("largest tracking error [mrad]", "max_tracking_error_rad", num(1, MRAD)))
 REPETITION_COLS = (
     Col("rep", "repetition", text),
-    Col("final x [m]", "final_x", num(3)), Col("final y [m]", "final_y", num(3)),
+    Col("final position (x, y) [m]", ("final_x", "final_y"), pair(num(3), ", ")),
     Col("final error [cm]", "error_m", num(1, CM)),
     Col("inside window", "within_target", yes_no),
     Col("peak force [N]", "peak_force_N", num(1)),
-    Col("impulse measured [N·s]", "impulse_measured_Ns", num(2)),
-    Col("impulse planned [N·s]", "impulse_plan_Ns", num(2)),
+    Col("impulse, measured / planned [N·s]", ("impulse_measured_Ns", "impulse_plan_Ns"),
+        pair(num(2))),
     Col("tracking error [mrad]", "max_tracking_error_rad", num(1, MRAD)),
     Col("tool path error [mm]", "max_tool_error_m", num(0, MM)),
     Col("complete file", "complete", yes_no))
@@ -89,20 +108,20 @@ FILE_COLS = (
     Col("complete", "complete", text), Col("messages", "messages", text),
     Col("plan", "plan", text), Col("outcome", "outcome", text),
     Col("faults, e-stops", "faults/e-stops", text),
-    Col("F/T σ [N]", "F/T σ [N]", num(2)), Col("smoother band [Hz]", "smoother band [Hz]", text),
+    Col("F/T σ [N]", "F/T σ [N]", num(2)), Col("smoother band [Hz]", "smoother band [Hz]", num(0)),
     Col("notes", "notes", text))
 
 
 def table(df: pd.DataFrame, cols, css: str = "stats") -> str:
     """An HTML table of ``df``'s columns ``cols`` (each heading's tooltip names its CSV
     column)."""
-    cols = [c for c in cols if c.name in df.columns]
+    cols = [c for c in cols if set(c.names) <= set(df.columns)]
     if df.empty or not cols:
         return "<p><em>none</em></p>"
-    head = "".join(f'<th title="{html.escape(c.name)}">{html.escape(c.heading)}</th>'
-                   for c in cols)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(c.fmt(row[c.name]))}</td>" for c in cols)
-                   + "</tr>" for _, row in df.iterrows())
+    head = "".join(f'<th title="{html.escape(" / ".join(c.names))}">{html.escape(c.heading)}'
+                   "</th>" for c in cols)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c.fmt(*(row[n] for n in c.names)))}</td>"
+                                    for c in cols) + "</tr>" for _, row in df.iterrows())
     return f'<table class="{css}"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
 
 
@@ -136,7 +155,7 @@ def headline(protocol: str, reps: pd.DataFrame, runs: list[Run]) -> str:
     inside = int((sub["within_target"] == True).sum())  # noqa: E712 - nullable booleans
     meas, planned = sub["impulse_measured_Ns"].mean(), sub["impulse_plan_Ns"].mean()
     impulse = (f"Impulse measured / planned: {meas:.2f} / {planned:.2f} N·s "
-               f"(× {meas / planned:.2f})." if np.isfinite(meas) and planned > 0 else
+               f"(ratio {meas / planned:.2f})." if np.isfinite(meas) and planned > 0 else
                "Impulse: not measured." if not np.isfinite(meas) else "")
     peak = sub["peak_force_N"].mean()
     return (f'<div class="headline"><p class="task"><b>{html.escape(protocol)}</b>: '
@@ -165,7 +184,7 @@ padding-bottom:.2em;margin-top:2em}h3{font-size:1em}
 table{border-collapse:collapse;font-size:.82em;margin:.5em 0;width:100%;table-layout:auto}
 th,td{padding:.25em .4em;border-bottom:1px solid #e3e3e3;text-align:right}
 th{background:#f3f3f3;font-weight:600;vertical-align:bottom}
-table.files td{overflow-wrap:anywhere}
+table.files td:last-child{overflow-wrap:anywhere}
 td:first-child,th:first-child{text-align:left}
 table.files td:last-child{text-align:left;font-size:.92em;color:#555}
 figure{margin:1.2em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
