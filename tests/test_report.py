@@ -439,7 +439,7 @@ def _measure_in_chromium(page: Path, tmp: Path, width: int) -> dict:
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (`make test` installs it "
                                                "as root: apt-get install -y chromium)")
-@pytest.mark.parametrize("width", [1280, 900])
+@pytest.mark.parametrize("width", [1280, 800])
 def test_report_page_in_headless_chromium(single, tmp_path, width):
     """Every figure loads and nothing is wider than the window: no sideways scrolling."""
     _, rep = single

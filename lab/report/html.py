@@ -37,6 +37,11 @@ class Col:
     heading: str
     name: str | tuple[str, ...]
     fmt: Callable[..., str] = str
+    wrap_at_underscores: bool = False      # long file names may break there on a narrow page
+
+    def cell(self, row) -> str:
+        out = html.escape(self.fmt(*(row[n] for n in self.names)))
+        return out.replace("_", "_<wbr>") if self.wrap_at_underscores else out
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -78,6 +83,13 @@ def _mean_std(digits: int, scale: float) -> Callable[[object, object], str]:
     return f
 
 
+def _rep_or_k(rep, k) -> str:
+    """An execute file's repetition, else a time-scaling file's factor k."""
+    if not _missing(rep):
+        return f"{int(rep)}"
+    return "—" if _missing(k) else f"k = {float(k):g}"
+
+
 CM, MRAD, MM = 100.0, 1000.0, 1000.0
 SUMMARY_COLS = (
     Col("protocol", "protocol", text), Col("runs", "runs", text),
@@ -102,13 +114,13 @@ REPETITION_COLS = (
     Col("tool path error [mm]", "max_tool_error_m", num(0, MM)),
     Col("complete file", "complete", yes_no))
 FILE_COLS = (
-    Col("file", "file", text), Col("step", "step", text),
-    Col("rep", "repetition", lambda v: "—" if _missing(v) else f"{int(v)}"),
-    Col("k", "k", lambda v: "—" if _missing(v) else f"{float(v):g}"),
+    Col("file", "file", text, wrap_at_underscores=True),
+    Col("step", "step", lambda v: text(v).replace("_", " ")),
+    Col("rep / k", ("repetition", "k"), lambda rep, k: _rep_or_k(rep, k)),
     Col("complete", "complete", text), Col("messages", "messages", text),
     Col("plan", "plan", text), Col("outcome", "outcome", text),
-    Col("faults, e-stops", "faults/e-stops", text),
-    Col("F/T σ [N]", "F/T σ [N]", num(2)), Col("smoother band [Hz]", "smoother band [Hz]", num(0)),
+    Col("faults", "faults/e-stops", text),
+    Col("F/T σ [N]", "F/T σ [N]", num(2)), Col("band [Hz]", "smoother band [Hz]", num(0)),
     Col("notes", "notes", text))
 
 
@@ -120,8 +132,8 @@ def table(df: pd.DataFrame, cols, css: str = "stats") -> str:
         return "<p><em>none</em></p>"
     head = "".join(f'<th title="{html.escape(" / ".join(c.names))}">{html.escape(c.heading)}'
                    "</th>" for c in cols)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(c.fmt(*(row[n] for n in c.names)))}</td>"
-                                    for c in cols) + "</tr>" for _, row in df.iterrows())
+    body = "".join("<tr>" + "".join(f"<td>{c.cell(row)}</td>" for c in cols) + "</tr>"
+                   for _, row in df.iterrows())
     return f'<table class="{css}"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
 
 
