@@ -106,7 +106,7 @@ def track(rig, plan: Plan, controller: ControllerConfig, tau_max,
         q, v, _ = rig.cycle(ctrl.drive_command(i / rate, q))
         i += 1
         err = np.maximum(err, np.abs(reference(plan, i / rate).q - q))
-        forces.append(rig.wrench()[:3])
+        forces.append(np.array(rig.wrench()[:3], float))
         if i >= steps and (until is None or until() or i >= steps + timeout_s * rate):
             break
     return err, np.asarray(forces, float).reshape(-1, 3)

@@ -102,8 +102,8 @@ def kalman_rts(t: np.ndarray, z: np.ndarray, sigma: float, q: float,
 @dataclass
 class ForceEstimate:
     t: np.ndarray
-    raw: np.ndarray              # (n, 3)
-    smooth: np.ndarray           # (n, 3)
+    raw: np.ndarray              # (n, d), d = 1 or 3
+    smooth: np.ndarray           # (n, d)
     sigma: float                 # per-axis measurement noise used [N]
     sigma_source: str
     bandwidth_hz: float
