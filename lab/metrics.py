@@ -7,7 +7,9 @@ table library.
 * ``within_target``: :func:`planners.plan.within_target` (target ± window on both axes);
 * ``peak_force_N`` and ``impulse_measured_Ns``: from the measured force samples over the
   repetition, Kalman/RTS-smoothed (:func:`lab.report.force.smooth_force`): the largest
-  smoothed magnitude, and Σ‖∫F dt‖ over the detected contact windows;
+  smoothed magnitude, and Σ‖∫F dt‖ over the detected contact windows.  The runner and
+  `lab sim` smooth the normal force of each control period and the runner records the two
+  numbers in ``/outcome``; a recording without them is measured from its F/T force vectors;
 * ``impulse_plan_Ns``: :meth:`planners.plan.Plan.impulse` (∫λ dt, λ held over each interval);
 * ``max_tracking_error_rad``: the largest |q_ref − q| over joints and time, with the per-joint
   maxima beside it (``max_tracking_error_per_joint_rad``, or ``max_err_<joint>_rad`` columns).

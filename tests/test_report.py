@@ -477,8 +477,7 @@ def test_extra_sections_are_appended(tmp_path, plan):
 def test_metrics_import_no_plotting_or_tables():
     """Runner and `lab sim` use lab.metrics; it must not drag in matplotlib or pandas."""
     code = ("import sys, lab.metrics, lab.runner, lab.sim; "
-            "print(sorted(m for m in ('matplotlib', 'pandas') if m in sys.modules))")
+            "print(sorted({'matplotlib', 'pandas'} & set(sys.modules)))")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
+                       timeout=120, check=True)
+    assert r.stdout.strip() == "[]", r.stdout
