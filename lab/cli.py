@@ -277,11 +277,10 @@ def cmd_recover(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from lab import recovery, report
+    from lab import recovery, report, sweep_figures
     from lab import sweep as W
 
     if all(W.is_sweep_dir(d) for d in args.run_dirs):
-        from lab import sweep_figures
         print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))
         return 0
 
@@ -290,7 +289,8 @@ def cmd_report(args) -> int:
             if r.status == "recovered":
                 _eprint(f"recovered {r.path} ({r.messages} messages; original {r.original})")
     try:
-        rep = report.build_report(args.run_dirs, args.out)
+        rep = report.build_report(args.run_dirs, args.out,
+                                  extra=[sweep_figures.predicted_section(d) for d in args.run_dirs])
     except report.ReportError as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT

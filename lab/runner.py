@@ -27,7 +27,7 @@ import yaml
 
 from calibration import friction
 from drivers.faults import DriveFault, EmergencyStop
-from lab import plan_cache, preflight
+from lab import metrics, plan_cache, preflight
 from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.procedure import Placement
@@ -60,7 +60,8 @@ class Repetition:
     peak_force_N: float
     impulse_measured_Ns: float
     impulse_plan_Ns: float
-    max_tracking_error_rad: list
+    max_tracking_error_rad: float
+    max_tracking_error_per_joint_rad: list
     mcap: str
     mu_s: float
     mass: float
@@ -287,8 +288,10 @@ class Runner:
                 with self._recording("time_scaling", None, k=k, plan=scaled) as rec:
                     self._arm_at_start()
                     err = self._track(scaled, rec, "time_scaling").max_tracking_error
-                ok = bool(np.all(err <= limits))
-                self.summary.time_scaling.append({"k": k, "max_tracking_error_rad": err.tolist(),
+                    ok = bool(np.all(err <= limits))
+                    tracked = metrics.tracking(err)
+                    rec.log("/outcome", {**tracked, "ok": ok}, self.rig.clock.now_ns())
+                self.summary.time_scaling.append({"k": k, **tracked,
                                                   "limit_rad": limits.tolist(), "ok": ok})
                 bar.set_postfix_str(f"k={k:g} max err {err.max():.3f} rad")
                 bar.update(1)
@@ -324,8 +327,9 @@ class Runner:
         self._print_table()
 
     def step_report(self, cfg) -> None:
-        from lab import report
-        html = report.build_report([self.run_dir])
+        from lab import report, sweep_figures
+        html = report.build_report([self.run_dir],
+                                   extra=[sweep_figures.predicted_section(self.run_dir)])
         self.summary.report = str(html)
 
     # ------------------------------------------------------------------ pieces
@@ -485,21 +489,19 @@ class Runner:
             plan = self.plan
             planned = plan.final_object_position
             target = np.asarray(plan.target)
-            dt = 1.0 / self.rate_hz
+            t_force = np.arange(1, len(force) + 1) / self.rate_hz    # from the trajectory start
             result = Repetition(
                 repetition=rep, final_position=final[:2].tolist(),
                 planned_final_position=planned.tolist(), target=target.tolist(),
-                error_m=float(np.linalg.norm(final[:2] - planned)),
-                within_target=bool(np.all(np.abs(final[:2] - target) <= plan.window)),
-                peak_force_N=float(force.max(initial=0.0)),
-                impulse_measured_Ns=float(force.sum() * dt), impulse_plan_Ns=plan.impulse(),
-                max_tracking_error_rad=err.tolist(), mcap=run_file_name("execute", rep),
-                mu_s=mu, mass=mass)
+                error_m=metrics.final_error(final, planned),
+                within_target=metrics.within_target(final, target, plan.window),
+                **metrics.contact(t_force, force, metrics.first_contact_s(plan)),
+                impulse_plan_Ns=plan.impulse(),
+                **metrics.tracking(err), mcap=run_file_name("execute", rep), mu_s=mu, mass=mass)
             rec.log("/outcome", {"final_position": result.final_position,
                                  "planned_final_position": result.planned_final_position,
                                  "target": result.target, "window": plan.window,
-                                 "error_m": result.error_m,
-                                 "within_target": result.within_target},
+                                 **{k: getattr(result, k) for k in metrics.OUTCOME_FIELDS}},
                     rig.clock.now_ns())
             self._move(rig.read()[0], np.asarray(self.proto.robot.q_start), 0.1)
             rig.disarm()

@@ -307,4 +307,21 @@ def predicted_overlay(run_dir, sweep_table=None, out_dir=None, sweeps_dir=None):
     b.legend(fontsize=8)
     out = Path(out_dir) if out_dir is not None else run_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
-    return _save(fig, out / "predicted_vs_measured.png"), verdict
+    return _save(fig, out / f"predicted_vs_measured_{run_dir.name}.png"), verdict
+
+
+def predicted_section(run_dir):
+    """A `lab report` extra section (lab.report.build.Extra): the run's measured repetitions
+    against its predicted distribution, or nothing when the run has no prediction."""
+    def section(reps, out_dir):
+        from lab.report.html import Section
+        png, verdict = predicted_overlay(run_dir, out_dir=out_dir)
+        if png is None:
+            return None
+        return Section(f"Predicted and measured: {Path(run_dir).name}", verdict["text"] + ".",
+                       [(png, "Left: the simulated final errors (blue, 90 % band shaded) and "
+                              "each measured repetition (green inside the band, red outside); "
+                              "right: where the block came to rest. Look for measured errors "
+                              "inside the band; all short of it point at something the "
+                              "simulation does not model.")])
+    return section
