@@ -153,7 +153,8 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     model = model if model is not None else build_robot(robot_cfg, source)
     bounds = [("tau", plan.tau, -model.tau_max, model.tau_max, "robot.torque_limit", "N·m"),
               ("v", plan.v, -model.v_max, model.v_max, "robot.velocity_limit", "rad/s"),
-              ("q", plan.q, model.q_lower, model.q_upper, "the joint limits", "rad")]
+              ("q", plan.q, model.q_lower, model.q_upper,
+               "the joint limits (robot.q_min/q_max within the URDF joint limits)", "rad")]
     for name, x, lo, hi, what, unit in bounds:
         slack = 1e-6 * (1.0 + np.abs(hi))
         bad = np.flatnonzero(np.any((x < lo - slack) | (x > hi + slack), axis=0))
