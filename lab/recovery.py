@@ -23,7 +23,7 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
 from planners.atomic import atomic_path
-from lab.recorder import MCAP_MAGIC, _iter_records
+from lab.recording import MCAP_MAGIC, _iter_records
 
 
 class RecoveryError(ValueError):
