@@ -218,3 +218,34 @@ def test_ft_samples_logged_from_reader_thread(tmp_path):
     w = [m for t, _, m in read_messages(path) if t == "/ft/wrench"]
     assert [m["rdt_sequence"] for m in w] == list(range(1, 31))
     assert w[0]["force"] == {"x": 0.0, "y": 0.0, "z": 5.0} and w[0]["torque"]["z"] == 0.5
+
+
+def test_direct_message_path_writes_what_the_public_writer_writes(tmp_path):
+    """The recorder packs message records straight into mcap's open chunk (speed); the file must
+    read back, with mcap's own indexed reader, exactly as one written through the public
+    ``add_message`` — messages, times, sequence numbers, per-channel counts and time range."""
+    from mcap.reader import make_reader
+
+    def write(path, fast: bool):
+        rec = Recorder(path, chunk_size=4096, time_ns=lambda: 0)
+        assert rec._sink.fast                     # the installed mcap has what the path needs
+        rec._sink.fast = fast
+        for i in range(500):                      # several chunks, two topics
+            t = 1_000_000 * (i ^ 1) + 7           # pairs swapped: not in time order
+            rec.log_joint_states(("a", "b"), (0.1 * i, -0.2), (0.0, 1.0), (0.5, 0.25), t)
+            rec.log_event("tick", f"message {i}", t + 1)
+        rec.close()
+        with open(path, "rb") as fh:
+            r = make_reader(fh)
+            summary = r.get_summary()
+            msgs = [(ch.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, ch, m in r.iter_messages(log_time_order=False)]
+        st = summary.statistics
+        counts = {summary.channels[c].topic: n for c, n in st.channel_message_counts.items()}
+        return msgs, (st.message_count, st.message_start_time, st.message_end_time, counts), \
+            len(summary.chunk_indexes)
+
+    fast = write(tmp_path / "fast.mcap", True)
+    public = write(tmp_path / "public.mcap", False)
+    assert fast[0] == public[0] and len(fast[0]) == 1000
+    assert fast[1] == public[1] and fast[2] == public[2] > 1
