@@ -18,12 +18,24 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 
 REPO = Path(__file__).resolve().parent.parent
 NAMES = ("sg", "sjac", "sl", "sgl", "sh", "tg", "tjac", "tl", "tgl", "th")
+#: libraries compiled by this process (a re-plan with a cached structure adds nothing here)
+COMPILED: list[Path] = []
+
+
+@dataclass
+class StageLibrary:
+    """The stage functions to call, where they live and whether this call compiled them."""
+
+    functions: dict[str, ca.Function]
+    path: Path | None            # None: interpreted (no C compiler)
+    compiled_now: bool
 
 
 def cache_dir() -> Path:
@@ -58,14 +70,14 @@ def stage_functions(stage_fn: ca.Function, terminal_fn: ca.Function) -> dict[str
 
 
 def compiled(functions: dict[str, ca.Function], compiler: str = "gcc",
-             flags: tuple[str, ...] = ("-O1",), log=print) -> dict[str, ca.Function]:
+             flags: tuple[str, ...] = ("-O1",), log=print) -> StageLibrary:
     """The same functions from a cached C shared library (compiled on first use).
 
     Falls back to the SX virtual machine, with a warning, when no C compiler is available.
     """
     if shutil.which(compiler) is None:
         warnings.warn(f"no C compiler '{compiler}' found: NLP derivatives run interpreted (slow)")
-        return functions
+        return StageLibrary(functions, None, False)
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("cio_stage.c", {"with_header": False})
         for name in NAMES:
@@ -75,7 +87,8 @@ def compiled(functions: dict[str, ca.Function], compiler: str = "gcc",
         key = hashlib.sha256(src + compiler.encode() + " ".join(flags).encode()
                              + ca.__version__.encode()).hexdigest()[:16]
         lib = cache_dir() / f"cio_stage_{key}.so"
-        if not lib.exists():
+        built = not lib.exists()
+        if built:
             lib.parent.mkdir(parents=True, exist_ok=True)
             log(f"compiling NLP derivatives ({len(src) / 1e6:.1f} MB of C, once per problem "
                 f"structure) -> {lib}")
@@ -83,4 +96,5 @@ def compiled(functions: dict[str, ca.Function], compiler: str = "gcc",
             subprocess.run([compiler, *flags, "-fPIC", "-shared", str(Path(tmp, "cio_stage.c")),
                             "-o", str(part)], check=True)
             part.replace(lib)           # atomic: parallel builds never load a half-written .so
-    return {name: ca.external(name, str(lib)) for name in NAMES}
+            COMPILED.append(lib)
+    return StageLibrary({name: ca.external(name, str(lib)) for name in NAMES}, lib, built)

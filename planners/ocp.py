@@ -3,12 +3,14 @@
 A task describes one stage symbolically (dynamics, constraints, cost); this module
 turns it into
 
-    min  Σ_k h·L(z_k, p) + m(z_N, p)
+    min  Σ_k h·L(z_k, p) + m(z_N, p)          (h = T/(N−1) is the parameter "h")
     s.t. x_{k+1} = c(z_k, p)                   k = 1 … N-1   (semi-implicit Euler, 5.16)
          h_lo ≤ h(z_k, c(z_k, p), p) ≤ h_hi   (every constraint depends on one stage only)
          z_lo ≤ z_k ≤ z_hi
 
-with z_k = [τ, q, q̇, λ, e] (q = [q_r; q_o], e = task-specific extras such as F_f).
+with z_k = [q, q̇, τ, λ, e] (q = [q_r; q_o], e = task-specific extras such as F_f): the state
+x_k = [q, q̇] first, then the stage's inputs u_k, and per stage the dynamics defect first, then
+the stage's own constraints — the stage-wise order structure-exploiting solvers (fatrop) need.
 The stage function is built once in SX and *mapped* over the stages, so the NLP's
 evaluation cost grows with one small compiled-in function, not N expanded copies.
 
@@ -79,7 +81,7 @@ class Layout:
 
     @property
     def blocks(self) -> tuple[tuple[str, int], ...]:
-        return (("tau", self.nu), ("q", self.nq), ("v", self.nv), ("lam", self.nc),
+        return (("q", self.nq), ("v", self.nv), ("tau", self.nu), ("lam", self.nc),
                 ("extra", self.ne))
 
     @property
@@ -136,7 +138,10 @@ class ParamSet:
 
 
 class Task(Protocol):
-    """What the transcription needs from a task (see planners/tasks/push_block.py)."""
+    """What the transcription needs from a task (see planners/tasks/push_block.py).
+
+    ``params`` must name "h", the interval length: the horizon is run-time data too.
+    """
 
     layout: Layout
     params: ParamSet
@@ -181,6 +186,7 @@ class MultipleShooting:
         L = self.layout = task.layout
         z, zn, p = ca.SX.sym("z", L.nz), ca.SX.sym("zn", L.nz), task.params.symbols()
         s = L.split(z)
+        self._h = p[task.params.index("h")]
         nxt = self.transition(s, p)
 
         rows, exprs = _ConstraintRows(), []
@@ -193,7 +199,7 @@ class MultipleShooting:
             rows.add(c, e.numel())
             exprs.append(e)
         self.stage_rows = rows
-        cost = self.h * task.stage_cost(s, p)
+        cost = self._h * task.stage_cost(s, p)
         self.stage_fn = ca.Function("stage", [z, zn, p], [ca.vertcat(*exprs), cost],
                                     ["z", "z_next", "p"], ["g", "l"])
 
@@ -203,7 +209,7 @@ class MultipleShooting:
             trows.add(c, e.numel())
             texprs.append(e)
         self.terminal_rows = trows
-        tcost = self.h * task.stage_cost(s, p) + task.terminal_cost(s, p)
+        tcost = self._h * task.stage_cost(s, p) + task.terminal_cost(s, p)
         self.terminal_fn = ca.Function("terminal", [z, p], [ca.vertcat(*texprs), tcost],
                                        ["z", "p"], ["g", "l"])
         sig = task.signals(s, p)
@@ -213,7 +219,7 @@ class MultipleShooting:
 
     # (5.16) with ZOH on τ, λ and the extras over the interval, split into sub-steps.
     def transition(self, s: Stage, p) -> Stage:
-        hs = self.h / self.substeps
+        hs = self._h / self.substeps
         q, v = s.q, s.v
         for _ in range(self.substeps):
             a = self.task.acceleration(Stage(s.tau, q, v, s.lam, s.extra), p)

@@ -74,7 +74,10 @@ class Planner:
         t0 = time.perf_counter()
         self.plain = stage_functions(ocp.stage_fn, ocp.terminal_fn)
         log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-        self.funcs = compiled(self.plain, log=log) if settings.compile else self.plain
+        lib = compiled(self.plain, log=log) if settings.compile else None
+        self.funcs = lib.functions if lib else self.plain
+        self.library = lib.path if lib else None
+        self.cached_structure = bool(lib) and not lib.compiled_now
         self._nlp = ocp.nlp(self.funcs, self.plain)     # shared by every IPOPT instance
         self.build_time_s = time.perf_counter() - t0
         self.pairs = M.pairs(ocp)

@@ -1,6 +1,6 @@
 """ANYpulator-block task of chapter 6: strike a block so that it slides into a target window.
 
-Stage vector z_k = [τ (robot), q_r, q_o, q̇_r, q̇_o, λ, F_f].  The constraints are those of
+Stage vector z_k = [q_r, q_o, q̇_r, q̇_o, τ (robot), λ, F_f].  The constraints are those of
 §5.2 and §6.1; complementarity products are declared as such and relaxed by the transcription.
 """
 from __future__ import annotations
@@ -78,21 +78,37 @@ class PushBlock:
         nr = robot.nq
         self.nr = nr
         self.layout = Layout(nu=nr, nq=nr + 3, nv=nr + 3, nc=1, ne=1, extra_names=("F_f",))
-        self.params = ParamSet(("mu_s", "mass", "eps_n", "restitution", "target_x", "target_y",
-                                "window", "terminal_weight"))
-        q = ca.SX.sym("q", nr + 3)
-        phi = self._gap(q)
-        self.gap_fn = ca.Function("phi", [q], [phi])
-        self.jn_fn = ca.Function("J_N", [q], [ca.jacobian(phi, q)])   # J_N = ∂φ/∂q by AD
+        # Everything a user changes between experiments is a run-time parameter, so one compiled
+        # stage library serves every block, target, weight and horizon of this structure; only
+        # the robot, N, the sub-steps and which constraints exist are baked into the code.
+        self.params = ParamSet(
+            ("mu_s", "mass", "eps_n", "restitution", "target_x", "target_y", "window",
+             "terminal_weight", "h", "length", "width", "height", "tool_radius",
+             "min_tool_height")
+            + tuple(f"torque_cost_{i}" for i in range(nr))
+            + tuple(f"velocity_cost_{i}" for i in range(nr)))
+        q, p = ca.SX.sym("q", nr + 3), self.params.symbols()
+        self.gap_p = ca.Function("phi", [q, p], [self._gap(q, p)])
+        self.gap_fn = ca.Function("phi", [q], [self.gap_p(q, self.params.vector(
+            self.parameter_values()))])                   # numeric: the configured tool radius
+        self.jn_fn = ca.Function("J_N", [q], [ca.jacobian(self._gap(q, p), q)])  # ∂φ/∂q by AD
 
     # -- geometry --------------------------------------------------------------------------
     def _split_q(self, q):
         return q[:self.nr], q[self.nr:]
 
-    def _gap(self, q):
+    def _p(self, p, name: str):
+        return p[self.params.index(name)]
+
+    def _block(self, p) -> Block:
+        """The block with its size from the parameter vector (symbolic in the NLP)."""
+        return Block(self._p(p, "length"), self._p(p, "width"), self._p(p, "height"))
+
+    def _gap(self, q, p):
         q_r, q_o = self._split_q(q)
         n, _ = self.block.axes(q_o)
-        return self.contact.gap(self.robot.cs_fk_tool(q_r), self.block.face_point(q_o), n)
+        return PointPlaneContact(self._p(p, "tool_radius")).gap(
+            self.robot.cs_fk_tool(q_r), self.block.face_point(q_o), n)
 
     def lateral(self, q):
         q_r, q_o = self._split_q(q)
@@ -115,20 +131,19 @@ class PushBlock:
         return ca.vertcat(a_r, a_o)
 
     def point_constraints(self, s: Stage, p) -> list[Constraint]:
-        c = self.config
         q_r, q_o = self._split_q(s.q)
-        phi = self.gap_fn(s.q)
+        phi = self.gap_p(s.q, p)
         psi = self.lateral(s.q)
         z_e = self.robot.cs_fk_tool(q_r)[2]
         lam, f_f = s.lam[0], s.extra[0]
         mass = p[self.params.index("mass")]
-        b, r = self.block, self.contact.radius
+        b, r = self._block(p), self._p(p, "tool_radius")
         # No tipping about the leading bottom edge, moments in the block's accelerating frame:
         # push λ at height z_E against gravity at L/2 and the inertial force m a = λ − F_f at H/2.
         tipping = mass * GRAVITY * b.length / 2 + (lam - f_f) * b.height / 2 - lam * z_e
         return [
             bounded("gap", phi, 0.0, INF),                                   # φ ≥ 0 (4.2)
-            bounded("tool_height", z_e, c.min_tool_height, INF),            # §5.2
+            bounded("tool_height", z_e - self._p(p, "min_tool_height"), 0.0, INF),  # §5.2
             complementarity("gap_force", phi * lam, ("gap", "lam")),                         # φλ = 0 (4.2)
             # (6.4), with the whole spherical head on the face (not on its top edge)
             bounded("face_height", lam * (b.height - r - z_e), 0.0, INF),
@@ -163,8 +178,8 @@ class PushBlock:
             # ~2 cm through the face at t_k + h_s with λ_k = 0 and be back at φ_{k+1} = 0: an
             # impact the tracked arm does make, with 1.4–1.6x the planned impulse.  (With
             # substeps > 2 the earlier sub-step points stay unchecked.)
-            hs = c.horizon / (c.stages - 1) / c.substeps
-            extra.append(bounded("substep_gap", self.gap_fn(nxt.q - hs * nxt.v), 0.0, INF))
+            hs = self._p(p, "h") / c.substeps
+            extra.append(bounded("substep_gap", self.gap_p(nxt.q - hs * nxt.v, p), 0.0, INF))
         return extra + [
             complementarity("restitution", on * lam * (gamma_next + eps_n * gamma_now),
                             ("lam",), two_sided=True),
@@ -183,7 +198,7 @@ class PushBlock:
         ix = self.params.index
         target = ca.vertcat(p[ix("target_x")], p[ix("target_y")])
         window = p[ix("window")]
-        offset = self.block.centre(q_o) - target
+        offset = self._block(p).centre(q_o) - target
         return [
             bounded("window_low", offset + window, 0.0, INF),                # relaxed terminal
             bounded("window_high", window - offset, 0.0, INF),               # conditions §5.3.1
@@ -191,10 +206,9 @@ class PushBlock:
         ]
 
     def stage_cost(self, s: Stage, p):
-        """(5.14): normalised torques and wrist velocities."""
-        c, r = self.config, self.robot
-        R = np.asarray(c.torque_weights) / r.tau_max ** 2
-        Q = np.asarray(c.velocity_weights) / r.v_max ** 2
+        """(5.14): normalised torques and wrist velocities (weights/limits² from parameters)."""
+        R = ca.vertcat(*[self._p(p, f"torque_cost_{i}") for i in range(self.nr)])
+        Q = ca.vertcat(*[self._p(p, f"velocity_cost_{i}") for i in range(self.nr)])
         v_r = s.v[:self.nr]
         return ca.dot(R * s.tau, s.tau) + ca.dot(Q * v_r, v_r)
 
@@ -202,14 +216,14 @@ class PushBlock:
         """Where the plan lands: w ‖c_N − target‖², so plans land on the request, not the edge."""
         ix = self.params.index
         target = ca.vertcat(p[ix("target_x")], p[ix("target_y")])
-        d = self.block.centre(s.q[self.nr:]) - target
+        d = self._block(p).centre(s.q[self.nr:]) - target
         return p[ix("terminal_weight")] * ca.dot(d, d)
 
     def signals(self, s: Stage, p) -> dict:
         q_r, q_o = self._split_q(s.q)
         tool = self.robot.cs_fk_tool(q_r)
-        centre = self.block.centre(q_o)
-        return {"phi": self.gap_fn(s.q), "psi": self.lateral(s.q),
+        centre = self._block(p).centre(q_o)
+        return {"phi": self.gap_p(s.q, p), "psi": self.lateral(s.q),
                 "gamma": self.normal_velocity(s.q, s.v),
                 "tool_x": tool[0], "tool_y": tool[1], "tool_z": tool[2],
                 "block_x": centre[0], "block_y": centre[1]}
@@ -221,11 +235,21 @@ class PushBlock:
         return np.array([xy[0], xy[1], b.yaw])
 
     def parameter_values(self, **overrides) -> dict[str, float]:
-        c = self.config
+        c, r = self.config, self.robot
         target = c.target()
         values = {"mu_s": c.block.mu_s, "mass": c.block.mass, "eps_n": c.epsilon_n,
                   "restitution": 1.0 if c.restitution else 0.0, "target_x": target[0],
-                  "target_y": target[1], "window": c.window, "terminal_weight": c.terminal_weight}
+                  "target_y": target[1], "window": c.window, "terminal_weight": c.terminal_weight,
+                  "h": c.horizon / (c.stages - 1),         # thesis §5.2: h = T / (N − 1)
+                  "length": self.block.length, "width": self.block.width,
+                  "height": self.block.height, "tool_radius": self.contact.radius,
+                  "min_tool_height": c.min_tool_height}
+        R = np.broadcast_to(np.asarray(c.torque_weights, float) / np.asarray(r.tau_max) ** 2,
+                            (self.nr,))
+        Q = np.broadcast_to(np.asarray(c.velocity_weights, float) / np.asarray(r.v_max) ** 2,
+                            (self.nr,))
+        values.update({f"torque_cost_{i}": float(R[i]) for i in range(self.nr)})
+        values.update({f"velocity_cost_{i}": float(Q[i]) for i in range(self.nr)})
         values.update(overrides)
         return values
 
