@@ -63,6 +63,11 @@ def cmd_plan(args) -> int:
     out = Path(args.out) if args.out else default_plan_path(proto.name)
     plan_file.save(plan, out)
     summary = {**plan.summary(), "plan_path": str(out)}
+    iters = summary["iterations"] or 0
+    summary.update(solver=plan.solver.get("method"),
+                   cached_structure=plan.solver.get("cached_structure"),
+                   timing={"build_s": summary["build_time_s"], "solve_s": summary["solve_time_s"],
+                           "per_iteration_ms": 1e3 * summary["solve_time_s"] / max(iters, 1)})
     if args.json:
         print(json.dumps(summary, default=float))
     else:

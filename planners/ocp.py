@@ -294,6 +294,38 @@ class MultipleShooting:
         }
         return {"x": x, "p": P, "f": f_plain, "g": g_plain}, opts
 
+    def stage_structure(self) -> dict[str, object]:
+        """The OCP structure a stage-wise solver (fatrop) sees: N intervals, and per stage
+        states x_k = [q, q̇], inputs u_k (everything else of z_k) and constraints besides the
+        dynamics defect (which comes first in every stage's rows)."""
+        L, ngs = self.layout, len(self.stage_rows.names)
+        return {"N": self.N - 1, "nx": [L.nx] * self.N, "nu": [L.nz - L.nx] * self.N,
+                "ng": [ngs - L.nx] * (self.N - 1) + [len(self.terminal_rows.names)]}
+
+    def stage_equality(self) -> list[bool]:
+        """Per constraint row: is it a dynamics (gap-closing) equality (for structure detection)."""
+        return ([k == "dynamics" for k in self.stage_rows.kind] * (self.N - 1)
+                + [False] * len(self.terminal_rows.names))
+
+    @staticmethod
+    def fatrop_functions(nlp: dict, derivs: dict, n_g: int) -> dict[str, ca.Function]:
+        """fatrop's oracle functions from the same assembled derivatives IPOPT calls: ∇f; g and
+        its Jacobian; ∇ₓ of the Lagrangian and its full (not triangular) Hessian."""
+        x, p = nlp["x"], nlp["p"]
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
+        _, grad = derivs["grad_f"](x, p)
+        g, J = derivs["jac_g"](x, p)
+        Hu = derivs["hess_lag"](x, p, lam_f, lam_g)
+        H = Hu + Hu.T - ca.diag(ca.diag(Hu))
+        return {
+            "nlp_grad_f": ca.Function("nlp_grad_f", [x, p], [grad], ["x", "p"], ["grad_f_x"]),
+            "nlp_jac_g": ca.Function("nlp_jac_g", [x, p], [g, J], ["x", "p"], ["g", "jac_g_x"]),
+            "nlp_hess_l": ca.Function("nlp_hess_l", [x, p, lam_f, lam_g],
+                                      [lam_f * grad + ca.mtimes(J.T, lam_g), H],
+                                      ["x", "p", "lam_f", "lam_g"],
+                                      ["grad_gamma_x", "hess_gamma_x_x"]),
+        }
+
     def constraint_bounds(self, relax: float) -> tuple[np.ndarray, np.ndarray]:
         """lbg, ubg with every complementarity product relaxed to ε = ``relax``."""
         def one(rows: _ConstraintRows):

@@ -50,6 +50,11 @@ class RobotConfig:
 
 @dataclass(frozen=True)
 class SolverConfig:
+    method: str = option(
+        "ipopt", choices=S.METHODS,
+        doc="NLP solver of the contact-mode (warm) re-solves: ipopt (IPOPT + MUMPS), or fatrop "
+            "(structure-exploiting interior point on the same NLP and compiled stage functions; "
+            "experimental, see bench/RESULTS.md); cold starts always use IPOPT + homotopy")
     hessian: str = option("exact", choices=("exact", "limited-memory"))
     schedule: tuple[float, ...] = option(S.DEFAULT_SCHEDULE, lo=0.0, hi=10.0,
                                          doc="relaxation ε ladder of the homotopy")
@@ -94,7 +99,8 @@ class PlanningProblem:
             raise ConfigError(source, "task", str(exc)) from None
         self.ocp = MultipleShooting(self.task, task_cfg.stages, task_cfg.horizon, task_cfg.substeps)
         self.planner = S.Planner(self.ocp, S.SolverSettings(hessian=solver_cfg.hessian,
-                                                            max_iter=solver_cfg.max_iter))
+                                                            max_iter=solver_cfg.max_iter,
+                                                            method=solver_cfg.method))
         self.build_time_s = time.perf_counter() - t0
 
     # -- one attempt ---------------------------------------------------------------------------
@@ -200,6 +206,7 @@ class PlanningProblem:
             "objective": self.ocp.objective(result.x, pvec), "hessian": hessian or self.solver_cfg.hessian,
             "attempts": attempts, "history": result.history, "seed": seed,
             "warm_start": warm is not None, "size": self.ocp.count(),
+            "method": self.solver_cfg.method, "cached_structure": self.planner.cached_structure,
         }
         return plan
 
@@ -223,7 +230,7 @@ class PlanningProblem:
         q, v = Z[:, L.slice("q")], Z[:, L.slice("v")]
         sig = self.ocp.signals(x, pvec)
         return Plan(
-            t=np.arange(self.ocp.N) * self.ocp.h, tau=Z[:, L.slice("tau")], q=q[:, :nr],
+            t=np.arange(self.ocp.N) * values["h"], tau=Z[:, L.slice("tau")], q=q[:, :nr],
             v=v[:, :nr], q_obj=q[:, nr:], v_obj=v[:, nr:], lam=Z[:, L.slice("lam")][:, 0],
             friction=Z[:, L.slice("extra")][:, 0], phi=sig["phi"], psi=sig["psi"],
             joint_names=self.robot.joint_names, object_coordinates=self.task.block.q_names,

@@ -19,6 +19,9 @@ from planners import modes as M
 from planners.compiled import compiled, stage_functions
 from planners.ocp import MultipleShooting
 
+#: NLP solvers of the contact-mode re-solve (cold starts and the relaxed MPCC use IPOPT)
+METHODS = ("ipopt", "fatrop")
+
 #: ε ladder for φλ ≤ ε and the other products; the last rung is what the residual checks see.
 DEFAULT_SCHEDULE = (1e-3, 1e-5, 1e-7)
 
@@ -57,6 +60,7 @@ class SolverSettings:
     branch_mu_init: float = 1e-7
     branch_tol: float = 1e-6           # stationarity; feasibility stays at constr_viol_tol
     branch_rounds: int = 4              # mode switches tried before giving up on a branch
+    method: str = "ipopt"               # solver of the branch NLPs (METHODS)
 
 
 class Planner:
@@ -83,6 +87,30 @@ class Planner:
         self.pairs = M.pairs(ocp)
         for start in ("cold", "warm", "branch"):    # eagerly: build time is reported apart
             self.solver(settings.hessian, start)
+        if settings.method == "fatrop":
+            self.fatrop(settings.hessian)
+
+    def fatrop(self, hessian: str = "exact", structure: str = "manual") -> ca.Function:
+        """fatrop on the same NLP and compiled stage functions, with the OCP structure declared
+        from the transcription (``structure="auto"``: detected by CasADi from the Jacobian)."""
+        key = (hessian, "fatrop-" + structure)
+        if key not in self._solvers:
+            t0 = time.perf_counter()
+            s, (nlp, derivs) = self.settings, self._nlp
+            opts = {"cache": MultipleShooting.fatrop_functions(nlp, derivs, self.ocp.n_constraints),
+                    "print_time": False, "error_on_fail": False,
+                    "fatrop": {"print_level": s.print_level, "max_iter": s.max_iter,
+                               "tol": s.branch_tol, "constr_viol_tol": s.constr_viol_tol,
+                               "mu_init": s.warm_mu_init, "bound_push": 1e-9, "bound_frac": 1e-9,
+                               **({} if hessian == "exact"
+                                  else {"hessian_approximation": hessian})}}
+            if structure == "manual":
+                opts.update(structure_detection="manual", **self.ocp.stage_structure())
+            else:
+                opts.update(structure_detection="auto", equality=self.ocp.stage_equality())
+            self._solvers[key] = ca.nlpsol("cio_fatrop", "fatrop", nlp, opts)
+            self.build_time_s += time.perf_counter() - t0
+        return self._solvers[key]
 
     def solver(self, hessian: str, start: str) -> ca.Function:
         """IPOPT for one Hessian mode and start: "cold", "warm" (primal-dual start, small μ)
@@ -120,11 +148,15 @@ class Planner:
 
     def solve(self, x0, p, lbx, ubx, relax: float, lam_x0=None, lam_g0=None,
               hessian: str | None = None, warm: bool = False, lbg=None, ubg=None,
-              start: str | None = None) -> SolveResult:
-        """One IPOPT run at relaxation ε = ``relax`` (or with explicit ``lbg``/``ubg``)."""
+              start: str | None = None, method: str | None = None) -> SolveResult:
+        """One IPOPT run at relaxation ε = ``relax`` (or with explicit ``lbg``/``ubg``); branch
+        NLPs (``start="branch"``) go to ``method`` (default: the settings')."""
         warm = warm and lam_x0 is not None
-        solver = self.solver(hessian or self.settings.hessian,
-                             start or ("warm" if warm else "cold"))
+        hessian = hessian or self.settings.hessian
+        if start == "branch" and (method or self.settings.method) == "fatrop":
+            solver = self.fatrop(hessian)
+        else:
+            solver = self.solver(hessian, start or ("warm" if warm else "cold"))
         if lbg is None:
             lbg, ubg = self.ocp.constraint_bounds(relax)
         args = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
@@ -206,7 +238,8 @@ def homotopy(planner: Planner, x0, p, lbx, ubx, schedule=DEFAULT_SCHEDULE,
 
 def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
                  hessian: str | None = None,
-                 on_step: Callable[[dict], None] | None = None) -> SolveResult:
+                 on_step: Callable[[dict], None] | None = None,
+                 method: str | None = None) -> SolveResult:
     """Re-solve from a neighbouring solution on its contact mode (planners.modes).
 
     Solve the branch NLP of the mode at ``x0``; where the answer is biactive and not strongly
@@ -223,7 +256,7 @@ def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
     for round_ in range(planner.settings.branch_rounds):
         blx, bux, blg, bug = M.branch_bounds(prs, zero, lbx, ubx, lbg0, ubg0)
         r = planner.solve(x, p, blx, bux, 0.0, lx, lg, hessian=hessian, warm=True,
-                          lbg=blg, ubg=bug, start="branch")
+                          lbg=blg, ubg=bug, start="branch", method=method)
         total_it += r.iterations
         total_t += r.solve_time_s
         flips = (M.switches(prs, zero, r.x, ocp.constraint_values(r.x, p), r.lam_x, r.lam_g)
