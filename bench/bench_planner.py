@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_planner.py [--seeds 20] [--lbfgs-seeds 5] [--only exp2]
     .venv/bin/python bench/bench_planner.py --warm-only
+    .venv/bin/python bench/bench_planner.py --methods --seeds 20   # IPOPT vs fatrop, one run
 
 Per experiment: build time; cold solve from the default guess (interpolation, no noise);
 warm re-solve with the target moved by ±1/3/5 cm, contact-mode branch NLP against the relaxed
@@ -130,6 +131,106 @@ def warm_resolves(problem: PlanningProblem, ref, repeats: int = 3) -> dict[str, 
     return out
 
 
+def perturbations(task) -> list[tuple[str, dict]]:
+    """The warm benchmark set: target −5…+5 cm along the push, mass ±10 %, μ_s ±0.02,
+    block size ±2 cm (every side)."""
+    v = task.parameter_values()
+    out = [(f"target {s * 100:+.0f} cm", {"target_y": v["target_y"] + s}) for s in SHIFTS]
+    out += [(f"mass {f:+.0%}", {"mass": v["mass"] * (1 + f)}) for f in (-0.1, 0.1)]
+    out += [(f"mu_s {d:+.2f}", {"mu_s": v["mu_s"] + d}) for d in (-0.02, 0.02)]
+    out += [(f"size {d * 100:+.0f} cm", {k: v[k] + d for k in ("length", "width", "height")})
+            for d in (-0.02, 0.02)]
+    return out
+
+
+def method_runs(problem: PlanningProblem, ref, repeats: int = 1) -> dict[str, list[dict]]:
+    """Each method's branch re-solve from ``ref`` on every perturbation, same start, same NLP.
+    Success: solver success and every residual ≤ 1e-6; time: median of ``repeats``."""
+    from planners import solve as S
+    x0 = problem.stages_from_plan(ref).ravel()
+    lam = (ref.warm_start["lam_x"], ref.warm_start["lam_g"])
+    lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
+    out: dict[str, list[dict]] = {m: [] for m in S.METHODS}
+    for label, over in perturbations(problem.task):
+        values = problem.task.parameter_values(**over)
+        p = problem.task.params.vector(values)
+        for method in S.METHODS:
+            times = []
+            for _ in range(repeats if method == "ipopt" else 1):
+                t0 = time.perf_counter()
+                r = S.branch_solve(problem.planner, x0, p, lbx, ubx, *lam, method=method)
+                times.append(time.perf_counter() - t0)
+            res = problem._residuals(r.x, p, lbx, ubx)
+            ev = sum(h.get("eval_s", 0.0) for h in r.history)
+            out[method].append({
+                "case": label, "ok": r.success and S.residuals_ok(res, True), "time": med(times),
+                "it": r.iterations, "eval_s": ev, "solver_s": r.solve_time_s - ev,
+                "res": max(res["dynamics"], res["complementarity"], res["restitution"],
+                           res["friction"], res["other"], res["bounds"], -res["min_gap"]),
+                "obj": problem.ocp.objective(r.x, p)})
+            w = out[method][-1]
+            print(f"  {problem.source} {label} {method}: {'ok' if w['ok'] else 'FAILED'} "
+                  f"{w['time']:.2f} s {w['it']} it res {w['res']:.1e}", file=sys.stderr, flush=True)
+    return out
+
+
+def pct(xs, q):
+    return float(np.percentile(xs, q)) if xs else float("nan")
+
+
+def methods_table(rows) -> None:
+    print("\n| exp | method | start | success | median it | median s | p90 s | eval ms/it | "
+          "solver ms/it (linear algebra + rest) | max residual | objective vs IPOPT (max rel.) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        cold = r["cold"]
+        print(f"| {r['name']} | ipopt + homotopy | cold, {len(cold)} seeds | "
+              f"{sum(c['ok'] for c in cold)}/{len(cold)} | {med([c['it'] for c in cold]):.0f} | "
+              f"{med([c['time'] for c in cold]):.2f} | {pct([c['time'] for c in cold], 90):.2f} | "
+              f"— | — | {max(c['res'] for c in cold):.1e} | — |")
+        ref = r["methods"]["ipopt"]
+        for method, runs in r["methods"].items():
+            it = sum(w["it"] for w in runs) or 1
+            rel = max(abs(w["obj"] - i["obj"]) / abs(i["obj"]) for w, i in zip(runs, ref))
+            print(f"| {r['name']} | {method} | warm, {len(runs)} perturbations | "
+                  f"{sum(w['ok'] for w in runs)}/{len(runs)} | {med([w['it'] for w in runs]):.0f} | "
+                  f"{med([w['time'] for w in runs]):.3f} | {pct([w['time'] for w in runs], 90):.3f} | "
+                  f"{1e3 * sum(w['eval_s'] for w in runs) / it:.2f} | "
+                  f"{1e3 * sum(w['solver_s'] for w in runs) / it:.2f} | "
+                  f"{max(w['res'] for w in runs):.1e} | "
+                  f"{'—' if method == 'ipopt' else f'{rel:.1e}'} |")
+
+
+def methods_bench(names, seeds: int, max_iter: int) -> None:
+    rows = []
+    for n in names:
+        proto = P.load(REPO / "protocols" / f"{n}.yaml")
+        t0 = time.perf_counter()
+        problem = PlanningProblem(proto.robot, proto.task,
+                                  dataclasses.replace(proto.solver, time_budget_s=30.0), source=n)
+        build = time.perf_counter() - t0
+        cold, ref = [], None
+        for seed in range(seeds):
+            plan = problem.plan(seed=seed)
+            r = plan.residuals
+            cold.append({"ok": plan.usable, "time": plan.solver["solve_time_s"],
+                         "it": plan.solver["iterations"],
+                         "res": max(r["dynamics"], r["complementarity"], r["restitution"],
+                                    r["friction"], -r["min_gap"])})
+            ref = ref or (plan if plan.usable else None)
+            print(f"  {n} cold seed {seed}: {plan.status} {plan.solver['solve_time_s']:.1f} s",
+                  file=sys.stderr, flush=True)
+        warm = PlanningProblem(proto.robot, proto.task,
+                               dataclasses.replace(proto.solver, max_iter=max_iter), source=n)
+        rows.append({"name": n, "build_s": build, "cold": cold,
+                     "cached": warm.planner.cached_structure,
+                     "methods": method_runs(warm, ref) if ref is not None else {}})
+    for r in rows:
+        print(f"{r['name']}: build {r['build_s']:.1f} s (structure cached for the second "
+              f"problem: {r['cached']})")
+    methods_table(rows)
+
+
 def warm_table(rows) -> None:
     print("\nWarm re-solve from the seed-0 plan with the target moved by "
           f"{', '.join(f'{s * 100:+.0f}' for s in SHIFTS)} cm along the push "
@@ -201,7 +302,7 @@ def iteration_profile(name: str, iters: int = 40) -> list[tuple]:
 def _custom(ocp, base, compiled: bool):
     from planners.compiled import compiled as compile_funcs, stage_functions
     plain = stage_functions(ocp.stage_fn, ocp.terminal_fn)
-    funcs = compile_funcs(plain) if compiled else plain
+    funcs = compile_funcs(plain).functions if compiled else plain
     nlp, derivs = ocp.nlp(funcs, plain)
     return ca.nlpsol("c", "ipopt", nlp, {**base, **derivs, "calc_lam_p": False})
 
@@ -212,12 +313,19 @@ def main() -> None:
     ap.add_argument("--lbfgs-seeds", type=int, default=5)
     ap.add_argument("--only", nargs="*", default=["exp1", "exp2", "exp3"])
     ap.add_argument("--profile-iters", type=int, default=40)
+    ap.add_argument("--methods", action="store_true",
+                    help="methods side by side: cold seeds (--seeds) and the warm perturbation set")
+    ap.add_argument("--max-iter", type=int, default=300,
+                    help="--methods: iteration limit of each warm (branch) solve")
     ap.add_argument("--warm-only", action="store_true",
                     help="only the warm re-solve comparison (one cold plan per experiment)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
           f"python {platform.python_version()}, casadi {ca.__version__}, "
           f"cores available {len(__import__('os').sched_getaffinity(0))}")
+    if args.methods:
+        methods_bench(args.only, args.seeds, args.max_iter)
+        return
     if args.warm_only:
         rows = []
         for n in args.only:

@@ -11,11 +11,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 
 from planners import solve as S
+from planners.library import nearest
 from planners.ocp import MultipleShooting
 from planners.plan import Plan
 from planners.robot import RobotModel, RobotModelError
@@ -23,6 +24,8 @@ from planners.schema import ConfigError, option, to_dict
 from planners.tasks import TASKS
 
 REPO = Path(__file__).resolve().parent.parent
+#: stage-vector block order of plans written before "variable_order" was recorded
+LEGACY_ORDER = ("tau", "q", "v", "lam", "extra")
 
 
 @dataclass(frozen=True)
@@ -127,7 +130,7 @@ class PlanningProblem:
         (S.branch_solve, the fast path), then the relaxed MPCC at the final ε; without them
         (another NLP size), the last two rungs of the homotopy."""
         x0 = self.stages_from_plan(warm).ravel()
-        lam = (warm.warm_start.get("lam_x"), warm.warm_start.get("lam_g"))
+        lam = (self._stored_lam_x(warm), warm.warm_start.get("lam_g"))
         n_g = self.ocp.n_constraints
         if lam[0] is not None and lam[0].size == x0.size and lam[1].size == n_g:
             result = S.branch_solve(self.planner, x0, pvec, lbx, ubx, *lam, hessian=hessian,
@@ -145,6 +148,22 @@ class PlanningProblem:
         return self._attempt(x0, pvec, lbx, ubx, hessian, on_step,
                              schedule=self.solver_cfg.schedule[-2:])
 
+    def _stored_lam_x(self, warm: Plan):
+        """A stored plan's bound multipliers in this NLP's variable order (plans written before
+        the stage vector became [x_k, u_k] carry no order and used [τ, q, q̇, λ, e])."""
+        lam_x, L = warm.warm_start.get("lam_x"), self.task.layout
+        order = warm.solver.get("variable_order", LEGACY_ORDER)
+        if lam_x is None or list(order) == [b for b, _ in L.blocks]:
+            return lam_x
+        if sorted(order) != sorted(b for b, _ in L.blocks) or lam_x.size != self.ocp.n_vars:
+            return None
+        sizes, start, src = dict(L.blocks), 0, {}
+        for b in order:                            # where each block sat in the stored stage
+            src[b] = np.arange(start, start + sizes[b])
+            start += sizes[b]
+        stage = np.concatenate([src[b] for b, _ in L.blocks])
+        return lam_x.reshape(self.ocp.N, L.nz)[:, stage].ravel()
+
     def _miss(self, x, pvec, values) -> float:
         """Distance [m] of the final object position (as Plan.final_object_position) from the
         requested target."""
@@ -157,11 +176,17 @@ class PlanningProblem:
         return S.residuals(self.ocp, x, pvec, self.task.params.index("restitution"), lbx, ubx)
 
     def plan(self, seed: int = 0, warm: Plan | None = None, hessian: str | None = None,
-             on_step: Callable[[dict], None] | None = None, **param_overrides) -> Plan:
+             on_step: Callable[[dict], None] | None = None, library: Iterable[Plan] = (),
+             **param_overrides) -> Plan:
         """Solve; restart from fresh random guesses until success or the budget is spent.
 
-        ``param_overrides`` are NLP run-time parameters (mu_s, mass, eps_n, restitution,
-        window, terminal_weight) or ``target=(x, y)``; ``x_init`` replaces the initial state.
+        Without ``warm``, the nearest solved plan of ``library`` with this structure (in the
+        NLP's parameters, planners.library) is the warm start, if there is one.
+
+        ``param_overrides`` are NLP run-time parameters (``task.params.names``: mu_s, mass,
+        eps_n, restitution, window, terminal_weight, h, block length/width/height, tool_radius,
+        min_tool_height, cost weights) or ``target=(x, y)``; ``x_init`` replaces the initial
+        state.
         """
         N, T = self.ocp.N, self.ocp.T
         x_init = param_overrides.pop("x_init", None)
@@ -171,6 +196,8 @@ class PlanningProblem:
         values = self.task.parameter_values(**param_overrides)
         pvec = self.task.params.vector(values)
         lbx, ubx = (a.ravel() for a in self.task.variable_bounds(N, x_init))
+        if warm is None:
+            warm = nearest(library, values, N, self.robot.joint_names)
         t0 = time.perf_counter()
         attempts, best = [], None
         rng = np.random.default_rng(seed)
@@ -207,6 +234,7 @@ class PlanningProblem:
             "attempts": attempts, "history": result.history, "seed": seed,
             "warm_start": warm is not None, "size": self.ocp.count(),
             "method": self.solver_cfg.method, "cached_structure": self.planner.cached_structure,
+            "variable_order": [b for b, _ in self.task.layout.blocks],
         }
         return plan
 

@@ -172,7 +172,17 @@ class Planner:
             return_status=str(stats["return_status"]), iterations=int(stats["iter_count"]),
             solve_time_s=dt, objective=float(out["f"]),
             history=[{"relax": relax, "status": str(stats["return_status"]),
-                      "iterations": int(stats["iter_count"]), "time_s": dt}])
+                      "iterations": int(stats["iter_count"]), "time_s": dt,
+                      "eval_s": _evaluation_time(stats)}])
+
+
+def _evaluation_time(stats: dict) -> float:
+    """Seconds a solve spent evaluating f, g and their derivatives (the rest is the solver's:
+    linear algebra and its own bookkeeping)."""
+    if "fatrop" in stats:
+        return float(sum(v for k, v in stats["fatrop"].items()
+                         if k.startswith("eval_") and k.endswith("_time")))
+    return float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_")))
 
 
 def residuals(ocp: MultipleShooting, x: np.ndarray, p: np.ndarray, restitution_index: int,
