@@ -26,8 +26,8 @@ def test_new_block_target_and_weights_reuse_the_compiled_library(solved_plans):
     other = PlanningProblem(robot, task, proto.solver)
     assert other.planner.library == problem.planner.library is not None
     assert other.planner.cached_structure
-    assert C.COMPILED == compiled_before                    # no compiler ran
-    assert other.build_time_s <= 10.0                       # ≤ 3 s on an idle machine
+    assert C.COMPILED == compiled_before                    # no compiler ran (build time:
+                                                            # bench/bench_planner.py --methods)
 
     # the new values reach the NLP as parameters, not as the first problem's constants
     values = other.task.parameter_values()

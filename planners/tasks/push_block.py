@@ -298,6 +298,11 @@ class PushBlock:
             scale[L.slice("q")][:self.nr] = 0.05 * noise
             scale[L.slice("v")][:self.nr] = 0.2 * noise
             scale[L.slice("lam")] = 1.0 * noise
-            Z = Z + rng.standard_normal(Z.shape) * scale
+            # drawn in the stage order of earlier versions ([τ, q, q̇, λ, F_f]): a seed keeps
+            # meaning the same guess as in the recorded benchmarks
+            draw, noise_z = rng.standard_normal(Z.shape), np.empty(Z.shape)
+            noise_z[:, np.concatenate([np.arange(L.nz)[L.slice(b)] for b in
+                                       ("tau", "q", "v", "lam", "extra")])] = draw
+            Z = Z + noise_z * scale
         lb, ub = self.variable_bounds(N, x0)
         return np.clip(Z, lb, ub)
