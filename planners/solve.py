@@ -272,7 +272,8 @@ def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
         flips = (M.switches(prs, zero, r.x, ocp.constraint_values(r.x, p), r.lam_x, r.lam_g)
                  if r.success else [])
         step = {"relax": 0.0, "branch": round_, "status": r.return_status,
-                "iterations": r.iterations, "time_s": r.solve_time_s, "switched": len(flips)}
+                "iterations": r.iterations, "time_s": r.solve_time_s, "switched": len(flips),
+                "eval_s": r.history[-1]["eval_s"]}
         hist.append(step)
         if on_step:
             on_step(step)
