@@ -9,76 +9,32 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
-from pathlib import Path
+from dataclasses import replace
 from typing import Callable, Iterable
 
 import numpy as np
 
 from planners import solve as S
+from planners.config import REPO, RobotConfig, SolverConfig  # noqa: F401  (re-exported)
 from planners.library import nearest
 from planners.ocp import MultipleShooting
 from planners.plan import Plan
 from planners.robot import RobotModel, RobotModelError
-from planners.schema import ConfigError, option, to_dict
+from planners.schema import ConfigError, to_dict
 from planners.tasks import TASKS
 
-REPO = Path(__file__).resolve().parent.parent
 #: stage-vector block order of plans written before "variable_order" was recorded
 LEGACY_ORDER = ("tau", "q", "v", "lam", "extra")
-
-
-@dataclass(frozen=True)
-class RobotConfig:
-    urdf: str = option("data/robots/anypulator.urdf", doc="URDF path (relative to the repository)")
-    actuated_joints: tuple[str, ...] = option(("J1", "J2", "J3", "J4", "J5"))
-    locked_joints: dict[str, float] = option(default_factory=lambda: {"J6": 0.0})
-    tool_frame: str = option("tool_frame")
-    tool_radius: float = option(0.025, lo=0.0, hi=0.5, doc="radius of the tool's spherical head [m]")
-    velocity_limit: float = option(12.0, lo=0.01, hi=1000.0, doc="|q̇| limit [rad/s] (§5.2)")
-    torque_limit: float = option(30.0, lo=0.01, hi=10000.0, doc="|τ| limit [N·m] (§5.2)")
-    q_start: tuple[float, ...] = option((0.0, -1.2, 2.5, -1.05, 0.0),
-                                        doc="start configuration of the actuated joints [rad]")
-
-    def validate(self):
-        if len(self.q_start) != len(self.actuated_joints):
-            return "q_start", (f"needs one value per actuated joint ({len(self.actuated_joints)}),"
-                               f" got {len(self.q_start)}")
-        return None
-
-    def urdf_path(self) -> Path:
-        p = Path(self.urdf)
-        return p if p.is_absolute() else REPO / p
-
-
-@dataclass(frozen=True)
-class SolverConfig:
-    method: str = option(
-        "ipopt", choices=S.METHODS,
-        doc="NLP solver of the contact-mode (warm) re-solves: ipopt (IPOPT + MUMPS), or fatrop "
-            "(structure-exploiting interior point on the same NLP and compiled stage functions; "
-            "experimental, see bench/RESULTS.md); cold starts always use IPOPT + homotopy")
-    hessian: str = option("exact", choices=("exact", "limited-memory"))
-    schedule: tuple[float, ...] = option(S.DEFAULT_SCHEDULE, lo=0.0, hi=10.0,
-                                         doc="relaxation ε ladder of the homotopy")
-    two_stage: bool = option(False, doc="solve without restitution first, then with (§6.1)")
-    restarts: int = option(8, lo=1, hi=1000, doc="multi-start attempts before giving up")
-    time_budget_s: float = option(600.0, lo=1.0, hi=1e6, doc="wall-time budget for all attempts")
-    noise: float = option(1.0, lo=0.0, hi=100.0, doc="scale of the random guess perturbation")
-    max_iter: int = option(1500, lo=10, hi=100000, doc="IPOPT iterations per solve")
-    land_tolerance: float = option(
-        0.02, lo=0.0, hi=10.0,
-        doc="a solved plan whose block lands farther than this from the requested target [m] "
-            "is kept only if no restart lands closer (a warm re-solve can stop in a local "
-            "optimum of its old contact mode)")
 
 
 def build_robot(cfg: RobotConfig, source: str = "<protocol>") -> RobotModel:
     try:
         robot = RobotModel(cfg.urdf_path(), cfg.actuated_joints, cfg.locked_joints,
-                           cfg.tool_frame, cfg.velocity_limit, cfg.torque_limit)
+                           cfg.tool_frame, cfg.velocity_limit, cfg.torque_limit,
+                           cfg.q_min, cfg.q_max)
     except RobotModelError as exc:
-        raise ConfigError(source, "robot", str(exc)) from None
+        raise ConfigError(source, "robot" + (f".{exc.option}" if exc.option else ""),
+                          str(exc)) from None
     q = np.asarray(cfg.q_start)
     bad = [robot.joint_names[i] for i in np.flatnonzero((q < robot.q_lower) | (q > robot.q_upper))]
     if bad:
@@ -209,24 +165,28 @@ class PlanningProblem:
                 result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
             res = self._residuals(result.x, pvec, lbx, ubx)
             ok = result.success and S.residuals_ok(res, values["restitution"] > 0.5)
+            # another link nearer to the object than its margin: not a plan to run; re-plan
+            close = self.task.links_too_close(self.ocp.stages(result.x)) if ok else {}
+            ok = ok and not close
             miss = self._miss(result.x, pvec, values)
             lands = ok and miss <= self.solver_cfg.land_tolerance
             attempts.append({"attempt": attempt, "success": bool(ok), "status": result.return_status,
                              "iterations": result.iterations, "solve_time_s": result.solve_time_s,
                              "strategy": "warm" if warm is not None and attempt == 0 else "cold",
-                             "miss_m": miss})
+                             "miss_m": miss, "links_too_close": close})
             score = (ok, lands, -miss if ok else 0.0,
                      -sum(v for k, v in res.items() if k not in ("min_gap",)))
             if best is None or score > best[0]:
-                best = (score, result, res, ok)
+                best = (score, result, res, ok, close)
             if lands or time.perf_counter() - t0 > self.solver_cfg.time_budget_s:
                 break
-        _, result, res, ok = best
+        _, result, res, ok, close = best
         plan = self.to_plan(result.x, pvec, values)
         plan.residuals = res
         plan.warm_start = {"lam_x": result.lam_x, "lam_g": result.lam_g}
         plan.status = "solved" if ok and plan.within_target else (
-            "outside_target" if ok else _failure_word(result.return_status))
+            "outside_target" if ok else "link_collision" if close
+            else _failure_word(result.return_status))
         plan.solver = {
             "status": result.return_status, "iterations": sum(a["iterations"] for a in attempts),
             "build_time_s": self.build_time_s, "solve_time_s": time.perf_counter() - t0,

@@ -75,6 +75,9 @@ def _convert(value: Any, tp: Any, source: str, path: str, meta: Mapping[str, Any
         if value is None and type(None) in args:
             return None
         inner = [a for a in args if a is not type(None)]
+        if len(inner) > 1 and isinstance(value, Sequence) and not isinstance(value, str):
+            # e.g. float | tuple[float, ...]: a list takes the list alternative
+            inner = [a for a in inner if typing.get_origin(a) in (tuple, list)] or inner
         return _convert(value, inner[0], source, path, meta)
     if dataclasses.is_dataclass(tp):
         return parse(tp, value, source, path)
@@ -138,6 +141,13 @@ def parse(cls: type[T], data: Any, source: str, path: str = "") -> T:
             field, message = problem
             raise ConfigError(source, f"{path}.{field}" if path else field, message)
     return obj
+
+
+def check_field(cls: type, name: str, value: Any, source: str, path: str) -> Any:
+    """``value`` checked against the type and range of field ``name`` of ``cls``, errors naming
+    ``source`` and ``path`` (a value from another file that will take that field's place)."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return _convert(value, typing.get_type_hints(cls)[name], source, path, f.metadata)
 
 
 def to_dict(obj: Any) -> Any:
