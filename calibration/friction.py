@@ -15,9 +15,9 @@ import yaml
 
 from planners.schema import ConfigError, check_field, option, parse
 from planners.textfile import load_yaml
+from planners.constants import GRAVITY, REPO
 
-GRAVITY = 9.81
-DEFAULT_PATH = Path(__file__).resolve().parent.parent / "data" / "calibration" / "friction.yaml"
+DEFAULT_PATH = REPO / "data" / "calibration" / "friction.yaml"
 
 
 @dataclass(frozen=True)

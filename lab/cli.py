@@ -1,4 +1,4 @@
-"""`lab` command line: plan (and, as the issues land, sim, run, report, friction-id)."""
+"""`lab` command line: plan, sim, run, report, friction-id (README: Using it)."""
 from __future__ import annotations
 
 import argparse
@@ -8,10 +8,10 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from planners.constants import REPO
 from planners.plan import PlanError
 from planners.schema import ConfigError
 
-REPO = Path(__file__).resolve().parent.parent
 #: exit codes (README): 0 done; 1 not achieved; 2 bad input, nothing ran; 3 crashed (a bug:
 #: drives stopped, summary.json says crashed); 130 e-stop; 128 + N stopped by signal N
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_CRASHED, EXIT_ESTOP = 1, 2, 3, 130
@@ -85,6 +85,11 @@ def cmd_plan(args) -> int:
                    cached_structure=plan.solver.get("cached_structure"),
                    timing={"build_s": summary["build_time_s"], "solve_s": summary["solve_time_s"],
                            "per_iteration_ms": 1e3 * summary["solve_time_s"] / max(iters, 1)})
+    if args.mcap:                                  # to look at in Foxglove's 3D panel
+        from lab.replay3d import export_plan
+        b = proto.task.block
+        summary["mcap_path"] = str(export_plan(plan, proto.robot, problem.robot, args.mcap,
+                                               b.size, b.yaw))
     if args.json:
         print(_json(summary))
     else:
@@ -100,13 +105,15 @@ def cmd_plan(args) -> int:
               f"restitution {r['restitution']:.1e}, friction {r['friction']:.1e}, "
               f"min φ {r['min_gap']:.1e}")
         print(f"  plan: {out}" + ("" if plan.usable else "  (NOT usable: it will not be run)"))
+        if args.mcap:
+            print(f"  3D replay: {summary['mcap_path']}")
     return 0 if plan.usable else EXIT_FAILED
 
 
 def cmd_friction_id(args) -> int:
     import numpy as np
 
-    from calibration import friction as F
+    from calibration import friction
     from calibration import wizard
 
     _check_friction_args(args)
@@ -126,7 +133,7 @@ def cmd_friction_id(args) -> int:
     except wizard.WizardAbort as exc:
         _eprint(f"error: {exc}; nothing written")
         return EXIT_BAD_INPUT
-    path = F.save(cal, args.out)
+    path = friction.save(cal, args.out)
     print(f"wrote {path}: μ_s = {cal.mu_s:.4f}")
     return 0
 
@@ -153,7 +160,7 @@ def _check_friction_args(args) -> None:
 def cmd_sim(args) -> int:
     """Track a plan (given, or planned now) in pybullet and report what became of the block."""
     from lab import preflight
-    from lab import sim as S
+    from lab import sim
 
     proto = preflight.protocol(args.protocol)
     model = preflight.robot_model(proto)
@@ -168,8 +175,8 @@ def cmd_sim(args) -> int:
         _eprint(f"planning {proto.name} (restitution {'off' if off else 'on'}) …")
         bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
         try:
-            plan = S.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
-                                   on_step=bar)
+            plan = sim.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
+                                     on_step=bar)
         finally:
             bar.close()
         source = f"plan of {args.protocol}"
@@ -181,8 +188,8 @@ def cmd_sim(args) -> int:
     from lab.world import WorldError
     try:
         with _stdout_to_stderr():               # pybullet's C code may print to fd 1
-            out = S.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
-                             seed=args.seed, gui=args.gui, source=source)
+            out = sim.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
+                               seed=args.seed, gui=args.gui, source=source)
     except WorldError as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT
@@ -223,6 +230,38 @@ class _stdout_to_stderr:
         os.close(self._saved)
 
 
+def cmd_sweep(args) -> int:
+    from lab import preflight
+    from lab import sweep as W
+    from lab import sweep_spec as SP
+
+    proto = preflight.protocol(args.protocol)
+    preflight.robot_model(proto)                           # URDF and limits, before any cluster
+    vary = SP.parse_vary(args.vary, args.mode)            # bad fields: exit 2, nothing made
+    for flag, value in (("--samples", args.samples), ("--workers", args.workers)):
+        if value is not None and value < 1:
+            raise ConfigError(flag, flag[2:], f"{value} < 1: expected a whole number ≥ 1")
+    samples = args.samples or SP.DEFAULT_SAMPLES[args.mode]
+    sweep = W.prepare(proto, SP.SweepSpec(args.mode, samples, vary, proto.seed), args.plan)
+    session = W.run(sweep, sweeps_dir=Path(args.sweeps_dir) if args.sweeps_dir else None,
+                    resume=args.resume, scheduler=args.scheduler, workers=args.workers,
+                    quiet=args.quiet or args.json)
+    doc = W.summarize(session.folder, session)
+    if args.json:
+        print(json.dumps(doc, default=float))
+    else:
+        e = doc["error_m"]
+        print(f"{proto.name} {args.mode}: {doc['done']}/{doc['samples']} rows ok, "
+              f"{doc['failed']} failed ({session.computed} computed now on {session.workers} "
+              f"workers in {session.wall_s:.1f} s)")
+        if e["mean"] is not None:
+            print(f"  error: mean {e['mean'] * 100:.1f} cm, std {e['std'] * 100:.1f} cm, "
+                  f"5/50/95 % {e['p5'] * 100:.1f} / {e['p50'] * 100:.1f} / "
+                  f"{e['p95'] * 100:.1f} cm; inside the window {doc['p_inside_window']:.0%}")
+        print(f"  table: {doc['table']}")
+    return 0 if doc["failed"] == 0 else EXIT_FAILED
+
+
 def cmd_recover(args) -> int:
     """Rewrite the truncated MCAP files of run folders as complete, indexed ones."""
     from lab import recovery
@@ -243,14 +282,20 @@ def cmd_recover(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from lab import recovery, report
+    from lab import recovery, report, sweep_figures
+    from lab import sweep as W
+
+    if all(W.is_sweep_dir(d) for d in args.run_dirs):
+        print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))
+        return 0
 
     for d in args.run_dirs:  # crashed runs first: their files become readable by any tool
         for r in recovery.recover_run(d):  # (files that are no MCAP are the report's to judge)
             if r.status == "recovered":
                 _eprint(f"recovered {r.path} ({r.messages} messages; original {r.original})")
     try:
-        rep = report.build_report(args.run_dirs, args.out)
+        rep = report.build_report(args.run_dirs, args.out,
+                                  extra=[sweep_figures.predicted_section(d) for d in args.run_dirs])
     except report.ReportError as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT
@@ -271,7 +316,8 @@ def cmd_run(args) -> int:
     from lab.runner import RunAborted, Runner
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
-    runner = Runner(proto, gui=args.gui, quiet=args.quiet)  # ... and robot, calibration: no folder yet
+    runner = Runner(proto, gui=args.gui, quiet=args.quiet,  # ... and robot, calibration: no folder yet
+                    predict=args.predict)
     _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")
     try:
         summary = runner.run()
@@ -302,6 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the random initial guesses")
     p.add_argument("--warm", metavar="PLAN", help="warm-start from a stored plan")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--mcap", metavar="PATH", help="also write the plan as an MCAP for "
+                                                  "Foxglove's 3D panel (README)")
     p.set_defaults(func=cmd_plan)
 
     f = sub.add_parser("friction-id", help="identify μ_s block–table by pull tests (§6.1)")
@@ -337,7 +385,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
                        description="Reads only the MCAP files of each run folder; prints the "
                                    "path of the HTML report. Exit 2: bad input.")
-    r.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/")
+    r.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/ "
+                   "(or sweep folders data/sweeps/<UTC>-<protocol>-<mode>/)")
     r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/, or "
                                                 "report-<UTC>/ next to the first of several)")
     r.set_defaults(func=cmd_report)
@@ -350,11 +399,38 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/")
     c.set_defaults(func=cmd_recover)
 
+    w = sub.add_parser("sweep", help="many plan + simulate runs on Dask: predicted error "
+                                     "distribution, parameter grid, multi-start",
+                       description="Rows stream into data/sweeps/<UTC>-<name>-<mode>/"
+                                   "results.parquet; the same sweep again resumes it. Exit 1: "
+                                   "some rows failed; 2: bad input.")
+    w.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
+    w.add_argument("--mode", choices=("predict", "grid", "multistart"), required=True)
+    w.add_argument("--samples", type=int, help="rows per point (predict 100, grid 1) or cold "
+                                               "seeds (multistart 8)")
+    w.add_argument("--vary", action="append", default=[], metavar="FIELD=LO:HI[:STEPS]",
+                   help="predict: mu_s, mass, offset_x, offset_y, yaw_offset, force_noise "
+                        "(uniform in LO..HI, or STEPS values); grid: displacement, mu_s, mass, "
+                        "length, width, height (STEPS values each)")
+    w.add_argument("--plan", metavar="PATH", help="predict with this plan file (default: the "
+                                                  "protocol's plan from the plan cache)")
+    w.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. "
+                                                          "tcp://host:8786 (default: LocalCluster)")
+    w.add_argument("--workers", type=int, help="LocalCluster worker processes (default: cores)")
+    w.add_argument("--resume", metavar="DIR", help="continue this sweep folder")
+    w.add_argument("--sweeps-dir", metavar="DIR", help="where sweep folders go (data/sweeps)")
+    w.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    w.add_argument("--quiet", action="store_true", help="no progress bar")
+    w.set_defaults(func=cmd_sweep)
+
     u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
     u.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
     u.add_argument("--rig", choices=("sim", "hardware"), help="override the protocol's rig.kind")
     u.add_argument("--gui", action="store_true", help="show the simulated rig (needs a display)")
     u.add_argument("--quiet", action="store_true", help="no progress bars")
+    u.add_argument("--predict", type=int, default=0, metavar="N",
+                   help="before the repetitions, predict their final error from N simulated "
+                        "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")
     u.set_defaults(func=cmd_run)
     return ap
 

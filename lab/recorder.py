@@ -1,6 +1,6 @@
-"""MCAP run recorder: one file per run / repetition, JSON-encoded messages.
+"""MCAP run recorder: one file per step / repetition (:func:`run_file_name`).
 
-Topics (schema name in brackets; Foxglove schemas where one fits):
+Topics (schema name in brackets; Foxglove schemas where one fits), JSON-encoded:
 
 =========================  ==========================================
 ``/can/tx``, ``/can/rx``   every command / reply frame [lab.CanFrame]
@@ -8,8 +8,14 @@ Topics (schema name in brackets; Foxglove schemas where one fits):
 ``/controller/reference``  clamped references sent [lab.JointReference]
 ``/ft/wrench``             F/T samples [lab.Wrench]
 ``/events``                arm, fault, e-stop, ... [foxglove.Log + kind, drive]
+``/block/pose``            block centre and yaw, 100 Hz (simulated rig) [lab.BlockPose]
+``/outcome``               one repetition's result, once [lab.Outcome]
 ``/drives/status``         drive temperature, error code on change [lab.DriveStatus]
 =========================  ==========================================
+
+and, for Foxglove's 3D panel (:mod:`lab.replay3d`), ``/robot_description`` (JSON) and the
+protobuf-encoded ``/tf`` [foxglove.FrameTransforms] and ``/scene`` [foxglove.SceneUpdate]
+written through :meth:`Recorder.log_foxglove`; :func:`read_messages` decodes both encodings.
 
 Timestamps: ``log_time`` / ``publish_time`` in ns from the recorder's clock
 (monotonic by default, sim time in simulation; the wall-clock/monotonic pair
@@ -20,7 +26,7 @@ Crash safety: messages go into chunks that are closed and flushed to the OS
 every ``chunk_size`` bytes (default 64 KiB) and optionally every
 ``flush_every`` messages, so a process killed with SIGKILL leaves a file whose
 messages up to the last complete chunk read back with :func:`read_messages`
-(a stream reader that stops cleanly at the truncation).  Protocol,
+(:mod:`lab.recording`, a stream reader that stops cleanly at the truncation).  Protocol,
 calibration and plan go in as metadata (``add_metadata``) or attachments
 (``add_attachment``).
 """
@@ -32,17 +38,11 @@ import os
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Iterator, Mapping, Sequence
+from typing import Any, BinaryIO, Callable, Mapping, Sequence
 
-from mcap.exceptions import McapError
-from mcap.records import Attachment, Chunk, Footer, Metadata
-from mcap.records import Message as McapMessage
-from mcap.records import Channel as McapChannel
-from mcap.records import Schema as McapSchema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 _TIME = {"type": "object", "title": "time",
@@ -102,12 +102,20 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                        "yaw": {"type": "number"}}},
     "lab.Outcome": {
         "title": "lab.Outcome", "type": "object",
-        "description": "Result of one repetition: final block centre against the plan [m]",
+        "description": "Result of one repetition: final block centre against the plan [m], "
+                       "contact force and tracking (lab.metrics); of a time-scaling rung: "
+                       "its tracking error",
         "properties": {"final_position": {"type": "array", "items": {"type": "number"}},
                        "planned_final_position": {"type": "array", "items": {"type": "number"}},
                        "target": {"type": "array", "items": {"type": "number"}},
                        "window": {"type": "number"}, "error_m": {"type": "number"},
-                       "within_target": {"type": "boolean"}}},
+                       "within_target": {"type": "boolean"},
+                       "peak_force_N": {"type": "number"},
+                       "impulse_measured_Ns": {"type": "number"},
+                       "max_tracking_error_rad": {"type": "number"},
+                       "max_tracking_error_per_joint_rad": {"type": "array",
+                                                            "items": {"type": "number"}},
+                       "ok": {"type": "boolean"}}},
     "foxglove.Log": {
         "title": "foxglove.Log", "type": "object",
         "description": "A log message (plus lab fields kind, drive)",
@@ -140,16 +148,75 @@ def _num(x) -> float | None:
     return x if x - x == 0.0 else None
 
 
+def _jf(x) -> str:
+    """A float as json.dumps(allow_nan=True) writes it."""
+    x = float(x)
+    if x - x == 0.0:
+        return repr(x)
+    return "NaN" if x != x else ("Infinity" if x > 0 else "-Infinity")
+
+
 def stamp(t_ns: int) -> dict[str, int]:
     """ns -> Foxglove ``{sec, nsec}``."""
     t = int(t_ns)
     return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
 
 
+_MESSAGE = struct.Struct("<BQHIQQ")     # MCAP message record: opcode, length, channel, seq, times
+
+
+class _MessageSink:
+    """``Writer.add_message`` at a fraction of its cost: the message record packed with one
+    ``struct`` call into the open chunk, chunk and file statistics kept as the writer keeps
+    them.  It relies on the mcap 1.x writer's internals (checked here); without them every
+    message goes through the public call."""
+
+    def __init__(self, writer: Writer):
+        self.w = writer
+        cb = getattr(writer, "_Writer__chunk_builder", None)
+        self.fast = (cb is not None and hasattr(getattr(cb, "record_writer", None), "_buffer")
+                     and hasattr(cb, "message_indices")
+                     and hasattr(getattr(writer, "_Writer__statistics", None),
+                                 "channel_message_counts"))
+
+    def add(self, ch: int, t: int, data: bytes, seq: int) -> None:
+        w = self.w
+        if not self.fast:
+            w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=seq)
+            return
+        cb, st = w._Writer__chunk_builder, w._Writer__statistics
+        buf = cb.record_writer._buffer
+        index = cb.message_indices.get(ch)
+        if index is None:
+            index = cb.message_indices[ch] = MessageIndex(channel_id=ch, records=[])
+        index.records.append((t, buf.tell()))
+        buf.write(_MESSAGE.pack(0x05, 22 + len(data), ch, seq, t, t))
+        buf.write(data)
+        if cb.num_messages == 0 or t < cb.message_start_time:
+            cb.message_start_time = t
+        if t > cb.message_end_time:
+            cb.message_end_time = t
+        cb.num_messages += 1
+        if st.message_count == 0 or t < st.message_start_time:
+            st.message_start_time = t
+        if t > st.message_end_time:
+            st.message_end_time = t
+        st.channel_message_counts[ch] += 1
+        st.message_count += 1
+
+
+def run_file_name(step: str, repetition: int | None = None, k: float = 1.0) -> str:
+    """A file in a run folder (the runner's, the report's): ``<step>_rep<NN>.mcap`` per
+    repetition, ``<step>_k<k>.mcap`` per time scale (``execute_rep01.mcap``,
+    ``time_scaling_k1.50.mcap``)."""
+    return (f"{step}_rep{repetition:02d}.mcap" if repetition is not None
+            else f"{step}_k{k:.2f}.mcap")
+
+
 def run_file_path(directory: str | os.PathLike, run: str, repetition: int | None = None,
                   when: datetime | None = None) -> Path:
-    """``<directory>/<run>[_rep<NNN>]_<UTC timestamp>.mcap`` (one file per run
-    or repetition)."""
+    """A recording outside a run folder: ``<directory>/<run>[_rep<NNN>]_<UTC timestamp>.mcap``
+    (one file per run or repetition)."""
     when = when or datetime.now(timezone.utc)
     rep = "" if repetition is None else f"_rep{repetition:03d}"
     return Path(directory) / f"{run}{rep}_{when.strftime('%Y%m%dT%H%M%S%fZ')}.mcap"
@@ -176,6 +243,8 @@ class Recorder:
         # chunk only when full but never flushes the file object).
         self._w = Writer(self._fh, chunk_size=1 << 62, compression=comp)
         self._w.start(profile=profile, library="cio-lab recorder")
+        self._sink = _MessageSink(self._w)
+        self._names: dict[tuple, list[str]] = {}
         self.chunk_size = int(chunk_size)
         self.flush_every = flush_every
         self.fsync = fsync
@@ -205,13 +274,25 @@ class Recorder:
         :meth:`register_schema`)."""
         t = self._time_ns() if t_ns is None else int(t_ns)
         data = json.dumps(msg, separators=(",", ":"), allow_nan=True).encode()
+        self._add(topic, data, t, schema_name or TOPICS.get(topic))
+
+    def log_foxglove(self, topic: str, message, t_ns: int) -> None:
+        """Write one foxglove-sdk message (``foxglove.messages.*``), protobuf-encoded with the
+        SDK's own schema, as Foxglove's panels read it."""
+        self._add(topic, message.encode(), int(t_ns), type(message).get_schema)
+
+    def _add(self, topic: str, data: bytes, t: int, schema) -> None:
+        """Append one message; ``schema``: a JSON schema's name, or the foxglove-sdk
+        ``get_schema`` of a protobuf message (used when the topic's channel is new)."""
         with self._lock:
-            self._check_open()
+            if self._closed:
+                self._check_open()
             ch = self._channels.get(topic)
             if ch is None:
-                ch = self._register_channel(topic, schema_name or TOPICS.get(topic))
+                ch = (self._register_protobuf(topic, schema()) if callable(schema)
+                      else self._register_channel(topic, schema))
             seq = self._seq[ch] = self._seq[ch] + 1
-            self._w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=seq)
+            self._sink.add(ch, t, data, seq)
             self.messages_written += 1
             self._pending_msgs += 1
             self._pending_bytes += len(data) + 31
@@ -226,25 +307,31 @@ class Recorder:
 
     # ------------------------------------------------------------ typed API
     def log_can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
-        self.log(f"/can/{direction}", {"timestamp": stamp(t_ns), "direction": direction,
-                                       "id": int(arbitration_id), "dlc": len(data),
-                                       "data": bytes(data).hex()}, t_ns)
+        if direction not in ("tx", "rx"):
+            raise ValueError(f"CAN direction {direction!r}: 'tx' or 'rx'")
+        self._log_text(f"/can/{direction}", t_ns, f'"direction":"{direction}",'
+                       f'"id":{int(arbitration_id)},"dlc":{len(data)},'
+                       f'"data":"{bytes(data).hex()}"')
 
     def log_joint_states(self, names: Sequence[str], positions: Sequence[float],
                          velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
         # foxglove.JointState: position/velocity/effort are optional -> omitted if NaN
-        joints = [{k: x for k, x in (("name", n), ("position", _num(p)), ("velocity", _num(v)),
-                                     ("effort", _num(e))) if x is not None}
-                  for n, p, v, e in zip(names, positions, velocities, efforts)]
-        self.log("/joint_states", {"timestamp": stamp(t_ns), "joints": joints}, t_ns)
+        joints = ",".join(
+            "{" + ",".join([f'"name":{n}'] + [f'"{k}":{x!r}' for k, x in
+                                               (("position", _num(p)), ("velocity", _num(v)),
+                                                ("effort", _num(e))) if x is not None]) + "}"
+            for n, p, v, e in zip(self._json_names(names), positions, velocities, efforts))
+        self._log_text("/joint_states", t_ns, '"joints":[' + joints + "]")
 
     def log_reference(self, names: Sequence[str], positions: Sequence[float],
                       velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
                       torque_ff: Sequence[float], t_ns: int) -> None:
-        joints = [{"name": n, "position": float(p), "velocity": float(v), "kp": float(a),
-                   "kd": float(b), "effort": float(e)}
-                  for n, p, v, a, b, e in zip(names, positions, velocities, kp, kd, torque_ff)]
-        self.log("/controller/reference", {"timestamp": stamp(t_ns), "joints": joints}, t_ns)
+        joints = ",".join(
+            f'{{"name":{n},"position":{_jf(p)},"velocity":{_jf(v)},"kp":{_jf(a)},'
+            f'"kd":{_jf(b)},"effort":{_jf(e)}}}'
+            for n, p, v, a, b, e in zip(self._json_names(names), positions, velocities, kp, kd,
+                                        torque_ff))
+        self._log_text("/controller/reference", t_ns, '"joints":[' + joints + "]")
 
     def log_drive_status(self, names: Sequence[str], temperatures_c: Sequence[float | None],
                          error_codes: Sequence[int | None], t_ns: int) -> None:
@@ -255,12 +342,27 @@ class Recorder:
 
     def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
                    ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
-        w = [_num(x) for x in wrench]
-        self.log("/ft/wrench", {"timestamp": stamp(t_ns), "frame_id": frame_id,
-                                "force": {"x": w[0], "y": w[1], "z": w[2]},
-                                "torque": {"x": w[3], "y": w[4], "z": w[5]},
-                                "rdt_sequence": int(rdt_sequence),
-                                "ft_sequence": int(ft_sequence), "status": int(status)}, t_ns)
+        w = ["null" if x is None else repr(x) for x in (_num(x) for x in wrench)]
+        self._log_text("/ft/wrench", t_ns,
+                       f'"frame_id":{json.dumps(frame_id)},'
+                       f'"force":{{"x":{w[0]},"y":{w[1]},"z":{w[2]}}},'
+                       f'"torque":{{"x":{w[3]},"y":{w[4]},"z":{w[5]}}},'
+                       f'"rdt_sequence":{int(rdt_sequence)},"ft_sequence":{int(ft_sequence)},'
+                       f'"status":{int(status)}')
+
+    # the per-cycle messages are formatted, not json.dumps'd (they are most of a cycle's cost)
+    def _log_text(self, topic: str, t_ns: int, fields: str) -> None:
+        """One message ``{"timestamp": {sec, nsec}, <fields>}`` on a known topic."""
+        t = int(t_ns)
+        text = f'{{"timestamp":{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}},{fields}}}'
+        self._add(topic, text.encode(), t, TOPICS[topic])
+
+    def _json_names(self, names: Sequence[str]) -> list[str]:
+        key = tuple(names)
+        out = self._names.get(key)
+        if out is None:
+            out = self._names[key] = [json.dumps(str(n)) for n in key]
+        return out
 
     def log_ft_sample(self, sample) -> None:
         """Adapter for ``drivers.ati_netft.NetFT(on_sample=recorder.log_ft_sample)``."""
@@ -334,7 +436,17 @@ class Recorder:
             sid = self._w.register_schema(schema_name, "jsonschema",
                                           json.dumps(self._schema_defs[schema_name]).encode())
             self._schemas[schema_name] = sid
-        ch = self._w.register_channel(topic, "json", sid)
+        return self._new_channel(topic, "json", sid)
+
+    def _register_protobuf(self, topic: str, schema) -> int:
+        sid = self._schemas.get(schema.name)
+        if sid is None:
+            sid = self._schemas[schema.name] = self._w.register_schema(
+                schema.name, schema.encoding, bytes(schema.data))
+        return self._new_channel(topic, "protobuf", sid)
+
+    def _new_channel(self, topic: str, encoding: str, schema_id: int) -> int:
+        ch = self._w.register_channel(topic, encoding, schema_id)
         self._channels[topic] = ch
         self._seq[ch] = 0
         return ch
@@ -350,109 +462,9 @@ class Recorder:
         self._pending_bytes = 0
 
 
-# ============================================================== reading
-@dataclass
-class RecordingContents:
-    messages: list[tuple[str, int, dict]] = field(default_factory=list)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    attachments: dict[str, tuple[str, bytes]] = field(default_factory=dict)
-    complete: bool = False  # footer reached (file closed properly)
+# reading lives in lab.recording; re-exported for the callers that know it from here
+from lab.recording import (MCAP_MAGIC, RecordingContents, read_messages,  # noqa: E402,F401
+                           read_recording)
 
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-
-class _StrictFile:
-    """File wrapper whose short reads count as end of file (a truncated record
-    then ends the stream instead of being parsed half)."""
-
-    def __init__(self, fh: BinaryIO):
-        self._fh = fh
-
-    def read(self, n: int = -1) -> bytes:
-        data = self._fh.read(n)
-        if n is not None and n >= 0 and len(data) < n:
-            return b""
-        return data
-
-
-def _iter_records(path: str | os.PathLike, state: dict) -> Iterator[Any]:
-    with open(path, "rb") as fh:
-        magic = fh.read(len(MCAP_MAGIC))
-        if len(magic) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(magic):
-            return  # killed before the header was written: nothing to read
-        if magic != MCAP_MAGIC:
-            raise ValueError(f"{path}: not an MCAP file (magic {magic!r})")
-        reader = StreamReader(_StrictFile(fh), skip_magic=True, emit_chunks=True,
-                              record_size_limit=1 << 31)
-        it = reader.records
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
-                return
-            except (McapError, ValueError, struct.error, UnicodeDecodeError):
-                return  # truncated / torn tail: stop cleanly
-            if isinstance(rec, Chunk):
-                try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except Exception:  # noqa: BLE001 - torn or corrupt last chunk
-                    return
-                yield from inner
-            else:
-                if isinstance(rec, Footer):
-                    state["complete"] = fh.read(len(MCAP_MAGIC)) == MCAP_MAGIC
-                yield rec
-
-
-def _decode_stream(path) -> Iterator[tuple[str, Any]]:
-    state: dict = {}
-    schemas: dict[int, McapSchema] = {}
-    channels: dict[int, McapChannel] = {}
-    for rec in _iter_records(path, state):
-        if isinstance(rec, McapSchema):
-            schemas[rec.id] = rec
-        elif isinstance(rec, McapChannel):
-            channels[rec.id] = rec
-        elif isinstance(rec, McapMessage):
-            ch = channels.get(rec.channel_id)
-            if ch is None:
-                continue
-            if ch.message_encoding != "json":
-                yield "message", (ch.topic, rec.log_time, {"_raw": rec.data})
-                continue
-            yield "message", (ch.topic, rec.log_time, json.loads(rec.data))
-        elif isinstance(rec, Metadata):
-            yield "metadata", (rec.name, dict(rec.metadata))
-        elif isinstance(rec, Attachment):
-            yield "attachment", (rec.name, rec.media_type, rec.data)
-    yield "end", state.get("complete", False)
-
-
-def read_messages(path: str | os.PathLike) -> Iterator[tuple[str, int, dict]]:
-    """Yield ``(topic, log_time_ns, decoded dict)`` in file order from a
-    complete or truncated MCAP (stops cleanly at the last complete record /
-    chunk; a torn chunk is dropped whole)."""
-    for kind, payload in _decode_stream(path):
-        if kind == "message":
-            yield payload
-
-
-def read_recording(path: str | os.PathLike) -> RecordingContents:
-    """Everything readable in one pass: messages, metadata, attachments and
-    whether the file is complete (closed properly)."""
-    out = RecordingContents()
-    for kind, payload in _decode_stream(path):
-        if kind == "message":
-            out.messages.append(payload)
-        elif kind == "metadata":
-            out.metadata[payload[0]] = payload[1]
-        elif kind == "attachment":
-            out.attachments[payload[0]] = (payload[1], payload[2])
-        elif kind == "end":
-            out.complete = bool(payload)
-    return out
-
-
-__all__ = ["Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
-           "read_recording", "run_file_path", "stamp"]
+__all__ = ["MCAP_MAGIC", "Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
+           "read_recording", "run_file_name", "run_file_path", "stamp"]

@@ -1,9 +1,10 @@
 """A plan tracked in pybullet, and what became of the block (the simulations of §5.2 and §6.2).
 
 :func:`simulate` runs one plan in a fresh :class:`lab.world.World` under the tracking
-controller (4.13)–(4.15), past the horizon until the block has come to rest, and returns a
-:class:`SimOutcome`: time series, the block's final pose against the plan's, the contact impulse
-∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  :func:`ablation` does thesis
+controller (4.13)–(4.15) — the rigs' control loop :func:`lab.tracking.track`, on the world
+wrapped as a :class:`DirectPlant` — past the horizon until the block has come to rest, and
+returns a :class:`SimOutcome`: time series, the block's final pose against the plan's, the
+contact impulse ∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  :func:`ablation` does thesis
 §6.2's comparison (Figs 6.4/6.5): the same experiment planned with and without Newton's
 restitution law (4.19), both simulated.  :class:`Randomization` perturbs a repetition (friction,
 mass, placement, yaw, force-sensor noise), seeded.
@@ -12,6 +13,7 @@ pybullet is imported only when a world is built, so loading protocols stays ligh
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -19,8 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from lab import metrics
 from lab.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
-from lab.controller import ControllerConfig, TrackingController
+from lab.controller import ControllerConfig
+from lab.tracking import settled, track
+from planners.objects.block import push_normal
 from planners.plan import Plan, PlanError
 
 
@@ -60,16 +65,22 @@ class SimOutcome:
     perturbation: Perturbation
     settings: dict = field(default_factory=dict)
     other_link_contacts: dict = field(default_factory=dict)   # link -> impulse [N·s]
+    first_contact_s: float = 0.0          # the plan's first contact [s]
 
     @property
     def error_m(self) -> float:
         """Distance of the final block centre from where the plan left it [m]."""
-        return float(np.linalg.norm(self.final_block_pose[:2] - self.planned_final_block_position))
+        return metrics.final_error(self.final_block_pose, self.planned_final_block_position)
 
     @property
     def within_target(self) -> bool:
         """Final centre inside target ± window on both axes (the plan's own criterion)."""
-        return bool(np.all(np.abs(self.final_block_pose[:2] - self.target) <= self.window + 1e-9))
+        return metrics.within_target(self.final_block_pose, self.target, self.window)
+
+    @functools.cached_property
+    def measured_contact(self) -> dict[str, float]:
+        """Peak force and impulse of the noisy normal force, as the runner measures them."""
+        return metrics.contact(self.t, self.normal_force_measured, self.first_contact_s)
 
     @property
     def success(self) -> bool:
@@ -96,7 +107,7 @@ class SimOutcome:
             "max_block_tilt_rad": self.max_tilt_rad,
             "impulse_plan_Ns": self.impulse_plan_Ns, "impulse_sim_Ns": self.impulse_sim_Ns,
             "impulse_ratio": self.impulse_ratio,
-            "impulse_measured_Ns": float(np.sum(self.normal_force_measured) * self._dt),
+            **self.measured_contact,
             "max_normal_force_N": float(np.max(self.normal_force, initial=0.0)),
             "max_tracking_error_rad": self.max_tracking_error_rad.tolist(),
             "max_abs_torque_Nm": self.max_abs_torque.tolist(),
@@ -113,31 +124,22 @@ class SimOutcome:
             "settings": self.settings,
         }
 
-    @property
-    def _dt(self) -> float:
-        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
-
 
 # ------------------------------------------------------------------------------ running
-def _limit(value, n: int):
-    """A per-joint limit given as one number, one per joint, or None (not given)."""
-    return None if value is None else np.broadcast_to(np.asarray(value, float), (n,))
-
-
-def check_plan(plan: Plan, robot, task, source: str = "<plan>", model=None) -> None:
+def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) -> None:
     """Refuse a plan that must not move the arm, or that belongs to another set-up: not solved,
-    other joints, start or horizon, or torques, velocities or positions beyond the limits.
-    ``robot`` is the protocol's RobotConfig; with ``model`` (its RobotModel) the limits are the
-    model's, URDF joint limits included."""
+    other joints, start or horizon, torques, velocities or positions beyond the robot model's
+    limits (the protocol's, capped by the URDF's), or other links too near the block.
+    ``robot_cfg`` is the protocol's RobotConfig; ``model`` its RobotModel when already built."""
     if not plan.usable:
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
-    if tuple(plan.joint_names) != tuple(robot.actuated_joints):
+    if tuple(plan.joint_names) != tuple(robot_cfg.actuated_joints):
         raise PlanError(source, "joint_names", f"plan is for joints {list(plan.joint_names)}, the "
-                        f"protocol's robot has {list(robot.actuated_joints)}")
-    if not np.allclose(plan.q[0], robot.q_start, atol=1e-6):
+                        f"protocol's robot has {list(robot_cfg.actuated_joints)}")
+    if not np.allclose(plan.q[0], robot_cfg.q_start, atol=1e-6):
         raise PlanError(source, "arrays.q", f"plan starts at q = {plan.q[0].round(4).tolist()}, "
-                        f"the protocol's robot.q_start is {list(robot.q_start)}")
+                        f"the protocol's robot.q_start is {list(robot_cfg.q_start)}")
     start = np.array([plan.signals["block_x"][0], plan.signals["block_y"][0]])
     if not np.allclose(start, task.block.start, atol=1e-6):
         raise PlanError(source, "signals.block_x/y", f"plan's block starts at {start.round(4)}, "
@@ -146,16 +148,14 @@ def check_plan(plan: Plan, robot, task, source: str = "<plan>", model=None) -> N
     if abs(plan.horizon - horizon) > 1e-6 * max(1.0, horizon):
         raise PlanError(source, "arrays.t", f"plan lasts {plan.horizon:g} s, the protocol's "
                         f"task.horizon is {task.horizon:g} s (× time scale {plan.time_scale:g})")
-    n = plan.q.shape[1]
-    tau_max = model.tau_max if model is not None else _limit(robot.torque_limit, n)
-    v_max = model.v_max if model is not None else _limit(robot.velocity_limit, n)
-    bounds = [("tau", plan.tau, -tau_max, tau_max, "robot.torque_limit", "N·m"),
-              ("v", plan.v, -v_max, v_max, "robot.velocity_limit", "rad/s")]
-    if model is not None:
-        bounds.append(("q", plan.q, model.q_lower, model.q_upper, "the URDF joint limits", "rad"))
+    from planners.clearance import Clearance
+    from planners.problem import build_robot
+    model = model if model is not None else build_robot(robot_cfg, source)
+    bounds = [("tau", plan.tau, -model.tau_max, model.tau_max, "robot.torque_limit", "N·m"),
+              ("v", plan.v, -model.v_max, model.v_max, "robot.velocity_limit", "rad/s"),
+              ("q", plan.q, model.q_lower, model.q_upper,
+               "the joint limits (robot.q_min/q_max within the URDF joint limits)", "rad")]
     for name, x, lo, hi, what, unit in bounds:
-        if lo is None:
-            continue
         slack = 1e-6 * (1.0 + np.abs(hi))
         bad = np.flatnonzero(np.any((x < lo - slack) | (x > hi + slack), axis=0))
         if bad.size:
@@ -163,64 +163,80 @@ def check_plan(plan: Plan, robot, task, source: str = "<plan>", model=None) -> N
             raise PlanError(source, f"arrays.{name}", f"joint {plan.joint_names[j]} spans "
                             f"{x[:, j].min():.4g} … {x[:, j].max():.4g} {unit}, beyond {what} "
                             f"({lo[j]:.4g} … {hi[j]:.4g} {unit}): the plan is not for this robot")
-    from planners.clearance import Clearance
-    from planners.problem import build_robot
     yaw = plan.q_obj[:, 2]
     centres = np.c_[plan.signals["block_x"], plan.signals["block_y"]]
-    close = Clearance(model if model is not None else build_robot(robot, source)).check(plan.q, centres, yaw, task.block.size)
+    close = Clearance(model).check(plan.q, centres, yaw, task.block.size)
     if close:
         raise PlanError(source, "arrays.q", "links other than the tool come nearer to the block "
                         "than their margin: " + ", ".join(f"{k} {v * 1000:.0f} mm" for k, v in
                                                           sorted(close.items())))
 
 
-def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerConfig(),
+class DirectPlant:
+    """A pybullet world as a :class:`lab.tracking.Plant`: the drives' law
+    τ = τ_ff + k_p (q_ref − q) + k_d (q̇_ref − q̇) evaluated on the host from the world's own
+    state and applied as joint torques, saturated at ±τ_max (no bus, no sensor noise)."""
+
+    def __init__(self, world, tau_max, pace: bool = False):
+        self.world = world
+        self.tau_max = np.broadcast_to(np.asarray(tau_max, float), (world.n_joints,))
+        self.pace, self.t_wall = pace, time.perf_counter()
+        self.normal_force: list[float] = []       # mean tool–block F_n per period [N]
+        self.saturated_steps = 0
+
+    def read(self):
+        return self.world.joint_state()[:2]
+
+    def cycle(self, cmd):
+        w = self.world
+        q, v, _ = w.joint_state()
+        tau = cmd.tau_ff + cmd.kp * (cmd.p_ref - q) + cmd.kd * (cmd.v_ref - v)
+        out = np.clip(tau, -self.tau_max, self.tau_max)
+        self.saturated_steps += bool(np.any(out != tau))
+        w.set_torques(out)
+        w.step()
+        self.normal_force.append(w.last_normal_force)
+        if self.pace:                                 # watchable: pace to real time
+            time.sleep(max(0.0, w.t - (time.perf_counter() - self.t_wall)))
+        return w.joint_state()
+
+    def wrench(self) -> np.ndarray:
+        return np.r_[self.world.contact_force_on_tool(), 0.0, 0.0, 0.0]
+
+
+def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = ControllerConfig(),
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
-             source: str = "<plan>") -> SimOutcome:
-    """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc."""
+             source: str = "<plan>", perturbation: Perturbation | None = None) -> SimOutcome:
+    """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc.
+    ``perturbation`` gives the world's values instead of a draw from ``sim.randomization``
+    (the seed then only drives the force-sensor noise)."""
     from lab.world import BlockSpec, World
     from planners.problem import build_robot
 
-    check_plan(plan, robot, task, source)
+    robot_model = build_robot(robot_cfg, source)
+    check_plan(plan, robot_cfg, task, source, robot_model)
+    tau_max = robot_model.tau_max
     rng = np.random.default_rng(seed)
     mu = task.block.mu_s if sim.mu_s is None else sim.mu_s
-    pert = sim.randomization.sample(rng, mu, task.block.mass)
+    pert = sim.randomization.sample(rng, mu, task.block.mass)   # drawn always: same noise stream
+    pert = pert if perturbation is None else perturbation
     block = BlockSpec.from_task(task, mu=pert.mu_s, mass=pert.mass, offset=pert.offset,
                                 yaw_offset=pert.yaw_offset)
-    tau_max = build_robot(robot, source).tau_max
-    ctrl = TrackingController(plan, controller, tau_max)
     t_wall = time.perf_counter()
-    world = World(robot, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
+    world = World(robot_cfg, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
                   control_dt=controller.dt, tool_friction=sim.tool_friction,
                   solver_iterations=sim.solver_iterations, block_model=sim.block_model, gui=gui,
                   source=source)
-    dt = world.dt
-    t_end = plan.horizon + sim.max_settle_s
-    rest_needed = max(1, int(math.ceil(sim.rest_time / dt - 1e-9)))
-    rows: dict[str, list] = {k: [] for k in
-                             ("t", "q", "v", "tau", "q_ref", "F", "pose", "tilt", "tool")}
-    still, at_rest = 0, False
+    rows: dict[str, list] = {"pose": [], "tilt": [], "tool": []}
+
+    def observe(i: int) -> None:                     # the block and the tool at t_i
+        rows["pose"].append(world.block_pose()), rows["tilt"].append(world.block_tilt())
+        rows["tool"].append(world.tool_position())
     try:
-        while True:
-            t = world.t
-            q, v, _ = world.joint_state()
-            tau = ctrl.torque(t, q, v)
-            rows["t"].append(t), rows["q"].append(q), rows["v"].append(v)
-            rows["tau"].append(tau), rows["q_ref"].append(ctrl.last_reference.q)
-            rows["pose"].append(world.block_pose()), rows["tilt"].append(world.block_tilt())
-            rows["tool"].append(world.tool_position())
-            world.set_torques(tau)
-            world.step()
-            rows["F"].append(world.last_normal_force)
-            if gui:                                   # watchable: pace to real time
-                time.sleep(max(0.0, world.t - (time.perf_counter() - t_wall)))
-            if world.t >= plan.horizon - 1e-12:
-                still = still + 1 if world.block_speed() < sim.rest_speed else 0
-                if still >= rest_needed:
-                    at_rest = True
-                    break
-            if world.t >= t_end - 1e-12:
-                break
+        plant = DirectPlant(world, tau_max, pace=gui)
+        rest = settled(world.block_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
+        run = track(plant, plan, controller, tau_max, push_normal(task.block.yaw),
+                    until=rest, timeout_s=sim.max_settle_s, on_cycle=observe)
         final = world.block_pose()
         tilt = world.block_tilt()
         impulse = world.impulse
@@ -230,19 +246,21 @@ def simulate(plan: Plan, robot, task, controller: ControllerConfig = ControllerC
         world.close()
     wall = time.perf_counter() - t_wall
     arr = {k: np.asarray(v, float) for k, v in rows.items()}
-    noise = rng.standard_normal(len(arr["F"])) * pert.force_noise
-    err = np.abs(arr["q_ref"] - arr["q"])
+    force = np.asarray(plant.normal_force, float)
+    noise = rng.standard_normal(len(force)) * pert.force_noise
     return SimOutcome(
-        t=arr["t"], q=arr["q"], v=arr["v"], tau=arr["tau"], q_ref=arr["q_ref"],
-        normal_force=arr["F"], normal_force_measured=arr["F"] + noise, block_pose=arr["pose"],
+        t=run.t, q=run.q, v=run.v, tau=run.tau, q_ref=run.q_ref,
+        normal_force=force, normal_force_measured=force + noise, block_pose=arr["pose"],
         block_tilt=arr["tilt"], tool_position=arr["tool"], final_block_pose=final,
         planned_final_block_position=plan.final_object_position.copy(),
         target=np.asarray(plan.target, float), window=plan.window,
         impulse_plan_Ns=plan.impulse(), impulse_sim_Ns=float(impulse),
-        max_tracking_error_rad=err.max(axis=0), max_abs_torque=np.abs(arr["tau"]).max(axis=0),
-        torque_limit=tau_max, saturated_steps=ctrl.saturated_steps,
-        at_rest=at_rest, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
+        max_tracking_error_rad=run.max_tracking_error,
+        max_abs_torque=np.abs(run.tau).max(axis=0),
+        torque_limit=tau_max, saturated_steps=plant.saturated_steps,
+        at_rest=rest.done, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
         simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
+        first_contact_s=metrics.first_contact_s(plan),
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
                   "control_rate_hz": controller.rate_hz, "mu_s": block.mu, "mass": block.mass,
                   "tool_friction": sim.tool_friction},

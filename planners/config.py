@@ -8,9 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from planners.constants import REPO
 from planners.schema import option
-
-REPO = Path(__file__).resolve().parent.parent
 
 #: ε ladder for φλ ≤ ε and the other products; the last rung is what the residual checks see.
 DEFAULT_SCHEDULE = (1e-3, 1e-5, 1e-7)

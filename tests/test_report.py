@@ -2,8 +2,10 @@
 reported from their MCAP files alone (figures, CSVs, self-contained HTML, KF/RTS force)."""
 from __future__ import annotations
 
+import html
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -402,3 +404,80 @@ def test_cli_empty_folder_and_success(tmp_path, plan, capsys):
     printed = capsys.readouterr().out.strip().splitlines()
     assert printed[-1] == str(out / "report.html")
     assert (out / "report.html").is_file() and (out / "repetitions.csv").is_file()
+
+
+# ------------------------------------------------------------------------------ in a browser
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+#: written into the page after load: the viewport, the page's width, each image and table
+_MEASURE = """<script>window.addEventListener("load", () => {
+  const vw = document.documentElement.clientWidth, out = {viewport: vw,
+    scroll_width: document.documentElement.scrollWidth, images: [], tables: []};
+  for (const im of document.images) out.images.push({alt: im.alt, loaded: im.complete &&
+    im.naturalWidth > 0, right: im.getBoundingClientRect().right});
+  for (const t of document.querySelectorAll("table")) out.tables.push({
+    right: t.getBoundingClientRect().right, scroll: t.scrollWidth, client: t.clientWidth});
+  const pre = document.createElement("pre");
+  pre.id = "measured"; pre.textContent = JSON.stringify(out); document.body.append(pre);
+});</script>"""
+
+
+def _measure_in_chromium(page: Path, tmp: Path, width: int) -> dict:
+    probe = tmp / f"probe_{width}.html"
+    probe.write_text(page.read_text().replace("</body>", _MEASURE + "</body>"))
+    r = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                        "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync",
+                        f"--user-data-dir={tmp / f'profile_{width}'}",
+                        f"--window-size={width},900", "--virtual-time-budget=10000",
+                        "--dump-dom", probe.as_uri()],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    found = re.search(r'<pre id="measured">(.*?)</pre>', r.stdout, re.S)
+    assert found, "the measuring script did not run: " + r.stdout[-500:]
+    return json.loads(html.unescape(found.group(1)))
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (`make test` installs it "
+                                               "as root: apt-get install -y chromium)")
+@pytest.mark.parametrize("width", [1280, 800])
+def test_report_page_in_headless_chromium(single, tmp_path, width):
+    """Every figure loads and nothing is wider than the window: no sideways scrolling."""
+    _, rep = single
+    m = _measure_in_chromium(rep.html, tmp_path, width)
+    assert len(m["images"]) == len(rep.figures)
+    assert all(im["loaded"] for im in m["images"]), m["images"]
+    assert m["scroll_width"] <= m["viewport"], m
+    assert all(im["right"] <= m["viewport"] + 0.5 for im in m["images"]), m["images"]
+    assert m["tables"] and all(t["scroll"] <= t["client"] and t["right"] <= m["viewport"] + 0.5
+                               for t in m["tables"]), m["tables"]
+
+
+def test_extra_sections_are_appended(tmp_path, plan):
+    """The hook for optional sections: a ready Section, and a function of the repetitions
+    table that draws its own figure (or returns None to add nothing)."""
+    d = make_run_dir(tmp_path, plan, errors=(0.02, 0.06), ladder=())
+    png = tmp_path / "overlay.png"
+
+    def overlay(reps: pd.DataFrame, out: Path):
+        from matplotlib.figure import Figure
+        fig = Figure(figsize=(4, 3))
+        fig.subplots().hist(reps["error_m"])
+        fig.savefig(png)
+        return R.Section("Predicted against measured", f"{len(reps)} repetitions",
+                         [(png, "look for the measured errors inside the predicted spread")])
+
+    rep = R.build_report([d], extra=[R.Section("Notes", "a plain paragraph"), overlay,
+                                     lambda reps, out: None])
+    text = rep.html.read_text()
+    assert text.index("<h2>Notes</h2>") < text.index("<h2>Predicted against measured</h2>")
+    assert "2 repetitions" in text and "inside the predicted spread" in text
+    assert text.count("data:image/png;base64,") == len(rep.figures) + 1
+
+
+def test_metrics_import_no_plotting_or_tables():
+    """Runner and `lab sim` use lab.metrics; it must not drag in matplotlib or pandas."""
+    code = ("import sys, lab.metrics, lab.runner, lab.sim; "
+            "print(sorted({'matplotlib', 'pandas'} & set(sys.modules)))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                       timeout=120, check=True)
+    assert r.stdout.strip() == "[]", r.stdout
