@@ -80,6 +80,11 @@ def cmd_plan(args) -> int:
     plan.source["protocol_name"] = proto.name
     plan_file.save(plan, out)
     summary = {**plan.summary(), "plan_path": str(out)}
+    iters = summary["iterations"] or 0
+    summary.update(solver=plan.solver.get("method"),
+                   cached_structure=plan.solver.get("cached_structure"),
+                   timing={"build_s": summary["build_time_s"], "solve_s": summary["solve_time_s"],
+                           "per_iteration_ms": 1e3 * summary["solve_time_s"] / max(iters, 1)})
     if args.mcap:                                  # to look at in Foxglove's 3D panel
         from lab.replay3d import export_plan
         b = proto.task.block

@@ -13,6 +13,8 @@ from planners.schema import option
 
 #: ε ladder for φλ ≤ ε and the other products; the last rung is what the residual checks see.
 DEFAULT_SCHEDULE = (1e-3, 1e-5, 1e-7)
+#: NLP solvers of the contact-mode re-solve (cold starts and the relaxed MPCC use IPOPT)
+METHODS = ("ipopt", "fatrop")
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,11 @@ class RobotConfig:
 
 @dataclass(frozen=True)
 class SolverConfig:
+    method: str = option(
+        "ipopt", choices=METHODS,
+        doc="NLP solver of the contact-mode (warm) re-solves: ipopt (IPOPT + MUMPS), or fatrop "
+            "(structure-exploiting interior point on the same NLP and compiled stage functions; "
+            "experimental, see bench/RESULTS.md); cold starts always use IPOPT + homotopy")
     hessian: str = option("exact", choices=("exact", "limited-memory"))
     schedule: tuple[float, ...] = option(DEFAULT_SCHEDULE, lo=0.0, hi=10.0,
                                          doc="relaxation ε ladder of the homotopy")

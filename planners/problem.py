@@ -10,17 +10,21 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 
 from planners import solve as S
 from planners.config import REPO, RobotConfig, SolverConfig  # noqa: F401  (re-exported)
+from planners.library import nearest
 from planners.ocp import MultipleShooting
 from planners.plan import Plan
 from planners.robot import RobotModel, RobotModelError
 from planners.schema import ConfigError, to_dict
 from planners.tasks import TASKS
+
+#: stage-vector block order of plans written before "variable_order" was recorded
+LEGACY_ORDER = ("tau", "q", "v", "lam", "extra")
 
 
 def build_robot(cfg: RobotConfig, source: str = "<protocol>") -> RobotModel:
@@ -54,7 +58,8 @@ class PlanningProblem:
             raise ConfigError(source, "task", str(exc)) from None
         self.ocp = MultipleShooting(self.task, task_cfg.stages, task_cfg.horizon, task_cfg.substeps)
         self.planner = S.Planner(self.ocp, S.SolverSettings(hessian=solver_cfg.hessian,
-                                                            max_iter=solver_cfg.max_iter))
+                                                            max_iter=solver_cfg.max_iter,
+                                                            method=solver_cfg.method))
         self.build_time_s = time.perf_counter() - t0
 
     # -- one attempt ---------------------------------------------------------------------------
@@ -81,7 +86,7 @@ class PlanningProblem:
         (S.branch_solve, the fast path), then the relaxed MPCC at the final ε; without them
         (another NLP size), the last two rungs of the homotopy."""
         x0 = self.stages_from_plan(warm).ravel()
-        lam = (warm.warm_start.get("lam_x"), warm.warm_start.get("lam_g"))
+        lam = (self._stored_lam_x(warm), warm.warm_start.get("lam_g"))
         n_g = self.ocp.n_constraints
         if lam[0] is not None and lam[0].size == x0.size and lam[1].size == n_g:
             result = S.branch_solve(self.planner, x0, pvec, lbx, ubx, *lam, hessian=hessian,
@@ -99,6 +104,22 @@ class PlanningProblem:
         return self._attempt(x0, pvec, lbx, ubx, hessian, on_step,
                              schedule=self.solver_cfg.schedule[-2:])
 
+    def _stored_lam_x(self, warm: Plan):
+        """A stored plan's bound multipliers in this NLP's variable order (plans written before
+        the stage vector became [x_k, u_k] carry no order and used [τ, q, q̇, λ, e])."""
+        lam_x, L = warm.warm_start.get("lam_x"), self.task.layout
+        order = warm.solver.get("variable_order", LEGACY_ORDER)
+        if lam_x is None or list(order) == [b for b, _ in L.blocks]:
+            return lam_x
+        if sorted(order) != sorted(b for b, _ in L.blocks) or lam_x.size != self.ocp.n_vars:
+            return None
+        sizes, start, src = dict(L.blocks), 0, {}
+        for b in order:                            # where each block sat in the stored stage
+            src[b] = np.arange(start, start + sizes[b])
+            start += sizes[b]
+        stage = np.concatenate([src[b] for b, _ in L.blocks])
+        return lam_x.reshape(self.ocp.N, L.nz)[:, stage].ravel()
+
     def _miss(self, x, pvec, values) -> float:
         """Distance [m] of the final object position (as Plan.final_object_position) from the
         requested target."""
@@ -111,11 +132,17 @@ class PlanningProblem:
         return S.residuals(self.ocp, x, pvec, self.task.params.index("restitution"), lbx, ubx)
 
     def plan(self, seed: int = 0, warm: Plan | None = None, hessian: str | None = None,
-             on_step: Callable[[dict], None] | None = None, **param_overrides) -> Plan:
+             on_step: Callable[[dict], None] | None = None, library: Iterable[Plan] = (),
+             **param_overrides) -> Plan:
         """Solve; restart from fresh random guesses until success or the budget is spent.
 
-        ``param_overrides`` are NLP run-time parameters (mu_s, mass, eps_n, restitution,
-        window, terminal_weight) or ``target=(x, y)``; ``x_init`` replaces the initial state.
+        Without ``warm``, the nearest solved plan of ``library`` with this structure (in the
+        NLP's parameters, planners.library) is the warm start, if there is one.
+
+        ``param_overrides`` are NLP run-time parameters (``task.params.names``: mu_s, mass,
+        eps_n, restitution, window, terminal_weight, h, block length/width/height, tool_radius,
+        min_tool_height, cost weights) or ``target=(x, y)``; ``x_init`` replaces the initial
+        state.
         """
         N, T = self.ocp.N, self.ocp.T
         x_init = param_overrides.pop("x_init", None)
@@ -125,6 +152,8 @@ class PlanningProblem:
         values = self.task.parameter_values(**param_overrides)
         pvec = self.task.params.vector(values)
         lbx, ubx = (a.ravel() for a in self.task.variable_bounds(N, x_init))
+        if warm is None:
+            warm = nearest(library, values, N, self.robot.joint_names)
         t0 = time.perf_counter()
         attempts, best = [], None
         rng = np.random.default_rng(seed)
@@ -164,6 +193,8 @@ class PlanningProblem:
             "objective": self.ocp.objective(result.x, pvec), "hessian": hessian or self.solver_cfg.hessian,
             "attempts": attempts, "history": result.history, "seed": seed,
             "warm_start": warm is not None, "size": self.ocp.count(),
+            "method": self.solver_cfg.method, "cached_structure": self.planner.cached_structure,
+            "variable_order": [b for b, _ in self.task.layout.blocks],
         }
         return plan
 
@@ -187,7 +218,7 @@ class PlanningProblem:
         q, v = Z[:, L.slice("q")], Z[:, L.slice("v")]
         sig = self.ocp.signals(x, pvec)
         return Plan(
-            t=np.arange(self.ocp.N) * self.ocp.h, tau=Z[:, L.slice("tau")], q=q[:, :nr],
+            t=np.arange(self.ocp.N) * values["h"], tau=Z[:, L.slice("tau")], q=q[:, :nr],
             v=v[:, :nr], q_obj=q[:, nr:], v_obj=v[:, nr:], lam=Z[:, L.slice("lam")][:, 0],
             friction=Z[:, L.slice("extra")][:, 0], phi=sig["phi"], psi=sig["psi"],
             joint_names=self.robot.joint_names, object_coordinates=self.task.block.q_names,
