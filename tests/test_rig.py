@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from lab import metrics
 from lab.rig import SimRig
 from lab.tracking import track
 from planners.objects.block import push_normal
@@ -28,6 +29,7 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
                     timeout_s=proto.sim.max_settle_s)
         force = run.force
         final = rig.world.block_pose()
+        delivered = rig.world.impulse              # what pybullet's tool contact delivered
         stats = rig.bus.stats
     finally:
         rig.close()
@@ -35,8 +37,14 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
     # references and torques, drive-side PD): 1.7 mm for the two-contact plan of the first
     # planner, 11.4 mm for the three-contact plan (stages 10, 12, 16) of the parameterised NLP
     assert np.linalg.norm(final[:2] - direct.final_block_pose[:2]) <= 0.015
-    # and the push was measured by the emulated F/T sensor over UDP (σ = 0.5 N noise)
-    dt = 1.0 / proto.controller.rate_hz
-    assert force.sum() * dt == pytest.approx(direct.impulse_sim_Ns, rel=0.1)
+    # the emulated F/T sensor over UDP (σ = 0.5 N noise, tared on one sample) measured the
+    # impulse the simulated contact delivered, over the contact windows (lab.metrics: a plain
+    # sum over the whole run also integrates the tare's offset, 0.11 N here), and that push is
+    # the direct run's
+    t = np.arange(1, len(force) + 1) / proto.controller.rate_hz
+    measured = metrics.contact(t, force, metrics.first_contact_s(plan))["impulse_measured_Ns"]
+    print(f"F/T {measured:.4f} N·s, delivered {delivered:.4f}, direct {direct.impulse_sim_Ns:.4f}")
+    assert measured == pytest.approx(delivered, rel=0.05)
+    assert delivered == pytest.approx(direct.impulse_sim_Ns, rel=0.1)
     assert set(stats.missed_replies.values()) == {0}
     print(f"rig vs direct: {np.linalg.norm(final[:2] - direct.final_block_pose[:2]) * 1e3:.2f} mm")
