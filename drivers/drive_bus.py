@@ -655,10 +655,9 @@ class DriveBus:
         if self.recorder is not None and len(missing) < len(self.drives):
             self.recorder.log_joint_states(self.names, [x.position for x in s],
                                            [x.velocity for x in s], [x.torque for x in s], t_ns)
-            log_status = getattr(self.recorder, "log_drive_status", None)
-            if status_changed and log_status is not None:
-                log_status(self.names, [x.temperature_c for x in s], [x.error_code for x in s],
-                           t_ns)
+            if status_changed and hasattr(self.recorder, "log_drive_status"):
+                self.recorder.log_drive_status(self.names, [x.temperature_c for x in s],
+                                               [x.error_code for x in s], t_ns)
         if check:
             for i, d in enumerate(self.drives):
                 if i in replies:

@@ -67,6 +67,8 @@ def cmd_plan(args) -> int:
     warm = preflight.warm_plan(args.warm, proto) if args.warm else None
     out = _out_path(Path(args.out) if args.out else default_plan_path(proto.name), "plan",
                     "--out")
+    if args.mcap:
+        _out_path(Path(args.mcap), "plan", "--mcap")     # before the solve, not after
     _eprint(f"building the NLP for {proto.name} …")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(args.protocol))
     size = problem.ocp.count()
@@ -189,7 +191,7 @@ def cmd_sim(args) -> int:
     try:
         with _stdout_to_stderr():               # pybullet's C code may print to fd 1
             out = sim.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
-                               seed=args.seed, gui=args.gui, source=source)
+                               seed=args.seed, gui=args.gui, source=source, robot_model=model)
     except WorldError as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT
@@ -248,7 +250,7 @@ def cmd_sweep(args) -> int:
                     quiet=args.quiet or args.json)
     doc = W.summarize(session.folder, session)
     if args.json:
-        print(json.dumps(doc, default=float))
+        print(_json(doc))
     else:
         e = doc["error_m"]
         print(f"{proto.name} {args.mode}: {doc['done']}/{doc['samples']} rows ok, "
@@ -316,6 +318,9 @@ def cmd_run(args) -> int:
     from lab.runner import RunAborted, Runner
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
+    if args.predict < 0:
+        raise ConfigError("lab run", "--predict", f"{args.predict}: expected a whole number ≥ 0 "
+                          "(0: use a matching predict sweep if one exists)")
     runner = Runner(proto, gui=args.gui, quiet=args.quiet,  # ... and robot, calibration: no folder yet
                     predict=args.predict)
     _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")

@@ -89,6 +89,10 @@ class SimConfig:
                                   "planner's 3-DOF block (6.1) with Coulomb friction μ m g")
     mu_s: float | None = option(None, lo=0.0, hi=2.0,
                                 doc="block–table friction override (default task.block.mu_s)")
+
+    def block_mu(self, task_mu: float) -> float:
+        """The simulated block–table μ_s: the override if set (0 included), else the task's."""
+        return task_mu if self.mu_s is None else self.mu_s
     tool_friction: float = option(0.0, lo=0.0, hi=2.0,
                                   doc="tool–block friction; 0 = frictionless as in the plan")
     solver_iterations: int = option(50, lo=1, hi=10000, doc="pybullet constraint iterations")

@@ -12,9 +12,9 @@ import json
 from pathlib import Path
 
 from planners import plan as plan_file
+from planners.constants import REPO
 from planners.schema import to_dict
 
-REPO = Path(__file__).resolve().parent.parent
 CACHE_DIR = REPO / "data" / "plans" / "cache"
 
 

@@ -203,7 +203,7 @@ class SimRig(Rig):
         self.world = World(robot_cfg, block, physics_dt=1.0 / sim.physics_rate_hz,
                            control_dt=1.0 / rate_hz, tool_friction=sim.tool_friction,
                            solver_iterations=sim.solver_iterations, block_model=sim.block_model,
-                           gui=gui)
+                           gui=gui, tau_max=robot_model.tau_max)
         clock = SimClock(rate_hz)
         channel = f"sim-{uuid.uuid4().hex}"
         cfg = bus_config(robot_model, rig, rate_hz, channel, "loopback")
@@ -244,7 +244,7 @@ class SimRig(Rig):
         return True                       # nobody to ask: the simulated procedure runs through
 
     def perturb(self, randomization, rng, mu_s, mass):
-        p = randomization.sample(rng, self.sim.mu_s or mu_s, mass)
+        p = randomization.sample(rng, self.sim.block_mu(mu_s), mass)
         self.world.set_block_properties(mu=p.mu_s, mass=p.mass)
         return p
 

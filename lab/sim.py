@@ -206,18 +206,20 @@ class DirectPlant:
 
 def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = ControllerConfig(),
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
-             source: str = "<plan>", perturbation: Perturbation | None = None) -> SimOutcome:
+             source: str = "<plan>", perturbation: Perturbation | None = None,
+             robot_model=None) -> SimOutcome:
     """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc.
     ``perturbation`` gives the world's values instead of a draw from ``sim.randomization``
-    (the seed then only drives the force-sensor noise)."""
+    (the seed then only drives the force-sensor noise); ``robot_model``: the protocol's
+    RobotModel when the caller has built it (built here otherwise)."""
     from lab.world import BlockSpec, World
     from planners.problem import build_robot
 
-    robot_model = build_robot(robot_cfg, source)
+    robot_model = robot_model if robot_model is not None else build_robot(robot_cfg, source)
     check_plan(plan, robot_cfg, task, source, robot_model)
     tau_max = robot_model.tau_max
     rng = np.random.default_rng(seed)
-    mu = task.block.mu_s if sim.mu_s is None else sim.mu_s
+    mu = sim.block_mu(task.block.mu_s)
     pert = sim.randomization.sample(rng, mu, task.block.mass)   # drawn always: same noise stream
     pert = pert if perturbation is None else perturbation
     block = BlockSpec.from_task(task, mu=pert.mu_s, mass=pert.mass, offset=pert.offset,
@@ -226,7 +228,7 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
     world = World(robot_cfg, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
                   control_dt=controller.dt, tool_friction=sim.tool_friction,
                   solver_iterations=sim.solver_iterations, block_model=sim.block_model, gui=gui,
-                  source=source)
+                  source=source, tau_max=tau_max)
     rows: dict[str, list] = {"pose": [], "tilt": [], "tool": []}
 
     def observe(i: int) -> None:                     # the block and the tool at t_i

@@ -17,7 +17,7 @@ import logging
 import os
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -32,9 +32,9 @@ from lab import sweep_tasks as T
 from lab.sweep_table import (BEST_PLAN, DEFINITION, RESULTS, SESSIONS, Session, Table,
                              is_sweep_dir, summarize)
 from planners import plan as plan_file
+from planners.constants import REPO
 from planners.schema import ConfigError, to_dict
 
-REPO = Path(__file__).resolve().parent.parent
 SWEEPS_DIR = REPO / "data" / "sweeps"
 
 
@@ -64,12 +64,8 @@ def planned_task(proto):
     the calibration file (a missing file is bad input: run `lab friction-id` first)."""
     if "friction" not in [s.name for s in proto.steps]:
         return proto.task
-    from calibration import friction as F
-    path = Path(proto.calibration)
-    path = path if path.is_absolute() else REPO / path
-    cal = F.load(path)
-    return replace(proto.task, block=replace(proto.task.block, mu_s=cal.mu_s,
-                                             mass=cal.block_mass))
+    from lab import preflight
+    return preflight.calibrated_task(proto)[1]       # checked against the task's ranges
 
 
 def plan_seed(proto) -> int:
@@ -174,11 +170,13 @@ def connect(scheduler: str | None = None, workers: int | None = None, timeout_s:
     plugin = QuietStdout()
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout=timeout_s)
+            connect_s = min(timeout_s, 10.0)                      # unreachable: fail fast
+            client = Client(scheduler, timeout=connect_s)
             client.wait_for_workers(1, timeout=timeout_s)
         except (OSError, TimeoutError) as exc:
             raise ConfigError("--scheduler", "scheduler", f"no scheduler with a worker at "
-                              f"{scheduler} within {timeout_s:g} s ({exc})") from None
+                              f"{scheduler} (connect {connect_s:g} s, a worker within "
+                              f"{timeout_s:g} s): {exc}") from None
         with client:
             client.register_plugin(plugin, name=QuietStdout.name)
             yield client
@@ -204,7 +202,7 @@ def _row(sweep: Sweep, r: int, point: dict) -> T.Row:
 
 
 def _perturbation(sweep: Sweep, r: int, task_cfg, point: dict):
-    mu = sweep.proto.sim.mu_s if sweep.proto.sim.mu_s is not None else task_cfg.block.mu_s
+    mu = sweep.proto.sim.block_mu(task_cfg.block.mu_s)
     return sweep.spec.perturbation(r, sweep.spreads, mu, task_cfg.block.mass, point)
 
 

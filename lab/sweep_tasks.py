@@ -108,6 +108,19 @@ def structure_key(robot_cfg, task_cfg, solver_cfg) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
+_MODELS: dict[str, object] = {}
+
+
+def robot_model(robot_cfg):
+    """This worker's RobotModel of ``robot_cfg`` (pinocchio + CasADi: built once per worker,
+    not per row)."""
+    from planners.problem import build_robot
+    k = json.dumps(to_dict(robot_cfg), sort_keys=True)
+    if k not in _MODELS:
+        _MODELS[k] = build_robot(robot_cfg)
+    return _MODELS[k]
+
+
 def planner(robot_cfg, task_cfg, solver_cfg, source: str = "<sweep>"):
     """This worker's PlanningProblem for the structure of (robot, task, solver), bound to
     ``task_cfg``'s run-time values: built on first use, a cheap view afterwards."""
@@ -162,7 +175,8 @@ def simulate_row(proto, task_cfg, plan, row: Row, perturbation: Perturbation) ->
     try:
         from lab import sim as S
         out = S.simulate(plan, proto.robot, task_cfg, proto.controller, proto.sim,
-                         seed=row.seed, source=f"sweep row {row.row}", perturbation=perturbation)
+                         seed=row.seed, source=f"sweep row {row.row}", perturbation=perturbation,
+                         robot_model=robot_model(proto.robot))
         row = replace(row, **_outcome_fields(out, task_cfg))
     except Exception as exc:                               # a row, not a lost task
         row = replace(row, status="error", message=f"{type(exc).__name__}: {exc}"[:500])

@@ -175,7 +175,10 @@ class World:
     def __init__(self, robot: RobotConfig, block: BlockSpec, *, q0=None, v0=None,
                  physics_dt: float = 1e-3, control_dt: float | None = None,
                  tool_friction: float = 0.0, solver_iterations: int = 50,
-                 block_model: str = "free", gui: bool = False, source: str = "<protocol>"):
+                 block_model: str = "free", gui: bool = False, source: str = "<protocol>",
+                 tau_max=None):
+        # tau_max: the robot model's per-joint limits when the caller has the model already
+        self._tau_max = tau_max
         control_dt = physics_dt if control_dt is None else control_dt
         ratio = control_dt / physics_dt
         if physics_dt <= 0 or ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
@@ -219,7 +222,8 @@ class World:
           rollingFriction=0.0, spinningFriction=0.0)
         # arm
         text, tool = prepare_urdf(self.robot_cfg, source)
-        self.tau_max = build_robot(self.robot_cfg, source).tau_max   # per joint; URDF's default
+        self.tau_max = (build_robot(self.robot_cfg, source).tau_max if self._tau_max is None
+                        else np.asarray(self._tau_max, float))  # per joint; URDF's default
         with tempfile.TemporaryDirectory() as tmp:
             urdf = Path(tmp) / "robot.urdf"
             urdf.write_text(text)
