@@ -1,0 +1,105 @@
+"""Protocol section ``task`` for ``type: open_door`` (thesis §5.3.1): configuration only.
+
+Kept apart from planners.tasks.open_door (CasADi) so that validating a protocol imports only
+the schema; planners.tasks.open_door re-exports both classes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from planners.schema import option
+
+#: the thesis's bounds (§5.3.1): 0 ≤ θ_k ≤ π/2 − 0.1, |θ̇_k| ≤ 2π,
+#: θ_N ∈ [π/2 − 0.6, π/2 − 0.1], θ̇_N ∈ [0, 0.5]
+THETA_RANGE = (0.0, math.pi / 2 - 0.1)
+THETA_RATE_MAX = 2 * math.pi
+FINAL_THETA = (math.pi / 2 - 0.6, math.pi / 2 - 0.1)
+FINAL_RATE = (0.0, 0.5)
+
+
+@dataclass(frozen=True)
+class DoorConfig:
+    size: tuple[float, ...] = option(
+        (2.0, 0.8, 0.05), length=3, lo=0.005, hi=5.0,
+        doc="height l (vertical), width w (hinge to free edge), depth d (thickness) [m]")
+    mass: float = option(15.0, lo=0.1, hi=500.0, doc="door mass [kg]")
+    damping: float = option(3.0, lo=0.01, hi=1000.0, doc="hinge damping c [N·m·s/rad]")
+    hinge: tuple[float, ...] = option(
+        (0.6, -0.55), length=2, lo=-5.0, hi=5.0,
+        doc="hinge axis (mid-thickness of the hinged edge), x y in {I} [m]")
+    yaw: float = option(0.0, lo=-math.pi, hi=math.pi,
+                        doc="yaw θ_0 of the closed door's frame {O} [rad]: its face normal is "
+                            "(sin θ_0, −cos θ_0, 0) and the free edge lies at −w (cos θ_0, "
+                            "sin θ_0, 0) from the hinge (Fig 5.5)")
+
+    @property
+    def height(self) -> float:
+        return self.size[0]
+
+    @property
+    def width(self) -> float:
+        return self.size[1]
+
+    @property
+    def depth(self) -> float:
+        return self.size[2]
+
+
+@dataclass(frozen=True)
+class OpenDoorConfig:
+    type: str = option("open_door", choices=("open_door",))
+    door: DoorConfig = option(default_factory=DoorConfig)
+    horizon: float = option(1.5, lo=0.1, hi=20.0, doc="time horizon T [s]")
+    stages: int = option(30, lo=3, hi=400, doc="number of stages N")
+    substeps: int = option(2, lo=1, hi=20, doc="semi-implicit Euler steps per interval")
+    restitution: bool = option(True, doc="Newton's restitution law (4.19) on/off")
+    epsilon_n: float = option(0.0, lo=0.0, hi=1.0, doc="restitution coefficient ε_N")
+    min_tool_height: float = option(0.05, lo=0.0, hi=2.0, doc="lower bound on z_E [m] (§5.3.1)")
+    theta_range: tuple[float, ...] = option(
+        THETA_RANGE, length=2, lo=-math.pi, hi=math.pi,
+        doc="bounds on the opening angle θ_k at every stage [rad]")
+    theta_rate_max: float = option(THETA_RATE_MAX, lo=0.01, hi=100.0,
+                                   doc="bound on |θ̇_k| [rad/s]")
+    final_theta: tuple[float, ...] = option(
+        FINAL_THETA, length=2, lo=-math.pi, hi=math.pi,
+        doc="range of θ_N [rad]; the target is its middle, the window half its width")
+    final_rate: tuple[float, ...] = option(FINAL_RATE, length=2, lo=0.0, hi=100.0,
+                                           doc="range of θ̇_N [rad/s] (opening, never closing)")
+    terminal_weight: float = option(
+        100.0, lo=0.0, hi=1e6,
+        doc="weight [1/rad²] of the squared distance of θ_N to the middle of final_theta")
+    torque_weights: tuple[float, ...] = option((1, 1, 1, 1, 1), lo=0.0, doc="diag R of (5.14)")
+    velocity_weights: tuple[float, ...] = option((0, 0, 0, 1, 1), lo=0.0, doc="diag Q of (5.14)")
+    max_contact_force: float = option(500.0, lo=1.0, hi=1e5, doc="upper bound on λ [N]")
+    substep_gap: bool = option(True, doc="φ ≥ 0 also at the integrator's intermediate sub-step "
+                                         "point q_{k+1} − h_s q̇_{k+1}, not only at the stages")
+
+    def validate(self):
+        lo, hi = self.theta_range
+        if lo >= hi:
+            return "theta_range", f"needs lower < upper, got {list(self.theta_range)}"
+        f_lo, f_hi = self.final_theta
+        if f_lo >= f_hi:
+            return "final_theta", f"needs lower < upper, got {list(self.final_theta)}"
+        if f_lo < lo or f_hi > hi:
+            return "final_theta", (f"must lie within theta_range {list(self.theta_range)}, "
+                                   f"got {list(self.final_theta)}")
+        r_lo, r_hi = self.final_rate
+        if r_lo > r_hi:
+            return "final_rate", f"needs lower ≤ upper, got {list(self.final_rate)}"
+        if r_hi > self.theta_rate_max:
+            return "final_rate", f"must lie within ±theta_rate_max ({self.theta_rate_max})"
+        if lo > 0.0 or hi < 0.0:
+            return "theta_range", "must contain 0, the closed door the plan starts from"
+        if len(self.torque_weights) != len(self.velocity_weights):
+            return "velocity_weights", "needs as many entries as torque_weights"
+        return None
+
+    def target(self) -> float:
+        """Requested final opening angle: the middle of final_theta [rad]."""
+        return 0.5 * (self.final_theta[0] + self.final_theta[1])
+
+    def window(self) -> float:
+        """Half-width of final_theta [rad]."""
+        return 0.5 * (self.final_theta[1] - self.final_theta[0])
