@@ -79,6 +79,8 @@ class OpenDoorConfig:
         lo, hi = self.theta_range
         if lo >= hi:
             return "theta_range", f"needs lower < upper, got {list(self.theta_range)}"
+        if lo > 0.0 or hi < 0.0:
+            return "theta_range", "must contain 0, the closed door the plan starts from"
         f_lo, f_hi = self.final_theta
         if f_lo >= f_hi:
             return "final_theta", f"needs lower < upper, got {list(self.final_theta)}"
@@ -90,8 +92,6 @@ class OpenDoorConfig:
             return "final_rate", f"needs lower ≤ upper, got {list(self.final_rate)}"
         if r_hi > self.theta_rate_max:
             return "final_rate", f"must lie within ±theta_rate_max ({self.theta_rate_max})"
-        if lo > 0.0 or hi < 0.0:
-            return "theta_range", "must contain 0, the closed door the plan starts from"
         if len(self.torque_weights) != len(self.velocity_weights):
             return "velocity_weights", "needs as many entries as torque_weights"
         return None

@@ -1,0 +1,197 @@
+"""The ANYpulator-door task of thesis §5.3.1: the solved plan obeys the door's physics.
+
+Planned with MultipleShooting / Planner / homotopy directly (the generic PlanningProblem of
+issue 10 is not on main yet).  Every check recomputes the physics from the plan's arrays with
+numpy and the robot's forward kinematics, not with the task's own expressions.
+"""
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from lab import protocol as P
+from planners.schema import ConfigError
+
+PROTOCOL = "protocols/door.yaml"
+
+
+def door_inertia_5_23(m, w, d):
+    return m * (d ** 2 + w ** 2) / 12 + m * (w / 2) ** 2
+
+
+@pytest.fixture(scope="module")
+def door(repo):
+    from planners import solve as S
+    from planners.ocp import MultipleShooting
+    from planners.problem import build_robot
+    from planners.tasks import TASKS
+
+    proto = P.load(repo / PROTOCOL)
+    robot = build_robot(proto.robot)
+    cfg = proto.task
+    task = TASKS["open_door"][1](robot, cfg, proto.robot.q_start, proto.robot.tool_radius)
+    ocp = MultipleShooting(task, cfg.stages, cfg.horizon, cfg.substeps)
+    planner = S.Planner(ocp, S.SolverSettings())
+    lb, ub = (a.ravel() for a in task.variable_bounds(cfg.stages))
+
+    def solve(seed=0, **overrides):
+        p = task.params.vector(task.parameter_values(**overrides))
+        rng = np.random.default_rng(seed)
+        for _ in range(proto.solver.restarts):
+            x0 = task.initial_guess(cfg.stages, cfg.horizon, rng, proto.solver.noise).ravel()
+            r = S.homotopy(planner, x0, p, lb, ub, proto.solver.schedule)
+            res = S.residuals(ocp, r.x, p, task.params.index("restitution"), lb, ub)
+            if r.success and S.residuals_ok(res, True) and not task.links_too_close(
+                    ocp.stages(r.x)):
+                return r, res, p
+        raise AssertionError(f"no solved door plan in {proto.solver.restarts} attempts")
+
+    return proto, robot, task, ocp, solve
+
+
+def _arrays(task, ocp, x):
+    Z, L, nr = ocp.stages(x), task.layout, task.nr
+    q, v = Z[:, L.slice("q")], Z[:, L.slice("v")]
+    return q, v, Z[:, L.slice("tau")], Z[:, L.slice("lam")][:, 0]
+
+
+def _psi(robot, door_cfg, q_r, theta):
+    """(5.25) by hand: t·(r_hinge − r_E), t = (cos θ_o, sin θ_o) with θ_o = θ_0 + θ."""
+    yaw = door_cfg.yaw + theta
+    tool = np.asarray(robot.fk_tool(q_r), float)
+    return (math.cos(yaw) * (door_cfg.hinge[0] - tool[0])
+            + math.sin(yaw) * (door_cfg.hinge[1] - tool[1]))
+
+
+def _phi(robot, door_cfg, q_r, theta, radius):
+    """(5.20) by hand: the head's distance from the face, half a thickness before the hinge."""
+    yaw = door_cfg.yaw + theta
+    n = np.array([math.sin(yaw), -math.cos(yaw)])
+    tool = np.asarray(robot.fk_tool(q_r), float)
+    return float(n @ (np.asarray(door_cfg.hinge) - tool[:2])) - door_cfg.depth / 2 - radius
+
+
+def check_door_dynamics(robot, task, ocp, x, mass, damping):
+    """θ̈ of both semi-implicit Euler sub-steps, recovered exactly from the stage values
+    (q' = q_{k+1} − h_s q̇_{k+1}, q̇' = (q' − q_k)/h_s), equals (λψ − cθ̇)/I_door (5.22)–(5.23)."""
+    cfg, nr = task.config, task.nr
+    assert cfg.substeps == 2
+    q, v, _, lam = _arrays(task, ocp, x)
+    hs = ocp.h / cfg.substeps
+    inertia = door_inertia_5_23(mass, cfg.door.width, cfg.door.depth)
+    worst, pushed = 0.0, 0
+    for k in range(ocp.N - 1):
+        q_mid = q[k + 1] - hs * v[k + 1]
+        v_mid = (q_mid - q[k]) / hs
+        a1 = (v_mid[nr] - v[k, nr]) / hs
+        a2 = (v[k + 1, nr] - v_mid[nr]) / hs
+        m1 = lam[k] * _psi(robot, cfg.door, q[k, :nr], q[k, nr])
+        m2 = lam[k] * _psi(robot, cfg.door, q_mid[:nr], q_mid[nr])
+        e1 = (m1 - damping * v[k, nr]) / inertia
+        e2 = (m2 - damping * v_mid[nr]) / inertia
+        worst = max(worst, abs(a1 - e1), abs(a2 - e2))
+        pushed += m1 > 1.0
+    assert pushed >= 1                      # the door is pushed open, not found open
+    assert worst <= 1e-3, worst             # [rad/s²]; θ̈ is ~10–100 rad/s² while pushed
+    return inertia
+
+
+@pytest.mark.slow
+def test_door_plan_is_solved_and_physical(door):
+    proto, robot, task, ocp, solve = door
+    cfg, nr = proto.task, task.nr
+    r, res, p = solve(seed=proto.seed)
+    for name in ("dynamics", "complementarity", "restitution", "other", "bounds"):
+        assert res[name] <= 1e-6, (name, res)
+    assert res["min_gap"] >= -1e-6
+    q, v, tau, lam = _arrays(task, ocp, r.x)
+    theta, theta_dot = q[:, nr], v[:, nr]
+
+    # (5.22) with I_door of (5.23) — the parallel-axis term is 3/4 of it: a door turning about
+    # its centre would fail this by a factor ~4
+    inertia = check_door_dynamics(robot, task, ocp, r.x, cfg.door.mass, cfg.door.damping)
+    assert inertia == pytest.approx(task.inertia())
+    assert inertia == pytest.approx(3.203125)
+
+    # contact: only with the gap closed (φλ = 0) and only within the door's width (5.24)
+    contact = np.flatnonzero(lam > 1e-3)
+    assert len(contact) >= 1
+    for k in range(ocp.N):
+        phi = _phi(robot, cfg.door, q[k, :nr], theta[k], proto.robot.tool_radius)
+        assert phi >= -1e-6
+        assert abs(phi * lam[k]) <= 1e-6
+    for k in contact:
+        psi = _psi(robot, cfg.door, q[k, :nr], theta[k])
+        assert 0.0 <= psi <= cfg.door.width
+    # the tool stays above 5 cm (§5.3.1)
+    z = np.array([robot.fk_tool(qk[:nr])[2] for qk in q])
+    assert z.min() >= cfg.min_tool_height - 1e-6
+
+    # the thesis's bounds: 0 ≤ θ_k ≤ π/2 − 0.1, |θ̇_k| ≤ 2π, θ_N and θ̇_N in their ranges
+    tol = 1e-6
+    assert theta.min() >= -tol and theta.max() <= math.pi / 2 - 0.1 + tol
+    assert np.abs(theta_dot).max() <= 2 * math.pi + tol
+    assert math.pi / 2 - 0.6 - tol <= theta[-1] <= math.pi / 2 - 0.1 + tol
+    assert -tol <= theta_dot[-1] <= 0.5 + tol
+    assert theta[-1] > 0.9                               # really opened
+    # where it coasts to after T (θ̇ decays as e^{−ct/I}) is inside the final range too
+    rest = theta[-1] + inertia * theta_dot[-1] / cfg.door.damping
+    assert rest <= math.pi / 2 - 0.1 + tol
+    # the arm ends at rest, holding itself against gravity, no longer pushing
+    np.testing.assert_allclose(v[-1, :nr], 0.0, atol=1e-9)
+    np.testing.assert_allclose(tau[-1], robot.gravity(q[-1, :nr]), atol=1e-6)
+    assert lam[-1] == pytest.approx(0.0, abs=1e-9)
+    assert np.all(np.abs(tau) <= robot.tau_max + 1e-6)
+
+    # the goal the generic core reads: θ_N within window of the target, both parameters
+    g = task.goal
+    assert g.final_signals == ("theta",)
+    values = task.parameter_values()
+    assert values[g.target_params[0]] == pytest.approx(math.pi / 2 - 0.35)
+    assert values[g.window_param] == pytest.approx(0.25)
+    assert abs(theta[-1] - values["theta_target"]) <= values["theta_window"] + tol
+    sig = ocp.signals(r.x, p)
+    np.testing.assert_allclose(sig["theta"], theta)
+    np.testing.assert_allclose(sig["hinge_moment"],
+                               [lam[k] * _psi(robot, cfg.door, q[k, :nr], theta[k])
+                                for k in range(ocp.N)], atol=1e-9)
+
+
+@pytest.mark.slow
+def test_door_mass_and_damping_are_run_time_parameters(door):
+    """A heavier, more damped door on the same compiled NLP: the plan follows the new values."""
+    proto, robot, task, ocp, solve = door
+    r, res, _ = solve(seed=1, mass=20.0, damping=4.5)
+    assert res["dynamics"] <= 1e-6 and res["complementarity"] <= 1e-6
+    check_door_dynamics(robot, task, ocp, r.x, 20.0, 4.5)
+    with pytest.raises(AssertionError):          # and not the configured 15 kg, 3 N·m·s/rad
+        check_door_dynamics(robot, task, ocp, r.x, proto.task.door.mass, proto.task.door.damping)
+
+
+def _mapping(repo):
+    from planners.textfile import load_yaml
+    return load_yaml(repo / PROTOCOL, "protocol")
+
+
+@pytest.mark.parametrize("field, value, where", [
+    ("final_theta", [0.5, 1.6], "task.final_theta"),          # beyond θ ≤ π/2 − 0.1
+    ("final_rate", [0.6, 0.5], "task.final_rate"),
+    ("theta_range", [0.2, 1.4], "task.theta_range"),          # the door starts closed, θ = 0
+])
+def test_bad_door_bounds_name_file_and_field(repo, field, value, where):
+    data = copy.deepcopy(_mapping(repo))
+    data["task"][field] = value
+    with pytest.raises(ConfigError) as exc:
+        P.from_mapping(data, PROTOCOL)
+    assert exc.value.field == where and exc.value.source == PROTOCOL
+
+
+def test_bad_door_size_names_field(repo):
+    data = copy.deepcopy(_mapping(repo))
+    data["task"]["door"]["size"] = [2.0, 0.8]
+    with pytest.raises(ConfigError) as exc:
+        P.from_mapping(data, PROTOCOL)
+    assert exc.value.field == "task.door.size"
