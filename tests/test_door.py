@@ -195,3 +195,114 @@ def test_bad_door_size_names_field(repo):
     with pytest.raises(ConfigError) as exc:
         P.from_mapping(data, PROTOCOL)
     assert exc.value.field == "task.door.size"
+
+
+# ------------------------------------------------------------------------------ pybullet door
+class BareWorld:
+    """The two things DoorSpec.build needs from lab.world.World: ``call`` in its client and the
+    table (a plane at z = 0), with gravity on and 1 kHz steps."""
+
+    def __init__(self, dt=1e-3):
+        import pybullet as pb
+        self.pb, self.dt = pb, dt
+        self.client = pb.connect(pb.DIRECT)
+        self.call(pb.setGravity, 0.0, 0.0, -9.81)
+        self.call(pb.setTimeStep, dt)
+        plane = self.call(pb.createCollisionShape, pb.GEOM_PLANE)
+        self.table = self.call(pb.createMultiBody, baseMass=0.0, baseCollisionShapeIndex=plane)
+
+    def call(self, fn, *args, **kwargs):
+        return fn(*args, physicsClientId=self.client, **kwargs)
+
+    def close(self):
+        self.pb.disconnect(self.client)
+
+
+@pytest.fixture
+def bare_door(repo):
+    from lab.objects.door import DoorSpec
+    spec = DoorSpec.from_task(P.load(repo / PROTOCOL).task)
+    world = BareWorld()
+    body, link = spec.build(world)
+    yield spec, world, body, link
+    world.close()
+
+
+def test_sim_door_matches_the_planner_geometry(bare_door):
+    import casadi as ca
+    from planners.objects.door import DoorGeometry
+    spec, world, body, link = bare_door
+    pb = world.pb
+    l, w, d = spec.size
+    xh, yh = spec.hinge
+    assert link == 0 and spec.start_pose().tolist() == [0.0]
+    lo, hi = world.call(pb.getAABB, body, link)
+    np.testing.assert_allclose(lo, [xh - w, yh - d / 2, 0.0], atol=1e-6)
+    np.testing.assert_allclose(hi, [xh, yh + d / 2, l], atol=1e-6)
+    # opened by 0.7 rad: the slab's face is where the planner's door puts it
+    theta, tool_radius = 0.7, 0.025
+    world.call(pb.resetJointState, body, link, theta, 0.0)
+    assert spec.pose(world) == pytest.approx([theta])
+    geo = DoorGeometry(xh, yh, spec.yaw, w, d)
+    n, t = (np.asarray(ca.DM(a), float).ravel() for a in geo.axes(theta))
+    _, orn = world.call(pb.getLinkState, body, link, computeForwardKinematics=True)[4:6]
+    R = np.asarray(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+    np.testing.assert_allclose(R[:, 0], t, atol=1e-7)          # link x: along the face
+    np.testing.assert_allclose(R[:, 1], -n, atol=1e-7)         # link y: towards the robot
+    # a point half a head in front of the face at ψ = 0.5: the planner's φ is 0 there and
+    # pybullet's closest point of the slab is one head radius away
+    tool = np.r_[xh, yh, 0.0] - 0.5 * t - (d / 2 + tool_radius) * n + [0, 0, 0.3]
+    phi = float(ca.DM(geo.gap(ca.DM(tool), theta, tool_radius)))
+    assert phi == pytest.approx(0.0, abs=1e-12)
+    probe = world.call(pb.createMultiBody, baseMass=0.0, baseCollisionShapeIndex=world.call(
+        pb.createCollisionShape, pb.GEOM_SPHERE, radius=1e-3), basePosition=tool.tolist())
+    pts = world.call(pb.getClosestPoints, probe, body, 1.0, -1, link)
+    assert min(p[8] for p in pts) + 1e-3 == pytest.approx(tool_radius, abs=1e-6)
+    assert spec.push_direction == pytest.approx((0.0, -1.0, 0.0))
+
+
+def test_sim_door_inertia_is_5_23_about_the_hinge(bare_door):
+    spec, world, body, link = bare_door
+    pb = world.pb
+    inertia = door_inertia_5_23(spec.mass, spec.size[1], spec.size[2])
+    assert spec.inertia == pytest.approx(inertia) and inertia == pytest.approx(3.203125)
+    world.call(pb.changeDynamics, body, link, jointDamping=0.0)   # the torque alone
+    world.call(pb.setJointMotorControl2, body, link, pb.TORQUE_CONTROL, force=10.0)
+    world.call(pb.stepSimulation)
+    assert spec.rate(world) / world.dt == pytest.approx(10.0 / inertia, rel=1e-9)
+
+
+def test_sim_door_free_swing_decays_at_the_damping_rate(bare_door):
+    """θ̇(t) = θ̇_0 e^{−c t / I} and θ(t) = I θ̇_0 / c (1 − e^{−c t / I}) (5.22) with no push;
+    gravity (on) has no moment about the vertical hinge and the slab never touches the floor."""
+    spec, world, body, link = bare_door
+    pb = world.pb
+    w0, c, inertia = 1.2, spec.damping, spec.inertia
+    world.call(pb.resetJointState, body, link, 0.0, w0)
+    worst_rate, worst_angle = 0.0, 0.0
+    for i in range(1, 2001):
+        world.call(pb.stepSimulation)
+        t = i * world.dt
+        decay = math.exp(-c * t / inertia)
+        worst_rate = max(worst_rate, abs(spec.rate(world) - w0 * decay))
+        worst_angle = max(worst_angle, abs(spec.pose(world)[0] - w0 * inertia / c * (1 - decay)))
+    # explicit damping in 1 ms steps: θ̇_0 (1 − cΔt/I)^n, within (c/I)² Δt t / 2 of the exponential
+    assert worst_rate <= 1e-3 * w0
+    assert worst_angle <= 1e-3
+    assert spec.rate(world) == pytest.approx(w0 * (1 - c * world.dt / inertia) ** 2000, rel=1e-9)
+    assert spec.speed(world) == pytest.approx(abs(spec.rate(world)) * math.hypot(0.8, 0.025))
+    assert not world.call(pb.getContactPoints, world.table, body)
+    # a door without damping would have kept 1.2 rad/s: the test can tell
+    assert spec.rate(world) < 0.6 * w0
+
+
+def test_sim_door_from_task_takes_the_perturbation(repo):
+    from lab.config import Perturbation
+    from lab.objects.door import DoorSpec
+    task = P.load(repo / PROTOCOL).task
+    spec = DoorSpec.from_task(task, None, Perturbation(mu_s=0.1, mass=16.0, offset=(0.01, -0.02),
+                                                      yaw_offset=0.03, force_noise=0.0))
+    assert spec.mass == 16.0 and spec.damping == task.door.damping
+    assert spec.hinge == pytest.approx((task.door.hinge[0] + 0.01, task.door.hinge[1] - 0.02))
+    assert spec.yaw == pytest.approx(task.door.yaw + 0.03)
+    assert spec.start_pose().tolist() == [0.0]
