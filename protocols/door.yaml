@@ -43,7 +43,8 @@ task:
   theta_rate_max: 6.283185307179586            # |θ̇_k| ≤ 2π
   final_theta: [0.9707963267948966, 1.4707963267948966]   # θ_N ∈ [π/2 − 0.6, π/2 − 0.1]
   final_rate: [0.0, 0.5]            # θ̇_N ∈ [0, 0.5] rad/s
-  terminal_weight: 100.0            # [1/rad²] pulls θ_N to the middle of the final range
+  terminal_weight: 100.0            # [1/rad²] pulls θ_N and the rest angle to the middle
+  max_contact_force: 200.0          # [N] upper bound on λ
 
 solver:
   hessian: exact

@@ -73,7 +73,8 @@ class OpenDoor:
         self.layout = Layout(nu=nr, nq=nr + 1, nv=nr + 1, nc=1, ne=0, **names)
         self.params = ParamSet(
             ("mass", "damping", "height", "width", "depth", "hinge_x", "hinge_y", "yaw_closed",
-             "eps_n", "restitution", "theta_target", "theta_window", "terminal_weight", "h",
+             "eps_n", "restitution", "theta_target", "theta_window", "terminal_weight",
+             "force_weight", "h",
              "tool_radius", "min_tool_height")
             + tuple(f"torque_cost_{i}" for i in range(nr))
             + tuple(f"velocity_cost_{i}" for i in range(nr)))
@@ -181,16 +182,23 @@ class OpenDoor:
         ]
 
     def stage_cost(self, s: Stage, p):
-        """(5.14): normalised torques and wrist velocities (weights/limits² from parameters)."""
+        """(5.14): normalised torques and wrist velocities (weights/limits² from parameters),
+        plus w_λ λ² (not in the thesis): without it, plans that hit the door several times,
+        some of them near the hinge where a push turns it little, cost as little as one push,
+        and each extra impact is one more the tracked arm must hit as planned."""
         R = ca.vertcat(*[self._p(p, f"torque_cost_{i}") for i in range(self.nr)])
         Q = ca.vertcat(*[self._p(p, f"velocity_cost_{i}") for i in range(self.nr)])
         v_r = s.v[:self.nr]
-        return ca.dot(R * s.tau, s.tau) + ca.dot(Q * v_r, v_r)
+        return (ca.dot(R * s.tau, s.tau) + ca.dot(Q * v_r, v_r)
+                + self._p(p, "force_weight") * s.lam[0] ** 2)
 
     def terminal_cost(self, s: Stage, p):
-        """w (θ_N − target)²: plans land in the middle of the final range, not on its edge."""
-        d = s.q[self.nr] - self._p(p, "theta_target")
-        return self._p(p, "terminal_weight") * d * d
+        """w [(θ_N − target)² + (θ_∞ − target)²], θ_∞ the angle the door coasts to: plans land
+        in the middle of the final range, not on its edges, both at T and at rest (a cost on θ_N
+        alone would leave θ_∞ on the range's upper end, where any tracking error overshoots)."""
+        target = self._p(p, "theta_target")
+        d_now, d_rest = s.q[self.nr] - target, self._coast(s, p) - target
+        return self._p(p, "terminal_weight") * (d_now * d_now + d_rest * d_rest)
 
     def signals(self, s: Stage, p) -> dict:
         tool = self._tool(s.q)
@@ -214,7 +222,7 @@ class OpenDoor:
                   "yaw_closed": d.yaw, "eps_n": c.epsilon_n,
                   "restitution": 1.0 if c.restitution else 0.0,
                   "theta_target": c.target(), "theta_window": c.window(),
-                  "terminal_weight": c.terminal_weight,
+                  "terminal_weight": c.terminal_weight, "force_weight": c.force_weight,
                   "h": c.horizon / (c.stages - 1),          # thesis §5.2: h = T / (N − 1)
                   "tool_radius": self.tool_radius, "min_tool_height": c.min_tool_height}
         R = np.broadcast_to(np.asarray(c.torque_weights, float) / np.asarray(r.tau_max) ** 2,

@@ -68,7 +68,12 @@ class OpenDoorConfig:
                                            doc="range of θ̇_N [rad/s] (opening, never closing)")
     terminal_weight: float = option(
         100.0, lo=0.0, hi=1e6,
-        doc="weight [1/rad²] of the squared distance of θ_N to the middle of final_theta")
+        doc="weight [1/rad²] of the squared distances of θ_N and of the angle the door coasts "
+            "to, θ_N + I θ̇_N / c, to the middle of final_theta")
+    force_weight: float = option(
+        1e-4, lo=0.0, hi=1.0,
+        doc="weight [1/N²] of λ² in the stage cost (beyond the thesis's (5.14)): one push "
+            "rather than several")
     torque_weights: tuple[float, ...] = option((1, 1, 1, 1, 1), lo=0.0, doc="diag R of (5.14)")
     velocity_weights: tuple[float, ...] = option((0, 0, 0, 1, 1), lo=0.0, doc="diag Q of (5.14)")
     max_contact_force: float = option(500.0, lo=1.0, hi=1e5, doc="upper bound on λ [N]")
