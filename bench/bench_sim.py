@@ -90,12 +90,12 @@ def table(name: str, rows: list[dict]) -> str:
     for r in rows:
         common = (f"| {'on' if r['restitution'] else 'off'} | {r['block_model']} | "
                   f"{r['plan_status']} | {r['contact_stages']} | {fmt_xy(r['planned_final'])} | ")
-        if "final_block_pose" not in r:
+        if "final_object_pose" not in r:
             lines.append(common + "not run (plan not solved) |" + " |" * 8)
             continue
         lines.append(
-            common + f"{fmt_xy(r['final_block_pose'])} | {r['error_m']:.3f} | "
-            f"{'yes' if r['within_target'] else 'NO'} | {r['max_block_tilt_rad']:.2f} / "
+            common + f"{fmt_xy(r['final_object_pose'])} | {r['error_m']:.3f} | "
+            f"{'yes' if r['within_target'] else 'NO'} | {r['max_tilt_rad']:.2f} / "
             f"{'yes' if r['upright'] else 'NO'} | {r['impulse_plan_Ns']:.3f} | "
             f"{r['impulse_sim_Ns']:.3f} | {r['impulse_ratio']:.2f} | "
             + " ".join(f"{e:.3f}" for e in r["max_tracking_error_rad"])

@@ -69,6 +69,9 @@ def cmd_plan(args) -> int:
                     "--out")
     if args.mcap:
         _out_path(Path(args.mcap), "plan", "--mcap")     # before the solve, not after
+        if not hasattr(proto.task, "block"):
+            raise ConfigError("lab plan", "--mcap", f"the 3D replay draws the block tasks; "
+                              f"{proto.task.type!r} has no scene for it yet")
     _eprint(f"building the NLP for {proto.name} …")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(args.protocol))
     size = problem.ocp.count()
@@ -98,14 +101,13 @@ def cmd_plan(args) -> int:
         r = plan.residuals
         print(f"{proto.name}: {plan.status} after {summary['iterations']} iterations, "
               f"{summary['solve_time_s']:.1f} s (build {summary['build_time_s']:.1f} s)")
-        fx, fy = summary["final_object_position"]
-        tx, ty = summary["target"]
-        print(f"  block lands at ({fx:.3f}, {fy:.3f}) m, target ({tx:.3f}, {ty:.3f}) ± "
-              f"{plan.window:.2f} m: {'inside' if plan.within_target else 'OUTSIDE'} the window")
+        final = ", ".join(f"{x:.3f}" for x in summary["final_object_position"])
+        target = ", ".join(f"{x:.3f}" for x in summary["target"])
+        print(f"  {'/'.join(plan.final_signals)} ends at ({final}), target ({target}) ± "
+              f"{plan.window:.3g}: {'inside' if plan.within_target else 'OUTSIDE'} the window")
         print(f"  contact stages {summary['contact_stages']}, impulse {plan.impulse():.3f} N·s")
-        print(f"  residuals: dynamics {r['dynamics']:.1e}, φλ {r['complementarity']:.1e}, "
-              f"restitution {r['restitution']:.1e}, friction {r['friction']:.1e}, "
-              f"min φ {r['min_gap']:.1e}")
+        print("  residuals: " + ", ".join(f"{k} {v:.1e}" for k, v in r.items()
+                                          if isinstance(v, (int, float))))
         print(f"  plan: {out}" + ("" if plan.usable else "  (NOT usable: it will not be run)"))
         if args.mcap:
             print(f"  3D replay: {summary['mcap_path']}")
@@ -160,12 +162,19 @@ def _check_friction_args(args) -> None:
 
 
 def cmd_sim(args) -> int:
-    """Track a plan (given, or planned now) in pybullet and report what became of the block."""
+    """Track a plan (given, or planned now) in pybullet — or, for a planar task, run its own
+    forward simulation — and report what became of the object."""
     from lab import preflight
     from lab import sim
+    from lab.objects import lab_task
 
     proto = preflight.protocol(args.protocol)
-    model = preflight.robot_model(proto)
+    entry = lab_task(proto.task.type, str(args.protocol))
+    if args.out and (Path(args.out).exists() and not Path(args.out).is_dir()
+                     or any(p.exists() and not p.is_dir() for p in Path(args.out).parents)):
+        raise ConfigError("lab sim", "--out", f"{args.out} cannot be a folder: a file is in "
+                          "the way")
+    model = preflight.robot_model(proto) if proto.robot is not None else None
     if args.plan:
         if args.no_restitution:
             _eprint("error: --no-restitution chooses how to plan; it cannot apply to --plan")
@@ -174,7 +183,11 @@ def cmd_sim(args) -> int:
         source = str(args.plan)
     else:
         off = args.no_restitution
-        _eprint(f"planning {proto.name} (restitution {'off' if off else 'on'}) …")
+        if off and not hasattr(proto.task, "restitution"):
+            raise ConfigError(str(args.protocol), "task.type", f"{proto.task.type!r} has no "
+                              "restitution law to switch off (--no-restitution)")
+        _eprint(f"planning {proto.name}" + (f" (restitution {'off' if off else 'on'})"
+                                            if hasattr(proto.task, "restitution") else "") + " …")
         bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
         try:
             plan = sim.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
@@ -186,7 +199,11 @@ def cmd_sim(args) -> int:
             _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved': "
                     "it is not run")
             return EXIT_FAILED
-    _eprint(f"simulating {proto.name} in pybullet ({proto.sim.block_model} block) …")
+    head = {"protocol": proto.name, "task": proto.task.type, "plan": source,
+            "plan_status": plan.status}
+    if entry.forward_sim is not None:
+        return _forward_sim(args, entry, proto, plan, head)
+    _eprint(f"simulating {proto.name} in pybullet …")
     from lab.world import WorldError
     try:
         with _stdout_to_stderr():               # pybullet's C code may print to fd 1
@@ -195,25 +212,47 @@ def cmd_sim(args) -> int:
     except WorldError as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT
-    doc = {"protocol": proto.name, "plan": source, "plan_status": plan.status,
-           "restitution": bool(plan.task.get("restitution", proto.task.restitution)),
+    doc = {**head, "restitution": bool(plan.task.get("restitution",
+                                                     getattr(proto.task, "restitution", False))),
            **out.summary()}
+    if args.out:
+        from lab import sim_report
+        _eprint(f"report: {sim_report.write(args.out, plan, out, doc)}")
     if args.json:
         print(_json(doc))
     else:
-        (fx, fy, th), (px, py) = out.final_block_pose, out.planned_final_block_position
-        print(f"{proto.name}: block at rest at ({fx:.3f}, {fy:.3f}) m, θ {th:+.3f} rad; plan "
-              f"({px:.3f}, {py:.3f}) m; error {out.error_m:.3f} m: "
-              f"{'inside' if out.within_target else 'OUTSIDE'} the ±{out.window:.2f} m window"
-              + ("" if out.upright else f"; the block TIPPED ({out.max_tilt_rad:.2f} rad)"))
+        final = ", ".join(f"{x:.3f}" for x in out.final_object_pose)
+        planned = ", ".join(f"{x:.3f}" for x in out.planned_final_object_position)
+        names = "/".join(plan.final_signals)
+        print(f"{proto.name}: object at rest at ({final}); plan {names} ({planned}); error "
+              f"{out.error_m:.3f}: {'inside' if out.within_target else 'OUTSIDE'} the "
+              f"±{out.window:.3g} window" + ("" if out.upright else
+                                              f"; the object TIPPED ({out.max_tilt_rad:.2f} rad)"))
         print(f"  impulse: plan {out.impulse_plan_Ns:.3f} N·s, sim {out.impulse_sim_Ns:.3f} N·s "
               f"(ratio {out.impulse_ratio:.2f})")
         print("  max tracking error [rad]: "
               + " ".join(f"{e:.3f}" for e in out.max_tracking_error_rad))
         for link, impulse in sorted(out.other_link_contacts.items()):
-            print(f"  link {link} TOUCHED the block (impulse {impulse:.3f} N·s): not the tool")
+            print(f"  link {link} TOUCHED the object (impulse {impulse:.3f} N·s): not the tool")
         print(f"  {out.simulated_time_s:.2f} s simulated in {out.sim_wall_time_s:.2f} s")
     return 0 if out.success else EXIT_FAILED
+
+
+def _forward_sim(args, entry, proto, plan, head: dict) -> int:
+    """`lab sim` of a planar task: its independent forward simulation of the planned torques."""
+    from lab.objects import resolve
+    _eprint(f"simulating {proto.name} forward (own contact solver) …")
+    out = resolve(entry.forward_sim)(plan, proto.task, seed=args.seed)
+    doc = {**head, **out.summary()}
+    if args.out:
+        from lab import sim_report
+        _eprint(f"report: {sim_report.write(args.out, plan, out, doc)}")
+    if args.json:
+        print(_json(doc))
+    else:
+        for key, value in out.summary().items():
+            print(f"  {key}: {value}")
+    return 0 if out.ok else EXIT_FAILED
 
 
 class _stdout_to_stderr:
@@ -290,6 +329,13 @@ def cmd_report(args) -> int:
     if all(W.is_sweep_dir(d) for d in args.run_dirs):
         print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))
         return 0
+    from lab import sim_report
+    if any(sim_report.is_sim_dir(d) for d in args.run_dirs):     # folders of `lab sim --out`
+        if len(args.run_dirs) != 1 or args.out:
+            raise ConfigError("lab report", "RUN_DIR", "a `lab sim --out` folder is reported "
+                              "alone, into itself (no --out)")
+        print(sim_report.build(args.run_dirs[0]))
+        return 0
 
     for d in args.run_dirs:  # crashed runs first: their files become readable by any tool
         for r in recovery.recover_run(d):  # (files that are no MCAP are the report's to judge)
@@ -318,6 +364,11 @@ def cmd_run(args) -> int:
     from lab.runner import RunAborted, Runner
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
+    from lab.objects import lab_task
+    if not lab_task(proto.task.type, str(args.protocol)).procedure:
+        raise ConfigError(str(args.protocol), "task.type", f"{proto.task.type!r}: lab run runs "
+                          "the lab procedure of the block experiments (friction identification, "
+                          "placement, time-scaling ladder); check this task with lab sim")
     if args.predict < 0:
         raise ConfigError("lab run", "--predict", f"{args.predict}: expected a whole number ≥ 0 "
                           "(0: use a matching predict sweep if one exists)")
@@ -374,8 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=cmd_friction_id)
 
-    s = sub.add_parser("sim", help="track a plan in pybullet (plans first if no --plan)",
-                       description="Exit 0: the block came to rest upright inside the "
+    s = sub.add_parser("sim", help="track a plan in pybullet, or run a planar task's own "
+                                   "forward simulation (plans first if no --plan)",
+                       description="Exit 0: the object came to rest (upright) inside the "
                                    "target window; 1: it did not (or the plan is not solved); "
                                    "2: bad input.")
     s.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
@@ -386,6 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seed of the planner's initial guesses and of the sim's randomisation")
     s.add_argument("--no-restitution", action="store_true",
                    help="plan without Newton's restitution law (the ablation of §6.2)")
+    s.add_argument("--out", metavar="DIR", help="write the plan, the time series, the figures "
+                   "and report.html into DIR (lab report DIR rebuilds them)")
     s.set_defaults(func=cmd_sim)
     r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
                        description="Reads only the MCAP files of each run folder; prints the "

@@ -2,8 +2,8 @@
 and the ``/outcome`` message), `lab sim` and the report's CSVs alike.  Imports no plotting or
 table library.
 
-* final error ``error_m``: distance of the block's final centre from where the plan leaves it
-  [m];
+* final error ``error_m``: distance of the object's final position from where the plan leaves
+  it (the plan's final signals: m, or rad for the door);
 * ``within_target``: :func:`planners.plan.within_target` (target ± window on both axes);
 * ``peak_force_N`` and ``impulse_measured_Ns``: from the measured force samples over the
   repetition, Kalman/RTS-smoothed (:func:`lab.report.force.smooth_force`): the largest
@@ -35,8 +35,10 @@ __all__ = ["OUTCOME_FIELDS", "contact", "final_error", "first_contact_s", "recor
 
 
 def final_error(final, planned) -> float:
-    """‖final − planned‖ of the block centre in the table plane [m]."""
-    return float(np.linalg.norm(np.asarray(final, float)[:2] - np.asarray(planned, float)[:2]))
+    """‖final − planned‖ over the plan's final signals (block, ball: the centre in the table
+    plane [m]; door: its angle [rad]); ``final`` may carry more (the block's yaw)."""
+    planned = np.asarray(planned, float)
+    return float(np.linalg.norm(np.asarray(final, float)[:planned.size] - planned))
 
 
 def contact(t: np.ndarray, force: np.ndarray, t_contact: float) -> dict[str, float]:

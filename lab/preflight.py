@@ -56,14 +56,29 @@ def plan(path: str | Path, proto: Protocol, model=None) -> Plan:
     """A solved plan file that fits the protocol (see lab.sim.check_plan)."""
     from lab.sim import check_plan
     p = plan_file.load(path, require_usable=True)
+    if proto.robot is None:                # a task with its own model: same task and horizon
+        _same_task(p, proto, str(path))
+        return p
     check_plan(p, proto.robot, proto.task, str(path), model)
     return p
+
+
+def _same_task(p: Plan, proto: Protocol, src: str) -> None:
+    kind = p.task.get("type")
+    if kind != proto.task.type:
+        raise PlanError(src, "task.type", f"plan is for task {kind!r}, the protocol's is "
+                        f"{proto.task.type!r}")
+    if abs(p.horizon - proto.task.horizon * p.time_scale) > 1e-6 * max(1.0, proto.task.horizon):
+        raise PlanError(src, "arrays.t", f"plan lasts {p.horizon:g} s, the protocol's "
+                        f"task.horizon is {proto.task.horizon:g} s")
 
 
 def warm_plan(path: str | Path, proto: Protocol) -> Plan:
     """A plan to warm-start the protocol's NLP from: same joints, same number of stages."""
     p = plan_file.load(path)
-    if tuple(p.joint_names) != tuple(proto.robot.actuated_joints):
+    if proto.robot is None:
+        _same_task(p, proto, str(path))
+    elif tuple(p.joint_names) != tuple(proto.robot.actuated_joints):
         raise PlanError(str(path), "joint_names", f"plan is for joints {list(p.joint_names)}, "
                         f"the protocol's robot has {list(proto.robot.actuated_joints)}")
     if p.N != proto.task.stages:

@@ -37,7 +37,7 @@ DEFAULT_CALIBRATION = "data/calibration/friction.yaml"
 @dataclass(frozen=True)
 class Protocol:
     name: str
-    robot: RobotConfig
+    robot: RobotConfig | None          # None: the task brings its own model (OWN_ROBOT)
     task: Any
     solver: SolverConfig
     description: str = ""
@@ -56,7 +56,7 @@ class Protocol:
 
     def to_dict(self) -> dict:
         return {"name": self.name, "description": self.description, "seed": self.seed,
-                "robot": to_dict(self.robot), "task": to_dict(self.task),
+                "robot": to_dict(self.robot) if self.robot else None, "task": to_dict(self.task),
                 "solver": to_dict(self.solver), "controller": to_dict(self.controller),
                 "sim": to_dict(self.sim), "rig": to_dict(self.rig),
                 "calibration": self.calibration,
@@ -81,14 +81,21 @@ def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
     if not NAME.fullmatch(name):
         raise ConfigError(src, "name", f"{name[:80]!r} cannot name a run folder: 1–64 letters, "
                           "digits, '.', '_' or '-', starting with a letter or digit")
-    for section, what in REQUIRED.items():
-        if not isinstance(data.get(section), dict):
-            raise ConfigError(src, section, f"missing: a required section ({what})")
-    task_data = data["task"]
-    kind = task_data.get("type")
-    if kind not in TASK_CONFIGS:
+    task_data = data.get("task")
+    kind = task_data.get("type") if isinstance(task_data, dict) else None
+    if isinstance(task_data, dict) and kind not in TASK_CONFIGS:
         raise ConfigError(src, "task.type", f"{kind!r} is not a known task; allowed: "
                           + ", ".join(TASK_CONFIGS))
+    # a task that brings its own robot model (the planar examples) has no robot section
+    own_robot = kind is not None and getattr(TASK_CONFIGS[kind], "OWN_ROBOT", False)
+    for section, what in REQUIRED.items():
+        if section == "robot" and own_robot:
+            if "robot" in data:
+                raise ConfigError(src, "robot", f"task type {kind!r} brings its own robot model "
+                                  "(in the task section): remove the robot section")
+            continue
+        if not isinstance(data.get(section), dict):
+            raise ConfigError(src, section, f"missing: a required section ({what})")
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise ConfigError(src, "description", "expected text")
@@ -99,7 +106,8 @@ def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(src, "seed", f"expected a whole number ≥ 0, got {seed!r}")
     proto = Protocol(
-        name=name, description=desc, robot=parse(RobotConfig, data["robot"], src, "robot"),
+        name=name, description=desc,
+        robot=None if own_robot else parse(RobotConfig, data["robot"], src, "robot"),
         task=parse(TASK_CONFIGS[kind], task_data, src, "task"),
         solver=parse(SolverConfig, data["solver"], src, "solver"),
         controller=parse(ControllerConfig, data.get("controller"), src, "controller"),
@@ -125,8 +133,11 @@ def _largest(limit) -> float:
 def check_sections(proto: Protocol, src: str) -> None:
     """The rules that join sections, each stated once (a section's own rules are its
     ``validate``; those that need the robot model or another file are in lab.preflight)."""
+    if proto.robot is None:           # a task with its own (planar) model: no arm, no rig
+        return
     robot, ctrl, rig, n = proto.robot, proto.controller, proto.rig, len(proto.robot.actuated_joints)
-    _per_joint(proto.task.torque_weights, n, src, "task.torque_weights", "weight")
+    if getattr(proto.task, "torque_weights", None) is not None:
+        _per_joint(proto.task.torque_weights, n, src, "task.torque_weights", "weight")
     _per_joint(ctrl.kp, n, src, "controller.kp", "gain")
     _per_joint(rig.drive_ids, n, src, "rig.drive_ids", "CAN id")
     if len(set(rig.drive_ids)) != len(rig.drive_ids):

@@ -331,7 +331,7 @@ def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
     """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated)."""
     rate_hz = proto.controller.rate_hz
     if proto.rig.kind == "sim":
-        from lab.world import BlockSpec
+        from lab.objects.block import BlockSpec
         return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
                       rate_hz, seed=proto.seed, gui=gui)
     return HardwareRig(robot_model, proto.rig, rate_hz)

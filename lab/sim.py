@@ -1,9 +1,9 @@
-"""A plan tracked in pybullet, and what became of the block (the simulations of §5.2 and §6.2).
+"""A plan tracked in pybullet, and what became of the object (the simulations of §5.2 and §6.2).
 
 :func:`simulate` runs one plan in a fresh :class:`lab.world.World` under the tracking
 controller (4.13)–(4.15) — the rigs' control loop :func:`lab.tracking.track`, on the world
-wrapped as a :class:`DirectPlant` — past the horizon until the block has come to rest, and
-returns a :class:`SimOutcome`: time series, the block's final pose against the plan's, the
+wrapped as a :class:`DirectPlant` — past the horizon until the object has come to rest, and
+returns a :class:`SimOutcome`: time series, the object's final pose against the plan's, the
 contact impulse ∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  :func:`ablation` does thesis
 §6.2's comparison (Figs 6.4/6.5): the same experiment planned with and without Newton's
 restitution law (4.19), both simulated.  :class:`Randomization` perturbs a repetition (friction,
@@ -25,15 +25,14 @@ from lab import metrics
 from lab.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
 from lab.controller import ControllerConfig
 from lab.tracking import settled, track
-from planners.objects.block import push_normal
 from planners.plan import Plan, PlanError
 
 
 # ------------------------------------------------------------------------------ outcome
 @dataclass
 class SimOutcome:
-    """One simulated run.  Time series are sampled at the control ticks t_j: q, q̇ and the block
-    pose measured at t_j, τ commanded at t_j (held over the period), F_n the mean tool–block
+    """One simulated run.  Time series are sampled at the control ticks t_j: q, q̇ and the object
+    pose measured at t_j, τ commanded at t_j (held over the period), F_n the mean tool–object
     normal force over that period."""
 
     t: np.ndarray
@@ -43,11 +42,11 @@ class SimOutcome:
     q_ref: np.ndarray
     normal_force: np.ndarray
     normal_force_measured: np.ndarray     # with the sensor noise of the randomisation
-    block_pose: np.ndarray                # (x, y, θ) per tick
-    block_tilt: np.ndarray
+    object_pose: np.ndarray               # the object's pose per tick (block: x, y, θ)
+    object_tilt: np.ndarray
     tool_position: np.ndarray
-    final_block_pose: np.ndarray
-    planned_final_block_position: np.ndarray
+    final_object_pose: np.ndarray
+    planned_final_object_position: np.ndarray
     target: np.ndarray
     window: float
     impulse_plan_Ns: float
@@ -69,13 +68,13 @@ class SimOutcome:
 
     @property
     def error_m(self) -> float:
-        """Distance of the final block centre from where the plan left it [m]."""
-        return metrics.final_error(self.final_block_pose, self.planned_final_block_position)
+        """Distance of the object's final position from where the plan left it (m; rad)."""
+        return metrics.final_error(self.final_object_pose, self.planned_final_object_position)
 
     @property
     def within_target(self) -> bool:
         """Final centre inside target ± window on both axes (the plan's own criterion)."""
-        return metrics.within_target(self.final_block_pose, self.target, self.window)
+        return metrics.within_target(self.final_object_pose, self.target, self.window)
 
     @functools.cached_property
     def measured_contact(self) -> dict[str, float]:
@@ -94,17 +93,17 @@ class SimOutcome:
 
     @property
     def max_tilt_rad(self) -> float:
-        return float(np.max(self.block_tilt)) if len(self.block_tilt) else 0.0
+        return float(np.max(self.object_tilt)) if len(self.object_tilt) else 0.0
 
     def summary(self) -> dict[str, Any]:
         """The fields `lab sim --json` prints (plain data)."""
         return {
-            "final_block_pose": self.final_block_pose.tolist(),
-            "planned_final_block_position": self.planned_final_block_position.tolist(),
+            "final_object_pose": self.final_object_pose.tolist(),
+            "planned_final_object_position": self.planned_final_object_position.tolist(),
             "target": self.target.tolist(), "window": self.window,
             "error_m": self.error_m, "within_target": self.within_target,
             "at_rest": self.at_rest, "upright": self.upright, "success": self.success,
-            "max_block_tilt_rad": self.max_tilt_rad,
+            "max_tilt_rad": self.max_tilt_rad,
             "impulse_plan_Ns": self.impulse_plan_Ns, "impulse_sim_Ns": self.impulse_sim_Ns,
             "impulse_ratio": self.impulse_ratio,
             **self.measured_contact,
@@ -129,8 +128,10 @@ class SimOutcome:
 def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) -> None:
     """Refuse a plan that must not move the arm, or that belongs to another set-up: not solved,
     other joints, start or horizon, torques, velocities or positions beyond the robot model's
-    limits (the protocol's, capped by the URDF's), or other links too near the block.
+    limits (the protocol's, capped by the URDF's), another object start, or what the task's
+    object refuses (the block: other links too near it).
     ``robot_cfg`` is the protocol's RobotConfig; ``model`` its RobotModel when already built."""
+    from lab.objects import object_spec
     if not plan.usable:
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
@@ -140,15 +141,20 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     if not np.allclose(plan.q[0], robot_cfg.q_start, atol=1e-6):
         raise PlanError(source, "arrays.q", f"plan starts at q = {plan.q[0].round(4).tolist()}, "
                         f"the protocol's robot.q_start is {list(robot_cfg.q_start)}")
-    start = np.array([plan.signals["block_x"][0], plan.signals["block_y"][0]])
-    if not np.allclose(start, task.block.start, atol=1e-6):
-        raise PlanError(source, "signals.block_x/y", f"plan's block starts at {start.round(4)}, "
-                        f"the protocol's task.block.start is {list(task.block.start)}")
+    spec = object_spec(task.type, source).from_task(task)
+    names = list(plan.final_signals)
+    missing = [n for n in names if n not in plan.signals]
+    if missing:
+        raise PlanError(source, "signals", f"the plan has no signal {missing[0]!r}")
+    start = np.array([plan.signals[n][0] for n in names])
+    if not np.allclose(start, spec.start_pose(), atol=1e-6):
+        raise PlanError(source, "signals." + "/".join(names), f"plan's object starts at "
+                        f"{start.round(4).tolist()}, the protocol's task places it at "
+                        f"{np.round(spec.start_pose(), 4).tolist()}")
     horizon = task.horizon * plan.time_scale
     if abs(plan.horizon - horizon) > 1e-6 * max(1.0, horizon):
         raise PlanError(source, "arrays.t", f"plan lasts {plan.horizon:g} s, the protocol's "
                         f"task.horizon is {task.horizon:g} s (× time scale {plan.time_scale:g})")
-    from planners.clearance import Clearance
     from planners.problem import build_robot
     model = model if model is not None else build_robot(robot_cfg, source)
     bounds = [("tau", plan.tau, -model.tau_max, model.tau_max, "robot.torque_limit", "N·m"),
@@ -163,13 +169,9 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
             raise PlanError(source, f"arrays.{name}", f"joint {plan.joint_names[j]} spans "
                             f"{x[:, j].min():.4g} … {x[:, j].max():.4g} {unit}, beyond {what} "
                             f"({lo[j]:.4g} … {hi[j]:.4g} {unit}): the plan is not for this robot")
-    yaw = plan.q_obj[:, 2]
-    centres = np.c_[plan.signals["block_x"], plan.signals["block_y"]]
-    close = Clearance(model).check(plan.q, centres, yaw, task.block.size)
-    if close:
-        raise PlanError(source, "arrays.q", "links other than the tool come nearer to the block "
-                        "than their margin: " + ", ".join(f"{k} {v * 1000:.0f} mm" for k, v in
-                                                          sorted(close.items())))
+    refused = spec.check_plan(plan, model)
+    if refused:
+        raise PlanError(source, "arrays.q", refused)
 
 
 class DirectPlant:
@@ -181,7 +183,7 @@ class DirectPlant:
         self.world = world
         self.tau_max = np.broadcast_to(np.asarray(tau_max, float), (world.n_joints,))
         self.pace, self.t_wall = pace, time.perf_counter()
-        self.normal_force: list[float] = []       # mean tool–block F_n per period [N]
+        self.normal_force: list[float] = []       # mean tool–object F_n per period [N]
         self.saturated_steps = 0
 
     def read(self):
@@ -208,39 +210,39 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
              source: str = "<plan>", perturbation: Perturbation | None = None,
              robot_model=None) -> SimOutcome:
-    """Track ``plan`` in pybullet until the block is at rest (or the cap); see module doc.
+    """Track ``plan`` in pybullet until the object is at rest (or the cap); see module doc.
     ``perturbation`` gives the world's values instead of a draw from ``sim.randomization``
     (the seed then only drives the force-sensor noise); ``robot_model``: the protocol's
     RobotModel when the caller has built it (built here otherwise)."""
-    from lab.world import BlockSpec, World
+    from lab.objects import object_spec
+    from lab.world import World
     from planners.problem import build_robot
 
     robot_model = robot_model if robot_model is not None else build_robot(robot_cfg, source)
     check_plan(plan, robot_cfg, task, source, robot_model)
     tau_max = robot_model.tau_max
     rng = np.random.default_rng(seed)
-    mu = sim.block_mu(task.block.mu_s)
-    pert = sim.randomization.sample(rng, mu, task.block.mass)   # drawn always: same noise stream
+    spec_cls = object_spec(task.type, source)
+    pert = spec_cls.draw(task, sim, rng)            # drawn always: the same noise stream
     pert = pert if perturbation is None else perturbation
-    block = BlockSpec.from_task(task, mu=pert.mu_s, mass=pert.mass, offset=pert.offset,
-                                yaw_offset=pert.yaw_offset)
+    obj = spec_cls.from_task(task, sim, pert)
     t_wall = time.perf_counter()
-    world = World(robot_cfg, block, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
+    world = World(robot_cfg, obj, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
                   control_dt=controller.dt, tool_friction=sim.tool_friction,
                   solver_iterations=sim.solver_iterations, block_model=sim.block_model, gui=gui,
                   source=source, tau_max=tau_max)
     rows: dict[str, list] = {"pose": [], "tilt": [], "tool": []}
 
-    def observe(i: int) -> None:                     # the block and the tool at t_i
-        rows["pose"].append(world.block_pose()), rows["tilt"].append(world.block_tilt())
+    def observe(i: int) -> None:                     # the object and the tool at t_i
+        rows["pose"].append(world.object_pose()), rows["tilt"].append(world.object_tilt())
         rows["tool"].append(world.tool_position())
     try:
         plant = DirectPlant(world, tau_max, pace=gui)
-        rest = settled(world.block_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
-        run = track(plant, plan, controller, tau_max, push_normal(task.block.yaw),
+        rest = settled(world.object_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
+        run = track(plant, plan, controller, tau_max, np.asarray(obj.push_direction),
                     until=rest, timeout_s=sim.max_settle_s, on_cycle=observe)
-        final = world.block_pose()
-        tilt = world.block_tilt()
+        final = world.object_pose()
+        tilt = world.object_tilt()
         impulse = world.impulse
         others = dict(world.other_link_impulse)
         simulated = world.t
@@ -252,9 +254,9 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
     noise = rng.standard_normal(len(force)) * pert.force_noise
     return SimOutcome(
         t=run.t, q=run.q, v=run.v, tau=run.tau, q_ref=run.q_ref,
-        normal_force=force, normal_force_measured=force + noise, block_pose=arr["pose"],
-        block_tilt=arr["tilt"], tool_position=arr["tool"], final_block_pose=final,
-        planned_final_block_position=plan.final_object_position.copy(),
+        normal_force=force, normal_force_measured=force + noise, object_pose=arr["pose"],
+        object_tilt=arr["tilt"], tool_position=arr["tool"], final_object_pose=final,
+        planned_final_object_position=plan.final_object_position.copy(),
         target=np.asarray(plan.target, float), window=plan.window,
         impulse_plan_Ns=plan.impulse(), impulse_sim_Ns=float(impulse),
         max_tracking_error_rad=run.max_tracking_error,
@@ -264,7 +266,7 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
         simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
         first_contact_s=metrics.first_contact_s(plan),
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
-                  "control_rate_hz": controller.rate_hz, "mu_s": block.mu, "mass": block.mass,
+                  "control_rate_hz": controller.rate_hz, "mu_s": pert.mu_s, "mass": pert.mass,
                   "tool_friction": sim.tool_friction},
         other_link_contacts=others)
 

@@ -219,7 +219,7 @@ def _outcome_fields(out, task_cfg) -> dict:
     import numpy as np
 
     from planners.objects.block import push_normal
-    final, planned = out.final_block_pose, out.planned_final_block_position
+    final, planned = out.final_object_pose, out.planned_final_object_position
     along = float((final[:2] - planned) @ push_normal(task_cfg.block.yaw)[:2])
     return {"error_m": out.error_m, "along_error_m": along, "final_x": float(final[0]),
             "final_y": float(final[1]), "final_yaw": float(final[2]),

@@ -1,20 +1,18 @@
-"""The simulated lab: the arm, the table and the block in pybullet, built from the protocol.
+"""The simulated lab: the arm, the table and the task's object in pybullet, built from the protocol.
 
 One :class:`World` is one pybullet physics client (DIRECT unless ``gui``), holding
 
-* the table: a plane at z = 0 (lateral friction 1.0, so that pybullet's product rule makes the
-  block–table coefficient exactly the block's μ);
+* the table: a plane at z = 0 (lateral friction 1.0, so that pybullet's product rule makes an
+  object–table coefficient exactly the object's μ);
 * the arm: the protocol's URDF with its base fixed at the origin of {I}, the locked joints turned
   into fixed joints at their values (J6 = 0, the 5-DOF model of §5.2), inertias read from the
   file, the tool's spherical head of radius ``tool_radius`` at {E} and whatever collision
-  shapes the URDF gives the other links (contacts of those with the block are recorded by link);
+  shapes the URDF gives the other links (contacts of those with the object are recorded by link);
   pybullet's default velocity motors are disabled and the actuated joints are torque-driven;
-* the block: a box of the task's size and mass with its footprint centre at the task's start
-  (plus an optional placement offset), yawed like {O} (x_O along the push, Fig 5.5), restitution
-  0, no rolling or spinning friction (the four corner contacts already resist yaw); either free
-  (6 DOF, it can tip) or ``planar``, the planner's 3-DOF block (6.1) (see ``_build_block``).
+* the task's object, built by its spec (lab.objects, one per task type: the block of chapter 6,
+  the ball, the door ...), which also says what to measure of it.
 
-Contact between tool and block is frictionless by default, as in the planner (§6.1: tangential
+Contact between tool and object is frictionless by default, as in the planner (§6.1: tangential
 contact forces are neglected), and pybullet's rigid LCP contact with restitution 0 is the hard,
 inelastic contact the plan assumes.  The default link damping of pybullet is removed: the arm's
 dynamics then match the planner's pinocchio model to round-off (tests/test_sim.py).
@@ -22,6 +20,7 @@ dynamics then match the planner's pinocchio model to round-off (tests/test_sim.p
 It implements :class:`drivers.plant.JointPlant` for the actuated joints, so the same world can
 sit under the emulated CAN rig: ``step()`` advances one control period of ``control_dt`` made of
 ``physics_dt`` pybullet steps, the torques being held over the period (ZOH, as a drive does).
+The block procedure's handling (place, remove, change μ and mass) stays here for the rigs.
 """
 from __future__ import annotations
 
@@ -30,54 +29,21 @@ import os
 import sys
 import tempfile
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pybullet as pb
 
 from planners.constants import GRAVITY
-from planners.objects.block import block_axes, body_yaw, yaw_of_body
+from planners.objects.block import block_axes, body_yaw
 from planners.config import RobotConfig
 from planners.problem import build_robot
 
 TABLE_FRICTION = 1.0          # pybullet multiplies the two bodies' coefficients
-BLOCK_MODELS = ("free", "planar")
-PLANAR_LIFT = 1e-3            # the planar block floats this far above the table [m]
 
 
 class WorldError(ValueError):
     """The URDF or the options cannot be turned into a simulated world."""
-
-
-@dataclass(frozen=True)
-class BlockSpec:
-    """The block as simulated: size (length along the push, width, height) [m], mass [kg],
-    block–table friction μ, footprint centre (x, y) in {I} [m] and yaw θ [rad] of {O}."""
-
-    size: tuple[float, float, float]
-    mass: float
-    mu: float
-    centre: tuple[float, float]
-    yaw: float
-
-    @classmethod
-    def from_task(cls, task, mu: float | None = None, mass: float | None = None,
-                  offset=(0.0, 0.0), yaw_offset: float = 0.0) -> "BlockSpec":
-        b = task.block
-        return cls(size=tuple(float(s) for s in b.size),
-                   mass=float(b.mass if mass is None else mass),
-                   mu=float(b.mu_s if mu is None else mu),
-                   centre=(float(b.start[0] + offset[0]), float(b.start[1] + offset[1])),
-                   yaw=float(b.yaw + yaw_offset))
-
-
-def mean_footprint_radius(length: float, width: float, n: int = 200) -> float:
-    """Mean distance of a uniformly loaded L×W footprint from its centre [m]: the lever of
-    the torsional Coulomb friction μ m g r̄ that resists the block's yaw."""
-    s = (np.arange(n) + 0.5) / n - 0.5
-    X, Y = np.meshgrid(s * length, s * width)
-    return float(np.mean(np.hypot(X, Y)))
 
 
 # ------------------------------------------------------------------------------ URDF editing
@@ -170,9 +136,13 @@ def prepare_urdf(cfg: RobotConfig, source: str = "<protocol>") -> tuple[str, dic
 
 # ------------------------------------------------------------------------------------ world
 class World:
-    """Arm + table + block in one pybullet client; a :class:`drivers.plant.JointPlant`."""
+    """Arm + table + one task object in one pybullet client; a :class:`drivers.plant.JointPlant`.
 
-    def __init__(self, robot: RobotConfig, block: BlockSpec, *, q0=None, v0=None,
+    ``obj`` is the task's :class:`lab.objects.base.ObjectSpec` (lab.objects: one per task
+    type); the world touches it only through that interface.  ``block_model`` is read by the
+    block's spec (lab.objects.block)."""
+
+    def __init__(self, robot: RobotConfig, obj, *, q0=None, v0=None,
                  physics_dt: float = 1e-3, control_dt: float | None = None,
                  tool_friction: float = 0.0, solver_iterations: int = 50,
                  block_model: str = "free", gui: bool = False, source: str = "<protocol>",
@@ -186,9 +156,7 @@ class World:
                              f"the physics step ({physics_dt} s)")
         self.physics_dt, self.substeps = float(physics_dt), int(round(ratio))
         self.dt = self.physics_dt * self.substeps             # one JointPlant period
-        if block_model not in BLOCK_MODELS:
-            raise WorldError(f"block_model {block_model!r}: allowed {', '.join(BLOCK_MODELS)}")
-        self.robot_cfg, self.block_spec, self.block_model = robot, block, block_model
+        self.robot_cfg, self.obj, self.block_model = robot, obj, block_model
         self.joint_names = tuple(robot.actuated_joints)
         self.n_joints = len(self.joint_names)
         if gui and sys.platform.startswith("linux") and not (
@@ -206,8 +174,11 @@ class World:
             raise
 
     # -- construction ----------------------------------------------------------------------
-    def _call(self, fn, *args, **kw):
+    def call(self, fn, *args, **kw):
+        """A pybullet function run in this world's physics client."""
         return fn(*args, physicsClientId=self.client, **kw)
+
+    _call = call
 
     def _build(self, source: str, tool_friction: float, solver_iterations: int) -> None:
         c = self._call
@@ -250,61 +221,14 @@ class World:
         # default joint motors off: the joints are driven by torque only
         c(pb.setJointMotorControlArray, self.robot, self.joint_ids, pb.VELOCITY_CONTROL,
           forces=[0.0] * self.n_joints)
-        self._build_block()
-
-    def _build_block(self) -> None:
-        """The block, body frame = {O}: x_O along the push normal (sin θ, −cos θ), z up.
-
-        ``free`` (default): a rigid box resting on the table, 6 DOF, table friction from
-        pybullet's contact (it can tip, as a real block does).  ``planar``: the planner's 3-DOF
-        block of (6.1)–(6.3): the box on a prismatic x_O – prismatic y_O – revolute z chain, not
-        touching the table, its Coulomb friction F_s = μ m g (and the torsional friction of a
-        uniformly loaded footprint) applied by velocity-zero joint motors whose force limit is the
-        friction bound — pybullet solves those implicitly, so sticking and sliding are exact.
-        (A box kept upright *while* resting on the table by contact behaves badly in pybullet:
-        the four corner forces become indeterminate and the block spins, so it is not offered.)
-        """
-        c, b = self._call, self.block_spec
-        half = [s / 2 for s in b.size]
-        box = c(pb.createCollisionShape, pb.GEOM_BOX, halfExtents=half)
-        vis = c(pb.createVisualShape, pb.GEOM_BOX, halfExtents=half, rgbaColor=(0.8, 0.6, 0.3, 1))
-        orn = pb.getQuaternionFromEuler((0, 0, body_yaw(b.yaw)))
-        if self.block_model == "free":
-            self.block = c(pb.createMultiBody, baseMass=b.mass, baseCollisionShapeIndex=box,
-                           baseVisualShapeIndex=vis,
-                           basePosition=(b.centre[0], b.centre[1], half[2]), baseOrientation=orn)
-            self.block_link, links = -1, [-1]
-        else:
-            eps = 1e-4 * b.mass                 # carriage links: negligible but non-zero mass
-            self.block = c(
-                pb.createMultiBody, baseMass=0.0, baseOrientation=orn,
-                basePosition=(b.centre[0], b.centre[1], half[2] + PLANAR_LIFT),
-                linkMasses=[eps, eps, b.mass], linkCollisionShapeIndices=[-1, -1, box],
-                linkVisualShapeIndices=[-1, -1, vis], linkPositions=[(0, 0, 0)] * 3,
-                linkOrientations=[(0, 0, 0, 1)] * 3, linkInertialFramePositions=[(0, 0, 0)] * 3,
-                linkInertialFrameOrientations=[(0, 0, 0, 1)] * 3, linkParentIndices=[0, 1, 2],
-                linkJointTypes=[pb.JOINT_PRISMATIC, pb.JOINT_PRISMATIC, pb.JOINT_REVOLUTE],
-                linkJointAxis=[(1, 0, 0), (0, 1, 0), (0, 0, 1)])
-            self.block_link, links = 2, [-1, 0, 1, 2]
-            c(pb.setCollisionFilterPair, self.block, self.table, self.block_link, -1, 0)
-            self._set_planar_friction()
-        for link in links:
-            c(pb.changeDynamics, self.block, link, lateralFriction=b.mu, restitution=0.0,
-              rollingFriction=0.0, spinningFriction=0.0, linearDamping=0.0, angularDamping=0.0,
-              jointDamping=0.0)
-
-    def _set_planar_friction(self) -> None:
-        """Coulomb friction of the planar block, (6.1)–(6.3): F_s = μ m g on each carriage axis,
-        F_s r̄ on yaw, as velocity-zero motors bounded by those forces."""
-        b = self.block_spec
-        f_s = b.mu * b.mass * GRAVITY
-        self._call(pb.setJointMotorControlArray, self.block, [0, 1, 2], pb.VELOCITY_CONTROL,
-                   targetVelocities=[0.0] * 3,
-                   forces=[f_s, f_s, f_s * mean_footprint_radius(b.size[0], b.size[1])])
+        # the task's object: the body and link the tool touches (the block's names kept for
+        # the block procedure's handling methods below)
+        self.body, self.link = self.obj.build(self)
+        self.block, self.block_link = self.body, self.link
 
     def reset(self, q=None, v=None) -> None:
         """Arm to (q, v) (default: the protocol's q_start at rest), torques, clock and impulse
-        to zero; the block is left where it is."""
+        to zero; the object is left where it is."""
         q = np.asarray(self.robot_cfg.q_start if q is None else q, float)
         v = np.zeros(self.n_joints) if v is None else np.asarray(v, float)
         for j, qi, vi in zip(self.joint_ids, q, v):
@@ -313,10 +237,10 @@ class World:
         self._tau_applied = np.zeros(self.n_joints)
         self.t = 0.0
         self.steps = 0
-        self.impulse = 0.0                 # ∫ F_n dt of the tool–block contact since reset [N·s]
+        self.impulse = 0.0                 # ∫ F_n dt of the tool–object contact since reset [N·s]
         self.last_normal_force = 0.0       # mean F_n over the last period [N]
         self.last_contact_force = np.zeros(3)   # mean force on the tool, {I} [N]
-        self.other_link_impulse: dict[str, float] = {}   # link -> ∫ F_n dt with the block [N·s]
+        self.other_link_impulse: dict[str, float] = {}   # link -> ∫ F_n dt with the object [N·s]
 
     # -- JointPlant ------------------------------------------------------------------------
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -356,63 +280,54 @@ class World:
 
     # -- measurements ----------------------------------------------------------------------
     def normal_force(self) -> float:
-        """Tool–block normal force of the last physics step, summed over the contact points [N]."""
+        """Tool–object normal force of the last physics step, summed over the contact points [N]."""
         return self._contact_force_now()[0]
 
-    def _block_frame(self):
-        if self.block_link < 0:
-            return self._call(pb.getBasePositionAndOrientation, self.block)
-        st = self._call(pb.getLinkState, self.block, self.block_link, computeForwardKinematics=1)
-        return st[4], st[5]
+    def object_pose(self) -> np.ndarray:
+        """The object's measured pose, in the units of the plan's final signals."""
+        return self.obj.pose(self)
 
-    def block_pose(self) -> np.ndarray:
-        """(x, y, θ): footprint centre in {I} [m] and yaw of {O} [rad], θ wrapped to (−π, π]."""
-        pos, orn = self._block_frame()
-        return np.array([pos[0], pos[1], yaw_of_body(pb.getEulerFromQuaternion(orn)[2])])
+    def object_speed(self) -> float:
+        """An upper bound of the speed of any point of the object [m/s] (rest detection)."""
+        return self.obj.speed(self)
+
+    def object_tilt(self) -> float:
+        """How far the object is from upright [rad] (0 for objects that cannot tip)."""
+        return self.obj.tilt(self)
+
+    # the block procedure's names (lab.rig, lab.runner)
+    block_pose, block_speed, block_tilt = object_pose, object_speed, object_tilt
+
+    @property
+    def block_spec(self):
+        return self.obj
 
     def block_height(self) -> float:
         """z of the block's centre [m]: half its height while it stands on the table."""
-        return float(self._block_frame()[0][2])
-
-    def block_tilt(self) -> float:
-        """Angle between the block's vertical axis and z of {I} [rad] (0 while it slides flat)."""
-        orn = self._block_frame()[1]
-        R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        return float(math.acos(max(-1.0, min(1.0, R[2, 2]))))
+        return float(self.obj.frame(self)[0][2])
 
     def block_velocity(self) -> tuple[np.ndarray, np.ndarray]:
         """Linear [m/s] and angular [rad/s] velocity of the block, {I} axes."""
-        if self.block_link < 0:
-            lin, ang = self._call(pb.getBaseVelocity, self.block)
-        else:
-            st = self._call(pb.getLinkState, self.block, self.block_link, computeLinkVelocity=1)
-            lin, ang = st[6], st[7]
-        return np.array(lin), np.array(ang)
-
-    def block_speed(self) -> float:
-        """An upper bound of the speed of any point of the block [m/s]."""
-        lin, ang = self.block_velocity()
-        return float(np.linalg.norm(lin) + np.linalg.norm(ang) * 0.5 * np.linalg.norm(
-            self.block_spec.size))
+        return self.obj.velocity(self)
 
     def contact_force_on_tool(self) -> np.ndarray:
-        """Mean contact force the block exerted on the tool over the last period, {I} axes [N]
+        """Mean contact force the object exerted on the tool over the last period, {I} axes [N]
         (normal part: the tool contact is frictionless unless ``tool_friction`` is set).  What
         a force sensor on the tool measures, less gravity and inertia of the tool head."""
         return self.last_contact_force.copy()
 
     def _contact_force_now(self) -> tuple[float, np.ndarray]:
-        pts = self._call(pb.getContactPoints, bodyA=self.robot, bodyB=self.block,
-                         linkIndexA=self.tool_link, linkIndexB=self.block_link)
+        pts = self._call(pb.getContactPoints, bodyA=self.robot, bodyB=self.body,
+                         linkIndexA=self.tool_link, linkIndexB=self.link)
         fn = sum(p[9] for p in pts)
-        # contactNormalOnB points from the block to the tool: the push on the tool
+        # contactNormalOnB points from the object to the tool: the push on the tool
         vec = sum((p[9] * np.asarray(p[7]) for p in pts), np.zeros(3))
         return float(fn), vec
 
     def _record_other_contacts(self) -> None:
-        """Every contact of the block with a link other than the tool: the plan never has one,
+        """Every contact of the object with a link other than the tool: the plan never has one,
         so each is a failure of the run, kept by link name with its impulse."""
-        for p in self._call(pb.getContactPoints, bodyA=self.robot, bodyB=self.block):
+        for p in self._call(pb.getContactPoints, bodyA=self.robot, bodyB=self.body):
             if p[3] != self.tool_link:
                 name = self.link_names.get(p[3], str(p[3]))
                 self.other_link_impulse[name] = (self.other_link_impulse.get(name, 0.0)
@@ -454,14 +369,14 @@ class World:
                     mass=float(self.block_spec.mass if mass is None else mass))
         if b.mu < 0 or b.mass <= 0:
             raise WorldError(f"block needs μ ≥ 0 and mass > 0, got μ = {b.mu}, m = {b.mass}")
-        self.block_spec = b
+        self.obj = b
         L, W, H = b.size
         inertia = [b.mass / 12 * (W * W + H * H), b.mass / 12 * (L * L + H * H),
                    b.mass / 12 * (L * L + W * W)]
         self._call(pb.changeDynamics, self.block, self.block_link, mass=b.mass,
                    localInertiaDiagonal=inertia, lateralFriction=b.mu)
         if self.block_link >= 0:
-            self._set_planar_friction()
+            b.set_planar_friction(self, self.block)
 
     def set_block_velocity(self, v_xy, omega: float = 0.0) -> None:
         """Give the block a planar velocity [m/s] in {I} and a yaw rate [rad/s] (for tests and

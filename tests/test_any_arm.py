@@ -15,7 +15,8 @@ import yaml
 
 from lab import protocol as P
 from lab import sim as S
-from lab.world import BlockSpec, World
+from lab.objects.block import BlockSpec
+from lab.world import World
 from planners.clearance import Clearance, box_distance
 from planners.plan import PlanError
 from planners.problem import build_robot

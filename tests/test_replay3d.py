@@ -13,7 +13,7 @@ from lab.recorder import Recorder
 from lab.replay3d import BLOCK_FRAME, Scene, export_plan
 from lab.rig import SimRig
 from lab.tracking import track
-from lab.world import BlockSpec
+from lab.objects.block import BlockSpec
 from planners.objects.block import push_normal
 
 pytestmark = pytest.mark.slow

@@ -7,7 +7,7 @@ from lab.rig import SimRig
 from lab.tracking import track
 from planners.objects.block import push_normal
 from lab.sim import simulate
-from lab.world import BlockSpec
+from lab.objects.block import BlockSpec
 
 pytestmark = pytest.mark.slow
 
@@ -36,7 +36,7 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
     # the block ends within 1.5 cm of where the direct pybullet run leaves it (MIT-encoded
     # references and torques, drive-side PD): 1.7 mm for the two-contact plan of the first
     # planner, 11.4 mm for the three-contact plan (stages 10, 12, 16) of the parameterised NLP
-    assert np.linalg.norm(final[:2] - direct.final_block_pose[:2]) <= 0.015
+    assert np.linalg.norm(final[:2] - direct.final_object_pose[:2]) <= 0.015
     # the emulated F/T sensor over UDP (σ = 0.5 N noise, tared on one sample) measured the
     # impulse the simulated contact delivered, over the contact windows (lab.metrics: a plain
     # sum over the whole run also integrates the tare's offset, 0.11 N here), and that push is
@@ -47,4 +47,4 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
     assert measured == pytest.approx(delivered, rel=0.05)
     assert delivered == pytest.approx(direct.impulse_sim_Ns, rel=0.1)
     assert set(stats.missed_replies.values()) == {0}
-    print(f"rig vs direct: {np.linalg.norm(final[:2] - direct.final_block_pose[:2]) * 1e3:.2f} mm")
+    print(f"rig vs direct: {np.linalg.norm(final[:2] - direct.final_object_pose[:2]) * 1e3:.2f} mm")

@@ -19,7 +19,8 @@ from drivers.plant import JointPlant
 from lab import protocol as P
 from lab import sim as S
 from lab.controller import ControllerConfig
-from lab.world import GRAVITY, BlockSpec, World, WorldError
+from lab.objects.block import BlockSpec
+from lab.world import GRAVITY, World, WorldError
 from planners import plan as plan_file
 from planners.plan import PlanError
 from planners.problem import build_robot
@@ -273,8 +274,8 @@ def test_block_comes_to_rest_upright_inside_the_window(outcomes, name):
     out = outcomes[name, "free"]
     assert out.at_rest and out.simulated_time_s < out.horizon_s + 3.0
     assert out.upright, f"block tipped: max tilt {out.max_tilt_rad:.2f} rad"
-    assert out.within_target, (f"final {out.final_block_pose.round(3)}, plan "
-                               f"{out.planned_final_block_position.round(3)}")
+    assert out.within_target, (f"final {out.final_object_pose.round(3)}, plan "
+                               f"{out.planned_final_object_position.round(3)}")
 
 
 @pytest.mark.slow
@@ -297,7 +298,7 @@ def test_planar_block_momentum_equals_the_measured_impulse(outcomes, solved_plan
     proto = solved_plans[name][0]
     dt = out.t[1] - out.t[0]
     last = int(np.flatnonzero(out.normal_force)[-1]) + 1
-    y = out.block_pose[:, 1]
+    y = out.object_pose[:, 1]
     v_after = -(y[last + 1] - y[last]) / dt
     moving = np.flatnonzero(np.abs(np.diff(y[:last + 1])) > 1e-7)
     f_s = proto.task.block.mu_s * proto.task.block.mass * GRAVITY
@@ -325,11 +326,11 @@ def test_same_seed_same_outcome(solved_plans):
         mu_s=0.01, mass=0.1, placement=0.005, yaw=0.02, force_noise=0.5))
     a, b, c = (S.simulate(plan, proto.robot, proto.task, proto.controller, sim, seed=s)
                for s in (7, 7, 8))
-    assert np.array_equal(a.final_block_pose, b.final_block_pose)       # bitwise
+    assert np.array_equal(a.final_object_pose, b.final_object_pose)       # bitwise
     assert np.array_equal(a.q, b.q) and np.array_equal(a.normal_force_measured,
                                                        b.normal_force_measured)
     assert a.perturbation == b.perturbation != c.perturbation
-    assert not np.array_equal(a.final_block_pose, c.final_block_pose)
+    assert not np.array_equal(a.final_object_pose, c.final_object_pose)
     noise = a.normal_force_measured - a.normal_force
     assert np.std(noise) == pytest.approx(0.5, rel=0.1)
 
@@ -337,15 +338,15 @@ def test_same_seed_same_outcome(solved_plans):
 @pytest.mark.slow
 def test_outcome_reports_what_lab_sim_prints(outcomes):
     s = outcomes["exp3", "free"].summary()
-    for key in ("final_block_pose", "planned_final_block_position", "error_m", "within_target",
+    for key in ("final_object_pose", "planned_final_object_position", "error_m", "within_target",
                 "impulse_plan_Ns", "impulse_sim_Ns", "max_tracking_error_rad",
                 "sim_wall_time_s", "simulated_time_s"):
         assert key in s
-    assert len(s["final_block_pose"]) == 3 and len(s["max_tracking_error_rad"]) == 5
+    assert len(s["final_object_pose"]) == 3 and len(s["max_tracking_error_rad"]) == 5
     json.dumps(s)
     out = outcomes["exp3", "free"]
     assert out.error_m == pytest.approx(np.linalg.norm(
-        out.final_block_pose[:2] - out.planned_final_block_position))
+        out.final_object_pose[:2] - out.planned_final_object_position))
     assert 0 < out.sim_wall_time_s < 30 and out.simulated_time_s >= out.horizon_s
 
 
@@ -378,7 +379,7 @@ def test_lab_sim_json(solved_plans, tmp_path, repo):
     r = _lab("sim", "protocols/exp3.yaml", "--plan", str(path), "--json", cwd=repo)
     doc = json.loads(r.stdout)                              # exactly one JSON object
     assert r.returncode == (0 if doc["success"] else 1), r.stderr
-    for key in ("final_block_pose", "planned_final_block_position", "error_m", "within_target",
+    for key in ("final_object_pose", "planned_final_object_position", "error_m", "within_target",
                 "impulse_plan_Ns", "impulse_sim_Ns", "max_tracking_error_rad",
                 "sim_wall_time_s", "simulated_time_s"):
         assert key in doc

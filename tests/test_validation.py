@@ -327,9 +327,9 @@ def test_json_output_has_no_bare_nan():
     z = np.zeros((2, 5))
     out = SimOutcome(
         t=np.array([0.0, 0.001]), q=z, v=z, tau=z, q_ref=z, normal_force=np.zeros(2),
-        normal_force_measured=np.zeros(2), block_pose=np.zeros((2, 3)), block_tilt=np.zeros(2),
-        tool_position=np.zeros((2, 3)), final_block_pose=np.array([0.0, np.nan, np.inf]),
-        planned_final_block_position=np.zeros(2), target=np.zeros(2), window=0.1,
+        normal_force_measured=np.zeros(2), object_pose=np.zeros((2, 3)), object_tilt=np.zeros(2),
+        tool_position=np.zeros((2, 3)), final_object_pose=np.array([0.0, np.nan, np.inf]),
+        planned_final_object_position=np.zeros(2), target=np.zeros(2), window=0.1,
         impulse_plan_Ns=0.0, impulse_sim_Ns=0.0, max_tracking_error_rad=np.zeros(5),
         max_abs_torque=np.zeros(5), torque_limit=np.full(5, 30.0), saturated_steps=0, at_rest=True,
         upright=True, sim_wall_time_s=0.0, simulated_time_s=0.0, horizon_s=1.5, seed=0,
@@ -340,7 +340,7 @@ def test_json_output_has_no_bare_nan():
     def refuse(name):
         raise AssertionError(f"bare {name} in JSON output")
     doc = json.loads(text, parse_constant=refuse)
-    assert doc["impulse_ratio"] is None and doc["final_block_pose"] == [0.0, None, None]
+    assert doc["impulse_ratio"] is None and doc["final_object_pose"] == [0.0, None, None]
 
 
 def test_protocol_import_is_light(repo):

@@ -1,0 +1,63 @@
+"""What the pybullet world and the simulation need from a task's object (lab.objects).
+
+A spec is plain data (frozen dataclass) built from the task's configuration; :meth:`build`
+creates its bodies in a :class:`lab.world.World`, and the measuring methods read them.  The
+world then knows the object only through this interface: which body and link the tool
+touches, where the object is (in the units of the plan's ``final_signals``) and how fast any
+point of it moves.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from lab.config import Perturbation, SimConfig
+
+
+class ObjectSpec:
+    """Base of the task objects; subclasses override the marked hooks."""
+
+    #: unit vector in {I} along which the tool pushes at contact (the F/T force is projected
+    #: on it); subclasses set it
+    push_direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
+
+    # -- construction (override) ----------------------------------------------------------
+    @classmethod
+    def from_task(cls, task, sim: SimConfig = SimConfig(), pert: Perturbation | None = None):
+        raise NotImplementedError
+
+    @classmethod
+    def nominal(cls, task) -> tuple[float, float]:
+        """(μ_s, mass) the randomisation spreads around."""
+        raise NotImplementedError
+
+    def build(self, world) -> tuple[int, int]:
+        """Create the bodies with ``world.call``; return (body, link) the tool touches."""
+        raise NotImplementedError
+
+    # -- measurements (override) ----------------------------------------------------------
+    def pose(self, world) -> np.ndarray:
+        """The measured values of the plan's final signals, same order and units."""
+        raise NotImplementedError
+
+    def speed(self, world) -> float:
+        """An upper bound of the speed of any point of the object [m/s]."""
+        raise NotImplementedError
+
+    def start_pose(self) -> np.ndarray:
+        """Where a plan for this object must start (its final signals at stage 0)."""
+        raise NotImplementedError
+
+    # -- optional hooks ---------------------------------------------------------------------
+    def tilt(self, world) -> float:
+        """How far the object is from its upright attitude [rad] (0: cannot tip)."""
+        return 0.0
+
+    def check_plan(self, plan, robot_model) -> str | None:
+        """A reason this plan must not run against this object (None: fine)."""
+        return None
+
+    @classmethod
+    def draw(cls, task, sim: SimConfig, rng: np.random.Generator) -> Perturbation:
+        """One repetition's perturbation (always the same number of draws per seed)."""
+        mu, mass = cls.nominal(task)
+        return sim.randomization.sample(rng, mu, mass)
