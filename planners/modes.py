@@ -1,13 +1,13 @@
 """Contact modes: the smooth branch NLPs of the MPCC, for fast warm re-solves.
 
-Every complementarity pair 0 ≤ a ⟂ b ≥ 0 of the transcription (φ ⟂ λ of (4.2), the sliding
-velocity ⟂ friction slack of (6.3)) holds on one of two branches: a = 0 ≤ b or b = 0 ≤ a.
+Every complementarity pair 0 ≤ a ⟂ b ≥ 0 of the transcription (a gap ⟂ its normal force (4.2),
+a sliding velocity ⟂ its Coulomb slack (6.3)) holds on one of two branches: a = 0 ≤ b or b = 0 ≤ a.
 A *mode* picks one branch for every pair (which stages touch, which stages slide).  Holding
 the chosen factor at zero and dropping the product turns the MPCC into an ordinary NLP, free
 of the degenerate products that make IPOPT crawl: from a plan for a target 1–5 cm away the
 relaxed MPCC took 20–482 iterations, the branch NLPs 11–93 in all, to the same objective
 within 3e-5 (bench/bench_planner.py --warm-only, bench/RESULTS.md).  The two-sided products
-λ·γ = 0 (restitution (4.19), no rotation, (6.5)) follow their guard: dropped where λ is held at
+λ·γ = 0 (impact law (4.19), no rotation, (6.5)) follow their guard: dropped where λ is held at
 zero, γ = 0 (as λ·γ = 0) where λ is free.
 
 Why the answer is a solution of the MPCC, not just of the branch: near a point where every pair
@@ -52,7 +52,7 @@ class Pair:
 def pairs(ocp: MultipleShooting) -> list[Pair]:
     """Every complementarity row of the NLP with its factors resolved to indices.
 
-    Raises ValueError if a task names a factor that is neither a stage-vector block nor a
+    Raises ValueError if a task names a factor that is neither a stage-vector part nor a
     constraint ``name ≥ 0`` of the same stage (a task-author error, found at build time).
     """
     L, nz = ocp.layout, ocp.layout.nz
@@ -62,13 +62,13 @@ def pairs(ocp: MultipleShooting) -> list[Pair]:
     def resolve(rows, name: str, j: int, offset_g: int, offset_x: int, product: str) -> Factor:
         if name in blocks:
             if j >= blocks[name]:
-                raise ValueError(f"complementarity '{product}': block '{name}' has "
+                raise ValueError(f"complementarity '{product}': stage part '{name}' has "
                                  f"{blocks[name]} entries, the product more")
             return Factor("x", offset_x + L.slice(name).start + j)
         idx = rows.rows_of(name)
         if not idx:
             raise ValueError(f"complementarity '{product}': factor '{name}' is neither a "
-                             f"stage block {sorted(blocks)} nor a constraint of the stage")
+                             f"stage part {sorted(blocks)} nor a constraint of the stage")
         r = idx[j]
         if rows.kind[r] != "plain" or rows.lb[r] != 0.0 or rows.ub[r] != INF:
             raise ValueError(f"complementarity '{product}': factor '{name}' must be a "

@@ -8,13 +8,13 @@ turns it into
          h_lo ≤ h(z_k, c(z_k, p), p) ≤ h_hi   (every constraint depends on one stage only)
          z_lo ≤ z_k ≤ z_hi
 
-with z_k = [q, q̇, τ, λ, e] (q = [q_r; q_o], e = task-specific extras such as F_f): the state
+with z_k = [q, q̇, τ, λ, e] (q = [q_r; q_o], e = task-specific extras such as slacks): the state
 x_k = [q, q̇] first, then the stage's inputs u_k, and per stage the dynamics defect first, then
 the stage's own constraints — the stage-wise order structure-exploiting solvers (fatrop) need.
 The stage function is built once in SX and *mapped* over the stages, so the NLP's
 evaluation cost grows with one small compiled-in function, not N expanded copies.
 
-Complementarity products (φλ, restitution, friction, ...) are declared as such and relaxed
+Complementarity products (gap × force (4.2), impact law (4.19), ...) are declared as such and relaxed
 to |product| ≤ ε (or product ≤ ε when both factors are signed); ε is chosen per solve through
 the constraint bounds, so a relaxation homotopy never rebuilds the solver.
 """
@@ -41,7 +41,7 @@ class Constraint:
     #: None for a plain constraint; "one_sided" for a product of two non-negative factors
     #: (relaxed to expr ≤ ε); "two_sided" for a product with a free factor (|expr| ≤ ε).
     complementarity: str | None = None
-    #: the product's non-negative factors, by name: a stage-vector block ("lam", "extra") or a
+    #: the product's non-negative factors, by name: a stage-vector part ("lam", "extra") or a
     #: constraint "name ≥ 0" of the same stage.  Two for one-sided products; one for two-sided
     #: ones (the product vanishes with it).  planners.modes fixes them to pick a branch.
     factors: tuple[str, ...] = ()
@@ -70,7 +70,12 @@ def complementarity(name: str, product, factors: tuple[str, ...],
 # ---------------------------------------------------------------------------- stage layout
 @dataclass(frozen=True)
 class Layout:
-    """Where each block of a stage vector z_k lives."""
+    """Where each part of a stage vector z_k lives, and the name of every force and extra.
+
+    ``force_names`` (length nc) names each entry of λ, ``extra_names`` (length ne) each extra;
+    the plan file stores each entry under its name.  Default force names: ("lam",) for one
+    contact, ("lam_0", "lam_1", ...) for more; default extra names "extra_0", ...
+    """
 
     nu: int
     nq: int
@@ -78,6 +83,27 @@ class Layout:
     nc: int
     ne: int = 0
     extra_names: tuple[str, ...] = ()
+    force_names: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if not self.force_names:
+            object.__setattr__(self, "force_names", ("lam",) if self.nc == 1 else
+                               tuple(f"lam_{i}" for i in range(self.nc)))
+        if not self.extra_names and self.ne:
+            object.__setattr__(self, "extra_names", tuple(f"extra_{i}" for i in range(self.ne)))
+        for what, names, n in (("force_names", self.force_names, self.nc),
+                               ("extra_names", self.extra_names, self.ne)):
+            if len(names) != n:
+                raise ValueError(f"Layout.{what} has {len(names)} names for {n} entries")
+        reserved = {"t", "tau", "q", "v", "q_obj", "v_obj"}
+        names = self.force_names + self.extra_names
+        if len(set(names)) != len(names) or reserved & set(names):
+            raise ValueError(f"Layout names {names} must be distinct and none of {sorted(reserved)}")
+
+    @property
+    def array_names(self) -> tuple[str, ...]:
+        """Plan-file array names of λ's entries, then the extras' (stage-vector order)."""
+        return self.force_names + self.extra_names
 
     @property
     def blocks(self) -> tuple[tuple[str, int], ...]:
@@ -94,8 +120,8 @@ class Layout:
 
     def slice(self, name: str) -> slice:
         start = 0
-        for block, n in self.blocks:
-            if block == name:
+        for part, n in self.blocks:
+            if part == name:
                 return slice(start, start + n)
             start += n
         raise KeyError(name)
@@ -137,14 +163,65 @@ class ParamSet:
         return np.array([float(values[n]) for n in self.names])
 
 
-class Task(Protocol):
-    """What the transcription needs from a task (see planners/tasks/push_block.py).
+@dataclass(frozen=True)
+class Goal:
+    """A task's outcome and its success box.
 
-    ``params`` must name "h", the interval length: the horizon is run-time data too.
+    ``final_signals``: signal names whose values at the last stage are the outcome (the object's
+    final position, an angle, ...); ``target_params``: the parameters holding the target, one
+    per final signal (``PlanningProblem.plan(target=...)`` sets them); ``window_param``: the
+    parameter holding the half-width w of the success box |final − target| ≤ w (every component).
+    """
+
+    final_signals: tuple[str, ...]
+    target_params: tuple[str, ...]
+    window_param: str
+
+    def __post_init__(self):
+        if not self.final_signals or len(self.final_signals) != len(self.target_params):
+            raise ValueError(f"Goal: {len(self.final_signals)} final signals for "
+                             f"{len(self.target_params)} target parameters")
+
+
+class Task(Protocol):
+    """What the generic core (transcription, solvers, planning problem, plan file) reads from a
+    task; the modules of planners/tasks/ are worked examples.
+
+    Symbolic members (the transcription, thesis 4.12): ``layout``, ``params`` (must name "h",
+    the interval length T/(N−1): the horizon is run-time data too), ``acceleration``,
+    ``point_constraints``, ``interval_constraints``, ``terminal_constraints``, ``stage_cost``,
+    ``terminal_cost`` and ``signals`` (name → SX scalar: every quantity reports need).
+
+    Declarations read by planners.solve / planners.problem / planners.plan:
+
+    - ``nr``: number of robot coordinates at the front of q (the rest are the object's);
+    - ``joint_names`` (nr names), ``object_coordinates`` (nq − nr names);
+    - ``goal``: a :class:`Goal`;
+    - ``residual_groups``: plan residual name → the constraint names it reports (max
+      violation over them); the core adds "dynamics", "bounds", "min_gap" (min over
+      ``gap_signals``) and "other" (every constraint in no group);
+    - ``gap_signals``: signals that must stay ≥ 0;
+    - ``staged_switch``: a 0/1 parameter solved off first, then on (§6.1), whose residual group
+      of the same name is measured with it on and required only when on; or None;
+    - ``force_name``: the entry of ``layout.force_names`` that is the tool–object normal force
+      (contact stages, impulse);
+    - ``links_too_close(Z)``: {link: distance} of links nearer the object than allowed ({} if
+      nothing to check), for the stage values Z (N, nz);
+    - ``parameter_values(**overrides)``: every parameter's value, ``initial_state()`` (nx,),
+      ``variable_bounds(N, x_init=None)`` → (lb, ub) each (N, nz),
+      ``initial_guess(N, horizon, rng, noise, x_init=None)`` → (N, nz).
     """
 
     layout: Layout
     params: ParamSet
+    nr: int
+    joint_names: tuple[str, ...]
+    object_coordinates: tuple[str, ...]
+    goal: Goal
+    residual_groups: dict[str, tuple[str, ...]]
+    gap_signals: tuple[str, ...]
+    staged_switch: str | None
+    force_name: str
 
     def acceleration(self, s: Stage, p) -> ca.SX: ...
     def point_constraints(self, s: Stage, p) -> list[Constraint]: ...
@@ -153,6 +230,13 @@ class Task(Protocol):
     def stage_cost(self, s: Stage, p) -> ca.SX: ...
     def terminal_cost(self, s: Stage, p) -> ca.SX: ...
     def signals(self, s: Stage, p) -> dict[str, ca.SX]: ...
+    def links_too_close(self, Z: np.ndarray) -> dict[str, float]: ...
+    def parameter_values(self, **overrides) -> dict[str, float]: ...
+    def initial_state(self) -> np.ndarray: ...
+    def variable_bounds(self, N: int, x_init: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]: ...
+    def initial_guess(self, N: int, horizon: float, rng: np.random.Generator | None = None,
+                      noise: float = 1.0, x_init: np.ndarray | None = None) -> np.ndarray: ...
 
 
 # ---------------------------------------------------------------------------- transcription
@@ -255,7 +339,7 @@ class MultipleShooting:
         as SX functions: CasADi needs f and g in a differentiable form for its own bookkeeping
         of multipliers, while IPOPT's calls go to ``funcs``.  Returns the NLP
         dict for ``nlpsol`` and the options ``grad_f``, ``jac_g``, ``hess_lag`` that hand IPOPT
-        the block-structured Jacobian and Hessian.
+        the stage-structured (sparse) Jacobian and Hessian.
         """
         L, N, nz = self.layout, self.N, self.layout.nz
         npar, ngs = len(self.task.params.names), len(self.stage_rows.names)
@@ -274,7 +358,7 @@ class MultipleShooting:
         f_plain, g_plain = fg(plain)
         grad = ca.vertcat(ca.vec(funcs["sgl"].map(M)(Zk, Pk)), funcs["tgl"](zT, P))
 
-        # Jacobian: block diagonal in z_k, plus the constant +I of x_{k+1} in each defect.
+        # Jacobian: diagonal by stage in z_k, plus the constant +I of x_{k+1} in each defect.
         Jk = ca.diagcat(*ca.horzsplit(funcs["sjac"].map(M)(Zk, Pk), nz))
         xs = L.slice("q").start
         rows = [k * ngs + i for k in range(M) for i in range(L.nx)]
@@ -282,7 +366,7 @@ class MultipleShooting:
         upper = ca.DM(ca.Sparsity.triplet(ngs * M, nz * N, rows, cols), 1.0)
         J = ca.vertcat(ca.horzcat(Jk, ca.MX(ngs * M, nz)) + upper,
                        ca.horzcat(ca.MX(ngt, nz * M), funcs["tjac"](zT, P)))
-        # Hessian of the Lagrangian: block diagonal (each stage is nonlinear in z_k only).
+        # Hessian of the Lagrangian: diagonal by stage (each stage is nonlinear in z_k only).
         MU = ca.reshape(lam_g[:ngs * M], ngs, M)
         H = ca.diagcat(*ca.horzsplit(funcs["sh"].map(M)(Zk, Pk, ca.repmat(lam_f, 1, M), MU), nz),
                        funcs["th"](zT, P, lam_f, lam_g[ngs * M:]))
@@ -389,11 +473,11 @@ class MultipleShooting:
         return Zs
 
 
-def stack_bounds(layout: Layout, N: int, per_block: dict[str, tuple[Sequence[float], Sequence[float]]]):
-    """(N, nz) lower/upper bound arrays from per-block bounds shared by every stage."""
+def stack_bounds(layout: Layout, N: int, per_part: dict[str, tuple[Sequence[float], Sequence[float]]]):
+    """(N, nz) lower/upper bound arrays from per-part bounds shared by every stage."""
     lb = np.full((N, layout.nz), -INF)
     ub = np.full((N, layout.nz), INF)
-    for name, (lo, hi) in per_block.items():
+    for name, (lo, hi) in per_part.items():
         sl = layout.slice(name)
         lb[:, sl] = np.broadcast_to(np.asarray(lo, float), (N, sl.stop - sl.start))
         ub[:, sl] = np.broadcast_to(np.asarray(hi, float), (N, sl.stop - sl.start))

@@ -1,37 +1,47 @@
 """The plan file: what the optimiser hands to rigs, reports and later re-solves.
 
-A plan is one JSON file a person can open (``*.plan.json``): stage arrays (t, τ, q, q̇, λ,
-F_f, φ, ψ, ...), solver statistics, residuals, the contact schedule, and where it came from.
-:func:`load` validates it; :func:`reference` samples it for a tracking controller (ZOH on τ,
-linear interpolation on states, 4.14–4.15); :func:`time_scaled` applies dynamic scaling (6.6).
+A plan is one JSON file a person can open (``*.plan.json``, format cio-plan/2): the robot's and
+the object's stage arrays (t, τ, q, q̇, q_o, q̇_o), the task's force and extra arrays by the
+names its layout gives them (planners.ocp.Layout), its named signals (gaps, tool position,
+object position, ...), which signals are the outcome (``final_signals``) and which are gaps,
+solver statistics, residuals, the contact schedule, and where it came from.  :func:`load`
+validates it (cio-plan/1 files are read through planners.plan_legacy); :func:`reference`
+samples it for a tracking controller (ZOH on τ, linear interpolation on states, 4.14–4.15);
+:func:`time_scaled` applies dynamic scaling (6.6).
 """
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from planners import plan_legacy
 from planners.textfile import read_text
 
-FORMAT = "cio-plan/1"
-#: a stage counts as "in contact" when λ exceeds this [N]
+FORMAT = "cio-plan/2"
+#: formats :func:`loads` reads
+READABLE = (FORMAT, plan_legacy.FORMAT)
+#: a stage counts as "in contact" when the contact force exceeds this [N]
 CONTACT_THRESHOLD = 1e-3
-#: slack on the window's edge [m]: a plan solved to land exactly on the edge counts as inside
+#: slack on the window's edge (units of the final signals): a plan solved to land exactly on the
+#: edge counts as inside
 WINDOW_TOL = 1e-9
 
 
 def within_target(position, target, window: float) -> bool:
     """The task's success criterion, the one definition (plans, `lab sim`, `lab run`, the
-    report): the block centre (x, y) inside target ± window on both axes."""
+    report): every component of the outcome (the final signals) inside target ± window."""
     if target is None or len(target) == 0:
         return False
-    return bool(np.all(np.abs(np.asarray(position, float)[:2] - np.asarray(target, float))
-                       <= window + WINDOW_TOL))
+    target = np.asarray(target, float)
+    position = np.asarray(position, float)[:len(target)]
+    return bool(position.shape == target.shape
+                and np.all(np.abs(position - target) <= window + WINDOW_TOL))
 
 
 class PlanError(ValueError):
@@ -49,34 +59,61 @@ def package_version() -> str:
         return "0+unknown"
 
 
-@dataclass
-class Plan:
-    """Stage-wise optimal trajectories (N stages, robot with nr joints, object with no coordinates)."""
+#: the stage arrays every plan has, in the file's "arrays" beside the task's own
+CORE_ARRAYS = ("t", "tau", "q", "v", "q_obj", "v_obj")
+
+
+@dataclass(init=False)
+class Plan(plan_legacy.LegacyFields):
+    """Stage-wise optimal trajectories (N stages, robot with nr joints, object with no coordinates).
+
+    ``arrays`` holds the task's force and extra arrays (N,) by name (planners.ocp.Layout
+    ``force_names`` + ``extra_names``); ``force_name`` is the one that is the tool–object normal
+    force.  Plans may still be built with the cio-plan/1 keyword fields (planners.plan_legacy).
+    """
 
     t: np.ndarray            # (N,) stage times [s]
     tau: np.ndarray          # (N, nr) joint torques [N·m], held over each interval
     q: np.ndarray            # (N, nr) joint positions [rad]
     v: np.ndarray            # (N, nr) joint velocities [rad/s]
-    q_obj: np.ndarray        # (N, no) object coordinates (block: face point x, y [m], yaw [rad])
+    q_obj: np.ndarray        # (N, no) object coordinates (task.object_coordinates)
     v_obj: np.ndarray        # (N, no)
-    lam: np.ndarray          # (N,) normal contact force λ [N]
-    friction: np.ndarray     # (N,) table friction force F_f [N]
-    phi: np.ndarray          # (N,) gap φ [m]
-    psi: np.ndarray          # (N,) lateral offset ψ [m]
     joint_names: tuple[str, ...]
     object_coordinates: tuple[str, ...]
-    status: str = "unsolved"                      # "solved" or the failure
-    signals: dict[str, np.ndarray] = field(default_factory=dict)   # tool_x, block_x, gamma, ...
-    solver: dict = field(default_factory=dict)    # status, iterations, times, objective, history
-    residuals: dict = field(default_factory=dict)
-    task: dict = field(default_factory=dict)      # task config as solved (plain data)
-    source: dict = field(default_factory=dict)    # protocol path/name, seed, robot
-    target: tuple[float, ...] = ()
-    window: float = 0.0
-    time_scale: float = 1.0
-    version: str = field(default_factory=package_version)
+    arrays: dict[str, np.ndarray]          # force / extra name → (N,)
+    status: str                             # "solved" or the failure
+    signals: dict[str, np.ndarray]          # name → (N,): gaps, tool_x, object position, ...
+    solver: dict                            # status, iterations, times, objective, history
+    residuals: dict
+    task: dict                              # task config as solved (plain data)
+    source: dict                            # protocol path/name, seed, robot
+    target: tuple[float, ...]
+    window: float
+    time_scale: float
+    version: str
     #: IPOPT multipliers of the final solve (lam_x, lam_g), for warm re-solves of the same NLP
-    warm_start: dict[str, np.ndarray] = field(default_factory=dict)
+    warm_start: dict[str, np.ndarray]
+    final_signals: tuple[str, ...]          # the outcome: these signals at the last stage
+    force_name: str                         # arrays[force_name] is λ (contact, impulse)
+    gap_signals: tuple[str, ...]            # signals that stay ≥ 0
+
+    def __init__(self, t, tau, q, v, q_obj, v_obj, joint_names, object_coordinates,
+                 arrays=None, status="unsolved", signals=None, solver=None, residuals=None,
+                 task=None, source=None, target=(), window=0.0, time_scale=1.0, version=None,
+                 warm_start=None, final_signals=(), force_name="lam", gap_signals=(),
+                 **old_fields):
+        arrays, signals, final_signals, gap_signals = plan_legacy.stage_arrays(
+            old_fields, arrays or {}, signals or {}, final_signals, gap_signals)
+        self.t, self.tau, self.q, self.v, self.q_obj, self.v_obj = t, tau, q, v, q_obj, v_obj
+        self.joint_names, self.object_coordinates = tuple(joint_names), tuple(object_coordinates)
+        self.arrays, self.status, self.signals = arrays, status, signals
+        self.solver, self.residuals = solver or {}, residuals or {}
+        self.task, self.source = task or {}, source or {}
+        self.target, self.window, self.time_scale = tuple(target), window, time_scale
+        self.version = version or package_version()
+        self.warm_start = warm_start or {}
+        self.final_signals, self.force_name = tuple(final_signals), force_name
+        self.gap_signals = tuple(gap_signals)
 
     @property
     def usable(self) -> bool:
@@ -96,12 +133,29 @@ class Plan:
         return float(self.t[-1])
 
     @property
+    def lam(self) -> np.ndarray:
+        """(N,) the tool–object normal contact force λ [N] (zeros if the plan stores none)."""
+        a = self.arrays.get(self.force_name)
+        return np.zeros(self.N) if a is None else a
+
+    @property
+    def phi(self) -> np.ndarray:
+        """(N,) the gap φ [m] (signal "phi"; zeros when absent)."""
+        return self.signals.get("phi", np.zeros(self.N))
+
+    @property
+    def psi(self) -> np.ndarray:
+        """(N,) the lateral offset ψ [m] (signal "psi"; zeros when absent)."""
+        return self.signals.get("psi", np.zeros(self.N))
+
+    @property
     def contact_stages(self) -> list[int]:
         return [int(k) for k in np.flatnonzero(self.lam > CONTACT_THRESHOLD)]
 
     @property
     def final_object_position(self) -> np.ndarray:
-        return np.array([self.signals["block_x"][-1], self.signals["block_y"][-1]])
+        """The outcome: the final signals' values at the last stage."""
+        return np.array([self.signals[n][-1] for n in self.final_signals], float)
 
     @property
     def within_target(self) -> bool:
@@ -112,15 +166,14 @@ class Plan:
         return float(np.sum(self.lam[:-1]) * self.h)
 
     def summary(self) -> dict:
-        """The fields `lab plan --json` prints."""
+        """The fields `lab plan --json` prints (residuals: every group the plan reports)."""
         return {
             "status": self.status,
             "iterations": self.solver.get("iterations"),
             "build_time_s": self.solver.get("build_time_s"),
             "solve_time_s": self.solver.get("solve_time_s"),
             "objective": self.solver.get("objective"),
-            "residuals": {k: self.residuals.get(k) for k in
-                          ("dynamics", "complementarity", "restitution", "friction", "min_gap")},
+            "residuals": dict(self.residuals),
             "final_object_position": self.final_object_position.tolist(),
             "target": list(self.target),
             "within_target": self.within_target,
@@ -129,19 +182,19 @@ class Plan:
         }
 
 
-_ARRAYS = ("t", "tau", "q", "v", "q_obj", "v_obj", "lam", "friction", "phi", "psi")
-
-
 def dumps(plan: Plan) -> str:
     """The plan file's text (what :func:`save` writes, what :func:`loads` reads)."""
     doc = {
         "format": FORMAT, "version": plan.version, "status": plan.status,
         "usable": plan.usable, "summary": plain(plan.summary()),
         "joint_names": list(plan.joint_names), "object_coordinates": list(plan.object_coordinates),
+        "final_signals": list(plan.final_signals), "force_name": plan.force_name,
+        "gap_signals": list(plan.gap_signals),
         "target": list(plan.target), "window": plan.window, "time_scale": plan.time_scale,
         "solver": plain(plan.solver), "residuals": plain(plan.residuals),
         "task": plain(plan.task), "source": plain(plan.source),
-        "arrays": {name: np.asarray(getattr(plan, name)).tolist() for name in _ARRAYS},
+        "arrays": {**{name: np.asarray(getattr(plan, name)).tolist() for name in CORE_ARRAYS},
+                   **{k: np.asarray(v).tolist() for k, v in plan.arrays.items()}},
         "signals": {k: np.asarray(v).tolist() for k, v in plan.signals.items()},
         "warm_start": {k: np.asarray(v).tolist() for k, v in plan.warm_start.items()},
     }
@@ -189,6 +242,16 @@ def _field(doc: dict, name: str, kind: type, src: str, default=None):
     return value
 
 
+def _names(doc: dict, name: str, src: str, empty: bool = False) -> list[str]:
+    """A list of distinct non-empty names (``empty``: may be empty)."""
+    value = _field(doc, name, list, src)
+    if (not value and not empty) or not all(isinstance(n, str) and n for n in value) \
+            or len(set(value)) != len(value):
+        raise PlanError(src, name, f"expected a{'' if empty else ' non-empty'} list of "
+                        "distinct names")
+    return value
+
+
 def _number(doc: dict, name: str, src: str, default: float, lo: float, positive: bool = False):
     x = doc.get(name, default)
     if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) \
@@ -208,16 +271,19 @@ def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) 
         raise PlanError(src, "<file>", "nested too deeply to be a plan") from None
     if not isinstance(doc, dict):
         raise PlanError(src, "<file>", "not a JSON plan object")
-    if doc.get("format") != FORMAT:
-        raise PlanError(src, "format", f"expected {FORMAT!r}, got {str(doc.get('format'))[:80]!r}")
+    if doc.get("format") not in READABLE:
+        raise PlanError(src, "format", f"expected one of {list(READABLE)}, got "
+                        f"{str(doc.get('format'))[:80]!r}")
+    if doc["format"] == plan_legacy.FORMAT:
+        doc = plan_legacy.upgrade(doc, src, PlanError)
     names = {}
-    for key in ("joint_names", "object_coordinates"):
-        names[key] = _field(doc, key, list, src)
-        if not names[key] or not all(isinstance(n, str) and n for n in names[key]):
-            raise PlanError(src, key, "expected a non-empty list of names")
+    for key in ("joint_names", "object_coordinates", "final_signals"):
+        names[key] = _names(doc, key, src)
+    names["gap_signals"] = _names(doc, "gap_signals", src, empty=True)
+    force_name = _field(doc, "force_name", str, src)
     nr, no = len(names["joint_names"]), len(names["object_coordinates"])
     arrays = _field(doc, "arrays", dict, src)
-    for name in _ARRAYS:
+    for name in CORE_ARRAYS + (force_name,):
         if name not in arrays:
             raise PlanError(src, f"arrays.{name}", "missing")
     t = _array(arrays["t"], src, "arrays.t", (None,))
@@ -225,23 +291,30 @@ def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) 
     if N < 2 or np.any(np.diff(t) <= 0):
         raise PlanError(src, "arrays.t", "needs at least 2 strictly increasing stage times")
     shapes = {"tau": (N, nr), "q": (N, nr), "v": (N, nr), "q_obj": (N, no), "v_obj": (N, no)}
-    data = {name: t if name == "t" else _array(arrays[name], src, f"arrays.{name}",
-                                                   shapes.get(name, (N,))) for name in _ARRAYS}
+    data = {str(name): t if name == "t" else _array(value, src, f"arrays.{name}",
+                                                    shapes.get(name, (N,)))
+            for name, value in arrays.items()}
     signals = {str(k): _array(v, src, f"signals.{k}", (N,))
                for k, v in _field(doc, "signals", dict, src).items()}
-    for name in ("block_x", "block_y"):            # the final object position
+    for name in names["final_signals"] + names["gap_signals"]:
         if name not in signals:
             raise PlanError(src, f"signals.{name}", "missing")
     target = _field(doc, "target", list, src, default=[])
     target = tuple(_array(target, src, "target", (len(target),))) if target else ()
+    if target and len(target) != len(names["final_signals"]):
+        raise PlanError(src, "target", f"{len(target)} values for the "
+                        f"{len(names['final_signals'])} final signals {names['final_signals']}")
     task = _field(doc, "task", dict, src, default={})
     substeps = task.get("substeps")
     if substeps is not None and (isinstance(substeps, bool) or not isinstance(substeps, int)
                                  or substeps < 1):
         raise PlanError(src, "task.substeps", f"expected a whole number ≥ 1, got {substeps!r}")
     warm = _field(doc, "warm_start", dict, src, default={})
-    plan = Plan(**data, joint_names=tuple(names["joint_names"]),
+    plan = Plan(**{n: data.pop(n) for n in CORE_ARRAYS}, arrays=data,
+                joint_names=tuple(names["joint_names"]),
                 object_coordinates=tuple(names["object_coordinates"]),
+                final_signals=tuple(names["final_signals"]), force_name=force_name,
+                gap_signals=tuple(names["gap_signals"]),
                 status=_field(doc, "status", str, src, default="unsolved"), signals=signals,
                 solver=_field(doc, "solver", dict, src, default={}),
                 residuals=_field(doc, "residuals", dict, src, default={}),
@@ -296,14 +369,15 @@ def reference(plan: Plan, t: float) -> Reference:
 def time_scaled(plan: Plan, k: float, gravity: Callable[[np.ndarray], np.ndarray]) -> Plan:
     """Dynamic time scaling (6.6): θ = k t, q̂(θ) = q(t), q̂' = q̇/k, τ̂ = g(q) + (τ − g(q))/k².
 
-    Applied stage by stage (the τ sequence stays a ZOH sequence); contact and friction forces,
-    being inertial, scale by 1/k² as the non-gravity part of τ does.  k = 1 returns a copy.
+    Applied stage by stage (the τ sequence stays a ZOH sequence); the task's force and extra
+    arrays (contact and tangential forces), being inertial, scale by 1/k² as the non-gravity
+    part of τ does; the signal "gamma" (the gap rate) by 1/k.  k = 1 returns a copy.
     """
     if not k > 0:
         raise ValueError(f"time-scaling factor must be positive, got {k}")
     g = np.array([np.asarray(gravity(q), float) for q in plan.q])
     return replace(
         plan, t=plan.t * k, v=plan.v / k, v_obj=plan.v_obj / k,
-        tau=g + (plan.tau - g) / k ** 2, lam=plan.lam / k ** 2, friction=plan.friction / k ** 2,
+        tau=g + (plan.tau - g) / k ** 2, arrays={n: a / k ** 2 for n, a in plan.arrays.items()},
         signals={n: (s / k if n == "gamma" else s.copy()) for n, s in plan.signals.items()},
         time_scale=plan.time_scale * k, warm_start={})

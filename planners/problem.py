@@ -23,7 +23,7 @@ from planners.robot import RobotModel, RobotModelError
 from planners.schema import ConfigError, to_dict
 from planners.tasks import TASKS
 
-#: stage-vector block order of plans written before "variable_order" was recorded
+#: stage-vector part order of plans written before "variable_order" was recorded
 LEGACY_ORDER = ("tau", "q", "v", "lam", "extra")
 
 
@@ -43,17 +43,25 @@ def build_robot(cfg: RobotConfig, source: str = "<protocol>") -> RobotModel:
 
 
 class PlanningProblem:
-    """Robot + task + transcription + IPOPT, built once."""
+    """Robot + task + transcription + IPOPT, built once.
+
+    Everything task-specific comes from the task's declarations (planners.ocp.Task): its staged
+    switch, goal, residual groups and layout names.  ``robot_cfg`` may be None for a task whose
+    config class has ``OWN_ROBOT = True`` (its robot model comes from the task config)."""
 
     def __init__(self, robot_cfg: RobotConfig, task_cfg, solver_cfg: SolverConfig = SolverConfig(),
                  source: str = "<protocol>"):
         t0 = time.perf_counter()
         self.robot_cfg, self.task_cfg, self.solver_cfg, self.source = (
             robot_cfg, task_cfg, solver_cfg, source)
-        self.robot = build_robot(robot_cfg, source)
         task_cls = TASKS[task_cfg.type][1]
+        if getattr(type(task_cfg), "OWN_ROBOT", False):   # the task config carries its robot
+            self.robot, q_start, tool_radius = None, None, None
+        else:
+            self.robot = build_robot(robot_cfg, source)
+            q_start, tool_radius = robot_cfg.q_start, robot_cfg.tool_radius
         try:
-            self.task = task_cls(self.robot, task_cfg, robot_cfg.q_start, robot_cfg.tool_radius)
+            self.task = task_cls(self.robot, task_cfg, q_start, tool_radius)
         except ValueError as exc:
             raise ConfigError(source, "task", str(exc)) from None
         self.ocp = MultipleShooting(self.task, task_cfg.stages, task_cfg.horizon, task_cfg.substeps)
@@ -65,9 +73,10 @@ class PlanningProblem:
     # -- one attempt ---------------------------------------------------------------------------
     def _attempt(self, x0, pvec, lbx, ubx, hessian, on_step, lam=None, schedule=None):
         sched = tuple(schedule or self.solver_cfg.schedule)
-        if self.solver_cfg.two_stage and lam is None:
-            p_off = pvec.copy()
-            p_off[self.task.params.index("restitution")] = 0.0
+        switch = self.task.staged_switch
+        if self.solver_cfg.two_stage and lam is None and switch is not None:
+            p_off = pvec.copy()                # §6.1: first without the staged constraints
+            p_off[self.task.params.index(switch)] = 0.0
             first = S.homotopy(self.planner, x0, p_off, lbx, ubx, sched, hessian=hessian,
                                on_step=on_step)
             if not first.success:
@@ -91,8 +100,7 @@ class PlanningProblem:
         if lam[0] is not None and lam[0].size == x0.size and lam[1].size == n_g:
             result = S.branch_solve(self.planner, x0, pvec, lbx, ubx, *lam, hessian=hessian,
                                     on_step=on_step)
-            if result.success and S.residuals_ok(self._residuals(result.x, pvec, lbx, ubx),
-                                                 pvec[self.task.params.index("restitution")] > 0.5):
+            if result.success and self._usable(self._residuals(result.x, pvec, lbx, ubx), pvec):
                 return result
             mpcc = self._attempt(x0, pvec, lbx, ubx, hessian, on_step, lam=lam,
                                  schedule=self.solver_cfg.schedule[-1:])
@@ -114,22 +122,28 @@ class PlanningProblem:
         if sorted(order) != sorted(b for b, _ in L.blocks) or lam_x.size != self.ocp.n_vars:
             return None
         sizes, start, src = dict(L.blocks), 0, {}
-        for b in order:                            # where each block sat in the stored stage
+        for b in order:                            # where each part sat in the stored stage
             src[b] = np.arange(start, start + sizes[b])
             start += sizes[b]
         stage = np.concatenate([src[b] for b, _ in L.blocks])
         return lam_x.reshape(self.ocp.N, L.nz)[:, stage].ravel()
 
     def _miss(self, x, pvec, values) -> float:
-        """Distance [m] of the final object position (as Plan.final_object_position) from the
-        requested target."""
+        """Distance of the outcome (the goal's final signals, as Plan.final_object_position)
+        from the requested target (the goal's target parameters), Euclidean over components."""
         sig = np.asarray(self.ocp.signal_fn(self.ocp.stages(x)[-1], pvec), float).ravel()
-        names = self.ocp.signal_names
-        final = sig[[names.index("block_x"), names.index("block_y")]]
-        return float(np.linalg.norm(final - np.array([values["target_x"], values["target_y"]])))
+        names, goal = self.ocp.signal_names, self.task.goal
+        final = sig[[names.index(n) for n in goal.final_signals]]
+        return float(np.linalg.norm(final - np.array([values[n] for n in goal.target_params])))
 
     def _residuals(self, x, pvec, lbx, ubx) -> dict[str, float]:
-        return S.residuals(self.ocp, x, pvec, self.task.params.index("restitution"), lbx, ubx)
+        return S.residuals(self.ocp, x, pvec, lbx, ubx)
+
+    def _usable(self, res: dict[str, float], pvec) -> bool:
+        """Residuals within tolerance; the staged group only when its switch is on."""
+        switch = self.task.staged_switch
+        on = switch is None or pvec[self.task.params.index(switch)] > 0.5
+        return S.residuals_ok(res, on, switch)
 
     def plan(self, seed: int = 0, warm: Plan | None = None, hessian: str | None = None,
              on_step: Callable[[dict], None] | None = None, library: Iterable[Plan] = (),
@@ -139,21 +153,24 @@ class PlanningProblem:
         Without ``warm``, the nearest solved plan of ``library`` with this structure (in the
         NLP's parameters, planners.library) is the warm start, if there is one.
 
-        ``param_overrides`` are NLP run-time parameters (``task.params.names``: mu_s, mass,
-        eps_n, restitution, window, terminal_weight, h, block length/width/height, tool_radius,
-        min_tool_height, cost weights) or ``target=(x, y)``; ``x_init`` replaces the initial
-        state.
+        ``param_overrides`` are NLP run-time parameters (``task.params.names``: physical
+        parameters, the staged switch, the window, h, cost weights, ...) or ``target=(...)``
+        (one value per ``task.goal.target_params``); ``x_init`` replaces the initial state.
         """
         N, T = self.ocp.N, self.ocp.T
         x_init = param_overrides.pop("x_init", None)
         if "target" in param_overrides:
-            tx, ty = param_overrides.pop("target")
-            param_overrides.update(target_x=tx, target_y=ty)
+            target, names = param_overrides.pop("target"), self.task.goal.target_params
+            target = np.atleast_1d(np.asarray(target, float))
+            if target.shape != (len(names),):
+                raise ValueError(f"target {target.tolist()}: expected {len(names)} values "
+                                 f"for {names}")
+            param_overrides.update(zip(names, target.tolist()))
         values = self.task.parameter_values(**param_overrides)
         pvec = self.task.params.vector(values)
         lbx, ubx = (a.ravel() for a in self.task.variable_bounds(N, x_init))
         if warm is None:
-            warm = nearest(library, values, N, self.robot.joint_names)
+            warm = nearest(library, values, N, self.task.joint_names)
         t0 = time.perf_counter()
         attempts, best = [], None
         rng = np.random.default_rng(seed)
@@ -164,7 +181,7 @@ class PlanningProblem:
                 x0 = self.task.initial_guess(N, T, rng, self.solver_cfg.noise, x_init).ravel()
                 result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
             res = self._residuals(result.x, pvec, lbx, ubx)
-            ok = result.success and S.residuals_ok(res, values["restitution"] > 0.5)
+            ok = result.success and self._usable(res, pvec)
             # another link nearer to the object than its margin: not a plan to run; re-plan
             close = self.task.links_too_close(self.ocp.stages(result.x)) if ok else {}
             ok = ok and not close
@@ -200,32 +217,42 @@ class PlanningProblem:
 
     # -- conversions ---------------------------------------------------------------------------
     def stages_from_plan(self, plan: Plan) -> np.ndarray:
-        L, nr = self.task.layout, self.robot.nq
-        if plan.N != self.ocp.N or plan.q.shape[1] != nr:
-            raise ValueError(f"warm-start plan has {plan.N} stages × {plan.q.shape[1]} joints, "
-                             f"the problem {self.ocp.N} × {nr}")
+        """A plan's stage arrays as the (N, nz) stage vectors of this NLP (warm starts); the
+        force and extra arrays by the layout's names (zeros for any the plan lacks)."""
+        L, nr = self.task.layout, self.task.nr
+        if plan.N != self.ocp.N or plan.q.shape[1] != nr or plan.q_obj.shape[1] != L.nq - nr:
+            raise ValueError(f"warm-start plan has {plan.N} stages × {plan.q.shape[1]} joints "
+                             f"× {plan.q_obj.shape[1]} object coordinates, the problem "
+                             f"{self.ocp.N} × {nr} × {L.nq - nr}")
         Z = np.zeros((plan.N, L.nz))
         Z[:, L.slice("tau")] = plan.tau
         Z[:, L.slice("q")] = np.hstack([plan.q, plan.q_obj])
         Z[:, L.slice("v")] = np.hstack([plan.v, plan.v_obj])
-        Z[:, L.slice("lam")] = plan.lam[:, None]
-        Z[:, L.slice("extra")] = plan.friction[:, None]
+        for part, names in (("lam", L.force_names), ("extra", L.extra_names)):
+            for j, name in enumerate(names):
+                if name in plan.arrays:
+                    Z[:, L.slice(part).start + j] = plan.arrays[name]
         return Z
 
     def to_plan(self, x: np.ndarray, pvec: np.ndarray, values: dict) -> Plan:
-        L, nr = self.task.layout, self.robot.nq
+        task = self.task
+        L, nr, goal = task.layout, task.nr, task.goal
         Z = self.ocp.stages(x)
         q, v = Z[:, L.slice("q")], Z[:, L.slice("v")]
-        sig = self.ocp.signals(x, pvec)
+        forces = np.hstack([Z[:, L.slice("lam")], Z[:, L.slice("extra")]])
         return Plan(
             t=np.arange(self.ocp.N) * values["h"], tau=Z[:, L.slice("tau")], q=q[:, :nr],
-            v=v[:, :nr], q_obj=q[:, nr:], v_obj=v[:, nr:], lam=Z[:, L.slice("lam")][:, 0],
-            friction=Z[:, L.slice("extra")][:, 0], phi=sig["phi"], psi=sig["psi"],
-            joint_names=self.robot.joint_names, object_coordinates=self.task.block.q_names,
-            signals={k: v for k, v in sig.items() if k not in ("phi", "psi")},
+            v=v[:, :nr], q_obj=q[:, nr:], v_obj=v[:, nr:],
+            arrays={name: forces[:, j].copy() for j, name in enumerate(L.array_names)},
+            joint_names=tuple(task.joint_names),
+            object_coordinates=tuple(task.object_coordinates),
+            signals=self.ocp.signals(x, pvec), final_signals=goal.final_signals,
+            force_name=task.force_name, gap_signals=tuple(task.gap_signals),
             task={**to_dict(self.task_cfg), "parameters": values},
-            source={"protocol": self.source, "robot": to_dict(self.robot_cfg)},
-            target=(values["target_x"], values["target_y"]), window=values["window"])
+            source={"protocol": self.source,
+                    "robot": None if self.robot_cfg is None else to_dict(self.robot_cfg)},
+            target=tuple(values[n] for n in goal.target_params),
+            window=values[goal.window_param])
 
 
 def _failure_word(ipopt_status: str) -> str:

@@ -1,9 +1,10 @@
 """Solve strategies for the contact-implicit NLP: relaxation homotopy, multi-start, two-stage
-restitution solve (§6.1), warm start from a stored plan, contact-mode (branch) re-solve.
+solve over the task's staged switch (§6.1), warm start from a stored plan, contact-mode
+(branch) re-solve; and the residuals that decide whether a solution is a usable plan.
 
 One IPOPT solver is built per Hessian mode and start kind, and reused for every solve: initial
-state, target, μ_s, mass, ε_N, the restitution switch, the relaxation ε and the contact mode
-are all run-time data (parameters and bounds).
+state, target, the task's physical parameters, its staged switch, the relaxation ε and the
+contact mode are all run-time data (parameters and bounds).
 """
 from __future__ import annotations
 
@@ -20,9 +21,9 @@ from planners.compiled import compiled, stage_functions
 from planners.config import DEFAULT_SCHEDULE, METHODS  # noqa: F401  (re-exported)
 from planners.ocp import MultipleShooting
 
-#: a plan is usable only if every residual is below these (SI units of each product)
-TOLERANCES = {"dynamics": 1e-6, "complementarity": 1e-6, "restitution": 1e-6,
-              "friction": 1e-6, "min_gap": -1e-6, "bounds": 1e-6}
+#: a plan is usable only if every residual is at most this (SI units of each constraint) and its
+#: smallest gap at least −this
+TOLERANCE = 1e-6
 
 
 @dataclass
@@ -180,41 +181,69 @@ def _evaluation_time(stats: dict) -> float:
     return float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_")))
 
 
-def residuals(ocp: MultipleShooting, x: np.ndarray, p: np.ndarray, restitution_index: int,
+def residuals(ocp: MultipleShooting, x: np.ndarray, p: np.ndarray,
               lbx: np.ndarray, ubx: np.ndarray) -> dict[str, float]:
-    """Unrelaxed residuals of a solution, grouped as the plan file reports them.
+    """Unrelaxed residuals of a solution, grouped as the task declares them (ocp.task).
 
-    The restitution product is always measured (switch forced on), so a plan solved without
-    the law shows how far it is from satisfying it.
+    "dynamics": the largest defect of (5.16); one entry per ``task.residual_groups`` name (the
+    largest violation of its constraints, complementarity products unrelaxed); "min_gap": the
+    smallest value of the ``task.gap_signals``; "other": the largest violation of every
+    constraint in no group; "bounds": the largest bound violation.  The task's staged switch
+    is forced on for the measurement, so a plan solved with it off shows how far it is from
+    satisfying the staged constraints.
     """
+    task = ocp.task
+    check_declarations(ocp)
     p_on = np.array(p, float)
-    p_on[restitution_index] = 1.0
+    if task.staged_switch is not None:
+        p_on[task.params.index(task.staged_switch)] = 1.0
     worst = ocp.evaluate(x, p_on)
     sig = ocp.signals(x, p)
-    fric = max(worst.get("friction", 0.0), worst.get("breakaway", 0.0),
-               worst.get("slide_direction", 0.0))
-    comp_names = [n for n in worst if n not in ("dynamics", "restitution", "friction",
-                                                 "breakaway", "slide_direction")]
-    bound_viol = float(np.max(np.maximum(0.0, np.maximum(lbx - x, x - ubx))))
-    return {
-        "dynamics": worst.get("dynamics", 0.0),
-        "complementarity": worst.get("gap_force", 0.0),
-        "restitution": worst.get("restitution", 0.0),
-        "friction": fric,
-        "min_gap": float(np.min(sig["phi"])) if "phi" in sig else 0.0,
-        "other": max([worst[n] for n in comp_names if n != "gap_force"], default=0.0),
-        "bounds": bound_viol,
-    }
+    out = {"dynamics": worst.get("dynamics", 0.0)}
+    for group, names in task.residual_groups.items():
+        out[group] = max([worst.get(n, 0.0) for n in names], default=0.0)
+    grouped = {n for names in task.residual_groups.values() for n in names} | {"dynamics"}
+    gaps = [float(np.min(sig[n])) for n in task.gap_signals]
+    out["min_gap"] = min(gaps) if gaps else 0.0
+    out["other"] = max([v for n, v in worst.items() if n not in grouped], default=0.0)
+    out["bounds"] = float(np.max(np.maximum(0.0, np.maximum(lbx - x, x - ubx))))
+    return out
 
 
-def residuals_ok(res: dict[str, float], restitution_on: bool) -> bool:
-    t = TOLERANCES
-    ok = (res["dynamics"] <= t["dynamics"] and res["complementarity"] <= t["complementarity"]
-          and res["friction"] <= t["friction"] and res["min_gap"] >= t["min_gap"]
-          and res["other"] <= 1e-6 and res["bounds"] <= t["bounds"])
-    if restitution_on:
-        ok = ok and res["restitution"] <= t["restitution"]
-    return ok
+#: names the core adds to a task's residual groups (a task may not declare them)
+CORE_RESIDUALS = ("dynamics", "min_gap", "other", "bounds")
+
+
+def check_declarations(ocp: MultipleShooting) -> None:
+    """ValueError if the task's residual groups, gap signals or staged switch name something
+    its transcription does not have (a task-author error: it would report 0 silently)."""
+    task = ocp.task
+    constraints = set(ocp.stage_rows.names) | set(ocp.terminal_rows.names)
+    for group, names in task.residual_groups.items():
+        if group in CORE_RESIDUALS:
+            raise ValueError(f"residual group '{group}' is one the core adds {CORE_RESIDUALS}")
+        unknown = sorted(set(names) - constraints)
+        if unknown:
+            raise ValueError(f"residual group '{group}' names no constraint {unknown}")
+    unknown = sorted(set(task.gap_signals) - set(ocp.signal_names))
+    if unknown:
+        raise ValueError(f"gap_signals {unknown} are not signals of the task")
+    sw = task.staged_switch
+    if sw is not None and (sw not in task.params.names or sw not in task.residual_groups):
+        raise ValueError(f"staged_switch '{sw}' must be a parameter and a residual group")
+
+
+def residuals_ok(res: dict[str, float], staged_on: bool = True, staged: str | None = None
+                 ) -> bool:
+    """Is a plan with residuals ``res`` usable: every residual ≤ TOLERANCE and the smallest
+    gap ≥ −TOLERANCE; the ``staged`` group (the task's staged switch) only when it is on."""
+    for name, value in res.items():
+        if name == "min_gap":
+            if value < -TOLERANCE:
+                return False
+        elif (name != staged or staged_on) and not value <= TOLERANCE:
+            return False
+    return True
 
 
 def homotopy(planner: Planner, x0, p, lbx, ubx, schedule=DEFAULT_SCHEDULE,

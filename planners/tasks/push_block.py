@@ -11,14 +11,26 @@ import numpy as np
 from planners.clearance import Clearance
 from planners.contact import PointPlaneContact
 from planners.objects.block import GRAVITY, Block, push_normal
-from planners.ocp import (INF, Constraint, Layout, ParamSet, Stage, bounded, complementarity,
-                          eq, stack_bounds)
+from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded,
+                          complementarity, eq, stack_bounds)
 from planners.robot import RobotModel
 from planners.tasks.push_block_config import BlockConfig, PushBlockConfig  # noqa: F401
 
 
 class PushBlock:
-    """The task description consumed by planners.ocp.MultipleShooting."""
+    """The task description consumed by planners.ocp.MultipleShooting and the generic core
+    (the members of planners.ocp.Task)."""
+
+    #: the outcome: the block centre (x, y) at the last stage, against (target_x, target_y)
+    #: within ± window on both axes (§6.2)
+    goal = Goal(("block_x", "block_y"), ("target_x", "target_y"), "window")
+    #: plan residual → constraints it reports (planners.solve.residuals adds dynamics, min_gap,
+    #: other, bounds): φλ (4.2), Newton's law (4.19), Coulomb friction (6.3)
+    residual_groups = {"complementarity": ("gap_force",), "restitution": ("restitution",),
+                       "friction": ("friction", "breakaway", "slide_direction")}
+    gap_signals = ("phi",)                 # φ ≥ 0 (4.2)
+    staged_switch = "restitution"          # §6.1: solved without (4.19) first, then with it
+    force_name = "lam"
 
     def __init__(self, robot: RobotModel, config: PushBlockConfig, q_start, tool_radius: float):
         if len(config.torque_weights) != robot.nq:
@@ -31,7 +43,12 @@ class PushBlock:
         self.clearance = Clearance(robot)       # the other links' capsules, kept off the block
         nr = robot.nq
         self.nr = nr
-        self.layout = Layout(nu=nr, nq=nr + 3, nv=nr + 3, nc=1, ne=1, extra_names=("F_f",))
+        self.joint_names = tuple(robot.joint_names)
+        self.object_coordinates = tuple(self.block.q_names)
+        # λ is the tool's normal force on the face; the one extra is the table friction F_f
+        # (plan array "friction")
+        self.layout = Layout(nu=nr, nq=nr + 3, nv=nr + 3, nc=1, ne=1, force_names=("lam",),
+                             extra_names=("friction",))
         # Everything a user changes between experiments is a run-time parameter, so one compiled
         # stage library serves every block, target, weight and horizon of this structure; only
         # the robot, N, the sub-steps and which constraints exist are baked into the code.
