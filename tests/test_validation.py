@@ -226,7 +226,7 @@ PLAN_CASES = [
     (_plan_edit(["arrays", "lam"], lambda a: a[:-1] + [None]), "arrays.lam", "numbers only"),
     (_plan_edit(["arrays", "t"], "fast"), "arrays.t", "numbers only"),
     (_plan_edit(["arrays", "friction"], lambda a: [a]), "arrays.friction", "shape"),
-    (_plan_edit(["arrays", "phi"], KeyError), "arrays.phi", "missing"),
+    (_plan_edit(["signals", "phi"], KeyError), "signals.phi", "missing"),   # a gap signal
     (_plan_edit(["signals"], KeyError), "signals", "missing"),
     (_plan_edit(["signals", "block_x"], KeyError), "signals.block_x", "missing"),
     (_plan_edit(["signals", "block_y"], lambda a: a[:-1] + [math.nan]), "signals.block_y", "NaN"),
