@@ -65,6 +65,7 @@ class SimOutcome:
     settings: dict = field(default_factory=dict)
     other_link_contacts: dict = field(default_factory=dict)   # link -> impulse [N·s]
     first_contact_s: float = 0.0          # the plan's first contact [s]
+    must_settle: bool = True              # False: measured at the horizon (an object rolling on)
 
     @property
     def error_m(self) -> float:
@@ -83,8 +84,9 @@ class SimOutcome:
 
     @property
     def success(self) -> bool:
-        """Inside the window, at rest, upright, and touched by the tool only."""
-        return (self.within_target and self.at_rest and self.upright
+        """Inside the window, at rest (objects that settle), upright, and touched by the
+        tool only."""
+        return (self.within_target and (self.at_rest or not self.must_settle) and self.upright
                 and not self.other_link_contacts)
 
     @property
@@ -149,8 +151,8 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     start = np.array([plan.signals[n][0] for n in names])
     if not np.allclose(start, spec.start_pose(), atol=1e-6):
         raise PlanError(source, "signals." + "/".join(names), f"plan's object starts at "
-                        f"{start.round(4).tolist()}, the protocol's task places it at "
-                        f"{np.round(spec.start_pose(), 4).tolist()}")
+                        f"{start.round(4).tolist()}, the protocol's {spec.start_field} places it "
+                        f"at {np.round(spec.start_pose(), 4).tolist()}")
     horizon = task.horizon * plan.time_scale
     if abs(plan.horizon - horizon) > 1e-6 * max(1.0, horizon):
         raise PlanError(source, "arrays.t", f"plan lasts {plan.horizon:g} s, the protocol's "
@@ -239,8 +241,10 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
     try:
         plant = DirectPlant(world, tau_max, pace=gui)
         rest = settled(world.object_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
+        # an object that rolls on (the ball) is measured at the horizon, as its plan is
         run = track(plant, plan, controller, tau_max, np.asarray(obj.push_direction),
-                    until=rest, timeout_s=sim.max_settle_s, on_cycle=observe)
+                    until=rest if obj.settles else None,
+                    timeout_s=sim.max_settle_s if obj.settles else 0.0, on_cycle=observe)
         final = world.object_pose()
         tilt = world.object_tilt()
         impulse = world.impulse
@@ -262,7 +266,7 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
         max_tracking_error_rad=run.max_tracking_error,
         max_abs_torque=np.abs(run.tau).max(axis=0),
         torque_limit=tau_max, saturated_steps=plant.saturated_steps,
-        at_rest=rest.done, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
+        at_rest=rest.done, must_settle=obj.settles, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
         simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
         first_contact_s=metrics.first_contact_s(plan),
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,

@@ -19,6 +19,11 @@ class ObjectSpec:
     #: unit vector in {I} along which the tool pushes at contact (the F/T force is projected
     #: on it); subclasses set it
     push_direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    #: the protocol field that places the object (named when a plan starts elsewhere)
+    start_field: str = "task"
+    #: False: the object keeps moving after the horizon (the ball rolls on at up to 1 m/s,
+    #: §5.3.2), so the simulation ends at the horizon and measures the object there
+    settles: bool = True
 
     # -- construction (override) ----------------------------------------------------------
     @classmethod

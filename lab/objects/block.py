@@ -39,6 +39,7 @@ class BlockSpec(ObjectSpec):
     mu: float
     centre: tuple[float, float]
     yaw: float
+    start_field = "task.block.start"
 
     @classmethod
     def from_task(cls, task, sim: SimConfig | None = None, pert: Perturbation | None = None, *,
