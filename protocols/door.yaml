@@ -50,3 +50,13 @@ solver:
   hessian: exact
   schedule: [1.0e-3, 1.0e-5, 1.0e-7]
   restarts: 8
+  # the plan's θ_N lands where the final range and the coast bound leave room (≈ 1.0 rad),
+  # not on the range's middle (1.22 rad): any solved plan inside the window [rad] is accepted
+  land_tolerance: 0.25
+
+sim:
+  physics_rate_hz: 1000.0
+  # after T the door coasts (θ̇_N ≤ 0.5 rad/s) and its hinge damping stops it with the time
+  # constant I/c = 1.07 s: from 0.35 rad/s to the rest speed (1 mm/s at the free edge) takes
+  # ≈ 6 s, so the settle cap is raised from 3 s
+  max_settle_s: 8.0

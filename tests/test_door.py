@@ -1,13 +1,16 @@
-"""The ANYpulator-door task of thesis §5.3.1: the solved plan obeys the door's physics.
+"""The ANYpulator-door task of thesis §5.3.1: the solved plan obeys the door's physics, and the
+door in pybullet is the planner's door.
 
-Planned with MultipleShooting / Planner / homotopy directly (the generic PlanningProblem of
-issue 10 is not on main yet).  Every check recomputes the physics from the plan's arrays with
-numpy and the robot's forward kinematics, not with the task's own expressions.
+Every check recomputes the physics from the plan's arrays with numpy and the robot's forward
+kinematics, not with the task's own expressions.
 """
 from __future__ import annotations
 
 import copy
+import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -24,38 +27,10 @@ def door_inertia_5_23(m, w, d):
 
 @pytest.fixture(scope="module")
 def door(repo):
-    from planners import solve as S
-    from planners.ocp import MultipleShooting
-    from planners.problem import build_robot
-    from planners.tasks import TASKS
-
+    from planners.problem import PlanningProblem
     proto = P.load(repo / PROTOCOL)
-    robot = build_robot(proto.robot)
-    cfg = proto.task
-    task = TASKS["open_door"][1](robot, cfg, proto.robot.q_start, proto.robot.tool_radius)
-    ocp = MultipleShooting(task, cfg.stages, cfg.horizon, cfg.substeps)
-    planner = S.Planner(ocp, S.SolverSettings())
-    lb, ub = (a.ravel() for a in task.variable_bounds(cfg.stages))
-
-    def solve(seed=0, **overrides):
-        p = task.params.vector(task.parameter_values(**overrides))
-        rng = np.random.default_rng(seed)
-        for _ in range(proto.solver.restarts):
-            x0 = task.initial_guess(cfg.stages, cfg.horizon, rng, proto.solver.noise).ravel()
-            r = S.homotopy(planner, x0, p, lb, ub, proto.solver.schedule)
-            res = S.residuals(ocp, r.x, p, task.params.index("restitution"), lb, ub)
-            if r.success and S.residuals_ok(res, True) and not task.links_too_close(
-                    ocp.stages(r.x)):
-                return r, res, p
-        raise AssertionError(f"no solved door plan in {proto.solver.restarts} attempts")
-
-    return proto, robot, task, ocp, solve
-
-
-def _arrays(task, ocp, x):
-    Z, L, nr = ocp.stages(x), task.layout, task.nr
-    q, v = Z[:, L.slice("q")], Z[:, L.slice("v")]
-    return q, v, Z[:, L.slice("tau")], Z[:, L.slice("lam")][:, 0]
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    return proto, problem, problem.plan(seed=proto.seed)
 
 
 def _psi(robot, door_cfg, q_r, theta):
@@ -74,16 +49,17 @@ def _phi(robot, door_cfg, q_r, theta, radius):
     return float(n @ (np.asarray(door_cfg.hinge) - tool[:2])) - door_cfg.depth / 2 - radius
 
 
-def check_door_dynamics(robot, task, ocp, x, mass, damping):
+def check_door_dynamics(robot, cfg, plan, mass, damping):
     """θ̈ of both semi-implicit Euler sub-steps, recovered exactly from the stage values
     (q' = q_{k+1} − h_s q̇_{k+1}, q̇' = (q' − q_k)/h_s), equals (λψ − cθ̇)/I_door (5.22)–(5.23)."""
-    cfg, nr = task.config, task.nr
     assert cfg.substeps == 2
-    q, v, _, lam = _arrays(task, ocp, x)
-    hs = ocp.h / cfg.substeps
+    q = np.c_[plan.q, plan.q_obj]
+    v = np.c_[plan.v, plan.v_obj]
+    lam, nr = plan.lam, plan.q.shape[1]
+    hs = plan.h / cfg.substeps
     inertia = door_inertia_5_23(mass, cfg.door.width, cfg.door.depth)
     worst, pushed = 0.0, 0
-    for k in range(ocp.N - 1):
+    for k in range(plan.N - 1):
         q_mid = q[k + 1] - hs * v[k + 1]
         v_mid = (q_mid - q[k]) / hs
         a1 = (v_mid[nr] - v[k, nr]) / hs
@@ -101,33 +77,34 @@ def check_door_dynamics(robot, task, ocp, x, mass, damping):
 
 @pytest.mark.slow
 def test_door_plan_is_solved_and_physical(door):
-    proto, robot, task, ocp, solve = door
-    cfg, nr = proto.task, task.nr
-    r, res, p = solve(seed=proto.seed)
-    for name in ("dynamics", "complementarity", "restitution", "other", "bounds"):
+    proto, problem, plan = door
+    robot, cfg, task = problem.robot, proto.task, problem.task
+    assert plan.status == "solved", plan.solver["attempts"]
+    res = plan.residuals
+    for name in ("dynamics", "complementarity", "restitution", "door_face", "other", "bounds"):
         assert res[name] <= 1e-6, (name, res)
     assert res["min_gap"] >= -1e-6
-    q, v, tau, lam = _arrays(task, ocp, r.x)
-    theta, theta_dot = q[:, nr], v[:, nr]
+    nr = plan.q.shape[1]
+    q, v, tau, lam = np.c_[plan.q, plan.q_obj], np.c_[plan.v, plan.v_obj], plan.tau, plan.lam
+    theta, theta_dot = plan.q_obj[:, 0], plan.v_obj[:, 0]
+    assert plan.object_coordinates == ("theta",) and plan.final_signals == ("theta",)
 
     # (5.22) with I_door of (5.23) — the parallel-axis term is 3/4 of it: a door turning about
     # its centre would fail this by a factor ~4
-    inertia = check_door_dynamics(robot, task, ocp, r.x, cfg.door.mass, cfg.door.damping)
-    assert inertia == pytest.approx(task.inertia())
-    assert inertia == pytest.approx(3.203125)
+    inertia = check_door_dynamics(robot, cfg, plan, cfg.door.mass, cfg.door.damping)
+    assert inertia == pytest.approx(task.inertia()) and inertia == pytest.approx(3.203125)
 
     # contact: only with the gap closed (φλ = 0) and only within the door's width (5.24)
-    contact = np.flatnonzero(lam > 1e-3)
-    assert len(contact) >= 1
-    for k in range(ocp.N):
+    assert plan.contact_stages
+    for k in range(plan.N):
         phi = _phi(robot, cfg.door, q[k, :nr], theta[k], proto.robot.tool_radius)
+        assert phi == pytest.approx(plan.phi[k], abs=1e-9)
         assert phi >= -1e-6
         assert abs(phi * lam[k]) <= 1e-6
-    for k in contact:
-        psi = _psi(robot, cfg.door, q[k, :nr], theta[k])
-        assert 0.0 <= psi <= cfg.door.width
+    for k in plan.contact_stages:
+        assert 0.0 <= _psi(robot, cfg.door, q[k, :nr], theta[k]) <= cfg.door.width
     # the tool stays above 5 cm (§5.3.1)
-    z = np.array([robot.fk_tool(qk[:nr])[2] for qk in q])
+    z = np.array([robot.fk_tool(qk)[2] for qk in plan.q])
     assert z.min() >= cfg.min_tool_height - 1e-6
 
     # the thesis's bounds: 0 ≤ θ_k ≤ π/2 − 0.1, |θ̇_k| ≤ 2π, θ_N and θ̇_N in their ranges
@@ -136,39 +113,54 @@ def test_door_plan_is_solved_and_physical(door):
     assert np.abs(theta_dot).max() <= 2 * math.pi + tol
     assert math.pi / 2 - 0.6 - tol <= theta[-1] <= math.pi / 2 - 0.1 + tol
     assert -tol <= theta_dot[-1] <= 0.5 + tol
-    assert theta[-1] > 0.9                               # really opened
     # where it coasts to after T (θ̇ decays as e^{−ct/I}) is inside the final range too
     rest = theta[-1] + inertia * theta_dot[-1] / cfg.door.damping
     assert rest <= math.pi / 2 - 0.1 + tol
+    assert plan.signals["theta_rest"][-1] == pytest.approx(rest, abs=1e-9)
     # the arm ends at rest, holding itself against gravity, no longer pushing
     np.testing.assert_allclose(v[-1, :nr], 0.0, atol=1e-9)
-    np.testing.assert_allclose(tau[-1], robot.gravity(q[-1, :nr]), atol=1e-6)
+    np.testing.assert_allclose(tau[-1], robot.gravity(plan.q[-1]), atol=1e-6)
     assert lam[-1] == pytest.approx(0.0, abs=1e-9)
     assert np.all(np.abs(tau) <= robot.tau_max + 1e-6)
 
-    # the goal the generic core reads: θ_N within window of the target, both parameters
-    g = task.goal
-    assert g.final_signals == ("theta",)
-    values = task.parameter_values()
-    assert values[g.target_params[0]] == pytest.approx(math.pi / 2 - 0.35)
-    assert values[g.window_param] == pytest.approx(0.25)
-    assert abs(theta[-1] - values["theta_target"]) <= values["theta_window"] + tol
-    sig = ocp.signals(r.x, p)
-    np.testing.assert_allclose(sig["theta"], theta)
-    np.testing.assert_allclose(sig["hinge_moment"],
+    # the goal: θ_N within the window (half the final range) of its middle
+    assert plan.target == pytest.approx((math.pi / 2 - 0.35,))
+    assert plan.window == pytest.approx(0.25)
+    assert plan.within_target
+    assert plan.final_object_position == pytest.approx([theta[-1]])
+    np.testing.assert_allclose(plan.signals["hinge_moment"],
                                [lam[k] * _psi(robot, cfg.door, q[k, :nr], theta[k])
-                                for k in range(ocp.N)], atol=1e-9)
+                                for k in range(plan.N)], atol=1e-9)
 
 
 @pytest.mark.slow
 def test_door_mass_and_damping_are_run_time_parameters(door):
     """A heavier, more damped door on the same compiled NLP: the plan follows the new values."""
-    proto, robot, task, ocp, solve = door
-    r, res, _ = solve(seed=1, mass=20.0, damping=4.5)
-    assert res["dynamics"] <= 1e-6 and res["complementarity"] <= 1e-6
-    check_door_dynamics(robot, task, ocp, r.x, 20.0, 4.5)
+    proto, problem, _ = door
+    solver_before = problem.planner.solver(problem.solver_cfg.hessian, "cold")
+    plan = problem.plan(seed=1, mass=20.0, damping=4.5)
+    assert problem.planner.solver(problem.solver_cfg.hessian, "cold") is solver_before
+    assert plan.status == "solved", plan.solver["attempts"]
+    check_door_dynamics(problem.robot, proto.task, plan, 20.0, 4.5)
     with pytest.raises(AssertionError):          # and not the configured 15 kg, 3 N·m·s/rad
-        check_door_dynamics(robot, task, ocp, r.x, proto.task.door.mass, proto.task.door.damping)
+        check_door_dynamics(problem.robot, proto.task, plan, proto.task.door.mass,
+                            proto.task.door.damping)
+
+
+@pytest.mark.slow
+def test_lab_sim_door_ends_in_the_final_range(repo):
+    """`lab sim protocols/door.yaml`: the plan tracked in pybullet pushes the door open and it
+    comes to rest inside θ ∈ [π/2 − 0.6, π/2 − 0.1]."""
+    out = subprocess.run([sys.executable, "-m", "lab.cli", "sim", PROTOCOL, "--json"], cwd=repo,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    doc = json.loads(out.stdout)
+    assert doc["task"] == "open_door" and doc["success"] and doc["at_rest"]
+    (theta,) = doc["final_object_pose"]
+    assert math.pi / 2 - 0.6 <= theta <= math.pi / 2 - 0.1
+    assert doc["within_target"]
+    assert doc["impulse_sim_Ns"] == pytest.approx(doc["impulse_plan_Ns"], rel=0.15)
+    assert not doc["other_link_contacts"]                 # only the tool touched the door
 
 
 def _mapping(repo):

@@ -26,9 +26,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
+from lab.config import Perturbation, SimConfig
+from lab.objects.base import ObjectSpec
+
 
 @dataclass(frozen=True)
-class DoorSpec:
+class DoorSpec(ObjectSpec):
     """The door as simulated: size (height l, width w, depth d) [m], mass [kg], hinge damping
     c [N·m·s/rad], hinge axis (x, y) in {I} [m] and the closed door's yaw θ_0 [rad]."""
 
@@ -42,9 +45,17 @@ class DoorSpec:
 
     #: the hinge damping brings the door to rest after T: the outcome is measured at rest
     settles = True
+    start_field = "task.door"
 
     @classmethod
-    def from_task(cls, task_cfg, sim=None, pert=None) -> "DoorSpec":
+    def nominal(cls, task) -> tuple[float, float]:
+        """(μ_s, mass) the randomisation spreads around: no table friction (the door hangs on
+        its hinge; the μ_s drawn is not used), the door's mass."""
+        return 0.0, task.door.mass
+
+    @classmethod
+    def from_task(cls, task_cfg, sim: SimConfig | None = None,
+                  pert: Perturbation | None = None) -> "DoorSpec":
         """From the protocol's ``task.door``; a perturbation (lab.config.Perturbation) moves the
         hinge by its ``offset``, turns the door by its ``yaw_offset`` and sets the ``mass``."""
         d = task_cfg.door

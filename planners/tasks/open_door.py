@@ -23,29 +23,16 @@ is a run-time parameter; the θ bounds are variable bounds, also run-time data.
 """
 from __future__ import annotations
 
-import dataclasses
-
 import casadi as ca
 import numpy as np
 
 from planners.clearance import Clearance
 from planners.objects.door import (DoorGeometry, coast_angle, door_acceleration, door_axes_np,
                                    door_inertia)
-from planners.ocp import INF, Constraint, Layout, ParamSet, Stage, bounded, complementarity, eq
-from planners.ocp import stack_bounds
+from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded, complementarity,
+                          eq, stack_bounds)
 from planners.robot import RobotModel
 from planners.tasks.open_door_config import DoorConfig, OpenDoorConfig  # noqa: F401
-
-try:
-    from planners.ocp import Goal
-except ImportError:          # the generic core of issue 10 not merged yet: same fields
-    @dataclasses.dataclass(frozen=True)
-    class Goal:
-        final_signals: tuple[str, ...]
-        target_params: tuple[str, ...]
-        window_param: str
-
-_LAYOUT_FIELDS = {f.name for f in dataclasses.fields(Layout)}
 
 
 class OpenDoor:
@@ -69,8 +56,7 @@ class OpenDoor:
         self.clearance = Clearance(robot)        # the other links' capsules, kept off the door
         nr = self.nr = robot.nq
         self.joint_names = tuple(robot.joint_names)
-        names = {"force_names": ("lam",)} if "force_names" in _LAYOUT_FIELDS else {}
-        self.layout = Layout(nu=nr, nq=nr + 1, nv=nr + 1, nc=1, ne=0, **names)
+        self.layout = Layout(nu=nr, nq=nr + 1, nv=nr + 1, nc=1, ne=0, force_names=("lam",))
         self.params = ParamSet(
             ("mass", "damping", "height", "width", "depth", "hinge_x", "hinge_y", "yaw_closed",
              "eps_n", "restitution", "theta_target", "theta_window", "terminal_weight",
