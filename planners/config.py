@@ -72,8 +72,9 @@ class SolverConfig:
     max_iter: int = option(1500, lo=10, hi=100000, doc="IPOPT iterations per solve")
     land_tolerance: float = option(
         0.02, lo=0.0, hi=10.0,
-        doc="a solved plan whose block lands farther than this from the requested target [m] "
-            "is kept only if no restart lands closer (a warm re-solve can stop in a local "
+        doc="a solved plan whose outcome (the task's final signals) ends farther than this "
+            "from the requested target (in their units: m for positions, rad for angles) is "
+            "kept only if no restart lands closer (a warm re-solve can stop in a local "
             "optimum of its old contact mode)")
 
     def validate(self):

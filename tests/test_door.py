@@ -87,7 +87,7 @@ def test_door_plan_is_solved_and_physical(door):
     nr = plan.q.shape[1]
     q, v, tau, lam = np.c_[plan.q, plan.q_obj], np.c_[plan.v, plan.v_obj], plan.tau, plan.lam
     theta, theta_dot = plan.q_obj[:, 0], plan.v_obj[:, 0]
-    assert plan.object_coordinates == ("theta",) and plan.final_signals == ("theta",)
+    assert plan.object_coordinates == ("theta",) and plan.final_signals == ("theta_rest",)
 
     # (5.22) with I_door of (5.23) — the parallel-axis term is 3/4 of it: a door turning about
     # its centre would fail this by a factor ~4
@@ -123,11 +123,12 @@ def test_door_plan_is_solved_and_physical(door):
     assert lam[-1] == pytest.approx(0.0, abs=1e-9)
     assert np.all(np.abs(tau) <= robot.tau_max + 1e-6)
 
-    # the goal: θ_N within the window (half the final range) of its middle
+    # the goal: where the door comes to rest within the window (half the final range) of its
+    # middle
     assert plan.target == pytest.approx((math.pi / 2 - 0.35,))
     assert plan.window == pytest.approx(0.25)
     assert plan.within_target
-    assert plan.final_object_position == pytest.approx([theta[-1]])
+    assert plan.final_object_position == pytest.approx([rest])
     np.testing.assert_allclose(plan.signals["hinge_moment"],
                                [lam[k] * _psi(robot, cfg.door, q[k, :nr], theta[k])
                                 for k in range(plan.N)], atol=1e-9)
@@ -159,6 +160,8 @@ def test_lab_sim_door_ends_in_the_final_range(repo):
     (theta,) = doc["final_object_pose"]
     assert math.pi / 2 - 0.6 <= theta <= math.pi / 2 - 0.1
     assert doc["within_target"]
+    # where it came to rest against where the plan says it will (θ_N + I θ̇_N / c)
+    assert doc["error_m"] <= 0.1, doc["error_m"]
     assert doc["impulse_sim_Ns"] == pytest.approx(doc["impulse_plan_Ns"], rel=0.15)
     assert not doc["other_link_contacts"]                 # only the tool touched the door
 

@@ -112,7 +112,8 @@ class DoorSpec(ObjectSpec):
         return world.call(pb.getJointState, self._bodies[id(world)], 0)
 
     def pose(self, world) -> np.ndarray:
-        """The plan's final signal: the opening angle θ [rad] (0 = closed)."""
+        """The plan's final signal: the opening angle θ [rad] (0 = closed); once the door is
+        at rest, the angle it came to rest at (the plan's ``theta_rest``)."""
         return np.array([float(self._joint(world)[0])])
 
     def rate(self, world) -> float:
@@ -125,5 +126,5 @@ class DoorSpec(ObjectSpec):
         return abs(self.rate(world)) * math.hypot(w, d / 2)
 
     def start_pose(self) -> np.ndarray:
-        """Where the plan must start: the door closed, θ = 0."""
+        """Where the plan must start: the door closed and at rest, θ = 0."""
         return np.array([0.0])

@@ -42,7 +42,9 @@ class OpenDoor:
     gap_signals = ("phi",)
     staged_switch = "restitution"
     force_name = "lam"
-    goal = Goal(("theta",), ("theta_target",), "theta_window")
+    # the outcome is where the door comes to rest (it coasts on after T, damped): the angle
+    # θ_N + I θ̇_N / c it coasts to, which the lab measures once the door is at rest
+    goal = Goal(("theta_rest",), ("theta_target",), "theta_window")
     residual_groups = {"complementarity": ("gap_force",), "restitution": ("restitution",),
                        "door_face": ("door_width", "door_height")}
 
