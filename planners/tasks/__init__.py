@@ -5,13 +5,15 @@ implementing planners.ocp.Task; the transcription and the solvers do not change.
 ``TASK_CONFIGS`` holds the config classes alone (light: what protocol validation needs);
 ``TASKS`` adds the task classes, imported (with CasADi) on first use.
 """
+from planners.tasks.push_ball_config import PushBallConfig
 from planners.tasks.push_block_config import PushBlockConfig
 
-TASK_CONFIGS = {"push_block": PushBlockConfig}
+TASK_CONFIGS = {"push_block": PushBlockConfig, "push_ball": PushBallConfig}
 
 
 def __getattr__(name: str):
     if name == "TASKS":
+        from planners.tasks.push_ball import PushBall
         from planners.tasks.push_block import PushBlock
-        return {"push_block": (PushBlockConfig, PushBlock)}
+        return {"push_block": (PushBlockConfig, PushBlock), "push_ball": (PushBallConfig, PushBall)}
     raise AttributeError(f"module 'planners.tasks' has no attribute {name!r}")

@@ -1,0 +1,41 @@
+# Thesis §5.3.2 (ANYpulator-Ball): push a ball R = 0.11 m, m = 0.43 kg so that it rolls 0.40 m
+# along θ_desired = 0 (−y of {I}) within T = 1.5 s, final speed ≤ 1 m/s.
+# Placement: the ball centre starts where exp2's block does, (0, −0.665) in {I}; from exp2's
+# q_start the tool is at (0, −0.418, 0.145), 11 cm behind the ball's back point (0, −0.555) and
+# 3.5 cm above its equator, so the arm has room to swing and strikes the ball at z_E = R (5.36)
+# well inside its workspace (checked by planning: tests/test_ball.py).
+name: ball
+description: ANYpulator-ball push, 0.40 m at θ = 0 (thesis §5.3.2)
+
+robot:
+  urdf: data/robots/anypulator.urdf
+  actuated_joints: [J1, J2, J3, J4, J5]
+  locked_joints: {J6: 0.0}          # 5-DOF model of §5.2
+  tool_frame: tool_frame
+  tool_radius: 0.025                # spherical head of the push tool [m]
+  velocity_limit: 12.0              # [rad/s] §5.2
+  torque_limit: 30.0                # [N·m] §5.2
+  q_start: [0.0, -1.2, 2.5, -1.05, 0.0]   # [rad]: as exp2
+
+task:
+  type: push_ball
+  ball:
+    radius: 0.11                    # R_ball [m]
+    mass: 0.43                      # [kg]
+    start: [0.0, -0.665]            # ball centre in {I} [m]
+  displacement: 0.40                # [m]
+  direction: 0.0                    # θ_desired [rad]: rolls along −y of {I}
+  window: 0.02                      # success half-width around the target [m]
+  horizon: 1.5                      # T [s]
+  stages: 40                        # N (h = 38.5 ms; the thesis's NMPC quotes h = 38.7 ms)
+  substeps: 2
+  restitution: true                 # Newton's law (4.19), ε_N below
+  epsilon_n: 0.0
+  max_final_speed: 1.0              # [m/s] §5.3.2
+  min_tool_height: 0.05             # [m]
+  terminal_weight: 1000.0           # [1/m²] pulls the plan to the target
+
+solver:
+  hessian: exact
+  schedule: [1.0e-3, 1.0e-5, 1.0e-7]
+  restarts: 8
