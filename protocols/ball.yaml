@@ -1,9 +1,9 @@
 # Thesis §5.3.2 (ANYpulator-Ball): push a ball R = 0.11 m, m = 0.43 kg so that it rolls 0.40 m
 # along θ_desired = 0 (−y of {I}) within T = 1.5 s, final speed ≤ 1 m/s.
 # Placement: the ball centre starts where exp2's block does, (0, −0.665) in {I}; from exp2's
-# q_start the tool is at (0, −0.418, 0.145), 11 cm behind the ball's back point (0, −0.555) and
-# 3.5 cm above its equator, so the arm has room to swing and strikes the ball at z_E = R (5.36)
-# well inside its workspace (checked by planning: tests/test_ball.py).
+# q_start the tool centre is at (0, −0.418, 0.145); it strikes at c − (R + r_tool) n =
+# (0, −0.530) at z_E = R (5.36), 11 cm ahead and 3.5 cm lower: room to swing, well inside the
+# ANYpulator's reach (checked by planning: tests/test_ball.py, one strike, ball at its target).
 name: ball
 description: ANYpulator-ball push, 0.40 m at θ = 0 (thesis §5.3.2)
 

@@ -2,7 +2,7 @@
 # along θ_desired = −π/6, i.e. along (sin θ, −cos θ) = (−0.5, −0.866) of {I}, within T = 1.5 s,
 # final speed ≤ 1 m/s.  Placement: the same start as protocols/ball.yaml, ball centre (0, −0.665)
 # where exp2's block starts; the strike point is then c − (R + r_tool) n = (0.068, −0.548) at
-# z_E = R (5.36), 9 cm to the side of and 13 cm ahead of the tool at exp2's q_start — inside the
+# z_E = R (5.36), 7 cm to the side of and 13 cm ahead of the tool at exp2's q_start — inside the
 # ANYpulator's reach (checked by planning: tests/test_ball.py).
 name: ball_30
 description: ANYpulator-ball push, 0.40 m at θ = −π/6 (thesis §5.3.2)

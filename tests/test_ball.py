@@ -1,0 +1,209 @@
+"""push_ball (thesis §5.3.2): both tasks of the thesis plan, and the plans obey its physics.
+
+Rolling without slip (5.34–5.35: the ball's acceleration is 5/(7m) times the push), one contact
+point (5.36: λψ = 0 and the strike at z_E = R), the ball's centre at the target within the
+window and a final speed ≤ 1 m/s.  Until the task-generic core (issue 10) lands, the NLP is
+built and solved with planners.ocp.MultipleShooting / planners.solve directly.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planners.objects import ball as B
+
+TOL = 1e-6
+
+
+# ------------------------------------------------------------------------- the ball object
+def test_rolling_factor_from_the_sphere_inertia():
+    """(5.29) in (5.33): 1/(1 + I/(mR²)) = 5/7, and the kinetic energy of rolling is ½(7m/5)v²."""
+    m, R = 0.43, 0.11
+    assert B.inertia(m, R) == pytest.approx(0.4 * m * R ** 2)
+    assert 1.0 / (1.0 + B.inertia(m, R) / (m * R ** 2)) == pytest.approx(B.ROLLING_FACTOR)
+    assert B.effective_mass(m) == pytest.approx(7 * m / 5)
+    assert B.rolling_energy(m, R, 0.5) == pytest.approx(0.5 * 7 * m / 5 * 0.25)
+    # no slip (5.26): the contact point's velocity v_b + Ω × r_bp vanishes
+    v = np.array([0.3, -0.2, 0.0])
+    w = B.spin_rate(v[:2], R)
+    np.testing.assert_allclose(v + np.cross(w, [0.0, 0.0, -R]), 0.0, atol=1e-15)
+
+
+def test_plane_point_and_centre_are_inverse():
+    theta, R = -math.pi / 6, 0.11
+    c = np.array([0.1, -0.7])
+    q_o = B.plane_point(c, theta, R)
+    np.testing.assert_allclose(B.centre(q_o, theta, R), c)
+    # the plane point lies behind the centre, against the travel direction (sin θ, −cos θ)
+    np.testing.assert_allclose(c - q_o, R * np.array([-0.5, -math.sqrt(3) / 2]))
+
+
+# ------------------------------------------------------------------------- the protocol
+def _protocol_with(repo, **task_fields):
+    from lab import protocol as P
+    from planners.textfile import load_yaml
+    data = load_yaml(repo / "protocols" / "ball.yaml", "protocol")
+    data["task"].update(task_fields)
+    return P.from_mapping(data, "ball.yaml")
+
+
+def test_protocols_give_the_thesis_tasks(repo):
+    from lab import protocol as P
+    a, b = (P.load(repo / "protocols" / f"{n}.yaml").task for n in ("ball", "ball_30"))
+    assert (a.ball.radius, a.ball.mass, a.horizon, a.max_final_speed) == (0.11, 0.43, 1.5, 1.0)
+    np.testing.assert_allclose(a.target(), np.asarray(a.ball.start) + [0.0, -0.40])
+    assert b.direction == pytest.approx(-math.pi / 6)
+    np.testing.assert_allclose(b.target() - np.asarray(b.ball.start),
+                               0.40 * np.array([-0.5, -math.sqrt(3) / 2]))
+
+
+@pytest.mark.parametrize("fields, path", [
+    ({"ball": {"radius": -0.1}}, "task.ball.radius"),
+    ({"direction": 4.0}, "task.direction"),
+    ({"min_tool_height": 0.2}, "task.min_tool_height"),     # above the strike height z_E = R
+    ({"max_final_speed": "fast"}, "task.max_final_speed"),
+    ({"roll": True}, "task.roll"),
+])
+def test_bad_task_fields_name_the_field(repo, fields, path):
+    from planners.schema import ConfigError
+    with pytest.raises(ConfigError) as exc:
+        _protocol_with(repo, **fields)
+    assert exc.value.field == path and exc.value.source == "ball.yaml"
+
+
+# ------------------------------------------------------------------------- planning
+class _Solved:
+    def __init__(self, proto, task, ocp, p, lbx, ubx, result, residuals, attempts):
+        self.proto, self.task, self.ocp, self.p = proto, task, ocp, p
+        self.lbx, self.ubx, self.result, self.residuals = lbx, ubx, result, residuals
+        self.attempts = attempts
+        self.Z = ocp.stages(result.x)
+        self.signals = ocp.signals(result.x, p)
+
+
+@pytest.fixture(scope="module")
+def planned(repo):
+    """Both protocols of §5.3.2 planned (one compiled structure: θ is a run-time parameter)."""
+    from lab import protocol as P
+    from planners import solve as S
+    from planners.ocp import MultipleShooting
+    from planners.problem import build_robot
+    from planners.tasks import TASKS
+
+    out, planner = {}, None
+    for name in ("ball", "ball_30"):
+        proto = P.load(repo / "protocols" / f"{name}.yaml")
+        c = proto.task
+        robot = build_robot(proto.robot)
+        task = TASKS[c.type][1](robot, c, proto.robot.q_start, proto.robot.tool_radius)
+        ocp = MultipleShooting(task, c.stages, c.horizon, c.substeps)
+        planner = S.Planner(ocp, S.SolverSettings())
+        p = task.params.vector(task.parameter_values())
+        lbx, ubx = (a.ravel() for a in task.variable_bounds(c.stages))
+        rng = np.random.default_rng(proto.seed)
+        attempts = []
+        for _ in range(proto.solver.restarts):
+            x0 = task.initial_guess(c.stages, c.horizon, rng, proto.solver.noise).ravel()
+            r = S.homotopy(planner, x0, p, lbx, ubx, proto.solver.schedule)
+            res = S.residuals(ocp, r.x, p, task.params.index("restitution"), lbx, ubx)
+            attempts.append((r.return_status, r.iterations))
+            if r.success and S.residuals_ok(res, True):
+                break
+        out[name] = _Solved(proto, task, ocp, p, lbx, ubx, r, res, attempts)
+    return out
+
+
+NAMES = ("ball", "ball_30")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_plan_is_solved_with_small_residuals(planned, name):
+    s = planned[name]
+    assert s.result.success, s.attempts
+    for group in ("dynamics", "complementarity", "restitution", "other", "bounds"):
+        assert s.residuals[group] <= TOL, (group, s.residuals)
+    assert s.residuals["min_gap"] >= -TOL
+    assert s.task.links_too_close(s.Z) == {}
+
+
+def _arrays(s):
+    L, nr = s.task.layout, s.task.nr
+    q, v = s.Z[:, L.slice("q")], s.Z[:, L.slice("v")]
+    return q[:, nr:], v[:, nr:], s.Z[:, L.slice("lam")][:, 0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_ball_rolls_with_five_sevenths_of_the_push(planned, name):
+    """(5.34)–(5.35) from the plan's arrays: Δq̇_o / h = 5/(7m) λ n at every stage, and the
+    ball moves only along θ_desired."""
+    s = planned[name]
+    c = s.proto.task
+    q_o, v_o, lam = _arrays(s)
+    h = c.horizon / (c.stages - 1)
+    n = np.array([math.sin(c.direction), -math.cos(c.direction)])
+    accel = np.diff(v_o, axis=0) / h                               # (N−1, 2)
+    assert lam.max() > 0.5                                         # it is struck
+    np.testing.assert_allclose(accel, (5 / (7 * c.ball.mass)) * np.outer(lam[:-1], n), atol=1e-6)
+    # the same law read as a scalar: the push along n over the acceleration along n
+    k = int(np.argmax(lam))
+    assert (accel[k] @ n) * c.ball.mass / lam[k] == pytest.approx(5 / 7, rel=1e-6)
+    # the plane point's path stays on the line through its start along n
+    d = q_o - q_o[0]
+    np.testing.assert_allclose(d[:, 0] * n[1] - d[:, 1] * n[0], 0.0, atol=1e-9)
+    # the positions of S semi-implicit Euler sub-steps (5.16) under a constant acceleration:
+    # q_{k+1} = q_k + h q̇_k + (S + 1)/(2S) h (q̇_{k+1} − q̇_k)
+    S = c.substeps
+    np.testing.assert_allclose(np.diff(q_o, axis=0),
+                               h * v_o[:-1] + (S + 1) / (2 * S) * h * np.diff(v_o, axis=0),
+                               atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_single_contact_point(planned, name):
+    """(5.36): while λ > 0 the tool is straight behind the ball (ψ = 0) at its centre height
+    (z_E = R), touching the plane (φ = 0); away from contact λψ and λ(z_E − R) vanish too."""
+    s = planned[name]
+    c, sig = s.proto.task, s.signals
+    _, _, lam = _arrays(s)
+    contact = np.flatnonzero(lam > 1e-3)
+    assert contact.size >= 1
+    assert np.all(np.abs(lam * sig["psi"]) <= TOL)
+    assert np.all(np.abs(lam * (sig["tool_z"] - c.ball.radius)) <= TOL)
+    assert np.all(np.abs(lam * sig["phi"]) <= TOL)
+    for k in contact:
+        assert abs(sig["psi"][k]) <= 1e-5
+        assert abs(sig["tool_z"][k] - c.ball.radius) <= 1e-5
+        assert abs(sig["phi"][k]) <= 1e-5
+    # the tool's centre is then R + r_tool from the ball's centre: sphere on sphere, one point
+    tool = np.c_[sig["tool_x"], sig["tool_y"], sig["tool_z"]]
+    centre = np.c_[sig["ball_x"], sig["ball_y"], np.full(len(lam), c.ball.radius)]
+    dist = np.linalg.norm(tool - centre, axis=1)
+    np.testing.assert_allclose(dist[contact], c.ball.radius + s.proto.robot.tool_radius, atol=1e-5)
+    assert np.all(dist >= c.ball.radius + s.proto.robot.tool_radius - 1e-6)   # never inside
+    assert np.all(sig["tool_z"] >= c.min_tool_height - 1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_ball_ends_at_target_rolling_slowly_arm_at_rest(planned, name):
+    s = planned[name]
+    c, sig = s.proto.task, s.signals
+    L, nr = s.task.layout, s.task.nr
+    final = np.array([sig["ball_x"][-1], sig["ball_y"][-1]])
+    assert np.all(np.abs(final - c.target()) <= c.window + 1e-9)
+    travelled = np.linalg.norm(final - np.asarray(c.ball.start))
+    assert abs(travelled - c.displacement) <= c.window
+    _, v_o, lam = _arrays(s)
+    assert 0.0 < np.linalg.norm(v_o[-1]) <= c.max_final_speed + 1e-9      # still rolling, ≤ 1 m/s
+    np.testing.assert_allclose(s.Z[-1, L.slice("v")][:nr], 0.0, atol=1e-12)
+    robot = s.task.robot
+    np.testing.assert_allclose(s.Z[-1, L.slice("tau")],
+                               robot.gravity(s.Z[-1, L.slice("q")][:nr]), atol=1e-6)
+    # Newton's restitution law with ε_N = 0 (4.19): the gap stops closing after the strike
+    k = int(np.argmax(lam))
+    assert abs(sig["gamma"][k + 1]) <= 1e-5
