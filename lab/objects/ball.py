@@ -1,0 +1,100 @@
+"""The ball of thesis §5.3.2 in pybullet: a solid sphere rolling on the table (SPEC10 B).
+
+pybullet gives a sphere collision shape the inertia of a solid sphere, 2/5 m R² (5.29), and its
+lateral (Coulomb) friction with the table keeps the contact point at rest (5.26) as long as the
+push needs less than μ m g of it: a push F through the centre takes 2F/7 (the rest, 5F/7,
+accelerates the ball, (5.34)).  A strike harder than that skids the ball first; a sphere struck
+at its centre's height ends rolling at 5/7 of its skidding speed whatever μ is, which is
+(5.34) integrated over the impulse, so the planned rolling speed survives a stiff contact.  No
+rolling or spinning friction and no damping: the plan has no decelerating force (§5.3.2), so
+the ball is still rolling at the plan's horizon (``settles = False``): its outcome is its
+pose at t = T, not at rest.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+#: ball–table lateral friction coefficient (pybullet multiplies it with the table's 1.0): a
+#: rubber ball on a table; rolls without slip for pushes up to 3.5 μ m g ≈ 8.9 N for the thesis's
+#: ball (0.43 kg)
+BALL_TABLE_FRICTION = 0.6
+
+
+@dataclass(frozen=True)
+class BallSpec:
+    """The ball as simulated: radius R [m], mass m [kg], ball–table friction μ, centre (x, y)
+    in {I} at the start [m] and travel direction θ_desired [rad] (push along (sin θ, −cos θ))."""
+
+    radius: float
+    mass: float
+    mu: float
+    centre: tuple[float, float]
+    direction: float
+    planned_centre: tuple[float, float] = (0.0, 0.0)   # where the plan starts it (no offset)
+    #: body id per world it was built in (the spec is shared, the bodies are the world's)
+    _bodies: dict = field(default_factory=dict, compare=False, repr=False)
+
+    #: the ball keeps rolling after T (no decelerating force, §5.3.2): compare at the horizon
+    settles = False
+
+    @classmethod
+    def from_task(cls, task_cfg, sim=None, pert=None) -> "BallSpec":
+        """From the protocol's ``task`` (planners.tasks.push_ball_config.PushBallConfig), the
+        ``sim`` section (its ``mu_s`` override, if set, is the ball–table μ) and a
+        lab.config.Perturbation (mass and placement offset apply; yaw has no meaning for a
+        sphere, and μ_s of the draw is the block's)."""
+        b = task_cfg.ball
+        mu = BALL_TABLE_FRICTION if sim is None or sim.mu_s is None else float(sim.mu_s)
+        mass = float(b.mass if pert is None else pert.mass)
+        dx, dy = (0.0, 0.0) if pert is None else pert.offset
+        return cls(radius=float(b.radius), mass=mass, mu=mu,
+                   centre=(float(b.start[0] + dx), float(b.start[1] + dy)),
+                   direction=float(task_cfg.direction),
+                   planned_centre=(float(b.start[0]), float(b.start[1])))
+
+    @property
+    def push_direction(self) -> tuple[float, float, float]:
+        """Unit vector in {I} along which the tool pushes at contact: the travel direction."""
+        return (math.sin(self.direction), -math.cos(self.direction), 0.0)
+
+    def build(self, world) -> tuple[int, int]:
+        """The sphere resting on the table (centre at z = R); returns (body, −1)."""
+        c = world.call
+        shape = c(pb.createCollisionShape, pb.GEOM_SPHERE, radius=self.radius)
+        vis = c(pb.createVisualShape, pb.GEOM_SPHERE, radius=self.radius,
+                rgbaColor=(0.9, 0.3, 0.2, 1))
+        body = c(pb.createMultiBody, baseMass=self.mass, baseCollisionShapeIndex=shape,
+                 baseVisualShapeIndex=vis,
+                 basePosition=(self.centre[0], self.centre[1], self.radius))
+        c(pb.changeDynamics, body, -1, lateralFriction=self.mu, rollingFriction=0.0,
+          spinningFriction=0.0, restitution=0.0, linearDamping=0.0, angularDamping=0.0)
+        self._bodies[id(world)] = body
+        return body, -1
+
+    def _state(self, world):
+        body = self._bodies[id(world)]
+        pos, _ = world.call(pb.getBasePositionAndOrientation, body)
+        lin, ang = world.call(pb.getBaseVelocity, body)
+        return np.asarray(pos, float), np.asarray(lin, float), np.asarray(ang, float)
+
+    def pose(self, world) -> np.ndarray:
+        """Measured ball centre (x, y) [m]: the plan's final signals (ball_x, ball_y)."""
+        return self._state(world)[0][:2].copy()
+
+    def speed(self, world) -> float:
+        """Upper bound of any point's speed [m/s]: |v| + |Ω| R."""
+        _, lin, ang = self._state(world)
+        return float(np.linalg.norm(lin) + np.linalg.norm(ang) * self.radius)
+
+    def slip_speed(self, world) -> float:
+        """Speed of the ball's point touching the table, v_b + Ω × r_bp (0 when rolling (5.26))."""
+        _, lin, ang = self._state(world)
+        return float(np.linalg.norm(lin + np.cross(ang, [0.0, 0.0, -self.radius])))
+
+    def start_pose(self) -> np.ndarray:
+        """Where the plan must start: the configured ball centre (x, y) (no placement offset)."""
+        return np.asarray(self.planned_centre, float)

@@ -1,0 +1,108 @@
+"""The ball's pybullet model (lab/objects/ball.py) in a bare pybullet client: it is the
+planner's ball of §5.3.2 — solid-sphere inertia (5.29), rolling without slip (5.26) with the
+acceleration 5/(7m) of the push (5.34), no decelerating force — and it reports what the plan's
+final signals mean (ball centre x, y)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from lab.objects.ball import BallSpec
+from planners.tasks.push_ball_config import PushBallConfig
+
+
+class _BareWorld:
+    """What BallSpec.build needs of lab.world.World (SPEC10 B): ``call`` in its client and a
+    table plane at z = 0 with lateral friction 1 (pybullet multiplies the coefficients)."""
+
+    def __init__(self, dt: float = 1e-3):
+        self.client = pb.connect(pb.DIRECT)
+        self.dt = dt
+        self.call(pb.setPhysicsEngineParameter, fixedTimeStep=dt, numSolverIterations=50)
+        self.call(pb.setGravity, 0.0, 0.0, -9.81)
+        self.table = self.call(pb.createMultiBody, baseMass=0.0,
+                               baseCollisionShapeIndex=self.call(pb.createCollisionShape,
+                                                                 pb.GEOM_PLANE))
+        self.call(pb.changeDynamics, self.table, -1, lateralFriction=1.0, rollingFriction=0.0,
+                  spinningFriction=0.0, restitution=0.0)
+
+    def call(self, fn, *args, **kw):
+        return fn(*args, physicsClientId=self.client, **kw)
+
+    def step(self, n: int = 1):
+        for _ in range(n):
+            self.call(pb.stepSimulation)
+
+    def close(self):
+        pb.disconnect(self.client)
+
+
+@pytest.fixture()
+def world():
+    w = _BareWorld()
+    yield w
+    w.close()
+
+
+def _spec(direction=0.0, **ball):
+    cfg = PushBallConfig(direction=direction)
+    return BallSpec.from_task(cfg) if not ball else BallSpec.from_task(
+        PushBallConfig(direction=direction, ball=type(cfg.ball)(**ball)))
+
+
+def test_spec_from_task_and_perturbation():
+    from lab.config import Perturbation, SimConfig
+    cfg = PushBallConfig(direction=-math.pi / 6)
+    pert = Perturbation(mu_s=0.13, mass=0.45, offset=(0.004, -0.003), yaw_offset=0.2,
+                        force_noise=0.0)
+    s = BallSpec.from_task(cfg, SimConfig(mu_s=0.9), pert)
+    assert (s.radius, s.mass, s.mu) == (0.11, 0.45, 0.9)
+    np.testing.assert_allclose(s.centre, np.asarray(cfg.ball.start) + [0.004, -0.003])
+    np.testing.assert_allclose(s.start_pose(), cfg.ball.start)       # the plan's start
+    np.testing.assert_allclose(s.push_direction, [-0.5, -math.sqrt(3) / 2, 0.0])
+    assert BallSpec.settles is False
+
+
+def test_ball_rests_on_the_table_with_solid_sphere_inertia(world):
+    s = _spec()
+    body, link = s.build(world)
+    assert link == -1
+    info = world.call(pb.getDynamicsInfo, body, -1)
+    assert info[0] == pytest.approx(0.43)
+    np.testing.assert_allclose(info[2], [0.4 * 0.43 * 0.11 ** 2] * 3, rtol=1e-6)   # (5.29)
+    world.step(500)
+    np.testing.assert_allclose(s.pose(world), (0.0, -0.665), atol=1e-6)
+    pos, _ = world.call(pb.getBasePositionAndOrientation, body)
+    assert pos[2] == pytest.approx(0.11, abs=2e-3)                      # on the table
+    assert s.speed(world) < 1e-3
+
+
+@pytest.mark.parametrize("theta", [0.0, -math.pi / 6])
+def test_push_through_the_centre_rolls_with_five_sevenths(world, theta):
+    """F = 3 N along (sin θ, −cos θ) at the centre for 0.2 s, then nothing for 1 s:
+    v = 5/(7m) F t without slip (5.34), then the same speed (no decelerating force)."""
+    s = _spec(direction=theta)
+    body, _ = s.build(world)
+    world.step(200)                                                     # settle on the table
+    start = s.pose(world)
+    n = np.array(s.push_direction)
+    F, T = 3.0, 0.2
+    for _ in range(int(round(T / world.dt))):
+        pos, _ = world.call(pb.getBasePositionAndOrientation, body)
+        world.call(pb.applyExternalForce, body, -1, tuple(F * n), pos, pb.WORLD_FRAME)
+        world.step()
+        assert s.slip_speed(world) < 2e-3                               # (5.26) while pushed
+    v_expected = 5.0 / (7.0 * 0.43) * F * T
+    lin, _ = world.call(pb.getBaseVelocity, body)
+    np.testing.assert_allclose(np.asarray(lin)[:2], v_expected * n[:2], rtol=1e-2, atol=2e-3)
+    d_push = 0.5 * v_expected * T
+    np.testing.assert_allclose(s.pose(world) - start, d_push * n[:2], atol=2e-3)
+    world.step(1000)                                                    # coasting for 1 s
+    lin, _ = world.call(pb.getBaseVelocity, body)
+    assert np.linalg.norm(lin) == pytest.approx(v_expected, rel=1e-2)
+    np.testing.assert_allclose(s.pose(world) - start, (d_push + v_expected) * n[:2], atol=5e-3)
+    assert s.slip_speed(world) < 2e-3
+    assert s.speed(world) == pytest.approx(2 * v_expected, rel=2e-2)    # top point: 2 v
