@@ -75,8 +75,8 @@ def test_bad_task_fields_name_the_field(repo, fields, path):
 
 # ------------------------------------------------------------------------- planning
 class _Solved:
-    def __init__(self, proto, task, ocp, p, lbx, ubx, result, residuals, attempts):
-        self.proto, self.task, self.ocp, self.p = proto, task, ocp, p
+    def __init__(self, proto, task, ocp, planner, p, lbx, ubx, result, residuals, attempts):
+        self.proto, self.task, self.ocp, self.planner, self.p = proto, task, ocp, planner, p
         self.lbx, self.ubx, self.result, self.residuals = lbx, ubx, result, residuals
         self.attempts = attempts
         self.Z = ocp.stages(result.x)
@@ -111,7 +111,7 @@ def planned(repo):
             attempts.append((r.return_status, r.iterations))
             if r.success and S.residuals_ok(res, True):
                 break
-        out[name] = _Solved(proto, task, ocp, p, lbx, ubx, r, res, attempts)
+        out[name] = _Solved(proto, task, ocp, planner, p, lbx, ubx, r, res, attempts)
     return out
 
 
@@ -207,3 +207,23 @@ def test_ball_ends_at_target_rolling_slowly_arm_at_rest(planned, name):
     # Newton's restitution law with ε_N = 0 (4.19): the gap stops closing after the strike
     k = int(np.argmax(lam))
     assert abs(sig["gamma"][k + 1]) <= 1e-5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_warm_resolve_for_a_target_two_cm_further(planned, name):
+    """A new target is a parameter: the solved plan with its multipliers, re-solved at the last
+    relaxation ε (what PlanningProblem's warm path falls back to), lands on it — no rebuild."""
+    from planners import solve as S
+    s = planned[name]
+    c, task = s.proto.task, s.task
+    n = np.array([math.sin(c.direction), -math.cos(c.direction)])
+    target = c.target() + 0.02 * n
+    p2 = task.params.vector(task.parameter_values(target_x=target[0], target_y=target[1]))
+    r = S.homotopy(s.planner, s.result.x, p2, s.lbx, s.ubx, s.proto.solver.schedule[-1:],
+                   s.result.lam_x, s.result.lam_g)
+    res = S.residuals(s.ocp, r.x, p2, task.params.index("restitution"), s.lbx, s.ubx)
+    assert r.success and S.residuals_ok(res, True), (r.return_status, res)
+    sig = s.ocp.signals(r.x, p2)
+    assert np.hypot(sig["ball_x"][-1] - target[0], sig["ball_y"][-1] - target[1]) <= 1e-3
+    assert r.iterations < s.result.iterations
