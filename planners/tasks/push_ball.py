@@ -10,40 +10,16 @@ the thesis) and the arm at rest, held against gravity.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import casadi as ca
 import numpy as np
 
-from planners import ocp as _ocp
 from planners.clearance import Clearance
 from planners.contact import PointPlaneContact
 from planners.objects import ball as B
-from planners.ocp import (INF, Constraint, Layout, ParamSet, Stage, bounded, complementarity,
-                          eq, stack_bounds)
+from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded,
+                          complementarity, eq, stack_bounds)
 from planners.robot import RobotModel
 from planners.tasks.push_ball_config import BallConfig, PushBallConfig  # noqa: F401
-
-
-@dataclass(frozen=True)
-class _Goal:
-    """Stand-in for planners.ocp.Goal (SPEC10 A) until the generic core lands on main."""
-
-    final_signals: tuple[str, ...]
-    target_params: tuple[str, ...]
-    window_param: str
-
-
-Goal = getattr(_ocp, "Goal", _Goal)       # TODO(merge): import Goal from planners.ocp
-
-
-def _layout(**kw) -> Layout:
-    """Layout with ``force_names`` where planners.ocp has it already (SPEC10 A)."""
-    try:
-        return Layout(**kw)
-    except TypeError:                      # TODO(merge): drop with the core's Layout
-        kw.pop("force_names")
-        return Layout(**kw)
 
 
 class PushBall:
@@ -68,7 +44,7 @@ class PushBall:
         self.clearance = Clearance(robot)       # the other links' capsules, kept off the ball
         nr = self.nr = robot.nq
         self.joint_names = tuple(robot.joint_names)
-        self.layout = _layout(nu=nr, nq=nr + 2, nv=nr + 2, nc=1, ne=0, force_names=("lam",))
+        self.layout = Layout(nu=nr, nq=nr + 2, nv=nr + 2, nc=1, ne=0, force_names=("lam",))
         # Everything a user changes between experiments is a run-time parameter — ball, target,
         # direction θ, window, weights, horizon, tool radius, ε_N and the restitution switch —
         # so both protocols of §5.3.2 (θ = 0 and −π/6) share one compiled stage library.
