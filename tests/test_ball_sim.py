@@ -29,6 +29,11 @@ class _BareWorld:
         self.call(pb.changeDynamics, self.table, -1, lateralFriction=1.0, rollingFriction=0.0,
                   spinningFriction=0.0, restitution=0.0)
 
+    def build(self, spec):
+        """What World does with the task's object: build it, keep the body it returns."""
+        self.body, self.link = spec.build(self)
+        return self.body, self.link
+
     def call(self, fn, *args, **kw):
         return fn(*args, physicsClientId=self.client, **kw)
 
@@ -54,21 +59,32 @@ def _spec(direction=0.0, **ball):
 
 
 def test_spec_from_task_and_perturbation():
-    from lab.config import Perturbation, SimConfig
+    from lab.config import Perturbation, Randomization, SimConfig
+    from lab.objects import object_spec
+    from lab.objects.ball import BALL_TABLE_FRICTION
+    from lab.objects.base import ObjectSpec
+    assert object_spec("push_ball") is BallSpec and issubclass(BallSpec, ObjectSpec)
     cfg = PushBallConfig(direction=-math.pi / 6)
+    # the ball–table μ is the ball's own (not the block's μ_s) unless the sim section sets it
+    assert BallSpec.from_task(cfg).mu == BALL_TABLE_FRICTION
+    assert BallSpec.from_task(cfg, SimConfig(mu_s=0.9)).mu == 0.9
+    assert BallSpec.nominal(cfg) == (BALL_TABLE_FRICTION, 0.43)
+    rng = np.random.default_rng(3)
+    drawn = BallSpec.draw(cfg, SimConfig(mu_s=0.9, randomization=Randomization(mu_s=0.1)), rng)
+    assert 0.8 <= drawn.mu_s <= 1.0 and drawn.mass == 0.43
     pert = Perturbation(mu_s=0.13, mass=0.45, offset=(0.004, -0.003), yaw_offset=0.2,
                         force_noise=0.0)
-    s = BallSpec.from_task(cfg, SimConfig(mu_s=0.9), pert)
-    assert (s.radius, s.mass, s.mu) == (0.11, 0.45, 0.9)
+    s = BallSpec.from_task(cfg, SimConfig(mu_s=0.9), pert)             # the draw's values win
+    assert (s.radius, s.mass, s.mu) == (0.11, 0.45, 0.13)
     np.testing.assert_allclose(s.centre, np.asarray(cfg.ball.start) + [0.004, -0.003])
     np.testing.assert_allclose(s.start_pose(), cfg.ball.start)       # the plan's start
     np.testing.assert_allclose(s.push_direction, [-0.5, -math.sqrt(3) / 2, 0.0])
-    assert BallSpec.settles is False
+    assert BallSpec.settles is False and BallSpec.start_field == "task.ball.start"
 
 
 def test_ball_rests_on_the_table_with_solid_sphere_inertia(world):
     s = _spec()
-    body, link = s.build(world)
+    body, link = world.build(s)
     assert link == -1
     info = world.call(pb.getDynamicsInfo, body, -1)
     assert info[0] == pytest.approx(0.43)
@@ -85,7 +101,7 @@ def test_push_through_the_centre_rolls_with_five_sevenths(world, theta):
     """F = 3 N along (sin θ, −cos θ) at the centre for 0.2 s, then nothing for 1 s:
     v = 5/(7m) F t without slip (5.34), then the same speed (no decelerating force)."""
     s = _spec(direction=theta)
-    body, _ = s.build(world)
+    body, _ = world.build(s)
     world.step(200)                                                     # settle on the table
     start = s.pose(world)
     n = np.array(s.push_direction)

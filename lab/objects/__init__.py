@@ -30,6 +30,7 @@ class LabTask:
 
 LAB_TASKS: dict[str, LabTask] = {
     "push_block": LabTask(sim_object="lab.objects.block:BlockSpec", procedure=True),
+    "push_ball": LabTask(sim_object="lab.objects.ball:BallSpec"),
 }
 
 

@@ -13,19 +13,22 @@ pose at t = T, not at rest.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
 
+from lab.config import Perturbation, SimConfig
+from lab.objects.base import ObjectSpec
+
 #: ball–table lateral friction coefficient (pybullet multiplies it with the table's 1.0): a
 #: rubber ball on a table; rolls without slip for pushes up to 3.5 μ m g ≈ 8.9 N for the thesis's
-#: ball (0.43 kg)
+#: ball (0.43 kg).  The protocol's ``sim.mu_s`` replaces it (the block's μ_s is not the ball's).
 BALL_TABLE_FRICTION = 0.6
 
 
 @dataclass(frozen=True)
-class BallSpec:
+class BallSpec(ObjectSpec):
     """The ball as simulated: radius R [m], mass m [kg], ball–table friction μ, centre (x, y)
     in {I} at the start [m] and travel direction θ_desired [rad] (push along (sin θ, −cos θ))."""
 
@@ -35,23 +38,35 @@ class BallSpec:
     centre: tuple[float, float]
     direction: float
     planned_centre: tuple[float, float] = (0.0, 0.0)   # where the plan starts it (no offset)
-    #: body id per world it was built in (the spec is shared, the bodies are the world's)
-    _bodies: dict = field(default_factory=dict, compare=False, repr=False)
 
     #: the ball keeps rolling after T (no decelerating force, §5.3.2): compare at the horizon
     settles = False
+    start_field = "task.ball.start"
 
     @classmethod
-    def from_task(cls, task_cfg, sim=None, pert=None) -> "BallSpec":
+    def nominal(cls, task) -> tuple[float, float]:
+        """(μ, mass) the randomisation spreads around: the ball–table μ and the task's mass."""
+        return BALL_TABLE_FRICTION, task.ball.mass
+
+    @classmethod
+    def draw(cls, task, sim: SimConfig, rng: np.random.Generator) -> Perturbation:
+        """Around the ball–table μ (``sim.mu_s`` if set) and the ball's mass."""
+        mu, mass = cls.nominal(task)
+        return sim.randomization.sample(rng, sim.block_mu(mu), mass)
+
+    @classmethod
+    def from_task(cls, task_cfg, sim: SimConfig | None = None,
+                  pert: Perturbation | None = None) -> "BallSpec":
         """From the protocol's ``task`` (planners.tasks.push_ball_config.PushBallConfig), the
-        ``sim`` section (its ``mu_s`` override, if set, is the ball–table μ) and a
-        lab.config.Perturbation (mass and placement offset apply; yaw has no meaning for a
-        sphere, and μ_s of the draw is the block's)."""
+        ``sim`` section (its ``mu_s``, if set, is the ball–table μ) and a perturbation drawn
+        by :meth:`draw` (μ, mass and placement offset apply; yaw has no meaning for a sphere)."""
         b = task_cfg.ball
-        mu = BALL_TABLE_FRICTION if sim is None or sim.mu_s is None else float(sim.mu_s)
-        mass = float(b.mass if pert is None else pert.mass)
-        dx, dy = (0.0, 0.0) if pert is None else pert.offset
-        return cls(radius=float(b.radius), mass=mass, mu=mu,
+        if pert is not None:
+            mu, mass, (dx, dy) = pert.mu_s, pert.mass, pert.offset
+        else:
+            mu = BALL_TABLE_FRICTION if sim is None else sim.block_mu(BALL_TABLE_FRICTION)
+            mass, dx, dy = b.mass, 0.0, 0.0
+        return cls(radius=float(b.radius), mass=float(mass), mu=float(mu),
                    centre=(float(b.start[0] + dx), float(b.start[1] + dy)),
                    direction=float(task_cfg.direction),
                    planned_centre=(float(b.start[0]), float(b.start[1])))
@@ -72,13 +87,14 @@ class BallSpec:
                  basePosition=(self.centre[0], self.centre[1], self.radius))
         c(pb.changeDynamics, body, -1, lateralFriction=self.mu, rollingFriction=0.0,
           spinningFriction=0.0, restitution=0.0, linearDamping=0.0, angularDamping=0.0)
-        self._bodies[id(world)] = body
         return body, -1
 
-    def _state(self, world):
-        body = self._bodies[id(world)]
-        pos, _ = world.call(pb.getBasePositionAndOrientation, body)
-        lin, ang = world.call(pb.getBaseVelocity, body)
+    @staticmethod
+    def _state(world):
+        """Centre position, linear and angular velocity of the ball ({I}) in ``world``, whose
+        ``body`` is the one :meth:`build` returned (lab.world.World sets it)."""
+        pos, _ = world.call(pb.getBasePositionAndOrientation, world.body)
+        lin, ang = world.call(pb.getBaseVelocity, world.body)
         return np.asarray(pos, float), np.asarray(lin, float), np.asarray(ang, float)
 
     def pose(self, world) -> np.ndarray:
@@ -98,3 +114,15 @@ class BallSpec:
     def start_pose(self) -> np.ndarray:
         """Where the plan must start: the configured ball centre (x, y) (no placement offset)."""
         return np.asarray(self.planned_centre, float)
+
+    def check_plan(self, plan, robot_model) -> str | None:
+        """Links other than the tool nearer to the ball's bounding cube than their margin."""
+        from planners.clearance import Clearance
+        centres = np.c_[plan.signals["ball_x"], plan.signals["ball_y"]]
+        d = 2.0 * self.radius
+        close = Clearance(robot_model).check(plan.q, centres,
+                                             np.full(len(centres), self.direction), (d, d, d))
+        if close:
+            return ("links other than the tool come nearer to the ball than their margin: "
+                    + ", ".join(f"{k} {v * 1000:.0f} mm" for k, v in sorted(close.items())))
+        return None
