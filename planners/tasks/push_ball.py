@@ -29,7 +29,8 @@ class PushBall:
     goal = Goal(final_signals=("ball_x", "ball_y"), target_params=("target_x", "target_y"),
                 window_param="window")
     residual_groups = {"complementarity": ("gap_force",), "restitution": ("restitution",),
-                       "single_contact": ("contact_lateral", "contact_height")}
+                       "single_contact": ("contact_lateral", "contact_height",
+                                          "contact_lateral_end", "contact_height_end")}
     gap_signals = ("phi",)
     staged_switch = "restitution"
     force_name = "lam"
@@ -148,8 +149,17 @@ class PushBall:
             # too (as push_block): no pass through the ball between two stages.
             hs = self._p(p, "h") / c.substeps
             extra.append(bounded("substep_gap", self.gap_p(nxt.q - hs * nxt.v, p), 0.0, INF))
+        # (5.36) at the interval's end too: λ_k acts over [t_k, t_k+1] (zero-order hold) and
+        # (4.19) keeps the tool on the ball until t_k+1 (γ_k+1 = 0), so the one contact point
+        # must not wander off the equator behind the centre within the push (it would steer
+        # the ball sideways, or strike above its centre and spin it)
+        z_next = self.robot.cs_fk_tool(nxt.q[:self.nr])[2]
         return extra + [
             complementarity("restitution", on * lam * (gamma_next + eps_n * gamma_now),
+                            ("lam",), two_sided=True),
+            complementarity("contact_lateral_end", lam * self.lateral(nxt.q, p), ("lam",),
+                            two_sided=True),
+            complementarity("contact_height_end", lam * (z_next - self._p(p, "radius")),
                             ("lam",), two_sided=True),
         ]
 
