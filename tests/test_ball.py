@@ -2,8 +2,7 @@
 
 Rolling without slip (5.34–5.35: the ball's acceleration is 5/(7m) times the push), one contact
 point (5.36: λψ = 0 and the strike at z_E = R), the ball's centre at the target within the
-window and a final speed ≤ 1 m/s.  Until the task-generic core (issue 10) lands, the NLP is
-built and solved with planners.ocp.MultipleShooting / planners.solve directly.
+window and a final speed ≤ 1 m/s.  Plans come from planners.problem.PlanningProblem, as `lab plan` makes them.
 """
 from __future__ import annotations
 
@@ -75,43 +74,26 @@ def test_bad_task_fields_name_the_field(repo, fields, path):
 
 # ------------------------------------------------------------------------- planning
 class _Solved:
-    def __init__(self, proto, task, ocp, planner, p, lbx, ubx, result, residuals, attempts):
-        self.proto, self.task, self.ocp, self.planner, self.p = proto, task, ocp, planner, p
-        self.lbx, self.ubx, self.result, self.residuals = lbx, ubx, result, residuals
-        self.attempts = attempts
-        self.Z = ocp.stages(result.x)
-        self.signals = ocp.signals(result.x, p)
+    """One protocol planned by planners.problem.PlanningProblem, with its stage arrays."""
+
+    def __init__(self, proto, problem, plan):
+        self.proto, self.problem, self.plan = proto, problem, plan
+        self.task, self.ocp = problem.task, problem.ocp
+        self.residuals, self.signals = plan.residuals, plan.signals
+        self.Z = problem.stages_from_plan(plan)
 
 
 @pytest.fixture(scope="module")
 def planned(repo):
     """Both protocols of §5.3.2 planned (one compiled structure: θ is a run-time parameter)."""
     from lab import protocol as P
-    from planners import solve as S
-    from planners.ocp import MultipleShooting
-    from planners.problem import build_robot
-    from planners.tasks import TASKS
+    from planners.problem import PlanningProblem
 
-    out, planner = {}, None
+    out = {}
     for name in ("ball", "ball_30"):
         proto = P.load(repo / "protocols" / f"{name}.yaml")
-        c = proto.task
-        robot = build_robot(proto.robot)
-        task = TASKS[c.type][1](robot, c, proto.robot.q_start, proto.robot.tool_radius)
-        ocp = MultipleShooting(task, c.stages, c.horizon, c.substeps)
-        planner = S.Planner(ocp, S.SolverSettings())
-        p = task.params.vector(task.parameter_values())
-        lbx, ubx = (a.ravel() for a in task.variable_bounds(c.stages))
-        rng = np.random.default_rng(proto.seed)
-        attempts = []
-        for _ in range(proto.solver.restarts):
-            x0 = task.initial_guess(c.stages, c.horizon, rng, proto.solver.noise).ravel()
-            r = S.homotopy(planner, x0, p, lbx, ubx, proto.solver.schedule)
-            res = S.residuals(ocp, r.x, p, task.params.index("restitution"), lbx, ubx)
-            attempts.append((r.return_status, r.iterations))
-            if r.success and S.residuals_ok(res, True):
-                break
-        out[name] = _Solved(proto, task, ocp, planner, p, lbx, ubx, r, res, attempts)
+        problem = PlanningProblem(proto.robot, proto.task, proto.solver)
+        out[name] = _Solved(proto, problem, problem.plan(seed=0))
     return out
 
 
@@ -122,8 +104,9 @@ NAMES = ("ball", "ball_30")
 @pytest.mark.parametrize("name", NAMES)
 def test_plan_is_solved_with_small_residuals(planned, name):
     s = planned[name]
-    assert s.result.success, s.attempts
-    for group in ("dynamics", "complementarity", "restitution", "other", "bounds"):
+    assert s.plan.status == "solved", s.plan.solver["attempts"]
+    for group in ("dynamics", "complementarity", "restitution", "single_contact", "other",
+                  "bounds"):
         assert s.residuals[group] <= TOL, (group, s.residuals)
     assert s.residuals["min_gap"] >= -TOL
     assert s.task.links_too_close(s.Z) == {}
@@ -179,6 +162,10 @@ def test_single_contact_point(planned, name):
         assert abs(sig["psi"][k]) <= 1e-5
         assert abs(sig["tool_z"][k] - c.ball.radius) <= 1e-5
         assert abs(sig["phi"][k]) <= 1e-5
+        # the force acts over the interval (ZOH) and (4.19) keeps the tool on the ball to its
+        # end: the one contact point is still behind the centre, at its height, at t_k+1
+        assert abs(sig["psi"][k + 1]) <= 1e-5
+        assert abs(sig["tool_z"][k + 1] - c.ball.radius) <= 1e-5
     # the tool's centre is then R + r_tool from the ball's centre: sphere on sphere, one point
     tool = np.c_[sig["tool_x"], sig["tool_y"], sig["tool_z"]]
     centre = np.c_[sig["ball_x"], sig["ball_y"], np.full(len(lam), c.ball.radius)]
@@ -212,18 +199,14 @@ def test_ball_ends_at_target_rolling_slowly_arm_at_rest(planned, name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_warm_resolve_for_a_target_two_cm_further(planned, name):
-    """A new target is a parameter: the solved plan with its multipliers, re-solved at the last
-    relaxation ε (what PlanningProblem's warm path falls back to), lands on it — no rebuild."""
-    from planners import solve as S
+    """A new target is a parameter: PlanningProblem's warm path from the solved plan (with its
+    multipliers) lands on it, solved, in fewer iterations than the cold plan — no rebuild."""
     s = planned[name]
-    c, task = s.proto.task, s.task
+    c = s.proto.task
     n = np.array([math.sin(c.direction), -math.cos(c.direction)])
     target = c.target() + 0.02 * n
-    p2 = task.params.vector(task.parameter_values(target_x=target[0], target_y=target[1]))
-    r = S.homotopy(s.planner, s.result.x, p2, s.lbx, s.ubx, s.proto.solver.schedule[-1:],
-                   s.result.lam_x, s.result.lam_g)
-    res = S.residuals(s.ocp, r.x, p2, task.params.index("restitution"), s.lbx, s.ubx)
-    assert r.success and S.residuals_ok(res, True), (r.return_status, res)
-    sig = s.ocp.signals(r.x, p2)
-    assert np.hypot(sig["ball_x"][-1] - target[0], sig["ball_y"][-1] - target[1]) <= 1e-3
-    assert r.iterations < s.result.iterations
+    plan = s.problem.plan(warm=s.plan, target=tuple(target))
+    assert plan.status == "solved", plan.solver["attempts"]
+    assert plan.solver["attempts"][0]["strategy"] == "warm"
+    assert np.linalg.norm(plan.final_object_position - target) <= 1e-3
+    assert plan.solver["iterations"] < s.plan.solver["iterations"]

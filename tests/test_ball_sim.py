@@ -122,3 +122,28 @@ def test_push_through_the_centre_rolls_with_five_sevenths(world, theta):
     np.testing.assert_allclose(s.pose(world) - start, (d_push + v_expected) * n[:2], atol=5e-3)
     assert s.slip_speed(world) < 2e-3
     assert s.speed(world) == pytest.approx(2 * v_expected, rel=2e-2)    # top point: 2 v
+
+
+# ------------------------------------------------------------------------- plan tracked in pybullet
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ball", "ball_30"])
+def test_planned_strike_rolls_the_ball_to_its_target_in_pybullet(repo, name):
+    """Issue 10's done-when: the plan of each §5.3.2 task, tracked by the controller (4.13)–(4.15)
+    in pybullet (sphere rolling on the table, frictionless tool), leaves the ball within 2 cm of
+    its target at T, struck by the tool only, along θ_desired."""
+    from lab import protocol as P
+    from lab.sim import plan_protocol, simulate
+    proto = P.load(repo / "protocols" / f"{name}.yaml")
+    plan = plan_protocol(proto, seed=0)
+    assert plan.status == "solved"
+    out = simulate(plan, proto.robot, proto.task, proto.controller, proto.sim, seed=0)
+    c = proto.task
+    error = np.linalg.norm(out.final_object_pose - c.target())
+    assert error <= 0.02, out.summary()
+    assert out.success and not out.must_settle and out.simulated_time_s == pytest.approx(1.5)
+    # it rolled along θ_desired: sideways of the line through its start by less than 5 mm
+    n = np.array([math.sin(c.direction), -math.cos(c.direction)])
+    d = out.final_object_pose - np.asarray(c.ball.start)
+    assert abs(d[0] * n[1] - d[1] * n[0]) <= 0.005
+    # what it was given: the planned impulse within 10 % (a rigid contact for the plan's ZOH λ)
+    assert out.impulse_ratio == pytest.approx(1.0, abs=0.10)
