@@ -224,7 +224,9 @@ def cmd_sim(args) -> int:
         final = ", ".join(f"{x:.3f}" for x in out.final_object_pose)
         planned = ", ".join(f"{x:.3f}" for x in out.planned_final_object_position)
         names = "/".join(plan.final_signals)
-        print(f"{proto.name}: object at rest at ({final}); plan {names} ({planned}); error "
+        where = ("at rest at" if out.at_rest else "at the horizon at" if not out.must_settle
+                 else "NOT at rest, last at")
+        print(f"{proto.name}: object {where} ({final}); plan {names} ({planned}); error "
               f"{out.error_m:.3f}: {'inside' if out.within_target else 'OUTSIDE'} the "
               f"±{out.window:.3g} window" + ("" if out.upright else
                                               f"; the object TIPPED ({out.max_tilt_rad:.2f} rad)"))

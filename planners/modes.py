@@ -108,13 +108,23 @@ def modes_at(prs: list[Pair], x: np.ndarray, g: np.ndarray) -> np.ndarray:
     """The branch each one-sided pair is on at (x, g): the index of the factor that is zero.
 
     Decided by the smaller of the two factors, each relative to its largest value over the
-    horizon (so metres and newtons compare).  Two-sided pairs get −1: they follow their guard.
+    horizon (so metres and newtons compare); where both are zero (biactive), the factor that
+    guards two-sided products is held.  Two-sided pairs get −1: they follow their guard.
     """
     zero = np.full(len(prs), -1)
+    guards = {p.factors[0] for p in prs if len(p.factors) == 1}
     for i, (p, s) in enumerate(zip(prs, _scales(prs, x, g))):
         if len(p.factors) == 2:
             a, b = (abs(_value(f, x, g)) / si for f, si in zip(p.factors, s))
             zero[i] = 0 if a <= b else 1
+            if max(a, b) <= BIACTIVE:
+                # biactive: hold the factor that guards two-sided products (the force), so
+                # that they drop; kept as equalities next to a zero force they are all
+                # ∝ ∇λ and the branch Jacobian loses rank.  ``switches`` still frees it if
+                # its multiplier asks to.
+                held_guard = [j for j, f in enumerate(p.factors) if f in guards]
+                if len(held_guard) == 1:
+                    zero[i] = held_guard[0]
     return zero
 
 

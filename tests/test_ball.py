@@ -197,10 +197,7 @@ def test_ball_ends_at_target_rolling_slowly_arm_at_rest(planned, name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["ball", pytest.param("ball_30", marks=pytest.mark.xfail(
-    strict=True, reason="branch_solve fails at the biactive stage after the strike (φ = λ = 0: "
-    "modes.modes_at holds φ, three two-sided rows on λ ≈ 0 are singular); the relaxed "
-    "fall-back takes 1507 iterations — a planners/modes.py fix"))])
+@pytest.mark.parametrize("name", ["ball", "ball_30"])
 def test_warm_resolve_for_a_target_two_cm_further(planned, name):
     """A new target is a parameter: PlanningProblem's warm path from the solved plan (with its
     multipliers) lands on it, solved, in fewer iterations than the cold plan — no rebuild."""
