@@ -39,3 +39,12 @@ solver:
   hessian: exact
   schedule: [1.0e-3, 1.0e-5, 1.0e-7]
   restarts: 8
+
+# The thesis's Gazebo gains, except the wrist (J4, J5) damped 3 instead of 1 N·m·s/rad: the
+# strike is a fast wrist motion, and with Kd = 1 the tracked tool keeps pushing after the
+# planned contact interval — in pybullet the ball got 5.6 % more impulse than planned along
+# θ = −π/6 (22 mm past the target; seeds 0, 1, 4: 22, 22, 28 mm); with 3: 14, 14, 18 mm
+# (θ = 0: 6, 6, 13 mm).  Measured with /tmp scripts recorded in bench/RESULTS.md (issue 10).
+controller:
+  kp: [20.0, 50.0, 50.0, 50.0, 50.0]
+  kd: [10.0, 15.0, 15.0, 3.0, 3.0]

@@ -126,9 +126,7 @@ def test_push_through_the_centre_rolls_with_five_sevenths(world, theta):
 
 # ------------------------------------------------------------------------- plan tracked in pybullet
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["ball", pytest.param("ball_30", marks=pytest.mark.xfail(
-    strict=True, reason="the rigid tool–ball contact delivers 5.6 % more than the plan's ZOH "
-    "impulse: the ball rolls 2.2 cm past its target (open: issue 10 done-when)"))])
+@pytest.mark.parametrize("name", ["ball", "ball_30"])
 def test_planned_strike_rolls_the_ball_to_its_target_in_pybullet(repo, name):
     """Issue 10's done-when: the plan of each §5.3.2 task, tracked by the controller (4.13)–(4.15)
     in pybullet (sphere rolling on the table, frictionless tool), leaves the ball within 2 cm of
