@@ -1,5 +1,6 @@
-"""Side by side: the ball protocols' plans (seeds 0, 1, 4) tracked in pybullet with wrist damping
-Kd(J4, J5) = 1 (the thesis's Gazebo gains), 3 and 5 N·m·s/rad; final error to the target [mm].
+"""Side by side: the ball protocols' plans (seeds 0, 1, 4) tracked in pybullet with four sets of
+damping gains Kd (the thesis's Gazebo gains are (10, 15, 15, 1, 1)); final error to the target
+[mm].
 
     .venv/bin/python bench/ball_gains.py
 """
