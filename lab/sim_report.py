@@ -3,7 +3,8 @@
 ``lab sim PROTOCOL --out DIR`` writes
 
 * ``plan.plan.json`` — the plan that was simulated (planners.plan);
-* ``summary.json`` — what `lab sim --json` prints;
+* ``sim_summary.json`` — what `lab sim --json` prints (named apart from a run folder's
+  ``summary.json``: this is how `lab report` tells the two apart);
 * ``series.parquet`` — the simulation's time series by name: ``t``, ``q_<j>``, ``q_ref_<j>``,
   ``tau_<j>``, ``normal_force``, ``object_<i>`` (the measured values of the plan's final
   signals), whatever the task's simulation records;
@@ -23,7 +24,7 @@ import numpy as np
 from planners import plan as plan_file
 from planners.atomic import write_atomic
 
-SUMMARY, SERIES, PLAN, PAGE = "summary.json", "series.parquet", "plan.plan.json", "report.html"
+SUMMARY, SERIES, PLAN, PAGE = "sim_summary.json", "series.parquet", "plan.plan.json", "report.html"
 
 
 def is_sim_dir(path: str | Path) -> bool:
