@@ -1,0 +1,317 @@
+"""A structure-exploiting SQP for the smooth contact-mode branch NLPs (planners.modes).
+
+The real-time-iteration idea of thesis §5.4 (Diehl et al.: one SQP step per sample, warm from
+the last solution) and the fast warm re-solves of issue 9 need the same machinery: at an
+iterate (x, λ) build the QP
+
+    min_d  ½ dᵀ H d + ∇f(x)ᵀ d
+    s.t.   lbg − g(x) ≤ J(x) d ≤ ubg − g(x),    lbx − x ≤ d ≤ ubx − x
+
+of the multiple-shooting NLP (planners.ocp, thesis 4.12) and hand it to a QP solver that
+exploits its optimal-control structure.  The stage layout makes this direct: z_k = [x_k, u_k],
+per stage the dynamics defect x_{k+1} − c(z_k) first (the "gap" rows, +I on x_{k+1}), then the
+stage's own rows on z_k; the Lagrangian Hessian is block-diagonal.  That is exactly the OCP QP
+form of HPIPM (CasADi's ``hpipm`` conic: variables [x0 u0 x1 u1 …], rows [gap0 lincon0 gap1 …
+lincon_N], the gap's x_{k+1} block diagonal), so the QP is solved by a Riccati-based interior
+point in O(N) — no sparse LDLᵀ of the whole KKT system as in IPOPT + MUMPS.
+
+f, g, ∇f, the Jacobian blocks and the stage Hessians come from the compiled per-stage functions
+(planners.compiled), mapped over the stages as MultipleShooting.nlp does, in one call per
+iteration; the QP matrices keep one fixed sparsity.
+
+Hessians (``hessian=``):
+
+- ``"exact"``: the block-diagonal Lagrangian Hessian, each stage block made positive definite
+  by eigenvalue clipping (eigenvalues below ``reg`` set to ``reg``);
+- ``"gauss-newton"``: the cost's Hessian only (the cost is quadratic in τ and q̇ plus the
+  terminal term) plus ``reg``·I.
+
+Globalisation: backtracking on the ℓ1 merit f + ν‖constraint violation‖₁ with an Armijo test
+(ν above the largest QP multiplier); ``real_time=True`` takes exactly one full QP step.
+Multipliers follow CasADi's sign convention (∇f + Jᵀλ_g + λ_x = 0, λ > 0 on an active upper
+bound), so planners.modes.switches and the plan's warm start read them as IPOPT's.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+#: QP solvers tried with the declared OCP structure (hpipm) or as plain sparse QPs
+QP_SOLVERS = ("hpipm", "osqp", "qrqp", "daqp", "qpoases", "fatrop")
+HESSIANS = ("exact", "gauss-newton")
+
+
+@dataclass(frozen=True)
+class SQPOptions:
+    """Tolerances of one SQP solve (the same bars as IPOPT's branch solves: planners.solve)."""
+
+    tol: float = 1e-6              # stationarity ‖∇f + Jᵀλ_g + λ_x‖∞ (scaled as IPOPT's s_d)
+    constr_viol_tol: float = 1e-9  # constraint and bound violation (SI units of each row)
+    max_iter: int = 50
+    reg: float = 1e-6              # smallest eigenvalue of every Hessian block
+    armijo: float = 1e-4
+    backtrack: float = 0.5
+    min_step: float = 1e-6        # smallest line-search step before giving up
+    merit_margin: float = 1.1     # ν ≥ merit_margin · max |λ_QP|
+    qp_options: tuple = ()        # extra options of the QP plugin, as (key, value) pairs
+
+
+class SQP:
+    """SQP on a Planner's NLP (its transcription and compiled stage functions).
+
+    ``SQP(planner, hessian="exact", qp="hpipm").solve(x0, p, lbx, ubx, lbg, ubg,
+    lam_x0, lam_g0, max_iter=None, real_time=False)`` → planners.solve.SolveResult, with
+    ``history[-1]`` holding the time split {"eval_s", "qp_s"} and per-iteration records.
+    """
+
+    def __init__(self, planner, hessian: str = "exact", qp: str = "hpipm",
+                 options: SQPOptions = SQPOptions()):
+        if hessian not in HESSIANS:
+            raise ValueError(f"SQP hessian must be one of {HESSIANS}, got '{hessian}'")
+        if qp not in QP_SOLVERS:
+            raise ValueError(f"SQP qp must be one of {QP_SOLVERS}, got '{qp}'")
+        if not ca.has_conic(qp):
+            raise ValueError(f"this casadi ({ca.__version__}) has no conic plugin '{qp}'")
+        t0 = time.perf_counter()
+        self.planner, self.ocp, self.hessian, self.qp_name = planner, planner.ocp, hessian, qp
+        self.options = options
+        ocp, funcs = planner.ocp, planner.funcs
+        self.N, self.nz = ocp.N, ocp.layout.nz
+        self.n_x, self.n_g = ocp.n_vars, ocp.n_constraints
+        self._eval, self._fg = _evaluators(ocp, funcs, planner._nlp[1])
+        self.jac_sparsity = self._eval.sparsity_out(3)
+        self._jac_rc = tuple(np.asarray(a) for a in self.jac_sparsity.get_triplet())
+        self.hess_sparsity = ca.diagcat(*[ca.Sparsity.dense(self.nz, self.nz)] * self.N)
+        self.structure = hpipm_structure(ocp)
+        self.qp = self._qp_solver(qp, dict(options.qp_options))
+        self.build_time_s = time.perf_counter() - t0
+
+    # -- the QP solver ---------------------------------------------------------------------
+    def _qp_solver(self, name: str, extra: dict) -> ca.Function:
+        spec = {"h": self.hess_sparsity, "a": self.jac_sparsity}
+        opts: dict = {"error_on_fail": False, "print_time": False}
+        if name == "hpipm":
+            opts.update(self.structure)
+            opts["inf"] = 1e4            # |d| and |J d| ≤ 1e4 stand for "unbounded": far better
+            #                              conditioned in HPIPM than 1e8–1e10
+            opts["hpipm"] = {"mode": "robust", "iter_max": 50, "res_g_max": 1e-8,
+                             "res_b_max": 1e-8, "res_d_max": 1e-8, "res_m_max": 1e-8,
+                             **extra}
+        elif name == "osqp":
+            opts["osqp"] = {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10,
+                            "max_iter": 20000, "polish": True, **extra}
+        elif name == "qrqp":
+            opts.update({"print_iter": False, "print_header": False, "max_iter": 1000, **extra})
+        elif name == "qpoases":
+            opts.update({"printLevel": "none", "sparse": True, **extra})
+        elif name == "fatrop":
+            opts.update({"structure_detection": "manual", **self.structure,
+                         "fatrop": {"print_level": 0, **extra}})
+        else:
+            opts.update(extra)
+        return ca.conic("cio_sqp_qp", name, spec, opts)
+
+    # -- one iteration's pieces ------------------------------------------------------------
+    def hessian_blocks(self, blocks: np.ndarray) -> np.ndarray:
+        """(N, nz, nz) symmetric stage blocks (from triangular ones) with every eigenvalue at
+        least ``reg``: the QP is strictly convex and HPIPM's Riccati recursion well posed."""
+        B = blocks + np.transpose(blocks, (0, 2, 1))
+        idx = np.arange(self.nz)
+        B[:, idx, idx] *= 0.5
+        w, V = np.linalg.eigh(B)
+        w = np.maximum(w, self.options.reg)
+        return np.einsum("kij,kj,klj->kil", V, w, V)
+
+    def _hess_dm(self, blocks: np.ndarray) -> ca.DM:
+        """Block-diagonal H with the fixed sparsity of the QP (column-major nonzeros)."""
+        # column c = k·nz + j of H holds rows k·nz … k·nz+nz−1: block k's column j
+        return ca.DM(self.hess_sparsity, np.transpose(blocks, (0, 2, 1)).ravel())
+
+    def determined_states(self, J: ca.DM, fixed: np.ndarray, tol: float = 1e-12) -> np.ndarray:
+        """Fixed states whose bound the QP must not see: x_{k+1,i} held by lbx = ubx while its
+        dynamics row depends (numerically, at this linearisation) on held or determined
+        variables only, so the defect already pins it.  Both kept, the QP's equality
+        constraints are linearly dependent (no LICQ) and HPIPM stalls — e.g. a coordinate of
+        the object that never moves, fixed at every stage.  The NLP keeps the bound: after each
+        step the variable is set back to it."""
+        nz, nx, N = self.nz, self.ocp.layout.nx, self.N
+        ngs = len(self.ocp.stage_rows.names)
+        rows, cols = self._jac_rc
+        vals = np.abs(np.asarray(J.nonzeros()))
+        pinned = fixed.copy()
+        out = np.zeros(self.n_x, bool)
+        for k in range(N - 1):
+            r0, c0 = k * ngs, k * nz
+            sel = (rows >= r0) & (rows < r0 + nx) & (cols >= c0) & (cols < c0 + nz)
+            r, c, v = rows[sel] - r0, cols[sel], vals[sel]
+            big = np.zeros(nx)
+            np.maximum.at(big, r, v)
+            loose = np.zeros(nx)
+            np.maximum.at(loose, r, np.where(pinned[c], 0.0, v))
+            nxt = (k + 1) * nz + np.arange(nx)
+            det = fixed[nxt] & (loose <= tol * np.maximum(1.0, big))
+            out[nxt[det]] = True
+        return out
+
+    @staticmethod
+    def violation(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        return np.maximum(0.0, np.maximum(lo - v, v - hi))
+
+    # -- the solve -------------------------------------------------------------------------
+    def solve(self, x0, p, lbx, ubx, lbg, ubg, lam_x0=None, lam_g0=None,
+              max_iter: int | None = None, real_time: bool = False):
+        """SQP from (x0, λ0) on min f s.t. lbg ≤ g ≤ ubg, lbx ≤ x ≤ ubx at parameters p.
+
+        ``real_time``: one QP step taken in full (thesis §5.4's real-time iteration); else
+        iterate with the ℓ1-merit line search to ``tol``/``constr_viol_tol`` or ``max_iter``.
+        """
+        from planners.solve import SolveResult
+        o = self.options
+        max_iter = 1 if real_time else (o.max_iter if max_iter is None else max_iter)
+        x = np.array(x0, float).ravel()
+        p = np.asarray(p, float).ravel()
+        lbx, ubx, lbg, ubg = (np.asarray(a, float).ravel() for a in (lbx, ubx, lbg, ubg))
+        lam_x = np.zeros(self.n_x) if lam_x0 is None else np.array(lam_x0, float).ravel()
+        lam_g = np.zeros(self.n_g) if lam_g0 is None else np.array(lam_g0, float).ravel()
+        t_start = time.perf_counter()
+        t_eval = t_qp = 0.0
+        qlbx, qubx = lbx.copy(), ubx.copy()
+        nu, iters, status, success = 0.0, 0, "max_iter", False
+        records: list[dict] = []
+        t = time.perf_counter()
+        f, g, grad, J, H = self._evaluate(x, p, lam_g)
+        t_eval += time.perf_counter() - t
+        free = self.determined_states(J, lbx == ubx)
+        qlbx[free], qubx[free] = -np.inf, np.inf
+        while True:
+            kkt = self._kkt(x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg)
+            records.append({"iter": iters, "f": f, **kkt})
+            if not real_time and kkt["primal"] <= o.constr_viol_tol and kkt["dual"] <= o.tol \
+                    and kkt["comp"] <= o.tol:
+                status, success = "Solve_Succeeded", True
+                break
+            if iters >= max_iter:
+                break
+            t = time.perf_counter()
+            sol = self.qp(h=self._hess_dm(H), g=grad, a=J, lba=lbg - g, uba=ubg - g,
+                          lbx=qlbx - x, ubx=qubx - x, x0=np.zeros(self.n_x))
+            qst = self.qp.stats()
+            qp_ok = bool(qst["success"]) or (self.qp_name == "hpipm" and qst.get("return_status") == 1)
+            t_qp += time.perf_counter() - t
+            d = np.asarray(sol["x"], float).ravel()
+            qlx = np.asarray(sol["lam_x"], float).ravel()
+            qlg = np.asarray(sol["lam_a"], float).ravel()
+            if not (qp_ok and np.all(np.isfinite(d))):
+                status = "qp_failed"
+                break
+            iters += 1
+            if real_time:
+                alpha = 1.0
+                x_new = x + d
+            else:
+                nu = max(nu, o.merit_margin * max(np.max(np.abs(qlg), initial=0.0),
+                                                  np.max(np.abs(qlx), initial=0.0)))
+                theta = float(np.sum(self.violation(g, lbg, ubg)))
+                phi0 = f + nu * theta
+                slope = float(grad @ d) - nu * theta
+                alpha, accepted = 1.0, False
+                t = time.perf_counter()
+                while alpha >= o.min_step:
+                    x_new = x + alpha * d
+                    f_t, g_t = self._fg(x_new, p)
+                    phi = f_t + nu * float(np.sum(self.violation(g_t, lbg, ubg)))
+                    if phi <= phi0 + o.armijo * alpha * min(slope, 0.0):
+                        accepted = True
+                        break
+                    alpha *= o.backtrack
+                t_eval += time.perf_counter() - t
+                if not accepted:
+                    status = "line_search_failed"
+                    break
+            x = np.where(free, np.clip(x_new, lbx, ubx), x_new)
+            lam_x = lam_x + alpha * (qlx - lam_x)
+            lam_g = lam_g + alpha * (qlg - lam_g)
+            records[-1].update(alpha=alpha, step=float(np.max(np.abs(d), initial=0.0)))
+            t = time.perf_counter()
+            f, g, grad, J, H = self._evaluate(x, p, lam_g)
+            t_eval += time.perf_counter() - t
+            if real_time:
+                records.append({"iter": iters, "f": f, **self._kkt(
+                    x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg)})
+                status, success = "real_time_step", True
+                break
+        dt = time.perf_counter() - t_start
+        return SolveResult(
+            x=x, lam_x=lam_x, lam_g=lam_g, success=success, return_status=status,
+            iterations=iters, solve_time_s=dt, objective=float(f),
+            history=[{"relax": 0.0, "status": status, "iterations": iters, "time_s": dt,
+                      "eval_s": t_eval, "qp_s": t_qp, "sqp": records}])
+
+    def _evaluate(self, x, p, lam_g):
+        lam_f = 1.0
+        mu = lam_g if self.hessian == "exact" else np.zeros(self.n_g)
+        f, g, grad, J, Hb = self._eval(x, p, lam_f, mu)
+        blocks = np.asarray(Hb, float).reshape(self.nz, self.N, self.nz).transpose(1, 0, 2)
+        return (float(f), np.asarray(g, float).ravel(), np.asarray(grad, float).ravel(), J,
+                self.hessian_blocks(blocks))
+
+    def _kkt(self, x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg) -> dict[str, float]:
+        """Primal violation, scaled stationarity and complementarity at (x, λ)."""
+        r = grad + np.asarray(ca.mtimes(J.T, ca.DM(lam_g)), float).ravel() + lam_x
+        n = lam_x.size + lam_g.size
+        s_d = max(100.0, (np.abs(lam_x).sum() + np.abs(lam_g).sum()) / max(n, 1)) / 100.0
+        comp = max(_complementarity(x, lam_x, lbx, ubx), _complementarity(g, lam_g, lbg, ubg))
+        primal = max(float(np.max(self.violation(g, lbg, ubg), initial=0.0)),
+                     float(np.max(self.violation(x, lbx, ubx), initial=0.0)))
+        return {"primal": primal, "dual": float(np.max(np.abs(r), initial=0.0)) / s_d,
+                "comp": comp}
+
+
+def hpipm_structure(ocp) -> dict[str, object]:
+    """The OCP structure declared to CasADi's hpipm conic for this transcription.
+
+    ocp.stage_structure() is the NLP's: N − 1 intervals, every stage [x_k, u_k] with the last
+    stage's inputs u_N as well.  CasADi's HPIPM interface (3.8) requires nu[N] = 0 (its own
+    column layout has no u_N), so the QP gets one empty stage more: N intervals, the last
+    stage with nx = nu = ng = 0 and no gap rows into it; stage N − 1 keeps its u and its
+    terminal rows as stage constraints.
+    """
+    s = ocp.stage_structure()
+    return {"N": s["N"] + 1, "nx": s["nx"] + [0], "nu": s["nu"] + [0], "ng": s["ng"] + [0]}
+
+
+def _complementarity(v, lam, lo, hi) -> float:
+    """Largest |λ|·distance to the bound λ's sign points at (CasADi convention: λ > 0 → upper)."""
+    up = np.where(lam > 0, lam * np.where(np.isfinite(hi), hi - v, np.inf), 0.0)
+    dn = np.where(lam < 0, -lam * np.where(np.isfinite(lo), v - lo, np.inf), 0.0)
+    return float(np.max(np.abs(np.concatenate([up, dn])), initial=0.0))
+
+
+def _evaluators(ocp, funcs, derivs) -> tuple[ca.Function, object]:
+    """One Function per iteration (f, g, ∇f, J, stage Hessian blocks) and f, g alone for the
+    line search, both from the mapped compiled stage functions (as MultipleShooting.nlp)."""
+    N, nz, M = ocp.N, ocp.layout.nz, ocp.N - 1
+    ngs = len(ocp.stage_rows.names)
+    x, P = ca.MX.sym("x", nz * N), ca.MX.sym("p", len(ocp.task.params.names))
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ocp.n_constraints)
+    f, grad = derivs["grad_f"](x, P)
+    g, J = derivs["jac_g"](x, P)
+    Z = ca.reshape(x, nz, N)
+    Zk, zT, Pk = Z[:, :M], Z[:, M], ca.repmat(P, 1, M)
+    MU = ca.reshape(lam_g[:ngs * M], ngs, M)
+    Hs = funcs["sh"].map(M)(Zk, Pk, ca.repmat(lam_f, 1, M), MU)
+    Ht = funcs["th"](zT, P, lam_f, lam_g[ngs * M:])
+    Hb = ca.densify(ca.horzcat(Hs, Ht))
+    ev = ca.Function("sqp_eval", [x, P, lam_f, lam_g], [f, g, grad, J, Hb])
+    Zn = Z[:, 1:]
+    fg_fn = ca.Function("sqp_fg", [x, P], [
+        ca.sum2(funcs["sl"].map(M)(Zk, Pk)) + funcs["tl"](zT, P),
+        ca.vertcat(ca.vec(funcs["sg"].map(M)(Zk, Zn, Pk)), funcs["tg"](zT, P))])
+
+    def fg(xv, pv):
+        fv, gv = fg_fn(xv, pv)
+        return float(fv), np.asarray(gv, float).ravel()
+    return ev, fg
