@@ -14,7 +14,7 @@ from planners.schema import option
 #: ε ladder for φλ ≤ ε and the other products; the last rung is what the residual checks see.
 DEFAULT_SCHEDULE = (1e-3, 1e-5, 1e-7)
 #: NLP solvers of the contact-mode re-solve (cold starts and the relaxed MPCC use IPOPT)
-METHODS = ("ipopt", "fatrop")
+METHODS = ("ipopt", "fatrop", "sqp")
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,8 @@ class SolverConfig:
         "ipopt", choices=METHODS,
         doc="NLP solver of the contact-mode (warm) re-solves: ipopt (IPOPT + MUMPS), or fatrop "
             "(structure-exploiting interior point on the same NLP and compiled stage functions; "
-            "experimental, see bench/RESULTS.md); cold starts always use IPOPT + homotopy")
+            "experimental), or sqp (planners.sqp: SQP with HPIPM QPs on the declared OCP structure; "
+            "experimental); see bench/RESULTS.md; cold starts always use IPOPT + homotopy")
     hessian: str = option("exact", choices=("exact", "limited-memory"))
     schedule: tuple[float, ...] = option(DEFAULT_SCHEDULE, lo=0.0, hi=10.0,
                                          doc="relaxation ε ladder of the homotopy")

@@ -85,6 +85,23 @@ class Planner:
             self.solver(settings.hessian, start)
         if settings.method == "fatrop":
             self.fatrop(settings.hessian)
+        if settings.method == "sqp":
+            self.sqp(settings.hessian)
+
+    def sqp(self, hessian: str = "exact"):
+        """The structure-exploiting SQP (planners.sqp, HPIPM QPs) on the same NLP and compiled
+        stage functions; IPOPT's "limited-memory" maps to the SQP's Gauss–Newton Hessian."""
+        from planners.sqp import SQP, SQPOptions
+        mode = "exact" if hessian == "exact" else "gauss-newton"
+        key = (mode, "sqp")
+        if key not in self._solvers:
+            t0 = time.perf_counter()
+            s = self.settings
+            self._solvers[key] = SQP(self, mode, "hpipm", SQPOptions(
+                tol=s.branch_tol, constr_viol_tol=s.constr_viol_tol,
+                max_iter=min(s.max_iter, 100)))
+            self.build_time_s += time.perf_counter() - t0
+        return self._solvers[key]
 
     def fatrop(self, hessian: str = "exact", structure: str = "manual") -> ca.Function:
         """fatrop on the same NLP and compiled stage functions, with the OCP structure declared
@@ -149,12 +166,15 @@ class Planner:
         NLPs (``start="branch"``) go to ``method`` (default: the settings')."""
         warm = warm and lam_x0 is not None
         hessian = hessian or self.settings.hessian
+        if lbg is None:
+            lbg, ubg = self.ocp.constraint_bounds(relax)
+        if start == "branch" and (method or self.settings.method) == "sqp":
+            return self.sqp(hessian).solve(x0, p, lbx, ubx, lbg, ubg,
+                                           lam_x0 if warm else None, lam_g0 if warm else None)
         if start == "branch" and (method or self.settings.method) == "fatrop":
             solver = self.fatrop(hessian)
         else:
             solver = self.solver(hessian, start or ("warm" if warm else "cold"))
-        if lbg is None:
-            lbg, ubg = self.ocp.constraint_bounds(relax)
         args = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         if warm:
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)

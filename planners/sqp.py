@@ -26,8 +26,10 @@ Hessians (``hessian=``):
 - ``"gauss-newton"``: the cost's Hessian only (the cost is quadratic in τ and q̇ plus the
   terminal term) plus ``reg``·I.
 
-Globalisation: backtracking on the ℓ1 merit f + ν‖constraint violation‖₁ with an Armijo test
-(ν above the largest QP multiplier); ``real_time=True`` takes exactly one full QP step.
+Globalisation: a filter line search on (ℓ1 constraint violation, cost) (Fletcher–Leyffer, in
+the form of Wächter & Biegler); an ℓ1 merit function needs a penalty above the largest
+multiplier, and the branch NLPs' kept products λ·γ = 0 with small λ have multipliers of 1e5 and
+more, which freezes a merit line search.  ``real_time=True`` takes exactly one full QP step.
 Multipliers follow CasADi's sign convention (∇f + Jᵀλ_g + λ_x = 0, λ > 0 on an active upper
 bound), so planners.modes.switches and the plan's warm start read them as IPOPT's.
 """
@@ -52,10 +54,11 @@ class SQPOptions:
     constr_viol_tol: float = 1e-9  # constraint and bound violation (SI units of each row)
     max_iter: int = 50
     reg: float = 1e-6              # smallest eigenvalue of every Hessian block
+    convexify: str = "clip"        # per stage block: "clip" eigenvalues at reg, "mirror" |λ|,
+    #                                "none" (H + reg·I: the QP solver must cope)
     armijo: float = 1e-4
     backtrack: float = 0.5
     min_step: float = 1e-6        # smallest line-search step before giving up
-    merit_margin: float = 1.1     # ν ≥ merit_margin · max |λ_QP|
     qp_options: tuple = ()        # extra options of the QP plugin, as (key, value) pairs
 
 
@@ -84,6 +87,9 @@ class SQP:
         self._eval, self._fg = _evaluators(ocp, funcs, planner._nlp[1])
         self.jac_sparsity = self._eval.sparsity_out(3)
         self._jac_rc = tuple(np.asarray(a) for a in self.jac_sparsity.get_triplet())
+        self._dynamics_row = np.array(
+            [k == "dynamics" for k in ocp.stage_rows.kind] * (ocp.N - 1)
+            + [False] * len(ocp.terminal_rows.names))
         self.hess_sparsity = ca.diagcat(*[ca.Sparsity.dense(self.nz, self.nz)] * self.N)
         self.structure = hpipm_structure(ocp)
         self.qp = self._qp_solver(qp, dict(options.qp_options))
@@ -122,7 +128,11 @@ class SQP:
         idx = np.arange(self.nz)
         B[:, idx, idx] *= 0.5
         w, V = np.linalg.eigh(B)
-        w = np.maximum(w, self.options.reg)
+        conv = self.options.convexify
+        if conv == "none":
+            B[:, idx, idx] += self.options.reg
+            return B
+        w = np.maximum(np.abs(w) if conv == "mirror" else w, self.options.reg)
         return np.einsum("kij,kj,klj->kil", V, w, V)
 
     def _hess_dm(self, blocks: np.ndarray) -> ca.DM:
@@ -166,7 +176,7 @@ class SQP:
         """SQP from (x0, λ0) on min f s.t. lbg ≤ g ≤ ubg, lbx ≤ x ≤ ubx at parameters p.
 
         ``real_time``: one QP step taken in full (thesis §5.4's real-time iteration); else
-        iterate with the ℓ1-merit line search to ``tol``/``constr_viol_tol`` or ``max_iter``.
+        iterate with the filter line search to ``tol``/``constr_viol_tol`` or ``max_iter``.
         """
         from planners.solve import SolveResult
         o = self.options
@@ -176,16 +186,17 @@ class SQP:
         lbx, ubx, lbg, ubg = (np.asarray(a, float).ravel() for a in (lbx, ubx, lbg, ubg))
         lam_x = np.zeros(self.n_x) if lam_x0 is None else np.array(lam_x0, float).ravel()
         lam_g = np.zeros(self.n_g) if lam_g0 is None else np.array(lam_g0, float).ravel()
+        clock = {"eval_s": 0.0, "qp_s": 0.0}
         t_start = time.perf_counter()
-        t_eval = t_qp = 0.0
-        qlbx, qubx = lbx.copy(), ubx.copy()
-        nu, iters, status, success = 0.0, 0, "max_iter", False
+        iters, status, success = 0, "max_iter", False
         records: list[dict] = []
-        t = time.perf_counter()
-        f, g, grad, J, H = self._evaluate(x, p, lam_g)
-        t_eval += time.perf_counter() - t
-        free = self.determined_states(J, lbx == ubx)
-        qlbx[free], qubx[free] = -np.inf, np.inf
+        f, g, grad, J, H = self._timed("eval_s", clock, self._evaluate, x, p, lam_g)
+        # fixed states the dynamics already pin: no QP bound (see determined_states)
+        pinned = self.determined_states(J, lbx == ubx)
+        qlbx, qubx = np.where(pinned, -np.inf, lbx), np.where(pinned, np.inf, ubx)
+        theta = self.theta(g, lbg, ubg)
+        filt: list[tuple[float, float]] = []
+        theta_max = 1e4 * max(1.0, theta)
         while True:
             kkt = self._kkt(x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg)
             records.append({"iter": iters, "f": f, **kkt})
@@ -195,49 +206,38 @@ class SQP:
                 break
             if iters >= max_iter:
                 break
-            t = time.perf_counter()
-            sol = self.qp(h=self._hess_dm(H), g=grad, a=J, lba=lbg - g, uba=ubg - g,
-                          lbx=qlbx - x, ubx=qubx - x, x0=np.zeros(self.n_x))
-            qst = self.qp.stats()
-            qp_ok = bool(qst["success"]) or (self.qp_name == "hpipm" and qst.get("return_status") == 1)
-            t_qp += time.perf_counter() - t
-            d = np.asarray(sol["x"], float).ravel()
-            qlx = np.asarray(sol["lam_x"], float).ravel()
-            qlg = np.asarray(sol["lam_a"], float).ravel()
-            if not (qp_ok and np.all(np.isfinite(d))):
+            qp = self._timed("qp_s", clock, self._qp_step, x, g, grad, J, H, qlbx, qubx, lbg, ubg)
+            if qp is None:
                 status = "qp_failed"
                 break
+            d, qlx, qlg = qp
             iters += 1
+            alpha = 1.0
             if real_time:
-                alpha = 1.0
                 x_new = x + d
             else:
-                nu = max(nu, o.merit_margin * max(np.max(np.abs(qlg), initial=0.0),
-                                                  np.max(np.abs(qlx), initial=0.0)))
-                theta = float(np.sum(self.violation(g, lbg, ubg)))
-                phi0 = f + nu * theta
-                slope = float(grad @ d) - nu * theta
-                alpha, accepted = 1.0, False
+                slope = float(grad @ d)
                 t = time.perf_counter()
-                while alpha >= o.min_step:
+                while True:
                     x_new = x + alpha * d
                     f_t, g_t = self._fg(x_new, p)
-                    phi = f_t + nu * float(np.sum(self.violation(g_t, lbg, ubg)))
-                    if phi <= phi0 + o.armijo * alpha * min(slope, 0.0):
-                        accepted = True
+                    th_t = self.theta(g_t, lbg, ubg)
+                    if self._acceptable(f, theta, f_t, th_t, alpha, slope, filt, theta_max):
                         break
                     alpha *= o.backtrack
-                t_eval += time.perf_counter() - t
-                if not accepted:
+                    if alpha < o.min_step:
+                        break
+                clock["eval_s"] += time.perf_counter() - t
+                if alpha < o.min_step:
                     status = "line_search_failed"
                     break
-            x = np.where(free, np.clip(x_new, lbx, ubx), x_new)
+            x = np.where(pinned, np.clip(x_new, lbx, ubx), x_new)
             lam_x = lam_x + alpha * (qlx - lam_x)
             lam_g = lam_g + alpha * (qlg - lam_g)
-            records[-1].update(alpha=alpha, step=float(np.max(np.abs(d), initial=0.0)))
-            t = time.perf_counter()
-            f, g, grad, J, H = self._evaluate(x, p, lam_g)
-            t_eval += time.perf_counter() - t
+            records[-1].update(alpha=alpha, step=float(np.max(np.abs(d), initial=0.0)),
+                               **self.last_qp)
+            f, g, grad, J, H = self._timed("eval_s", clock, self._evaluate, x, p, lam_g)
+            theta = self.theta(g, lbg, ubg)
             if real_time:
                 records.append({"iter": iters, "f": f, **self._kkt(
                     x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg)})
@@ -248,7 +248,64 @@ class SQP:
             x=x, lam_x=lam_x, lam_g=lam_g, success=success, return_status=status,
             iterations=iters, solve_time_s=dt, objective=float(f),
             history=[{"relax": 0.0, "status": status, "iterations": iters, "time_s": dt,
-                      "eval_s": t_eval, "qp_s": t_qp, "sqp": records}])
+                      **clock, "sqp": records}])
+
+    @staticmethod
+    def _timed(key, clock, fn, *args):
+        t = time.perf_counter()
+        out = fn(*args)
+        clock[key] += time.perf_counter() - t
+        return out
+
+    def _qp_step(self, x, g, grad, J, H, qlbx, qubx, lbg, ubg):
+        """The QP's step d and its multipliers (NLP scale), or None if the QP failed.
+
+        Every row but the dynamics defects is scaled to unit largest coefficient (a product
+        λ·γ kept at 0 with λ small has a gradient of 1e-5 or less: unscaled, HPIPM's absolute
+        residual tests ignore it and its multiplier runs off); rows without any coefficient
+        are left out of the QP (they constrain nothing to first order)."""
+        rows = self._jac_rc[0]
+        nzv = np.asarray(J.nonzeros()).ravel()
+        big = np.zeros(self.n_g)
+        np.maximum.at(big, rows, np.abs(nzv))
+        scale = np.where(self._dynamics_row, 1.0, 1.0 / np.maximum(big, 1e-300))
+        empty = ~self._dynamics_row & (big <= 1e-14)
+        scale[empty] = 1.0
+        lba = np.where(empty, -np.inf, (lbg - g) * scale)
+        uba = np.where(empty, np.inf, (ubg - g) * scale)
+        A = ca.DM(self.jac_sparsity, nzv * scale[rows])
+        sol = self.qp(h=self._hess_dm(H), g=grad, a=A, lba=lba, uba=uba,
+                      lbx=qlbx - x, ubx=qubx - x, x0=np.zeros(self.n_x))
+        st = self.qp.stats()
+        d = np.asarray(sol["x"], float).ravel()
+        ok = bool(st["success"]) or (self.qp_name == "hpipm" and st.get("return_status") == 1)
+        self.last_qp = {"qp_status": st.get("return_status"), "qp_iter": st.get("iter_count")}
+        if not (ok and np.all(np.isfinite(d))):
+            return None
+        lam_a = np.asarray(sol["lam_a"], float).ravel() * scale
+        lam_a[empty] = 0.0
+        return d, np.asarray(sol["lam_x"], float).ravel(), lam_a
+
+    def theta(self, g, lbg, ubg) -> float:
+        """Constraint violation ‖·‖₁ (the bounds hold at every iterate)."""
+        return float(np.sum(self.violation(g, lbg, ubg)))
+
+    def _acceptable(self, f, theta, f_t, th_t, alpha, slope, filt, theta_max) -> bool:
+        """Filter line search (Fletcher–Leyffer, as in Wächter & Biegler): a trial point is
+        accepted if no filter entry dominates it and it improves the violation θ or the cost
+        enough; when the step is a descent step for f and θ is small (switching condition)
+        the Armijo test on f decides and the filter is left as it is."""
+        g_th, g_f, o = 1e-5, 1e-5, self.options
+        if not np.isfinite(f_t) or th_t > theta_max:
+            return False
+        if any(th_t >= (1 - g_th) * tj and f_t >= fj - g_f * tj for tj, fj in filt):
+            return False
+        if slope < 0 and alpha * (-slope) > 1e-4 * theta ** 1.1 and theta <= 1e-4 * theta_max:
+            return f_t <= f + o.armijo * alpha * slope
+        if th_t <= (1 - g_th) * theta or f_t <= f - g_f * theta:
+            filt.append((theta, f))
+            return True
+        return False
 
     def _evaluate(self, x, p, lam_g):
         lam_f = 1.0
@@ -285,8 +342,9 @@ def hpipm_structure(ocp) -> dict[str, object]:
 
 def _complementarity(v, lam, lo, hi) -> float:
     """Largest |λ|·distance to the bound λ's sign points at (CasADi convention: λ > 0 → upper)."""
-    up = np.where(lam > 0, lam * np.where(np.isfinite(hi), hi - v, np.inf), 0.0)
-    dn = np.where(lam < 0, -lam * np.where(np.isfinite(lo), v - lo, np.inf), 0.0)
+    with np.errstate(invalid="ignore"):
+        up = np.where(lam > 0, lam * (hi - v), 0.0)
+        dn = np.where(lam < 0, -lam * (v - lo), 0.0)
     return float(np.max(np.abs(np.concatenate([up, dn])), initial=0.0))
 
 

@@ -1,0 +1,136 @@
+"""planners.sqp: the SQP with HPIPM QPs on the contact-mode branch NLP of exp2 (issue 9)."""
+import casadi as ca
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def exp2(repo):
+    """exp2 (compiled structure cached), its seed-0 plan and an SQP on the same planner."""
+    from lab import protocol as P
+    from planners.problem import PlanningProblem
+    from planners.sqp import SQP
+
+    proto = P.load(repo / "protocols" / "exp2.yaml")
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source="exp2")
+    plan = problem.plan(seed=0)
+    assert plan.usable
+    return problem, plan, SQP(problem.planner, hessian="exact", qp="hpipm")
+
+
+def branch(problem, plan, **over):
+    """The branch NLP at the plan's contact mode for parameters changed by ``over``: start,
+    multipliers and bounds exactly as planners.solve.branch_solve builds them."""
+    from planners import modes as M
+    pl, ocp, task = problem.planner, problem.ocp, problem.task
+    x0 = problem.stages_from_plan(plan).ravel()
+    p = task.params.vector(task.parameter_values(**over))
+    lbx, ubx = (a.ravel() for a in task.variable_bounds(ocp.N))
+    g0 = ocp.constraint_values(x0, p)
+    zero = M.modes_at(pl.pairs, x0, g0)
+    lx, lg = M.branch_multipliers(pl.pairs, zero, x0, g0, plan.warm_start["lam_x"],
+                                  plan.warm_start["lam_g"])
+    lbg, ubg = ocp.constraint_bounds(0.0)
+    blx, bux, blg, bug = M.branch_bounds(pl.pairs, zero, lbx, ubx, lbg, ubg)
+    return dict(x0=x0, p=p, lbx=blx, ubx=bux, lbg=blg, ubg=bug, lam_x0=lx, lam_g0=lg), (lbx, ubx)
+
+
+def test_declared_hpipm_structure_is_the_transcription_plus_an_empty_stage(exp2):
+    """HPIPM sees N = 40 intervals: 40 stages [x_k (16), u_k (7)], the terminal rows as stage
+    39's, and an empty stage 40 (CasADi's interface has no u_N).  Every Jacobian nonzero is in
+    its stage's [A B | C D] block or is the +1 of x_{k+1} in a dynamics row."""
+    problem, _, sqp = exp2
+    ocp, L = problem.ocp, problem.task.layout
+    s = sqp.structure
+    assert s["N"] == ocp.N == 40
+    assert s["nx"] == [16] * 40 + [0] and s["nu"] == [7] * 40 + [0]
+    assert s["ng"] == [14] * 39 + [15, 0]
+    assert sum(s["nx"]) + sum(s["nu"]) == ocp.n_vars
+    assert sum(s["nx"][1:]) + sum(s["ng"]) == ocp.n_constraints
+    J = sqp._eval(problem.stages_from_plan(exp2[1]).ravel(), problem.task.params.vector(
+        problem.task.parameter_values()), 1.0, np.zeros(ocp.n_constraints))[3]
+    rows, cols = (np.asarray(a) for a in J.sparsity().get_triplet())
+    vals = np.asarray(J.nonzeros()).ravel()
+    ngs, nz = len(ocp.stage_rows.names), L.nz
+    stage_of_row = np.minimum(rows // ngs, ocp.N - 1)
+    own = cols // nz == stage_of_row
+    gap = (~own & (rows < (ocp.N - 1) * ngs) & (rows % ngs < L.nx)
+           & (cols == (stage_of_row + 1) * nz + rows % ngs))
+    assert np.all(own | gap)
+    np.testing.assert_array_equal(vals[gap], 1.0)
+    assert gap.sum() == (ocp.N - 1) * L.nx
+
+
+def test_qp_step_satisfies_its_kkt_conditions(exp2):
+    """One HPIPM QP at the plan, target moved 3 cm: the step satisfies the linearised branch
+    constraints and the bounds, and with the returned multipliers (CasADi's signs) the QP's
+    stationarity H d + ∇f + Jᵀλ_g + λ_x = 0 — the structure mapping and the multiplier
+    conventions are what planners.modes.switches reads."""
+    problem, plan, sqp = exp2
+    args, _ = branch(problem, plan, target_y=problem.task.parameter_values()["target_y"] + 0.03)
+    x, lbx, ubx, lbg, ubg = (args[k] for k in ("x0", "lbx", "ubx", "lbg", "ubg"))
+    f, g, grad, J, H = sqp._evaluate(x, args["p"], args["lam_g0"])
+    pinned = sqp.determined_states(J, lbx == ubx)
+    assert pinned.sum() > 0                       # the block's yaw, fixed at every stage
+    qlbx, qubx = np.where(pinned, -np.inf, lbx), np.where(pinned, np.inf, ubx)
+    d, lam_x, lam_g = sqp._qp_step(x, g, grad, J, H, qlbx, qubx, lbg, ubg)
+    Jd = np.asarray(ca.mtimes(J, ca.DM(d))).ravel()
+    assert np.max(sqp.violation(g + Jd, lbg, ubg)) < 1e-6
+    assert np.max(sqp.violation(x + d, qlbx, qubx)) < 1e-9
+    Hd = np.einsum("kij,kj->ki", H, d.reshape(sqp.N, sqp.nz)).ravel()
+    r = Hd + grad + np.asarray(ca.mtimes(J.T, ca.DM(lam_g))).ravel() + lam_x
+    assert np.max(np.abs(r)) < 1e-5 * max(1.0, np.max(np.abs(grad)))
+    assert np.max(np.abs(d)) > 1e-3               # the target moved: the step is not zero
+
+
+def test_real_time_step_reduces_the_violation_of_a_perturbed_plan(exp2):
+    """real_time=True: one full QP step from the plan with its torques and forces perturbed
+    (the dynamics no longer hold) cuts the constraint violation at least tenfold."""
+    problem, plan, sqp = exp2
+    args, _ = branch(problem, plan)
+    L = problem.task.layout
+    Z = args["x0"].reshape(problem.ocp.N, L.nz).copy()
+    rng = np.random.default_rng(0)
+    Z[1:-1, L.slice("tau")] += 0.05 * rng.standard_normal(Z[1:-1, L.slice("tau")].shape)
+    args["x0"] = np.clip(Z.ravel(), args["lbx"], args["ubx"])
+    r = sqp.solve(**args, real_time=True)
+    before, after = r.history[-1]["sqp"][0]["primal"], r.history[-1]["sqp"][-1]["primal"]
+    assert r.iterations == 1 and r.return_status == "real_time_step"
+    assert before > 1e-4
+    assert after < 0.1 * before
+
+
+def test_resolve_on_the_plans_branch_matches_ipopt(exp2):
+    """Re-solving the plan's own branch NLP: residuals ≤ 1e-6 and the objective of IPOPT's
+    branch solve within 1e-4 relative."""
+    from planners import solve as S
+    problem, plan, sqp = exp2
+    args, (lbx, ubx) = branch(problem, plan)
+    r = sqp.solve(**args, max_iter=40)
+    ref = problem.planner.solve(args["x0"], args["p"], args["lbx"], args["ubx"], 0.0,
+                                args["lam_x0"], args["lam_g0"], warm=True, lbg=args["lbg"],
+                                ubg=args["ubg"], start="branch")
+    assert ref.success
+    assert S.residuals_ok(S.residuals(problem.ocp, r.x, args["p"], lbx, ubx))
+    assert abs(r.objective - ref.objective) <= 1e-4 * abs(ref.objective)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 9 bar not reached by the SQP: on exp2's branch "
+                   "NLPs it converges linearly (kept products λ·γ = 0 with small λ, per-stage "
+                   "convexified Hessian); see bench/RESULTS.md")
+@pytest.mark.parametrize("change", ["target +3 cm", "target -3 cm", "mass +10 %"])
+def test_warm_resolve_meets_the_issue_9_bar(exp2, change):
+    from planners import solve as S
+    problem, plan, sqp = exp2
+    v = problem.task.parameter_values()
+    over = {"target +3 cm": {"target_y": v["target_y"] + 0.03},
+            "target -3 cm": {"target_y": v["target_y"] - 0.03},
+            "mass +10 %": {"mass": v["mass"] * 1.1}}[change]
+    args, (lbx, ubx) = branch(problem, plan, **over)
+    r = sqp.solve(**args, max_iter=100)
+    ref = problem.planner.solve(args["x0"], args["p"], args["lbx"], args["ubx"], 0.0,
+                                args["lam_x0"], args["lam_g0"], warm=True, lbg=args["lbg"],
+                                ubg=args["ubg"], start="branch")
+    assert r.success and S.residuals_ok(S.residuals(problem.ocp, r.x, args["p"], lbx, ubx))
+    assert abs(r.objective - ref.objective) <= 1e-4 * abs(ref.objective)
