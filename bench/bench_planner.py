@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_planner.py [--seeds 20] [--lbfgs-seeds 5] [--only exp2]
     .venv/bin/python bench/bench_planner.py --warm-only
-    .venv/bin/python bench/bench_planner.py --methods --seeds 20   # IPOPT vs fatrop, one run
+    .venv/bin/python bench/bench_planner.py --methods --seeds 20   # IPOPT, fatrop, sqp: one run
 
 Per experiment: build time; cold solve from the default guess (interpolation, no noise);
 warm re-solve with the target moved by ±1/3/5 cm, contact-mode branch NLP against the relaxed
@@ -180,7 +180,7 @@ def pct(xs, q):
 
 def methods_table(rows) -> None:
     print("\n| exp | method | start | success | median it | median s | p90 s | eval ms/it | "
-          "solver ms/it (linear algebra + rest) | max residual | objective vs IPOPT (max rel.) |")
+          "solver ms/it (linear algebra + rest; sqp: HPIPM QPs) | max residual | objective vs IPOPT (max rel.) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         cold = r["cold"]

@@ -10,9 +10,9 @@ iterate (x, λ) build the QP
 of the multiple-shooting NLP (planners.ocp, thesis 4.12) and hand it to a QP solver that
 exploits its optimal-control structure.  The stage layout makes this direct: z_k = [x_k, u_k],
 per stage the dynamics defect x_{k+1} − c(z_k) first (the "gap" rows, +I on x_{k+1}), then the
-stage's own rows on z_k; the Lagrangian Hessian is block-diagonal.  That is exactly the OCP QP
+stage's own rows on z_k; the Lagrangian Hessian is diagonal by stage.  That is exactly the OCP QP
 form of HPIPM (CasADi's ``hpipm`` conic: variables [x0 u0 x1 u1 …], rows [gap0 lincon0 gap1 …
-lincon_N], the gap's x_{k+1} block diagonal), so the QP is solved by a Riccati-based interior
+lincon_N], the gap's x_{k+1} coefficients a diagonal), so the QP is solved by a Riccati-based interior
 point in O(N) — no sparse LDLᵀ of the whole KKT system as in IPOPT + MUMPS.
 
 f, g, ∇f, the Jacobian blocks and the stage Hessians come from the compiled per-stage functions
@@ -21,7 +21,7 @@ iteration; the QP matrices keep one fixed sparsity.
 
 Hessians (``hessian=``):
 
-- ``"exact"``: the block-diagonal Lagrangian Hessian, each stage block made positive definite
+- ``"exact"``: the stage-diagonal Lagrangian Hessian, each stage's matrix made positive definite
   by eigenvalue clipping (eigenvalues below ``reg`` set to ``reg``);
 - ``"gauss-newton"``: the cost's Hessian only (the cost is quadratic in τ and q̇ plus the
   terminal term) plus ``reg``·I.
@@ -53,8 +53,9 @@ class SQPOptions:
     tol: float = 1e-6              # stationarity ‖∇f + Jᵀλ_g + λ_x‖∞ (scaled as IPOPT's s_d)
     constr_viol_tol: float = 1e-9  # constraint and bound violation (SI units of each row)
     max_iter: int = 50
-    reg: float = 1e-6              # smallest eigenvalue of every Hessian block
-    convexify: str = "clip"        # per stage block: "clip" eigenvalues at reg, "mirror" |λ|,
+    reg: float = 1e-6              # smallest eigenvalue of every Hessian matrix
+    rho: float = 0.0               # augmented-Lagrangian weight of the stage equality rows
+    convexify: str = "clip"        # per stage matrix: "clip" eigenvalues at reg, "mirror" |λ|,
     #                                "none" (H + reg·I: the QP solver must cope)
     armijo: float = 1e-4
     backtrack: float = 0.5
@@ -87,6 +88,16 @@ class SQP:
         self._eval, self._fg = _evaluators(ocp, funcs, planner._nlp[1])
         self.jac_sparsity = self._eval.sparsity_out(3)
         self._jac_rc = tuple(np.asarray(a) for a in self.jac_sparsity.get_triplet())
+        rr, cc = self._jac_rc
+        ngs = len(ocp.stage_rows.names)
+        stage = np.minimum(rr // ngs, ocp.N - 1)
+        self._own = cc // self.nz == stage           # not the +I of x_{k+1} in a defect
+        self._local_col = cc - stage * self.nz
+        per = [list(range(k * ngs + ocp.layout.nx, (k + 1) * ngs)) for k in range(ocp.N - 1)]
+        per.append(list(range((ocp.N - 1) * ngs, ocp.n_constraints)))
+        width = max(len(r) for r in per)
+        self._stage_rows = np.array([r + [r[0]] * (width - len(r)) for r in per]).ravel()
+        self._stage_pad = np.array([[1.0] * len(r) + [0.0] * (width - len(r)) for r in per])
         self._dynamics_row = np.array(
             [k == "dynamics" for k in ocp.stage_rows.kind] * (ocp.N - 1)
             + [False] * len(ocp.terminal_rows.names))
@@ -121,12 +132,11 @@ class SQP:
         return ca.conic("cio_sqp_qp", name, spec, opts)
 
     # -- one iteration's pieces ------------------------------------------------------------
-    def hessian_blocks(self, blocks: np.ndarray) -> np.ndarray:
-        """(N, nz, nz) symmetric stage blocks (from triangular ones) with every eigenvalue at
-        least ``reg``: the QP is strictly convex and HPIPM's Riccati recursion well posed."""
-        B = blocks + np.transpose(blocks, (0, 2, 1))
+    def hessian_blocks(self, B: np.ndarray) -> np.ndarray:
+        """(N, nz, nz) symmetric stage blocks with every eigenvalue at least ``reg``: the QP is
+        strictly convex and HPIPM's Riccati recursion well posed."""
         idx = np.arange(self.nz)
-        B[:, idx, idx] *= 0.5
+        B = B.copy()
         w, V = np.linalg.eigh(B)
         conv = self.options.convexify
         if conv == "none":
@@ -136,8 +146,8 @@ class SQP:
         return np.einsum("kij,kj,klj->kil", V, w, V)
 
     def _hess_dm(self, blocks: np.ndarray) -> ca.DM:
-        """Block-diagonal H with the fixed sparsity of the QP (column-major nonzeros)."""
-        # column c = k·nz + j of H holds rows k·nz … k·nz+nz−1: block k's column j
+        """Stage-diagonal H with the fixed sparsity of the QP (column-major nonzeros)."""
+        # column c = k·nz + j of H holds rows k·nz … k·nz+nz−1: stage k's column j
         return ca.DM(self.hess_sparsity, np.transpose(blocks, (0, 2, 1)).ravel())
 
     def determined_states(self, J: ca.DM, fixed: np.ndarray, tol: float = 1e-12) -> np.ndarray:
@@ -273,8 +283,11 @@ class SQP:
         scale[empty] = 1.0
         lba = np.where(empty, -np.inf, (lbg - g) * scale)
         uba = np.where(empty, np.inf, (ubg - g) * scale)
-        A = ca.DM(self.jac_sparsity, nzv * scale[rows])
-        sol = self.qp(h=self._hess_dm(H), g=grad, a=A, lba=lba, uba=uba,
+        snz = nzv * scale[rows]
+        A = ca.DM(self.jac_sparsity, snz)
+        H, gq = self._augmented(H, grad, snz, lba, uba, empty)
+        self.last_H = H = self.hessian_blocks(H)
+        sol = self.qp(h=self._hess_dm(H), g=gq, a=A, lba=lba, uba=uba,
                       lbx=qlbx - x, ubx=qubx - x, x0=np.zeros(self.n_x))
         st = self.qp.stats()
         d = np.asarray(sol["x"], float).ravel()
@@ -285,6 +298,28 @@ class SQP:
         lam_a = np.asarray(sol["lam_a"], float).ravel() * scale
         lam_a[empty] = 0.0
         return d, np.asarray(sol["lam_x"], float).ravel(), lam_a
+
+    def _augmented(self, H, grad, snz, lba, uba, empty):
+        """Stage blocks and gradient of the QP with ρ/2·‖a_r d − b_r‖² added for every scaled
+        stage equality row r (not the dynamics: they couple stages).  On the QP's feasible set
+        the term and its gradient vanish, so the step and the multipliers are those of the
+        unaugmented QP; but the indefinite curvature of a kept product λ·γ = 0 is now
+        compensated along the row's normal before the blocks are convexified (Debreu's lemma),
+        instead of being clipped away — which leaves the SQP converging linearly."""
+        rho = self.options.rho
+        if rho <= 0:
+            return H, grad
+        eqr = (lba == uba) & ~empty & ~self._dynamics_row
+        rows, own, loc = self._jac_rc[0], self._own, self._local_col
+        Aloc = np.zeros((self.n_g, self.nz))
+        Aloc[rows[own], loc[own]] = snz[own]
+        Aloc[~eqr] = 0.0
+        b = np.where(eqr, lba, 0.0)
+        Ast = Aloc[self._stage_rows].reshape(self.N, -1, self.nz) * self._stage_pad[..., None]
+        bst = b[self._stage_rows].reshape(self.N, -1) * self._stage_pad
+        H = H + rho * np.einsum("kri,krj->kij", Ast, Ast)
+        gq = grad - rho * np.einsum("kri,kr->ki", Ast, bst).ravel()
+        return H, gq
 
     def theta(self, g, lbg, ubg) -> float:
         """Constraint violation ‖·‖₁ (the bounds hold at every iterate)."""
@@ -312,8 +347,10 @@ class SQP:
         mu = lam_g if self.hessian == "exact" else np.zeros(self.n_g)
         f, g, grad, J, Hb = self._eval(x, p, lam_f, mu)
         blocks = np.asarray(Hb, float).reshape(self.nz, self.N, self.nz).transpose(1, 0, 2)
-        return (float(f), np.asarray(g, float).ravel(), np.asarray(grad, float).ravel(), J,
-                self.hessian_blocks(blocks))
+        B = blocks + np.transpose(blocks, (0, 2, 1))
+        idx = np.arange(self.nz)
+        B[:, idx, idx] *= 0.5
+        return (float(f), np.asarray(g, float).ravel(), np.asarray(grad, float).ravel(), J, B)
 
     def _kkt(self, x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg) -> dict[str, float]:
         """Primal violation, scaled stationarity and complementarity at (x, λ)."""
