@@ -140,6 +140,9 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     if tuple(plan.joint_names) != tuple(robot_cfg.actuated_joints):
         raise PlanError(source, "joint_names", f"plan is for joints {list(plan.joint_names)}, the "
                         f"protocol's robot has {list(robot_cfg.actuated_joints)}")
+    if plan.tau.shape[1] != len(robot_cfg.actuated_joints):
+        raise PlanError(source, "arrays.tau", f"{plan.tau.shape[1]} torque columns, the "
+                        f"protocol's robot has {len(robot_cfg.actuated_joints)} actuated joints")
     if not np.allclose(plan.q[0], robot_cfg.q_start, atol=1e-6):
         raise PlanError(source, "arrays.q", f"plan starts at q = {plan.q[0].round(4).tolist()}, "
                         f"the protocol's robot.q_start is {list(robot_cfg.q_start)}")

@@ -290,10 +290,15 @@ def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) 
     N = len(t)
     if N < 2 or np.any(np.diff(t) <= 0):
         raise PlanError(src, "arrays.t", "needs at least 2 strictly increasing stage times")
-    shapes = {"tau": (N, nr), "q": (N, nr), "v": (N, nr), "q_obj": (N, no), "v_obj": (N, no)}
+    # τ has one column per actuated joint: as many as q for an arm, fewer for a robot with
+    # unactuated coordinates (a free-floating body)
+    shapes = {"tau": (N, None), "q": (N, nr), "v": (N, nr), "q_obj": (N, no), "v_obj": (N, no)}
     data = {str(name): t if name == "t" else _array(value, src, f"arrays.{name}",
                                                     shapes.get(name, (N,)))
             for name, value in arrays.items()}
+    if not 1 <= data["tau"].shape[1] <= max(nr, 1):
+        raise PlanError(src, "arrays.tau", f"{data['tau'].shape[1]} columns, expected 1 to {nr} "
+                        "(one per actuated joint)")
     signals = {str(k): _array(v, src, f"signals.{k}", (N,))
                for k, v in _field(doc, "signals", dict, src).items()}
     for name in names["final_signals"] + names["gap_signals"]:
