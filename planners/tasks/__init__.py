@@ -5,13 +5,20 @@ implementing planners.ocp.Task; the transcription and the solvers do not change.
 ``TASK_CONFIGS`` holds the config classes alone (light: what protocol validation needs);
 ``TASKS`` adds the task classes, imported (with CasADi) on first use.
 """
+from planners.tasks.finger_ellipse_config import FingerEllipseConfig
+from planners.tasks.leg_kick_config import LegKickConfig
 from planners.tasks.push_block_config import PushBlockConfig
 
-TASK_CONFIGS = {"push_block": PushBlockConfig}
+TASK_CONFIGS = {"push_block": PushBlockConfig, "finger_ellipse": FingerEllipseConfig,
+                "leg_kick": LegKickConfig}
 
 
 def __getattr__(name: str):
     if name == "TASKS":
+        from planners.tasks.finger_ellipse import FingerEllipse
+        from planners.tasks.leg_kick import LegKick
         from planners.tasks.push_block import PushBlock
-        return {"push_block": (PushBlockConfig, PushBlock)}
+        return {"push_block": (PushBlockConfig, PushBlock),
+                "finger_ellipse": (FingerEllipseConfig, FingerEllipse),
+                "leg_kick": (LegKickConfig, LegKick)}
     raise AttributeError(f"module 'planners.tasks' has no attribute {name!r}")
