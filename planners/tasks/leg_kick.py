@@ -65,7 +65,7 @@ class LegKick:
                              force_names=("lam_ground", "lam_ball"))
         self.params = ParamSet(("h", "gravity", "ball_mass", "ball_radius", "foot_radius",
                                 "target_x", "window", "terminal_weight", "restitution",
-                                "torque_cost"))
+                                "ground_restitution", "torque_cost", "impact_speed"))
         q, p = ca.SX.sym("q", 4), self.params.symbols()
         gaps = self._gaps(q, p)
         self._gap_fn = ca.Function("phi", [q, p], [gaps])
@@ -117,6 +117,11 @@ class LegKick:
             # the kick may press the ball down, not lift it: −λ_b n_y ≤ m g
             bounded("ball_not_lifted", self._p(p, "ball_mass") * self._p(p, "gravity")
                     + lam_b * n[1], 0.0, INF),
+            # impact speed: a gap closing within one step closes at most at v_c (the gap
+            # predicted by an explicit step, φ + h γ, stays ≥ −h v_c) — the plan may not hide an
+            # impact's braking inside one interval, which a time-stepping simulation cannot
+            bounded("approach_speed", phi + self._p(p, "h") * (
+                ca.mtimes(self._jn(s.q, p), s.v) + self._p(p, "impact_speed")), 0.0, INF),
             complementarity("no_slip", lam_g * self.foot_velocity(s.q, s.v)[0], ("lam",),
                             two_sided=True),
         ]
@@ -124,8 +129,9 @@ class LegKick:
     def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:
         gamma_next = ca.mtimes(self._jn(nxt.q, p), nxt.v)
         on = self._p(p, "restitution")
+        on_ground = on * self._p(p, "ground_restitution")
         return [
-            complementarity("restitution_ground", on * s.lam[0] * gamma_next[0], ("lam",),
+            complementarity("restitution_ground", on_ground * s.lam[0] * gamma_next[0], ("lam",),
                             two_sided=True),
             complementarity("restitution_ball", on * s.lam[1] * gamma_next[1], ("lam",),
                             two_sided=True),
@@ -167,7 +173,9 @@ class LegKick:
                   "target_x": c.target_x, "window": c.window,
                   "terminal_weight": c.terminal_weight,
                   "restitution": 1.0 if c.restitution else 0.0,
-                  "torque_cost": 1.0 / c.torque_limit ** 2}
+                  "ground_restitution": 1.0 if c.ground_restitution else 0.0,
+                  "torque_cost": 1.0 / c.torque_limit ** 2,
+                  "impact_speed": c.impact_speed}
         values.update(overrides)
         return values
 

@@ -54,8 +54,16 @@ class LegKickConfig:
                            doc="half-width of the target box on the final ball x [m]")
     terminal_weight: float = option(1000.0, lo=0.0, hi=1e7,
                                     doc="weight [1/m²] of (x_N − target)² in the cost")
-    restitution: bool = option(True, doc="Newton's restitution law (4.19), ε_N = 0, on both "
-                                         "contacts (the modified CIO of §4.3 used in §4.4)")
+    restitution: bool = option(True, doc="Newton's restitution law (4.19), ε_N = 0, on the "
+                                         "foot–ball contact (the modified CIO of §4.3 used in "
+                                         "§4.4): the kick is an inelastic impact")
+    ground_restitution: bool = option(
+        False, doc="(4.19) on the foot–ground contact as well (with restitution on); off by "
+                   "default: with it on, IPOPT found no feasible plan from 6 seeds (N = 40)")
+    impact_speed: float = option(
+        0.3, lo=0.0, hi=100.0,
+        doc="highest speed [m/s] at which a gap (foot–ball, foot–ground) may close within one "
+            "step: the kick pushes the ball instead of striking it")
     max_contact_force: float = option(400.0, lo=1.0, hi=1e5, doc="upper bound on each λ [N]")
 
     def validate(self):
