@@ -13,7 +13,9 @@ task:
   ball_start: 0.20                  # ball centre x [m]
   target_x: 0.60                    # [m]
   window: 0.01                      # [m]
-  restitution: true                 # (4.19), ε_N = 0, both contacts
+  restitution: true                 # (4.19), ε_N = 0, on the foot–ball contact
+  ground_restitution: false         # (4.19) on the ground too: no feasible plan from 6 seeds
+  impact_speed: 0.3                 # a gap closes within a step at ≤ 0.3 m/s (push, not strike)
 
 solver:
   hessian: exact

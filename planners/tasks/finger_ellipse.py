@@ -69,7 +69,7 @@ class FingerEllipse:
                              force_names=("lam",))
         self.params = ParamSet((
             "h", "gravity", "object_mass", "object_damping", "target_angle", "window",
-            "restitution", "link_a", "link_b", "object_a", "object_b"))
+            "restitution", "link_a", "link_b", "object_a", "object_b", "impact_speed"))
         q, e, p = ca.SX.sym("q", 3), ca.SX.sym("e", 1), self.params.symbols()
         g = self.contact_geometry(q, e, p)
         self._jn = ca.Function("J_N", [q, e, p],
@@ -131,6 +131,11 @@ class FingerEllipse:
             eq("parallel", cross2(g["n2"], g["d"])),                  # d ∥ n̂2 = −n̂3 (4.11)
             bounded("gap", phi, 0.0, INF),                            # φ ≥ 0 (4.2)
             complementarity("gap_force", phi * s.lam[0], ("gap", "lam")),     # φλ = 0 (4.2)
+            # impact speed: a gap closing within one step closes at most at v_c (φ + h γ ≥
+            # −h v_c), so the plan cannot hide an impact's braking inside one interval
+            bounded("approach_speed", phi + self._p(p, "h") * (
+                self.normal_velocity(s.q, s.v, s.extra, p) + self._p(p, "impact_speed")),
+                0.0, INF),
         ]
 
     def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:
@@ -171,7 +176,8 @@ class FingerEllipse:
                   "object_damping": c.object_damping, "target_angle": c.target_angle,
                   "window": c.window, "restitution": 1.0 if c.restitution else 0.0,
                   "link_a": c.link_semi_axes[0], "link_b": c.link_semi_axes[1],
-                  "object_a": c.object_semi_axes[0], "object_b": c.object_semi_axes[1]}
+                  "object_a": c.object_semi_axes[0], "object_b": c.object_semi_axes[1],
+                  "impact_speed": c.impact_speed}
         values.update(overrides)
         return values
 

@@ -56,6 +56,10 @@ class FingerEllipseConfig:
                            doc="half-width of the success box on the final angle [rad]")
     restitution: bool = option(False, doc="Newton's restitution law (4.19) on the contact; "
                                           "§4.2 used the original CIO (4.5) without it")
+    impact_speed: float = option(
+        0.2, lo=0.0, hi=100.0,
+        doc="highest speed [m/s] at which the finger–E3 gap may close within one step: the "
+            "finger pushes E3 instead of striking it")
     max_contact_force: float = option(20.0, lo=0.01, hi=1e4, doc="upper bound on λ [N]")
 
     def validate(self):
