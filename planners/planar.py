@@ -18,6 +18,7 @@ gives compiled-free numeric ca.Functions for simulators.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -118,8 +119,16 @@ class PlanarChain:
         return ca.mtimes(ca.jacobian(Mv, q), v) - 0.5 * ca.jacobian(ca.dot(v, Mv), q).T
 
     def forward_dynamics(self, q, v, Q, gravity=GRAVITY) -> ca.SX:
-        """q̈ = M⁻¹ (Q − b − g) (4.1 without contacts)."""
-        return ca.solve(self.mass_matrix(q), Q - self.bias(q, v) - self.gravity(q, gravity))
+        """q̈ = M⁻¹ (Q − b − g) (4.1 without contacts).  Any q, v (symbols or expressions, e.g.
+        an integrator's sub-step state): the terms are derived once on symbols and called."""
+        return self._forward_dynamics(q, v, Q, gravity)
+
+    @cached_property
+    def _forward_dynamics(self) -> ca.Function:
+        q, v, Q = (ca.SX.sym(n, self.n) for n in ("q", "v", "Q"))
+        g0 = ca.SX.sym("g0")
+        qdd = ca.solve(self.mass_matrix(q), Q - self.bias(q, v) - self.gravity(q, g0))
+        return ca.Function("forward_dynamics", [q, v, Q, g0], [qdd])
 
     def functions(self) -> dict[str, ca.Function]:
         """Numeric M(q), b(q, q̇), g(q, g₀) and the frame poses, for simulators."""
