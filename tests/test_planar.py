@@ -1,43 +1,61 @@
 """The thesis's planar examples (§4.2 finger rolls ellipse, §4.4 leg kicks ball): plans solved
-with MultipleShooting/Planner/homotopy directly (until the generic PlanningProblem takes
-OWN_ROBOT tasks), physics asserted on the solved plan."""
+through planners.problem.PlanningProblem with the protocols' settings (seed 0), physics asserted
+on the solved plan; the independent forward simulation (lab/planar_sim.py) of the protocols'
+own plans against them."""
+import dataclasses
+import json
+from pathlib import Path
+
+import casadi as ca
 import numpy as np
 import pytest
 
-from planners.ocp import MultipleShooting
-from planners.solve import Planner, SolverSettings, homotopy
-from planners.tasks.finger_ellipse import FingerEllipse, FingerEllipseConfig
+from lab import planar_sim as ps
+from lab.protocol import load
+from planners.problem import PlanningProblem
+from planners.tasks.finger_ellipse import FingerEllipse, FingerEllipseConfig, finger_chain
 from planners.tasks.leg_kick import LegKick, LegKickConfig
 
-SCHEDULE = (1e-3, 1e-5, 1e-7)
+PROTOCOLS = Path(__file__).resolve().parent.parent / "protocols"
 
 
-def _solve(task, cfg, seeds, overrides=None):
-    ocp = MultipleShooting(task, cfg.stages, cfg.horizon, cfg.substeps)
-    planner = Planner(ocp, SolverSettings(compile=False, max_iter=3000))
-    p = task.params.vector(task.parameter_values(**(overrides or {})))
-    lb, ub = task.variable_bounds(cfg.stages)
-    for seed in seeds:
-        Z0 = task.initial_guess(cfg.stages, cfg.horizon, np.random.default_rng(seed), 1.0)
-        r = homotopy(planner, Z0.ravel(), p, lb.ravel(), ub.ravel(), SCHEDULE)
-        if r.success:
-            return ocp, r, p, lb.ravel(), ub.ravel()
-    pytest.fail(f"no seed of {list(seeds)} solved")
+def _plan(name, **task_changes):
+    """(plan, task config) of protocols/<name>.yaml, planned as `lab plan` does (seed 0)."""
+    proto = load(PROTOCOLS / f"{name}.yaml")
+    task_cfg = dataclasses.replace(proto.task, **task_changes)
+    plan = PlanningProblem(None, task_cfg, proto.solver, source=str(proto.path)).plan(seed=0)
+    return plan, task_cfg
 
 
-def _usable(ocp, x, p, lb, ub):
-    worst = ocp.evaluate(x, p)
-    assert max(worst.values()) <= 1e-6, worst
-    assert np.max(np.maximum(0, np.maximum(lb - x, x - ub))) <= 1e-6
+def _usable(plan, restitution=True):
+    """Solved, every residual ≤ 1e-6 (the restitution group only where (4.19) is on)."""
+    assert plan.status == "solved", (plan.status, plan.residuals)
+    worst = {k: v for k, v in plan.residuals.items()
+             if k != "min_gap" and (restitution or k != "restitution")}
+    assert max(worst.values()) <= 1e-6, plan.residuals
+    assert plan.residuals["min_gap"] >= -1e-6
 
 
-def test_finger_rolls_ellipse_thesis_grid():
-    cfg = FingerEllipseConfig()                      # N = 11, h = 0.2 s (§4.2)
-    task = FingerEllipse(None, cfg)
-    ocp, r, p, lb, ub = _solve(task, cfg, range(8))
-    _usable(ocp, r.x, p, lb, ub)
-    sig, Z = ocp.signals(r.x, p), ocp.stages(r.x)
-    lam = Z[:, task.layout.slice("lam")].ravel()
+@pytest.fixture(scope="module")
+def finger_thesis_plan():
+    """§4.2's grid: N = 11, h = 0.2 s, one step per interval, the original CIO (4.5)."""
+    return _plan("finger_ellipse", stages=11, substeps=1, restitution=False)
+
+
+@pytest.fixture(scope="module")
+def finger_plan():
+    return _plan("finger_ellipse")
+
+
+@pytest.fixture(scope="module")
+def leg_plan():
+    return _plan("leg_kick")
+
+
+def test_finger_rolls_ellipse_thesis_grid(finger_thesis_plan):
+    plan, cfg = finger_thesis_plan
+    _usable(plan, restitution=False)
+    sig, lam = plan.signals, plan.lam
     # (4.2) and (4.11): no penetration, opposing unit normals, no force at a distance
     assert sig["phi"].min() >= -1e-6
     assert sig["normals_sum"].max() <= 1e-9
@@ -46,64 +64,56 @@ def test_finger_rolls_ellipse_thesis_grid():
     # the task: from 0 to −π/2, at rest at T
     assert sig["theta"][0] == 0.0
     assert abs(sig["theta"][-1] - cfg.target_angle) <= 1e-9
-    assert abs(Z[-1, task.layout.slice("v")][2]) <= 1e-9
+    assert abs(plan.v_obj[-1, 0]) <= 1e-9
 
 
-def test_leg_kicks_ball_without_restitution():
-    cfg = LegKickConfig()
-    task = LegKick(None, cfg)
-    ocp, r, p, lb, ub = _solve(task, cfg, range(4), {"restitution": 0.0})
-    _usable(ocp, r.x, p, lb, ub)
-    sig, Z = ocp.signals(r.x, p), ocp.stages(r.x)
-    lam_g, lam_b = Z[:, task.layout.slice("lam")].T
+def test_planner_gap_is_the_simulators_separation(finger_thesis_plan):
+    """At every stage of a solved plan, the planner's inner-distance gap φ (4.8)–(4.11) and its
+    gradient ∂φ/∂q (CasADi) equal the forward simulation's own support-function separation and
+    its contact Jacobian nᵀ ∂(p_o − p_l)/∂q, and the contact points and normals coincide."""
+    plan, cfg = finger_thesis_plan
+    task = FingerEllipse(None, cfg)
+    q, e, P = ca.SX.sym("q", 3), ca.SX.sym("e", 1), task.params.symbols()
+    g = task.contact_geometry(q, e, P)
+    phi = task._gap(g)
+    f = ca.Function("f", [q, e, P], [phi, ca.jacobian(phi, q), g["n2"], g["P3"], g["P2"]])
+    pv = task.params.vector(plan.task["parameters"])
+    chain = ps._Chain(finger_chain(cfg))
+    for k in range(len(plan.t)):
+        qk = np.r_[plan.q[k], plan.q_obj[k]]
+        ph, dph, n2, P3, P2 = (np.asarray(x, float).ravel()
+                               for x in f(qk, plan.arrays["varphi2"][k], pv))
+        fr = chain.frames(qk[:2])
+        bodies = ps._finger_bodies(cfg, fr, qk[2])
+        s, n, p_l, p_o, _ = ps.ellipse_separation(*bodies[1], *bodies[2])
+        J = np.zeros(3)
+        J[:2] = -n @ chain.point_jacobian(qk[:2], fr, 1, p_l)[:, :2]
+        J[2] = n @ np.array([-(p_o - bodies[2][0])[1], (p_o - bodies[2][0])[0]])
+        assert ph[0] == pytest.approx(s, abs=1e-6)
+        assert dph == pytest.approx(J, abs=1e-6)
+        assert n2 == pytest.approx(n, abs=1e-6)
+        assert P3 == pytest.approx(p_o, abs=1e-6) and P2 == pytest.approx(p_l, abs=1e-6)
+
+
+@pytest.mark.slow
+def test_leg_kicks_ball(leg_plan):
+    plan, cfg = leg_plan
+    _usable(plan)
+    sig = plan.signals
+    lam_g, lam_b = plan.arrays["lam_ground"], plan.arrays["lam_ball"]
     assert min(sig["phi"].min(), sig["phi_ground"].min()) >= -1e-6
     # foot no-slip on the frictionless ground (§4.4): no tangential foot speed in contact
     on_ground = lam_g > 1e-3
     assert on_ground.any()
     assert np.max(np.abs(sig["foot_vx"][on_ground])) <= 1e-5
+    # (4.19), ε_N = 0, on the ball: no separating speed after a pushing interval
+    assert np.max(np.abs(lam_b[:-1] * sig["gamma"][1:])) <= 1e-6
     # kicked: a ball contact, and the ball rolls to its target
     assert lam_b.max() > 1e-2
     assert abs(sig["ball_x"][-1] - cfg.target_x) <= cfg.window + 1e-9
 
 
 # -- the independent forward simulation (lab/planar_sim.py) ----------------------------------
-import dataclasses                                             # noqa: E402
-import json                                                    # noqa: E402
-from types import SimpleNamespace                              # noqa: E402
-
-from lab import planar_sim as ps                               # noqa: E402
-
-
-def _as_plan(task, cfg, ocp, x, p):
-    """What lab.planar_sim reads of a cio-plan/2 Plan, from a solution (until the core's
-    PlanningProblem takes OWN_ROBOT tasks)."""
-    Z, L = ocp.stages(x), task.layout
-    q, v, lam = Z[:, L.slice("q")], Z[:, L.slice("v")], Z[:, L.slice("lam")]
-    names = ("lam",) if L.nc == 1 else ("lam_ground", "lam_ball")
-    return SimpleNamespace(
-        t=np.linspace(0.0, cfg.horizon, cfg.stages), tau=Z[:, L.slice("tau")],
-        q=q[:, :task.nr], v=v[:, :task.nr], q_obj=q[:, task.nr:], v_obj=v[:, task.nr:],
-        arrays={n: lam[:, i] for i, n in enumerate(names)}, force_name=task.force_name,
-        signals=ocp.signals(x, p), final_signals=task.goal.final_signals,
-        task=dataclasses.asdict(cfg), target=(), window=0.0)
-
-
-def _two_stage(task, cfg, seeds):
-    """§6.1: without (4.19) first, then with it from that solution."""
-    ocp = MultipleShooting(task, cfg.stages, cfg.horizon, cfg.substeps)
-    planner = Planner(ocp, SolverSettings(compile=False, max_iter=3000))
-    on = task.params.vector(task.parameter_values(restitution=1.0))
-    off = task.params.vector(task.parameter_values(restitution=0.0))
-    lb, ub = (b.ravel() for b in task.variable_bounds(cfg.stages))
-    for seed in seeds:
-        Z0 = task.initial_guess(cfg.stages, cfg.horizon, np.random.default_rng(seed), 1.0)
-        r1 = homotopy(planner, Z0.ravel(), off, lb, ub, SCHEDULE)
-        if not r1.success:
-            continue
-        r2 = homotopy(planner, r1.x, on, lb, ub, SCHEDULE[-2:], r1.lam_x, r1.lam_g)
-        if r2.success:
-            return ocp, r2, on, lb, ub
-    pytest.fail(f"no seed of {list(seeds)} solved with restitution")
 
 
 def test_support_function_separation_is_the_distance():
@@ -135,10 +145,19 @@ def test_inelastic_impulse_conserves_momentum_and_stops_the_approach():
 
 
 def _guess_plan(task, cfg):
+    """What lab.planar_sim reads of a plan, from the task's initial guess (no solve)."""
+    from types import SimpleNamespace
+    from planners.ocp import MultipleShooting
     ocp = MultipleShooting(task, cfg.stages, cfg.horizon, cfg.substeps)
     p = task.params.vector(task.parameter_values())
-    Z = task.initial_guess(cfg.stages, cfg.horizon)
-    return _as_plan(task, cfg, ocp, Z.ravel(), p)
+    Z, L = task.initial_guess(cfg.stages, cfg.horizon), task.layout
+    q, v, lam = Z[:, L.slice("q")], Z[:, L.slice("v")], Z[:, L.slice("lam")]
+    return SimpleNamespace(
+        t=np.linspace(0.0, cfg.horizon, cfg.stages), tau=Z[:, L.slice("tau")],
+        q=q[:, :task.nr], v=v[:, :task.nr], q_obj=q[:, task.nr:], v_obj=v[:, task.nr:],
+        arrays={n: lam[:, i] for i, n in enumerate(L.force_names)}, force_name=task.force_name,
+        signals=ocp.signals(Z.ravel(), p), final_signals=task.goal.final_signals,
+        task=dataclasses.asdict(cfg), target=(), window=0.0)
 
 
 @pytest.mark.parametrize("n_frames", [1, 4])
@@ -168,35 +187,22 @@ def _check_outcome(out, plan, n_robot):
 
 
 @pytest.mark.slow
-def test_forward_sim_of_the_finger_plan():
-    cfg = FingerEllipseConfig(stages=41)                         # the finer grid, h = 0.05 s
-    task = FingerEllipse(None, cfg)
-    ocp, r, p, lb, ub = _two_stage(task, cfg, range(4))
-    _usable(ocp, r.x, p, lb, ub)
-    plan = _as_plan(task, cfg, ocp, r.x, p)
-    out = ps.simulate_finger(plan, seed=0)
+def test_forward_sim_of_the_finger_plan(finger_plan):
+    """The protocol's plan (N = 41, 4 sub-steps, (4.19)): the simulated E3 ends within 0.05 rad
+    of the plan and stays within it all the way."""
+    plan, cfg = finger_plan
+    _usable(plan)
+    out = ps.simulate_finger(plan, cfg, seed=0)
     _check_outcome(out, plan, 2)
-    # E3 turned the planned way, most of the quarter turn
-    assert out.final[0] < -0.75 * np.pi / 2
-    if not abs(out.final_error[0]) <= ps.ANGLE_TOL:
-        pytest.xfail(f"forward sim ends {out.final_error[0]:+.3f} rad from the plan "
-                     "(issue 10 asks ≤ 0.05 rad): open")
+    assert abs(out.final_error[0]) <= ps.ANGLE_TOL
+    assert out.max_deviation[0] <= ps.ANGLE_TOL
+    assert out.ok
 
 
 @pytest.mark.slow
-def test_forward_sim_of_the_leg_plan_with_restitution_on_the_ball():
-    cfg = LegKickConfig(stages=80)          # restitution on the ball only; h = 14 ms
-    task = LegKick(None, cfg)
-    ocp, r, p, lb, ub = _two_stage(task, cfg, range(3))
-    _usable(ocp, r.x, p, lb, ub)
-    sig, Z = ocp.signals(r.x, p), ocp.stages(r.x)
-    lam_b = Z[:, task.layout.slice("lam")][:, 1]
-    # (4.19), ε_N = 0, on the ball: no separating speed after a pushing interval
-    assert np.max(np.abs(lam_b[:-1] * sig["gamma"][1:])) <= 1e-6
-    plan = _as_plan(task, cfg, ocp, r.x, p)
-    out = ps.simulate_leg(plan, seed=0)
+def test_forward_sim_of_the_leg_plan(leg_plan):
+    plan, cfg = leg_plan
+    out = ps.simulate_leg(plan, cfg, seed=0)
     _check_outcome(out, plan, 3)
-    assert out.final[0] > cfg.ball_start + 0.5 * (cfg.target_x - cfg.ball_start)   # kicked
-    if not abs(out.final_error[0]) <= ps.POSITION_TOL:
-        pytest.xfail(f"forward sim ends {out.final_error[0]:+.3f} m from the plan "
-                     "(issue 10 asks ≤ 1 cm): open")
+    assert abs(out.final_error[0]) <= ps.POSITION_TOL
+    assert out.ok
