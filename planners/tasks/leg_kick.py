@@ -200,6 +200,8 @@ class LegKick:
             "tau": (-c.torque_limit, c.torque_limit), "lam": (0.0, c.max_contact_force)})
         xs = slice(L.slice("q").start, L.slice("v").stop)
         lb[0, xs] = ub[0, xs] = x_init
+        ball = L.slice("lam").start + 1
+        ub[:, ball] = min(c.max_contact_force, c.max_ball_force)
         lb[-1, L.slice("lam")] = ub[-1, L.slice("lam")] = 0.0
         return lb, ub
 

@@ -65,6 +65,10 @@ class LegKickConfig:
         doc="highest speed [m/s] at which a gap (foot–ball, foot–ground) may close within one "
             "step: the kick pushes the ball instead of striking it")
     max_contact_force: float = option(400.0, lo=1.0, hi=1e5, doc="upper bound on each λ [N]")
+    max_ball_force: float = option(
+        400.0, lo=0.01, hi=1e5,
+        doc="upper bound on the foot–ball λ [N] (a bound, not in the compiled NLP): a low one "
+            "makes the kick a sustained push over several intervals instead of one impact")
 
     def validate(self):
         if any(lo >= hi for lo, hi in zip(self.q_min, self.q_max)):
