@@ -2,23 +2,35 @@
 # rail) kicks a ball so that it rolls to x = 0.6 m at T = 1.1 s; frictionless ground, the foot
 # may not slide while on the ground; N = 40 as in the thesis.  No robot section: the leg is
 # the task's own planar model (parameters in planners/tasks/leg_kick_config.py).
+#
+# Against the independent forward sim (lab/planar_sim.py), measured on seed-0 plans:
+#   one Euler step, impact_speed 0.3, no force cap (the thesis's §4.4 grid): the kick is one
+#     4.6 N interval; sim ball 0.55 m/s vs 0.43 planned, ends +10.5 cm; 170 s, 8 attempts;
+#   + max_ball_force 1.5 N, impact_speed 0.1 (a push over 4 intervals): +4.4 cm, 129 s;
+#   + substeps 2 (this protocol): −4.9 cm, 32 s (3 attempts).
+# Open: the plans push off the ground impulsively (λ_g up to 100 N in one interval and the foot
+# leaving at 1–1.5 m/s at the next stage), which the inelastic ground of the sim does not give
+# back, so the leg reaches the ball 2–3 intervals early; (4.19) on the ground as well
+# (ground_restitution) stopped infeasible from all 8 seeds (N = 40, substeps 1 and 2).
 name: leg_kick
-description: leg kicks ball (thesis §4.4), N = 40, T = 1.1 s
+description: leg kicks ball (thesis §4.4), N = 40, T = 1.1 s, 2 sub-steps, a pushing kick
 
 task:
   type: leg_kick
   horizon: 1.1                      # T [s]
   stages: 40                        # N
-  substeps: 1                       # one Euler step per interval (§4.4)
+  substeps: 2                       # semi-implicit Euler steps per interval (§4.4: one)
   ball_start: 0.20                  # ball centre x [m]
   target_x: 0.60                    # [m]
   window: 0.01                      # [m]
   restitution: true                 # (4.19), ε_N = 0, on the foot–ball contact
-  ground_restitution: false         # (4.19) on the ground too: no feasible plan from 6 seeds
-  impact_speed: 0.3                 # a gap closes within a step at ≤ 0.3 m/s (push, not strike)
+  ground_restitution: false         # (4.19) on the ground too: infeasible from 8 seeds
+  impact_speed: 0.1                 # a gap closes within a step at ≤ 0.1 m/s (push, not strike)
+  max_ball_force: 1.5               # [N]: the 0.15 N·s kick spread over ≥ 4 intervals
 
 solver:
   hessian: exact
   schedule: [1.0e-3, 1.0e-5, 1.0e-7]
   two_stage: true                   # without (4.19) first, then with it (§6.1)
   restarts: 8
+  max_iter: 3000
