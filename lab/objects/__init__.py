@@ -32,6 +32,10 @@ LAB_TASKS: dict[str, LabTask] = {
     "push_block": LabTask(sim_object="lab.objects.block:BlockSpec", procedure=True),
     "push_ball": LabTask(sim_object="lab.objects.ball:BallSpec"),
     "open_door": LabTask(sim_object="lab.objects.door:DoorSpec"),
+    "finger_ellipse": LabTask(forward_sim="lab.planar_sim:simulate_finger",
+                              frames="lab.planar_sim:frames_finger"),
+    "leg_kick": LabTask(forward_sim="lab.planar_sim:simulate_leg",
+                        frames="lab.planar_sim:frames_leg"),
 }
 
 
