@@ -1,0 +1,352 @@
+"""Receding-horizon contact-implicit NMPC on the planner's compiled NLP (thesis §5.4, Algorithm 5.1).
+
+Offline (CIO_1) a plan is solved with the full homotopy (planners.problem).  Online (CIO_2),
+at every sampling instant t_k:
+
+1. the previous solution is *shifted*: primal stage vectors z_j and their multipliers (bound
+   multipliers per stage, constraint multipliers per stage block) are resampled at
+   t_k + j·h, i.e. moved by Δt/h stages — one stage at the thesis's rate Δt = h — and the last
+   stage is repeated where the shift runs past the end ("add z_{N+1} = z_N", Algorithm 5.1);
+2. the initial boundary condition S_1 z_1 is set from the *measured robot joint states*; the
+   object's state is the one the shifted solution predicts (no object or force feedback: the
+   push is faster than the controller can react, §5.4);
+3. the final boundary conditions: before the contact, the task's targets are advanced by one
+   step of the predicted final state ("advancing the previous condition with a single step",
+   a constant-T receding horizon; an object at rest at the end does not move them); once the
+   predicted contact is over, the problem is solved "as if the task were done": the targets are
+   the predicted outcome and the window is opened, so only the arm's own cost remains;
+4. the NLP is solved once at the fixed online relaxation (no homotopy per step) on the same
+   compiled stage library, warm-started primal *and* dual; a solve that fails or misses its
+   deadline is discarded and the shifted previous solution kept (Algorithm 5.1, last step).
+
+Options: the shrinking horizon (the end time stays at the task's T: h shrinks, the stage count
+and compiled structure stay, §7), and a shorter NMPC horizon N_mpc < N (its own
+MultipleShooting on the same task and stage functions; its final robot state is pinned to the
+offline plan's at t_k + T_mpc, the object's final state is left free).
+
+The solve function is pluggable (:data:`SolveFn`): IPOPT contact-mode re-solves
+(planners.solve.branch_solve) by default, IPOPT primal-dual warm starts, or any faster method
+with the same signature (planners.sqp's real-time iteration when it lands).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+
+from planners import solve as S
+from planners.ocp import MultipleShooting
+from planners.plan import CONTACT_THRESHOLD, Plan
+
+#: (planner, x0, p, lbx, ubx, lam_x0, lam_g0) -> SolveResult
+SolveFn = Callable[..., S.SolveResult]
+#: a window this wide [units of the final signals] is "no window": the task is over
+OPEN_WINDOW = 1e3
+
+
+def ipopt_branch(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0) -> S.SolveResult:
+    """IPOPT on the contact-mode branch NLP of the warm start (planners.modes)."""
+    return S.branch_solve(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
+
+
+def ipopt_warm(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
+               relax: float = 1e-7) -> S.SolveResult:
+    """IPOPT primal-dual warm start on the relaxed MPCC at the fixed online ε."""
+    return planner.solve(x0, p, lbx, ubx, relax, lam_x0, lam_g0, warm=True, start="warm")
+
+
+SOLVERS: dict[str, SolveFn] = {"ipopt_branch": ipopt_branch, "ipopt_warm": ipopt_warm}
+
+
+def budgeted(planner: S.Planner, max_iter: int) -> S.Planner:
+    """The same transcription and compiled stage functions with an iteration cap per solve:
+    a shallow copy whose IPOPT instances are rebuilt (no code generation, no compile)."""
+    out = copy.copy(planner)
+    out.settings = replace(planner.settings, max_iter=int(max_iter))
+    out._solvers = {}
+    return out
+
+
+# ------------------------------------------------------------------------------ shifting
+def _interp_rows(A: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Rows of A (n, m) at fractional indices s, linear between rows, clamped at the ends."""
+    s = np.clip(np.asarray(s, float), 0.0, A.shape[0] - 1)
+    lo = np.floor(s).astype(int)
+    hi = np.minimum(lo + 1, A.shape[0] - 1)
+    w = (s - lo)[:, None]
+    return (1.0 - w) * A[lo] + w * A[hi]
+
+
+@dataclass
+class Window:
+    """One NLP solution on its time grid: stage j at t0 + j·h."""
+
+    Z: np.ndarray            # (N, nz) stage vectors
+    lam_x: np.ndarray        # (N, nz) bound multipliers
+    lam_g: np.ndarray        # (n_g,) constraint multipliers, stage blocks then terminal rows
+    t0: float
+    h: float
+
+    @property
+    def N(self) -> int:
+        return self.Z.shape[0]
+
+    def stage_time(self, j) -> np.ndarray:
+        return self.t0 + np.asarray(j, float) * self.h
+
+
+def shift(win: Window, t0: float, h: float, N: int, ngs: int, ngt: int) -> Window:
+    """``win`` resampled on the grid t0 + j·h, j < N (the shifted warm start).
+
+    Stage j of the new grid takes the old solution at fractional stage (t0 + j·h − t0_old)/h_old:
+    with t0 = t0_old + h_old and the same h this is exactly z_j ← z_{j+1}, the last stage
+    repeated.  Constraint multipliers move by stage block the same way (blocks of ``ngs`` rows
+    per interval; the ``ngt`` terminal rows are the terminal stage's and stay).
+    """
+    s = (t0 + np.arange(N) * h - win.t0) / win.h
+    Z = _interp_rows(win.Z, s)
+    lx = _interp_rows(win.lam_x, s)
+    M_old = win.N - 1
+    blocks = win.lam_g[:ngs * M_old].reshape(M_old, ngs)
+    sb = np.minimum(s[:-1], M_old - 1)
+    lg_stage = _interp_rows(blocks, sb).ravel() if M_old > 0 else np.zeros(0)
+    lg = np.concatenate([lg_stage, win.lam_g[ngs * M_old:ngs * M_old + ngt]])
+    return Window(Z, lx, lg, t0, h)
+
+
+# ------------------------------------------------------------------------------ settings
+@dataclass(frozen=True)
+class MpcSettings:
+    """The online problem CIO_2 (Algorithm 5.1)."""
+
+    horizon_stages: int | None = None      # None: the task's N (receding with T constant)
+    shrinking: bool = False                # end time fixed at the task's T (h shrinks)
+    max_iter: int = 50                     # iteration budget per solve
+    budget_s: float = 0.0385               # deadline per solve [s] (≈ one stage, h)
+    solver: str = "ipopt_branch"           # SOLVERS key
+    min_shrink_h: float = 0.004            # shrinking: stop re-solving below this h [s]
+
+
+@dataclass
+class StepResult:
+    """One sampling instant: what was solved and what the loop applies."""
+
+    t: float
+    window: Window               # the solution in force from t + latency (new, or the shift)
+    accepted: bool
+    status: str
+    iterations: int
+    solve_time_s: float          # measured wall time of the solve
+    deadline_miss: bool
+    fallback: bool               # solver failed (not converged): the shift is used
+    contact_stage: int           # first predicted contact stage of ``window`` (−1: none)
+    task_done: bool
+    target: np.ndarray
+
+
+@dataclass
+class MpcController:
+    """Algorithm 5.1's online part on a planning problem (planners.problem.PlanningProblem).
+
+    ``plan`` is the offline solution CIO_1 (with its multipliers); ``solve_fn`` any
+    :data:`SolveFn` (default from ``settings.solver``).
+    """
+
+    problem: object
+    plan: Plan
+    settings: MpcSettings = field(default_factory=MpcSettings)
+    solve_fn: SolveFn | None = None
+    overrides: dict = field(default_factory=dict)   # NLP parameter overrides (e.g. μ_s)
+
+    def __post_init__(self):
+        pr, st = self.problem, self.settings
+        self.task = pr.task
+        self.L = self.task.layout
+        self.h_task = float(self.plan.h)
+        self.T_task = float(self.plan.horizon)
+        N = st.horizon_stages or pr.ocp.N
+        if N > pr.ocp.N or N < 3:
+            raise ValueError(f"horizon_stages {N}: between 3 and the task's N = {pr.ocp.N}")
+        self.short = N < pr.ocp.N
+        if self.short and st.shrinking:
+            raise ValueError("a shrinking horizon runs on the full horizon's stages")
+        if self.short:        # its own transcription; the same stage functions (cached C)
+            ocp = MultipleShooting(self.task, N, (N - 1) * self.h_task, pr.ocp.substeps)
+            self.planner = S.Planner(ocp, replace(pr.planner.settings, max_iter=st.max_iter),
+                                     log=lambda *_: None)
+        else:
+            self.planner = budgeted(pr.planner, st.max_iter)
+        self.ocp = self.planner.ocp
+        self.N = N
+        self.ngs, self.ngt = len(self.ocp.stage_rows.names), len(self.ocp.terminal_rows.names)
+        self.solve_fn = self.solve_fn or SOLVERS[st.solver]
+        self.values = self.task.parameter_values(**self.plan.task.get("parameters", {}))
+        self.values.update(self.overrides)
+        goal = self.task.goal
+        self.target0 = np.array([self.values[n] for n in goal.target_params])
+        self.target = self.target0.copy()
+        self.reference = self._plan_window()
+        self.window = shift(self.reference, 0.0, self.h_task, N, self.ngs, self.ngt)
+        self.task_done = False
+        self.contact_started = False
+        self.history: list[StepResult] = []
+
+    # -- the offline plan as a window ---------------------------------------------------------
+    def _plan_window(self) -> Window:
+        pr = self.problem
+        Z = pr.stages_from_plan(self.plan)
+        lx, lg = self.plan.warm_start.get("lam_x"), self.plan.warm_start.get("lam_g")
+        n_full = pr.ocp.N
+        lx = np.zeros_like(Z) if lx is None else np.asarray(lx, float).reshape(n_full, -1)
+        lg = np.zeros(pr.ocp.n_constraints) if lg is None else np.asarray(lg, float)
+        return Window(Z, lx, lg, 0.0, self.h_task)
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _final_signals(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+        sig = np.asarray(self.ocp.signal_fn(z, p), float).ravel()
+        names = self.ocp.signal_names
+        return sig[[names.index(n) for n in self.task.goal.final_signals]]
+
+    def _pvec(self, target, h: float, window: float | None = None) -> np.ndarray:
+        vals = dict(self.values)
+        vals.update(zip(self.task.goal.target_params, np.asarray(target, float).tolist()))
+        vals["h"] = h
+        if window is not None:
+            vals[self.task.goal.window_param] = window
+        return self.task.params.vector(vals)
+
+    def contact_stages(self, Z: np.ndarray) -> np.ndarray:
+        lam = Z[:, self.L.slice("lam").start + self.L.force_names.index(self.task.force_name)]
+        return np.flatnonzero(lam > CONTACT_THRESHOLD)
+
+    def set_object_pose(self, pose) -> None:
+        """Measured outcome signals of the object at rest (e.g. at the start, before the
+        motion): move the predicted object coordinates so that they match, by Gauss–Newton
+        on the task's signals, over the coordinates the bounds leave free (for the block x, y
+        of the face, its yaw is fixed).  Applied to every stage of the current guess."""
+        L, nr = self.L, self.task.nr
+        qs = L.slice("q").start
+        lb, ub = self.task.variable_bounds(self.N)
+        free = [i for i in range(nr, L.nq) if ub[1, qs + i] > lb[1, qs + i]]
+        if not free:
+            return
+        p = self._pvec(self.target, self.h_task)
+        z = self.window.Z[0].copy()
+        pose = np.asarray(pose, float)
+        for _ in range(5):
+            r = pose - self._final_signals(z, p)
+            if np.max(np.abs(r)) < 1e-9:
+                break
+            J = np.empty((len(r), len(free)))
+            for c, i in enumerate(free):         # central differences: a few signals only
+                d = np.zeros(L.nz)
+                d[qs + i] = 1e-6
+                J[:, c] = (self._final_signals(z + d, p) - self._final_signals(z - d, p)) / 2e-6
+            z[[qs + i for i in free]] += np.linalg.lstsq(J, r, rcond=None)[0]
+        delta = z[qs + nr:qs + L.nq] - self.window.Z[0, qs + nr:qs + L.nq]
+        for win in (self.window, self.reference):
+            win.Z[:, qs + nr:qs + L.nq] += delta
+
+    # -- one sampling instant ----------------------------------------------------------------
+    def grid(self, t: float) -> tuple[float, float]:
+        """(t0, h) of the online problem at t: receding (h constant) or shrinking."""
+        if not self.settings.shrinking:
+            return t, self.h_task
+        return t, max((self.T_task - t) / (self.N - 1), 1e-6)
+
+    def bounds(self, x_init: np.ndarray, t: float, h: float):
+        """Variable bounds at t: the task's, with S_1 z_1 = x_init; for the short horizon
+        the final robot state pinned to the offline plan's at t + T_mpc, the object's free."""
+        lb, ub = self.task.variable_bounds(self.N, x_init)
+        if self.short:
+            L, nr = self.L, self.task.nr
+            ref = _interp_rows(self.reference.Z, [(t + (self.N - 1) * h) / self.h_task])[0]
+            for part in ("q", "v"):
+                sl = L.slice(part)
+                robot = slice(sl.start, sl.start + nr)
+                lb[-1, robot] = ub[-1, robot] = ref[robot]
+                obj = slice(sl.start + nr, sl.stop)        # as at any interior stage
+                lb[-1, obj], ub[-1, obj] = lb[1, obj], ub[1, obj]
+        return lb.ravel(), ub.ravel()
+
+    def step(self, t: float, q_meas, v_meas, latency: Callable[[float], float] | None = None
+             ) -> StepResult:
+        """Algorithm 5.1 at time t with the measured robot joint states.  ``latency`` maps the
+        measured solve time to the time its answer is available (default: as measured); the
+        answer is discarded when that exceeds ``settings.budget_s``."""
+        st, L, nr = self.settings, self.L, self.task.nr
+        t0, h = self.grid(t)
+        prev = self.window
+        guess = shift(prev, t0, h, self.N, self.ngs, self.ngt)
+        # contact bookkeeping on the prediction (no force feedback)
+        ahead = self.contact_stages(guess.Z)
+        if not self.contact_started and self.contact_stages(prev.Z).size and (
+                prev.stage_time(self.contact_stages(prev.Z)[0]) <= t + 1e-9):
+            self.contact_started = True
+        if self.contact_started and ahead.size == 0:
+            self.task_done = True
+        # initial state: measured robot, predicted object
+        x_init = L.state(guess.Z[0]).copy()
+        x_init[:nr] = q_meas
+        x_init[L.nq:L.nq + nr] = v_meas
+        guess.Z[0, L.slice("q").start:L.slice("v").stop] = x_init
+        # final conditions
+        p_prev = self._pvec(self.target, prev.h)
+        if self.task_done or self.short:
+            target = self._final_signals(guess.Z[-1], self._pvec(self.target, h))
+            window = OPEN_WINDOW
+        else:
+            if not st.shrinking and t > 0:         # one-stage update (constant-T receding)
+                z_end = prev.Z[-1]
+                z_next = np.array(z_end)
+                z_next[L.slice("q").start:L.slice("v").stop] = np.asarray(
+                    self.ocp.next_fn(z_end, p_prev), float).ravel()
+                steps = (t0 - prev.t0) / prev.h
+                self.target = self.target + steps * (self._final_signals(z_next, p_prev)
+                                                     - self._final_signals(z_end, p_prev))
+            target, window = self.target, None
+        p = self._pvec(target, h, window)
+        lbx, ubx = self.bounds(x_init, t, h)
+        x0 = np.clip(guess.Z.ravel(), lbx, ubx)
+        if st.shrinking and h < st.min_shrink_h:
+            res, wall = None, 0.0
+        else:
+            w0 = time.perf_counter()
+            res = self.solve_fn(self.planner, x0, p, lbx, ubx, guess.lam_x.ravel(), guess.lam_g)
+            wall = time.perf_counter() - w0
+        lat = wall if latency is None else latency(wall)
+        miss = res is not None and lat > st.budget_s
+        ok = res is not None and res.success and not miss
+        if ok:
+            new = Window(self.ocp.stages(res.x), self.ocp.stages(res.lam_x), res.lam_g, t0, h)
+        else:
+            new = guess
+        self.window = new
+        cs = self.contact_stages(new.Z)
+        out = StepResult(t=t, window=new, accepted=ok,
+                         status=res.return_status if res is not None else "not_solved",
+                         iterations=res.iterations if res is not None else 0,
+                         solve_time_s=wall, deadline_miss=miss,
+                         fallback=res is not None and not res.success,
+                         contact_stage=int(cs[0]) if cs.size else -1,
+                         task_done=self.task_done, target=np.asarray(target, float).copy())
+        self.history.append(out)
+        return out
+
+
+def sample(win: Window, t: float, layout, nr: int, lead: float = 0.0
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(τ, q, q̇) of the robot from a window at time t: τ zero-order held per stage (4.14),
+    q and q̇ interpolated linearly (4.15); q̇ and τ read ``lead`` ahead (the plan's
+    semi-implicit Euler staggering, lab.controller)."""
+    s_q = (t - win.t0) / win.h
+    s_a = (t + lead - win.t0) / win.h
+    k = int(min(max(math.floor(s_a + 1e-9), 0), win.N - 1))
+    tau = win.Z[k, layout.slice("tau")]
+    q = _interp_rows(win.Z[:, layout.slice("q")][:, :nr], [s_q])[0]
+    v = _interp_rows(win.Z[:, layout.slice("v")][:, :nr], [s_a])[0]
+    return tau.copy(), q, v
