@@ -1,4 +1,4 @@
-"""`lab` command line: plan, sim, run, report, friction-id (README: Using it)."""
+"""`lab` command line: plan, sim, mpc, run, report, friction-id (README: Using it)."""
 from __future__ import annotations
 
 import argparse
@@ -271,6 +271,70 @@ class _stdout_to_stderr:
         os.close(self._saved)
 
 
+def cmd_mpc(args) -> int:
+    """Algorithm 5.1 in closed loop with the pybullet world (lab.mpc): one JSON object."""
+    from dataclasses import replace as _replace
+
+    from lab import mpc as lab_mpc
+    from lab import plan_cache, preflight
+    from lab.objects import lab_task
+    from planners import plan as plan_file
+    from planners.problem import PlanningProblem
+
+    proto = preflight.protocol(args.protocol)
+    entry = lab_task(proto.task.type, str(args.protocol))
+    if entry.sim_object is None:
+        raise ConfigError(str(args.protocol), "task.type", f"{proto.task.type!r} has no "
+                          "pybullet object: lab mpc runs the 3-D tasks")
+    cfg = proto.mpc
+    if args.mode:
+        cfg = _replace(cfg, mode=args.mode)
+    if args.disturb:
+        cfg = _replace(cfg, disturbance=args.disturb)
+    if args.latency_ms is not None:
+        if args.latency_ms < 0:
+            raise ConfigError("lab mpc", "--latency-ms", f"{args.latency_ms} < 0")
+        cfg = _replace(cfg, latency="fixed", fixed_latency_ms=args.latency_ms)
+    proto = _replace(proto, mpc=cfg)
+    mcap = Path(args.mcap) if args.mcap else (
+        REPO / "data" / "runs" / "mpc" / f"{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}-"
+        f"{proto.name}-{cfg.mode}-{cfg.disturbance}-s{args.seed}.mcap")
+    _out_path(mcap, "mpc", "--mcap")
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    if args.plan:
+        plan = preflight.plan(args.plan, proto, problem.robot)
+    else:
+        key = plan_cache.key(proto.robot, proto.task, proto.solver, args.seed)
+        plan = plan_cache.load(proto.name, key)
+        if plan is None:
+            _eprint(f"planning {proto.name} (offline, CIO_1) …")
+            plan = problem.plan(seed=args.seed)
+            plan.source["protocol_name"] = proto.name
+            if plan.usable:
+                plan_file.save(plan, plan_cache.path(proto.name, key))
+        if not plan.usable:
+            _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved'")
+            return EXIT_FAILED
+    _eprint(f"closed loop {proto.name}: {cfg.mode}, disturbance {cfg.disturbance} …")
+    with _stdout_to_stderr():
+        out = lab_mpc.run(proto, problem, plan, seed=args.seed, mcap=mcap)
+    doc = {"protocol": proto.name, **out.summary(), "mcap": str(mcap)}
+    if args.json:
+        print(_json(doc))
+    else:
+        print(f"{proto.name} {out.mode} ({out.disturbance}): object at "
+              f"{', '.join(f'{x:.3f}' for x in out.final_object_position)}, target "
+              f"{', '.join(f'{x:.3f}' for x in out.target)}, error {out.error_m:.3f} m: "
+              f"{'SUCCESS' if out.success else 'NOT ACHIEVED'}")
+        ms = doc["solve_ms"]
+        if ms["median"] is not None:
+            print(f"  {doc['steps']} solves: median {ms['median']:.1f} ms, p99 {ms['p99']:.1f} "
+                  f"ms, max {ms['max']:.1f} ms; {doc['deadline_misses']} deadline misses, "
+                  f"{doc['fallbacks']} fallbacks; L2 torque {doc['l2_torque']:.2f}")
+        print(f"  log: {mcap}")
+    return 0 if out.success else EXIT_FAILED
+
+
 def cmd_sweep(args) -> int:
     from lab import preflight
     from lab import sweep as W
@@ -457,6 +521,25 @@ def build_parser() -> argparse.ArgumentParser:
                                    "are left alone. Exit 2: bad input.")
     c.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/")
     c.set_defaults(func=cmd_recover)
+
+    m = sub.add_parser("mpc", help="NMPC (Algorithm 5.1) in closed loop with the pybullet "
+                                   "world: re-solve on measured joint states, real-time "
+                                   "semantics on a simulated clock",
+                       description="Prints success, final_object_position, target, error_m, "
+                                   "steps, solve_ms, deadline_misses, fallbacks, l2_torque, "
+                                   "mode. Exit 0: task achieved; 1: not; 2: bad input.")
+    m.add_argument("protocol", help="protocol YAML with an optional mpc: section")
+    m.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    m.add_argument("--seed", type=int, default=0, help="seed of the plan and the disturbance")
+    m.add_argument("--mode", choices=("nmpc", "nmpc_pd", "open_loop_pd"),
+                   help="override mpc.mode")
+    m.add_argument("--disturb", choices=("none", "impulse", "displaced", "friction", "delay"),
+                   help="override mpc.disturbance")
+    m.add_argument("--latency-ms", type=float, help="fixed solve latency (simulated clock) "
+                                                    "instead of the measured wall time")
+    m.add_argument("--plan", metavar="PATH", help="offline plan (default: plan or plan cache)")
+    m.add_argument("--mcap", metavar="PATH", help="the run's log (default data/runs/mpc/...)")
+    m.set_defaults(func=cmd_mpc)
 
     w = sub.add_parser("sweep", help="many plan + simulate runs on Dask: predicted error "
                                      "distribution, parameter grid, multi-start",

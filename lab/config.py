@@ -138,3 +138,58 @@ class RigConfig:
         if self.damping_kd > self.kd_max:
             return "damping_kd", f"{self.damping_kd} exceeds the drives' kd_max ({self.kd_max})"
         return None
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Protocol section ``mpc``: the closed loop of Algorithm 5.1 (§5.4) against the simulated
+    world (`lab mpc`, lab.mpc)."""
+
+    mode: str = option("nmpc_pd", choices=("nmpc", "nmpc_pd", "open_loop_pd"),
+                       doc="nmpc: NMPC torques only; nmpc_pd: NMPC + PD (kp, kd); "
+                           "open_loop_pd: the offline plan + PD (open_loop_kp/kd), no re-solves")
+    rate_hz: float | None = option(None, lo=1.0, hi=1000.0,
+                                   doc="NMPC sampling rate [Hz]; default 1/h (one stage)")
+    horizon_stages: int | None = option(None, lo=3, hi=400,
+                                        doc="stages of the online problem; default the task's N "
+                                            "(shorter: its final arm state is pinned to the plan)")
+    shrinking: bool = option(False, doc="shrinking horizon (end time fixed at T) instead of "
+                                        "receding (T constant, the thesis's choice)")
+    solver: str = option("ipopt_branch", choices=("ipopt_branch", "ipopt_warm"),
+                         doc="online solve: IPOPT on the contact-mode branch NLP, or the relaxed "
+                             "MPCC warm-started at the fixed ε")
+    max_iter: int = option(30, lo=1, hi=10000, doc="iteration budget per online solve")
+    budget_ms: float | None = option(None, lo=0.0, hi=10000.0,
+                                     doc="deadline per solve [ms]; default one sampling period; "
+                                         "a later answer is discarded (deadline miss)")
+    latency: str = option("measured", choices=("measured", "fixed"),
+                          doc="when a solve's torque starts to apply: after its measured wall "
+                              "time (rounded up to control periods) or after fixed_latency_ms "
+                              "(simulated clock: results independent of machine load)")
+    fixed_latency_ms: float = option(0.0, lo=0.0, hi=10000.0,
+                                     doc="latency of every solve when latency: fixed [ms]")
+    kp: float = option(5.0, lo=0.0, hi=1e4, doc="NMPC + PD position gain [N·m/rad] (§5.4)")
+    kd: float = option(0.1, lo=0.0, hi=1e3, doc="NMPC + PD velocity gain [N·m·s/rad]")
+    open_loop_kp: float = option(20.0, lo=0.0, hi=1e4, doc="open loop + PD position gain")
+    open_loop_kd: float = option(1.0, lo=0.0, hi=1e3, doc="open loop + PD velocity gain")
+    object_feedback: str = option("start", choices=("start", "none"),
+                                  doc="start: the object's rest pose is measured once when the "
+                                      "loop starts (none during the push, §5.4); none: never")
+    disturbance: str = option("none", choices=("none", "impulse", "displaced", "friction",
+                                               "delay"),
+                              doc="impulse on the arm before contact, object displaced after "
+                                  "planning, μ_s off, sensing delay")
+    impulse_Ns: float = option(0.5, lo=0.0, hi=100.0, doc="impulse on the tool [N·s]")
+    impulse_at_s: float = option(0.15, lo=0.0, hi=100.0, doc="... starting at [s]")
+    impulse_duration_s: float = option(0.01, lo=0.001, hi=1.0, doc="... over [s]")
+    displacement_m: float = option(0.02, lo=0.0, hi=1.0,
+                                   doc="object displaced by this in a seeded direction [m]")
+    mu_error: float = option(0.2, lo=0.0, hi=0.9, doc="μ_s off by ± this fraction (seeded sign)")
+    delay_ms: float = option(10.0, lo=0.0, hi=1000.0, doc="sensing delay of the joint states [ms]")
+    trials: int = option(20, lo=1, hi=10000, doc="seeded trials of `bench`-style comparisons")
+
+    def validate(self):
+        if self.shrinking and self.horizon_stages is not None:
+            return "shrinking", "a shrinking horizon runs on the task's own stages: drop " \
+                                "horizon_stages"
+        return None

@@ -3,7 +3,7 @@
 Sections: ``name`` (also the run folder's name: letters, digits, ``.``, ``_``, ``-``),
 ``description``, ``seed``, ``robot`` (planners.config.RobotConfig), ``task`` (the config class
 registered for ``task.type`` in planners.tasks), ``solver`` (planners.config.SolverConfig),
-``controller``, ``sim``, ``rig`` (lab.config), ``calibration`` and ``steps`` (lab.procedure).
+``controller``, ``sim``, ``rig``, ``mpc`` (lab.config), ``calibration`` and ``steps`` (lab.procedure).
 ``name``, ``robot``, ``task`` and ``solver`` are required — they define the experiment and are
 never filled in silently; the others have defaults (the thesis's gains, the simulated rig,
 data/calibration/friction.yaml, the whole procedure).  Every error names the file, the field
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lab.config import ControllerConfig, RigConfig, SimConfig
+from lab.config import ControllerConfig, MpcConfig, RigConfig, SimConfig
 from lab.procedure import Step, parse_steps
 from planners.config import REPO, RobotConfig, SolverConfig
 from planners.schema import ConfigError, parse, to_dict
@@ -25,7 +25,7 @@ from planners.tasks import TASK_CONFIGS
 from planners.textfile import load_yaml
 
 SECTIONS = ("name", "description", "seed", "robot", "task", "solver", "controller", "sim", "rig",
-            "calibration", "steps")
+            "calibration", "steps", "mpc")
 REQUIRED = {"robot": "the arm: URDF, actuated and locked joints, tool, limits, start configuration",
             "task": "a mapping with at least 'type'",
             "solver": "Hessian mode, relaxation schedule, restarts"}
@@ -44,6 +44,7 @@ class Protocol:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     rig: RigConfig = field(default_factory=RigConfig)
+    mpc: MpcConfig = field(default_factory=MpcConfig)
     calibration: str = DEFAULT_CALIBRATION
     steps: tuple[Step, ...] = ()
     seed: int = 0
@@ -58,7 +59,7 @@ class Protocol:
         return {"name": self.name, "description": self.description, "seed": self.seed,
                 "robot": to_dict(self.robot) if self.robot else None, "task": to_dict(self.task),
                 "solver": to_dict(self.solver), "controller": to_dict(self.controller),
-                "sim": to_dict(self.sim), "rig": to_dict(self.rig),
+                "sim": to_dict(self.sim), "rig": to_dict(self.rig), "mpc": to_dict(self.mpc),
                 "calibration": self.calibration,
                 "steps": [{s.name: to_dict(s.config)} for s in self.steps]}
 
@@ -112,7 +113,8 @@ def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
         solver=parse(SolverConfig, data["solver"], src, "solver"),
         controller=parse(ControllerConfig, data.get("controller"), src, "controller"),
         sim=parse(SimConfig, data.get("sim"), src, "sim"),
-        rig=parse(RigConfig, data.get("rig"), src, "rig"), calibration=calibration,
+        rig=parse(RigConfig, data.get("rig"), src, "rig"),
+        mpc=parse(MpcConfig, data.get("mpc"), src, "mpc"), calibration=calibration,
         steps=parse_steps(data.get("steps"), src), seed=seed, path=path)
     check_sections(proto, src)
     return proto
