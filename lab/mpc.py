@@ -171,8 +171,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     dt = ctrl.dt
     h = float(plan.h)
     rate = cfg.rate_hz or 1.0 / h
-    every = max(1, int(round(1.0 / (rate * dt))))
-    period = every * dt
+    period = 1.0 / rate
     budget = (cfg.budget_ms / 1e3) if cfg.budget_ms is not None else period
     latency = latency or Latency(cfg.latency, dt, cfg.fixed_latency_ms / 1e3)
     kp, kd = ((cfg.open_loop_kp, cfg.open_loop_kd) if mode == "open_loop_pd" else
@@ -191,6 +190,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                   block_model=proto.sim.block_model, source=str(proto.path), tau_max=tau_max)
     L, nr = problem.task.layout, problem.task.nr
     lead = TrackingController.reference_lead(plan, ctrl.timing)
+    lag = int(round(lead / dt))
     settings = MpcSettings(horizon_stages=cfg.horizon_stages, shrinking=cfg.shrinking,
                            max_iter=cfg.max_iter, budget_s=budget, solver=cfg.solver)
     mpc = (MpcController(problem, plan, settings, solve_fn=solve_fn)
@@ -215,6 +215,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     rows = {k: [] for k in ("t", "q", "v", "tau", "tau_pd", "q_ref", "pose", "fn")}
     buf: list[tuple[np.ndarray, np.ndarray]] = []
     steps: list[dict] = []
+    k_sample, t_next, next_tick = 0, 0.0, 0
     try:
         i = 0
         while True:
@@ -222,12 +223,20 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
             q, v, _ = world.joint_state()
             buf.append((q, v))
             qm, vm = buf[max(0, len(buf) - 1 - delay)]        # what the sensors report
-            if len(buf) > delay + 1:
+            # the NLP's q̇_k is the velocity h_s/2 before t_k (semi-implicit Euler staggering,
+            # lab.controller): the one the sensors reported that much earlier
+            v_nlp = buf[max(0, len(buf) - 1 - delay - lag)][1]
+            if len(buf) > delay + lag + 1:
                 buf.pop(0)
             if pending is not None and t >= pending[0] - 1e-9:
                 active, pending = pending[1], None
-            if mpc is not None and i % every == 0 and t < horizon - 1e-9:
-                r = mpc.step(t, qm, vm, latency=latency)
+            if mpc is not None and i == next_tick and t_next < horizon - 1e-9:
+                # sampling instant k on the exact grid k/rate (one stage apart at 1/h),
+                # measured at the nearest control tick
+                r = mpc.step(t_next, qm, v_nlp, latency=latency)
+                k_sample += 1
+                t_next = k_sample / rate
+                next_tick = int(round(t_next / dt))
                 lat = latency(r.solve_time_s)
                 if r.accepted:
                     pending = (t + lat, r.window)
@@ -238,7 +247,10 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                        "accepted": r.accepted, "deadline_miss": r.deadline_miss,
                        "fallback": r.fallback, "contact_stage": r.contact_stage,
                        "task_done": r.task_done, "solved": r.status != "not_solved",
-                       "target": r.target.tolist()}
+                       "target": r.target.tolist(),
+                       "object_predicted": mpc.predicted_outcome(r.window, 0).tolist(),
+                       "object_predicted_final": mpc.predicted_outcome(r.window, -1).tolist(),
+                       "object_measured": world.object_pose().tolist()}
                 steps.append(row)
                 if rec:
                     rec.log("/mpc/step", row, int(t * 1e9), "lab.MpcStep")

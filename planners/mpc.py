@@ -36,27 +36,34 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
+import casadi as ca
 import numpy as np
 
 from planners import solve as S
 from planners.ocp import MultipleShooting
 from planners.plan import CONTACT_THRESHOLD, Plan
 
-#: (planner, x0, p, lbx, ubx, lam_x0, lam_g0) -> SolveResult
+#: (planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows) -> SolveResult; ``free_rows``: the
+#: constraint rows to drop (those of stage 0 its fixed, measured state alone decides)
 SolveFn = Callable[..., S.SolveResult]
 #: a window this wide [units of the final signals] is "no window": the task is over
 OPEN_WINDOW = 1e3
 
 
-def ipopt_branch(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0) -> S.SolveResult:
+def ipopt_branch(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
+                 ) -> S.SolveResult:
     """IPOPT on the contact-mode branch NLP of the warm start (planners.modes)."""
-    return S.branch_solve(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
+    return S.branch_solve(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=free_rows)
 
 
-def ipopt_warm(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
+def ipopt_warm(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None,
                relax: float = 1e-7) -> S.SolveResult:
     """IPOPT primal-dual warm start on the relaxed MPCC at the fixed online ε."""
-    return planner.solve(x0, p, lbx, ubx, relax, lam_x0, lam_g0, warm=True, start="warm")
+    lbg, ubg = planner.ocp.constraint_bounds(relax)
+    if free_rows is not None:
+        lbg[free_rows], ubg[free_rows] = -np.inf, np.inf
+    return planner.solve(x0, p, lbx, ubx, relax, lam_x0, lam_g0, warm=True, start="warm",
+                         lbg=lbg, ubg=ubg)
 
 
 SOLVERS: dict[str, SolveFn] = {"ipopt_branch": ipopt_branch, "ipopt_warm": ipopt_warm}
@@ -69,6 +76,10 @@ def budgeted(planner: S.Planner, max_iter: int) -> S.Planner:
     out.settings = replace(planner.settings, max_iter=int(max_iter))
     out._solvers = {}
     return out
+
+
+def ca_dense(m) -> np.ndarray:
+    return np.asarray(ca.DM(m).full(), float)
 
 
 # ------------------------------------------------------------------------------ shifting
@@ -219,6 +230,10 @@ class MpcController:
             vals[self.task.goal.window_param] = window
         return self.task.params.vector(vals)
 
+    def predicted_outcome(self, win: Window, stage: int) -> np.ndarray:
+        """The goal's signals (the object's outcome coordinates) at one stage of a window."""
+        return self._final_signals(win.Z[stage], self._pvec(self.target, win.h))
+
     def contact_stages(self, Z: np.ndarray) -> np.ndarray:
         lam = Z[:, self.L.slice("lam").start + self.L.force_names.index(self.task.force_name)]
         return np.flatnonzero(lam > CONTACT_THRESHOLD)
@@ -230,13 +245,12 @@ class MpcController:
         of the face, its yaw is fixed).  Applied to every stage of the current guess."""
         L, nr = self.L, self.task.nr
         qs = L.slice("q").start
-        lb, ub = self.task.variable_bounds(self.N)
-        free = [i for i in range(nr, L.nq) if ub[1, qs + i] > lb[1, qs + i]]
+        free = self.free_object_coordinates()
         if not free:
             return
         p = self._pvec(self.target, self.h_task)
         z = self.window.Z[0].copy()
-        pose = np.asarray(pose, float)
+        pose = np.asarray(pose, float)[:len(self.task.goal.final_signals)]
         for _ in range(5):
             r = pose - self._final_signals(z, p)
             if np.max(np.abs(r)) < 1e-9:
@@ -250,6 +264,74 @@ class MpcController:
         delta = z[qs + nr:qs + L.nq] - self.window.Z[0, qs + nr:qs + L.nq]
         for win in (self.window, self.reference):
             win.Z[:, qs + nr:qs + L.nq] += delta
+
+    def free_object_coordinates(self) -> list[int]:
+        """Object coordinates (indices into q) the bounds leave free inside the horizon."""
+        L, nr = self.L, self.task.nr
+        qs = L.slice("q").start
+        lb, ub = self.task.variable_bounds(self.N)
+        return [i for i in range(nr, L.nq) if ub[1, qs + i] > lb[1, qs + i]]
+
+    def _signals(self, z, p, names) -> np.ndarray:
+        sig = np.asarray(self.ocp.signal_fn(z, p), float).ravel()
+        return sig[[self.ocp.signal_names.index(n) for n in names]]
+
+    def consistent(self, z0: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Stage 0 with the predicted object moved, if needed, so that no gap is negative
+        against the *measured* arm (the tool cannot be inside the object: where the arm is
+        says where the face is at least), by Gauss–Newton on the violated gaps over the free
+        object coordinates; and with its contact forces zero where every gap is open (the
+        mode of a stage with a fixed state follows its gap, so the branch NLP is feasible)."""
+        L, gaps = self.L, tuple(self.task.gap_signals)
+        if not gaps:
+            return z0
+        qs = L.slice("q").start
+        free = [qs + i for i in self.free_object_coordinates()]
+        z = np.array(z0, float)
+        for _ in range(5):
+            phi = self._signals(z, p, gaps)
+            bad = phi < 0.0
+            if not bad.any() or not free:
+                break
+            J = np.empty((int(bad.sum()), len(free)))
+            for c, i in enumerate(free):
+                d = np.zeros(L.nz)
+                d[i] = 1e-6
+                J[:, c] = ((self._signals(z + d, p, gaps) - self._signals(z - d, p, gaps))
+                           / 2e-6)[bad]
+            z[free] += np.linalg.lstsq(J, -phi[bad], rcond=None)[0]
+        if np.all(self._signals(z, p, gaps) > 1e-6):
+            z[L.slice("lam")] = 0.0
+        return z
+
+    def decided_rows(self, z0: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Rows of stage 0 to drop: its state is fixed at the measurement, so a constraint it
+        alone decides (no dependence on τ_0, λ_0, the extras) and that it violates cannot be
+        met, and the two-sided products λ·γ whose γ the state alone decides (no tangential
+        tool velocity in contact (6.5), no rotation: a measured velocity is never exactly the
+        planned one) would forbid any contact force over the first interval.  Products whose
+        γ the inputs move (the impact law (4.19) on the next state) stay: without them λ_0
+        would be a free impulse.  Never the dynamics defect."""
+        rows, L = self.ocp.stage_rows, self.L
+        g = np.asarray(self.planner.funcs["sg"](z0, z0, p), float).ravel()
+        J = np.asarray(ca_dense(self.planner.funcs["sjac"](z0, p)), float)
+        u = np.r_[0:L.slice("q").start, L.slice("v").stop:L.nz]
+        # a two-sided product λ·γ is decided by the state when γ is: its derivative in the
+        # inputs other than λ vanishes (evaluated with λ = 1, so that λ·∂γ shows)
+        z1 = np.array(z0, float)
+        z1[L.slice("lam")] = 1.0
+        J1 = np.asarray(ca_dense(self.planner.funcs["sjac"](z1, p)), float)
+        u_not_lam = np.setdiff1d(u, np.arange(L.nz)[L.slice("lam")])
+        lo, hi = np.array(rows.lb, float), np.array(rows.ub, float)
+        out = []
+        for j, kind in enumerate(rows.kind):
+            if kind == "two_sided":
+                if not np.any(J1[j, u_not_lam]):
+                    out.append(j)
+            elif kind == "plain" and not np.any(J[j, u]) and (g[j] < lo[j] - 1e-9
+                                                                or g[j] > hi[j] + 1e-9):
+                out.append(j)
+        return np.array(out, int)
 
     # -- one sampling instant ----------------------------------------------------------------
     def grid(self, t: float) -> tuple[float, float]:
@@ -294,6 +376,8 @@ class MpcController:
         x_init[:nr] = q_meas
         x_init[L.nq:L.nq + nr] = v_meas
         guess.Z[0, L.slice("q").start:L.slice("v").stop] = x_init
+        guess.Z[0] = self.consistent(guess.Z[0], self._pvec(self.target, h))
+        x_init = L.state(guess.Z[0]).copy()
         # final conditions
         p_prev = self._pvec(self.target, prev.h)
         if self.task_done or self.short:
@@ -316,7 +400,9 @@ class MpcController:
             res, wall = None, 0.0
         else:
             w0 = time.perf_counter()
-            res = self.solve_fn(self.planner, x0, p, lbx, ubx, guess.lam_x.ravel(), guess.lam_g)
+            free = self.decided_rows(x0[:L.nz], p)
+            res = self.solve_fn(self.planner, x0, p, lbx, ubx, guess.lam_x.ravel(), guess.lam_g,
+                                free_rows=free)
             wall = time.perf_counter() - w0
         lat = wall if latency is None else latency(wall)
         miss = res is not None and lat > st.budget_s

@@ -273,8 +273,10 @@ def homotopy(planner: Planner, x0, p, lbx, ubx, schedule=DEFAULT_SCHEDULE,
 def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
                  hessian: str | None = None,
                  on_step: Callable[[dict], None] | None = None,
-                 method: str | None = None) -> SolveResult:
+                 method: str | None = None, free_rows=None) -> SolveResult:
     """Re-solve from a neighbouring solution on its contact mode (planners.modes).
+    ``free_rows``: constraint rows dropped from every branch NLP (planners.mpc: the rows of
+    the first stage that its measured, fixed state alone decides).
 
     Solve the branch NLP of the mode at ``x0``; where the answer is biactive and not strongly
     stationary, flip those pairs and solve again, up to ``branch_rounds`` times.  Success means
@@ -289,6 +291,8 @@ def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
     total_it, total_t, hist, r = 0, 0.0, [], None
     for round_ in range(planner.settings.branch_rounds):
         blx, bux, blg, bug = M.branch_bounds(prs, zero, lbx, ubx, lbg0, ubg0)
+        if free_rows is not None:
+            blg[free_rows], bug[free_rows] = -np.inf, np.inf
         r = planner.solve(x, p, blx, bux, 0.0, lx, lg, hessian=hessian, warm=True,
                           lbg=blg, ubg=bug, start="branch", method=method)
         total_it += r.iterations
