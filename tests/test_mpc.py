@@ -1,0 +1,202 @@
+"""NMPC (Algorithm 5.1, planners.mpc) and its closed loop with pybullet (lab.mpc): behaviour, not
+timing — fake solvers and a simulated clock, no sleeps."""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planners.mpc import MpcController, MpcSettings, Window, sample, shift
+from planners.solve import SolveResult
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+# ------------------------------------------------------------------------------ shift (no NLP)
+def _window(N=5, nz=4, ngs=3, ngt=2, h=0.1):
+    Z = np.arange(N * nz, dtype=float).reshape(N, nz)
+    lam_x = -Z - 0.5
+    lam_g = np.r_[np.arange(ngs * (N - 1), dtype=float) * 10.0, [-7.0, -8.0][:ngt]]
+    return Window(Z, lam_x, lam_g, 0.0, h), ngs, ngt
+
+
+def test_shift_moves_primal_and_dual_by_one_stage():
+    win, ngs, ngt = _window()
+    out = shift(win, win.h, win.h, win.N, ngs, ngt)
+    assert out.t0 == pytest.approx(win.h)
+    np.testing.assert_allclose(out.Z[:-1], win.Z[1:])            # z_j ← z_{j+1}
+    np.testing.assert_allclose(out.Z[-1], win.Z[-1])             # the last stage repeated
+    np.testing.assert_allclose(out.lam_x[:-1], win.lam_x[1:])
+    blocks = win.lam_g[:ngs * (win.N - 1)].reshape(win.N - 1, ngs)
+    new = out.lam_g[:ngs * (win.N - 1)].reshape(win.N - 1, ngs)
+    np.testing.assert_allclose(new[:-1], blocks[1:])              # stage blocks move too
+    np.testing.assert_allclose(new[-1], blocks[-1])
+    np.testing.assert_allclose(out.lam_g[-ngt:], [-7.0, -8.0])    # terminal rows stay
+
+
+def test_fractional_shift_interpolates_and_zero_shift_is_identity():
+    win, ngs, ngt = _window()
+    same = shift(win, 0.0, win.h, win.N, ngs, ngt)
+    np.testing.assert_allclose(same.Z, win.Z)
+    np.testing.assert_allclose(same.lam_g, win.lam_g)
+    half = shift(win, 0.5 * win.h, win.h, win.N, ngs, ngt)
+    np.testing.assert_allclose(half.Z[0], 0.5 * (win.Z[0] + win.Z[1]))
+
+
+# ------------------------------------------------------------------------------ on the block task
+@pytest.fixture(scope="module")
+def block():
+    """exp2's planning problem and a solved exp2 plan (tests/data: no multipliers)."""
+    from lab import protocol
+    from planners import plan as plan_file
+    from planners.problem import PlanningProblem
+    proto = protocol.load(REPO / "protocols" / "exp2.yaml")
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    plan = plan_file.load(REPO / "tests" / "data" / "exp2_v1.plan.json")
+    return proto, problem, plan
+
+
+class FakeSolver:
+    """Returns its warm start with the torques set to ``tau`` (or unchanged), 'converged'."""
+
+    def __init__(self, tau=None, success=True):
+        self.tau, self.success, self.calls = tau, success, 0
+
+    def __call__(self, planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
+        self.calls += 1
+        L = planner.ocp.layout
+        Z = np.array(x0, float).reshape(planner.ocp.N, L.nz)
+        if self.tau is not None:
+            Z[:, L.slice("tau")] = self.tau
+        return SolveResult(Z.ravel(), np.zeros(Z.size), np.zeros(planner.ocp.n_constraints),
+                           self.success, "Solve_Succeeded" if self.success else "Failed", 3,
+                           0.0, 0.0)
+
+
+def test_missed_deadline_keeps_the_shifted_solution(block):
+    proto, problem, plan = block
+    fake = FakeSolver(tau=7.0)
+    mpc = MpcController(problem, plan, MpcSettings(budget_s=0.02), solve_fn=fake)
+    h, L = plan.h, problem.task.layout
+    first = mpc.step(0.0, plan.q[0], plan.v[0], latency=lambda wall: 0.0)
+    assert first.accepted and np.all(first.window.Z[:, L.slice("tau")] == 7.0)
+    prev = first.window
+    # the next answer comes 30 ms late (> 20 ms budget): discarded, the shift stays in force
+    fake.tau = -3.0
+    late = mpc.step(h, plan.q[1], plan.v[1], latency=lambda wall: 0.030)
+    assert fake.calls == 2 and late.deadline_miss and not late.accepted
+    np.testing.assert_allclose(late.window.Z[:-1, L.slice("tau")], prev.Z[1:, L.slice("tau")])
+    assert late.window.t0 == pytest.approx(h)
+    # a failed solve: the same, counted as a fallback, not as a miss
+    fake.success = False
+    failed = mpc.step(2 * h, plan.q[2], plan.v[2], latency=lambda wall: 0.0)
+    assert failed.fallback and not failed.deadline_miss and not failed.accepted
+    assert np.all(failed.window.Z[:, L.slice("tau")] == 7.0)
+
+
+def test_initial_state_is_the_measured_arm_and_the_predicted_object(block):
+    proto, problem, plan = block
+    seen = {}
+
+    def spy(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
+        seen["lbx"], seen["ubx"] = lbx, ubx
+        return FakeSolver()(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
+
+    mpc = MpcController(problem, plan, MpcSettings(), solve_fn=spy)
+    L, nr = problem.task.layout, problem.task.nr
+    q = plan.q[0] + 0.01
+    mpc.step(0.0, q, plan.v[0], latency=lambda w: 0.0)
+    x_lo = seen["lbx"][:L.nz][L.slice("q").start:L.slice("v").stop]
+    x_hi = seen["ubx"][:L.nz][L.slice("q").start:L.slice("v").stop]
+    np.testing.assert_allclose(x_lo, x_hi)                        # S_1 z_1 fixed
+    np.testing.assert_allclose(x_lo[:nr], q)                      # measured arm
+    np.testing.assert_allclose(x_lo[nr:L.nq], plan.q_obj[0], atol=1e-12)   # predicted object
+
+
+def test_object_pose_at_start_moves_the_predicted_object(block):
+    proto, problem, plan = block
+    mpc = MpcController(problem, plan, MpcSettings(), solve_fn=FakeSolver())
+    names = list(plan.final_signals)
+    start = np.array([plan.signals[n][0] for n in names])
+    mpc.set_object_pose(start + [0.02, -0.01])
+    got = mpc.predicted_outcome(mpc.window, 0)
+    np.testing.assert_allclose(got, start + [0.02, -0.01], atol=1e-8)
+
+
+def _short_run(proto, problem, plan, fake, latency_ms, seconds=0.12, mode="nmpc"):
+    from lab import mpc as lab_mpc
+    cfg = replace(proto.mpc, mode=mode, latency="fixed", fixed_latency_ms=latency_ms)
+    return lab_mpc.run(replace(proto, mpc=cfg), problem, plan, solve_fn=fake,
+                       max_time_s=seconds)
+
+
+def test_new_torque_applies_after_the_latency_and_within_the_limits(block):
+    proto, problem, plan = block
+    # an answer asking 100 N·m (beyond the 30 N·m limit), available 5 ms after each sample
+    out = _short_run(proto, problem, plan, FakeSolver(tau=100.0), latency_ms=5.0)
+    limit = np.asarray(problem.robot.tau_max)
+    assert np.all(np.abs(out.tau) <= limit + 1e-12)
+    # before the first answer (t < 5 ms) the offline plan's stage 0 torque is applied
+    np.testing.assert_allclose(out.tau[0], np.clip(plan.tau[0], -limit, limit))
+    k = int(round(0.005 / proto.controller.dt))
+    assert np.all(np.abs(out.tau[:k]) < limit - 1.0) and np.all(out.tau[k:] == limit)
+    assert len(out.steps) == 4 and out.summary()["deadline_misses"] == 0
+
+
+def test_late_answers_are_never_applied(block):
+    proto, problem, plan = block
+    # every answer 50 ms late against a one-sample (38 ms) budget: the plan stays in force
+    out = _short_run(proto, problem, plan, FakeSolver(tau=100.0), latency_ms=50.0)
+    assert out.summary()["deadline_misses"] == len(out.steps) == 4
+    assert np.all(np.abs(out.tau) < 29.0)
+
+
+def test_bad_mpc_field_is_a_config_error(tmp_path):
+    from lab import cli
+    from lab import protocol
+    from planners.schema import ConfigError
+    text = (REPO / "protocols" / "exp2.yaml").read_text() + "\nmpc:\n  kp: -1\n"
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        protocol.load(p)
+    assert e.value.field == "mpc.kp" and str(p) in str(e.value)
+    assert cli.main(["mpc", str(p), "--json"]) == 2
+    p.write_text((REPO / "protocols" / "exp2.yaml").read_text()
+                 + "\nmpc:\n  shrinking: true\n  horizon_stages: 10\n")
+    with pytest.raises(ConfigError) as e:
+        protocol.load(p)
+    assert e.value.field == "mpc.shrinking"
+
+
+def test_sample_holds_torque_and_interpolates_states(block):
+    proto, problem, plan = block
+    L, nr = problem.task.layout, problem.task.nr
+    Z = problem.stages_from_plan(plan)
+    win = Window(Z, np.zeros_like(Z), np.zeros(0), 0.0, plan.h)
+    tau, q, v = sample(win, 0.5 * plan.h, L, nr)
+    np.testing.assert_allclose(tau, plan.tau[0])
+    np.testing.assert_allclose(q, 0.5 * (plan.q[0] + plan.q[1]))
+
+
+# ------------------------------------------------------------------------------ closed loop (slow)
+@pytest.mark.slow
+def test_nmpc_closed_loop_block_displaced(block):
+    """exp2, block displaced 2 cm after planning: NMPC + PD (IPOPT branch re-solves, simulated
+    clock) ends inside the window; compared with the open loop + PD on the same world."""
+    from lab import mpc as lab_mpc
+    proto, problem, plan0 = block
+    plan = problem.plan(warm=plan0)                 # with multipliers (CIO_1)
+    assert plan.usable
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, max_iter=200,
+                  disturbance="displaced")
+    pr = replace(proto, mpc=cfg)
+    nmpc = lab_mpc.run(pr, problem, plan, mode="nmpc_pd", seed=0)
+    open_loop = lab_mpc.run(pr, problem, plan, mode="open_loop_pd", seed=0)
+    assert nmpc.success, nmpc.summary()
+    assert np.hypot(*nmpc.perturbation.offset) == pytest.approx(0.02)
+    assert nmpc.summary()["fallbacks"] <= 0.25 * len(nmpc.steps)
+    # report both (the block's ±10 cm window absorbs 2 cm: the open loop lands too)
+    print("nmpc", nmpc.error_m, "open loop", open_loop.error_m)
