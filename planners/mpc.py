@@ -22,7 +22,8 @@ at every sampling instant t_k:
 Options: the shrinking horizon (the end time stays at the task's T: h shrinks, the stage count
 and compiled structure stay, §7), and a shorter NMPC horizon N_mpc < N (its own
 MultipleShooting on the same task and stage functions; its final robot state is pinned to the
-offline plan's at t_k + T_mpc, the object's final state is left free).
+offline plan's at t_k + T_mpc, and the task's terminal cost pulls the object's outcome signals
+to the offline plan's at that time — a tail from the full-horizon solution).
 
 The solve function is pluggable (:data:`SolveFn`): IPOPT contact-mode re-solves
 (planners.solve.branch_solve) by default, IPOPT primal-dual warm starts, or any faster method
@@ -380,8 +381,12 @@ class MpcController:
         x_init = L.state(guess.Z[0]).copy()
         # final conditions
         p_prev = self._pvec(self.target, prev.h)
-        if self.task_done or self.short:
+        if self.task_done:
             target = self._final_signals(guess.Z[-1], self._pvec(self.target, h))
+            window = OPEN_WINDOW
+        elif self.short:     # the tail from the offline plan: its outcome signals at t + T_mpc
+            ref = _interp_rows(self.reference.Z, [(t + (self.N - 1) * h) / self.h_task])[0]
+            target = self._final_signals(ref, self._pvec(self.target, h))
             window = OPEN_WINDOW
         else:
             if not st.shrinking and t > 0:         # one-stage update (constant-T receding)
