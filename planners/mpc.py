@@ -343,16 +343,18 @@ class MpcController:
 
     def bounds(self, x_init: np.ndarray, t: float, h: float):
         """Variable bounds at t: the task's, with S_1 z_1 = x_init; for the short horizon
-        the final robot state pinned to the offline plan's at t + T_mpc, the object's free."""
+        the final robot state pinned to the offline plan's at t + T_mpc; the object's final
+        state free for the short horizon and once the task is done."""
         lb, ub = self.task.variable_bounds(self.N, x_init)
-        if self.short:
-            L, nr = self.L, self.task.nr
-            ref = _interp_rows(self.reference.Z, [(t + (self.N - 1) * h) / self.h_task])[0]
-            for part in ("q", "v"):
-                sl = L.slice(part)
+        L, nr = self.L, self.task.nr
+        ref = _interp_rows(self.reference.Z, [(t + (self.N - 1) * h) / self.h_task])[0]
+        for part in ("q", "v"):
+            sl = L.slice(part)
+            if self.short:
                 robot = slice(sl.start, sl.start + nr)
                 lb[-1, robot] = ub[-1, robot] = ref[robot]
-                obj = slice(sl.start + nr, sl.stop)        # as at any interior stage
+            if self.short or self.task_done:   # the object's end no longer matters (or is
+                obj = slice(sl.start + nr, sl.stop)     # beyond the window): as inside
                 lb[-1, obj], ub[-1, obj] = lb[1, obj], ub[1, obj]
         return lb.ravel(), ub.ravel()
 
