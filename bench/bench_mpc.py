@@ -1,0 +1,141 @@
+"""NMPC benchmark (Algorithm 5.1, `lab mpc`): per-step solve times and the closed-loop comparison.
+
+    .venv/bin/python bench/bench_mpc.py [--protocol protocols/exp2.yaml] [--plan PLAN]
+        [--solvers ipopt_branch ipopt_warm] [--timing-latency measured]
+        [--trials 5] [--disturb none displaced impulse friction delay] [--json OUT]
+
+Timing table: one undisturbed NMPC + PD run per online solve method (the methods of
+planners.mpc.SOLVERS, plus planners.sqp's when that module exists), with the protocol's
+iteration budget and its deadline (default one sampling period ≈ h): per-step solve time
+median / p99 / max, iterations, deadline misses, fallbacks (not converged), outcome.  With
+``--timing-latency fixed`` the solve time still is measured but never makes a deadline miss
+(the loop's answers apply at once): the closed loop is then the one of a fast-enough solver.
+
+Comparison table (Figs 5.16–5.18 and issue 11 item 4): per disturbance, ``--trials`` seeded
+runs of NMPC + PD and of the open-loop plan + PD in the same worlds (simulated clock, answers
+apply at once, so the NMPC's result does not depend on this machine's load): success rate,
+mean and worst final error, L2 norm of the input torque.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from lab import mpc as lab_mpc                     # noqa: E402
+from lab import protocol as P                      # noqa: E402
+from planners import mpc as M                      # noqa: E402
+from planners import plan as plan_file             # noqa: E402
+from planners.problem import PlanningProblem       # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def solvers(names):
+    out = {n: M.SOLVERS[n] for n in names if n in M.SOLVERS}
+    try:                                   # the fast SQP of branch `fastsolve`, once merged
+        sqp = importlib.import_module("planners.sqp")
+        for name in ("mpc_solve", "rti_solve"):
+            if hasattr(sqp, name):
+                out[f"sqp.{name}"] = getattr(sqp, name)
+    except ImportError:
+        pass
+    return out
+
+
+def timing_row(name, out) -> dict:
+    s = out.summary()
+    it = [st["iterations"] for st in out.steps if st["solved"]]
+    return {"solver": name, "steps": s["steps"], **{f"solve_{k}_ms": v for k, v in
+                                                    s["solve_ms"].items()},
+            "iter_median": float(np.median(it)) if it else None,
+            "iter_max": int(max(it)) if it else None,
+            "deadline_misses": s["deadline_misses"], "fallbacks": s["fallbacks"],
+            "success": s["success"], "error_m": s["error_m"], "l2_torque": s["l2_torque"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--protocol", default=str(REPO / "protocols" / "exp2.yaml"))
+    ap.add_argument("--plan", help="offline plan with multipliers (default: plan now)")
+    ap.add_argument("--solvers", nargs="*", default=["ipopt_branch", "ipopt_warm"])
+    ap.add_argument("--timing-latency", choices=("measured", "fixed"), default="measured")
+    ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--disturb", nargs="*", default=list(lab_mpc.DISTURBANCES))
+    ap.add_argument("--horizon-stages", type=int, help="online horizon (default the task's N)")
+    ap.add_argument("--max-iter", type=int, help="override mpc.max_iter")
+    ap.add_argument("--json", help="write all rows here")
+    args = ap.parse_args(argv)
+
+    proto = P.load(args.protocol)
+    cfg = proto.mpc
+    if args.max_iter:
+        cfg = replace(cfg, max_iter=args.max_iter)
+    if args.horizon_stages:
+        cfg = replace(cfg, horizon_stages=args.horizon_stages)
+    proto = replace(proto, mpc=cfg)
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    if args.plan:
+        plan = plan_file.load(args.plan)
+        if plan.warm_start.get("lam_x") is None:
+            plan = problem.plan(warm=plan)
+    else:
+        plan = problem.plan(seed=0)
+    print(f"# bench_mpc: {proto.name}, N = {plan.N}, h = {plan.h * 1e3:.2f} ms, online "
+          f"horizon {cfg.horizon_stages or plan.N} stages, max_iter {cfg.max_iter}; "
+          f"{platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d %H:%M')}\n")
+    rows = {"timing": [], "comparison": []}
+
+    print(f"## Per-step solve time (NMPC + PD, no disturbance, latency {args.timing_latency})\n")
+    print("| solver | steps | median ms | p99 ms | max ms | it. median | it. max | deadline "
+          "misses | fallbacks | success | error m | L2 τ |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, fn in solvers(args.solvers).items():
+        c = replace(cfg, latency=args.timing_latency, fixed_latency_ms=0.0)
+        out = lab_mpc.run(replace(proto, mpc=c), problem, plan, mode="nmpc_pd",
+                          disturbance="none", solve_fn=fn)
+        r = timing_row(name, out)
+        rows["timing"].append(r)
+        f = lambda x, d=1: "–" if x is None else f"{x:.{d}f}"      # noqa: E731
+        print(f"| {name} | {r['steps']} | {f(r['solve_median_ms'])} | {f(r['solve_p99_ms'])} | "
+              f"{f(r['solve_max_ms'])} | {f(r['iter_median'], 0)} | {r['iter_max']} | "
+              f"{r['deadline_misses']} | {r['fallbacks']} | {r['success']} | "
+              f"{r['error_m']:.3f} | {r['l2_torque']:.2f} |", flush=True)
+
+    print(f"\n## NMPC + PD vs open loop + PD, {args.trials} seeded trials per disturbance "
+          "(simulated clock: answers apply at once)\n")
+    print("| disturbance | mode | success | mean error m | max error m | mean L2 τ | "
+          "fallbacks/run |")
+    print("|---|---|---|---|---|---|---|")
+    c = replace(cfg, latency="fixed", fixed_latency_ms=0.0)
+    for kind in args.disturb:
+        for mode in ("nmpc_pd", "open_loop_pd"):
+            outs = [lab_mpc.run(replace(proto, mpc=c), problem, plan, mode=mode,
+                                disturbance=kind, seed=seed) for seed in range(args.trials)]
+            err = [o.error_m for o in outs]
+            r = {"disturbance": kind, "mode": mode, "trials": len(outs),
+                 "success": sum(o.success for o in outs), "mean_error_m": float(np.mean(err)),
+                 "max_error_m": float(np.max(err)),
+                 "mean_l2_torque": float(np.mean([o.l2_torque for o in outs])),
+                 "fallbacks_per_run": float(np.mean([o.summary()["fallbacks"] for o in outs])),
+                 "errors_m": err}
+            rows["comparison"].append(r)
+            print(f"| {kind} | {mode} | {r['success']}/{r['trials']} | {r['mean_error_m']:.3f} | "
+                  f"{r['max_error_m']:.3f} | {r['mean_l2_torque']:.2f} | "
+                  f"{r['fallbacks_per_run']:.1f} |", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
