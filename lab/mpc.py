@@ -76,6 +76,7 @@ class MpcOutcome:
     perturbation: Perturbation | None = None
     must_settle: bool = True
     torque_limit: np.ndarray | None = None
+    skipped_samples: int = 0      # sampling instants passed while a solve was still running
 
     @property
     def within_target(self) -> bool:
@@ -116,6 +117,7 @@ class MpcOutcome:
                            if self.steps else None},
             "deadline_misses": sum(s["deadline_miss"] for s in self.steps),
             "fallbacks": sum(s["fallback"] for s in self.steps),
+            "skipped_samples": self.skipped_samples,
             "l2_torque": self.l2_torque,
             "l2_pd_torque": float(math.sqrt(np.sum(self.tau_pd ** 2) * (
                 self.t[1] - self.t[0]))) if len(self.t) > 1 else 0.0,
@@ -215,7 +217,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     rows = {k: [] for k in ("t", "q", "v", "tau", "tau_pd", "q_ref", "pose", "fn")}
     buf: list[tuple[np.ndarray, np.ndarray]] = []
     steps: list[dict] = []
-    k_sample, t_next, next_tick = 0, 0.0, 0
+    k_sample, t_next, next_tick, busy_until, skipped = 0, 0.0, 0, 0.0, 0
     try:
         i = 0
         while True:
@@ -230,10 +232,17 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                 buf.pop(0)
             if pending is not None and t >= pending[0] - 1e-9:
                 active, pending = pending[1], None
-            if mpc is not None and i == next_tick and t_next < horizon - 1e-9:
+            if mpc is not None and i == next_tick and t_next < horizon - 1e-9 and (
+                    t_next < busy_until - 1e-9):
+                skipped += 1                    # the processor is still on the last solve
+                k_sample += 1
+                t_next = k_sample / rate
+                next_tick = int(round(t_next / dt))
+            elif mpc is not None and i == next_tick and t_next < horizon - 1e-9:
                 # sampling instant k on the exact grid k/rate (one stage apart at 1/h),
                 # measured at the nearest control tick
                 r = mpc.step(t_next, qm, v_nlp, latency=latency)
+                busy_until = t_next + latency(r.solve_time_s)
                 k_sample += 1
                 t_next = k_sample / rate
                 next_tick = int(round(t_next / dt))
@@ -295,7 +304,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
         other_link_contacts=others, t=arr["t"], q=arr["q"], v=arr["v"], tau=arr["tau"],
         tau_pd=arr["tau_pd"], q_ref=arr["q_ref"], object_pose=arr["pose"],
         normal_force=arr["fn"], steps=steps, perturbation=pert, must_settle=obj.settles,
-        torque_limit=tau_max)
+        torque_limit=tau_max, skipped_samples=skipped)
     if rec:
         from planners.plan import plain
         rec.log("/mpc/outcome", plain(out.summary()), int(arr["t"][-1] * 1e9), "lab.MpcOutcome")

@@ -143,13 +143,17 @@ def test_new_torque_applies_after_the_latency_and_within_the_limits(block):
     k = int(round(0.005 / proto.controller.dt))
     assert np.all(np.abs(out.tau[:k]) < limit - 1.0) and np.all(out.tau[k:] == limit)
     assert len(out.steps) == 4 and out.summary()["deadline_misses"] == 0
+    assert out.skipped_samples == 0
 
 
 def test_late_answers_are_never_applied(block):
     proto, problem, plan = block
     # every answer 50 ms late against a one-sample (38 ms) budget: the plan stays in force
     out = _short_run(proto, problem, plan, FakeSolver(tau=100.0), latency_ms=50.0)
-    assert out.summary()["deadline_misses"] == len(out.steps) == 4
+    # samples at 0, 38.5, 76.9, 115.4 ms; each solve keeps the processor 50 ms: every other
+    # instant passes while a solve is running
+    assert out.summary()["deadline_misses"] == len(out.steps) == 2
+    assert out.skipped_samples == 2
     assert np.all(np.abs(out.tau) < 29.0)
 
 
