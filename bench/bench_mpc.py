@@ -74,6 +74,9 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon-stages", type=int, help="online horizon (default the task's N)")
     ap.add_argument("--max-iter", type=int, help="override mpc.max_iter")
     ap.add_argument("--json", help="write all rows here")
+    ap.add_argument("--figures", metavar="PNG", help="the three modes, undisturbed, as one "
+                                                     "figure (Figs 5.16–5.18) in this file")
+    ap.add_argument("--skip-timing", action="store_true")
     args = ap.parse_args(argv)
 
     proto = P.load(args.protocol)
@@ -99,7 +102,7 @@ def main(argv=None) -> int:
     print("| solver | steps | median ms | p99 ms | max ms | it. median | it. max | deadline "
           "misses | fallbacks | success | error m | L2 τ |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, fn in solvers(args.solvers).items():
+    for name, fn in ({} if args.skip_timing else solvers(args.solvers)).items():
         c = replace(cfg, latency=args.timing_latency, fixed_latency_ms=0.0)
         out = lab_mpc.run(replace(proto, mpc=c), problem, plan, mode="nmpc_pd",
                           disturbance="none", solve_fn=fn)
@@ -110,6 +113,19 @@ def main(argv=None) -> int:
               f"{f(r['solve_max_ms'])} | {f(r['iter_median'], 0)} | {r['iter_max']} | "
               f"{r['deadline_misses']} | {r['fallbacks']} | {r['success']} | "
               f"{r['error_m']:.3f} | {r['l2_torque']:.2f} |", flush=True)
+
+    if args.figures:
+        from lab.mpc_figures import comparison
+        c = replace(cfg, latency="fixed", fixed_latency_ms=0.0)
+        outs = {m: lab_mpc.run(replace(proto, mpc=c), problem, plan, mode=m, disturbance="none")
+                for m in lab_mpc.MODES}
+        comparison(outs).savefig(args.figures, dpi=110)
+        print("\n| mode | success | error m | L2 τ | L2 τ_PD |\n|---|---|---|---|---|")
+        for m, o in outs.items():
+            d = o.summary()
+            print(f"| {m} | {d['success']} | {d['error_m']:.3f} | {d['l2_torque']:.2f} | "
+                  f"{d['l2_pd_torque']:.2f} |")
+        print(f"\nfigure: {args.figures}")
 
     print(f"\n## NMPC + PD vs open loop + PD, {args.trials} seeded trials per disturbance "
           "(simulated clock: answers apply at once)\n")

@@ -204,3 +204,23 @@ def test_nmpc_closed_loop_block_displaced(block):
     assert nmpc.summary()["fallbacks"] <= 0.25 * len(nmpc.steps)
     # report both (the block's ±10 cm window absorbs 2 cm: the open loop lands too)
     print("nmpc", nmpc.error_m, "open loop", open_loop.error_m)
+
+
+@pytest.mark.slow
+def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
+    import json
+
+    from lab import cli
+    code = cli.main(["mpc", str(REPO / "protocols" / "exp2.yaml"), "--json", "--latency-ms", "0",
+                     "--plan", str(REPO / "tests" / "data" / "exp2_v1.plan.json"),
+                     "--mcap", str(tmp_path / "run.mcap")])
+    doc = json.loads(capsys.readouterr().out)
+    for key in ("success", "final_object_position", "target", "error_m", "steps", "solve_ms",
+                "deadline_misses", "fallbacks", "l2_torque", "mode"):
+        assert key in doc
+    assert set(doc["solve_ms"]) == {"median", "p99", "max"}
+    assert code == (0 if doc["success"] else 1)
+    assert doc["steps"] == 39 and doc["mode"] == "nmpc_pd"
+    from lab.recording import read_messages
+    topics = {m[0] for m in read_messages(tmp_path / "run.mcap")}
+    assert {"/mpc/step", "/mpc/torque", "/joint_states", "/object/pose"} <= topics
