@@ -158,7 +158,7 @@ class MpcConfig:
     solver: str = option("ipopt_branch", choices=("ipopt_branch", "ipopt_warm"),
                          doc="online solve: IPOPT on the contact-mode branch NLP, or the relaxed "
                              "MPCC warm-started at the fixed ε")
-    max_iter: int = option(30, lo=1, hi=10000, doc="iteration budget per online solve")
+    max_iter: int = option(100, lo=1, hi=10000, doc="iteration budget per online solve")
     budget_ms: float | None = option(None, lo=0.0, hi=10000.0,
                                      doc="deadline per solve [ms]; default one sampling period; "
                                          "a later answer is discarded (deadline miss)")
