@@ -224,3 +224,26 @@ def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
     from lab.recording import read_messages
     topics = {m[0] for m in read_messages(tmp_path / "run.mcap")}
     assert {"/mpc/step", "/mpc/torque", "/joint_states", "/object/pose"} <= topics
+
+
+@pytest.mark.slow
+def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses():
+    """push_ball (§5.3.2), ball displaced 2 cm after planning (seed 2): the open-loop plan + PD
+    misses the ±2 cm box by far; NMPC + PD (object pose measured once at the start, none during
+    the push; simulated clock) ends inside it."""
+    from lab import mpc as lab_mpc
+    from lab import protocol
+    from planners.problem import PlanningProblem
+    proto = protocol.load(REPO / "protocols" / "ball.yaml")
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    plan = problem.plan(seed=0)
+    assert plan.usable
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="displaced")
+    pr = replace(proto, mpc=cfg)
+    open_loop = lab_mpc.run(pr, problem, plan, mode="open_loop_pd", seed=2)
+    nmpc = lab_mpc.run(pr, problem, plan, mode="nmpc_pd", seed=2)
+    assert np.hypot(*nmpc.perturbation.offset) == pytest.approx(0.02)
+    assert not open_loop.within_target and open_loop.error_m > 0.05
+    assert nmpc.success and nmpc.error_m < 0.02, nmpc.summary()
+    limit = np.asarray(problem.robot.tau_max)
+    assert np.all(np.abs(nmpc.tau) <= limit + 1e-12)
