@@ -72,6 +72,7 @@ class MpcOutcome:
     q_ref: np.ndarray
     object_pose: np.ndarray
     normal_force: np.ndarray
+    tool_path: np.ndarray         # tool centre every 10 periods, {I} [m]
     steps: list = field(default_factory=list)       # one dict per solve
     perturbation: Perturbation | None = None
     must_settle: bool = True
@@ -214,7 +215,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     cap = n_min + (int(round(proto.sim.max_settle_s / dt)) if obj.settles else 0)
     if max_time_s is not None:
         cap = n_min = int(round(max_time_s / dt))
-    rows = {k: [] for k in ("t", "q", "v", "tau", "tau_pd", "q_ref", "pose", "fn")}
+    rows = {k: [] for k in ("t", "q", "v", "tau", "tau_pd", "q_ref", "pose", "tool", "fn")}
     buf: list[tuple[np.ndarray, np.ndarray]] = []
     steps: list[dict] = []
     k_sample, t_next, next_tick, busy_until, skipped = 0, 0.0, 0, 0.0, 0
@@ -278,6 +279,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
             rows["q_ref"].append(q_ref), rows["fn"].append(world.last_normal_force)
             if i % 10 == 0:
                 rows["pose"].append(world.object_pose())
+                rows["tool"].append(world.tool_position())
             if rec:
                 tn = int(t * 1e9)
                 rec.log_joint_states(world.joint_names, q, v, tau, tn)
@@ -303,7 +305,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
         at_rest=rest.done, upright=bool(tilt < proto.sim.upright_tilt),
         other_link_contacts=others, t=arr["t"], q=arr["q"], v=arr["v"], tau=arr["tau"],
         tau_pd=arr["tau_pd"], q_ref=arr["q_ref"], object_pose=arr["pose"],
-        normal_force=arr["fn"], steps=steps, perturbation=pert, must_settle=obj.settles,
+        normal_force=arr["fn"], tool_path=arr["tool"], steps=steps, perturbation=pert, must_settle=obj.settles,
         torque_limit=tau_max, skipped_samples=skipped)
     if rec:
         from planners.plan import plain
