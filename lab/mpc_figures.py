@@ -35,6 +35,7 @@ def comparison(outcomes: dict, joint: int = 1):
     ax[2].set_ylabel("‖τ_PD‖ [N·m]"), ax[2].set_title("(c) PD share of the input torque")
     ax[3].set_ylabel("F_n [N]"), ax[3].set_title("(d) tool–object normal force")
     ax[4].set_xlabel("x [m]"), ax[4].set_ylabel("y [m]"), ax[4].set_title("(e) object path")
+    ax[4].set_aspect("equal", adjustable="datalim")
     for a in ax[1:4]:
         a.set_xlabel("t [s]")
     for a in ax:
