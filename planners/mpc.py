@@ -367,6 +367,12 @@ class MpcController:
         t0, h = self.grid(t)
         prev = self.window
         guess = shift(prev, t0, h, self.N, self.ngs, self.ngt)
+        if self.short:        # stages past the previous window come from the offline plan
+            s_ref = (t0 + np.arange(self.N) * h) / self.h_task
+            new = t0 + np.arange(self.N) * h > prev.stage_time(prev.N - 1) + 1e-9
+            if new.any():
+                guess.Z[new] = _interp_rows(self.reference.Z, s_ref[new])
+                guess.lam_x[new] = _interp_rows(self.reference.lam_x, s_ref[new])
         # contact bookkeeping on the prediction (no force feedback)
         ahead = self.contact_stages(guess.Z)
         if not self.contact_started and self.contact_stages(prev.Z).size and (
