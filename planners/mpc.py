@@ -4,7 +4,7 @@ Offline (CIO_1) a plan is solved with the full homotopy (planners.problem).  Onl
 at every sampling instant t_k:
 
 1. the previous solution is *shifted*: primal stage vectors z_j and their multipliers (bound
-   multipliers per stage, constraint multipliers per stage block) are resampled at
+   multipliers per stage, constraint multipliers per stage's rows) are resampled at
    t_k + j·h, i.e. moved by Δt/h stages — one stage at the thesis's rate Δt = h — and the last
    stage is repeated where the shift runs past the end ("add z_{N+1} = z_N", Algorithm 5.1);
 2. the initial boundary condition S_1 z_1 is set from the *measured robot joint states*; the
@@ -99,7 +99,7 @@ class Window:
 
     Z: np.ndarray            # (N, nz) stage vectors
     lam_x: np.ndarray        # (N, nz) bound multipliers
-    lam_g: np.ndarray        # (n_g,) constraint multipliers, stage blocks then terminal rows
+    lam_g: np.ndarray        # (n_g,) constraint multipliers, per-stage rows then terminal rows
     t0: float
     h: float
 
@@ -116,16 +116,16 @@ def shift(win: Window, t0: float, h: float, N: int, ngs: int, ngt: int) -> Windo
 
     Stage j of the new grid takes the old solution at fractional stage (t0 + j·h − t0_old)/h_old:
     with t0 = t0_old + h_old and the same h this is exactly z_j ← z_{j+1}, the last stage
-    repeated.  Constraint multipliers move by stage block the same way (blocks of ``ngs`` rows
+    repeated.  Constraint multipliers move by stage the same way (``ngs`` rows
     per interval; the ``ngt`` terminal rows are the terminal stage's and stay).
     """
     s = (t0 + np.arange(N) * h - win.t0) / win.h
     Z = _interp_rows(win.Z, s)
     lx = _interp_rows(win.lam_x, s)
     M_old = win.N - 1
-    blocks = win.lam_g[:ngs * M_old].reshape(M_old, ngs)
+    per_stage = win.lam_g[:ngs * M_old].reshape(M_old, ngs)
     sb = np.minimum(s[:-1], M_old - 1)
-    lg_stage = _interp_rows(blocks, sb).ravel() if M_old > 0 else np.zeros(0)
+    lg_stage = _interp_rows(per_stage, sb).ravel() if M_old > 0 else np.zeros(0)
     lg = np.concatenate([lg_stage, win.lam_g[ngs * M_old:ngs * M_old + ngt]])
     return Window(Z, lx, lg, t0, h)
 
@@ -242,8 +242,8 @@ class MpcController:
     def set_object_pose(self, pose) -> None:
         """Measured outcome signals of the object at rest (e.g. at the start, before the
         motion): move the predicted object coordinates so that they match, by Gauss–Newton
-        on the task's signals, over the coordinates the bounds leave free (for the block x, y
-        of the face, its yaw is fixed).  Applied to every stage of the current guess."""
+        on the task's signals, over the coordinates the bounds leave free (a coordinate the
+        bounds pin over the horizon, e.g. a yaw, keeps its value).  Applied to every stage of the current guess."""
         L, nr = self.L, self.task.nr
         qs = L.slice("q").start
         free = self.free_object_coordinates()
