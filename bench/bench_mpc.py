@@ -52,14 +52,16 @@ def solvers(names):
     return out
 
 
-def timing_row(name, out) -> dict:
+def timing_row(name, out, budget_ms: float) -> dict:
     s = out.summary()
     it = [st["iterations"] for st in out.steps if st["solved"]]
+    over = sum(st["solve_ms"] > budget_ms for st in out.steps if st["solved"])
     return {"solver": name, "steps": s["steps"], **{f"solve_{k}_ms": v for k, v in
                                                     s["solve_ms"].items()},
             "iter_median": float(np.median(it)) if it else None,
             "iter_max": int(max(it)) if it else None,
-            "deadline_misses": s["deadline_misses"], "fallbacks": s["fallbacks"],
+            "deadline_misses": s["deadline_misses"], "over_budget": over,
+            "skipped": s["skipped_samples"], "fallbacks": s["fallbacks"],
             "success": s["success"], "error_m": s["error_m"], "l2_torque": s["l2_torque"]}
 
 
@@ -99,19 +101,23 @@ def main(argv=None) -> int:
     rows = {"timing": [], "comparison": []}
 
     print(f"## Per-step solve time (NMPC + PD, no disturbance, latency {args.timing_latency})\n")
+    budget_ms = cfg.budget_ms if cfg.budget_ms is not None else (
+        1e3 / cfg.rate_hz if cfg.rate_hz else plan.h * 1e3)
+    print(f"(budget {budget_ms:.1f} ms per solve; 'over budget': solves longer than that)\n")
     print("| solver | steps | median ms | p99 ms | max ms | it. median | it. max | deadline "
-          "misses | fallbacks | success | error m | L2 τ |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "misses | over budget | skipped samples | fallbacks | success | error m | L2 τ |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, fn in ({} if args.skip_timing else solvers(args.solvers)).items():
         c = replace(cfg, latency=args.timing_latency, fixed_latency_ms=0.0)
         out = lab_mpc.run(replace(proto, mpc=c), problem, plan, mode="nmpc_pd",
                           disturbance="none", solve_fn=fn)
-        r = timing_row(name, out)
+        r = timing_row(name, out, budget_ms)
         rows["timing"].append(r)
         f = lambda x, d=1: "–" if x is None else f"{x:.{d}f}"      # noqa: E731
         print(f"| {name} | {r['steps']} | {f(r['solve_median_ms'])} | {f(r['solve_p99_ms'])} | "
               f"{f(r['solve_max_ms'])} | {f(r['iter_median'], 0)} | {r['iter_max']} | "
-              f"{r['deadline_misses']} | {r['fallbacks']} | {r['success']} | "
+              f"{r['deadline_misses']} | {r['over_budget']} | {r['skipped']} | "
+              f"{r['fallbacks']} | {r['success']} | "
               f"{r['error_m']:.3f} | {r['l2_torque']:.2f} |", flush=True)
 
     if args.figures:
