@@ -19,7 +19,6 @@ mean and worst final error, L2 norm of the input torque.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import platform
 import sys
@@ -41,15 +40,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def solvers(names):
-    out = {n: M.SOLVERS[n] for n in names if n in M.SOLVERS}
-    try:                                   # the fast SQP of branch `fastsolve`, once merged
-        sqp = importlib.import_module("planners.sqp")
-        for name in ("mpc_solve", "rti_solve"):
-            if hasattr(sqp, name):
-                out[f"sqp.{name}"] = getattr(sqp, name)
-    except ImportError:
-        pass
-    return out
+    return {n: M.SOLVERS[n] for n in names if n in M.SOLVERS}
 
 
 def timing_row(name, out, budget_ms: float) -> dict:
@@ -69,7 +60,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--protocol", default=str(REPO / "protocols" / "exp2.yaml"))
     ap.add_argument("--plan", help="offline plan with multipliers (default: plan now)")
-    ap.add_argument("--solvers", nargs="*", default=["ipopt_branch", "ipopt_warm"])
+    ap.add_argument("--solvers", nargs="*", default=["ipopt_branch", "ipopt_warm", "sqp_rti"])
     ap.add_argument("--timing-latency", choices=("measured", "fixed"), default="measured")
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--disturb", nargs="*", default=list(lab_mpc.DISTURBANCES))

@@ -155,9 +155,10 @@ class MpcConfig:
                                             "(shorter: its final arm state is pinned to the plan)")
     shrinking: bool = option(False, doc="shrinking horizon (end time fixed at T) instead of "
                                         "receding (T constant, the thesis's choice)")
-    solver: str = option("ipopt_branch", choices=("ipopt_branch", "ipopt_warm"),
-                         doc="online solve: IPOPT on the contact-mode branch NLP, or the relaxed "
-                             "MPCC warm-started at the fixed ε")
+    solver: str = option("ipopt_branch", choices=("ipopt_branch", "ipopt_warm", "sqp_rti"),
+                         doc="online solve: IPOPT on the contact-mode branch NLP, the relaxed "
+                             "MPCC warm-started at the fixed ε, or one SQP step (real-time "
+                             "iteration, HPIPM QP) on the branch NLP")
     max_iter: int = option(100, lo=1, hi=10000, doc="iteration budget per online solve")
     budget_ms: float | None = option(None, lo=0.0, hi=10000.0,
                                      doc="deadline per solve [ms]; default one sampling period; "

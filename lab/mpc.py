@@ -26,10 +26,8 @@ predicted contact stage, accepted / miss / fallback, latency), ``/mpc/torque`` p
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -163,7 +161,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     from lab.controller import TrackingController
     from lab.objects import object_spec
     from lab.world import World
-    from planners.mpc import MpcController, MpcSettings, Window, sample, shift
+    from planners.mpc import MpcController, MpcSettings, Window, sample
 
     cfg = cfg or proto.mpc
     mode = mode or cfg.mode

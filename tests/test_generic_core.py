@@ -14,7 +14,7 @@ from planners import plan as plan_file
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
-GENERIC = ("ocp.py", "solve.py", "problem.py", "modes.py", "plan.py", "sqp.py")
+GENERIC = ("ocp.py", "solve.py", "problem.py", "modes.py", "plan.py", "sqp.py", "mpc.py")
 #: words only a task module may use (task names, objects, task-specific constraints/parameters)
 TASK_WORDS = ("push_block", "block", "ball", "door", "finger", "ellipse", "leg", "restitution",
               "friction", "breakaway", "gap_force", "target_x", "block_x")
