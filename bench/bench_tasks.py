@@ -4,8 +4,8 @@
     .venv/bin/python bench/bench_planner.py --tasks ...        # the same, from the planner bench
 
 Per protocol: build (cached structure), cold solves from seeds 0 … S−1 (one `plan()` each, with
-the protocol's restarts), and warm re-solves from the seed-0 plan with every target parameter
-shifted by −2, −1, +1, +2 × 0.01 (m for positions, rad for angles).  Medians and p90 of the
+the protocol's restarts), and warm re-solves from the seed-0 plan with the target moved by −2,
+−1, +1, +2 cm (or 0.01 rad) along the task's way, from the outcome's start to the target.  Medians and p90 of the
 wall time, iterations, success (status solved).  The thesis's figures are quoted beside.
 """
 from __future__ import annotations
@@ -60,8 +60,10 @@ def bench(name: str, seeds: int) -> dict:
     if ref is not None:
         goal = problem.task.goal
         base = np.array([ref.task["parameters"][n] for n in goal.target_params])
+        start = np.array([ref.signals[n][0] for n in goal.final_signals])
+        along = (base - start) / max(np.linalg.norm(base - start), 1e-12)   # the task's way
         for d in SHIFTS:
-            plan = problem.plan(warm=ref, target=tuple(base + d))
+            plan = problem.plan(warm=ref, target=tuple(base + d * along))
             warm.append((plan.usable, plan.solver["solve_time_s"], plan.solver["iterations"]))
     row["warm"] = warm
     return row
