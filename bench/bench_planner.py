@@ -319,7 +319,20 @@ def main() -> None:
                     help="--methods: iteration limit of each warm (branch) solve")
     ap.add_argument("--warm-only", action="store_true",
                     help="only the warm re-solve comparison (one cold plan per experiment)")
-    args = ap.parse_args()
+    ap.add_argument("--tasks", action="store_true",
+                    help="every task's protocol, cold and warm, beside the thesis's figures "
+                         "(bench/bench_tasks.py; --seeds, default there 5)")
+    args, rest = ap.parse_known_args()
+    if args.tasks:
+        import bench_tasks
+        given = set(sys.argv)
+        sys.argv = ([sys.argv[0]] + rest
+                    + (["--seeds", str(args.seeds)] if "--seeds" in given else [])
+                    + (["--only", ",".join(args.only)] if "--only" in given else []))
+        bench_tasks.main()
+        return
+    if rest:
+        ap.error(f"unrecognized arguments: {' '.join(rest)}")
     print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
           f"python {platform.python_version()}, casadi {ca.__version__}, "
           f"cores available {len(__import__('os').sched_getaffinity(0))}")
