@@ -47,6 +47,11 @@ CONTACT_MARGIN = 0.01
 FINGER_GAINS = (0.5, 0.02)
 #: (K_p, K_d) of (4.13) on hip and knee
 LEG_GAINS = (20.0, 0.5)
+#: Coulomb coefficient of the leg's ground (foot and knee); 0 is §4.4's frictionless ground
+GROUND_FRICTION = 1.0
+#: where the ground's friction acts on the foot sphere: "contact" (a sphere rigid on the shank,
+#: slip rate of its lowest point) or "centre" (the tip, the point the plan's no-slip holds)
+FOOT_FRICTION_AT = "contact"
 #: match of the simulated final object to the plan's: metres for positions, radians for angles
 POSITION_TOL, ANGLE_TOL = 0.01, 0.05
 #: std of the initial joint offsets drawn by ``seed`` [rad] (placement error)
@@ -92,33 +97,51 @@ def _reference(plan, t: float):
 # -- contact solver ----------------------------------------------------------------------------
 @dataclass
 class Contact:
-    """One unilateral contact: gap φ [m], normal Jacobian row J (gap rate = J q̇), and whether
-    it is a tool–object contact (reported as the normal force)."""
+    """One unilateral contact: gap φ [m], normal Jacobian row J (gap rate = J q̇), whether it is
+    a tool–object contact (reported as the normal force), and optionally Coulomb friction:
+    the tangential Jacobian row Jt (slip rate = Jt q̇) and the coefficient μ."""
 
     phi: float
     J: np.ndarray
     tool: bool
     point: np.ndarray = field(default_factory=lambda: np.zeros(2))
     normal: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    Jt: np.ndarray | None = None
+    mu: float = 0.0
+
+    @property
+    def frictional(self) -> bool:
+        return self.Jt is not None and self.mu > 0.0
 
 
 def solve_impulses(Minv: np.ndarray, contacts: list[Contact], v_free: np.ndarray,
-                   dt: float) -> np.ndarray:
-    """Normal impulses p ≥ 0 ⊥ W p + r ≥ 0 (W = J M̃⁻¹ Jᵀ, r = J v_free + β φ/Δt) by projected
-    Gauss–Seidel: inelastic (zero separating speed at a closed contact)."""
-    if not contacts:
-        return np.zeros(0)
-    J = np.array([c.J for c in contacts])
+                   dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(normal, tangential) impulses by projected Gauss–Seidel on the stacked rows
+    [J; Jt] (W = [J; Jt] M̃⁻¹ [J; Jt]ᵀ): normal p ≥ 0 ⊥ J v⁺ + β φ/Δt ≥ 0 (inelastic: zero
+    separating speed at a closed contact), and for a frictional contact the tangential impulse
+    projected on the (planar) Coulomb cone, |p_t| ≤ μ p — maximal dissipation, so a contact
+    sticks (Jt v⁺ = 0) whenever the cone allows it and slides at its edge otherwise."""
+    m = len(contacts)
+    if not m:
+        return np.zeros(0), np.zeros(0)
+    fric = [i for i, c in enumerate(contacts) if c.frictional]
+    J = np.array([c.J for c in contacts] + [contacts[i].Jt for i in fric])
     W = J @ Minv @ J.T
-    r = J @ v_free + np.array([(1.0 if c.phi >= 0 else BAUMGARTE) * c.phi / dt
-                               for c in contacts])
-    p = np.zeros(len(contacts))
+    bias = np.zeros(len(J))
+    bias[:m] = [(1.0 if c.phi >= 0 else BAUMGARTE) * c.phi / dt for c in contacts]
+    r = J @ v_free + bias
+    p = np.zeros(len(J))
     for _ in range(PGS_SWEEPS):
-        for i in range(len(p)):
-            if W[i, i] <= 0:
-                continue
-            p[i] = max(0.0, p[i] - (W[i] @ p + r[i]) / W[i, i])
-    return p
+        for i in range(m):
+            if W[i, i] > 0:
+                p[i] = max(0.0, p[i] - (W[i] @ p + r[i]) / W[i, i])
+        for k, i in enumerate(fric):
+            row, cap = m + k, contacts[i].mu * p[i]
+            if W[row, row] > 0:
+                p[row] = min(cap, max(-cap, p[row] - (W[row] @ p + r[row]) / W[row, row]))
+    pt = np.zeros(m)
+    pt[fric] = p[m:]
+    return p[:m], pt
 
 
 # -- planar kinematics of the robot's chain ----------------------------------------------------
@@ -297,8 +320,11 @@ def _run(plan, n: int, nr: int, actuated: list[int], gains, q0, v0, step_dynamic
         Minv = np.linalg.inv(M)
         v_free = v + DT * (Minv @ rhs)
         contacts = contacts_of(q, cache)
-        p = solve_impulses(Minv, contacts, v_free, DT)
-        v = v_free + (Minv @ sum((pi * c.J for pi, c in zip(p, contacts)), np.zeros(n)))
+        p, pt = solve_impulses(Minv, contacts, v_free, DT)
+        gen = np.zeros(n)
+        for pi, ti, c in zip(p, pt, contacts):
+            gen += pi * c.J + (ti * c.Jt if c.frictional else 0.0)
+        v = v_free + Minv @ gen
         q = q + DT * v
         fn = sum(pi for pi, c in zip(p, contacts) if c.tool) / DT
         record(t + DT, float(fn))
@@ -412,12 +438,17 @@ def simulate_leg(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
         Jf = chain.point_jacobian(q[:3], fr, 1, foot)
         out = []
         if foot[1] - rf < CONTACT_MARGIN:                     # foot sphere on the ground
-            out.append(Contact(foot[1] - rf, np.r_[Jf[1], 0.0], tool=False,
-                               point=foot - [0, rf], normal=np.array([0.0, 1.0])))
+            low = foot - [0, rf]
+            Jt = (chain.point_jacobian(q[:3], fr, 1, low) if FOOT_FRICTION_AT == "contact"
+                  else Jf)[0]
+            out.append(Contact(foot[1] - rf, np.r_[Jf[1], 0.0], tool=False, point=low,
+                               normal=np.array([0.0, 1.0]), Jt=np.r_[Jt, 0.0],
+                               mu=GROUND_FRICTION))
         if knee[1] < CONTACT_MARGIN:                          # knee on the ground
             Jk = chain.point_jacobian(q[:3], fr, 0, knee)
             out.append(Contact(knee[1], np.r_[Jk[1], 0.0], tool=False, point=knee,
-                               normal=np.array([0.0, 1.0])))
+                               normal=np.array([0.0, 1.0]), Jt=np.r_[Jk[0], 0.0],
+                               mu=GROUND_FRICTION))
         centre = np.array([q[3], R])
         d = foot - centre
         dist = float(np.linalg.norm(d))
