@@ -15,8 +15,15 @@ contact is this module's own:
   the planner's contour parameters (4.7)–(4.11); foot sphere against ground, knee against
   ground, foot sphere against ball by centre distances;
 - **contact solver**: the inelastic LCP on the normal impulses, 0 ≤ p ⊥ J v⁺ + β φ/Δt ≥ 0
-  (β = 1 for an open gap — speculative contact —, ``BAUMGARTE`` for a penetration), solved by
-  projected Gauss–Seidel; all contacts frictionless as in (4.1) and §4.4's ground.
+  (β = 1 for an open gap — speculative contact —, ``BAUMGARTE`` for a penetration), with
+  Coulomb friction impulses |p_t| ≤ μ p on the contacts that have it, solved by projected
+  Gauss–Seidel.  The finger–ellipse and foot–ball contacts are frictionless as in (4.1).
+  The leg's ground has friction (``GROUND_FRICTION``): §4.4 plans on a frictionless ground but
+  imposes zero tangential foot velocity while the foot touches it, a condition a frictionless
+  ground cannot enforce (nothing holds the foot) — what enforces it physically is a sticking
+  contact, i.e. friction, the plan's horizontal ground force being whatever that needs
+  (inside the cone for μ = 1 unless the plan leans steeply); a frictionless sim lets the foot
+  slide where the plan holds it.
 
 The joints follow the thesis's tracking law (4.13), τ = τ_opt,k + K_p (q_opt − q) + K_d (q̇_opt − q̇)
 with τ_opt held over each plan interval (4.14) and q_opt, q̇_opt interpolated linearly (4.15);
@@ -414,7 +421,8 @@ ROLLING_FACTOR = 7.0 / 5.0          # (5.26): solid ball rolling without slip
 
 def simulate_leg(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
     """Forward simulation of a leg_kick plan (§4.4): body free on its vertical rail, hip and knee
-    under (4.13), frictionless ground under the foot sphere and the knee, the ball rolling."""
+    under (4.13), the ground under the foot sphere and the knee with Coulomb friction
+    ``GROUND_FRICTION`` (the physical model of §4.4's no-slip foot), the ball rolling."""
     from planners.tasks.leg_kick import LegKickConfig, leg_chain
     cfg = _config(plan, LegKickConfig, task_cfg)
     chain = _Chain(leg_chain(cfg))

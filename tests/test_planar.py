@@ -135,13 +135,34 @@ def test_inelastic_impulse_conserves_momentum_and_stops_the_approach():
     Minv = np.diag([1.0, 1 / 3.0])
     c = ps.Contact(0.0, np.array([-1.0, 1.0]), tool=True)     # gap rate = v2 − v1
     v = np.array([2.0, 0.0])
-    p = ps.solve_impulses(Minv, [c], v, ps.DT)
+    p, pt = ps.solve_impulses(Minv, [c], v, ps.DT)
     v_after = v + Minv @ (c.J * p[0])
     assert v_after[1] - v_after[0] == pytest.approx(0.0, abs=1e-9)          # inelastic
     assert v_after @ [1.0, 3.0] == pytest.approx(2.0, abs=1e-9)             # momentum
-    assert p[0] == pytest.approx(1.5, abs=1e-9)
+    assert p[0] == pytest.approx(1.5, abs=1e-9) and pt[0] == 0.0            # frictionless
     # separating: no impulse
-    assert ps.solve_impulses(Minv, [c], -v, ps.DT)[0] == 0.0
+    assert ps.solve_impulses(Minv, [c], -v, ps.DT)[0][0] == 0.0
+
+
+@pytest.mark.parametrize("vx, mu, slides", [(0.05, 1.0, False), (1.0, 1.0, True),
+                                             (1.0, 0.5, True)])
+def test_coulomb_friction_sticks_inside_the_cone_and_slides_on_its_edge(vx, mu, slides):
+    """A 2 kg point landing at 0.1 m/s on the ground, moving along it at vx: the inelastic
+    normal impulse is m·0.1; the friction impulse stops the slip if that needs at most μ times
+    it (stick), else it is exactly −μ p_n and the point keeps sliding (max. dissipation)."""
+    m = 2.0
+    Minv = np.eye(2) / m
+    c = ps.Contact(0.0, np.array([0.0, 1.0]), tool=False, Jt=np.array([1.0, 0.0]), mu=mu)
+    v = np.array([vx, -0.1])
+    p, pt = ps.solve_impulses(Minv, [c], v, ps.DT)
+    v_after = v + Minv @ (p[0] * c.J + pt[0] * c.Jt)
+    assert p[0] == pytest.approx(m * 0.1, abs=1e-9) and v_after[1] == pytest.approx(0.0, abs=1e-9)
+    assert abs(pt[0]) <= mu * p[0] + 1e-12
+    if slides:
+        assert pt[0] == pytest.approx(-mu * p[0], abs=1e-9)
+        assert v_after[0] == pytest.approx(vx - mu * 0.1, abs=1e-9)
+    else:
+        assert v_after[0] == pytest.approx(0.0, abs=1e-9) and pt[0] == pytest.approx(-m * vx)
 
 
 def _guess_plan(task, cfg):
