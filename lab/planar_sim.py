@@ -56,9 +56,6 @@ FINGER_GAINS = (0.5, 0.02)
 LEG_GAINS = (20.0, 0.5)
 #: Coulomb coefficient of the leg's ground (foot and knee); 0 is §4.4's frictionless ground
 GROUND_FRICTION = 1.0
-#: where the ground's friction acts on the foot sphere: "contact" (a sphere rigid on the shank,
-#: slip rate of its lowest point) or "centre" (the tip, the point the plan's no-slip holds)
-FOOT_FRICTION_AT = "contact"
 #: match of the simulated final object to the plan's: metres for positions, radians for angles
 POSITION_TOL, ANGLE_TOL = 0.01, 0.05
 #: std of the initial joint offsets drawn by ``seed`` [rad] (placement error)
@@ -447,8 +444,7 @@ def simulate_leg(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
         out = []
         if foot[1] - rf < CONTACT_MARGIN:                     # foot sphere on the ground
             low = foot - [0, rf]
-            Jt = (chain.point_jacobian(q[:3], fr, 1, low) if FOOT_FRICTION_AT == "contact"
-                  else Jf)[0]
+            Jt = chain.point_jacobian(q[:3], fr, 1, low)[0]   # slip of the sphere's lowest point
             out.append(Contact(foot[1] - rf, np.r_[Jf[1], 0.0], tool=False, point=low,
                                normal=np.array([0.0, 1.0]), Jt=np.r_[Jt, 0.0],
                                mu=GROUND_FRICTION))
