@@ -52,8 +52,13 @@ PGS_SWEEPS = 60
 CONTACT_MARGIN = 0.01
 #: (K_p [N·m/rad], K_d [N·m·s/rad]) of (4.13) on each finger joint
 FINGER_GAINS = (0.5, 0.02)
-#: (K_p, K_d) of (4.13) on hip and knee
-LEG_GAINS = (20.0, 0.5)
+#: (K_p, K_d) of (4.13) on hip and knee.  Measured with GROUND_FRICTION = 1 on the
+#: leg_kick protocol's plans: seed 1 (ground force ≤ 48 N) ends 0.0 mm from the plan and
+#: stays within 4.7 mm all the way with (50, 1), +6.4 cm with (20, 0.5); the seed-0 plan
+#: (a 101 N one-interval push-off) is not reproduced by any gains (−26.6 cm at (20, 0.5),
+#: +8.2 cm at (50, 1), ends in ±1 cm only at a zero crossing near (300, 5) with the ball 5 cm
+#: off midway and the body 14 cm off)
+LEG_GAINS = (50.0, 1.0)
 #: Coulomb coefficient of the leg's ground (foot and knee); 0 is §4.4's frictionless ground
 GROUND_FRICTION = 1.0
 #: match of the simulated final object to the plan's: metres for positions, radians for angles

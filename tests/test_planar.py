@@ -228,6 +228,7 @@ def test_forward_sim_of_the_leg_plan(leg_plan):
     assert out.final[0] > cfg.ball_start + 0.5 * (cfg.target_x - cfg.ball_start)   # kicked
     if not abs(out.final_error[0]) <= ps.POSITION_TOL:
         pytest.xfail(f"forward sim ends {out.final_error[0]:+.3f} m from the plan (issue 10 "
-                     "asks ≤ 1 cm): open — the plan's leg motion before the kick is not "
-                     "reproduced (see the report of the planar branch)")
+                     "asks ≤ 1 cm): open — the plan pushes off the ground in single "
+                     "intervals (λ_g up to 100 N while the foot rises), which no time-stepping "
+                     "contact gives; see lab/planar_sim.py LEG_GAINS for the measurements")
     assert out.ok
