@@ -8,6 +8,12 @@
 #     4.6 N interval; sim ball 0.55 m/s vs 0.43 planned, ends +10.5 cm; 170 s, 8 attempts;
 #   + max_ball_force 1.5 N, impact_speed 0.1 (a push over 4 intervals): +4.4 cm, 129 s;
 #   + substeps 2 (this protocol): −4.9 cm, 32 s (3 attempts).
+#   then (the sim's ground given Coulomb friction μ = 1, the physical model of the plan's
+#   no-slip foot; hip/knee gains (50, 1)): seed 0 +8.2 cm (frictionless with gains (20, 0.5):
+#   −4.9 cm; μ = 1 with (20, 0.5): −26.6 cm); seed 1 0.0 mm (within 4.7 mm all the way);
+#   seed 2's plan is infeasible.  Plan-side, from seed 0: max_contact_force 30, 45, 70 N,
+#   substeps 4, a lift-off speed bound λ_g,k (v_l − γ_g,k+1) ≥ 0 with v_l 0.2, 0.5 m/s: none
+#   solved.
 # Open: the plans push off the ground impulsively (λ_g up to 100 N in one interval and the foot
 # leaving at 1–1.5 m/s at the next stage), which the inelastic ground of the sim does not give
 # back, so the leg reaches the ball 2–3 intervals early; (4.19) on the ground as well
