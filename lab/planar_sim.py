@@ -524,7 +524,7 @@ def frames_finger(plan, n_frames: int = 6, task_cfg=None):
         if lam[k] > 1e-3:
             phi, n, p_l, p_o, _ = ellipse_separation(*bodies[1], c3, A3)
             _arrow(ax, p_o, n, lam[k], scale, "#dd8452")
-        ax.set_title(f"t = {float(plan.t[k]):.2f} s\nλ = {lam[k]:.2f} N", fontsize=8)
+        ax.set_title(f"t = {float(plan.t[k]):.2f} s\nλ = {max(lam[k], 0.0):.2f} N", fontsize=8)
         ax.set_aspect("equal")
         r = max(cfg.base[1] + 0.05, a3 + 0.05, 4 * cfg.link_semi_axes[0])
         ax.set_xlim(-r, r)
@@ -564,7 +564,7 @@ def frames_leg(plan, n_frames: int = 6, task_cfg=None):
         _arrow(ax, foot - [0, rf], (0.0, 1.0), lam_g[k], scale, "#8172b2")
         n = (centre - foot) / max(np.linalg.norm(centre - foot), 1e-12)
         _arrow(ax, centre - R * n, n, lam_b[k], scale, "#dd8452")
-        ax.set_title(f"t = {float(plan.t[k]):.2f} s\nλ_b = {lam_b[k]:.1f} N", fontsize=8)
+        ax.set_title(f"t = {float(plan.t[k]):.2f} s\nλ_b = {max(lam_b[k], 0.0):.1f} N", fontsize=8)
         ax.set_aspect("equal")
         ax.set_xlim(-0.25, x_hi)
         ax.set_ylim(-0.02, cfg.body_height_range[1] + 0.05)
