@@ -27,9 +27,9 @@ contact is this module's own:
 
 The joints follow the thesis's tracking law (4.13), τ = τ_opt,k + K_p (q_opt − q) + K_d (q̇_opt − q̇)
 with τ_opt held over each plan interval (4.14) and q_opt, q̇_opt interpolated linearly (4.15);
-gains ``FINGER_GAINS``, ``LEG_GAINS`` (per actuated joint), chosen small beside the links'
-inertia so that the object motion comes from the planned torques and the contact, not from
-a stiff position servo.  The objects: E3 is a uniform elliptical plate on a damped hinge; the
+gains ``FINGER_GAINS``, ``LEG_GAINS`` (per actuated joint), kept low so that the object
+motion comes from the planned torques and the contact, not from a stiff position servo (the
+leg's measured against its plans, see ``LEG_GAINS``).  The objects: E3 is a uniform elliptical plate on a damped hinge; the
 ball rolls without slip, so its centre moves as a mass 7m/5 under a force through it ((5.26);
 it stays on the ground).
 """
