@@ -15,14 +15,21 @@ contact is this module's own:
   the planner's contour parameters (4.7)–(4.11); foot sphere against ground, knee against
   ground, foot sphere against ball by centre distances;
 - **contact solver**: the inelastic LCP on the normal impulses, 0 ≤ p ⊥ J v⁺ + β φ/Δt ≥ 0
-  (β = 1 for an open gap — speculative contact —, ``BAUMGARTE`` for a penetration), solved by
-  projected Gauss–Seidel; all contacts frictionless as in (4.1) and §4.4's ground.
+  (β = 1 for an open gap — speculative contact —, ``BAUMGARTE`` for a penetration), with
+  Coulomb friction impulses |p_t| ≤ μ p on the contacts that have it, solved by projected
+  Gauss–Seidel.  The finger–ellipse and foot–ball contacts are frictionless as in (4.1).
+  The leg's ground has friction (``GROUND_FRICTION``): §4.4 plans on a frictionless ground but
+  imposes zero tangential foot velocity while the foot touches it, a condition a frictionless
+  ground cannot enforce (nothing holds the foot) — what enforces it physically is a sticking
+  contact, i.e. friction, the plan's horizontal ground force being whatever that needs
+  (inside the cone for μ = 1 unless the plan leans steeply); a frictionless sim lets the foot
+  slide where the plan holds it.
 
 The joints follow the thesis's tracking law (4.13), τ = τ_opt,k + K_p (q_opt − q) + K_d (q̇_opt − q̇)
 with τ_opt held over each plan interval (4.14) and q_opt, q̇_opt interpolated linearly (4.15);
-gains ``FINGER_GAINS``, ``LEG_GAINS`` (per actuated joint), chosen small beside the links'
-inertia so that the object motion comes from the planned torques and the contact, not from
-a stiff position servo.  The objects: E3 is a uniform elliptical plate on a damped hinge; the
+gains ``FINGER_GAINS``, ``LEG_GAINS`` (per actuated joint), kept low so that the object
+motion comes from the planned torques and the contact, not from a stiff position servo (the
+leg's measured against its plans, see ``LEG_GAINS``).  The objects: E3 is a uniform elliptical plate on a damped hinge; the
 ball rolls without slip, so its centre moves as a mass 7m/5 under a force through it ((5.26);
 it stays on the ground).
 """
@@ -45,8 +52,15 @@ PGS_SWEEPS = 60
 CONTACT_MARGIN = 0.01
 #: (K_p [N·m/rad], K_d [N·m·s/rad]) of (4.13) on each finger joint
 FINGER_GAINS = (0.5, 0.02)
-#: (K_p, K_d) of (4.13) on hip and knee
-LEG_GAINS = (20.0, 0.5)
+#: (K_p, K_d) of (4.13) on hip and knee.  Measured with GROUND_FRICTION = 1 on the
+#: leg_kick protocol's plans: seed 1 (ground force ≤ 48 N) ends 0.0 mm from the plan and
+#: stays within 4.7 mm all the way with (50, 1), +6.4 cm with (20, 0.5); the seed-0 plan
+#: (a 101 N one-interval push-off) is not reproduced by any gains (−26.6 cm at (20, 0.5),
+#: +8.2 cm at (50, 1), ends in ±1 cm only at a zero crossing near (300, 5) with the ball 5 cm
+#: off midway and the body 14 cm off)
+LEG_GAINS = (50.0, 1.0)
+#: Coulomb coefficient of the leg's ground (foot and knee); 0 is §4.4's frictionless ground
+GROUND_FRICTION = 1.0
 #: match of the simulated final object to the plan's: metres for positions, radians for angles
 POSITION_TOL, ANGLE_TOL = 0.01, 0.05
 #: std of the initial joint offsets drawn by ``seed`` [rad] (placement error)
@@ -92,33 +106,51 @@ def _reference(plan, t: float):
 # -- contact solver ----------------------------------------------------------------------------
 @dataclass
 class Contact:
-    """One unilateral contact: gap φ [m], normal Jacobian row J (gap rate = J q̇), and whether
-    it is a tool–object contact (reported as the normal force)."""
+    """One unilateral contact: gap φ [m], normal Jacobian row J (gap rate = J q̇), whether it is
+    a tool–object contact (reported as the normal force), and optionally Coulomb friction:
+    the tangential Jacobian row Jt (slip rate = Jt q̇) and the coefficient μ."""
 
     phi: float
     J: np.ndarray
     tool: bool
     point: np.ndarray = field(default_factory=lambda: np.zeros(2))
     normal: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    Jt: np.ndarray | None = None
+    mu: float = 0.0
+
+    @property
+    def frictional(self) -> bool:
+        return self.Jt is not None and self.mu > 0.0
 
 
 def solve_impulses(Minv: np.ndarray, contacts: list[Contact], v_free: np.ndarray,
-                   dt: float) -> np.ndarray:
-    """Normal impulses p ≥ 0 ⊥ W p + r ≥ 0 (W = J M̃⁻¹ Jᵀ, r = J v_free + β φ/Δt) by projected
-    Gauss–Seidel: inelastic (zero separating speed at a closed contact)."""
-    if not contacts:
-        return np.zeros(0)
-    J = np.array([c.J for c in contacts])
+                   dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(normal, tangential) impulses by projected Gauss–Seidel on the stacked rows
+    [J; Jt] (W = [J; Jt] M̃⁻¹ [J; Jt]ᵀ): normal p ≥ 0 ⊥ J v⁺ + β φ/Δt ≥ 0 (inelastic: zero
+    separating speed at a closed contact), and for a frictional contact the tangential impulse
+    projected on the (planar) Coulomb cone, |p_t| ≤ μ p — maximal dissipation, so a contact
+    sticks (Jt v⁺ = 0) whenever the cone allows it and slides at its edge otherwise."""
+    m = len(contacts)
+    if not m:
+        return np.zeros(0), np.zeros(0)
+    fric = [i for i, c in enumerate(contacts) if c.frictional]
+    J = np.array([c.J for c in contacts] + [contacts[i].Jt for i in fric])
     W = J @ Minv @ J.T
-    r = J @ v_free + np.array([(1.0 if c.phi >= 0 else BAUMGARTE) * c.phi / dt
-                               for c in contacts])
-    p = np.zeros(len(contacts))
+    bias = np.zeros(len(J))
+    bias[:m] = [(1.0 if c.phi >= 0 else BAUMGARTE) * c.phi / dt for c in contacts]
+    r = J @ v_free + bias
+    p = np.zeros(len(J))
     for _ in range(PGS_SWEEPS):
-        for i in range(len(p)):
-            if W[i, i] <= 0:
-                continue
-            p[i] = max(0.0, p[i] - (W[i] @ p + r[i]) / W[i, i])
-    return p
+        for i in range(m):
+            if W[i, i] > 0:
+                p[i] = max(0.0, p[i] - (W[i] @ p + r[i]) / W[i, i])
+        for k, i in enumerate(fric):
+            row, cap = m + k, contacts[i].mu * p[i]
+            if W[row, row] > 0:
+                p[row] = min(cap, max(-cap, p[row] - (W[row] @ p + r[row]) / W[row, row]))
+    pt = np.zeros(m)
+    pt[fric] = p[m:]
+    return p[:m], pt
 
 
 # -- planar kinematics of the robot's chain ----------------------------------------------------
@@ -297,8 +329,11 @@ def _run(plan, n: int, nr: int, actuated: list[int], gains, q0, v0, step_dynamic
         Minv = np.linalg.inv(M)
         v_free = v + DT * (Minv @ rhs)
         contacts = contacts_of(q, cache)
-        p = solve_impulses(Minv, contacts, v_free, DT)
-        v = v_free + (Minv @ sum((pi * c.J for pi, c in zip(p, contacts)), np.zeros(n)))
+        p, pt = solve_impulses(Minv, contacts, v_free, DT)
+        gen = np.zeros(n)
+        for pi, ti, c in zip(p, pt, contacts):
+            gen += pi * c.J + (ti * c.Jt if c.frictional else 0.0)
+        v = v_free + Minv @ gen
         q = q + DT * v
         fn = sum(pi for pi, c in zip(p, contacts) if c.tool) / DT
         record(t + DT, float(fn))
@@ -388,7 +423,8 @@ ROLLING_FACTOR = 7.0 / 5.0          # (5.26): solid ball rolling without slip
 
 def simulate_leg(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
     """Forward simulation of a leg_kick plan (§4.4): body free on its vertical rail, hip and knee
-    under (4.13), frictionless ground under the foot sphere and the knee, the ball rolling."""
+    under (4.13), the ground under the foot sphere and the knee with Coulomb friction
+    ``GROUND_FRICTION`` (the physical model of §4.4's no-slip foot), the ball rolling."""
     from planners.tasks.leg_kick import LegKickConfig, leg_chain
     cfg = _config(plan, LegKickConfig, task_cfg)
     chain = _Chain(leg_chain(cfg))
@@ -412,12 +448,16 @@ def simulate_leg(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
         Jf = chain.point_jacobian(q[:3], fr, 1, foot)
         out = []
         if foot[1] - rf < CONTACT_MARGIN:                     # foot sphere on the ground
-            out.append(Contact(foot[1] - rf, np.r_[Jf[1], 0.0], tool=False,
-                               point=foot - [0, rf], normal=np.array([0.0, 1.0])))
+            low = foot - [0, rf]
+            Jt = chain.point_jacobian(q[:3], fr, 1, low)[0]   # slip of the sphere's lowest point
+            out.append(Contact(foot[1] - rf, np.r_[Jf[1], 0.0], tool=False, point=low,
+                               normal=np.array([0.0, 1.0]), Jt=np.r_[Jt, 0.0],
+                               mu=GROUND_FRICTION))
         if knee[1] < CONTACT_MARGIN:                          # knee on the ground
             Jk = chain.point_jacobian(q[:3], fr, 0, knee)
             out.append(Contact(knee[1], np.r_[Jk[1], 0.0], tool=False, point=knee,
-                               normal=np.array([0.0, 1.0])))
+                               normal=np.array([0.0, 1.0]), Jt=np.r_[Jk[0], 0.0],
+                               mu=GROUND_FRICTION))
         centre = np.array([q[3], R])
         d = foot - centre
         dist = float(np.linalg.norm(d))
@@ -484,7 +524,7 @@ def frames_finger(plan, n_frames: int = 6, task_cfg=None):
         if lam[k] > 1e-3:
             phi, n, p_l, p_o, _ = ellipse_separation(*bodies[1], c3, A3)
             _arrow(ax, p_o, n, lam[k], scale, "#dd8452")
-        ax.set_title(f"t = {float(plan.t[k]):.2f} s\nλ = {lam[k]:.2f} N", fontsize=8)
+        ax.set_title(f"t = {float(plan.t[k]):.2f} s\nλ = {max(lam[k], 0.0):.2f} N", fontsize=8)
         ax.set_aspect("equal")
         r = max(cfg.base[1] + 0.05, a3 + 0.05, 4 * cfg.link_semi_axes[0])
         ax.set_xlim(-r, r)
@@ -524,7 +564,7 @@ def frames_leg(plan, n_frames: int = 6, task_cfg=None):
         _arrow(ax, foot - [0, rf], (0.0, 1.0), lam_g[k], scale, "#8172b2")
         n = (centre - foot) / max(np.linalg.norm(centre - foot), 1e-12)
         _arrow(ax, centre - R * n, n, lam_b[k], scale, "#dd8452")
-        ax.set_title(f"t = {float(plan.t[k]):.2f} s\nλ_b = {lam_b[k]:.1f} N", fontsize=8)
+        ax.set_title(f"t = {float(plan.t[k]):.2f} s\nλ_b = {max(lam_b[k], 0.0):.1f} N", fontsize=8)
         ax.set_aspect("equal")
         ax.set_xlim(-0.25, x_hi)
         ax.set_ylim(-0.02, cfg.body_height_range[1] + 0.05)
