@@ -32,6 +32,7 @@ from planners.objects.door import (DoorGeometry, coast_angle, door_acceleration,
 from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded, complementarity,
                           eq, stack_bounds)
 from planners.robot import RobotModel
+from planners.tasks import arm_cost
 from planners.tasks.open_door_config import DoorConfig, OpenDoorConfig  # noqa: F401
 
 
@@ -49,9 +50,7 @@ class OpenDoor:
                        "door_face": ("door_width", "door_height")}
 
     def __init__(self, robot: RobotModel, config: OpenDoorConfig, q_start, tool_radius: float):
-        if len(config.torque_weights) != robot.nq:
-            raise ValueError(f"torque_weights has {len(config.torque_weights)} entries, "
-                             f"the robot has {robot.nq} actuated joints")
+        arm_cost.check_weights(config, robot)
         self.robot, self.config = robot, config
         self.q_start = np.asarray(q_start, float)
         self.tool_radius = float(tool_radius)
@@ -64,8 +63,7 @@ class OpenDoor:
              "eps_n", "restitution", "theta_target", "theta_window", "terminal_weight",
              "force_weight", "h",
              "tool_radius", "min_tool_height")
-            + tuple(f"torque_cost_{i}" for i in range(nr))
-            + tuple(f"velocity_cost_{i}" for i in range(nr)))
+            + arm_cost.param_names(nr))
         q, p = ca.SX.sym("q", nr + 1), self.params.symbols()
         self.gap_p = ca.Function("phi", [q, p], [self._gap(q, p)])
         self.jn_p = ca.Function("J_N", [q, p], [ca.jacobian(self._gap(q, p), q)])  # ∂φ/∂q, AD
@@ -174,10 +172,7 @@ class OpenDoor:
         plus w_λ λ² (not in the thesis): without it, plans that hit the door several times,
         some of them near the hinge where a push turns it little, cost as little as one push,
         and each extra impact is one more the tracked arm must hit as planned."""
-        R = ca.vertcat(*[self._p(p, f"torque_cost_{i}") for i in range(self.nr)])
-        Q = ca.vertcat(*[self._p(p, f"velocity_cost_{i}") for i in range(self.nr)])
-        v_r = s.v[:self.nr]
-        return (ca.dot(R * s.tau, s.tau) + ca.dot(Q * v_r, v_r)
+        return (arm_cost.effort(self.params, self.nr, s, p)
                 + self._p(p, "force_weight") * s.lam[0] ** 2)
 
     def terminal_cost(self, s: Stage, p):
@@ -213,12 +208,7 @@ class OpenDoor:
                   "terminal_weight": c.terminal_weight, "force_weight": c.force_weight,
                   "h": c.horizon / (c.stages - 1),          # thesis §5.2: h = T / (N − 1)
                   "tool_radius": self.tool_radius, "min_tool_height": c.min_tool_height}
-        R = np.broadcast_to(np.asarray(c.torque_weights, float) / np.asarray(r.tau_max) ** 2,
-                            (self.nr,))
-        Q = np.broadcast_to(np.asarray(c.velocity_weights, float) / np.asarray(r.v_max) ** 2,
-                            (self.nr,))
-        values.update({f"torque_cost_{i}": float(R[i]) for i in range(self.nr)})
-        values.update({f"velocity_cost_{i}": float(Q[i]) for i in range(self.nr)})
+        values.update(arm_cost.values(c, r))
         values.update(overrides)
         return values
 

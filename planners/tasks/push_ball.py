@@ -19,6 +19,7 @@ from planners.objects import ball as B
 from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded,
                           complementarity, eq, stack_bounds)
 from planners.robot import RobotModel
+from planners.tasks import arm_cost
 from planners.tasks.push_ball_config import BallConfig, PushBallConfig  # noqa: F401
 
 
@@ -36,9 +37,7 @@ class PushBall:
     force_name = "lam"
 
     def __init__(self, robot: RobotModel, config: PushBallConfig, q_start, tool_radius: float):
-        if len(config.torque_weights) != robot.nq:
-            raise ValueError(f"torque_weights has {len(config.torque_weights)} entries, "
-                             f"the robot has {robot.nq} actuated joints")
+        arm_cost.check_weights(config, robot)
         self.robot, self.config = robot, config
         self.q_start = np.asarray(q_start, float)
         self.tool_radius = float(tool_radius)
@@ -53,8 +52,7 @@ class PushBall:
             ("mass", "radius", "direction", "eps_n", "restitution", "target_x", "target_y",
              "window", "terminal_weight", "h", "tool_radius", "min_tool_height",
              "max_final_speed")
-            + tuple(f"torque_cost_{i}" for i in range(nr))
-            + tuple(f"velocity_cost_{i}" for i in range(nr)))
+            + arm_cost.param_names(nr))
         q, p = ca.SX.sym("q", nr + 2), self.params.symbols()
         self.gap_p = ca.Function("phi", [q, p], [self._gap(q, p)])
         self.jn_p = ca.Function("J_N", [q, p], [ca.jacobian(self._gap(q, p), q)])  # ∂φ/∂q, AD
@@ -178,10 +176,7 @@ class PushBall:
 
     def stage_cost(self, s: Stage, p):
         """(5.14): normalised torques and wrist velocities (weights/limits² from parameters)."""
-        R = ca.vertcat(*[self._p(p, f"torque_cost_{i}") for i in range(self.nr)])
-        Q = ca.vertcat(*[self._p(p, f"velocity_cost_{i}") for i in range(self.nr)])
-        v_r = s.v[:self.nr]
-        return ca.dot(R * s.tau, s.tau) + ca.dot(Q * v_r, v_r)
+        return arm_cost.effort(self.params, self.nr, s, p)
 
     def terminal_cost(self, s: Stage, p):
         """w ‖c_N − target‖²: the plan lands on the request, not on the window's edge."""
@@ -215,12 +210,7 @@ class PushBall:
                   "h": c.horizon / (c.stages - 1),         # thesis §5.2: h = T / (N − 1)
                   "tool_radius": self.tool_radius, "min_tool_height": c.min_tool_height,
                   "max_final_speed": c.max_final_speed}
-        R = np.broadcast_to(np.asarray(c.torque_weights, float) / np.asarray(r.tau_max) ** 2,
-                            (self.nr,))
-        Q = np.broadcast_to(np.asarray(c.velocity_weights, float) / np.asarray(r.v_max) ** 2,
-                            (self.nr,))
-        values.update({f"torque_cost_{i}": float(R[i]) for i in range(self.nr)})
-        values.update({f"velocity_cost_{i}": float(Q[i]) for i in range(self.nr)})
+        values.update(arm_cost.values(c, r))
         values.update(overrides)
         return values
 

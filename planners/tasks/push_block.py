@@ -14,6 +14,7 @@ from planners.objects.block import GRAVITY, Block, push_normal
 from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded,
                           complementarity, eq, stack_bounds)
 from planners.robot import RobotModel
+from planners.tasks import arm_cost
 from planners.tasks.push_block_config import BlockConfig, PushBlockConfig  # noqa: F401
 
 
@@ -33,9 +34,7 @@ class PushBlock:
     force_name = "lam"
 
     def __init__(self, robot: RobotModel, config: PushBlockConfig, q_start, tool_radius: float):
-        if len(config.torque_weights) != robot.nq:
-            raise ValueError(f"torque_weights has {len(config.torque_weights)} entries, "
-                             f"the robot has {robot.nq} actuated joints")
+        arm_cost.check_weights(config, robot)
         self.robot, self.config = robot, config
         self.q_start = np.asarray(q_start, float)
         self.block = Block(*config.block.size)
@@ -56,8 +55,7 @@ class PushBlock:
             ("mu_s", "mass", "eps_n", "restitution", "target_x", "target_y", "window",
              "terminal_weight", "h", "length", "width", "height", "tool_radius",
              "min_tool_height")
-            + tuple(f"torque_cost_{i}" for i in range(nr))
-            + tuple(f"velocity_cost_{i}" for i in range(nr)))
+            + arm_cost.param_names(nr))
         q, p = ca.SX.sym("q", nr + 3), self.params.symbols()
         self.gap_p = ca.Function("phi", [q, p], [self._gap(q, p)])
         self.gap_fn = ca.Function("phi", [q], [self.gap_p(q, self.params.vector(
@@ -197,10 +195,7 @@ class PushBlock:
 
     def stage_cost(self, s: Stage, p):
         """(5.14): normalised torques and wrist velocities (weights/limits² from parameters)."""
-        R = ca.vertcat(*[self._p(p, f"torque_cost_{i}") for i in range(self.nr)])
-        Q = ca.vertcat(*[self._p(p, f"velocity_cost_{i}") for i in range(self.nr)])
-        v_r = s.v[:self.nr]
-        return ca.dot(R * s.tau, s.tau) + ca.dot(Q * v_r, v_r)
+        return arm_cost.effort(self.params, self.nr, s, p)
 
     def terminal_cost(self, s: Stage, p):
         """Where the plan lands: w ‖c_N − target‖², so plans land on the request, not the edge."""
@@ -234,12 +229,7 @@ class PushBlock:
                   "length": self.block.length, "width": self.block.width,
                   "height": self.block.height, "tool_radius": self.contact.radius,
                   "min_tool_height": c.min_tool_height}
-        R = np.broadcast_to(np.asarray(c.torque_weights, float) / np.asarray(r.tau_max) ** 2,
-                            (self.nr,))
-        Q = np.broadcast_to(np.asarray(c.velocity_weights, float) / np.asarray(r.v_max) ** 2,
-                            (self.nr,))
-        values.update({f"torque_cost_{i}": float(R[i]) for i in range(self.nr)})
-        values.update({f"velocity_cost_{i}": float(Q[i]) for i in range(self.nr)})
+        values.update(arm_cost.values(c, r))
         values.update(overrides)
         return values
 
