@@ -395,7 +395,13 @@ def cmd_report(args) -> int:
     if all(W.is_sweep_dir(d) for d in args.run_dirs):
         print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))
         return 0
-    from lab import sim_report
+    from lab import mpc_report, sim_report
+    if all(mpc_report.recordings([d]) for d in args.run_dirs):    # `lab mpc` recordings
+        first = Path(args.run_dirs[0])
+        out = (Path(args.out) if args.out else first.parent / f"{first.stem}-report"
+               if first.is_file() else first / "report")
+        print(mpc_report.build(args.run_dirs, out))
+        return 0
     if any(sim_report.is_sim_dir(d) for d in args.run_dirs):     # folders of `lab sim --out`
         if len(args.run_dirs) != 1 or args.out:
             raise ConfigError("lab report", "RUN_DIR", "a `lab sim --out` folder is reported "
@@ -511,7 +517,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Reads only the MCAP files of each run folder; prints the "
                                    "path of the HTML report. Exit 2: bad input.")
     r.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/ "
-                   "(or sweep folders data/sweeps/<UTC>-<protocol>-<mode>/)")
+                   "(or sweep folders data/sweeps/<UTC>-<protocol>-<mode>/, a `lab sim --out` "
+                   "folder, or `lab mpc` recordings: *.mcap files or data/runs/mpc/)")
     r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/, or "
                                                 "report-<UTC>/ next to the first of several)")
     r.set_defaults(func=cmd_report)

@@ -12,11 +12,12 @@ import numpy as np
 
 def comparison(outcomes: dict, joint: int = 1):
     """``outcomes``: mode name → :class:`lab.mpc.MpcOutcome`; returns a matplotlib Figure."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    fig, ax = plt.subplots(5, 1, figsize=(8, 13), sharex=False)
+    fig = Figure(figsize=(8, 13))          # no pyplot: no global backend, nothing kept open
+    FigureCanvasAgg(fig)
+    ax = fig.subplots(5, 1, sharex=False)
     for mode, out in outcomes.items():
         if out.steps:
             t = [s["t"] for s in out.steps]

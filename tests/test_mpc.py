@@ -225,6 +225,22 @@ def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
     topics = {m[0] for m in read_messages(tmp_path / "run.mcap")}
     assert {"/mpc/step", "/mpc/torque", "/joint_states", "/object/pose"} <= topics
 
+    # `lab report` of the recordings alone: the modes side by side (Figs 5.16–5.18)
+    from lab import mpc_report
+    assert cli.main(["mpc", str(REPO / "protocols" / "exp2.yaml"), "--json", "--latency-ms",
+                     "0", "--mode", "open_loop_pd", "--plan",
+                     str(REPO / "tests" / "data" / "exp2_v1.plan.json"),
+                     "--mcap", str(tmp_path / "open.mcap")]) in (0, 1)
+    capsys.readouterr()
+    rec = mpc_report.read(tmp_path / "run.mcap")
+    assert len(rec.steps) == 39 and rec.mode == "nmpc_pd" and rec.summary["steps"] == 39
+    assert rec.q.shape == rec.q_ref.shape == (len(rec.t), 5)
+    assert rec.summary["error_m"] == pytest.approx(doc["error_m"])
+    assert cli.main(["report", str(tmp_path)]) == 0
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert page.count("<img") == 1 and "open_loop_pd" in page and "nmpc_pd" in page
+    assert (tmp_path / "report" / "mpc_exp2_none.png").stat().st_size > 20_000
+
 
 @pytest.mark.slow
 def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses():
