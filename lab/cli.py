@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from datetime import datetime, timezone
@@ -56,6 +57,28 @@ def _json(doc) -> str:
     """One JSON object for stdout: NaN and infinities as null (bare NaN is not JSON)."""
     from planners.plan import plain
     return json.dumps(plain(doc), allow_nan=False)
+
+
+def _seed(text: str) -> int:
+    """argparse type of every --seed: a whole number ≥ 0 (numpy's generators take no other)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number ≥ 0") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value}: expected a whole number ≥ 0")
+    return value
+
+
+def _milliseconds(text: str) -> float:
+    """argparse type of a duration in ms: a finite number ≥ 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number of ms ≥ 0")
+    return value
 
 
 def cmd_plan(args) -> int:
@@ -144,7 +167,6 @@ def cmd_friction_id(args) -> int:
 
 def _check_friction_args(args) -> None:
     """`lab friction-id` flags, checked before the first question (exit 2)."""
-    import math
 
     def bad(flag, message):
         raise ConfigError("lab friction-id", flag, message)
@@ -294,8 +316,6 @@ def cmd_mpc(args) -> int:
     if args.disturb:
         cfg = _replace(cfg, disturbance=args.disturb)
     if args.latency_ms is not None:
-        if args.latency_ms < 0:
-            raise ConfigError("lab mpc", "--latency-ms", f"{args.latency_ms} < 0")
         cfg = _replace(cfg, latency="fixed", fixed_latency_ms=args.latency_ms)
     proto = _replace(proto, mpc=cfg)
     mcap = Path(args.mcap) if args.mcap else (
@@ -473,7 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plan", help="solve the contact-implicit plan of a protocol")
     p.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
     p.add_argument("--out", help="plan file to write (default data/plans/<name>-<UTC>.plan.json)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random initial guesses")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the random initial guesses")
     p.add_argument("--warm", metavar="PLAN", help="warm-start from a stored plan")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--mcap", metavar="PATH", help="also write the plan as an MCAP for "
@@ -494,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim: pull the simulated block instead of asking for readings")
     f.add_argument("--sim-mu", type=float, default=0.13, help="true μ_s of the simulated table")
     f.add_argument("--pulls", type=int, default=5, help="pulls of the simulated test")
-    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--seed", type=_seed, default=0)
     f.set_defaults(func=cmd_friction_id)
 
     s = sub.add_parser("sim", help="track a plan in pybullet, or run a planar task's own "
@@ -506,7 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plan", metavar="PATH", help="plan file to track (default: plan now)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     s.add_argument("--gui", action="store_true", help="pybullet GUI, paced to real time")
-    s.add_argument("--seed", type=int, default=0,
+    s.add_argument("--seed", type=_seed, default=0,
                    help="seed of the planner's initial guesses and of the sim's randomisation")
     s.add_argument("--no-restitution", action="store_true",
                    help="plan without Newton's restitution law (the ablation of §6.2)")
@@ -539,12 +559,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "mode. Exit 0: task achieved; 1: not; 2: bad input.")
     m.add_argument("protocol", help="protocol YAML with an optional mpc: section")
     m.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    m.add_argument("--seed", type=int, default=0, help="seed of the plan and the disturbance")
+    m.add_argument("--seed", type=_seed, default=0, help="seed of the plan and the disturbance")
     m.add_argument("--mode", choices=("nmpc", "nmpc_pd", "open_loop_pd"),
                    help="override mpc.mode")
     m.add_argument("--disturb", choices=("none", "impulse", "displaced", "friction", "delay"),
                    help="override mpc.disturbance")
-    m.add_argument("--latency-ms", type=float, help="fixed solve latency (simulated clock) "
+    m.add_argument("--latency-ms", type=_milliseconds, help="fixed solve latency (simulated clock) "
                                                     "instead of the measured wall time")
     m.add_argument("--plan", metavar="PATH", help="offline plan (default: plan or plan cache)")
     m.add_argument("--mcap", metavar="PATH", help="the run's log (default data/runs/mpc/...)")

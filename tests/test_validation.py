@@ -368,3 +368,20 @@ def test_wizard_asks_again_for_nan_inf_or_negative_mass():
                      note="test")
     assert cal.block_mass == 1.4
     assert out.getvalue().count("is not a positive number") == 3
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["mpc", "protocols/ball.yaml", "--latency-ms", "nan"], "--latency-ms"),
+    (["mpc", "protocols/ball.yaml", "--latency-ms", "-3"], "--latency-ms"),
+    (["mpc", "protocols/ball.yaml", "--seed", "-1"], "--seed"),
+    (["sim", "protocols/ball.yaml", "--seed", "-1"], "--seed"),
+    (["plan", "protocols/exp2.yaml", "--seed", "x"], "--seed"),
+])
+def test_bad_seed_or_latency_is_exit_2_naming_the_flag(argv, flag, repo):
+    """numpy refuses negative seeds and a NaN latency cannot be rounded to control periods:
+    both are refused by the argument parser, before any protocol is read."""
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "lab.cli", *argv], cwd=repo, capture_output=True,
+                       text=True)
+    assert r.returncode == 2 and flag in r.stderr and "Traceback" not in r.stderr
