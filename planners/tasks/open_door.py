@@ -26,17 +26,17 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from planners.clearance import Clearance
 from planners.objects.door import (DoorGeometry, coast_angle, door_acceleration, door_axes_np,
                                    door_inertia)
 from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded, complementarity,
                           eq, stack_bounds)
 from planners.robot import RobotModel
 from planners.tasks import arm_cost
+from planners.tasks.arm import ArmTask
 from planners.tasks.open_door_config import DoorConfig, OpenDoorConfig  # noqa: F401
 
 
-class OpenDoor:
+class OpenDoor(ArmTask):
     """The task description consumed by planners.ocp.MultipleShooting."""
 
     object_coordinates = ("theta",)
@@ -50,13 +50,8 @@ class OpenDoor:
                        "door_face": ("door_width", "door_height")}
 
     def __init__(self, robot: RobotModel, config: OpenDoorConfig, q_start, tool_radius: float):
-        arm_cost.check_weights(config, robot)
-        self.robot, self.config = robot, config
-        self.q_start = np.asarray(q_start, float)
-        self.tool_radius = float(tool_radius)
-        self.clearance = Clearance(robot)        # the other links' capsules, kept off the door
-        nr = self.nr = robot.nq
-        self.joint_names = tuple(robot.joint_names)
+        super().__init__(robot, config, q_start, tool_radius)
+        nr = self.nr
         self.layout = Layout(nu=nr, nq=nr + 1, nv=nr + 1, nc=1, ne=0, force_names=("lam",))
         self.params = ParamSet(
             ("mass", "damping", "height", "width", "depth", "hinge_x", "hinge_y", "yaw_closed",

@@ -13,17 +13,17 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from planners.clearance import Clearance
 from planners.contact import PointPlaneContact
 from planners.objects import ball as B
 from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded,
                           complementarity, eq, stack_bounds)
 from planners.robot import RobotModel
 from planners.tasks import arm_cost
+from planners.tasks.arm import ArmTask
 from planners.tasks.push_ball_config import BallConfig, PushBallConfig  # noqa: F401
 
 
-class PushBall:
+class PushBall(ArmTask):
     """The task description consumed by planners.ocp.MultipleShooting (SPEC10 A)."""
 
     object_coordinates = ("x", "y")        # the ball's plane point (§5.3.2)
@@ -37,13 +37,8 @@ class PushBall:
     force_name = "lam"
 
     def __init__(self, robot: RobotModel, config: PushBallConfig, q_start, tool_radius: float):
-        arm_cost.check_weights(config, robot)
-        self.robot, self.config = robot, config
-        self.q_start = np.asarray(q_start, float)
-        self.tool_radius = float(tool_radius)
-        self.clearance = Clearance(robot)       # the other links' capsules, kept off the ball
-        nr = self.nr = robot.nq
-        self.joint_names = tuple(robot.joint_names)
+        super().__init__(robot, config, q_start, tool_radius)
+        nr = self.nr
         self.layout = Layout(nu=nr, nq=nr + 2, nv=nr + 2, nc=1, ne=0, force_names=("lam",))
         # Everything a user changes between experiments is a run-time parameter — ball, target,
         # direction θ, window, weights, horizon, tool radius, ε_N and the restitution switch —

@@ -8,17 +8,17 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from planners.clearance import Clearance
 from planners.contact import PointPlaneContact
 from planners.objects.block import GRAVITY, Block, push_normal
 from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded,
                           complementarity, eq, stack_bounds)
 from planners.robot import RobotModel
 from planners.tasks import arm_cost
+from planners.tasks.arm import ArmTask
 from planners.tasks.push_block_config import BlockConfig, PushBlockConfig  # noqa: F401
 
 
-class PushBlock:
+class PushBlock(ArmTask):
     """The task description consumed by planners.ocp.MultipleShooting and the generic core
     (the members of planners.ocp.Task)."""
 
@@ -34,15 +34,10 @@ class PushBlock:
     force_name = "lam"
 
     def __init__(self, robot: RobotModel, config: PushBlockConfig, q_start, tool_radius: float):
-        arm_cost.check_weights(config, robot)
-        self.robot, self.config = robot, config
-        self.q_start = np.asarray(q_start, float)
+        super().__init__(robot, config, q_start, tool_radius)
         self.block = Block(*config.block.size)
         self.contact = PointPlaneContact(tool_radius)
-        self.clearance = Clearance(robot)       # the other links' capsules, kept off the block
-        nr = robot.nq
-        self.nr = nr
-        self.joint_names = tuple(robot.joint_names)
+        nr = self.nr
         self.object_coordinates = tuple(self.block.q_names)
         # λ is the tool's normal force on the face; the one extra is the table friction F_f
         # (plan array "friction")
