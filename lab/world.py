@@ -178,10 +178,9 @@ class World:
         """A pybullet function run in this world's physics client."""
         return fn(*args, physicsClientId=self.client, **kw)
 
-    _call = call
 
     def _build(self, source: str, tool_friction: float, solver_iterations: int) -> None:
-        c = self._call
+        c = self.call
         c(pb.resetSimulation)
         c(pb.setPhysicsEngineParameter, fixedTimeStep=self.physics_dt, numSubSteps=0,
           numSolverIterations=int(solver_iterations), deterministicOverlappingPairs=1)
@@ -221,10 +220,8 @@ class World:
         # default joint motors off: the joints are driven by torque only
         c(pb.setJointMotorControlArray, self.robot, self.joint_ids, pb.VELOCITY_CONTROL,
           forces=[0.0] * self.n_joints)
-        # the task's object: the body and link the tool touches (the block's names kept for
-        # the block procedure's handling methods below)
+        # the task's object: the body and link the tool touches
         self.body, self.link = self.obj.build(self)
-        self.block, self.block_link = self.body, self.link
 
     def reset(self, q=None, v=None) -> None:
         """Arm to (q, v) (default: the protocol's q_start at rest), torques, clock and impulse
@@ -232,7 +229,7 @@ class World:
         q = np.asarray(self.robot_cfg.q_start if q is None else q, float)
         v = np.zeros(self.n_joints) if v is None else np.asarray(v, float)
         for j, qi, vi in zip(self.joint_ids, q, v):
-            self._call(pb.resetJointState, self.robot, j, float(qi), float(vi))
+            self.call(pb.resetJointState, self.robot, j, float(qi), float(vi))
         self._tau = np.zeros(self.n_joints)
         self._tau_applied = np.zeros(self.n_joints)
         self.t = 0.0
@@ -245,7 +242,7 @@ class World:
     # -- JointPlant ------------------------------------------------------------------------
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q [rad], q̇ [rad/s] of the actuated joints, and the torque applied in the last step."""
-        states = self._call(pb.getJointStates, self.robot, self.joint_ids)
+        states = self.call(pb.getJointStates, self.robot, self.joint_ids)
         q = np.array([s[0] for s in states])
         v = np.array([s[1] for s in states])
         return q, v, self._tau_applied.copy()
@@ -265,9 +262,9 @@ class World:
         force, vec = 0.0, np.zeros(3)
         for _ in range(self.substeps):
             # TORQUE_CONTROL forces are consumed by each stepSimulation: send them every step
-            self._call(pb.setJointMotorControlArray, self.robot, self.joint_ids,
+            self.call(pb.setJointMotorControlArray, self.robot, self.joint_ids,
                        pb.TORQUE_CONTROL, forces=self._tau.tolist())
-            self._call(pb.stepSimulation)
+            self.call(pb.stepSimulation)
             fn, fv = self._contact_force_now()
             force, vec = force + fn, vec + fv
             self._record_other_contacts()
@@ -298,10 +295,6 @@ class World:
     # the block procedure's names (lab.rig, lab.runner)
     block_pose, block_speed, block_tilt = object_pose, object_speed, object_tilt
 
-    @property
-    def block_spec(self):
-        return self.obj
-
     def block_height(self) -> float:
         """z of the block's centre [m]: half its height while it stands on the table."""
         return float(self.obj.frame(self)[0][2])
@@ -317,7 +310,7 @@ class World:
         return self.last_contact_force.copy()
 
     def _contact_force_now(self) -> tuple[float, np.ndarray]:
-        pts = self._call(pb.getContactPoints, bodyA=self.robot, bodyB=self.body,
+        pts = self.call(pb.getContactPoints, bodyA=self.robot, bodyB=self.body,
                          linkIndexA=self.tool_link, linkIndexB=self.link)
         fn = sum(p[9] for p in pts)
         # contactNormalOnB points from the object to the tool: the push on the tool
@@ -327,7 +320,7 @@ class World:
     def _record_other_contacts(self) -> None:
         """Every contact of the object with a link other than the tool: the plan never has one,
         so each is a failure of the run, kept by link name with its impulse."""
-        for p in self._call(pb.getContactPoints, bodyA=self.robot, bodyB=self.body):
+        for p in self.call(pb.getContactPoints, bodyA=self.robot, bodyB=self.body):
             if p[3] != self.tool_link:
                 name = self.link_names.get(p[3], str(p[3]))
                 self.other_link_impulse[name] = (self.other_link_impulse.get(name, 0.0)
@@ -336,7 +329,7 @@ class World:
     # -- block handling (the runner's placement procedure) ---------------------------------
     def _block_joint_targets(self, centre, yaw) -> list[float]:
         """Carriage joint values (planar model) that put the block at (centre, yaw)."""
-        b = self.block_spec
+        b = self.obj
         th = b.yaw
         n, t = block_axes(th)
         d = np.asarray(centre, float) - np.asarray(b.centre, float)
@@ -345,61 +338,61 @@ class World:
     def place_block(self, centre, yaw: float) -> None:
         """Put the block, at rest, with its footprint centre at ``centre`` (x, y) [m] and yaw
         θ [rad] of {O}."""
-        half_h = self.block_spec.size[2] / 2
-        if self.block_link < 0:
+        half_h = self.obj.size[2] / 2
+        if self.link < 0:
             orn = pb.getQuaternionFromEuler((0.0, 0.0, body_yaw(yaw)))
-            self._call(pb.resetBasePositionAndOrientation, self.block,
+            self.call(pb.resetBasePositionAndOrientation, self.body,
                        (float(centre[0]), float(centre[1]), half_h), orn)
-            self._call(pb.resetBaseVelocity, self.block, (0, 0, 0), (0, 0, 0))
+            self.call(pb.resetBaseVelocity, self.body, (0, 0, 0), (0, 0, 0))
         else:
             for j, x in enumerate(self._block_joint_targets(centre, yaw)):
-                self._call(pb.resetJointState, self.block, j, x, 0.0)
+                self.call(pb.resetJointState, self.body, j, x, 0.0)
 
     def remove_block(self) -> None:
         """Take the block off the working area (10 m away, at rest), e.g. while the arm shows
         where it goes."""
-        c = self.block_spec.centre
-        self.place_block((c[0] + 10.0, c[1] + 10.0), self.block_spec.yaw)
+        c = self.obj.centre
+        self.place_block((c[0] + 10.0, c[1] + 10.0), self.obj.yaw)
 
     def set_block_properties(self, mu: float | None = None, mass: float | None = None) -> None:
         """Change the block's friction coefficient with the table and/or its mass (uniform box
         inertia follows the mass), e.g. per repetition."""
         from dataclasses import replace
-        b = replace(self.block_spec, mu=float(self.block_spec.mu if mu is None else mu),
-                    mass=float(self.block_spec.mass if mass is None else mass))
+        b = replace(self.obj, mu=float(self.obj.mu if mu is None else mu),
+                    mass=float(self.obj.mass if mass is None else mass))
         if b.mu < 0 or b.mass <= 0:
             raise WorldError(f"block needs μ ≥ 0 and mass > 0, got μ = {b.mu}, m = {b.mass}")
         self.obj = b
         L, W, H = b.size
         inertia = [b.mass / 12 * (W * W + H * H), b.mass / 12 * (L * L + H * H),
                    b.mass / 12 * (L * L + W * W)]
-        self._call(pb.changeDynamics, self.block, self.block_link, mass=b.mass,
+        self.call(pb.changeDynamics, self.body, self.link, mass=b.mass,
                    localInertiaDiagonal=inertia, lateralFriction=b.mu)
-        if self.block_link >= 0:
-            b.set_planar_friction(self, self.block)
+        if self.link >= 0:
+            b.set_planar_friction(self, self.body)
 
     def set_block_velocity(self, v_xy, omega: float = 0.0) -> None:
         """Give the block a planar velocity [m/s] in {I} and a yaw rate [rad/s] (for tests and
         pull experiments)."""
         vx, vy = (float(x) for x in v_xy)
-        if self.block_link < 0:
-            self._call(pb.resetBaseVelocity, self.block, (vx, vy, 0.0), (0.0, 0.0, float(omega)))
+        if self.link < 0:
+            self.call(pb.resetBaseVelocity, self.body, (vx, vy, 0.0), (0.0, 0.0, float(omega)))
             return
-        th = self.block_spec.yaw                      # the carriage axes are x_O, y_O at the start
+        th = self.obj.yaw                      # the carriage axes are x_O, y_O at the start
         n, t = block_axes(th)
         for j, rate in enumerate((n[0] * vx + n[1] * vy, t[0] * vx + t[1] * vy, float(omega))):
-            pos = self._call(pb.getJointState, self.block, j)[0]
-            self._call(pb.resetJointState, self.block, j, pos, rate)
+            pos = self.call(pb.getJointState, self.body, j)[0]
+            self.call(pb.resetJointState, self.body, j, pos, rate)
 
     def tool_position(self) -> np.ndarray:
         """Origin of the tool frame {E} (the head's centre) in {I} [m]."""
-        st = self._call(pb.getLinkState, self.robot, self.tool_link, computeForwardKinematics=1)
+        st = self.call(pb.getLinkState, self.robot, self.tool_link, computeForwardKinematics=1)
         R = np.array(pb.getMatrixFromQuaternion(st[5])).reshape(3, 3)
         return np.asarray(st[4]) + R @ self.tool_offset
 
     def inverse_dynamics(self, q, v, a) -> np.ndarray:
         """pybullet's τ = M(q) a + b(q, v) + g(q), for checking the model against the planner's."""
-        return np.array(self._call(pb.calculateInverseDynamics, self.robot,
+        return np.array(self.call(pb.calculateInverseDynamics, self.robot,
                                    [float(x) for x in q], [float(x) for x in v],
                                    [float(x) for x in a]))
 

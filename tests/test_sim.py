@@ -119,7 +119,7 @@ def test_block_placement_size_and_yaw(proto, model):
     with World(proto.robot, spec, block_model=model) as w:
         x, y, th = w.block_pose()
         assert (x, y) == pytest.approx((0.02, -0.675), abs=1e-6) and th == pytest.approx(0.35)
-        aabb = pb.getAABB(w.block, w.block_link, physicsClientId=w.client)
+        aabb = pb.getAABB(w.body, w.link, physicsClientId=w.client)
         assert aabb[1][2] - aabb[0][2] == pytest.approx(0.29, abs=2e-3)
         # resting on the table (free) or floating 1 mm above it (planar)
         assert -1e-3 < w.block_height() - 0.145 < 2e-3
@@ -156,10 +156,10 @@ def test_breakaway_at_mu_m_g(proto, model):
             hold(w, model_, 0.05)
             y0, T = w.block_pose()[1], 0.3
             for _ in range(int(T / w.dt)):
-                pos = pb.getLinkState(w.block, w.block_link, physicsClientId=w.client)[0] \
-                    if w.block_link >= 0 else \
-                    pb.getBasePositionAndOrientation(w.block, physicsClientId=w.client)[0]
-                pb.applyExternalForce(w.block, w.block_link, (0, -factor * f_s, 0), pos,
+                pos = pb.getLinkState(w.body, w.link, physicsClientId=w.client)[0] \
+                    if w.link >= 0 else \
+                    pb.getBasePositionAndOrientation(w.body, physicsClientId=w.client)[0]
+                pb.applyExternalForce(w.body, w.link, (0, -factor * f_s, 0), pos,
                                       pb.WORLD_FRAME, physicsClientId=w.client)
                 q, v, _ = w.joint_state()
                 w.set_torques(model_.gravity(q))
