@@ -18,6 +18,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,20 +73,27 @@ def stage_functions(stage_fn: ca.Function, terminal_fn: ca.Function) -> dict[str
 
 
 def compiled(functions: dict[str, ca.Function], compiler: str = "gcc",
-             flags: tuple[str, ...] = ("-O1",), log=print) -> StageLibrary:
+             flags: tuple[str, ...] = ("-O1",), log=print, jobs: int | None = None
+             ) -> StageLibrary:
     """The same functions from a cached C shared library (compiled on first use).
 
+    Each function is generated into its own C file and the files are compiled side by side
+    (``jobs`` compilers, default one per core), then linked into one library: the build takes
+    about as long as its largest function (the stage Hessian), not as long as all of them.
     Falls back to the SX virtual machine, with a warning, when no C compiler is available.
     """
     if shutil.which(compiler) is None:
         warnings.warn(f"no C compiler '{compiler}' found: NLP derivatives run interpreted (slow)")
         return StageLibrary(functions, None, False)
     with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator("cio_stage.c", {"with_header": False})
+        sources = []
         for name in NAMES:
+            # CasADi prefixes a file's helpers with its name: the objects link without clashes
+            cg = ca.CodeGenerator(f"cio_{name}.c", {"with_header": False})
             cg.add(functions[name])
-        cg.generate(tmp + os.sep)
-        src = Path(tmp, "cio_stage.c").read_bytes()
+            cg.generate(tmp + os.sep)
+            sources.append(Path(tmp, f"cio_{name}.c"))
+        src = b"".join(f.read_bytes() for f in sources)
         key = hashlib.sha256(src + compiler.encode() + " ".join(flags).encode()
                              + ca.__version__.encode()).hexdigest()[:16]
         lib = cache_dir() / f"cio_stage_{key}.so"
@@ -94,8 +102,23 @@ def compiled(functions: dict[str, ca.Function], compiler: str = "gcc",
             lib.parent.mkdir(parents=True, exist_ok=True)
             log(f"compiling NLP derivatives ({len(src) / 1e6:.1f} MB of C, once per problem "
                 f"structure) -> {lib}")
+            objects = _compile_objects(compiler, flags, sources, jobs or os.cpu_count() or 1)
             with atomic_path(lib) as part:  # parallel builds never load a half-written .so
-                subprocess.run([compiler, *flags, "-fPIC", "-shared",
-                                str(Path(tmp, "cio_stage.c")), "-o", str(part)], check=True)
+                subprocess.run([compiler, "-shared", *map(str, objects), "-o", str(part)],
+                               check=True)
             COMPILED.append(lib)
     return StageLibrary({name: ca.external(name, str(lib)) for name in NAMES}, lib, built)
+
+
+def _compile_objects(compiler: str, flags: tuple[str, ...], sources: list[Path],
+                     jobs: int) -> list[Path]:
+    """Every source to an object file, at most ``jobs`` compilers at a time, largest first."""
+    def build(f: Path) -> Path:
+        out = f.with_suffix(".o")
+        subprocess.run([compiler, *flags, "-fPIC", "-c", str(f), "-o", str(out)], check=True)
+        return out
+
+    largest_first = sorted(sources, key=lambda f: f.stat().st_size, reverse=True)
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        list(pool.map(build, largest_first))        # re-raises a compiler's failure
+    return [f.with_suffix(".o") for f in sources]

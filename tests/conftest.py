@@ -13,15 +13,42 @@ def repo() -> Path:
     return REPO
 
 
-@pytest.fixture(scope="session")
-def solved_plans():
-    """exp1–3 planned with their protocols (seed 0), keyed by protocol name."""
-    from lab import protocol as P
-    from planners.problem import PlanningProblem
+class ProtocolPlans:
+    """Protocols, their planning problems and their plans, each built or solved once per test
+    session: a problem costs seconds to build (a compile on a fresh machine), a plan seconds to
+    solve, and several modules need the same ones.  Tests must not change what they get."""
 
-    plans = {}
-    for name in ("exp1", "exp2", "exp3"):
-        proto = P.load(REPO / "protocols" / f"{name}.yaml")
-        problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
-        plans[name] = (proto, problem, problem.plan(seed=0))
-    return plans
+    def __init__(self):
+        self._problems: dict[str, tuple] = {}
+        self._plans: dict[tuple[str, int], object] = {}
+
+    def problem(self, name: str):
+        """(protocol, PlanningProblem) of protocols/<name>.yaml."""
+        if name not in self._problems:
+            from lab import protocol as P
+            from planners.problem import PlanningProblem
+
+            proto = P.load(REPO / "protocols" / f"{name}.yaml")
+            self._problems[name] = (proto, PlanningProblem(proto.robot, proto.task, proto.solver,
+                                                           source=str(proto.path)))
+        return self._problems[name]
+
+    def plan(self, name: str, seed: int = 0):
+        """(protocol, problem, plan) with the plan solved as `lab plan --seed` would."""
+        proto, problem = self.problem(name)
+        if (name, seed) not in self._plans:
+            plan = problem.plan(seed=seed)
+            plan.source["protocol_name"] = proto.name
+            self._plans[name, seed] = plan
+        return proto, problem, self._plans[name, seed]
+
+
+@pytest.fixture(scope="session")
+def protocol_plans() -> ProtocolPlans:
+    return ProtocolPlans()
+
+
+@pytest.fixture(scope="session")
+def solved_plans(protocol_plans):
+    """exp1–3 planned with their protocols (seed 0), keyed by protocol name."""
+    return {name: protocol_plans.plan(name) for name in ("exp1", "exp2", "exp3")}

@@ -84,17 +84,9 @@ class _Solved:
 
 
 @pytest.fixture(scope="module")
-def planned(repo):
+def planned(protocol_plans):
     """Both protocols of §5.3.2 planned (one compiled structure: θ is a run-time parameter)."""
-    from lab import protocol as P
-    from planners.problem import PlanningProblem
-
-    out = {}
-    for name in ("ball", "ball_30"):
-        proto = P.load(repo / "protocols" / f"{name}.yaml")
-        problem = PlanningProblem(proto.robot, proto.task, proto.solver)
-        out[name] = _Solved(proto, problem, problem.plan(seed=0))
-    return out
+    return {name: _Solved(*protocol_plans.plan(name)) for name in ("ball", "ball_30")}
 
 
 NAMES = ("ball", "ball_30")

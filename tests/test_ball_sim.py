@@ -127,14 +127,12 @@ def test_push_through_the_centre_rolls_with_five_sevenths(world, theta):
 # ------------------------------------------------------------------------- plan tracked in pybullet
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["ball", "ball_30"])
-def test_planned_strike_rolls_the_ball_to_its_target_in_pybullet(repo, name):
+def test_planned_strike_rolls_the_ball_to_its_target_in_pybullet(protocol_plans, name):
     """Issue 10's done-when: the plan of each §5.3.2 task, tracked by the controller (4.13)–(4.15)
     in pybullet (sphere rolling on the table, frictionless tool), leaves the ball within 2 cm of
     its target at T, struck by the tool only, along θ_desired."""
-    from lab import protocol as P
-    from lab.sim import plan_protocol, simulate
-    proto = P.load(repo / "protocols" / f"{name}.yaml")
-    plan = plan_protocol(proto, seed=0)
+    from lab.sim import simulate
+    proto, _, plan = protocol_plans.plan(name)          # as lab.sim.plan_protocol plans it
     assert plan.status == "solved"
     out = simulate(plan, proto.robot, proto.task, proto.controller, proto.sim, seed=0)
     c = proto.task

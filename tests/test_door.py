@@ -26,11 +26,9 @@ def door_inertia_5_23(m, w, d):
 
 
 @pytest.fixture(scope="module")
-def door(repo):
-    from planners.problem import PlanningProblem
-    proto = P.load(repo / PROTOCOL)
-    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
-    return proto, problem, problem.plan(seed=proto.seed)
+def door(protocol_plans):
+    proto, _ = protocol_plans.problem("door")
+    return protocol_plans.plan("door", seed=proto.seed)
 
 
 def _psi(robot, door_cfg, q_r, theta):

@@ -5,16 +5,13 @@ import pytest
 pytestmark = pytest.mark.slow
 
 
-def test_fatrop_detects_the_declared_stage_structure(repo):
+def test_fatrop_detects_the_declared_stage_structure(protocol_plans):
     """CasADi's structure detection can silently mis-detect: from the Jacobian's sparsity it
     must find exactly the stages the transcription declares (x_k = [q, q̇], u_k = [τ, λ, F_f],
     the dynamics defect first in every stage's rows)."""
-    from lab import protocol as P
     from planners import solve as S
-    from planners.problem import PlanningProblem
 
-    proto = P.load(repo / "protocols" / "exp2.yaml")
-    problem = PlanningProblem(proto.robot, proto.task, proto.solver)
+    _, problem = protocol_plans.problem("exp2")
     ocp, L = problem.ocp, problem.task.layout
     planner = S.Planner(ocp, S.SolverSettings(max_iter=1))
     declared = ocp.stage_structure()

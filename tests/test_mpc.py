@@ -47,13 +47,10 @@ def test_fractional_shift_interpolates_and_zero_shift_is_identity():
 
 # ------------------------------------------------------------------------------ on the block task
 @pytest.fixture(scope="module")
-def block():
+def block(protocol_plans):
     """exp2's planning problem and a solved exp2 plan (tests/data: no multipliers)."""
-    from lab import protocol
     from planners import plan as plan_file
-    from planners.problem import PlanningProblem
-    proto = protocol.load(REPO / "protocols" / "exp2.yaml")
-    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    proto, problem = protocol_plans.problem("exp2")
     plan = plan_file.load(REPO / "tests" / "data" / "exp2_v1.plan.json")
     return proto, problem, plan
 
@@ -243,16 +240,12 @@ def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses():
+def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses(protocol_plans):
     """push_ball (§5.3.2), ball displaced 2 cm after planning (seed 2): the open-loop plan + PD
     misses the ±2 cm box by far; NMPC + PD (object pose measured once at the start, none during
     the push; simulated clock) ends inside it."""
     from lab import mpc as lab_mpc
-    from lab import protocol
-    from planners.problem import PlanningProblem
-    proto = protocol.load(REPO / "protocols" / "ball.yaml")
-    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
-    plan = problem.plan(seed=0)
+    proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="displaced")
     pr = replace(proto, mpc=cfg)

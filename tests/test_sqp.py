@@ -5,15 +5,11 @@ import pytest
 
 
 @pytest.fixture(scope="module")
-def exp2(repo):
-    """exp2 (compiled structure cached), its seed-0 plan and an SQP on the same planner."""
-    from lab import protocol as P
-    from planners.problem import PlanningProblem
+def exp2(protocol_plans):
+    """exp2, its seed-0 plan and an SQP on the same planner."""
     from planners.sqp import SQP
 
-    proto = P.load(repo / "protocols" / "exp2.yaml")
-    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source="exp2")
-    plan = problem.plan(seed=0)
+    _, problem, plan = protocol_plans.plan("exp2")
     assert plan.usable
     return problem, plan, SQP(problem.planner, hessian="exact", qp="hpipm")
 
