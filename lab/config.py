@@ -186,7 +186,20 @@ class MpcConfig:
     displacement_m: float = option(0.02, lo=0.0, hi=1.0,
                                    doc="object displaced by this in a seeded direction [m]")
     mu_error: float = option(0.2, lo=0.0, hi=0.9, doc="μ_s off by ± this fraction (seeded sign)")
-    delay_ms: float = option(10.0, lo=0.0, hi=1000.0, doc="sensing delay of the joint states [ms]")
+    delay_ms: float = option(10.0, lo=0.0, hi=1000.0,
+                             doc="sensing delay of the joint states under disturbance delay "
+                                 "(what the world does) [ms]")
+    sensing_delay_ms: float | None = option(
+        None, lo=0.0, hi=1000.0,
+        doc="sensing delay the controller assumes and compensates (lab.mpc.DelayCompensation): "
+            "the NMPC starts from the delayed report predicted forward by this much with the "
+            "applied torques; default: the delay the loop has (delay_ms under disturbance "
+            "delay, else 0) — a known latency is compensated; 0: no compensation [ms]")
+    delay_pd: str = option("predicted", choices=("predicted", "delayed"),
+                           doc="PD terms under a compensated delay: predicted: the report "
+                               "predicted to now against the current reference (Smith "
+                               "predictor); delayed: the report against the reference of its "
+                               "own time (the feedback acts a delay late)")
     trials: int = option(20, lo=1, hi=10000, doc="seeded trials of `bench`-style comparisons")
 
     def validate(self):

@@ -18,6 +18,11 @@ saturated at the robot's limits.  Modes (Figs 5.16–5.18): ``nmpc`` (k_p = k_d 
 20, 1).  Disturbances: an impulse on the tool before contact, the object displaced after
 planning, μ_s off, a sensing delay of the joint states; seeded.
 
+A sensing delay the controller knows (``mpc.sensing_delay_ms``; by default the one the loop
+simulates) is compensated (:class:`DelayCompensation`): the NMPC starts from the delayed report
+predicted forward with the torques applied since, and the PD terms act on that prediction
+(``delay_pd: predicted``) or compare the report with the reference of its own time.
+
 One MCAP per run (lab.recorder): ``/mpc/step`` per solve (solve time, iterations, status,
 predicted contact stage, accepted / miss / fallback, latency), ``/mpc/torque`` per period
 (applied and PD torque), ``/joint_states`` per period, ``/object/pose`` every 10 periods,
@@ -128,6 +133,98 @@ class MpcOutcome:
         }
 
 
+# ------------------------------------------------------------------------------ sensing delay
+class DelayCompensation:
+    """A known sensing delay of d = ``periods`` control periods, compensated
+    (``mpc.sensing_delay_ms``).
+
+    The joint states reported at t were measured at t − d.  The NMPC's initial state S_1 z_1
+    (Algorithm 5.1) must be the state *now*, so the report is predicted forward over d with the
+    model: semi-implicit Euler (5.16), as the plan and pybullet integrate, on the control grid,
+    driven by the torques actually applied over [t − d, t) — the ones this loop sent, so they
+    are known exactly: feed-forward, PD and saturation included.  The robot's acceleration is
+    the task's (5.9) with the contact force the solution in force predicted for that period
+    (its λ, zero-order held as τ (4.14), and its object coordinates): there is no force
+    feedback (§5.4), and without it the prediction over a contact misses the push's reaction
+    (measured on the ball: up to 0.78 rad/s in q̇ and 4 mrad in q over the 10 ms after the
+    strike; outside contact the prediction matches pybullet to 1e-15).
+
+    Why this rather than x̂ = x_meas(t − d) + [x_pred(t) − x_pred(t − d)] on the solution in
+    force: the difference assumes the arm moved over d as the prediction did, which is wrong
+    precisely when feedback matters (after an impulse, while the PD pushes back, across a
+    switch of solutions, at a torque limit); the integration uses what was applied.  Cost:
+    d forward-dynamics evaluations per prediction (ABA off contact).
+
+    The NLP's q̇_k is the velocity ``lag`` periods before t_k (semi-implicit staggering,
+    lab.controller): a report when lag ≥ d, else a point of the predicted trajectory.
+
+    The PD terms (4.13), ``mpc.delay_pd``: ``delayed`` compares the report with the reference
+    the loop commanded at the time it was measured (:meth:`reference`) — comparing it with the
+    current one reads the delay itself as a tracking error — but the feedback still acts d
+    late; ``predicted`` compares the report predicted to now with the current reference (a
+    Smith predictor: the delay leaves the feedback loop as far as the model is right).
+    """
+
+    def __init__(self, accel, dt: float, periods: int, lag: int):
+        """``accel(q, v, tau, z)``: the robot's q̈ at (q, q̇) under τ, with the contact force
+        and object coordinates of stage vector ``z`` (see :func:`robot_acceleration`)."""
+        from collections import deque
+        self.accel, self.dt, self.n, self.lag = accel, float(dt), int(periods), int(lag)
+        self.applied: deque = deque(maxlen=max(self.n, 1))  # (τ, stage) of the last d periods
+        self.refs: deque = deque(maxlen=self.n + 1)         # (q_ref, q̇_ref) of the last d + 1
+
+    def record(self, tau: np.ndarray, stage: np.ndarray) -> None:
+        """The torque applied over the period that starts now (after the saturation) and the
+        stage of the solution in force it came from."""
+        if self.n:
+            self.applied.append((np.array(tau, float), stage))
+
+    def reference(self, q_ref: np.ndarray, v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Push the reference of now; return the one of d periods ago (the first one while the
+        loop is younger than d: the robot was held at the start before)."""
+        self.refs.append((q_ref, v_ref))
+        return self.refs[0]
+
+    def predict(self, q_meas, v_meas, v_report_earlier=None, lag: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """(q̂(t), q̂̇(t − lag)) from the report (q, q̇)(t − d); ``v_report_earlier``: the q̇
+        reported lag − d periods ago (when lag ≥ d: that velocity was measured, not predicted).
+        ``lag`` defaults to the NLP's; 0 gives the state now (the PD's, ``delay_pd:
+        predicted``)."""
+        lag = self.lag if lag is None else int(lag)
+        q, v = np.array(q_meas, float), np.array(v_meas, float)
+        applied = list(self.applied) if self.n else []
+        steps = len(applied)       # < d while the loop is younger than d (at rest before)
+        v_lag = (np.array(v_report_earlier, float) if v_report_earlier is not None
+                 else v.copy() if lag >= steps else None)
+        for k, (tau, z) in enumerate(applied):
+            v = v + self.dt * self.accel(q, v, tau, z)
+            q = q + self.dt * v
+            if steps - (k + 1) == lag:               # now at t − lag
+                v_lag = v.copy()
+        return q, v_lag
+
+
+def robot_acceleration(problem, robot_model, p: np.ndarray):
+    """``accel(q, v, tau, z)`` for :class:`DelayCompensation`: the task's acceleration (the
+    planner's (5.9) with J_Nᵀλ, planners.tasks) of the robot joints at stage vector z with the
+    robot's q, q̇, τ replaced; off contact (λ = 0 in z) the robot model's ABA alone."""
+    import casadi as ca
+    task = problem.task
+    L, nr = task.layout, task.nr
+    zs, ps = ca.SX.sym("z", L.nz), task.params.symbols()
+    fn = ca.Function("robot_acc", [zs, ps], [task.acceleration(L.split(zs), ps)[:nr]])
+    qs, vs, ts, ls = (L.slice(n) for n in ("q", "v", "tau", "lam"))
+
+    def accel(q, v, tau, z):
+        if z is None or not np.any(z[ls]):
+            return robot_model.aba(q, v, tau)
+        z = np.array(z, float)
+        z[qs.start:qs.start + nr], z[vs.start:vs.start + nr], z[ts] = q, v, tau
+        return np.asarray(fn(z, p), float).ravel()
+    return accel
+
+
 # ------------------------------------------------------------------------------ disturbances
 def disturbed(pert: Perturbation, cfg: MpcConfig, kind: str, rng: np.random.Generator
               ) -> Perturbation:
@@ -178,6 +275,8 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     kp, kd = ((cfg.open_loop_kp, cfg.open_loop_kd) if mode == "open_loop_pd" else
               (cfg.kp, cfg.kd) if mode == "nmpc_pd" else (0.0, 0.0))
     delay = int(round((cfg.delay_ms / 1e3 if disturbance == "delay" else 0.0) / dt))
+    known = int(round((delay * dt if cfg.sensing_delay_ms is None            # it knows it
+                       else cfg.sensing_delay_ms / 1e3) / dt))     # what it assumes
 
     rng = np.random.default_rng(seed)
     spec_cls = object_spec(proto.task.type, str(proto.path))
@@ -192,6 +291,9 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     L, nr = problem.task.layout, problem.task.nr
     lead = TrackingController.reference_lead(plan, ctrl.timing)
     lag = int(round(lead / dt))
+    params = problem.task.params.vector({**problem.task.parameter_values(
+        **plan.task.get("parameters", {})), "h": h})
+    comp = DelayCompensation(robot_acceleration(problem, robot_model, params), dt, known, lag)
     settings = MpcSettings(horizon_stages=cfg.horizon_stages, shrinking=cfg.shrinking,
                            max_iter=cfg.max_iter, budget_s=budget, solver=cfg.solver)
     mpc = (MpcController(problem, plan, settings, solve_fn=solve_fn)
@@ -224,9 +326,6 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
             q, v, _ = world.joint_state()
             buf.append((q, v))
             qm, vm = buf[max(0, len(buf) - 1 - delay)]        # what the sensors report
-            # the NLP's q̇_k is the velocity h_s/2 before t_k (semi-implicit Euler staggering,
-            # lab.controller): the one the sensors reported that much earlier
-            v_nlp = buf[max(0, len(buf) - 1 - delay - lag)][1]
             if len(buf) > delay + lag + 1:
                 buf.pop(0)
             if pending is not None and t >= pending[0] - 1e-9:
@@ -240,7 +339,13 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
             elif mpc is not None and i == next_tick and t_next < horizon - 1e-9:
                 # sampling instant k on the exact grid k/rate (one stage apart at 1/h),
                 # measured at the nearest control tick
-                r = mpc.step(t_next, qm, v_nlp, latency=latency)
+                # the NLP's q̇_k is the velocity h_s/2 before t_k (semi-implicit Euler
+                # staggering, lab.controller): the one the sensors reported that much earlier;
+                # with a known delay, the report predicted forward to t (DelayCompensation)
+                earlier = (buf[max(0, len(buf) - 1 - delay - (lag - known))][1]
+                           if lag >= known else None)
+                q_nlp, v_nlp = comp.predict(qm, vm, earlier) if known else (qm, earlier)
+                r = mpc.step(t_next, q_nlp, v_nlp, latency=latency)
                 busy_until = t_next + latency(r.solve_time_s)
                 k_sample += 1
                 t_next = k_sample / rate
@@ -263,8 +368,14 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                 if rec:
                     rec.log("/mpc/step", row, int(t * 1e9), "lab.MpcStep")
             tau_ff, q_ref, v_ref = sample(active, t, L, nr, lead)
-            pd = kp * (q_ref - qm) + kd * (v_ref - vm)
+            if known and cfg.delay_pd == "predicted" and (kp or kd):
+                q_now, v_now = comp.predict(qm, vm, lag=0)    # the report, predicted to t
+                pd = kp * (q_ref - q_now) + kd * (v_ref - v_now)
+            else:
+                q_then, v_then = comp.reference(q_ref, v_ref)     # at the report's time
+                pd = kp * (q_then - qm) + kd * (v_then - vm)
             tau = np.clip(tau_ff + pd, -tau_max, tau_max)
+            comp.record(tau, active.Z[_stage_index(active, t, lead)] if known else None)
             if disturbance == "impulse" and cfg.impulse_at_s <= t < (
                     cfg.impulse_at_s + cfg.impulse_duration_s - 1e-9):
                 world.call(pb.applyExternalForce, world.robot, world.tool_link, push.tolist(),
@@ -310,6 +421,11 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
         rec.log("/mpc/outcome", plain(out.summary()), int(arr["t"][-1] * 1e9), "lab.MpcOutcome")
         rec.close()
     return out
+
+
+def _stage_index(win, t: float, lead: float) -> int:
+    """The stage whose τ (and λ) the window holds at t (as planners.mpc.sample reads τ)."""
+    return int(min(max(math.floor((t + lead - win.t0) / win.h + 1e-9), 0), win.N - 1))
 
 
 def _recorder(path, world, plan, proto, mode, disturbance, seed):
