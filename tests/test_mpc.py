@@ -263,3 +263,91 @@ def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses():
     assert nmpc.success and nmpc.error_m < 0.02, nmpc.summary()
     limit = np.asarray(problem.robot.tau_max)
     assert np.all(np.abs(nmpc.tau) <= limit + 1e-12)
+
+
+# ==============================================================================================
+# sensing-delay compensation (issue 11: lab.mpc.DelayCompensation, mpc.sensing_delay_ms) — the
+# delay helper's block
+# ==============================================================================================
+def _double_integrator_run(n_ticks=40, dt=1e-3, seed=0):
+    """q̈ = τ (2 joints) by semi-implicit Euler (5.16) with random torques: the true states per
+    tick (before that tick's torque) and the torques."""
+    rng = np.random.default_rng(seed)
+    q, v = np.array([0.3, -0.2]), np.array([0.5, 1.0])
+    states, taus = [], []
+    for _ in range(n_ticks):
+        states.append((q.copy(), v.copy()))
+        tau = rng.uniform(-5.0, 5.0, 2)
+        taus.append(tau)
+        v = v + dt * tau
+        q = q + dt * v
+    return states, taus
+
+
+@pytest.mark.parametrize("lag", [0, 4, 10, 15])
+def test_delay_compensation_predicts_the_state_now_from_a_delayed_report(lag):
+    """With the model right, the report of t − d integrated with the applied torques is the
+    state at t (to rounding), and the NLP's velocity is the one of t − lag: predicted when
+    lag < d, the earlier report when lag ≥ d (passed by the loop)."""
+    from lab.mpc import DelayCompensation
+    d, dt = 10, 1e-3
+    states, taus = _double_integrator_run(dt=dt)
+    comp = DelayCompensation(lambda q, v, tau, z: tau, dt, d, lag)
+    for i, tau in enumerate(taus):
+        if i >= d + lag:
+            q_rep, v_rep = states[i - d]
+            earlier = states[i - lag][1] if lag >= d else None
+            q_hat, v_hat = comp.predict(q_rep, v_rep, earlier)
+            np.testing.assert_allclose(q_hat, states[i][0], atol=1e-12)
+            np.testing.assert_allclose(v_hat, states[i - lag][1], atol=1e-12)
+            q_now, v_now = comp.predict(q_rep, v_rep, lag=0)
+            np.testing.assert_allclose(v_now, states[i][1], atol=1e-12)
+            # without the prediction the report is d periods off
+            assert np.max(np.abs(q_rep - states[i][0])) > 1e-4
+        comp.record(tau, None)
+    # the PD's delayed reference is the one pushed d periods earlier
+    refs = [(np.full(2, k), np.full(2, -k)) for k in range(d + 5)]
+    out = [comp.reference(*r) for r in refs]
+    assert out[0][0][0] == 0 and out[-1][0][0] == len(refs) - 1 - d
+
+
+def test_bad_sensing_delay_is_a_config_error(tmp_path):
+    from lab import cli
+    from lab import protocol
+    from planners.schema import ConfigError
+    base = (REPO / "protocols" / "ball.yaml").read_text()
+    p = tmp_path / "bad.yaml"
+    for text, fld in (("  sensing_delay_ms: -1.0\n", "mpc.sensing_delay_ms"),
+                      ("  sensing_delay_ms: fast\n", "mpc.sensing_delay_ms"),
+                      ("  delay_pd: smith\n", "mpc.delay_pd")):
+        p.write_text(base + "\nmpc:\n" + text)
+        with pytest.raises(ConfigError) as e:
+            protocol.load(p)
+        assert e.value.field == fld and str(p) in str(e.value)
+        assert cli.main(["mpc", str(p), "--json"]) == 2
+    p.write_text(base + "\nmpc:\n  sensing_delay_ms: 10.0\n  delay_pd: delayed\n")
+    cfg = protocol.load(p).mpc
+    assert cfg.sensing_delay_ms == 10.0 and cfg.delay_pd == "delayed"
+    assert protocol.load(REPO / "protocols" / "ball.yaml").mpc.sensing_delay_ms is None
+
+
+@pytest.mark.slow
+def test_nmpc_lands_the_ball_under_a_known_10ms_sensing_delay():
+    """push_ball (§5.3.2), joint states reported 10 ms late: NMPC + PD that knows the delay
+    (the default: it predicts the report forward with the applied torques) ends inside the
+    ±2 cm box; the same loop with the compensation off (sensing_delay_ms: 0) misses it by far
+    (measured 0.169 m: every solve starts from where the arm was 10 ms ago)."""
+    from lab import mpc as lab_mpc
+    from lab import protocol
+    from planners.problem import PlanningProblem
+    proto = protocol.load(REPO / "protocols" / "ball.yaml")
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    plan = problem.plan(seed=0)
+    assert plan.usable
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="delay")
+    assert cfg.delay_ms == 10.0 and cfg.sensing_delay_ms is None
+    on = lab_mpc.run(replace(proto, mpc=cfg), problem, plan, mode="nmpc_pd", seed=0)
+    off = lab_mpc.run(replace(proto, mpc=replace(cfg, sensing_delay_ms=0.0)), problem, plan,
+                      mode="nmpc_pd", seed=0)
+    assert on.success and on.error_m < 0.01, on.summary()
+    assert not off.within_target and off.error_m > 0.1, off.summary()
