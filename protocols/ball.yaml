@@ -23,6 +23,8 @@ task:
     radius: 0.11                    # R_ball [m]
     mass: 0.43                      # [kg]
     start: [0.0, -0.665]            # ball centre in {I} [m]
+    table_friction: 0.48            # lowest ball–table μ it must roll on (sim 0.6, ±20 % in the
+                                    # `lab mpc` friction trials): λ ≤ 7/2 μ m g = 7.1 N, (5.26)
   displacement: 0.40                # [m]
   direction: 0.0                    # θ_desired [rad]: rolls along −y of {I}
   window: 0.02                      # success half-width around the target [m]

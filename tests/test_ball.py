@@ -64,6 +64,7 @@ def test_protocols_give_the_thesis_tasks(repo):
     ({"min_tool_height": 0.2}, "task.min_tool_height"),     # above the strike height z_E = R
     ({"max_final_speed": "fast"}, "task.max_final_speed"),
     ({"roll": True}, "task.roll"),
+    ({"ball": {"table_friction": 0.0}}, "task.ball.table_friction"),
 ])
 def test_bad_task_fields_name_the_field(repo, fields, path):
     from planners.schema import ConfigError
@@ -122,6 +123,8 @@ def test_ball_rolls_with_five_sevenths_of_the_push(planned, name):
     n = np.array([math.sin(c.direction), -math.cos(c.direction)])
     accel = np.diff(v_o, axis=0) / h                               # (N−1, 2)
     assert lam.max() > 0.5                                         # it is struck
+    # rolling without slip needs the table's 2λ/7 ≤ μ m g on the protocol's slipperiest table
+    assert lam.max() <= 3.5 * c.ball.table_friction * c.ball.mass * 9.81 + 1e-6
     np.testing.assert_allclose(accel, (5 / (7 * c.ball.mass)) * np.outer(lam[:-1], n), atol=1e-6)
     # the same law read as a scalar: the push along n over the acceleration along n
     k = int(np.argmax(lam))

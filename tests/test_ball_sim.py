@@ -124,6 +124,35 @@ def test_push_through_the_centre_rolls_with_five_sevenths(world, theta):
     assert s.speed(world) == pytest.approx(2 * v_expected, rel=2e-2)    # top point: 2 v
 
 
+@pytest.mark.parametrize("fraction, rolls", [(0.9, True), (1.3, False)])
+def test_push_above_seven_halves_mu_m_g_skids_the_ball(world, fraction, rolls):
+    """planners.objects.ball.no_slip_force against pybullet: a push through the centre of
+    0.9 × 7/2 μ m g rolls the ball without slip (5.26) at 5/(7m) F t; 1.3 × skids it, its
+    centre then a mass m under F less the table's μ m g — the plan's bound
+    ``ball.table_friction`` is where pybullet's ball stops being the planner's."""
+    from planners.objects.ball import no_slip_force
+    mu = 0.3
+    s = BallSpec(radius=0.11, mass=0.43, mu=mu, centre=(0.0, -0.665), direction=0.0)
+    body, _ = world.build(s)
+    world.step(200)
+    F, T, n = fraction * no_slip_force(0.43, mu), 0.05, np.array(s.push_direction)
+    assert no_slip_force(0.43, mu) == pytest.approx(3.5 * mu * 0.43 * 9.81)
+    slip = 0.0
+    for _ in range(int(round(T / world.dt))):
+        pos, _ = world.call(pb.getBasePositionAndOrientation, body)
+        world.call(pb.applyExternalForce, body, -1, tuple(F * n), pos, pb.WORLD_FRAME)
+        world.step()
+        slip = max(slip, s.slip_speed(world))
+    lin, _ = world.call(pb.getBaseVelocity, body)
+    rolling_speed = 5.0 / (7.0 * 0.43) * F * T
+    if rolls:
+        assert slip < 2e-3
+        assert np.linalg.norm(lin) == pytest.approx(rolling_speed, rel=1e-2)
+    else:
+        assert slip > 0.05
+        assert np.linalg.norm(lin) == pytest.approx((F - mu * 0.43 * 9.81) * T / 0.43, rel=3e-2)
+
+
 # ------------------------------------------------------------------------- plan tracked in pybullet
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["ball", "ball_30"])

@@ -3,9 +3,12 @@
 pybullet gives a sphere collision shape the inertia of a solid sphere, 2/5 m R² (5.29), and its
 lateral (Coulomb) friction with the table keeps the contact point at rest (5.26) as long as the
 push needs less than μ m g of it: a push F through the centre takes 2F/7 (the rest, 5F/7,
-accelerates the ball, (5.34)).  A strike harder than that skids the ball first; a sphere struck
-at its centre's height ends rolling at 5/7 of its skidding speed whatever μ is, which is
-(5.34) integrated over the impulse, so the planned rolling speed survives a stiff contact.  No
+accelerates the ball, (5.34)).  A strike harder than that skids the ball first.  For a given
+impulse a skidding ball still ends rolling at 5/7 of its skidding speed whatever μ is, but a
+*tracked tool* does not give a given impulse: a skidding ball takes the push as a mass m, not
+7m/5, and receives less of it (measured: μ 0.48 against 0.6 left the ball 2 cm short of the
+target; bench/RESULTS.md, issue 11).  So the ball protocols plan with ``ball.table_friction``,
+a bound λ ≤ 7/2 μ m g on the push (planners.objects.ball.no_slip_force).  No
 rolling or spinning friction and no damping: the plan has no decelerating force (§5.3.2), so
 the ball is still rolling at the plan's horizon (``settles = False``): its outcome is its
 pose at t = T, not at rest.

@@ -16,6 +16,8 @@ import math
 import casadi as ca
 import numpy as np
 
+from planners.constants import GRAVITY
+
 #: v̇_b = ROLLING_FACTOR / m · F_ext (5.34): 1 / (1 + I/(m R²)) with I = 2/5 m R² (5.29)
 ROLLING_FACTOR = 5.0 / 7.0
 
@@ -28,6 +30,14 @@ def inertia(mass, radius):
 def effective_mass(mass):
     """7m/5: the mass the push sees when the ball rolls without slip (5.34)."""
     return mass / ROLLING_FACTOR
+
+
+def no_slip_force(mass, mu, gravity=GRAVITY):
+    """Largest push λ through the centre that the ball takes rolling: (5.33) with (5.26) needs
+    the table's friction f = m v̇_b − λ = −2/7 λ (I = 2/5 m R², (5.29)), and Coulomb allows
+    |f| ≤ μ m g, so λ ≤ 7/2 μ m g.  A harder push skids the ball: it then takes the push as a
+    mass m, not 7m/5, and rolls off with less than the planned impulse."""
+    return mass * mu * gravity / (1.0 - ROLLING_FACTOR)
 
 
 def travel_normal(theta):

@@ -212,6 +212,14 @@ class PushBall(ArmTask):
     def initial_state(self) -> np.ndarray:
         return np.concatenate([self.q_start, self.plane_start(), np.zeros(self.nr + 2)])
 
+    def max_force(self) -> float:
+        """Upper bound on λ: the protocol's, or the push the ball takes without skidding on
+        the slipperiest table it names (ball.table_friction), if lower."""
+        c = self.config
+        mu = c.ball.table_friction
+        return c.max_contact_force if mu is None else min(
+            c.max_contact_force, B.no_slip_force(c.ball.mass, mu))
+
     def variable_bounds(self, N: int, x_init: np.ndarray | None = None):
         """(N, nz) bounds: limits everywhere, x_init at stage 1; at stage N the arm at rest and
         no force (the ball's final speed is bounded by a terminal constraint instead)."""
@@ -221,7 +229,7 @@ class PushBall(ArmTask):
             "tau": (-r.tau_max, r.tau_max),
             "q": (np.r_[r.q_lower, -INF, -INF], np.r_[r.q_upper, INF, INF]),
             "v": (np.r_[-r.v_max, -INF, -INF], np.r_[r.v_max, INF, INF]),
-            "lam": (0.0, c.max_contact_force)})
+            "lam": (0.0, self.max_force())})
         xs = slice(L.slice("q").start, L.slice("v").stop)
         lb[0, xs] = ub[0, xs] = x_init
         v_arm = slice(L.slice("v").start, L.slice("v").start + self.nr)

@@ -19,6 +19,10 @@ class BallConfig:
     mass: float = option(0.43, lo=0.01, hi=100.0, doc="ball mass m [kg] (§5.3.2)")
     start: tuple[float, ...] = option((0.0, -0.665), length=2,
                                       doc="ball centre at the start, x y in {I} [m]")
+    table_friction: float | None = option(
+        None, lo=0.01, hi=5.0,
+        doc="lowest ball–table Coulomb μ the push must roll the ball on: λ ≤ 7/2 μ m g "
+            "(planners.objects.ball.no_slip_force); none: no such bound (§5.3.2 has none)")
 
 
 @dataclass(frozen=True)
