@@ -73,16 +73,16 @@ def sqp_rti(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
     Hessian) on the contact-mode branch NLP of the warm start — the shifted solution is
     improved once per sampling instant instead of solved to convergence."""
     from planners import modes as M
-    ocp, prs = planner.ocp, planner.pairs
+    ocp, prs, sqp = planner.ocp, planner.pairs, planner.sqp()
     x0 = np.asarray(x0, float)
-    g0 = ocp.constraint_values(x0, p)
+    g0 = sqp.constraint_values(x0, p)          # one mapped call (not a loop over stages)
     zero = M.modes_at(prs, x0, g0)
     lx, lg = M.branch_multipliers(prs, zero, x0, g0, lam_x0, lam_g0)
     lbg0, ubg0 = ocp.constraint_bounds(0.0)
     blx, bux, blg, bug = M.branch_bounds(prs, zero, lbx, ubx, lbg0, ubg0)
     if free_rows is not None:
         blg[free_rows], bug[free_rows] = -np.inf, np.inf
-    return planner.sqp().solve(x0, p, blx, bux, blg, bug, lx, lg, real_time=True)
+    return sqp.solve(x0, p, blx, bux, blg, bug, lx, lg, real_time=True)
 
 
 SOLVERS: dict[str, SolveFn] = {"ipopt_branch": ipopt_branch, "ipopt_warm": ipopt_warm,

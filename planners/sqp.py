@@ -85,14 +85,24 @@ class SQP:
         ocp, funcs = planner.ocp, planner.funcs
         self.N, self.nz = ocp.N, ocp.layout.nz
         self.n_x, self.n_g = ocp.n_vars, ocp.n_constraints
-        self._eval, self._fg = _evaluators(ocp, funcs, planner._nlp[1])
+        self._eval, self._fg_fn = _evaluators(ocp, funcs, planner._nlp[1])
+        self._eval_buf, self._fg_buf = _Buffered(self._eval), _Buffered(self._fg_fn)
         self.jac_sparsity = self._eval.sparsity_out(3)
         self._jac_rc = tuple(np.asarray(a) for a in self.jac_sparsity.get_triplet())
         rr, cc = self._jac_rc
-        ngs = len(ocp.stage_rows.names)
+        ngs, nx = len(ocp.stage_rows.names), ocp.layout.nx
         stage = np.minimum(rr // ngs, ocp.N - 1)
         self._own = cc // self.nz == stage           # not the +I of x_{k+1} in a defect
         self._local_col = cc - stage * self.nz
+        self._row_max = _RowMax(rr, self.n_g)
+        # determined_states: the own-stage entries of every dynamics row (k, i), i < nx, and
+        # the state x_{k+1,i} its defect closes
+        loc = rr - stage * ngs
+        dyn = (rr < (ocp.N - 1) * ngs) & (loc < nx) & self._own
+        self._det_nz, self._det_col = np.flatnonzero(dyn), cc[dyn]
+        self._det_max = _RowMax((stage * nx + loc)[dyn], (ocp.N - 1) * nx)
+        self._det_var = ((np.arange(ocp.N - 1)[:, None] + 1) * self.nz
+                         + np.arange(nx)[None, :]).ravel()
         per = [list(range(k * ngs + ocp.layout.nx, (k + 1) * ngs)) for k in range(ocp.N - 1)]
         per.append(list(range((ocp.N - 1) * ngs, ocp.n_constraints)))
         width = max(len(r) for r in per)
@@ -104,6 +114,7 @@ class SQP:
         self.hess_sparsity = ca.diagcat(*[ca.Sparsity.dense(self.nz, self.nz)] * self.N)
         self.structure = hpipm_structure(ocp)
         self.qp = self._qp_solver(qp, dict(options.qp_options))
+        self._qp_buf = _Buffered(self.qp, fresh=True)
         self.build_time_s = time.perf_counter() - t0
 
     # -- the QP solver ---------------------------------------------------------------------
@@ -145,35 +156,30 @@ class SQP:
         w = np.maximum(np.abs(w) if conv == "mirror" else w, self.options.reg)
         return np.einsum("kij,kj,klj->kil", V, w, V)
 
-    def _hess_dm(self, blocks: np.ndarray) -> ca.DM:
-        """Stage-diagonal H with the fixed sparsity of the QP (column-major nonzeros)."""
+    @staticmethod
+    def _hess_nz(blocks: np.ndarray) -> np.ndarray:
+        """Nonzeros of the stage-diagonal H in the QP's fixed sparsity (column-major)."""
         # column c = k·nz + j of H holds rows k·nz … k·nz+nz−1: stage k's column j
-        return ca.DM(self.hess_sparsity, np.transpose(blocks, (0, 2, 1)).ravel())
+        return np.transpose(blocks, (0, 2, 1)).ravel()
 
-    def determined_states(self, J: ca.DM, fixed: np.ndarray, tol: float = 1e-12) -> np.ndarray:
+    def jacobian(self, jv: np.ndarray) -> ca.DM:
+        """J as a sparse DM from its nonzeros (as _evaluate returns them)."""
+        return ca.DM(self.jac_sparsity, np.asarray(jv, float))
+
+    def determined_states(self, jv: np.ndarray, fixed: np.ndarray, tol: float = 1e-12
+                          ) -> np.ndarray:
         """Fixed states whose bound the QP must not see: x_{k+1,i} held by lbx = ubx while its
-        dynamics row depends (numerically, at this linearisation) on held or determined
-        variables only, so the defect already pins it.  Both kept, the QP's equality
+        dynamics row depends (numerically, at this linearisation) on held variables of stage
+        k only, so the defect already pins it.  Both kept, the QP's equality
         constraints are linearly dependent (no LICQ) and HPIPM stalls — e.g. a coordinate of
         the object that never moves, fixed at every stage.  The NLP keeps the bound: after each
-        step the variable is set back to it."""
-        nz, nx, N = self.nz, self.ocp.layout.nx, self.N
-        ngs = len(self.ocp.stage_rows.names)
-        rows, cols = self._jac_rc
-        vals = np.abs(np.asarray(J.nonzeros()))
-        pinned = fixed.copy()
+        step the variable is set back to it.  ``jv``: the Jacobian's nonzeros."""
+        v = np.abs(np.asarray(jv, float)[self._det_nz])
+        big = self._det_max(v)
+        loose = self._det_max(np.where(fixed[self._det_col], 0.0, v))
+        det = fixed[self._det_var] & (loose <= tol * np.maximum(1.0, big))
         out = np.zeros(self.n_x, bool)
-        for k in range(N - 1):
-            r0, c0 = k * ngs, k * nz
-            sel = (rows >= r0) & (rows < r0 + nx) & (cols >= c0) & (cols < c0 + nz)
-            r, c, v = rows[sel] - r0, cols[sel], vals[sel]
-            big = np.zeros(nx)
-            np.maximum.at(big, r, v)
-            loose = np.zeros(nx)
-            np.maximum.at(loose, r, np.where(pinned[c], 0.0, v))
-            nxt = (k + 1) * nz + np.arange(nx)
-            det = fixed[nxt] & (loose <= tol * np.maximum(1.0, big))
-            out[nxt[det]] = True
+        out[self._det_var[det]] = True
         return out
 
     @staticmethod
@@ -246,13 +252,17 @@ class SQP:
             lam_g = lam_g + alpha * (qlg - lam_g)
             records[-1].update(alpha=alpha, step=float(np.max(np.abs(d), initial=0.0)),
                                **self.last_qp)
-            f, g, grad, J, H = self._timed("eval_s", clock, self._evaluate, x, p, lam_g)
-            theta = self.theta(g, lbg, ubg)
             if real_time:
-                records.append({"iter": iters, "f": f, **self._kkt(
-                    x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg)})
+                # the step's outcome: f and g only (the next sampling instant linearises
+                # anew, at a shifted point; ∇f, J and the Hessian here would be unused)
+                f, g = self._timed("eval_s", clock, self._fg, x, p)
+                records.append({"iter": iters, "f": f, "primal": max(
+                    float(np.max(self.violation(g, lbg, ubg), initial=0.0)),
+                    float(np.max(self.violation(x, lbx, ubx), initial=0.0)))})
                 status, success = "real_time_step", True
                 break
+            f, g, grad, J, H = self._timed("eval_s", clock, self._evaluate, x, p, lam_g)
+            theta = self.theta(g, lbg, ubg)
         dt = time.perf_counter() - t_start
         return SolveResult(
             x=x, lam_x=lam_x, lam_g=lam_g, success=success, return_status=status,
@@ -275,29 +285,27 @@ class SQP:
         residual tests ignore it and its multiplier runs off); rows without any coefficient
         are left out of the QP (they constrain nothing to first order)."""
         rows = self._jac_rc[0]
-        nzv = np.asarray(J.nonzeros()).ravel()
-        big = np.zeros(self.n_g)
-        np.maximum.at(big, rows, np.abs(nzv))
+        nzv = np.asarray(J, float)
+        big = self._row_max(np.abs(nzv))
         scale = np.where(self._dynamics_row, 1.0, 1.0 / np.maximum(big, 1e-300))
         empty = ~self._dynamics_row & (big <= 1e-14)
         scale[empty] = 1.0
         lba = np.where(empty, -np.inf, (lbg - g) * scale)
         uba = np.where(empty, np.inf, (ubg - g) * scale)
         snz = nzv * scale[rows]
-        A = ca.DM(self.jac_sparsity, snz)
         H, gq = self._augmented(H, grad, snz, lba, uba, empty)
         self.last_H = H = self.hessian_blocks(H)
-        sol = self.qp(h=self._hess_dm(H), g=gq, a=A, lba=lba, uba=uba,
-                      lbx=qlbx - x, ubx=qubx - x, x0=np.zeros(self.n_x))
-        st = self.qp.stats()
-        d = np.asarray(sol["x"], float).ravel()
+        sol = self._qp_buf(h=self._hess_nz(H), g=gq, a=snz, lba=lba, uba=uba,
+                           lbx=qlbx - x, ubx=qubx - x, x0=0.0, lam_x0=0.0, lam_a0=0.0)
+        st = self._qp_buf.stats()
+        d = sol["x"]
         ok = bool(st["success"]) or (self.qp_name == "hpipm" and st.get("return_status") == 1)
         self.last_qp = {"qp_status": st.get("return_status"), "qp_iter": st.get("iter_count")}
         if not (ok and np.all(np.isfinite(d))):
             return None
-        lam_a = np.asarray(sol["lam_a"], float).ravel() * scale
+        lam_a = sol["lam_a"] * scale
         lam_a[empty] = 0.0
-        return d, np.asarray(sol["lam_x"], float).ravel(), lam_a
+        return d, sol["lam_x"], lam_a
 
     def _augmented(self, H, grad, snz, lba, uba, empty):
         """Stage blocks and gradient of the QP with ρ/2·‖a_r d − b_r‖² added for every scaled
@@ -343,18 +351,31 @@ class SQP:
         return False
 
     def _evaluate(self, x, p, lam_g):
+        """f, g, ∇f, the Jacobian's nonzeros (in ``jac_sparsity``) and the (N, nz, nz)
+        symmetric stage Hessian blocks at x."""
         lam_f = 1.0
-        mu = lam_g if self.hessian == "exact" else np.zeros(self.n_g)
-        f, g, grad, J, Hb = self._eval(x, p, lam_f, mu)
-        blocks = np.asarray(Hb, float).reshape(self.nz, self.N, self.nz).transpose(1, 0, 2)
+        mu = lam_g if self.hessian == "exact" else 0.0
+        f, g, grad, jv, hv = self._eval_buf(x, p, lam_f, mu)
+        # Hb = [H_0 … H_{N−1}] (nz × N·nz, upper triangles), column-major nonzeros
+        blocks = hv.reshape(self.N, self.nz, self.nz).transpose(0, 2, 1)
         B = blocks + np.transpose(blocks, (0, 2, 1))
         idx = np.arange(self.nz)
         B[:, idx, idx] *= 0.5
-        return (float(f), np.asarray(g, float).ravel(), np.asarray(grad, float).ravel(), J, B)
+        return float(f[0]), g, grad, jv, B
+
+    def _fg(self, x, p) -> tuple[float, np.ndarray]:
+        f, g = self._fg_buf(x, p)
+        return float(f[0]), g
+
+    def constraint_values(self, x, p) -> np.ndarray:
+        """g(x, p) in the NLP's row order (as MultipleShooting.constraint_values, one mapped
+        call)."""
+        return self._fg(x, p)[1]
 
     def _kkt(self, x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg) -> dict[str, float]:
         """Primal violation, scaled stationarity and complementarity at (x, λ)."""
-        r = grad + np.asarray(ca.mtimes(J.T, ca.DM(lam_g)), float).ravel() + lam_x
+        rows, cols = self._jac_rc
+        r = grad + np.bincount(cols, weights=J * lam_g[rows], minlength=self.n_x) + lam_x
         n = lam_x.size + lam_g.size
         s_d = max(100.0, (np.abs(lam_x).sum() + np.abs(lam_g).sum()) / max(n, 1)) / 100.0
         comp = max(_complementarity(x, lam_x, lbx, ubx), _complementarity(g, lam_g, lbg, ubg))
@@ -362,6 +383,69 @@ class SQP:
                      float(np.max(self.violation(x, lbx, ubx), initial=0.0)))
         return {"primal": primal, "dual": float(np.max(np.abs(r), initial=0.0)) / s_d,
                 "comp": comp}
+
+
+class _Buffered:
+    """A CasADi Function evaluated in place on numpy arrays (``Function.buffer``): inputs and
+    outputs are nonzero vectors, no DM is built.  Python's DM conversions cost ≈ 0.1 µs per
+    number — milliseconds per call for the Jacobian and Hessian nonzeros of a horizon.
+    Arguments by position or by the Function's input names (scalars broadcast); returns
+    copies of the outputs, as a list, or as a dict when called with names.
+
+    ``fresh=True``: a new buffer for every call (≈ 0.1 ms).  CasADi 3.8's hpipm conic returns
+    zeros from the second evaluation of one buffer on (its solution transfer adds into the
+    outputs once only), so the QP needs it; the plain MX Functions do not."""
+
+    def __init__(self, fn: ca.Function, fresh: bool = False):
+        self.fn, self.fresh = fn, fresh
+        self.names = fn.name_in()
+        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._bind()
+
+    def _bind(self):
+        self._buf, self._run = self.fn.buffer()
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args, **named):
+        for a, v in zip(self.args, args):
+            a[...] = np.ravel(v) if np.ndim(v) else v
+        for k, v in named.items():
+            self.args[self.names.index(k)][...] = np.ravel(v) if np.ndim(v) else v
+        if self.fresh and self._used:
+            self._bind()
+        self._used = True
+        for r in self.res:       # CasADi's call zeroes the outputs, and some plugins add
+            r[...] = 0.0         # into them (hpipm's x and λ_a): so must we
+        self._run()
+        out = [r.copy() for r in self.res]
+        return dict(zip(self.fn.name_out(), out)) if named else out
+
+    _used = False
+
+    def stats(self) -> dict:
+        return self._buf.stats()
+
+
+class _RowMax:
+    """max over the entries of each row, for a fixed sparsity (``rows`` of the nonzeros):
+    a sorted ``np.maximum.reduceat``; rows without entries give 0."""
+
+    def __init__(self, rows: np.ndarray, n: int):
+        rows = np.asarray(rows, int)
+        self.order = np.argsort(rows, kind="stable")
+        srt = rows[self.order]
+        self.present, self.starts = np.unique(srt, return_index=True)
+        self.n = n
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        out = np.zeros(self.n)
+        if self.order.size:
+            out[self.present] = np.maximum.reduceat(v[self.order], self.starts)
+        return out
 
 
 def hpipm_structure(ocp) -> dict[str, object]:
@@ -387,7 +471,8 @@ def _complementarity(v, lam, lo, hi) -> float:
 
 def _evaluators(ocp, funcs, derivs) -> tuple[ca.Function, object]:
     """One Function per iteration (f, g, ∇f, J, stage Hessian blocks) and f, g alone for the
-    line search, both from the mapped compiled stage functions (as MultipleShooting.nlp)."""
+    line search, both from the mapped compiled stage functions (as MultipleShooting.nlp);
+    SQP calls them through ``_Buffered``."""
     N, nz, M = ocp.N, ocp.layout.nz, ocp.N - 1
     ngs = len(ocp.stage_rows.names)
     x, P = ca.MX.sym("x", nz * N), ca.MX.sym("p", len(ocp.task.params.names))
@@ -406,7 +491,4 @@ def _evaluators(ocp, funcs, derivs) -> tuple[ca.Function, object]:
         ca.sum2(funcs["sl"].map(M)(Zk, Pk)) + funcs["tl"](zT, P),
         ca.vertcat(ca.vec(funcs["sg"].map(M)(Zk, Zn, Pk)), funcs["tg"](zT, P))])
 
-    def fg(xv, pv):
-        fv, gv = fg_fn(xv, pv)
-        return float(fv), np.asarray(gv, float).ravel()
-    return ev, fg
+    return ev, fg_fn

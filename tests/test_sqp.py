@@ -74,12 +74,12 @@ def test_qp_step_satisfies_its_kkt_conditions(exp2):
     assert pinned.sum() > 0                       # the block's yaw, fixed at every stage
     qlbx, qubx = np.where(pinned, -np.inf, lbx), np.where(pinned, np.inf, ubx)
     d, lam_x, lam_g = sqp._qp_step(x, g, grad, J, H, qlbx, qubx, lbg, ubg)
-    Jd = np.asarray(ca.mtimes(J, ca.DM(d))).ravel()
+    Jd = np.asarray(ca.mtimes(sqp.jacobian(J), ca.DM(d))).ravel()
     assert np.max(sqp.violation(g + Jd, lbg, ubg)) < 1e-6
     assert np.max(sqp.violation(x + d, qlbx, qubx)) < 1e-9
     Hd = np.einsum("kij,kj->ki", sqp.last_H, d.reshape(sqp.N, sqp.nz)).ravel()
     assert np.min(np.linalg.eigvalsh(sqp.last_H)) >= 0.99 * sqp.options.reg   # convexified
-    r = Hd + grad + np.asarray(ca.mtimes(J.T, ca.DM(lam_g))).ravel() + lam_x
+    r = Hd + grad + np.asarray(ca.mtimes(sqp.jacobian(J).T, ca.DM(lam_g))).ravel() + lam_x
     assert np.max(np.abs(r)) < 1e-5 * max(1.0, np.max(np.abs(grad)))
     assert np.max(np.abs(d)) > 1e-3               # the target moved: the step is not zero
 
