@@ -3,6 +3,7 @@
     .venv/bin/python bench/bench_mpc.py [--protocol protocols/exp2.yaml] [--plan PLAN]
         [--solvers ipopt_branch ipopt_warm] [--timing-latency measured]
         [--trials 5] [--disturb none displaced impulse friction delay] [--json OUT]
+        [--baseline REV] [--rounds R] [--trial-solver NAME]
 
 Timing table: one undisturbed NMPC + PD run per online solve method (the methods of
 planners.mpc.SOLVERS, plus planners.sqp's when that module exists), with the protocol's
@@ -15,11 +16,19 @@ Comparison table (Figs 5.16–5.18 and issue 11 item 4): per disturbance, ``--tr
 runs of NMPC + PD and of the open-loop plan + PD in the same worlds (simulated clock, answers
 apply at once, so the NMPC's result does not depend on this machine's load): success rate,
 mean and worst final error, L2 norm of the input torque.
+
+``--baseline REV`` adds the solver ``sqp_rti@REV``: planners/sqp.py and the sqp_rti of
+planners/mpc.py as of git revision REV, on the same planner — old and new real-time
+iterations side by side in one invocation (the machine is shared: only ratios within one
+run compare).  ``--rounds R`` repeats the timing runs R times, solvers interleaved.
 """
 from __future__ import annotations
 
 import argparse
+import copy
+import importlib.util
 import json
+import subprocess
 import platform
 import sys
 import time
@@ -43,12 +52,45 @@ def solvers(names):
     return {n: M.SOLVERS[n] for n in names if n in M.SOLVERS}
 
 
+def _module_at(rev: str, path: str, name: str):
+    src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:{path}"], check=True,
+                         capture_output=True, text=True).stdout
+    spec = importlib.util.spec_from_loader(name, loader=None)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod                      # dataclasses look their module up
+    exec(compile(src, f"{rev}:{path}", "exec"), mod.__dict__)
+    return mod
+
+
+def baseline_solver(rev: str):
+    """sqp_rti as of git revision ``rev`` (its planners/sqp.py SQP and planners/mpc.py
+    sqp_rti), on the current planner: the planner is wrapped so that ``sqp()`` returns the
+    old SQP, built with the options planners.solve.Planner.sqp gives it."""
+    old_sqp = _module_at(rev, "planners/sqp.py", f"baseline_sqp_{rev}")
+    old_mpc = _module_at(rev, "planners/mpc.py", f"baseline_mpc_{rev}")
+    wrapped: dict[int, object] = {}
+
+    def solve(planner, *args, **kw):
+        if id(planner) not in wrapped:
+            st = planner.settings
+            sqp = old_sqp.SQP(planner, "exact", "hpipm", old_sqp.SQPOptions(
+                tol=st.branch_tol, constr_viol_tol=st.constr_viol_tol,
+                max_iter=min(st.max_iter, 100)))
+            proxy = copy.copy(planner)
+            proxy.sqp = lambda hessian="exact": sqp
+            wrapped[id(planner)] = (planner, proxy)      # keep planner alive: ids stay unique
+        return old_mpc.SOLVERS["sqp_rti"](wrapped[id(planner)][1], *args, **kw)
+    return solve
+
+
 def timing_row(name, out, budget_ms: float) -> dict:
     s = out.summary()
     it = [st["iterations"] for st in out.steps if st["solved"]]
     over = sum(st["solve_ms"] > budget_ms for st in out.steps if st["solved"])
+    ms = [st["solve_ms"] for st in out.steps if st["solved"]]
     return {"solver": name, "steps": s["steps"], **{f"solve_{k}_ms": v for k, v in
                                                     s["solve_ms"].items()},
+            "solve_p90_ms": float(np.percentile(ms, 90)) if ms else None,
             "iter_median": float(np.median(it)) if it else None,
             "iter_max": int(max(it)) if it else None,
             "deadline_misses": s["deadline_misses"], "over_budget": over,
@@ -70,6 +112,11 @@ def main(argv=None) -> int:
     ap.add_argument("--figures", metavar="PNG", help="the three modes, undisturbed, as one "
                                                      "figure (Figs 5.16–5.18) in this file")
     ap.add_argument("--skip-timing", action="store_true")
+    ap.add_argument("--baseline", metavar="REV", help="also time sqp_rti as of this git "
+                                                      "revision (sqp_rti@REV)")
+    ap.add_argument("--rounds", type=int, default=1, help="timing runs per solver, interleaved")
+    ap.add_argument("--trial-solver", help="online solver of the comparison trials "
+                                           "(default the protocol's mpc.solver)")
     args = ap.parse_args(argv)
 
     proto = P.load(args.protocol)
@@ -95,17 +142,22 @@ def main(argv=None) -> int:
     budget_ms = cfg.budget_ms if cfg.budget_ms is not None else (
         1e3 / cfg.rate_hz if cfg.rate_hz else plan.h * 1e3)
     print(f"(budget {budget_ms:.1f} ms per solve; 'over budget': solves longer than that)\n")
-    print("| solver | steps | median ms | p99 ms | max ms | it. median | it. max | deadline "
-          "misses | over budget | skipped samples | fallbacks | success | error m | L2 τ |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, fn in ({} if args.skip_timing else solvers(args.solvers)).items():
+    print("| solver | steps | median ms | p90 ms | p99 ms | max ms | it. median | it. max | "
+          "deadline misses | over budget | skipped samples | fallbacks | success | error m | "
+          "L2 τ |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    timed = {} if args.skip_timing else solvers(args.solvers)
+    if args.baseline and not args.skip_timing:
+        timed[f"sqp_rti@{args.baseline}"] = baseline_solver(args.baseline)
+    for name, fn in [kv for _ in range(args.rounds) for kv in timed.items()]:
         c = replace(cfg, latency=args.timing_latency, fixed_latency_ms=0.0)
         out = lab_mpc.run(replace(proto, mpc=c), problem, plan, mode="nmpc_pd",
                           disturbance="none", solve_fn=fn)
         r = timing_row(name, out, budget_ms)
         rows["timing"].append(r)
         f = lambda x, d=1: "–" if x is None else f"{x:.{d}f}"      # noqa: E731
-        print(f"| {name} | {r['steps']} | {f(r['solve_median_ms'])} | {f(r['solve_p99_ms'])} | "
+        print(f"| {name} | {r['steps']} | {f(r['solve_median_ms'])} | {f(r['solve_p90_ms'])} | "
+              f"{f(r['solve_p99_ms'])} | "
               f"{f(r['solve_max_ms'])} | {f(r['iter_median'], 0)} | {r['iter_max']} | "
               f"{r['deadline_misses']} | {r['over_budget']} | {r['skipped']} | "
               f"{r['fallbacks']} | {r['success']} | "
@@ -130,10 +182,15 @@ def main(argv=None) -> int:
           "fallbacks/run |")
     print("|---|---|---|---|---|---|---|")
     c = replace(cfg, latency="fixed", fixed_latency_ms=0.0)
+    trial_fn = M.SOLVERS[args.trial_solver] if args.trial_solver else None
+    if args.trial_solver:
+        print(f"(online solver {args.trial_solver})\n")
     for kind in args.disturb:
         for mode in ("nmpc_pd", "open_loop_pd"):
             outs = [lab_mpc.run(replace(proto, mpc=c), problem, plan, mode=mode,
-                                disturbance=kind, seed=seed) for seed in range(args.trials)]
+                                disturbance=kind, seed=seed,
+                                solve_fn=trial_fn if mode == "nmpc_pd" else None)
+                    for seed in range(args.trials)]
             err = [o.error_m for o in outs]
             r = {"disturbance": kind, "mode": mode, "trials": len(outs),
                  "success": sum(o.success for o in outs), "mean_error_m": float(np.mean(err)),

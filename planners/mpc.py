@@ -67,13 +67,14 @@ def ipopt_warm(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=No
                          lbg=lbg, ubg=ubg)
 
 
-def sqp_rti(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
-            ) -> S.SolveResult:
+def sqp_rti(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None,
+            hessian: str = "exact") -> S.SolveResult:
     """Real-time iteration: one QP step (planners.sqp, HPIPM, per-stage convexified exact
-    Hessian) on the contact-mode branch NLP of the warm start — the shifted solution is
-    improved once per sampling instant instead of solved to convergence."""
+    Hessian, or the cost's alone with ``hessian="gauss-newton"``) on the contact-mode branch
+    NLP of the warm start — the shifted solution is improved once per sampling instant
+    instead of solved to convergence."""
     from planners import modes as M
-    ocp, prs, sqp = planner.ocp, planner.pairs, planner.sqp()
+    ocp, prs, sqp = planner.ocp, planner.pairs, planner.sqp(hessian)
     x0 = np.asarray(x0, float)
     g0 = sqp.constraint_values(x0, p)          # one mapped call (not a loop over stages)
     zero = M.modes_at(prs, x0, g0)
@@ -85,8 +86,15 @@ def sqp_rti(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
     return sqp.solve(x0, p, blx, bux, blg, bug, lx, lg, real_time=True)
 
 
+def sqp_rti_gn(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
+               ) -> S.SolveResult:
+    """:func:`sqp_rti` with the Gauss–Newton (cost-only) Hessian: no second derivatives of
+    the dynamics and contact constraints per step."""
+    return sqp_rti(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows, "gauss-newton")
+
+
 SOLVERS: dict[str, SolveFn] = {"ipopt_branch": ipopt_branch, "ipopt_warm": ipopt_warm,
-                               "sqp_rti": sqp_rti}
+                               "sqp_rti": sqp_rti, "sqp_rti_gn": sqp_rti_gn}
 
 
 def budgeted(planner: S.Planner, max_iter: int) -> S.Planner:

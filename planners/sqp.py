@@ -85,7 +85,8 @@ class SQP:
         ocp, funcs = planner.ocp, planner.funcs
         self.N, self.nz = ocp.N, ocp.layout.nz
         self.n_x, self.n_g = ocp.n_vars, ocp.n_constraints
-        self._eval, self._fg_fn = _evaluators(ocp, funcs, planner._nlp[1])
+        self._eval, self._fg_fn = _evaluators(ocp, funcs, planner._nlp[1],
+                                              planner.plain if hessian != "exact" else None)
         self._eval_buf, self._fg_buf = _Buffered(self._eval), _Buffered(self._fg_fn)
         self.jac_sparsity = self._eval.sparsity_out(3)
         self._jac_rc = tuple(np.asarray(a) for a in self.jac_sparsity.get_triplet())
@@ -469,10 +470,16 @@ def _complementarity(v, lam, lo, hi) -> float:
     return float(np.max(np.abs(np.concatenate([up, dn])), initial=0.0))
 
 
-def _evaluators(ocp, funcs, derivs) -> tuple[ca.Function, object]:
+def _evaluators(ocp, funcs, derivs, cost_only=None) -> tuple[ca.Function, ca.Function]:
     """One Function per iteration (f, g, ∇f, J, stage Hessian blocks) and f, g alone for the
     line search, both from the mapped compiled stage functions (as MultipleShooting.nlp);
-    SQP calls them through ``_Buffered``."""
+    SQP calls them through ``_Buffered``.
+
+    ``cost_only``: the stage functions as SX (planners.compiled.stage_functions) — the Hessian
+    blocks are then the cost's alone (Gauss–Newton), from SX functions of the stage and
+    terminal cost Hessians: the same matrices as the compiled Lagrangian Hessian with μ = 0,
+    without its second derivatives of the dynamics and constraints (most of an
+    iteration's evaluation time)."""
     N, nz, M = ocp.N, ocp.layout.nz, ocp.N - 1
     ngs = len(ocp.stage_rows.names)
     x, P = ca.MX.sym("x", nz * N), ca.MX.sym("p", len(ocp.task.params.names))
@@ -482,8 +489,15 @@ def _evaluators(ocp, funcs, derivs) -> tuple[ca.Function, object]:
     Z = ca.reshape(x, nz, N)
     Zk, zT, Pk = Z[:, :M], Z[:, M], ca.repmat(P, 1, M)
     MU = ca.reshape(lam_g[:ngs * M], ngs, M)
-    Hs = funcs["sh"].map(M)(Zk, Pk, ca.repmat(lam_f, 1, M), MU)
-    Ht = funcs["th"](zT, P, lam_f, lam_g[ngs * M:])
+    if cost_only is None:
+        Hs = funcs["sh"].map(M)(Zk, Pk, ca.repmat(lam_f, 1, M), MU)
+        Ht = funcs["th"](zT, P, lam_f, lam_g[ngs * M:])
+    else:
+        z, p = ca.SX.sym("z", nz), ca.SX.sym("p", P.numel())
+        sh, th = (ca.Function(f"sqp_{k}_cost_hess", [z, p], [ca.triu(ca.hessian(
+            cost_only[k](z, p), z)[0])], {"cse": True}) for k in ("sl", "tl"))
+        Hs = lam_f * sh.map(M)(Zk, Pk)
+        Ht = lam_f * th(zT, P)
     Hb = ca.densify(ca.horzcat(Hs, Ht))
     ev = ca.Function("sqp_eval", [x, P, lam_f, lam_g], [f, g, grad, J, Hb])
     Zn = Z[:, 1:]
