@@ -263,3 +263,26 @@ def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses():
     assert nmpc.success and nmpc.error_m < 0.02, nmpc.summary()
     limit = np.asarray(problem.robot.tau_max)
     assert np.all(np.abs(nmpc.tau) <= limit + 1e-12)
+
+
+@pytest.mark.slow
+def test_real_time_iteration_lands_the_ball_on_a_short_horizon():
+    """push_ball with the real-time iteration (planners.mpc.sqp_rti: one HPIPM QP step per
+    sampling instant) on a 12-stage online horizon, undisturbed, simulated clock: every step
+    is one QP, most are accepted, and the ball ends inside the ±2 cm box."""
+    from lab import mpc as lab_mpc
+    from lab import protocol
+    from planners import mpc as M
+    from planners.problem import PlanningProblem
+    proto = protocol.load(REPO / "protocols" / "ball.yaml")
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    plan = problem.plan(seed=0)
+    assert plan.usable
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, horizon_stages=12)
+    out = lab_mpc.run(replace(proto, mpc=cfg), problem, plan, mode="nmpc_pd",
+                      disturbance="none", solve_fn=M.SOLVERS["sqp_rti"])
+    s = out.summary()
+    solved = [st for st in out.steps if st["solved"]]
+    assert solved and all(st["iterations"] <= 1 for st in solved)
+    assert s["fallbacks"] <= len(solved) // 3, s
+    assert out.success and out.error_m < 0.02, s

@@ -135,3 +135,64 @@ def test_warm_resolve_meets_the_issue_9_bar(exp2, change):
                                 ubg=args["ubg"], start="branch")
     assert r.success and S.residuals_ok(S.residuals(problem.ocp, r.x, args["p"], lbx, ubx))
     assert abs(r.objective - ref.objective) <= 1e-4 * abs(ref.objective)
+
+
+def test_buffered_qp_repeats_the_plain_call(exp2):
+    """The QP goes through Function.buffer on numpy nonzeros (planners.sqp._Buffered): over
+    repeated calls (CasADi 3.8's hpipm adds into its outputs and returns zeros from a reused
+    buffer) the step and multipliers equal CasADi's ordinary call with DM matrices."""
+    problem, plan, sqp = exp2
+    args, _ = branch(problem, plan, target_y=problem.task.parameter_values()["target_y"] + 0.03)
+    x, lbx, ubx, lbg, ubg = (args[k] for k in ("x0", "lbx", "ubx", "lbg", "ubg"))
+    f, g, grad, jv, B = sqp._evaluate(x, args["p"], args["lam_g0"])
+    H = sqp.hessian_blocks(B)
+    qlbx, qubx = lbx - x, ubx - x
+    plain = sqp.qp(h=ca.DM(sqp.hess_sparsity, sqp._hess_nz(H)), g=grad, a=sqp.jacobian(jv),
+                   lba=lbg - g, uba=ubg - g, lbx=qlbx, ubx=qubx, x0=np.zeros(sqp.n_x))
+    for _ in range(3):
+        out = sqp._qp_buf(h=sqp._hess_nz(H), g=grad, a=jv, lba=lbg - g, uba=ubg - g,
+                          lbx=qlbx, ubx=qubx, x0=0.0, lam_x0=0.0, lam_a0=0.0)
+        for k in ("x", "lam_a", "lam_x"):
+            np.testing.assert_array_equal(out[k], np.asarray(plain[k]).ravel())
+    assert np.max(np.abs(out["x"])) > 1e-3
+
+
+def test_determined_states_match_a_stage_by_stage_reference(exp2):
+    """The vectorised determined_states against the per-stage rule written out: x_{k+1,i}
+    is determined when it is fixed and its defect row's own-stage entries on free variables
+    are ≤ 1e-12 of the row's largest (exp2: the block's yaw, fixed at every stage)."""
+    problem, plan, sqp = exp2
+    args, _ = branch(problem, plan)
+    ocp, L = problem.ocp, problem.task.layout
+    f, g, grad, jv, B = sqp._evaluate(args["x0"], args["p"], args["lam_g0"])
+    fixed = args["lbx"] == args["ubx"]
+    Jd = np.asarray(sqp.jacobian(jv).full())
+    ngs, nz, nx = len(ocp.stage_rows.names), L.nz, L.nx
+    want = np.zeros(ocp.n_vars, bool)
+    for k in range(ocp.N - 1):
+        for i in range(nx):
+            row = np.abs(Jd[k * ngs + i, k * nz:(k + 1) * nz])
+            loose = np.max(np.where(fixed[k * nz:(k + 1) * nz], 0.0, row), initial=0.0)
+            var = (k + 1) * nz + i
+            want[var] = fixed[var] and loose <= 1e-12 * max(1.0, row.max(initial=0.0))
+    got = sqp.determined_states(jv, fixed)
+    np.testing.assert_array_equal(got, want)
+    assert got.sum() >= ocp.N - 1
+
+
+def test_gauss_newton_blocks_are_the_lagrangian_hessian_without_constraints(exp2):
+    """hessian="gauss-newton" evaluates the cost's Hessian from SX functions; it equals the
+    compiled Lagrangian Hessian with every constraint multiplier zero, and differs from the
+    exact one with the plan's multipliers (the constraints' curvature is left out)."""
+    from planners.sqp import SQP
+    problem, plan, sqp = exp2
+    gn = SQP(problem.planner, hessian="gauss-newton", qp="hpipm")
+    args, _ = branch(problem, plan)
+    x, p, lam = args["x0"], args["p"], args["lam_g0"]
+    B_gn = gn._evaluate(x, p, lam)[4]
+    B_mu0 = sqp._evaluate(x, p, np.zeros_like(lam))[4]
+    B_ex = sqp._evaluate(x, p, lam)[4]
+    np.testing.assert_allclose(B_gn, B_mu0, rtol=1e-10, atol=1e-10 * np.max(np.abs(B_mu0)))
+    assert np.max(np.abs(B_ex - B_gn)) > 1e-3 * np.max(np.abs(B_gn))
+    for a, b in zip(gn._evaluate(x, p, lam)[:4], sqp._evaluate(x, p, lam)[:4]):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
