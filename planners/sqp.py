@@ -17,19 +17,23 @@ point in O(N) — no sparse LDLᵀ of the whole KKT system as in IPOPT + MUMPS.
 
 f, g, ∇f, the Jacobian blocks and the stage Hessians come from the compiled per-stage functions
 (planners.compiled), mapped over the stages as MultipleShooting.nlp does, in one call per
-iteration; the QP matrices keep one fixed sparsity.
+iteration; the QP matrices keep one fixed sparsity.  Every CasADi call (evaluation, QP) runs on
+numpy nonzero vectors in place (``Function.buffer``): building DMs from numpy and back costs
+about 0.1 µs per number, which was half of a real-time step.
 
 Hessians (``hessian=``):
 
 - ``"exact"``: the stage-diagonal Lagrangian Hessian, each stage's matrix made positive definite
   by eigenvalue clipping (eigenvalues below ``reg`` set to ``reg``);
 - ``"gauss-newton"``: the cost's Hessian only (the cost is quadratic in τ and q̇ plus the
-  terminal term) plus ``reg``·I.
+  terminal term), convexified the same way; evaluated from SX functions of the cost alone, so
+  an iteration skips the second derivatives of the dynamics and contact constraints.
 
 Globalisation: a filter line search on (ℓ1 constraint violation, cost) (Fletcher–Leyffer, in
 the form of Wächter & Biegler); an ℓ1 merit function needs a penalty above the largest
 multiplier, and the branch NLPs' kept products λ·γ = 0 with small λ have multipliers of 1e5 and
-more, which freezes a merit line search.  ``real_time=True`` takes exactly one full QP step.
+more, which freezes a merit line search.  ``real_time=True`` takes exactly one full QP step
+and evaluates only f and g after it (the next sampling instant linearises anew).
 Multipliers follow CasADi's sign convention (∇f + Jᵀλ_g + λ_x = 0, λ > 0 on an active upper
 bound), so planners.modes.switches and the plan's warm start read them as IPOPT's.
 """
