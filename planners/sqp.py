@@ -406,6 +406,7 @@ class _Buffered:
         self.names = fn.name_in()
         self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
         self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._used = False
         self._bind()
 
     def _bind(self):
@@ -428,8 +429,6 @@ class _Buffered:
         self._run()
         out = [r.copy() for r in self.res]
         return dict(zip(self.fn.name_out(), out)) if named else out
-
-    _used = False
 
     def stats(self) -> dict:
         return self._buf.stats()
