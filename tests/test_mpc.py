@@ -258,6 +258,25 @@ def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses(protocol_plans):
     assert np.all(np.abs(nmpc.tau) <= limit + 1e-12)
 
 
+@pytest.mark.slow
+def test_real_time_iteration_lands_the_ball_on_a_short_horizon(protocol_plans):
+    """push_ball with the real-time iteration (planners.mpc.sqp_rti: one HPIPM QP step per
+    sampling instant) on a 12-stage online horizon, undisturbed, simulated clock: every step
+    is one QP, most are accepted, and the ball ends inside the ±2 cm box."""
+    from lab import mpc as lab_mpc
+    from planners import mpc as M
+    proto, problem, plan = protocol_plans.plan("ball")
+    assert plan.usable
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, horizon_stages=12)
+    out = lab_mpc.run(replace(proto, mpc=cfg), problem, plan, mode="nmpc_pd",
+                      disturbance="none", solve_fn=M.SOLVERS["sqp_rti"])
+    s = out.summary()
+    solved = [st for st in out.steps if st["solved"]]
+    assert solved and all(st["iterations"] <= 1 for st in solved)
+    assert s["fallbacks"] <= len(solved) // 3, s
+    assert out.success and out.error_m < 0.02, s
+
+
 # ==============================================================================================
 # sensing-delay compensation (issue 11: lab.mpc.DelayCompensation, mpc.sensing_delay_ms) — the
 # delay helper's block
@@ -325,17 +344,13 @@ def test_bad_sensing_delay_is_a_config_error(tmp_path):
 
 
 @pytest.mark.slow
-def test_nmpc_lands_the_ball_under_a_known_10ms_sensing_delay():
+def test_nmpc_lands_the_ball_under_a_known_10ms_sensing_delay(protocol_plans):
     """push_ball (§5.3.2), joint states reported 10 ms late: NMPC + PD that knows the delay
     (the default: it predicts the report forward with the applied torques) ends inside the
     ±2 cm box; the same loop with the compensation off (sensing_delay_ms: 0) misses it by far
     (measured 0.169 m: every solve starts from where the arm was 10 ms ago)."""
     from lab import mpc as lab_mpc
-    from lab import protocol
-    from planners.problem import PlanningProblem
-    proto = protocol.load(REPO / "protocols" / "ball.yaml")
-    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
-    plan = problem.plan(seed=0)
+    proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="delay")
     assert cfg.delay_ms == 10.0 and cfg.sensing_delay_ms is None
