@@ -57,7 +57,8 @@ FINGER_GAINS = (0.5, 0.02)
 #: stays within 4.7 mm all the way with (50, 1), +6.4 cm with (20, 0.5); the seed-0 plan
 #: (a 101 N one-interval push-off) is not reproduced by any gains (−26.6 cm at (20, 0.5),
 #: +8.2 cm at (50, 1), ends in ±1 cm only at a zero crossing near (300, 5) with the ball 5 cm
-#: off midway and the body 14 cm off)
+#: off midway and the body 14 cm off); ±20 % on either gain moves seed 1's end by −1.3 … +1.6 cm
+#: and seed 0's by −6.4 … +19.8 cm (so the 0.0 mm of seed 1 at (50, 1) is partly a fit)
 LEG_GAINS = (50.0, 1.0)
 #: Coulomb coefficient of the leg's ground (foot and knee); 0 is §4.4's frictionless ground
 GROUND_FRICTION = 1.0

@@ -18,6 +18,23 @@
 # leaving at 1–1.5 m/s at the next stage), which the inelastic ground of the sim does not give
 # back, so the leg reaches the ball 2–3 intervals early; (4.19) on the ground as well
 # (ground_restitution) stopped infeasible from all 8 seeds (N = 40, substeps 1 and 2).
+# Tried next (seed 0 unless noted; none reproduced within 1 cm, nothing of it kept):
+#   λ_g,k φ_g,k+1 = 0 (the interval's ground force needs the foot down at its end, relaxed like
+#     (4.2)): infeasible from 8 seeds; from the seed-1 plan as warm start the stage without
+#     (4.19) solves, the stage with (4.19) on the ball does not (3000 iterations);
+#   λ_g,k (φ_g,k+1 − 5 mm) ≤ 0: stage 1 solves, stage 2 infeasible (always on or staged);
+#   λ_g,k φ_g,k+1 ≤ E (a bound on the work of a ground force across the gap): E 0.05 J
+#     infeasible; with a hop-shaped initial guess and one stage: E 0.01 J sim +3.1 cm
+#     (seed 2 −0.8 cm, seed 1 infeasible), 0.05 J −4.6 cm, 0.2 J +9.8 cm;
+#   hop-shaped guess and one stage, substeps 4: solves in 5–9 s (seed 0: 1393 iterations),
+#     sim +1.4 cm (seeds 0, 2: the same plan), seed 1 −9.8 cm; with E 0.01 J +4.6, +4.5,
+#     −2.0 cm; substeps 8: +4.6 cm (E 0.01 J: +3.0 cm);
+#   a bound on the gap between one Euler step and the sub-stepped step (3 mm / 0.03 rad,
+#     8 mm / 0.08 rad): infeasible from 8 seeds.
+#   Measured on the plans: re-integrating each interval's τ_k, λ_k at 1 ms departs from the
+#   plan's 2-sub-step state by up to 0.14 rad (knee) and 9 rad/s per interval where the light
+#   shank flicks; the sim's end is sensitive to the gains: seed 1's plan −1.3 … +1.6 cm for
+#   K_p 40–60, K_d 0.8–1.2, seed 0's −6.4 … +19.8 cm (the 1 mrad start noise: ≤ 3.1 mm).
 name: leg_kick
 description: leg kicks ball (thesis §4.4), N = 40, T = 1.1 s, 2 sub-steps, a pushing kick
 
