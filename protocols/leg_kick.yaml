@@ -30,11 +30,20 @@
 #     sim +1.4 cm (seeds 0, 2: the same plan), seed 1 −9.8 cm; with E 0.01 J +4.6, +4.5,
 #     −2.0 cm; substeps 8: +4.6 cm (E 0.01 J: +3.0 cm);
 #   a bound on the gap between one Euler step and the sub-stepped step (3 mm / 0.03 rad,
-#     8 mm / 0.08 rad): infeasible from 8 seeds.
+#     8 mm / 0.08 rad): infeasible from 8 seeds;
+#   λ_g,k φ_g,k+1 ≤ 1e-4 J (≈ the product = 0) with the hop-shaped guess, one stage:
+#     substeps 4: seeds 0/1/2 +0.6/+2.7/+4.2 cm (seed 0's within −1.5 … +2.2 cm for ±20 %
+#     gains, seeds 1/2 offset by +2.5 … +5.3 cm at every such gain); substeps 8: seed 0
+#     > 250 s unsolved, seeds 1 and 2 one plan, +4.1 cm.
 #   Measured on the plans: re-integrating each interval's τ_k, λ_k at 1 ms departs from the
 #   plan's 2-sub-step state by up to 0.14 rad (knee) and 9 rad/s per interval where the light
 #   shank flicks; the sim's end is sensitive to the gains: seed 1's plan −1.3 … +1.6 cm for
 #   K_p 40–60, K_d 0.8–1.2, seed 0's −6.4 … +19.8 cm (the 1 mrad start noise: ≤ 3.1 mm).
+#   In the push-off stance the sim's ground force runs 3–5 N above the plan's λ_g and the body
+#   leaves the ground 0.1–0.2 m/s faster than planned (seed 1's plan, the sub-step-4 plans);
+#   a candidate cause, not tested: the sub-stepped Euler positions run ahead of the linearly
+#   interpolated velocities by (n+1)/(2n) against ½ of h Δq̇, so tracking (4.15)'s q_opt drives
+#   the leg faster than q̇_opt.
 name: leg_kick
 description: leg kicks ball (thesis §4.4), N = 40, T = 1.1 s, 2 sub-steps, a pushing kick
 
