@@ -123,8 +123,6 @@ def test_ball_rolls_with_five_sevenths_of_the_push(planned, name):
     n = np.array([math.sin(c.direction), -math.cos(c.direction)])
     accel = np.diff(v_o, axis=0) / h                               # (N−1, 2)
     assert lam.max() > 0.5                                         # it is struck
-    # rolling without slip needs the table's 2λ/7 ≤ μ m g on the protocol's slipperiest table
-    assert lam.max() <= 3.5 * c.ball.table_friction * c.ball.mass * 9.81 + 1e-6
     np.testing.assert_allclose(accel, (5 / (7 * c.ball.mass)) * np.outer(lam[:-1], n), atol=1e-6)
     # the same law read as a scalar: the push along n over the acceleration along n
     k = int(np.argmax(lam))
@@ -138,6 +136,28 @@ def test_ball_rolls_with_five_sevenths_of_the_push(planned, name):
     np.testing.assert_allclose(np.diff(q_o, axis=0),
                                h * v_o[:-1] + (S + 1) / (2 * S) * h * np.diff(v_o, axis=0),
                                atol=1e-9)
+
+
+@pytest.mark.slow
+def test_table_friction_bounds_the_push_by_rolling_without_slip(planned):
+    """ball.table_friction μ: the push takes the table's 2λ/7 ≤ μ m g (planners.objects.ball.
+    no_slip_force, (5.26)), so no planned λ exceeds 7/2 μ m g — a bound, not a new structure:
+    the same compiled library plans it."""
+    import dataclasses
+    from planners.problem import PlanningProblem
+    s = planned["ball"]
+    assert s.proto.task.ball.table_friction is None           # the protocol has no such bound
+    unbounded = float(np.max(s.plan.arrays[s.plan.force_name]))
+    mu = 0.8 * unbounded / (3.5 * s.proto.task.ball.mass * 9.81)   # below what the plan needs
+    task = dataclasses.replace(s.proto.task, ball=dataclasses.replace(s.proto.task.ball,
+                                                                      table_friction=mu))
+    problem = PlanningProblem(s.proto.robot, task, s.proto.solver)
+    assert problem.planner.library == s.problem.planner.library
+    plan = problem.plan(seed=0)
+    assert plan.status == "solved"
+    lam = plan.arrays[plan.force_name]
+    assert lam.max() <= 3.5 * mu * task.ball.mass * 9.81 + 1e-6 < unbounded
+    assert np.linalg.norm(plan.final_object_position - task.target()) <= task.window
 
 
 @pytest.mark.slow

@@ -7,8 +7,9 @@ accelerates the ball, (5.34)).  A strike harder than that skids the ball first. 
 impulse a skidding ball still ends rolling at 5/7 of its skidding speed whatever μ is, but a
 *tracked tool* does not give a given impulse: a skidding ball takes the push as a mass m, not
 7m/5, and receives less of it (measured: μ 0.48 against 0.6 left the ball 2 cm short of the
-target; bench/RESULTS.md, issue 11).  So the ball protocols plan with ``ball.table_friction``,
-a bound λ ≤ 7/2 μ m g on the push (planners.objects.ball.no_slip_force).  No
+target; bench/RESULTS.md, issue 11).  ``ball.table_friction`` bounds the planned push by
+λ ≤ 7/2 μ m g (planners.objects.ball.no_slip_force); the ball protocols leave it off, for the
+trade-off measured there.  No
 rolling or spinning friction and no damping: the plan has no decelerating force (§5.3.2), so
 the ball is still rolling at the plan's horizon (``settles = False``): its outcome is its
 pose at t = T, not at rest.
