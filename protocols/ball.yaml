@@ -52,3 +52,10 @@ solver:
 controller:
   kp: [20.0, 50.0, 50.0, 50.0, 50.0]
   kd: [10.0, 15.0, 15.0, 3.0, 3.0]
+
+mpc:
+  # the real-time iteration on a 12-stage window: 3.2 ms median per step, p99 ≤ 20 ms, no
+  # missed deadline with measured latency, where IPOPT on 40 stages takes 131–365 ms and misses
+  # every deadline (bench/RESULTS.md, issue 11; ipopt_branch stays the simulated-clock choice)
+  solver: sqp_rti_gn
+  horizon_stages: 12

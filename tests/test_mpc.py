@@ -247,7 +247,9 @@ def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses(protocol_plans):
     from lab import mpc as lab_mpc
     proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
-    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="displaced")
+    # IPOPT on the full horizon (the protocol's real-time default is sqp_rti_gn on 12 stages)
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="displaced",
+                  solver="ipopt_branch", horizon_stages=None)
     pr = replace(proto, mpc=cfg)
     open_loop = lab_mpc.run(pr, problem, plan, mode="open_loop_pd", seed=2)
     nmpc = lab_mpc.run(pr, problem, plan, mode="nmpc_pd", seed=2)
@@ -324,20 +326,25 @@ def test_delay_compensation_predicts_the_state_now_from_a_delayed_report(lag):
 
 
 def test_bad_sensing_delay_is_a_config_error(tmp_path):
+    import yaml
+
     from lab import cli
     from lab import protocol
     from planners.schema import ConfigError
-    base = (REPO / "protocols" / "ball.yaml").read_text()
+    data = yaml.safe_load((REPO / "protocols" / "ball.yaml").read_text())
     p = tmp_path / "bad.yaml"
-    for text, fld in (("  sensing_delay_ms: -1.0\n", "mpc.sensing_delay_ms"),
-                      ("  sensing_delay_ms: fast\n", "mpc.sensing_delay_ms"),
-                      ("  delay_pd: smith\n", "mpc.delay_pd")):
-        p.write_text(base + "\nmpc:\n" + text)
+
+    def write(**mpc):
+        p.write_text(yaml.safe_dump({**data, "mpc": {**data.get("mpc", {}), **mpc}}))
+    for mpc, fld in (({"sensing_delay_ms": -1.0}, "mpc.sensing_delay_ms"),
+                     ({"sensing_delay_ms": "fast"}, "mpc.sensing_delay_ms"),
+                     ({"delay_pd": "smith"}, "mpc.delay_pd")):
+        write(**mpc)
         with pytest.raises(ConfigError) as e:
             protocol.load(p)
         assert e.value.field == fld and str(p) in str(e.value)
         assert cli.main(["mpc", str(p), "--json"]) == 2
-    p.write_text(base + "\nmpc:\n  sensing_delay_ms: 10.0\n  delay_pd: delayed\n")
+    write(sensing_delay_ms=10.0, delay_pd="delayed")
     cfg = protocol.load(p).mpc
     assert cfg.sensing_delay_ms == 10.0 and cfg.delay_pd == "delayed"
     assert protocol.load(REPO / "protocols" / "ball.yaml").mpc.sensing_delay_ms is None
@@ -352,7 +359,8 @@ def test_nmpc_lands_the_ball_under_a_known_10ms_sensing_delay(protocol_plans):
     from lab import mpc as lab_mpc
     proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
-    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="delay")
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="delay",
+                  solver="ipopt_branch", horizon_stages=None)
     assert cfg.delay_ms == 10.0 and cfg.sensing_delay_ms is None
     on = lab_mpc.run(replace(proto, mpc=cfg), problem, plan, mode="nmpc_pd", seed=0)
     off = lab_mpc.run(replace(proto, mpc=replace(cfg, sensing_delay_ms=0.0)), problem, plan,
