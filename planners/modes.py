@@ -27,6 +27,8 @@ from planners.ocp import INF, MultipleShooting
 
 #: a free factor at most this fraction of its largest value over the horizon counts as zero
 BIACTIVE = 1e-6
+#: below this (SI units of the factor: N, m, m/s) a factor's horizon-wide largest value is zero
+ZERO = 1e-6
 #: a held factor whose multiplier asks to leave zero by more than this (cost units per factor
 #: unit, relative to the largest multiplier) is switched to the other branch
 MULTIPLIER = 1e-6
@@ -96,12 +98,16 @@ def _value(f: Factor, x: np.ndarray, g: np.ndarray) -> float:
 
 
 def _scales(prs: list[Pair], x: np.ndarray, g: np.ndarray) -> list[tuple[float, ...]]:
-    """Per pair, the largest |value| of each of its factors over all pairs of the same name."""
+    """Per pair, the largest |value| of each of its factors over all pairs of the same name,
+    at least ``ZERO``: a factor that is zero all over the horizon (no contact force in a short
+    NMPC window before the strike, 1e-8 N of solver noise) is not measured against its own
+    noise — that made a 0.17 m gap look the smaller factor and held it at 0, an infeasible
+    branch (every pre-contact QP of the 12-stage real-time iteration failed)."""
     big: dict[tuple[str, int], float] = {}
     for p in prs:
         for i, f in enumerate(p.factors):
             big[p.name, i] = max(big.get((p.name, i), 0.0), abs(_value(f, x, g)))
-    return [tuple(max(big[p.name, i], 1e-12) for i in range(len(p.factors))) for p in prs]
+    return [tuple(max(big[p.name, i], ZERO) for i in range(len(p.factors))) for p in prs]
 
 
 def modes_at(prs: list[Pair], x: np.ndarray, g: np.ndarray) -> np.ndarray:
