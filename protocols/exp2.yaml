@@ -67,3 +67,12 @@ steps:                              # the procedure of §6.1–6.2, in this orde
         placement: 0.005            # block placement error, x and y [m]
         yaw: 0.01                   # placement yaw error [rad]
   - report
+
+mpc:                                # `lab mpc` (issue 11): NMPC + PD in closed loop
+  # The thesis's NMPC gains (k_p = 5, k_d = 0.1, §5.4, its Simulink example) are too soft for
+  # the block's multi-strike push in pybullet: with them the tool slid 2.5 cm along the face
+  # and struck 1.67 N·s (plan 0.63) in the last strike, NMPC 2/5 displaced (bench/RESULTS.md,
+  # issue 11).  With the open loop's gains (Fig. 5.17's k_p ≈ 20, k_d ≈ 1) the NMPC + PD
+  # tracks its own strikes: 20/20 displaced at 0.036 m mean against the open loop's 0.064 m.
+  kp: 20.0                          # [N·m/rad]
+  kd: 1.0                           # [N·m·s/rad]
