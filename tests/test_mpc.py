@@ -154,19 +154,31 @@ def test_late_answers_are_never_applied(block):
     assert np.all(np.abs(out.tau) < 29.0)
 
 
+def _without_mpc(text: str) -> str:
+    """A protocol's text without its top-level ``mpc:`` section (a second one is a duplicate
+    key, itself a config error)."""
+    out, skip = [], False
+    for line in text.splitlines(keepends=True):
+        if line[:1] not in (" ", "\t", "\n", "#", ""):
+            skip = line.startswith("mpc:")
+        if not skip:
+            out.append(line)
+    return "".join(out)
+
+
 def test_bad_mpc_field_is_a_config_error(tmp_path):
     from lab import cli
     from lab import protocol
     from planners.schema import ConfigError
-    text = (REPO / "protocols" / "exp2.yaml").read_text() + "\nmpc:\n  kp: -1\n"
+    base = _without_mpc((REPO / "protocols" / "exp2.yaml").read_text())
+    text = base + "\nmpc:\n  kp: -1\n"
     p = tmp_path / "bad.yaml"
     p.write_text(text)
     with pytest.raises(ConfigError) as e:
         protocol.load(p)
     assert e.value.field == "mpc.kp" and str(p) in str(e.value)
     assert cli.main(["mpc", str(p), "--json"]) == 2
-    p.write_text((REPO / "protocols" / "exp2.yaml").read_text()
-                 + "\nmpc:\n  shrinking: true\n  horizon_stages: 10\n")
+    p.write_text(base + "\nmpc:\n  shrinking: true\n  horizon_stages: 10\n")
     with pytest.raises(ConfigError) as e:
         protocol.load(p)
     assert e.value.field == "mpc.shrinking"
@@ -359,3 +371,25 @@ def test_nmpc_lands_the_ball_under_a_known_10ms_sensing_delay(protocol_plans):
                       mode="nmpc_pd", seed=0)
     assert on.success and on.error_m < 0.01, on.summary()
     assert not off.within_target and off.error_m > 0.1, off.summary()
+
+
+@pytest.mark.slow
+def test_nmpc_lands_the_displaced_block_nearer_than_the_open_loop(block):
+    """exp2, block displaced 2 cm (seed 1: along −x, so the planned strikes would hit 1.8 cm
+    off the face's centre line): NMPC + PD with the protocol's gains (mpc.kp/kd: the open
+    loop's) re-plans from the measured start pose, lands inside the window and nearer the
+    target than the open loop + PD on the same world (with the thesis's k_d = 0.1 this seed
+    ended 0.126 m off, outside, against 0.030 now and the open loop's 0.075; bench/RESULTS.md,
+    issue 11)."""
+    from lab import mpc as lab_mpc
+    proto, problem, plan0 = block
+    plan = problem.plan(warm=plan0)                 # with multipliers (CIO_1)
+    assert proto.mpc.kp == proto.mpc.open_loop_kp and proto.mpc.kd == proto.mpc.open_loop_kd
+    pr = replace(proto, mpc=replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0,
+                                    disturbance="displaced"))
+    nmpc = lab_mpc.run(pr, problem, plan, mode="nmpc_pd", seed=1)
+    open_loop = lab_mpc.run(pr, problem, plan, mode="open_loop_pd", seed=1)
+    assert np.hypot(*nmpc.perturbation.offset) == pytest.approx(0.02)
+    assert nmpc.success, nmpc.summary()
+    assert nmpc.error_m < open_loop.error_m, (nmpc.error_m, open_loop.error_m)
+    assert nmpc.error_m < 0.6 * plan.window
