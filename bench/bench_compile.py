@@ -23,23 +23,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from lab import protocol as P                      # noqa: E402
 from planners import compiled as C                 # noqa: E402
-from planners.ocp import MultipleShooting          # noqa: E402
-from planners.problem import build_robot           # noqa: E402
-from planners.tasks import TASKS                   # noqa: E402
+from planners.problem import build_task, transcription  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def stage_functions(name: str) -> dict:
-    """The stage functions planners.solve.Planner compiles, built as PlanningProblem does."""
+    """The stage functions planners.solve.Planner compiles for a protocol (no compile here)."""
     proto = P.load(REPO / "protocols" / f"{name}.yaml")
-    cls = TASKS[proto.task.type][1]
-    if getattr(type(proto.task), "OWN_ROBOT", False):
-        task = cls(None, proto.task, None, None)
-    else:
-        task = cls(build_robot(proto.robot), proto.task, proto.robot.q_start,
-                   proto.robot.tool_radius)
-    ocp = MultipleShooting(task, proto.task.stages, proto.task.horizon, proto.task.substeps)
+    _, task = build_task(proto.robot, proto.task, str(proto.path))
+    ocp = transcription(task, proto.task)
     return C.stage_functions(ocp.stage_fn, ocp.terminal_fn)
 
 

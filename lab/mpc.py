@@ -258,7 +258,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     from lab.controller import TrackingController
     from lab.objects import object_spec
     from lab.world import World
-    from planners.mpc import MpcController, MpcSettings, Window, sample
+    from planners.mpc import MpcController, MpcSettings, Window, sample, stage_at
 
     cfg = cfg or proto.mpc
     mode = mode or cfg.mode
@@ -375,7 +375,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                 q_then, v_then = comp.reference(q_ref, v_ref)     # at the report's time
                 pd = kp * (q_then - qm) + kd * (v_then - vm)
             tau = np.clip(tau_ff + pd, -tau_max, tau_max)
-            comp.record(tau, active.Z[_stage_index(active, t, lead)] if known else None)
+            comp.record(tau, active.Z[stage_at(active, t, lead)] if known else None)
             if disturbance == "impulse" and cfg.impulse_at_s <= t < (
                     cfg.impulse_at_s + cfg.impulse_duration_s - 1e-9):
                 world.call(pb.applyExternalForce, world.robot, world.tool_link, push.tolist(),
@@ -421,11 +421,6 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
         rec.log("/mpc/outcome", plain(out.summary()), int(arr["t"][-1] * 1e9), "lab.MpcOutcome")
         rec.close()
     return out
-
-
-def _stage_index(win, t: float, lead: float) -> int:
-    """The stage whose τ (and λ) the window holds at t (as planners.mpc.sample reads τ)."""
-    return int(min(max(math.floor((t + lead - win.t0) / win.h + 1e-9), 0), win.N - 1))
 
 
 def _recorder(path, world, plan, proto, mode, disturbance, seed):

@@ -30,8 +30,8 @@ with τ_opt held over each plan interval (4.14) and q_opt, q̇_opt interpolated 
 gains ``FINGER_GAINS``, ``LEG_GAINS`` (per actuated joint), kept low so that the object
 motion comes from the planned torques and the contact, not from a stiff position servo (the
 leg's measured against its plans, see ``LEG_GAINS``).  The objects: E3 is a uniform elliptical plate on a damped hinge; the
-ball rolls without slip, so its centre moves as a mass 7m/5 under a force through it ((5.26);
-it stays on the ground).
+ball rolls without slip, so its centre moves as a mass 7m/5 under a force through it ((5.26),
+planners.objects.ball.effective_mass; it stays on the ground).
 """
 from __future__ import annotations
 
@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize_scalar
+
+from planners.objects.ball import effective_mass
 
 #: simulation step [s]
 DT = 1e-3
@@ -78,9 +80,13 @@ def _plan_forces(plan) -> dict[str, np.ndarray]:
     return out
 
 
-def _final_signals(plan, default: tuple[str, ...]) -> tuple[str, ...]:
-    names = tuple(getattr(plan, "final_signals", ()) or ())
-    return names or default
+def _final_signals(plan, measured: tuple[str, ...], task: str) -> tuple[str, ...]:
+    """The plan's final signals (``measured`` for plans that name none); ValueError unless they
+    are the ones this simulation measures."""
+    names = tuple(getattr(plan, "final_signals", ()) or ()) or measured
+    if names != measured:
+        raise ValueError(f"{task}: cannot measure final signals {names}")
+    return names
 
 
 def _config(plan, cls, task_cfg=None):
@@ -380,9 +386,7 @@ def simulate_finger(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
     a3, b3 = cfg.object_semi_axes
     inertia = cfg.object_mass * (a3 ** 2 + b3 ** 2) / 4        # uniform elliptical plate
     c = cfg.object_damping
-    signals = _final_signals(plan, ("theta",))
-    if signals != ("theta",):
-        raise ValueError(f"finger_ellipse: cannot measure final signals {signals}")
+    signals = _final_signals(plan, ("theta",), "finger_ellipse")
     q_obj = np.asarray(plan.q_obj, float)
     q0, v0 = _start(plan, 2, q_obj[0], np.random.default_rng(seed), [0, 1])
 
@@ -419,7 +423,6 @@ def simulate_finger(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
 
 
 # -- leg kicks ball (§4.4) -----------------------------------------------------------------------
-ROLLING_FACTOR = 7.0 / 5.0          # (5.26): solid ball rolling without slip
 
 
 def simulate_leg(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
@@ -430,9 +433,7 @@ def simulate_leg(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
     cfg = _config(plan, LegKickConfig, task_cfg)
     chain = _Chain(leg_chain(cfg))
     R, rf, mb = cfg.ball_radius, cfg.foot_radius, cfg.ball_mass
-    signals = _final_signals(plan, ("ball_x",))
-    if signals != ("ball_x",):
-        raise ValueError(f"leg_kick: cannot measure final signals {signals}")
+    signals = _final_signals(plan, ("ball_x",), "leg_kick")
     q_obj = np.asarray(plan.q_obj, float)
     q0, v0 = _start(plan, 3, q_obj[0], np.random.default_rng(seed), [1, 2])
 
@@ -440,7 +441,7 @@ def simulate_leg(plan, task_cfg=None, *, seed: int = 0) -> PlanarOutcome:
         Mr, hr = chain.dynamics(q[:3], v[:3], cfg.gravity)
         M = np.zeros((4, 4))
         M[:3, :3] = Mr
-        M[3, 3] = ROLLING_FACTOR * mb
+        M[3, 3] = effective_mass(mb)                          # rolling, (5.34)
         return M, np.r_[tau[:3] - hr, 0.0]
 
     def contacts(q, cache):

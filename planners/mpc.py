@@ -76,7 +76,7 @@ def sqp_rti(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None,
     from planners import modes as M
     ocp, prs, sqp = planner.ocp, planner.pairs, planner.sqp(hessian)
     x0 = np.asarray(x0, float)
-    g0 = sqp.constraint_values(x0, p)          # one mapped call (not a loop over stages)
+    g0 = ocp.constraint_values(x0, p)
     zero = M.modes_at(prs, x0, g0)
     lx, lg = M.branch_multipliers(prs, zero, x0, g0, lam_x0, lam_g0)
     lbg0, ubg0 = ocp.constraint_bounds(0.0)
@@ -464,6 +464,12 @@ class MpcController:
         return out
 
 
+def stage_at(win: Window, t: float, lead: float = 0.0) -> int:
+    """The stage whose τ (and λ) a window holds at time t, zero-order held (4.14), read
+    ``lead`` ahead."""
+    return int(min(max(math.floor((t + lead - win.t0) / win.h + 1e-9), 0), win.N - 1))
+
+
 def sample(win: Window, t: float, layout, nr: int, lead: float = 0.0
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(τ, q, q̇) of the robot from a window at time t: τ zero-order held per stage (4.14),
@@ -471,8 +477,7 @@ def sample(win: Window, t: float, layout, nr: int, lead: float = 0.0
     semi-implicit Euler staggering, lab.controller)."""
     s_q = (t - win.t0) / win.h
     s_a = (t + lead - win.t0) / win.h
-    k = int(min(max(math.floor(s_a + 1e-9), 0), win.N - 1))
-    tau = win.Z[k, layout.slice("tau")]
+    tau = win.Z[stage_at(win, t, lead), layout.slice("tau")]
     q = _interp_rows(win.Z[:, layout.slice("q")][:, :nr], [s_q])[0]
     v = _interp_rows(win.Z[:, layout.slice("v")][:, :nr], [s_a])[0]
     return tau.copy(), q, v

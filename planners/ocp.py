@@ -300,6 +300,7 @@ class MultipleShooting:
         self.signal_names = tuple(sig)
         self.signal_fn = ca.Function("signals", [z, p], [ca.vertcat(*sig.values())])
         self.next_fn = ca.Function("next", [z, p], [ca.vertcat(nxt.q, nxt.v)])
+        self._g_all: ca.Function | None = None     # constraint_values, built on first use
 
     # (5.16) with ZOH on τ, λ and the extras over the interval, split into sub-steps.
     def transition(self, s: Stage, p) -> Stage:
@@ -430,11 +431,16 @@ class MultipleShooting:
         return np.asarray(x, float).reshape(self.N, self.layout.nz)
 
     def constraint_values(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """g(x, p), in the NLP's row order."""
-        Zs = self.stages(x)
-        parts = [self.stage_fn(Zs[k], Zs[k + 1], p)[0] for k in range(self.N - 1)]
-        parts.append(self.terminal_fn(Zs[-1], p)[0])
-        return np.concatenate([np.asarray(g, float).ravel() for g in parts])
+        """g(x, p), in the NLP's row order: one call of the stage function mapped over the
+        intervals (a Python loop of N calls cost ≈ 1 ms per real-time NMPC step)."""
+        if self._g_all is None:
+            nz, M = self.layout.nz, self.N - 1
+            X, P = ca.MX.sym("x", nz * self.N), ca.MX.sym("p", self.stage_fn.size1_in(2))
+            Z = ca.reshape(X, nz, self.N)
+            g_stages = self.stage_fn.map(M)(Z[:, :M], Z[:, 1:], ca.repmat(P, 1, M))[0]
+            self._g_all = ca.Function("g_all", [X, P], [ca.vertcat(
+                ca.vec(g_stages), self.terminal_fn(Z[:, M], P)[0])])
+        return np.asarray(self._g_all(np.asarray(x, float).ravel(), p), float).ravel()
 
     def evaluate(self, x: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
         """Per-constraint-name maximum violation of the *unrelaxed* problem at x."""

@@ -42,6 +42,26 @@ def build_robot(cfg: RobotConfig, source: str = "<protocol>") -> RobotModel:
     return robot
 
 
+def build_task(robot_cfg: RobotConfig | None, task_cfg, source: str = "<protocol>"):
+    """(robot model or None, task) of a protocol's robot and task sections; a task whose config
+    has ``OWN_ROBOT = True`` carries its robot (no robot section)."""
+    task_cls = TASKS[task_cfg.type][1]
+    if getattr(type(task_cfg), "OWN_ROBOT", False):
+        robot, q_start, tool_radius = None, None, None
+    else:
+        robot = build_robot(robot_cfg, source)
+        q_start, tool_radius = robot_cfg.q_start, robot_cfg.tool_radius
+    try:
+        return robot, task_cls(robot, task_cfg, q_start, tool_radius)
+    except ValueError as exc:
+        raise ConfigError(source, "task", str(exc)) from None
+
+
+def transcription(task, task_cfg) -> MultipleShooting:
+    """The task's multiple-shooting NLP on the protocol's grid (N, T, sub-steps)."""
+    return MultipleShooting(task, task_cfg.stages, task_cfg.horizon, task_cfg.substeps)
+
+
 class PlanningProblem:
     """Robot + task + transcription + IPOPT, built once.
 
@@ -54,17 +74,8 @@ class PlanningProblem:
         t0 = time.perf_counter()
         self.robot_cfg, self.task_cfg, self.solver_cfg, self.source = (
             robot_cfg, task_cfg, solver_cfg, source)
-        task_cls = TASKS[task_cfg.type][1]
-        if getattr(type(task_cfg), "OWN_ROBOT", False):   # the task config carries its robot
-            self.robot, q_start, tool_radius = None, None, None
-        else:
-            self.robot = build_robot(robot_cfg, source)
-            q_start, tool_radius = robot_cfg.q_start, robot_cfg.tool_radius
-        try:
-            self.task = task_cls(self.robot, task_cfg, q_start, tool_radius)
-        except ValueError as exc:
-            raise ConfigError(source, "task", str(exc)) from None
-        self.ocp = MultipleShooting(self.task, task_cfg.stages, task_cfg.horizon, task_cfg.substeps)
+        self.robot, self.task = build_task(robot_cfg, task_cfg, source)
+        self.ocp = transcription(self.task, task_cfg)
         self.planner = S.Planner(self.ocp, S.SolverSettings(hessian=solver_cfg.hessian,
                                                             max_iter=solver_cfg.max_iter,
                                                             method=solver_cfg.method))

@@ -372,11 +372,6 @@ class SQP:
         f, g = self._fg_buf(x, p)
         return float(f[0]), g
 
-    def constraint_values(self, x, p) -> np.ndarray:
-        """g(x, p) in the NLP's row order (as MultipleShooting.constraint_values, one mapped
-        call)."""
-        return self._fg(x, p)[1]
-
     def _kkt(self, x, g, grad, J, lam_x, lam_g, lbx, ubx, lbg, ubg) -> dict[str, float]:
         """Primal violation, scaled stationarity and complementarity at (x, λ)."""
         rows, cols = self._jac_rc
