@@ -101,7 +101,10 @@ def parse_yaml(text: str, src: str) -> Any:
                                   "not a configuration file")
         elif ch in "]}":
             depth -= 1
-    loader = _Loader(text)
+    try:
+        loader = _Loader(text)        # its reader refuses control characters (a binary file)
+    except yaml.YAMLError as exc:
+        raise ConfigError(src, "<file>", f"not valid YAML: {exc}") from None
     try:
         node = loader.get_single_node()
         if node is None:

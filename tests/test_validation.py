@@ -75,6 +75,7 @@ def _alias_bomb() -> str:
     (b"name: exp2\nname: exp3\n", "name", "duplicate key"),
     (b"a: &x [*x]\n", "a[0]", "recursive"),
     (b"task: [unclosed", "<file>", "not valid YAML"),
+    (b"name: exp2\nrobot: {}\x00\x01\x02\n", "<file>", "not valid YAML"),  # UTF-8 with NULs
     (b"", "<top>", "a protocol is a mapping"),
 ])
 def test_unreadable_protocol_files(tmp_path, capsys, runs, content, field, words):
