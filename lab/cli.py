@@ -6,6 +6,7 @@ import json
 import math
 import sys
 import time
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -338,8 +339,15 @@ def cmd_mpc(args) -> int:
             _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved'")
             return EXIT_FAILED
     _eprint(f"closed loop {proto.name}: {cfg.mode}, disturbance {cfg.disturbance} …")
-    with _stdout_to_stderr():
-        out = lab_mpc.run(proto, problem, plan, seed=args.seed, mcap=mcap)
+    try:
+        with _stdout_to_stderr(), _stop_signals_raise() as stopped:
+            out = lab_mpc.run(proto, problem, plan, seed=args.seed, mcap=mcap)
+    except KeyboardInterrupt:
+        import signal
+        name = stopped[0] if stopped else "SIGINT"
+        _eprint(f"stopped by {name}; " + (f"the log so far, with the stop: {mcap}"
+                                           if mcap.is_file() else "before the loop started"))
+        return 128 + signal.Signals[name].value
     doc = {"protocol": proto.name, **out.summary(), "mcap": str(mcap)}
     if args.json:
         print(_json(doc))
@@ -355,6 +363,24 @@ def cmd_mpc(args) -> int:
                   f"{doc['fallbacks']} fallbacks; L2 torque {doc['l2_torque']:.2f}")
         print(f"  log: {mcap}")
     return 0 if out.success else EXIT_FAILED
+
+
+@contextmanager
+def _stop_signals_raise():
+    """SIGTERM and SIGHUP stop the command as Ctrl-C does (KeyboardInterrupt, so every
+    ``finally`` runs and the log records the stop); yields the list the signal's name goes to."""
+    import signal
+    got: list[str] = []
+
+    def stop(signum, frame):
+        got.append(signal.Signals(signum).name)
+        raise KeyboardInterrupt(got[-1])
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield got
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def cmd_sweep(args) -> int:

@@ -405,6 +405,12 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
         final = world.object_pose()
         tilt = world.object_tilt()
         others = dict(world.other_link_impulse)
+    except BaseException as exc:        # Ctrl-C, a stop signal, a bug: the log says so, closed
+        if rec:
+            rec.log("/mpc/stopped", {"t": i * dt, "reason": f"{type(exc).__name__}: {exc}"},
+                    int(i * dt * 1e9), "lab.MpcStopped")
+            rec.close()
+        raise
     finally:
         world.close()
     arr = {k: np.asarray(x, float) for k, x in rows.items()}
@@ -429,7 +435,8 @@ def _recorder(path, world, plan, proto, mode, disturbance, seed):
     from lab.recorder import Recorder
     from planners import plan as plan_file
     rec = Recorder(path, time_ns=lambda: int(world.t * 1e9), profile="cio-lab mpc")
-    for name in ("lab.MpcStep", "lab.MpcTorque", "lab.ObjectPose", "lab.MpcOutcome"):
+    for name in ("lab.MpcStep", "lab.MpcTorque", "lab.ObjectPose", "lab.MpcOutcome",
+                 "lab.MpcStopped"):
         rec.register_schema(name, {"title": name, "type": "object"})
     rec.add_metadata("mpc", {"protocol": proto.name, "mode": mode, "disturbance": disturbance,
                              "seed": str(seed), "config": json.dumps(

@@ -93,6 +93,30 @@ def test_missed_deadline_keeps_the_shifted_solution(block):
     assert np.all(failed.window.Z[:, L.slice("tau")] == 7.0)
 
 
+def test_a_stop_mid_loop_is_recorded_in_the_log(block, tmp_path):
+    """Ctrl-C (or SIGTERM / SIGHUP, which `lab mpc` turns into it) during the closed loop: the
+    exception reaches the caller, and the MCAP is closed with a /mpc/stopped record saying
+    when and why, after the steps that ran."""
+    from lab import mpc as lab_mpc
+    from lab.recording import read_messages
+    proto, problem, plan = block
+    fake = FakeSolver()
+
+    def interrupted(*args, **kw):
+        if fake.calls == 3:
+            raise KeyboardInterrupt("SIGTERM")
+        return fake(*args, **kw)
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0)
+    with pytest.raises(KeyboardInterrupt):
+        lab_mpc.run(replace(proto, mpc=cfg), problem, plan, mode="nmpc_pd",
+                    solve_fn=interrupted, mcap=tmp_path / "stop.mcap")
+    msgs = list(read_messages(tmp_path / "stop.mcap"))
+    stops = [m for m in msgs if m[0] == "/mpc/stopped"]
+    assert len(stops) == 1 and stops[0][2]["reason"] == "KeyboardInterrupt: SIGTERM"
+    assert stops[0][2]["t"] == pytest.approx(3 * plan.h, abs=2e-3)    # at the 4th sample
+    assert sum(m[0] == "/mpc/step" for m in msgs) == 3
+
+
 def test_initial_state_is_the_measured_arm_and_the_predicted_object(block):
     proto, problem, plan = block
     seen = {}
