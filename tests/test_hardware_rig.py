@@ -49,7 +49,7 @@ def test_stale_ft_sample_faults_the_hardware_rig():
             for k in range(10_000):           # the sensor falls silent (2 ms a cycle)
                 rig.cycle(HOLD)
         age = float(re.search(r"sample is (\d+\.\d+) s old", str(ei.value)).group(1))
-        assert 0.25 < age < 1.25 and k >= 1      # caught soon after the limit, not before
+        assert 0.25 <= age < 1.25 and k >= 1     # caught soon after the limit (printed to 1 ms), not before
         assert ei.value.safe_state_reached
         assert rig.bus.state is BusState.FAULTED and drives.all_in_safe_state()
     finally:
