@@ -64,9 +64,6 @@ class OpenDoor(ArmTask):
         self.jn_p = ca.Function("J_N", [q, p], [ca.jacobian(self._gap(q, p), q)])  # ∂φ/∂q, AD
 
     # -- geometry --------------------------------------------------------------------------
-    def _p(self, p, name: str):
-        return p[self.params.index(name)]
-
     def _door(self, p) -> DoorGeometry:
         return DoorGeometry(self._p(p, "hinge_x"), self._p(p, "hinge_y"),
                             self._p(p, "yaw_closed"), self._p(p, "width"), self._p(p, "depth"))
@@ -138,20 +135,10 @@ class OpenDoor(ArmTask):
         return self.clearance.check(q[:, :self.nr], centres, yaw, (d.depth, d.width, d.height))
 
     def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:
-        c, lam = self.config, s.lam[0]
-        eps_n, on = self._p(p, "eps_n"), self._p(p, "restitution")
         # Newton's restitution law through the transition function (4.19): γ_{k+1} = J_N(c_1) c_2
         gamma_next = self.normal_velocity(nxt.q, nxt.v, p)
         gamma_now = self.normal_velocity(s.q, s.v, p)
-        extra = []
-        if c.substep_gap and c.substeps > 1:
-            # the last semi-implicit Euler sub-step is q_{k+1} = q' + h_s q̇_{k+1}: φ(q') ≥ 0
-            hs = self._p(p, "h") / c.substeps
-            extra.append(bounded("substep_gap", self.gap_p(nxt.q - hs * nxt.v, p), 0.0, INF))
-        return extra + [
-            complementarity("restitution", on * lam * (gamma_next + eps_n * gamma_now),
-                            ("lam",), two_sided=True),
-        ]
+        return self.tool_contact_rows(s, nxt, p, gamma_now, gamma_next)
 
     def terminal_constraints(self, s: Stage, p) -> list[Constraint]:
         target, window = self._p(p, "theta_target"), self._p(p, "theta_window")

@@ -53,9 +53,6 @@ class PushBall(ArmTask):
         self.jn_p = ca.Function("J_N", [q, p], [ca.jacobian(self._gap(q, p), q)])  # ∂φ/∂q, AD
 
     # -- geometry --------------------------------------------------------------------------
-    def _p(self, p, name: str):
-        return p[self.params.index(name)]
-
     def _axes(self, p):
         """n and t of the separating plane in {I} (3-vectors), from the parameter θ."""
         theta = self._p(p, "direction")
@@ -130,26 +127,16 @@ class PushBall(ArmTask):
                                     (2 * R, 2 * R, 2 * R))
 
     def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:
-        c = self.config
         lam = s.lam[0]
-        eps_n, on = self._p(p, "eps_n"), self._p(p, "restitution")
         # Newton's restitution law through the transition function (4.19): γ_{k+1} = J_N(c_1) c_2.
         gamma_next = self.normal_velocity(nxt.q, nxt.v, p)
         gamma_now = self.normal_velocity(s.q, s.v, p)
-        extra = []
-        if c.substep_gap and c.substeps > 1:
-            # φ ≥ 0 at the last semi-implicit Euler sub-step point q' = q_{k+1} − h_s q̇_{k+1}
-            # too (as push_block): no pass through the ball between two stages.
-            hs = self._p(p, "h") / c.substeps
-            extra.append(bounded("substep_gap", self.gap_p(nxt.q - hs * nxt.v, p), 0.0, INF))
         # (5.36) at the interval's end too: λ_k acts over [t_k, t_k+1] (zero-order hold) and
         # (4.19) keeps the tool on the ball until t_k+1 (γ_k+1 = 0), so the one contact point
         # must not wander off the equator behind the centre within the push (it would steer
         # the ball sideways, or strike above its centre and spin it)
         z_next = self.robot.cs_fk_tool(nxt.q[:self.nr])[2]
-        return extra + [
-            complementarity("restitution", on * lam * (gamma_next + eps_n * gamma_now),
-                            ("lam",), two_sided=True),
+        return self.tool_contact_rows(s, nxt, p, gamma_now, gamma_next) + [
             complementarity("contact_lateral_end", lam * self.lateral(nxt.q, p), ("lam",),
                             two_sided=True),
             complementarity("contact_height_end", lam * (z_next - self._p(p, "radius")),

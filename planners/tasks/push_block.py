@@ -61,9 +61,6 @@ class PushBlock(ArmTask):
     def _split_q(self, q):
         return q[:self.nr], q[self.nr:]
 
-    def _p(self, p, name: str):
-        return p[self.params.index(name)]
-
     def _block(self, p) -> Block:
         """The block with its size from the parameter vector (symbolic in the NLP)."""
         return Block(self._p(p, "length"), self._p(p, "width"), self._p(p, "height"))
@@ -135,11 +132,10 @@ class PushBlock(ArmTask):
         return self.clearance.check(q[:, :self.nr], centres, yaw, (b.length, b.width, b.height))
 
     def interval_constraints(self, s: Stage, nxt: Stage, p) -> list[Constraint]:
-        c = self.config
         q_r, q_o = self._split_q(s.q)
         lam, f_f = s.lam[0], s.extra[0]
         ix = self.params.index
-        mu, mass, eps_n, on = p[ix("mu_s")], p[ix("mass")], p[ix("eps_n")], p[ix("restitution")]
+        mu, mass = p[ix("mu_s")], p[ix("mass")]
         # Newton's restitution law through the transition function (4.19): γ_{k+1} = J_N(c_1) c_2.
         gamma_next = self.normal_velocity(nxt.q, nxt.v)
         gamma_now = self.normal_velocity(s.q, s.v)
@@ -153,19 +149,7 @@ class PushBlock(ArmTask):
         v_tool = ca.mtimes(self.robot.cs_jac_tool(q_r), s.v[:self.nr])
         v_face = ca.vertcat(s.v[self.nr:self.nr + 2], 0)
         psi = self.lateral(s.q)
-        extra = []
-        if c.substep_gap and c.substeps > 1:
-            # Non-penetration at the integrator's sub-step point too: the last semi-implicit Euler
-            # step is q_{k+1} = q' + h_s q̇_{k+1}, so q' is known exactly without another ABA.
-            # Checked only at the stages, a plan could arrive at φ_k = 0 closing at 2 m/s, pass
-            # ~2 cm through the face at t_k + h_s with λ_k = 0 and be back at φ_{k+1} = 0: an
-            # impact the tracked arm does make, with 1.4–1.6x the planned impulse.  (With
-            # substeps > 2 the earlier sub-step points stay unchecked.)
-            hs = self._p(p, "h") / c.substeps
-            extra.append(bounded("substep_gap", self.gap_p(nxt.q - hs * nxt.v, p), 0.0, INF))
-        return extra + [
-            complementarity("restitution", on * lam * (gamma_next + eps_n * gamma_now),
-                            ("lam",), two_sided=True),
+        return self.tool_contact_rows(s, nxt, p, gamma_now, gamma_next) + [
             bounded("slide_direction", v_dir_next, 0.0, INF),
             bounded("breakaway", slack, 0.0, INF),
             complementarity("friction", v_dir_next * slack, ("slide_direction", "breakaway")),
