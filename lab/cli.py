@@ -6,6 +6,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -632,8 +633,13 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _warning(message, category, filename, lineno, file=None, line=None) -> None:
+    _eprint(f"warning: {message}")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    warnings.showwarning = _warning
     t0 = time.perf_counter()
     try:
         code = args.func(args)

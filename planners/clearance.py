@@ -63,6 +63,19 @@ def tool_links(root: ET.Element, tool_frame: str) -> set[str]:
     return out
 
 
+def unguarded_links(urdf_path, tool_frame: str) -> list[str]:
+    """Links with mass, other than the root and the tool, of which :func:`link_capsules` reads
+    no primitive (none declared, or only meshes): the planner cannot keep them clear of the
+    object, and a simulator has no shape of them to touch it with."""
+    root = ET.parse(urdf_path).getroot()
+    children = {j.find("child").get("link") for j in root.findall("joint")}
+    guarded = {c.link for c in link_capsules(urdf_path, tool_frame)}
+    skip = tool_links(root, tool_frame)
+    return [lk.get("name") for lk in root.findall("link")
+            if lk.get("name") in children and lk.get("name") not in skip | guarded
+            and lk.find("inertial") is not None]
+
+
 def link_capsules(urdf_path, tool_frame: str) -> list[Capsule]:
     """Capsules from the collision primitives of every link of the URDF but the tool's."""
     root = ET.parse(urdf_path).getroot()

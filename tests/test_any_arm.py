@@ -159,6 +159,29 @@ def test_clearance_from_the_urdf_collision_cylinders(ur5):
     assert "wrist_3_link" in onto_wrist and onto_wrist["wrist_3_link"] < 0
 
 
+def test_links_without_readable_collision_shapes_are_named(ur5, repo, tmp_path):
+    """A link with mass and no primitive the clearance reads (none, or a mesh) is reported,
+    and building an arm task says so (a warning, not a silent skip)."""
+    from planners.clearance import unguarded_links
+    from planners.tasks.push_block import PushBlock
+    assert unguarded_links(build_robot(ur5.robot).urdf_path, "tool_frame") == []
+    root = ET.parse(repo / "data" / "robots" / "ur5_push.urdf").getroot()
+    fore = next(lk for lk in root.findall("link") if lk.get("name") == "forearm_link")
+    for col in fore.findall("collision"):
+        geo = col.find("geometry")
+        geo.remove(geo[0])                                 # a mesh: not read by the clearance
+        ET.SubElement(geo, "mesh", filename="forearm.stl")
+    path = tmp_path / "mesh_forearm.urdf"
+    ET.ElementTree(root).write(path)
+    assert unguarded_links(path, "tool_frame") == ["forearm_link"]
+    robot = build_robot(dataclasses.replace(ur5.robot, urdf=str(path)))
+    with pytest.warns(UserWarning, match=r"links forearm_link have no collision primitive"):
+        PushBlock(robot, ur5.task, ur5.robot.q_start, ur5.robot.tool_radius)
+    anyp = P.load(repo / "protocols" / "exp2.yaml").robot
+    assert unguarded_links(build_robot(anyp).urdf_path, "tool_frame") == [
+        "shoulder", "upper_arm", "forearm", "wrist1", "wrist2"]
+
+
 # ------------------------------------------------------------------------------ slow: plan, sim
 @pytest.fixture(scope="module")
 def ur5_plan(ur5):

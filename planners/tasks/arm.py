@@ -5,9 +5,11 @@ interval rows every tool contact has (the sub-step gap and Newton's law (4.19)).
 sets ``params`` (its ParamSet) and ``gap_p`` (φ(q, p)) before building constraints."""
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
-from planners.clearance import Clearance
+from planners.clearance import Clearance, unguarded_links
 from planners.ocp import INF, Constraint, bounded, complementarity
 from planners.tasks import arm_cost
 
@@ -19,6 +21,12 @@ class ArmTask:
         self.q_start = np.asarray(q_start, float)
         self.tool_radius = float(tool_radius)
         self.clearance = Clearance(robot)       # the other links' capsules, kept off the object
+        bare = unguarded_links(robot.urdf_path, robot.tool_frame)
+        if bare:    # said, not silently skipped: nothing keeps these links off the object
+            warnings.warn(f"{robot.urdf_path}: links {', '.join(bare)} have no collision "
+                          "primitive (sphere, cylinder or box; meshes are not read): the plan "
+                          "does not keep them clear of the object, and pybullet cannot see "
+                          "them touch it", stacklevel=2)
         self.nr = robot.nq
         self.joint_names = tuple(robot.joint_names)
 
