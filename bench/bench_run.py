@@ -31,6 +31,7 @@ def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
     """Median wall/CPU per cycle of the plan tracked on the recorded and unrecorded SimRig."""
     import tempfile
 
+    from lab.objects.block import BlockSpec
     from lab.recorder import Recorder
     from lab.replay3d import Scene
     from lab.rig import open_rig
@@ -53,7 +54,8 @@ def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
                     rec = Recorder(Path(tmp) / "speed.mcap", time_ns=rig.clock.now_ns)
                     if recorded:
                         rig.attach(rec, Scene(rec, proto.robot, runner.robot_model,
-                                              proto.task.block.size, plan, rig.clock.now_ns()))
+                                              BlockSpec.from_task(proto.task), plan,
+                                              rig.clock.now_ns()))
                     n0, t0, c0 = rig.clock.cycles, time.perf_counter(), time.process_time()
                     track(rig, plan, proto.controller, runner.robot_model.tau_max,
                           push_normal(proto.task.block.yaw), extra_s=0.5)

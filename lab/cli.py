@@ -94,9 +94,10 @@ def cmd_plan(args) -> int:
                     "--out")
     if args.mcap:
         _out_path(Path(args.mcap), "plan", "--mcap")     # before the solve, not after
-        if not hasattr(proto.task, "block"):
-            raise ConfigError("lab plan", "--mcap", f"the 3D replay draws the block tasks; "
-                              f"{proto.task.type!r} has no scene for it yet")
+        from lab.objects import lab_task
+        if lab_task(proto.task.type, str(args.protocol)).sim_object is None:
+            raise ConfigError("lab plan", "--mcap", f"the 3D replay draws the arm tasks; "
+                              f"{proto.task.type!r} is planar (its frames: lab report)")
     _eprint(f"building the NLP for {proto.name} …")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(args.protocol))
     size = problem.ocp.count()
@@ -116,10 +117,10 @@ def cmd_plan(args) -> int:
                    timing={"build_s": summary["build_time_s"], "solve_s": summary["solve_time_s"],
                            "per_iteration_ms": 1e3 * summary["solve_time_s"] / max(iters, 1)})
     if args.mcap:                                  # to look at in Foxglove's 3D panel
+        from lab.objects import object_spec
         from lab.replay3d import export_plan
-        b = proto.task.block
-        summary["mcap_path"] = str(export_plan(plan, proto.robot, problem.robot, args.mcap,
-                                               b.size, b.yaw))
+        obj = object_spec(proto.task.type).from_task(proto.task)
+        summary["mcap_path"] = str(export_plan(plan, proto.robot, problem.robot, args.mcap, obj))
     if args.json:
         print(_json(summary))
     else:

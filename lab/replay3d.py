@@ -6,12 +6,16 @@ Topics (foxglove-sdk schemas, protobuf-encoded, except the URDF text):
 ``/robot_description``      the protocol's URDF, once [std_msgs/String as JSON: the text in
                             ``data``, what the 3D panel's URDF layer reads from a topic]
 ``/tf``                     every URDF joint's parent → child link transform, from forward
-                            kinematics of the joint positions, and base → ``block``
+                            kinematics of the joint positions, and base → the object's frame
+                            (named by its ObjectSpec.replay_name)
                             [foxglove.FrameTransforms], at 100 Hz (``lab.rig.SAMPLE_EVERY``)
-``/scene``                  the block's box (frame ``block``), the tool's sphere (frame of the
-                            tool), the target window and the planned tool path (base frame)
-                            [foxglove.SceneUpdate], once
+``/scene``                  the object's shape in its frame (ObjectSpec.shape), the tool's
+                            sphere (frame of the tool), the target (the object's shape at the
+                            target, faint; a planar target's window as a square) and the planned
+                            tool path (base frame) [foxglove.SceneUpdate], once
 ==========================  ===============================================================
+
+The object comes from the task's registry entry (lab.objects): this module names no task.
 
 The URDF is also attached (``robot.urdf``).  Transforms carry the timestamp of the joint
 states they were computed from (the same ``log_time`` as the ``/joint_states`` message).
@@ -26,10 +30,8 @@ import numpy as np
 import pinocchio as pin
 from foxglove import messages as fox
 
-from planners.objects.block import body_yaw
+from lab.objects.base import ObjectSpec, Shape
 from planners.plan import Plan, reference
-
-BLOCK_FRAME = "block"
 
 ROBOT_DESCRIPTION = "std_msgs/String"     # the schema the URDF layer's topic source looks for
 ROBOT_DESCRIPTION_SCHEMA = {
@@ -51,12 +53,26 @@ def _vec(p) -> fox.Vector3:
     return fox.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
 
 
-class Scene:
-    """One recording's 3D scene: call :meth:`log_state` with measured joint positions."""
+def _yaw(yaw: float) -> fox.Quaternion:
+    return _quaternion(pin.rpy.rpyToMatrix(0.0, 0.0, float(yaw)))
 
-    def __init__(self, recorder, robot_cfg, robot_model, block_size, plan: Plan | None = None,
-                 t_ns: int = 0):
-        self.recorder, self.robot_model = recorder, robot_model
+
+def _primitive(shape: Shape, pose: fox.Pose) -> dict:
+    """The SceneEntity field that draws ``shape`` at ``pose``."""
+    color = fox.Color(r=shape.color[0], g=shape.color[1], b=shape.color[2], a=shape.color[3])
+    if shape.kind == "sphere":
+        return {"spheres": [fox.SpherePrimitive(pose=pose, size=_vec(shape.size), color=color)]}
+    return {"cubes": [fox.CubePrimitive(pose=pose, size=_vec(shape.size), color=color)]}
+
+
+class Scene:
+    """One recording's 3D scene: call :meth:`log_state` with measured joint positions and the
+    object's ``replay_signals`` values."""
+
+    def __init__(self, recorder, robot_cfg, robot_model, obj: ObjectSpec,
+                 plan: Plan | None = None, t_ns: int = 0):
+        self.recorder, self.robot_model, self.obj = recorder, robot_model, obj
+        self.frame = obj.replay_name
         urdf = Path(robot_cfg.urdf_path()).read_text()
         root = ET.fromstring(urdf)
         self.base = robot_model.pin_model.frames[1].name          # the URDF's root link
@@ -67,14 +83,15 @@ class Scene:
         recorder.register_schema(ROBOT_DESCRIPTION, ROBOT_DESCRIPTION_SCHEMA)
         recorder.log("/robot_description", {"data": urdf}, t_ns, schema_name=ROBOT_DESCRIPTION)
         recorder.add_attachment("robot.urdf", "application/xml", urdf.encode(), t_ns)
-        recorder.log_foxglove("/scene", self._scene(robot_cfg, block_size, plan, t_ns), t_ns)
+        recorder.log_foxglove("/scene", self._scene(robot_cfg, plan, t_ns), t_ns)
 
     # -- per cycle -------------------------------------------------------------------------
-    def log_state(self, t_ns: int, q, block_pose=None) -> None:
-        """Link transforms at joint positions ``q`` and the block at (x, y, θ) (None: off)."""
-        self.recorder.log_foxglove("/tf", self.transforms(t_ns, q, block_pose), t_ns)
+    def log_state(self, t_ns: int, q, object_values=None) -> None:
+        """Link transforms at joint positions ``q`` and the object where ``object_values`` (of
+        its ``replay_signals``) put it (None: not drawn this time)."""
+        self.recorder.log_foxglove("/tf", self.transforms(t_ns, q, object_values), t_ns)
 
-    def transforms(self, t_ns: int, q, block_pose=None) -> fox.FrameTransforms:
+    def transforms(self, t_ns: int, q, object_values=None) -> fox.FrameTransforms:
         model, data = self.robot_model.pin_model, self.robot_model.pin_data
         pin.framesForwardKinematics(model, data, np.asarray(q, float))
         stamp = _stamp(t_ns)
@@ -84,27 +101,23 @@ class Scene:
             out.append(fox.FrameTransform(timestamp=stamp, parent_frame_id=parent,
                                           child_frame_id=child, translation=_vec(rel.translation),
                                           rotation=_quaternion(rel.rotation)))
-        if block_pose is not None:
-            x, y, theta = (float(v) for v in block_pose)
-            out.append(fox.FrameTransform(                 # {O} on the table, x_O = push
-                timestamp=stamp, parent_frame_id=self.base, child_frame_id=BLOCK_FRAME,
-                translation=fox.Vector3(x=x, y=y, z=0.0),
-                rotation=_quaternion(pin.rpy.rpyToMatrix(0.0, 0.0, body_yaw(theta)))))
+        if object_values is not None:
+            origin, yaw = self.obj.replay_frame(object_values)
+            out.append(fox.FrameTransform(
+                timestamp=stamp, parent_frame_id=self.base, child_frame_id=self.frame,
+                translation=_vec(origin), rotation=_yaw(yaw)))
         return fox.FrameTransforms(transforms=out)
 
     # -- once ------------------------------------------------------------------------------
-    def _scene(self, robot_cfg, block_size, plan: Plan | None, t_ns: int) -> fox.SceneUpdate:
+    def _scene(self, robot_cfg, plan: Plan | None, t_ns: int) -> fox.SceneUpdate:
         stamp = _stamp(t_ns)
-        L, W, H = (float(s) for s in block_size)
         identity = fox.Pose(position=fox.Vector3(x=0, y=0, z=0),
                             orientation=fox.Quaternion(x=0, y=0, z=0, w=1))
+        shape = self.obj.shape()
         entities = [
-            fox.SceneEntity(timestamp=stamp, frame_id=BLOCK_FRAME, id="block", frame_locked=True,
-                            cubes=[fox.CubePrimitive(
-                                pose=fox.Pose(position=fox.Vector3(x=0, y=0, z=H / 2),
-                                              orientation=fox.Quaternion(x=0, y=0, z=0, w=1)),
-                                size=fox.Vector3(x=L, y=W, z=H),
-                                color=fox.Color(r=0.8, g=0.6, b=0.3, a=0.9))]),
+            fox.SceneEntity(timestamp=stamp, frame_id=self.frame, id=self.frame,
+                            frame_locked=True, **_primitive(shape, fox.Pose(
+                                position=_vec(shape.offset), orientation=_yaw(0.0)))),
             fox.SceneEntity(timestamp=stamp, frame_id=robot_cfg.tool_frame, id="tool",
                             frame_locked=True, spheres=[fox.SpherePrimitive(
                                 pose=identity, size=_vec([2 * robot_cfg.tool_radius] * 3),
@@ -114,39 +127,51 @@ class Scene:
         return fox.SceneUpdate(entities=entities)
 
     def _plan_entities(self, plan: Plan, stamp, identity) -> list:
-        tx, ty = (float(v) for v in plan.target)
-        w = float(plan.window)
-        corners = [(tx - w, ty - w), (tx + w, ty - w), (tx + w, ty + w), (tx - w, ty + w),
-                   (tx - w, ty - w)]
-        window = fox.LinePrimitive(type=fox.LinePrimitiveLineType.LineStrip, pose=identity,
-                                   thickness=0.01, points=[fox.Point3(x=x, y=y, z=0.001)
-                                                           for x, y in corners],
-                                   color=fox.Color(r=0.1, g=0.7, b=0.2, a=1.0))
+        target = [float(v) for v in plan.target]
+        out = []
+        if len(target) == len(self.obj.replay_signals):       # the object where it should end
+            origin, yaw = self.obj.replay_frame(target)
+            shape = self.obj.shape()
+            rot = _yaw(yaw)
+            centre = np.asarray(origin) + pin.rpy.rpyToMatrix(0.0, 0.0, yaw) @ np.asarray(
+                shape.offset)
+            ghost = Shape(shape.kind, shape.size, (0.0, 0.0, 0.0), shape.color[:3] + (0.25,))
+            out.append(fox.SceneEntity(timestamp=stamp, frame_id=self.base, id="target",
+                                       **_primitive(ghost, fox.Pose(position=_vec(centre),
+                                                                    orientation=rot))))
+        if len(target) == 2:                                  # a planar target: its window
+            (tx, ty), w = target, float(plan.window)
+            corners = [(tx - w, ty - w), (tx + w, ty - w), (tx + w, ty + w), (tx - w, ty + w),
+                       (tx - w, ty - w)]
+            window = fox.LinePrimitive(type=fox.LinePrimitiveLineType.LineStrip, pose=identity,
+                                       thickness=0.01, points=[fox.Point3(x=x, y=y, z=0.001)
+                                                               for x, y in corners],
+                                       color=fox.Color(r=0.1, g=0.7, b=0.2, a=1.0))
+            out.append(fox.SceneEntity(timestamp=stamp, frame_id=self.base, id="target_window",
+                                       lines=[window]))
         s = plan.signals
         path = fox.LinePrimitive(type=fox.LinePrimitiveLineType.LineStrip, pose=identity,
                                  thickness=0.005, points=[
                                      fox.Point3(x=float(x), y=float(y), z=float(z))
                                      for x, y, z in zip(s["tool_x"], s["tool_y"], s["tool_z"])],
                                  color=fox.Color(r=0.9, g=0.2, b=0.2, a=1.0))
-        return [fox.SceneEntity(timestamp=stamp, frame_id=self.base, id="target_window",
-                                lines=[window]),
-                fox.SceneEntity(timestamp=stamp, frame_id=self.base, id="planned_tool_path",
-                                lines=[path])]
+        return out + [fox.SceneEntity(timestamp=stamp, frame_id=self.base,
+                                      id="planned_tool_path", lines=[path])]
 
 
-def export_plan(plan: Plan, robot_cfg, robot_model, path, block_size, yaw: float,
+def export_plan(plan: Plan, robot_cfg, robot_model, path, obj: ObjectSpec,
                 rate_hz: float = 100.0) -> Path:
-    """A plan as an MCAP the 3D panel replays: the arm along q_opt(t), the block along the
-    planned centre (yaw fixed), before anything moves."""
+    """A plan as an MCAP the 3D panel replays: the arm along q_opt(t), the object along the
+    plan's ``obj.replay_signals``, before anything moves."""
     from lab.recorder import Recorder
 
     path = Path(path)
     with Recorder(path, time_ns=lambda: 0) as rec:
-        scene = Scene(rec, robot_cfg, robot_model, block_size, plan)
+        scene = Scene(rec, robot_cfg, robot_model, obj, plan)
         t_stage = np.asarray(plan.t, float)
+        signals = [np.asarray(plan.signals[s], float) for s in obj.replay_signals]
         for i in range(int(math.floor(plan.horizon * rate_hz + 1e-9)) + 1):
             t = i / rate_hz
-            x = np.interp(t, t_stage, plan.signals["block_x"])
-            y = np.interp(t, t_stage, plan.signals["block_y"])
-            scene.log_state(int(round(t * 1e9)), reference(plan, t).q, (x, y, yaw))
+            scene.log_state(int(round(t * 1e9)), reference(plan, t).q,
+                            [float(np.interp(t, t_stage, s)) for s in signals])
     return path

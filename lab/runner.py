@@ -30,6 +30,7 @@ from drivers.faults import DriveFault, EmergencyStop
 from lab import metrics, plan_cache, preflight
 from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
+from lab.objects import object_spec
 from lab.procedure import Placement
 from lab.protocol import Protocol
 from lab.recorder import Recorder, run_file_name
@@ -368,9 +369,9 @@ class Runner:
                     if self.plan is not None:
                         self.rec.add_attachment("plan.json", "application/json",
                                                 plan_file.dumps(self.plan).encode())
-                    rig.attach(self.rec, Scene(self.rec, r.proto.robot, r.robot_model,
-                                               r.task_cfg.block.size, self.plan,
-                                               rig.clock.now_ns()))
+                    obj = object_spec(r.task_cfg.type).from_task(r.task_cfg)
+                    rig.attach(self.rec, Scene(self.rec, r.proto.robot, r.robot_model, obj,
+                                               self.plan, rig.clock.now_ns()))
             except BaseException as exc:     # the held signal's EmergencyStop, or a real error
                 if self.rec is not None:
                     self.__exit__(type(exc), exc, exc.__traceback__)

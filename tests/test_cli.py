@@ -40,6 +40,16 @@ def test_bad_protocol_exits_2_with_file_and_field(tmp_path, repo):
     assert r.stdout == ""
 
 
+def test_plan_mcap_of_a_planar_task_is_bad_input_before_the_solve(tmp_path, repo):
+    """The 3D replay draws the arm tasks (every one: block, ball, door); a planar task is
+    refused with the flag named, before planning and before any file is written."""
+    out = tmp_path / "finger.mcap"
+    r = _lab("plan", "protocols/finger_ellipse.yaml", "--mcap", str(out), cwd=repo)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "--mcap" in r.stderr and "planar" in r.stderr and "building" not in r.stderr
+    assert not out.exists()
+
+
 @pytest.mark.slow
 def test_unreachable_target_exits_nonzero_and_plan_not_usable(tmp_path, repo):
     data = yaml.safe_load((repo / "protocols" / "exp2.yaml").read_text())

@@ -15,6 +15,8 @@ from planners import plan as plan_file
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
 GENERIC = ("ocp.py", "solve.py", "problem.py", "modes.py", "plan.py", "sqp.py", "mpc.py")
+#: lab modules that reach their task only through the registry (lab.objects)
+LAB_GENERIC = ("replay3d.py", "objects/base.py")
 #: words only a task module may use (task names, objects, task-specific constraints/parameters)
 TASK_WORDS = ("push_block", "block", "ball", "door", "finger", "ellipse", "leg", "restitution",
               "friction", "breakaway", "gap_force", "target_x", "block_x")
@@ -42,6 +44,12 @@ def test_word_finder_finds_task_words():
 def test_generic_module_names_no_task(name):
     text = (ROOT / "planners" / name).read_text(encoding="utf-8")
     assert task_words(text) == set(), f"planners/{name} names {sorted(task_words(text))}"
+
+
+@pytest.mark.parametrize("name", LAB_GENERIC)
+def test_generic_lab_module_names_no_task(name):
+    text = (ROOT / "lab" / name).read_text(encoding="utf-8")
+    assert task_words(text) == set(), f"lab/{name} names {sorted(task_words(text))}"
 
 
 # ------------------------------------------------------------------ cio-plan/1 files still load

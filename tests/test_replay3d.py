@@ -10,13 +10,15 @@ from mcap.reader import make_reader
 
 from lab.protobuf_decode import Decoder
 from lab.recorder import Recorder
-from lab.replay3d import BLOCK_FRAME, Scene, export_plan
+from lab.replay3d import Scene, export_plan
 from lab.rig import SimRig
 from lab.tracking import track
 from lab.objects.block import BlockSpec
 from planners.objects.block import push_normal
 
 pytestmark = pytest.mark.slow
+
+BLOCK_FRAME = BlockSpec.replay_name
 
 
 def _read(path):
@@ -68,8 +70,8 @@ def test_recorded_push_replays_as_forward_kinematics(solved_plans, tmp_path):
         rig.start()
         rig.arm()
         with Recorder(path, time_ns=rig.clock.now_ns) as rec:
-            rig.attach(rec, Scene(rec, proto.robot, robot_model, proto.task.block.size, plan,
-                                  rig.clock.now_ns()))
+            rig.attach(rec, Scene(rec, proto.robot, robot_model, BlockSpec.from_task(proto.task),
+                                  plan, rig.clock.now_ns()))
             track(rig, plan, proto.controller, robot_model.tau_max,
                   push_normal(proto.task.block.yaw), extra_s=0.3)
             rig.attach(None)
@@ -83,7 +85,7 @@ def test_recorded_push_replays_as_forward_kinematics(solved_plans, tmp_path):
     (_, schema, scene), = topics["/scene"]
     assert schema == "foxglove.SceneUpdate"
     ids = {e["id"]: e for e in scene["entities"]}
-    assert set(ids) == {"block", "tool", "target_window", "planned_tool_path"}
+    assert set(ids) == {"block", "tool", "target", "target_window", "planned_tool_path"}
     assert ids["block"]["frame_id"] == BLOCK_FRAME
     size = ids["block"]["cubes"][0]["size"]
     assert [size["x"], size["y"], size["z"]] == pytest.approx(list(proto.task.block.size))
@@ -117,7 +119,7 @@ def test_recorded_push_replays_as_forward_kinematics(solved_plans, tmp_path):
 def test_a_plan_exports_for_a_look_before_it_runs(solved_plans, tmp_path):
     proto, problem, plan = solved_plans["exp2"]
     path = export_plan(plan, proto.robot, problem.robot, tmp_path / "plan.mcap",
-                       proto.task.block.size, proto.task.block.yaw)
+                       BlockSpec.from_task(proto.task))
     topics, _ = _read(path)
     tfs = topics["/tf"]
     assert len(tfs) == int(plan.horizon * 100) + 1
@@ -127,3 +129,36 @@ def test_a_plan_exports_for_a_look_before_it_runs(solved_plans, tmp_path):
     np.testing.assert_allclose(tool[:3, 3], np.asarray(fk(plan.q[-1])).ravel(), atol=1e-9)
     block = _chain(last, "base_link", BLOCK_FRAME)
     np.testing.assert_allclose(block[:2, 3], plan.final_object_position, atol=1e-9)
+
+
+@pytest.mark.parametrize("name, kind", [("ball", "spheres"), ("door", "cubes")])
+def test_the_ball_and_the_door_replay_from_their_plans(protocol_plans, tmp_path, name, kind):
+    """Any arm task's plan replays: the object's frame (from the registry's ObjectSpec) follows
+    the plan's signals — the ball's centre at z = R, the door turned about its hinge by θ(t)."""
+    from lab.objects import object_spec
+    proto, problem, plan = protocol_plans.plan(name)
+    obj = object_spec(proto.task.type).from_task(proto.task)
+    path = export_plan(plan, proto.robot, problem.robot, tmp_path / "plan.mcap", obj)
+    topics, _ = _read(path)
+    (_, _, scene), = topics["/scene"]
+    ids = {e["id"]: e for e in scene["entities"]}
+    assert {obj.replay_name, "tool", "target", "planned_tool_path"} <= set(ids)
+    assert kind in ids[obj.replay_name] and ids[obj.replay_name]["frame_id"] == obj.replay_name
+    tfs = topics["/tf"]
+    assert len(tfs) == int(plan.horizon * 100) + 1
+    t_stage = np.asarray(plan.t)
+    for t_ns, _, msg in tfs[::25]:
+        t = t_ns * 1e-9
+        T = _chain(msg["transforms"], "base_link", obj.replay_name)
+        if name == "ball":
+            x, y = (np.interp(t, t_stage, plan.signals[s]) for s in ("ball_x", "ball_y"))
+            np.testing.assert_allclose(T[:3, 3], [x, y, proto.task.ball.radius], atol=1e-9)
+        else:
+            theta = np.interp(t, t_stage, plan.signals["theta"])
+            d = proto.task.door
+            np.testing.assert_allclose(T[:2, 3], d.hinge, atol=1e-9)
+            yaw = d.yaw + theta                              # x_O along the slab's hinge side
+            np.testing.assert_allclose(T[:2, 0], [np.cos(yaw), np.sin(yaw)], atol=1e-9)
+    if name == "ball":
+        size = ids["ball"]["spheres"][0]["size"]
+        assert size["x"] == pytest.approx(2 * proto.task.ball.radius)

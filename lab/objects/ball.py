@@ -23,7 +23,7 @@ import numpy as np
 import pybullet as pb
 
 from lab.config import Perturbation, SimConfig
-from lab.objects.base import ObjectSpec
+from lab.objects.base import ObjectSpec, Shape
 
 #: ball–table lateral friction coefficient (pybullet multiplies it with the table's 1.0): a
 #: rubber ball on a table; rolls without slip for pushes up to 3.5 μ m g ≈ 8.9 N for the thesis's
@@ -46,6 +46,8 @@ class BallSpec(ObjectSpec):
     #: the ball keeps rolling after T (no decelerating force, §5.3.2): compare at the horizon
     settles = False
     start_field = "task.ball.start"
+    replay_name = "ball"
+    replay_signals = ("ball_x", "ball_y")
 
     @classmethod
     def nominal(cls, task) -> tuple[float, float]:
@@ -79,6 +81,13 @@ class BallSpec(ObjectSpec):
     def push_direction(self) -> tuple[float, float, float]:
         """Unit vector in {I} along which the tool pushes at contact: the travel direction."""
         return (math.sin(self.direction), -math.cos(self.direction), 0.0)
+
+    def shape(self) -> Shape:
+        return Shape("sphere", (2 * self.radius,) * 3, (0.0, 0.0, 0.0), (0.9, 0.3, 0.2, 0.9))
+
+    def replay_frame(self, values):
+        """The centre (x, y) on the table, at z = R (its spin is not drawn)."""
+        return (float(values[0]), float(values[1]), self.radius), 0.0
 
     def build(self, world) -> tuple[int, int]:
         """The sphere resting on the table (centre at z = R); returns (body, −1)."""

@@ -8,9 +8,23 @@ point of it moves.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from lab.config import Perturbation, SimConfig
+
+
+@dataclass(frozen=True)
+class Shape:
+    """How the object looks in a 3-D replay (lab.replay3d), in its own frame {O}: a ``box`` with
+    edges ``size`` along {O}'s x, y, z, or a ``sphere`` of diameter ``size[0]``, centred at
+    ``offset`` [m]; ``color`` RGBA in [0, 1]."""
+
+    kind: str
+    size: tuple[float, float, float]
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    color: tuple[float, float, float, float] = (0.8, 0.6, 0.3, 0.9)
 
 
 class ObjectSpec:
@@ -21,8 +35,12 @@ class ObjectSpec:
     push_direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
     #: the protocol field that places the object (named when a plan starts elsewhere)
     start_field: str = "task"
-    #: False: the object keeps moving after the horizon (the ball rolls on at up to 1 m/s,
-    #: §5.3.2), so the simulation ends at the horizon and measures the object there
+    #: the object's frame in a 3-D replay, and the plan signals its pose is drawn from over time
+    #: (:meth:`replay_frame` reads their values, in this order)
+    replay_name: str = "object"
+    replay_signals: tuple[str, ...] = ()
+    #: False: the object keeps moving after the horizon (a rolling object with no force to
+    #: stop it, §5.3.2), so the simulation ends at the horizon and measures the object there
     settles: bool = True
 
     # -- construction (override) ----------------------------------------------------------
@@ -50,6 +68,16 @@ class ObjectSpec:
 
     def start_pose(self) -> np.ndarray:
         """Where a plan for this object must start (its final signals at stage 0)."""
+        raise NotImplementedError
+
+    # -- 3-D replay (override) -------------------------------------------------------------
+    def shape(self) -> Shape:
+        """Its look in {O}."""
+        raise NotImplementedError
+
+    def replay_frame(self, values) -> tuple[tuple[float, float, float], float]:
+        """{O} in {I}: origin [m] and yaw about z [rad], from the values of ``replay_signals``
+        (a plan's at one instant, or the same quantities measured)."""
         raise NotImplementedError
 
     # -- optional hooks ---------------------------------------------------------------------

@@ -13,7 +13,7 @@ import numpy as np
 import pybullet as pb
 
 from lab.config import Perturbation, SimConfig
-from lab.objects.base import ObjectSpec
+from lab.objects.base import ObjectSpec, Shape
 from planners.constants import GRAVITY
 from planners.objects.block import body_yaw, push_normal, yaw_of_body
 
@@ -40,6 +40,8 @@ class BlockSpec(ObjectSpec):
     centre: tuple[float, float]
     yaw: float
     start_field = "task.block.start"
+    replay_name = "block"
+    replay_signals = ("block_x", "block_y")
 
     @classmethod
     def from_task(cls, task, sim: SimConfig | None = None, pert: Perturbation | None = None, *,
@@ -70,6 +72,16 @@ class BlockSpec(ObjectSpec):
 
     def start_pose(self) -> np.ndarray:
         return np.asarray(self.centre, float)
+
+    def shape(self) -> Shape:
+        """The box standing on the table: {O} at the footprint centre, x_O along the push."""
+        return Shape("box", tuple(self.size), (0.0, 0.0, self.size[2] / 2), (0.8, 0.6, 0.3, 0.9))
+
+    def replay_frame(self, values):
+        """(x, y) of the footprint centre, with the measured yaw θ as a third value if known
+        (the plan holds the yaw: (6.1) with q̇_o3 = 0)."""
+        yaw = float(values[2]) if len(values) > 2 else self.yaw
+        return (float(values[0]), float(values[1]), 0.0), body_yaw(yaw)
 
     # -- the bodies --------------------------------------------------------------------------
     def build(self, world) -> tuple[int, int]:

@@ -27,7 +27,7 @@ import numpy as np
 import pybullet as pb
 
 from lab.config import Perturbation, SimConfig
-from lab.objects.base import ObjectSpec
+from lab.objects.base import ObjectSpec, Shape
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,8 @@ class DoorSpec(ObjectSpec):
     #: the hinge damping brings the door to rest after T: the outcome is measured at rest
     settles = True
     start_field = "task.door"
+    replay_name = "door"
+    replay_signals = ("theta",)
 
     @classmethod
     def nominal(cls, task) -> tuple[float, float]:
@@ -77,6 +79,15 @@ class DoorSpec(ObjectSpec):
     def push_direction(self) -> tuple[float, float, float]:
         """The closed door's face normal in {I}: the direction the tool pushes at contact."""
         return (math.sin(self.yaw), -math.cos(self.yaw), 0.0)
+
+    def shape(self) -> Shape:
+        """The slab in the hinge frame, as :meth:`build` makes it: width along −x, depth y."""
+        l, w, d = self.size
+        return Shape("box", (w, d, l), (-w / 2, 0.0, l / 2), (0.6, 0.45, 0.3, 0.9))
+
+    def replay_frame(self, values):
+        """The hinge frame turned by the opening angle θ [rad]."""
+        return (self.hinge[0], self.hinge[1], 0.0), self.yaw + float(values[0])
 
     def build(self, world) -> tuple[int, int]:
         """Create the hinged slab in ``world``'s client; returns (body, link) the tool touches."""
