@@ -306,7 +306,8 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
         Z = problem.stages_from_plan(plan)
         active = Window(Z, np.zeros_like(Z), np.zeros(0), 0.0, h)
     pending: tuple[float, Window] | None = None
-    rec = _recorder(mcap, world, plan, proto, mode, disturbance, seed) if mcap else None
+    rec, scene = (_recorder(mcap, world, plan, proto, robot_model, mode, disturbance, seed)
+                  if mcap else (None, None))
 
     horizon = float(plan.horizon)
     from lab.tracking import settled
@@ -397,8 +398,10 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                                         "normal_force": world.last_normal_force}, tn,
                         "lab.MpcTorque")
                 if i % 10 == 0:
-                    rec.log("/object/pose", {"t": t, "pose": world.object_pose().tolist()}, tn,
+                    pose = world.object_pose()
+                    rec.log("/object/pose", {"t": t, "pose": pose.tolist()}, tn,
                             "lab.ObjectPose")
+                    scene.log_state(tn, q, pose)           # /tf for the 3D panel, 100 Hz
             i += 1
             if i >= n_min and (not obj.settles or rest() or i >= cap):
                 break
@@ -429,10 +432,12 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     return out
 
 
-def _recorder(path, world, plan, proto, mode, disturbance, seed):
+def _recorder(path, world, plan, proto, robot_model, mode, disturbance, seed):
+    """The run's MCAP, and its 3D scene (lab.replay3d: URDF, /tf, /scene)."""
     import json
 
     from lab.recorder import Recorder
+    from lab.replay3d import Scene
     from planners import plan as plan_file
     rec = Recorder(path, time_ns=lambda: int(world.t * 1e9), profile="cio-lab mpc")
     for name in ("lab.MpcStep", "lab.MpcTorque", "lab.ObjectPose", "lab.MpcOutcome",
@@ -443,4 +448,4 @@ def _recorder(path, world, plan, proto, mode, disturbance, seed):
                                  {k: getattr(proto.mpc, k) for k in
                                   proto.mpc.__dataclass_fields__})})
     rec.add_attachment("plan.json", "application/json", plan_file.dumps(plan).encode())
-    return rec
+    return rec, Scene(rec, proto.robot, robot_model, world.obj, plan)

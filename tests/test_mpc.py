@@ -255,8 +255,10 @@ def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
     assert code == (0 if doc["success"] else 1)
     assert doc["steps"] == 39 and doc["mode"] == "nmpc_pd"
     from lab.recording import read_messages
-    topics = {m[0] for m in read_messages(tmp_path / "run.mcap")}
-    assert {"/mpc/step", "/mpc/torque", "/joint_states", "/object/pose"} <= topics
+    msgs = [m[0] for m in read_messages(tmp_path / "run.mcap")]
+    assert {"/mpc/step", "/mpc/torque", "/joint_states", "/object/pose",
+            "/robot_description", "/scene", "/tf"} <= set(msgs)     # and the 3D replay
+    assert msgs.count("/tf") == msgs.count("/object/pose") > 100      # 100 Hz, with the pose
 
     # `lab report` of the recordings alone: the modes side by side (Figs 5.16–5.18)
     from lab import mpc_report
