@@ -44,6 +44,15 @@
 #   a candidate cause, not tested: the sub-stepped Euler positions run ahead of the linearly
 #   interpolated velocities by (n+1)/(2n) against ½ of h Δq̇, so tracking (4.15)'s q_opt drives
 #   the leg faster than q̇_opt.
+# Measured since (sim end − plan end, gains (50, 1) unless a range over K_p 40–60 × K_d 0.8–1.2):
+#   that candidate, q_ref the integral of the linear q̇_ref: seed 0 +0.5 cm at (50, 1) but
+#     −23.9 … +32.3 cm over the gain range (linear (4.15): −7.0 … +22.0), seed 1 −1.5 … +1.9
+#     (linear −1.6 … +1.9): not a cause, not kept;
+#   seed 1's plan has the lower cost (0.1143 against seed 0's 0.1226; one stance push of ≤ 48 N,
+#     the kick in flight) but takes 25536 iterations (137 s); seed 2 infeasible (171 s);
+#   max_contact_force 50 N from seed 0: infeasible (17020 iterations, 102 s);
+#   shank 0.25 kg (segment_masses [0.3, 0.25]): seed 0 solved (15670 iterations, 89 s), sim
+#     −11.2 cm, −20.8 … +8.9 cm over the gain range; seed 1 infeasible.
 name: leg_kick
 description: leg kicks ball (thesis §4.4), N = 40, T = 1.1 s, 2 sub-steps, a pushing kick
 
