@@ -1,5 +1,5 @@
 """The one definition of each outcome metric of a push, used by the runner (``summary.json``
-and the ``/outcome`` message), `lab sim` and the report's CSVs alike.  Imports no plotting or
+and the ``/outcome`` message), `lab sim`, `lab mpc` and the report's CSVs alike.  Imports no plotting or
 table library.
 
 * final error ``error_m``: distance of the object's final position from where the plan leaves

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lab import metrics
 from lab.config import MpcConfig, Perturbation
 from planners.plan import Plan, within_target
 
@@ -62,6 +63,7 @@ class MpcOutcome:
     disturbance: str
     seed: int
     final_object_position: np.ndarray
+    planned_final_object_position: np.ndarray   # where the offline plan leaves the object
     target: np.ndarray
     window: float
     at_rest: bool
@@ -88,8 +90,9 @@ class MpcOutcome:
 
     @property
     def error_m(self) -> float:
-        n = len(self.target)
-        return float(np.linalg.norm(self.final_object_position[:n] - self.target))
+        """From where the plan leaves the object, as in `lab sim` (lab.metrics.final_error);
+        the target is judged by ``within_target``."""
+        return metrics.final_error(self.final_object_position, self.planned_final_object_position)
 
     @property
     def success(self) -> bool:
@@ -113,6 +116,7 @@ class MpcOutcome:
         return {
             "success": self.success, "mode": self.mode, "disturbance": self.disturbance,
             "seed": self.seed, "final_object_position": self.final_object_position.tolist(),
+            "planned_final_object_position": self.planned_final_object_position.tolist(),
             "target": self.target.tolist(), "window": self.window, "error_m": self.error_m,
             "within_target": self.within_target, "at_rest": self.at_rest,
             "upright": self.upright, "other_link_contacts": sorted(self.other_link_contacts),
@@ -419,6 +423,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     arr = {k: np.asarray(x, float) for k, x in rows.items()}
     out = MpcOutcome(
         mode=mode, disturbance=disturbance, seed=seed, final_object_position=final,
+        planned_final_object_position=np.asarray(plan.final_object_position, float),
         target=np.asarray(plan.target, float), window=float(plan.window),
         at_rest=rest.done, upright=bool(tilt < proto.sim.upright_tilt),
         other_link_contacts=others, t=arr["t"], q=arr["q"], v=arr["v"], tau=arr["tau"],
