@@ -252,7 +252,7 @@ def cmd_sim(args) -> int:
         where = ("at rest at" if out.at_rest else "at the horizon at" if not out.must_settle
                  else "NOT at rest, last at")
         print(f"{proto.name}: object {where} ({final}); plan {names} ({planned}); error "
-              f"{out.error_m:.3f}: {'inside' if out.within_target else 'OUTSIDE'} the "
+              f"{out.error_m:.3f} m: {'inside' if out.within_target else 'OUTSIDE'} the "
               f"±{out.window:.3g} window" + ("" if out.upright else
                                               f"; the object TIPPED ({out.max_tilt_rad:.2f} rad)"))
         print(f"  impulse: plan {out.impulse_plan_Ns:.3f} N·s, sim {out.impulse_sim_Ns:.3f} N·s "

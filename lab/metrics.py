@@ -2,8 +2,9 @@
 and the ``/outcome`` message), `lab sim`, `lab mpc` and the report's CSVs alike.  Imports no plotting or
 table library.
 
-* final error ``error_m``: distance of the object's final position from where the plan leaves
-  it (the plan's final signals: m, or rad for the door);
+* final error ``error_m`` [m]: distance of the object's final position from where the plan
+  leaves it, over the plan's final signals times the object's ``error_scale`` (1 for
+  positions; an angle counts as the arc its farthest point travels: the door's free edge);
 * ``within_target``: :func:`planners.plan.within_target` (target ± window on both axes);
 * ``peak_force_N`` and ``impulse_measured_Ns``: from the measured force samples over the
   repetition, Kalman/RTS-smoothed (:func:`lab.report.force.smooth_force`): the largest
@@ -34,11 +35,12 @@ __all__ = ["OUTCOME_FIELDS", "contact", "final_error", "first_contact_s", "recor
            "recorded_tracking", "tracking", "tracking_errors", "within_target"]
 
 
-def final_error(final, planned) -> float:
-    """‖final − planned‖ over the plan's final signals (block, ball: the centre in the table
-    plane [m]; door: its angle [rad]); ``final`` may carry more (the block's yaw)."""
+def final_error(final, planned, scale: float = 1.0) -> float:
+    """``scale`` ‖final − planned‖ [m] over the plan's final signals (block, ball: the centre in
+    the table plane, scale 1; door: its angle, scale its width); ``final`` may carry more (the
+    block's yaw)."""
     planned = np.asarray(planned, float)
-    return float(np.linalg.norm(np.asarray(final, float)[:planned.size] - planned))
+    return float(scale * np.linalg.norm(np.asarray(final, float)[:planned.size] - planned))
 
 
 def contact(t: np.ndarray, force: np.ndarray, t_contact: float) -> dict[str, float]:

@@ -83,6 +83,7 @@ class MpcOutcome:
     must_settle: bool = True
     torque_limit: np.ndarray | None = None
     skipped_samples: int = 0      # sampling instants passed while a solve was still running
+    error_scale: float = 1.0      # m per unit of the final signals (ObjectSpec)
 
     @property
     def within_target(self) -> bool:
@@ -92,7 +93,8 @@ class MpcOutcome:
     def error_m(self) -> float:
         """From where the plan leaves the object, as in `lab sim` (lab.metrics.final_error);
         the target is judged by ``within_target``."""
-        return metrics.final_error(self.final_object_position, self.planned_final_object_position)
+        return metrics.final_error(self.final_object_position, self.planned_final_object_position,
+                                   self.error_scale)
 
     @property
     def success(self) -> bool:
@@ -429,7 +431,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
         other_link_contacts=others, t=arr["t"], q=arr["q"], v=arr["v"], tau=arr["tau"],
         tau_pd=arr["tau_pd"], q_ref=arr["q_ref"], object_pose=arr["pose"],
         normal_force=arr["fn"], tool_path=arr["tool"], steps=steps, perturbation=pert, must_settle=obj.settles,
-        torque_limit=tau_max, skipped_samples=skipped)
+        torque_limit=tau_max, skipped_samples=skipped, error_scale=obj.error_scale)
     if rec:
         from planners.plan import plain
         rec.log("/mpc/outcome", plain(out.summary()), int(arr["t"][-1] * 1e9), "lab.MpcOutcome")

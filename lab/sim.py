@@ -66,11 +66,13 @@ class SimOutcome:
     other_link_contacts: dict = field(default_factory=dict)   # link -> impulse [N·s]
     first_contact_s: float = 0.0          # the plan's first contact [s]
     must_settle: bool = True              # False: measured at the horizon (an object rolling on)
+    error_scale: float = 1.0              # m per unit of the final signals (ObjectSpec)
 
     @property
     def error_m(self) -> float:
-        """Distance of the object's final position from where the plan left it (m; rad)."""
-        return metrics.final_error(self.final_object_pose, self.planned_final_object_position)
+        """Distance of the object's final position from where the plan left it [m]."""
+        return metrics.final_error(self.final_object_pose, self.planned_final_object_position,
+                                   self.error_scale)
 
     @property
     def within_target(self) -> bool:
@@ -269,7 +271,7 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
         max_tracking_error_rad=run.max_tracking_error,
         max_abs_torque=np.abs(run.tau).max(axis=0),
         torque_limit=tau_max, saturated_steps=plant.saturated_steps,
-        at_rest=rest.done, must_settle=obj.settles, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
+        at_rest=rest.done, must_settle=obj.settles, error_scale=obj.error_scale, upright=bool(tilt < sim.upright_tilt), sim_wall_time_s=wall,
         simulated_time_s=simulated, horizon_s=plan.horizon, seed=seed, perturbation=pert,
         first_contact_s=metrics.first_contact_s(plan),
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,

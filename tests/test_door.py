@@ -158,8 +158,11 @@ def test_lab_sim_door_ends_in_the_final_range(repo):
     (theta,) = doc["final_object_pose"]
     assert math.pi / 2 - 0.6 <= theta <= math.pi / 2 - 0.1
     assert doc["within_target"]
-    # where it came to rest against where the plan says it will (θ_N + I θ̇_N / c)
-    assert doc["error_m"] <= 0.1, doc["error_m"]
+    # where it came to rest against where the plan says it will (θ_N + I θ̇_N / c), in metres
+    # as every task's error_m: the arc of the free edge, w |Δθ|
+    planned = doc["planned_final_object_position"][0]
+    assert doc["error_m"] == pytest.approx(0.8 * abs(theta - planned), rel=1e-12)
+    assert abs(theta - planned) <= 0.1, (theta, planned)
     assert doc["impulse_sim_Ns"] == pytest.approx(doc["impulse_plan_Ns"], rel=0.15)
     assert not doc["other_link_contacts"]                 # only the tool touched the door
 

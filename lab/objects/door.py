@@ -76,6 +76,11 @@ class DoorSpec(ObjectSpec):
         return self.mass * (d ** 2 + w ** 2) / 12.0 + self.mass * (w / 2.0) ** 2
 
     @property
+    def error_scale(self) -> float:
+        """An angle error counts as the arc of the free edge, w Δθ [m]."""
+        return float(self.size[1])
+
+    @property
     def push_direction(self) -> tuple[float, float, float]:
         """The closed door's face normal in {I}: the direction the tool pushes at contact."""
         return (math.sin(self.yaw), -math.cos(self.yaw), 0.0)
