@@ -305,7 +305,6 @@ def cmd_mpc(args) -> int:
     from lab import mpc as lab_mpc
     from lab import plan_cache, preflight
     from lab.objects import lab_task
-    from planners import plan as plan_file
     from planners.problem import PlanningProblem
 
     proto = preflight.protocol(args.protocol)
@@ -329,14 +328,12 @@ def cmd_mpc(args) -> int:
     if args.plan:
         plan = preflight.plan(args.plan, proto, problem.robot)
     else:
-        key = plan_cache.key(proto.robot, proto.task, proto.solver, args.seed)
-        plan = plan_cache.load(proto.name, key)
-        if plan is None:
+        def new_plan():
             _eprint(f"planning {proto.name} (offline, CIO_1) …")
-            plan = problem.plan(seed=args.seed)
-            plan.source["protocol_name"] = proto.name
-            if plan.usable:
-                plan_file.save(plan, plan_cache.path(proto.name, key))
+            return problem.plan(seed=args.seed)
+
+        key = plan_cache.key(proto.robot, proto.task, proto.solver, args.seed)
+        plan, _ = plan_cache.solved(proto.name, key, new_plan)
         if not plan.usable:
             _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved'")
             return EXIT_FAILED

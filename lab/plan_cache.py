@@ -2,14 +2,15 @@
 
 The key hashes the robot, the task as planned (after calibration), the solver settings, the
 seed, the planner's own source and the package version, so a changed formulation never reuses
-a plan.  `lab run`'s plan step and `lab sweep` share it: a sweep reuses the plan a run made and
-the other way round.
+a plan.  `lab run`'s plan step, `lab mpc` and `lab sweep` share it: a sweep reuses the plan a
+run made and the other way round.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 from pathlib import Path
+from typing import Callable
 
 from planners import plan as plan_file
 from planners.constants import REPO
@@ -41,3 +42,26 @@ def load(name: str, plan_key: str, cache_dir: Path | None = None):
         return plan_file.load(p, require_usable=True)
     except plan_file.PlanError:
         return None
+
+
+def solved(name: str, plan_key: str, new_plan: Callable[[], "plan_file.Plan"], *,
+           use_cache: bool = True, check: Callable | None = None,
+           cache_dir: Path | None = None) -> tuple["plan_file.Plan", bool]:
+    """(plan, from_cache): the cached usable plan of ``plan_key`` — if ``check(plan, source)``
+    (raising PlanError when the plan does not fit) accepts it — or ``new_plan()``, which is
+    cached when usable.  ``new_plan`` runs only on a miss (it may build the NLP)."""
+    cached = path(name, plan_key, cache_dir)
+    if use_cache:
+        plan = load(name, plan_key, cache_dir)
+        if plan is not None:
+            try:
+                if check is not None:
+                    check(plan, str(cached))
+                return plan, True
+            except plan_file.PlanError:
+                pass
+    plan = new_plan()
+    plan.source["protocol_name"] = name
+    if plan.usable:
+        plan_file.save(plan, cached)
+    return plan, False

@@ -239,28 +239,24 @@ class Runner:
 
     def step_plan(self, cfg) -> None:
         key = self._plan_key(cfg.seed)
-        cached = plan_cache.path(self.proto.name, key)
-        plan = None
-        if cfg.cache and cached.is_file():
-            try:
-                plan = plan_file.load(cached, require_usable=True)
-                check_plan(plan, self.proto.robot, self.task_cfg, str(cached), self.robot_model)
-                self.log(f"plan: cached {cached.name}")
-            except plan_file.PlanError:
-                plan = None
-        if plan is None:
+
+        def new_plan():
             self.log("plan: building the NLP …")
             problem = PlanningProblem(self.proto.robot, self.task_cfg, self.proto.solver,
                                       source=str(self.proto.path))
             bar = _bar(len(self.proto.solver.schedule) * self.proto.solver.restarts, "planning",
                        self.quiet)
             try:
-                plan = problem.plan(seed=cfg.seed, on_step=lambda h: bar.update(1))
+                return problem.plan(seed=cfg.seed, on_step=lambda h: bar.update(1))
             finally:
                 bar.close()
-            plan.source["protocol_name"] = self.proto.name
-            if plan.usable:
-                plan_file.save(plan, cached)
+
+        plan, from_cache = plan_cache.solved(
+            self.proto.name, key, new_plan, use_cache=cfg.cache,
+            check=lambda p, src: check_plan(p, self.proto.robot, self.task_cfg, src,
+                                            self.robot_model))
+        if from_cache:
+            self.log(f"plan: cached {plan_cache.path(self.proto.name, key).name}")
         plan_file.save(plan, self.run_dir / "plan.plan.json")
         self.summary.plan = {**plan.summary(), "cache_key": key}
         if not plan.usable:
