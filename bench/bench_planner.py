@@ -3,6 +3,7 @@
     .venv/bin/python bench/bench_planner.py [--seeds 20] [--lbfgs-seeds 5] [--only exp2]
     .venv/bin/python bench/bench_planner.py --warm-only
     .venv/bin/python bench/bench_planner.py --methods --seeds 20   # IPOPT, fatrop, sqp: one run
+    .venv/bin/python bench/bench_planner.py --settings branch_constr_viol_tol=1e-9 --only exp2
 
 Per experiment: build time; cold solve from the default guess (interpolation, no noise);
 warm re-solve with the target moved by ±1/3/5 cm, contact-mode branch NLP against the relaxed
@@ -231,6 +232,112 @@ def methods_bench(names, seeds: int, max_iter: int) -> None:
     methods_table(rows)
 
 
+def parse_settings(pairs: list[str]) -> dict:
+    """NAME=VALUE pairs as SolverSettings overrides (numbers where they parse as numbers)."""
+    from planners.solve import SolverSettings
+    fields = {f.name for f in dataclasses.fields(SolverSettings)}
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"'{pair}': expected NAME=VALUE with NAME one of {sorted(fields)}")
+        for kind in (int, float, str):
+            try:
+                out[name] = kind(value)
+                break
+            except ValueError:
+                continue
+    return out
+
+
+def settings_cases(task) -> list[tuple[str, dict]]:
+    """perturbations() and the target moved ±1, ±2 cm (the set of bench_tasks.py)."""
+    v = task.parameter_values()
+    return perturbations(task) + [(f"target {s * 100:+.0f} cm", {"target_y": v["target_y"] + s})
+                                  for s in (-0.02, 0.02)]
+
+
+def settings_runs(problem: PlanningProblem, ref, overrides: dict, repeats: int
+                  ) -> dict[str, list[dict]]:
+    """IPOPT's branch re-solve (S.branch_solve) from ``ref`` on every settings_cases() case with
+    the problem's settings and with ``overrides``, same start, same NLP and compiled stage
+    functions, the two alternating case by case; time = median of ``repeats`` runs."""
+    from planners import solve as S
+    other = S.Planner(problem.ocp, dataclasses.replace(problem.planner.settings, **overrides))
+    label = " ".join(f"{k}={v}" for k, v in overrides.items())
+    planners = {"defaults": problem.planner, label: other}
+    x0 = problem.stages_from_plan(ref).ravel()
+    lam = (ref.warm_start["lam_x"], ref.warm_start["lam_g"])
+    lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
+    out: dict[str, list[dict]] = {k: [] for k in planners}
+    for case, over in settings_cases(problem.task):
+        p = problem.task.params.vector(problem.task.parameter_values(**over))
+        for name, planner in planners.items():
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                r = S.branch_solve(planner, x0, p, lbx, ubx, *lam)
+                times.append(time.perf_counter() - t0)
+            res = problem._residuals(r.x, p, lbx, ubx)
+            ev = sum(h.get("eval_s", 0.0) for h in r.history)
+            out[name].append({
+                "case": case, "ok": r.success and S.residuals_ok(res, True), "time": med(times),
+                "it": r.iterations, "rounds": [h["iterations"] for h in r.history],
+                "eval_s": ev, "solver_s": r.solve_time_s - ev,
+                "res": max(v for k, v in res.items() if k != "min_gap"),
+                "obj": problem.ocp.objective(r.x, p)})
+            w = out[name][-1]
+            print(f"  {problem.source} {case} [{name}]: {'ok' if w['ok'] else 'FAILED'} "
+                  f"{w['time'] * 1e3:.0f} ms {w['it']} it {w['rounds']} res {w['res']:.1e} "
+                  f"objective {w['obj']:.6f}", file=sys.stderr, flush=True)
+    return out
+
+
+def settings_table(rows) -> None:
+    print("\n| exp | cases | settings | solved | median ms | p90 ms | median / defaults' | "
+          "median it (range) | eval ms/it | solver ms/it | max residual | objective vs defaults "
+          "(max rel., both solved) | cases with objective off by > 1e-4 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        for subset, keep in (("all 14", lambda c: True),
+                             ("target ±1, ±2 cm", lambda c: c in ("target -1 cm", "target +1 cm",
+                                                                 "target -2 cm", "target +2 cm"))):
+            runs_of = {k: [w for w in v if keep(w["case"])] for k, v in r["settings"].items()}
+            base = runs_of["defaults"]
+            for name, runs in runs_of.items():
+                it = sum(w["it"] for w in runs) or 1
+                both = [(w, b) for w, b in zip(runs, base) if w["ok"] and b["ok"]]
+                rel = max((abs(w["obj"] - b["obj"]) / abs(b["obj"]) for w, b in both), default=0.0)
+                moved = sum(abs(w["obj"] - b["obj"]) > 1e-4 * abs(b["obj"]) for w, b in both)
+                ts = [w["time"] * 1e3 for w in runs]
+                its = [w["it"] for w in runs]
+                print(f"| {r['name']} | {subset} | {name} | {sum(w['ok'] for w in runs)}/{len(runs)} | "
+                      f"{med(ts):.0f} | {pct(ts, 90):.0f} | "
+                      f"{med(ts) / med([w['time'] * 1e3 for w in base]):.2f} | "
+                      f"{med(its):.0f} ({min(its)}–{max(its)}) | "
+                      f"{1e3 * sum(w['eval_s'] for w in runs) / it:.2f} | "
+                      f"{1e3 * sum(w['solver_s'] for w in runs) / it:.2f} | "
+                      f"{max(w['res'] for w in runs):.1e} | "
+                      f"{'—' if name == 'defaults' else f'{rel:.1e}'} | "
+                      f"{'—' if name == 'defaults' else moved} |")
+
+
+def settings_bench(names, overrides: dict, repeats: int, max_iter: int) -> None:
+    rows = []
+    for n in names:
+        proto = P.load(REPO / "protocols" / f"{n}.yaml")
+        cold = PlanningProblem(proto.robot, proto.task,
+                               dataclasses.replace(proto.solver, time_budget_s=60.0), source=n)
+        ref = next((pl for pl in (cold.plan(seed=s) for s in range(3)) if pl.usable), None)
+        if ref is None:
+            print(f"  {n}: no usable cold plan in 3 seeds", file=sys.stderr)
+            continue
+        warm = PlanningProblem(proto.robot, proto.task,
+                               dataclasses.replace(proto.solver, max_iter=max_iter), source=n)
+        rows.append({"name": n, "settings": settings_runs(warm, ref, overrides, repeats)})
+    settings_table(rows)
+
+
 def warm_table(rows) -> None:
     print("\nWarm re-solve from the seed-0 plan with the target moved by "
           f"{', '.join(f'{s * 100:+.0f}' for s in SHIFTS)} cm along the push "
@@ -316,7 +423,16 @@ def main() -> None:
     ap.add_argument("--methods", action="store_true",
                     help="methods side by side: cold seeds (--seeds) and the warm perturbation set")
     ap.add_argument("--max-iter", type=int, default=300,
-                    help="--methods: iteration limit of each warm (branch) solve")
+                    help="--methods, --settings: iteration limit of each warm (branch) solve")
+    ap.add_argument("--settings", nargs="+", metavar="NAME=VALUE",
+                    help="IPOPT's warm branch re-solve (planners.solve.branch_solve) with the "
+                         "default SolverSettings and with these overrides (e.g. "
+                         "branch_constr_viol_tol=1e-9, the earlier default), side by side in one "
+                         "run, alternating case by case, from the first usable cold plan of "
+                         "seeds 0-2: the 12 perturbations of --methods plus the target -2/+2 cm; "
+                         "--repeats runs per case, --max-iter per branch solve")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="--settings: runs per case and setting (the median is reported)")
     ap.add_argument("--warm-only", action="store_true",
                     help="only the warm re-solve comparison (one cold plan per experiment)")
     ap.add_argument("--tasks", action="store_true",
@@ -338,6 +454,13 @@ def main() -> None:
           f"cores available {len(__import__('os').sched_getaffinity(0))}")
     if args.methods:
         methods_bench(args.only, args.seeds, args.max_iter)
+        return
+    if args.settings:
+        try:
+            overrides = parse_settings(args.settings)
+        except ValueError as exc:
+            ap.error(str(exc))
+        settings_bench(args.only, overrides, args.repeats, args.max_iter)
         return
     if args.warm_only:
         rows = []

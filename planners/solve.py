@@ -54,7 +54,11 @@ class SolverSettings:
     #: branch NLPs start next to their solution: a monotone barrier from a small μ keeps the
     #: iterates there (the adaptive rule lets μ collapse and then creeps; bench/RESULTS.md)
     branch_mu_init: float = 1e-7
-    branch_tol: float = 1e-6           # stationarity; feasibility stays at constr_viol_tol
+    branch_tol: float = 1e-6           # stationarity
+    #: feasibility of the branch NLPs (SI units of each row): a tenth of the plan's bar
+    #: (TOLERANCE).  1e-9, the cold solves' constr_viol_tol, cost 3–15 IPOPT iterations per
+    #: branch solve spent pushing a 1e-8 violation under 1e-9 (bench/RESULTS.md, issue 9)
+    branch_constr_viol_tol: float = 1e-7
     branch_rounds: int = 4              # mode switches tried before giving up on a branch
     method: str = "ipopt"               # solver of the branch NLPs (METHODS)
 
@@ -98,7 +102,7 @@ class Planner:
             t0 = time.perf_counter()
             s = self.settings
             self._solvers[key] = SQP(self, mode, "hpipm", SQPOptions(
-                tol=s.branch_tol, constr_viol_tol=s.constr_viol_tol,
+                tol=s.branch_tol, constr_viol_tol=s.branch_constr_viol_tol,
                 max_iter=min(s.max_iter, 100)))
             self.build_time_s += time.perf_counter() - t0
         return self._solvers[key]
@@ -113,7 +117,7 @@ class Planner:
             opts = {"cache": MultipleShooting.fatrop_functions(nlp, derivs, self.ocp.n_constraints),
                     "print_time": False, "error_on_fail": False,
                     "fatrop": {"print_level": s.print_level, "max_iter": s.max_iter,
-                               "tol": s.branch_tol, "constr_viol_tol": s.constr_viol_tol,
+                               "tol": s.branch_tol, "constr_viol_tol": s.branch_constr_viol_tol,
                                "mu_init": s.warm_mu_init, "bound_push": 1e-9, "bound_frac": 1e-9,
                                **({} if hessian == "exact"
                                   else {"hessian_approximation": hessian})}}
@@ -127,7 +131,8 @@ class Planner:
 
     def solver(self, hessian: str, start: str) -> ca.Function:
         """IPOPT for one Hessian mode and start: "cold", "warm" (primal-dual start, small μ)
-        or "branch" (warm, monotone μ from ``branch_mu_init``)."""
+        or "branch" (warm, monotone μ from ``branch_mu_init``, tolerances ``branch_tol`` and
+        ``branch_constr_viol_tol``)."""
         key = (hessian, start)
         if key not in self._solvers:
             t0 = time.perf_counter()
@@ -154,7 +159,8 @@ class Planner:
                              "ipopt.warm_start_mult_bound_push": 1e-9})
             if start == "branch":
                 opts.update({"ipopt.mu_strategy": "monotone", "ipopt.mu_init": s.branch_mu_init,
-                             "ipopt.tol": s.branch_tol})
+                             "ipopt.tol": s.branch_tol,
+                             "ipopt.constr_viol_tol": s.branch_constr_viol_tol})
             self._solvers[key] = ca.nlpsol("cio", "ipopt", nlp, opts)
             self.build_time_s += time.perf_counter() - t0
         return self._solvers[key]

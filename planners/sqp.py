@@ -55,7 +55,8 @@ class SQPOptions:
     """Tolerances of one SQP solve (the same bars as IPOPT's branch solves: planners.solve)."""
 
     tol: float = 1e-6              # stationarity ‖∇f + Jᵀλ_g + λ_x‖∞ (scaled as IPOPT's s_d)
-    constr_viol_tol: float = 1e-9  # constraint and bound violation (SI units of each row)
+    constr_viol_tol: float = 1e-7  # constraint and bound violation (SI units of each row; as
+    #                                SolverSettings.branch_constr_viol_tol)
     max_iter: int = 50
     reg: float = 1e-6              # smallest eigenvalue of every Hessian matrix
     rho: float = 0.0               # augmented-Lagrangian weight of the stage equality rows
