@@ -56,8 +56,9 @@ class SolverSettings:
     branch_mu_init: float = 1e-7
     branch_tol: float = 1e-6           # stationarity
     #: feasibility of the branch NLPs (SI units of each row): a tenth of the plan's bar
-    #: (TOLERANCE).  1e-9, the cold solves' constr_viol_tol, cost 3–15 IPOPT iterations per
-    #: branch solve spent pushing a 1e-8 violation under 1e-9 (bench/RESULTS.md, issue 9)
+    #: (TOLERANCE).  With 1e-9, the cold solves' constr_viol_tol, a round spent up to 8 IPOPT
+    #: iterations pushing a ≈ 1e-8 violation under 1e-9: exp1–3's warm re-solves took 1.2–2×
+    #: as long at the same objective (bench/RESULTS.md, issue 9)
     branch_constr_viol_tol: float = 1e-7
     branch_rounds: int = 4              # mode switches tried before giving up on a branch
     method: str = "ipopt"               # solver of the branch NLPs (METHODS)
