@@ -3,7 +3,8 @@
     .venv/bin/python bench/bench_planner.py [--seeds 20] [--lbfgs-seeds 5] [--only exp2]
     .venv/bin/python bench/bench_planner.py --warm-only
     .venv/bin/python bench/bench_planner.py --methods --seeds 20   # IPOPT, fatrop, sqp: one run
-    .venv/bin/python bench/bench_planner.py --settings branch_constr_viol_tol=1e-9 --only exp2
+    .venv/bin/python bench/bench_planner.py --only exp2 --settings \
+        branch_constr_viol_tol=1e-9,branch_jacobian_regularization=1e-8   # defaults vs earlier
 
 Per experiment: build time; cold solve from the default guess (interpolation, no noise);
 warm re-solve with the target moved by ±1/3/5 cm, contact-mode branch NLP against the relaxed
@@ -232,12 +233,12 @@ def methods_bench(names, seeds: int, max_iter: int) -> None:
     methods_table(rows)
 
 
-def parse_settings(pairs: list[str]) -> dict:
-    """NAME=VALUE pairs as SolverSettings overrides (numbers where they parse as numbers)."""
+def parse_settings(variant: str) -> dict:
+    """"NAME=VALUE[,NAME=VALUE…]" as SolverSettings overrides (numbers where they parse)."""
     from planners.solve import SolverSettings
     fields = {f.name for f in dataclasses.fields(SolverSettings)}
     out = {}
-    for pair in pairs:
+    for pair in variant.split(","):
         name, sep, value = pair.partition("=")
         if not sep or name not in fields:
             raise ValueError(f"'{pair}': expected NAME=VALUE with NAME one of {sorted(fields)}")
@@ -257,15 +258,17 @@ def settings_cases(task) -> list[tuple[str, dict]]:
                                   for s in (-0.02, 0.02)]
 
 
-def settings_runs(problem: PlanningProblem, ref, overrides: dict, repeats: int
+def settings_runs(problem: PlanningProblem, ref, variants: list[dict], repeats: int
                   ) -> dict[str, list[dict]]:
     """IPOPT's branch re-solve (S.branch_solve) from ``ref`` on every settings_cases() case with
-    the problem's settings and with ``overrides``, same start, same NLP and compiled stage
-    functions, the two alternating case by case; time = median of ``repeats`` runs."""
+    the problem's settings and with each of ``variants`` (overrides), same start, same NLP and
+    compiled stage functions, alternating case by case; time = median of ``repeats`` runs."""
     from planners import solve as S
-    other = S.Planner(problem.ocp, dataclasses.replace(problem.planner.settings, **overrides))
-    label = " ".join(f"{k}={v}" for k, v in overrides.items())
-    planners = {"defaults": problem.planner, label: other}
+    planners = {"defaults": problem.planner}
+    for over in variants:
+        label = ", ".join(f"{k}={v}" for k, v in over.items())
+        planners[label] = S.Planner(problem.ocp,
+                                    dataclasses.replace(problem.planner.settings, **over))
     x0 = problem.stages_from_plan(ref).ravel()
     lam = (ref.warm_start["lam_x"], ref.warm_start["lam_g"])
     lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
@@ -322,7 +325,7 @@ def settings_table(rows) -> None:
                       f"{'—' if name == 'defaults' else moved} |")
 
 
-def settings_bench(names, overrides: dict, repeats: int, max_iter: int) -> None:
+def settings_bench(names, variants: list[dict], repeats: int, max_iter: int) -> None:
     rows = []
     for n in names:
         proto = P.load(REPO / "protocols" / f"{n}.yaml")
@@ -334,7 +337,7 @@ def settings_bench(names, overrides: dict, repeats: int, max_iter: int) -> None:
             continue
         warm = PlanningProblem(proto.robot, proto.task,
                                dataclasses.replace(proto.solver, max_iter=max_iter), source=n)
-        rows.append({"name": n, "settings": settings_runs(warm, ref, overrides, repeats)})
+        rows.append({"name": n, "settings": settings_runs(warm, ref, variants, repeats)})
     settings_table(rows)
 
 
@@ -424,11 +427,13 @@ def main() -> None:
                     help="methods side by side: cold seeds (--seeds) and the warm perturbation set")
     ap.add_argument("--max-iter", type=int, default=300,
                     help="--methods, --settings: iteration limit of each warm (branch) solve")
-    ap.add_argument("--settings", nargs="+", metavar="NAME=VALUE",
+    ap.add_argument("--settings", nargs="+", metavar="NAME=VALUE[,NAME=VALUE]",
                     help="IPOPT's warm branch re-solve (planners.solve.branch_solve) with the "
-                         "default SolverSettings and with these overrides (e.g. "
-                         "branch_constr_viol_tol=1e-9, the earlier default), side by side in one "
-                         "run, alternating case by case, from the first usable cold plan of "
+                         "default SolverSettings and with each given set of overrides (one "
+                         "argument each, e.g. branch_constr_viol_tol=1e-9,"
+                         "branch_jacobian_regularization=1e-8, the earlier defaults), side by "
+                         "side in one run, alternating case by case, from the first usable cold "
+                         "plan of "
                          "seeds 0-2: the 12 perturbations of --methods plus the target -2/+2 cm; "
                          "--repeats runs per case, --max-iter per branch solve")
     ap.add_argument("--repeats", type=int, default=3,
@@ -457,10 +462,10 @@ def main() -> None:
         return
     if args.settings:
         try:
-            overrides = parse_settings(args.settings)
+            variants = [parse_settings(v) for v in args.settings]
         except ValueError as exc:
             ap.error(str(exc))
-        settings_bench(args.only, overrides, args.repeats, args.max_iter)
+        settings_bench(args.only, variants, args.repeats, args.max_iter)
         return
     if args.warm_only:
         rows = []

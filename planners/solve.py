@@ -60,6 +60,14 @@ class SolverSettings:
     #: iterations pushing a ≈ 1e-8 violation under 1e-9: exp1–3's warm re-solves took 1.2–2×
     #: as long at the same objective (bench/RESULTS.md, issue 9)
     branch_constr_viol_tol: float = 1e-7
+    #: IPOPT's δ_c = this · μ^¼ on the constraint block of the KKT matrix when it is singular
+    #: (IPOPT: jacobian_regularization_value, default 1e-8).  The branch NLPs have dependent
+    #: rows: MUMPS finds the KKT matrix singular in every solve, so IPOPT regularises every
+    #: iteration, and with the default (δ_c = 1.8e-10 at μ = 1e-7) the round after a mode switch
+    #: crept for 7–150 iterations at full steps, the dual infeasibility falling ≈ 10 % per
+    #: iteration; 1e-12 ends those rounds in 2–5 (exp2, bench/RESULTS.md, issue 9).
+    #: 1e-13 … 1e-16: more iterations, and other local solutions.
+    branch_jacobian_regularization: float = 1e-12
     branch_rounds: int = 4              # mode switches tried before giving up on a branch
     method: str = "ipopt"               # solver of the branch NLPs (METHODS)
 
@@ -133,7 +141,7 @@ class Planner:
     def solver(self, hessian: str, start: str) -> ca.Function:
         """IPOPT for one Hessian mode and start: "cold", "warm" (primal-dual start, small μ)
         or "branch" (warm, monotone μ from ``branch_mu_init``, tolerances ``branch_tol`` and
-        ``branch_constr_viol_tol``)."""
+        ``branch_constr_viol_tol``, ``branch_jacobian_regularization``)."""
         key = (hessian, start)
         if key not in self._solvers:
             t0 = time.perf_counter()
@@ -161,7 +169,9 @@ class Planner:
             if start == "branch":
                 opts.update({"ipopt.mu_strategy": "monotone", "ipopt.mu_init": s.branch_mu_init,
                              "ipopt.tol": s.branch_tol,
-                             "ipopt.constr_viol_tol": s.branch_constr_viol_tol})
+                             "ipopt.constr_viol_tol": s.branch_constr_viol_tol,
+                             "ipopt.jacobian_regularization_value":
+                                 s.branch_jacobian_regularization})
             self._solvers[key] = ca.nlpsol("cio", "ipopt", nlp, opts)
             self.build_time_s += time.perf_counter() - t0
         return self._solvers[key]

@@ -1,6 +1,7 @@
-"""Warm re-solve on the contact-mode branch (planners.solve.branch_solve) with the branch
-NLPs' feasibility tolerance (SolverSettings.branch_constr_viol_tol, issue 9) against the cold
-solves' tighter one that the branch solves used before: the same plan, to the residual bar."""
+"""Warm re-solve on the contact-mode branch (planners.solve.branch_solve) with the branch NLPs'
+own IPOPT settings (SolverSettings.branch_constr_viol_tol, branch_jacobian_regularization;
+issue 9) against the earlier ones (the cold solves' feasibility tolerance, IPOPT's default
+Jacobian regularisation): the same plan, to the residual bar."""
 import dataclasses
 
 import pytest
@@ -9,16 +10,16 @@ pytestmark = pytest.mark.slow                   # the session's exp2 plan is a c
 
 
 @pytest.mark.parametrize("change", ["target +2 cm", "size -2 cm"])
-def test_branch_resolve_at_its_own_feasibility_tolerance_matches_the_tight_one(solved_plans,
-                                                                               change):
+def test_branch_resolve_with_its_own_settings_matches_the_earlier_ones(solved_plans, change):
     from planners import solve as S
 
     _, problem, plan = solved_plans["exp2"]
     settings = problem.planner.settings
     assert settings.branch_constr_viol_tol > settings.constr_viol_tol
     assert settings.branch_constr_viol_tol <= 0.1 * S.TOLERANCE     # a margin under the bar
-    tight = S.Planner(problem.ocp, dataclasses.replace(
-        settings, branch_constr_viol_tol=settings.constr_viol_tol))
+    earlier = S.Planner(problem.ocp, dataclasses.replace(
+        settings, branch_constr_viol_tol=settings.constr_viol_tol,
+        branch_jacobian_regularization=1e-8))
     v = problem.task.parameter_values()
     over = {"target +2 cm": {"target_y": v["target_y"] + 0.02},
             "size -2 cm": {k: v[k] - 0.02 for k in ("length", "width", "height")}}[change]
@@ -28,7 +29,7 @@ def test_branch_resolve_at_its_own_feasibility_tolerance_matches_the_tight_one(s
     lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
 
     new = S.branch_solve(problem.planner, x0, p, lbx, ubx, *lam)
-    old = S.branch_solve(tight, x0, p, lbx, ubx, *lam)
+    old = S.branch_solve(earlier, x0, p, lbx, ubx, *lam)
     assert new.success and old.success, (new.return_status, old.return_status)
     res = S.residuals(problem.ocp, new.x, p, lbx, ubx)
     assert S.residuals_ok(res)
