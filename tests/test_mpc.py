@@ -401,8 +401,8 @@ def test_nmpc_lands_the_ball_under_a_known_10ms_sensing_delay(protocol_plans):
     on = lab_mpc.run(replace(proto, mpc=cfg), problem, plan, mode="nmpc_pd", seed=0)
     off = lab_mpc.run(replace(proto, mpc=replace(cfg, sensing_delay_ms=0.0)), problem, plan,
                       mode="nmpc_pd", seed=0)
-    # inside the box (0.009–0.0105 m with the branch solves' settings of bench/RESULTS.md,
-    # issue 9: the closed loop's outcome moves by a millimetre with the solver's tolerances)
+    # inside the box: 0.0105 m with the branch solves' settings of issue 9, 0.0008 m with the
+    # earlier ones, which fell back to the shifted plan at more samples (bench/RESULTS.md)
     assert on.success and on.within_target and on.error_m < 0.02, on.summary()
     assert not off.within_target and off.error_m > 0.1, off.summary()
 
