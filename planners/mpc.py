@@ -157,6 +157,33 @@ def shift(win: Window, t0: float, h: float, N: int, ngs: int, ngt: int) -> Windo
     return Window(Z, lx, lg, t0, h)
 
 
+def reaim(win: Window, layout, nr: int, delta: np.ndarray, free: list[int]) -> None:
+    """The offline plan's object trajectory o(t) re-aimed, in place, at its own outcome from a
+    start moved by ``delta``: o'(t) = o(t) + (1 − α(t)) δ, α = (o(t) − o(0))·u / D the plan's
+    progress along its displacement o(T) − o(0) = D u (over the ``free`` object coordinates),
+    so o'(0) = o(0) + δ (the measured start) and o'(T) = o(T) (the plan's outcome, ≈ the task's
+    target); q̇' = q̇ − (q̇·u / D) δ.  A linear map of the plan's object states: a free motion
+    of the plan (the rolling ball, (5.35)) stays one.  The short window's final conditions are
+    read from it (:meth:`MpcController.bounds`, the tail): shifting the plan's trajectory by δ
+    instead would ask for the plan's push from the moved start and land δ off the target.  An
+    object the plan does not move is shifted by δ."""
+    qs, vs = layout.slice("q").start, layout.slice("v").start
+    cols = np.arange(nr, layout.nq)
+    o, v = win.Z[:, qs + cols], win.Z[:, vs + cols]
+    idx = [c - nr for c in free]
+    d = np.zeros(len(cols))
+    d[idx] = (o[-1] - o[0])[idx]
+    D = float(np.linalg.norm(d))
+    if D < 1e-9:
+        win.Z[:, qs + cols] += delta
+        return
+    u = d / D
+    alpha = (o - o[0]) @ u / D
+    rate = v @ u / D
+    win.Z[:, qs + cols] = o + np.outer(1.0 - alpha, delta)
+    win.Z[:, vs + cols] = v - np.outer(rate, delta)
+
+
 # ------------------------------------------------------------------------------ settings
 @dataclass(frozen=True)
 class MpcSettings:
@@ -290,8 +317,8 @@ class MpcController:
                 J[:, c] = (self._final_signals(z + d, p) - self._final_signals(z - d, p)) / 2e-6
             z[[qs + i for i in free]] += np.linalg.lstsq(J, r, rcond=None)[0]
         delta = z[qs + nr:qs + L.nq] - self.window.Z[0, qs + nr:qs + L.nq]
-        for win in (self.window, self.reference):
-            win.Z[:, qs + nr:qs + L.nq] += delta
+        self.window.Z[:, qs + nr:qs + L.nq] += delta
+        reaim(self.reference, L, nr, delta, free)
 
     def free_object_coordinates(self) -> list[int]:
         """Object coordinates (indices into q) the bounds leave free inside the horizon."""
@@ -400,6 +427,17 @@ class MpcController:
             if new.any():
                 guess.Z[new] = _interp_rows(self.reference.Z, s_ref[new])
                 guess.lam_x[new] = _interp_rows(self.reference.lam_x, s_ref[new])
+            # the previous window's last stage held its terminal conditions (λ = 0, holding
+            # torque), not the plan's inputs: inside the new window they come from the plan,
+            # or a contact entering the window at its end would be lost to the shift
+            last = np.flatnonzero(np.abs(t0 + np.arange(self.N) * h
+                                         - prev.stage_time(prev.N - 1)) < 0.5 * h)
+            if last.size:
+                u = np.r_[L.slice("v").stop:L.nz]
+                ref = _interp_rows(self.reference.Z, s_ref[last])
+                guess.Z[np.ix_(last, u)] = ref[:, u]
+                guess.lam_x[np.ix_(last, u)] = _interp_rows(self.reference.lam_x,
+                                                            s_ref[last])[:, u]
         # contact bookkeeping on the prediction (no force feedback)
         ahead = self.contact_stages(guess.Z)
         if not self.contact_started and self.contact_stages(prev.Z).size and (
