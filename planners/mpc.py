@@ -23,7 +23,13 @@ Options: the shrinking horizon (the end time stays at the task's T: h shrinks, t
 and compiled structure stay, §7), and a shorter NMPC horizon N_mpc < N (its own
 MultipleShooting on the same task and stage functions; its final robot state is pinned to the
 offline plan's at t_k + T_mpc, and the task's terminal cost pulls the object's outcome signals
-to the offline plan's at that time — a tail from the full-horizon solution).
+to the offline plan's at that time — a tail from the full-horizon solution).  The short
+window's tail is the plan *re-aimed* from the object's measured start (:func:`reaim`: it starts
+there and ends at the plan's outcome), so a displaced object is asked for the push that lands
+it, not for the plan's push from the moved start; and the stages the shift brings into the
+window — new ones and the previous window's last one, whose λ and τ were terminal conditions —
+take the plan's inputs, so the plan's strike is in the warm start from the moment it enters
+the window (bench/RESULTS.md, issue 11: the displaced ball 3/20 → 20/20 on 12 stages).
 
 The solve function is pluggable (:data:`SolveFn`): IPOPT contact-mode re-solves
 (planners.solve.branch_solve) by default, IPOPT primal-dual warm starts, or any faster method

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planners.mpc import MpcController, MpcSettings, Window, sample, shift
+from planners.mpc import MpcController, MpcSettings, Window, reaim, sample, shift
 from planners.solve import SolveResult
 
 REPO = Path(__file__).resolve().parent.parent
@@ -43,6 +43,36 @@ def test_fractional_shift_interpolates_and_zero_shift_is_identity():
     np.testing.assert_allclose(same.lam_g, win.lam_g)
     half = shift(win, 0.5 * win.h, win.h, win.N, ngs, ngt)
     np.testing.assert_allclose(half.Z[0], 0.5 * (win.Z[0] + win.Z[1]))
+
+
+def test_reaim_starts_from_the_moved_object_and_keeps_the_plans_outcome():
+    """A plan whose object (2 coordinates after 1 robot coordinate) rests until stage 3 and
+    then rolls at constant velocity (semi-implicit Euler, q_{k+1} = q_k + h q̇_{k+1}), re-aimed
+    from a start moved by δ: it starts at o(0) + δ, ends at the plan's o(T), still a free
+    motion of the same kind (constant velocity after the strike, Euler-consistent), and the
+    robot's columns are untouched; an object the plan leaves at rest is shifted by δ."""
+    from planners.ocp import Layout
+    L, h, N = Layout(nu=1, nq=3, nv=3, nc=1), 0.1, 8
+    qs, vs = L.slice("q").start, L.slice("v").start
+    Z = np.zeros((N, L.nz))
+    Z[:, qs] = np.linspace(0.0, 1.0, N)                       # a robot coordinate
+    vel = np.array([0.0, -0.5])
+    for k in range(4, N):
+        Z[k, vs + 1:vs + 3] = vel
+        Z[k, qs + 1:qs + 3] = Z[k - 1, qs + 1:qs + 3] + h * vel
+    win = Window(Z.copy(), np.zeros_like(Z), np.zeros(0), 0.0, h)
+    delta = np.array([0.017, -0.010])
+    reaim(win, L, 1, delta, [1, 2])
+    o, v = win.Z[:, qs + 1:qs + 3], win.Z[:, vs + 1:vs + 3]
+    np.testing.assert_allclose(o[0], Z[0, qs + 1:qs + 3] + delta)
+    np.testing.assert_allclose(o[-1], Z[-1, qs + 1:qs + 3], atol=1e-15)
+    np.testing.assert_allclose(o[1:] - o[:-1], h * v[1:], atol=1e-15)     # (5.16) holds
+    np.testing.assert_allclose(v[4:], np.broadcast_to(v[4], (N - 4, 2)))  # constant velocity
+    np.testing.assert_allclose(v[:4], 0.0)
+    np.testing.assert_allclose(win.Z[:, qs], Z[:, qs])                    # robot untouched
+    rest = Window(np.zeros((N, L.nz)), np.zeros((N, L.nz)), np.zeros(0), 0.0, h)
+    reaim(rest, L, 1, delta, [1, 2])
+    np.testing.assert_allclose(rest.Z[:, qs + 1:qs + 3], np.broadcast_to(delta, (N, 2)))
 
 
 # ------------------------------------------------------------------------------ on the block task
@@ -144,6 +174,33 @@ def test_object_pose_at_start_moves_the_predicted_object(block):
     mpc.set_object_pose(start + [0.02, -0.01])
     got = mpc.predicted_outcome(mpc.window, 0)
     np.testing.assert_allclose(got, start + [0.02, -0.01], atol=1e-8)
+
+
+def test_a_contact_entering_the_short_window_keeps_the_plans_force(block):
+    """Short horizon (5 stages): when the plan's first contact stage c is the window's last
+    stage, its force is pinned to 0 there (the terminal conditions); one stage later it lies
+    inside the window, and its warm start must be the plan's λ_c again, not the previous
+    window's terminal 0 (which lost the contact to the shift before)."""
+    proto, problem, plan = block
+    seen = {}
+
+    def spy(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
+        seen["x0"] = np.array(x0, float)
+        return FakeSolver()(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
+
+    N = 5
+    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=N), solve_fn=spy)
+    L, h = problem.task.layout, plan.h
+    lam = L.slice("lam").start + L.force_names.index(problem.task.force_name)
+    c = plan.contact_stages[0]
+    assert c >= N and plan.lam[c] > 1.0
+    k = c - N + 1                                   # c is the window's last stage
+    for j in range(k - 1, k + 2):
+        mpc.step(j * h, plan.q[j], plan.v[j], latency=lambda wall: 0.0)
+        Z = seen["x0"].reshape(N, L.nz)
+        if j == k:
+            assert Z[-1, lam] == 0.0                # terminal: no force
+    assert Z[N - 2, lam] == pytest.approx(plan.lam[c])      # inside again: the plan's force
 
 
 def _short_run(proto, problem, plan, fake, latency_ms, seconds=0.12, mode="nmpc"):
@@ -313,6 +370,24 @@ def test_real_time_iteration_lands_the_ball_on_a_short_horizon(protocol_plans):
     assert solved and all(st["iterations"] <= 1 for st in solved)
     assert s["fallbacks"] <= len(solved) // 3, s
     assert out.success and out.error_m < 0.02, s
+
+
+@pytest.mark.slow
+def test_real_time_iteration_on_a_short_horizon_recovers_a_displaced_ball(protocol_plans):
+    """The ball protocol's real-time default (sqp_rti_gn on 12 stages), ball displaced 2 cm
+    (seed 0: 1.0 cm along the push, 1.7 cm across; the open loop misses, see above): the short
+    window's final conditions come from the plan re-aimed from the measured start, and the
+    strike the plan makes at stage 19 stays in the warm start when it enters the window, so
+    the ball lands in the box (before: it was never struck, 0.39 m off; bench/RESULTS.md)."""
+    from lab import mpc as lab_mpc
+    proto, problem, plan = protocol_plans.plan("ball")
+    assert plan.usable
+    assert proto.mpc.solver == "sqp_rti_gn" and proto.mpc.horizon_stages == 12
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="displaced")
+    out = lab_mpc.run(replace(proto, mpc=cfg), problem, plan, mode="nmpc_pd", seed=0)
+    assert np.hypot(*out.perturbation.offset) == pytest.approx(0.02)
+    assert out.success and out.error_m < 0.025, out.summary()
+    assert max(out.normal_force) > 1.0                          # it was struck
 
 
 # ==============================================================================================
