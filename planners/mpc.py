@@ -456,7 +456,15 @@ class MpcController:
         x_init[:nr] = q_meas
         x_init[L.nq:L.nq + nr] = v_meas
         guess.Z[0, L.slice("q").start:L.slice("v").stop] = x_init
+        lam = L.slice("lam")
+        before = guess.Z[0, lam].copy()
         guess.Z[0] = self.consistent(guess.Z[0], self._pvec(self.target, h))
+        # a contact predicted now whose gap the measured arm has not closed yet (the arm lags
+        # the prediction): its force moves to the next stage instead of being lost — with λ_0
+        # held at 0 by the open gap, the branch NLP would not strike at all (φλ = 0, (4.2))
+        lost = np.maximum(before - guess.Z[0, lam], 0.0)
+        if self.N > 1 and np.any(lost > CONTACT_THRESHOLD):
+            guess.Z[1, lam] += lost
         x_init = L.state(guess.Z[0]).copy()
         # final conditions
         p_prev = self._pvec(self.target, prev.h)

@@ -203,6 +203,28 @@ def test_a_contact_entering_the_short_window_keeps_the_plans_force(block):
     assert Z[N - 2, lam] == pytest.approx(plan.lam[c])      # inside again: the plan's force
 
 
+def test_a_contact_the_lagging_arm_has_not_reached_moves_to_the_next_stage(block):
+    """At the plan's first contact stage c the measured arm is still where the plan had it at
+    c − 1 (the gap open): the force the prediction had now cannot act (φ_0 λ_0 = 0 with φ_0
+    fixed by the measurement), so the warm start strikes one stage later with it instead of
+    losing it (before: λ_0 zeroed, the branch NLP held every later stage off contact)."""
+    proto, problem, plan = block
+    seen = {}
+
+    def spy(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
+        seen["x0"] = np.array(x0, float)
+        return FakeSolver()(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
+
+    mpc = MpcController(problem, plan, MpcSettings(), solve_fn=spy)
+    L, h = problem.task.layout, plan.h
+    lam = L.slice("lam").start + L.force_names.index(problem.task.force_name)
+    c = plan.contact_stages[0]
+    mpc.step(c * h, plan.q[c - 1], plan.v[c - 1], latency=lambda wall: 0.0)
+    Z = seen["x0"].reshape(plan.N, L.nz)
+    assert Z[0, lam] == 0.0
+    assert Z[1, lam] == pytest.approx(plan.lam[c] + plan.lam[c + 1])
+
+
 def _short_run(proto, problem, plan, fake, latency_ms, seconds=0.12, mode="nmpc"):
     from lab import mpc as lab_mpc
     cfg = replace(proto.mpc, mode=mode, latency="fixed", fixed_latency_ms=latency_ms)
