@@ -152,7 +152,9 @@ class MpcConfig:
                                    doc="NMPC sampling rate [Hz]; default 1/h (one stage)")
     horizon_stages: int | None = option(None, lo=3, hi=400,
                                         doc="stages of the online problem; default the task's N "
-                                            "(shorter: its final arm state is pinned to the plan)")
+                                            "(shorter: its final arm state is pinned to the plan, "
+                                            "its object target is the plan re-aimed from the "
+                                            "measured start)")
     shrinking: bool = option(False, doc="shrinking horizon (end time fixed at T) instead of "
                                         "receding (T constant, the thesis's choice)")
     solver: str = option("ipopt_branch",
