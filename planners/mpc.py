@@ -277,6 +277,22 @@ class MpcController:
         lg = np.zeros(pr.ocp.n_constraints) if lg is None else np.asarray(lg, float)
         return Window(Z, lx, lg, 0.0, self.h_task)
 
+    def reference_stages(self, times) -> np.ndarray:
+        """The offline plan's stage vectors at ``times`` (linear between stages); past its end
+        T the arm stays at its final state (at rest) and the object moves on with its final
+        velocity — a short window reaching past T asks for the object where the plan's would
+        be then, not for the plan's T position later (which stopped a rolling ball short by
+        v·(t_end − T))."""
+        times = np.asarray(times, float)
+        Z = _interp_rows(self.reference.Z, times / self.h_task)
+        over = np.maximum(times - self.T_task, 0.0)
+        if np.any(over > 0):
+            L, nr = self.L, self.task.nr
+            qs, vs = L.slice("q").start, L.slice("v").start
+            v_end = self.reference.Z[-1, vs + nr:vs + L.nv]
+            Z[:, qs + nr:qs + L.nq] += np.outer(over, v_end)
+        return Z
+
     # -- helpers -----------------------------------------------------------------------------
     def _final_signals(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
         sig = np.asarray(self.ocp.signal_fn(z, p), float).ravel()
@@ -407,7 +423,7 @@ class MpcController:
         state free for the short horizon and once the task is done."""
         lb, ub = self.task.variable_bounds(self.N, x_init)
         L, nr = self.L, self.task.nr
-        ref = _interp_rows(self.reference.Z, [(t + (self.N - 1) * h) / self.h_task])[0]
+        ref = self.reference_stages([t + (self.N - 1) * h])[0]
         for part in ("q", "v"):
             sl = L.slice(part)
             if self.short:
@@ -431,7 +447,7 @@ class MpcController:
             s_ref = (t0 + np.arange(self.N) * h) / self.h_task
             new = t0 + np.arange(self.N) * h > prev.stage_time(prev.N - 1) + 1e-9
             if new.any():
-                guess.Z[new] = _interp_rows(self.reference.Z, s_ref[new])
+                guess.Z[new] = self.reference_stages(t0 + np.flatnonzero(new) * h)
                 guess.lam_x[new] = _interp_rows(self.reference.lam_x, s_ref[new])
             # the previous window's last stage held its terminal conditions (λ = 0, holding
             # torque), not the plan's inputs: inside the new window they come from the plan,
@@ -440,7 +456,7 @@ class MpcController:
                                          - prev.stage_time(prev.N - 1)) < 0.5 * h)
             if last.size:
                 u = np.r_[L.slice("v").stop:L.nz]
-                ref = _interp_rows(self.reference.Z, s_ref[last])
+                ref = self.reference_stages(t0 + last * h)
                 guess.Z[np.ix_(last, u)] = ref[:, u]
                 guess.lam_x[np.ix_(last, u)] = _interp_rows(self.reference.lam_x,
                                                             s_ref[last])[:, u]
@@ -472,7 +488,7 @@ class MpcController:
             target = self._final_signals(guess.Z[-1], self._pvec(self.target, h))
             window = OPEN_WINDOW
         elif self.short:     # the tail from the offline plan: its outcome signals at t + T_mpc
-            ref = _interp_rows(self.reference.Z, [(t + (self.N - 1) * h) / self.h_task])[0]
+            ref = self.reference_stages([t + (self.N - 1) * h])[0]
             target = self._final_signals(ref, self._pvec(self.target, h))
             window = OPEN_WINDOW
         else:

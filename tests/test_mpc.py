@@ -225,6 +225,24 @@ def test_a_contact_the_lagging_arm_has_not_reached_moves_to_the_next_stage(block
     assert Z[1, lam] == pytest.approx(plan.lam[c] + plan.lam[c + 1])
 
 
+def test_the_reference_past_the_plans_end_keeps_the_object_moving(block):
+    """A short window reaching past T reads the plan there: the arm at its final state, the
+    object moved on by its final velocity (a rolling ball does not stop at T; holding it at its
+    T position asked the last strikes of a 22-stage window for a ball 2 cm short)."""
+    proto, problem, plan = block
+    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=5), solve_fn=FakeSolver())
+    L, nr = problem.task.layout, problem.task.nr
+    qs, vs = L.slice("q").start, L.slice("v").start
+    end = mpc.reference.Z[-1].copy()
+    v_obj = np.linspace(0.1, 0.3, L.nv - nr)
+    mpc.reference.Z[-1, vs + nr:vs + L.nv] = v_obj
+    T = plan.horizon
+    inside, past = mpc.reference_stages([T - plan.h, T + 0.05])
+    np.testing.assert_allclose(inside, mpc.reference.Z[-2])
+    np.testing.assert_allclose(past[qs:qs + nr], end[qs:qs + nr])           # arm: its end
+    np.testing.assert_allclose(past[qs + nr:qs + L.nq], end[qs + nr:qs + L.nq] + 0.05 * v_obj)
+
+
 def _short_run(proto, problem, plan, fake, latency_ms, seconds=0.12, mode="nmpc"):
     from lab import mpc as lab_mpc
     cfg = replace(proto.mpc, mode=mode, latency="fixed", fixed_latency_ms=latency_ms)
