@@ -9,7 +9,8 @@ at every sampling instant t_k:
    stage is repeated where the shift runs past the end ("add z_{N+1} = z_N", Algorithm 5.1);
 2. the initial boundary condition S_1 z_1 is set from the *measured robot joint states*; the
    object's state is the one the shifted solution predicts (no object or force feedback: the
-   push is faster than the controller can react, §5.4);
+   push is faster than the controller can react, §5.4); a contact predicted at t_k whose
+   gap the measured arm leaves open (φλ = 0, (4.2), with φ_0 fixed) moves to the next stage;
 3. the final boundary conditions: before the contact, the task's targets are advanced by one
    step of the predicted final state ("advancing the previous condition with a single step",
    a constant-T receding horizon; an object at rest at the end does not move them); once the
@@ -29,7 +30,8 @@ there and ends at the plan's outcome), so a displaced object is asked for the pu
 it, not for the plan's push from the moved start; and the stages the shift brings into the
 window — new ones and the previous window's last one, whose λ and τ were terminal conditions —
 take the plan's inputs, so the plan's strike is in the warm start from the moment it enters
-the window (bench/RESULTS.md, issue 11: the displaced ball 3/20 → 20/20 on 12 stages).
+the window (bench/RESULTS.md, issue 11: the displaced ball 3/20 → 20/20 on 12 stages); past
+the plan's end the object keeps its final velocity (:meth:`MpcController.reference_stages`).
 
 The solve function is pluggable (:data:`SolveFn`): IPOPT contact-mode re-solves
 (planners.solve.branch_solve) by default, IPOPT primal-dual warm starts, or any faster method
