@@ -327,6 +327,9 @@ class MpcController:
         free = self.free_object_coordinates()
         if not free:
             return
+        aim = getattr(self.task, "aim_from_start", None)
+        if aim is not None:       # a task whose push direction is a parameter aims it anew
+            self.values.update(aim(self.values, pose, [self.window.Z, self.reference.Z]))
         p = self._pvec(self.target, self.h_task)
         z = self.window.Z[0].copy()
         pose = np.asarray(pose, float)[:len(self.task.goal.final_signals)]

@@ -190,6 +190,25 @@ class PushBall(ArmTask):
                 "ball_x": c[0], "ball_y": c[1], "ball_vx": v_o[0], "ball_vy": v_o[1],
                 "ball_speed": ca.sqrt(ca.dot(v_o, v_o) + 1e-18)}
 
+    def aim_from_start(self, values: dict, start_centre, stages: list[np.ndarray]) -> dict:
+        """The push direction for a ball measured at rest at ``start_centre`` (e.g. displaced
+        after planning): θ from there to the target (5.26)–(5.35) push the ball along n(θ)
+        only, so with the planned θ its offset across n could not be undone), returned as the
+        parameter override {"direction": θ}; the plane-point coordinates of every stage array
+        in ``stages`` (N, nz) are re-expressed for that θ in place (the same centres, (5.36)'s
+        separating plane turned with it)."""
+        L, nr, R = self.layout, self.nr, values["radius"]
+        th0 = values["direction"]
+        d = np.array([values["target_x"], values["target_y"]]) - np.asarray(start_centre)[:2]
+        if np.linalg.norm(d) < 1e-9:
+            return {}
+        th1 = float(np.arctan2(d[0], -d[1]))           # n(θ) = (sin θ, −cos θ) along d
+        o = slice(L.slice("q").start + nr, L.slice("q").start + nr + 2)
+        for Z in stages:
+            c = Z[:, o] + R * B.travel_normal(th0)
+            Z[:, o] = c - R * B.travel_normal(th1)
+        return {"direction": th1}
+
     # -- problem instance ------------------------------------------------------------------
     def plane_start(self) -> np.ndarray:
         b = self.config.ball
