@@ -84,6 +84,34 @@ class _Solved:
         self.Z = problem.stages_from_plan(plan)
 
 
+@pytest.mark.parametrize("name", ("ball", "ball_30"))
+def test_push_direction_aimed_from_a_measured_start(protocol_plans, name):
+    """push_ball.aim_from_start (the NMPC's start measurement, planners.mpc): from the planned
+    start the planned θ; from a start moved across the push, the θ that points from it at the
+    target (the model pushes along n(θ) only); the stages' plane points re-expressed for it
+    describe the same ball centres, the arm untouched."""
+    _, problem = protocol_plans.problem(name)
+    task, L, nr = problem.task, problem.task.layout, problem.task.nr
+    values = task.parameter_values()
+    th, R = values["direction"], values["radius"]
+    target = np.array([values["target_x"], values["target_y"]])
+    start = np.asarray(task.config.ball.start, float)
+    assert task.aim_from_start(values, start, [])["direction"] == pytest.approx(th, abs=1e-12)
+    moved = start + 0.02 * B.travel_tangent(th)                 # 2 cm across the push
+    Z = np.random.default_rng(0).normal(size=(6, L.nz))
+    Z0 = Z.copy()
+    th1 = task.aim_from_start(values, moved, [Z])["direction"]
+    np.testing.assert_allclose(B.travel_normal(th1), (target - moved) / np.linalg.norm(
+        target - moved), atol=1e-12)
+    assert abs(th1 - th) == pytest.approx(math.atan2(0.02, 0.40), rel=1e-9)
+    o = slice(L.slice("q").start + nr, L.slice("q").start + nr + 2)
+    for z, z0 in zip(Z, Z0):
+        np.testing.assert_allclose(B.centre(z[o], th1, R), B.centre(z0[o], th, R), atol=1e-15)
+    keep = np.ones(L.nz, bool)
+    keep[o] = False
+    np.testing.assert_array_equal(Z[:, keep], Z0[:, keep])
+
+
 @pytest.fixture(scope="module")
 def planned(protocol_plans):
     """Both protocols of §5.3.2 planned (one compiled structure: θ is a run-time parameter)."""
