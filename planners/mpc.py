@@ -321,8 +321,9 @@ class MpcController:
         """Measured outcome signals of the object at rest (e.g. at the start, before the
         motion): move the predicted object coordinates so that they match, by Gauss–Newton
         on the task's signals, over the coordinates the bounds leave free (a coordinate the
-        bounds pin over the horizon, e.g. a yaw, keeps its value).  Applied to every stage of the current guess;
-        the reference is re-aimed from there (:func:`reaim`).  A task with ``aim_from_start``
+        bounds pin over the horizon, e.g. a yaw, keeps its value).  Applied to every stage of
+        the current guess; the reference is re-aimed from there (:func:`reaim`).  A task with
+        ``aim_from_start``
         (push_ball: the push direction θ, from the measured start at the target) gets its
         parameters re-aimed first."""
         L, nr = self.L, self.task.nr
