@@ -323,9 +323,8 @@ class MpcController:
         on the task's signals, over the coordinates the bounds leave free (a coordinate the
         bounds pin over the horizon, e.g. a yaw, keeps its value).  Applied to every stage of
         the current guess; the reference is re-aimed from there (:func:`reaim`).  A task with
-        ``aim_from_start``
-        (push_ball: the push direction θ, from the measured start at the target) gets its
-        parameters re-aimed first."""
+        ``aim_from_start`` (push_ball: the push direction θ, from the measured start at the
+        target) gets its parameters re-aimed first."""
         L, nr = self.L, self.task.nr
         qs = L.slice("q").start
         free = self.free_object_coordinates()
