@@ -9,7 +9,8 @@ at every sampling instant t_k:
    stage is repeated where the shift runs past the end ("add z_{N+1} = z_N", Algorithm 5.1);
 2. the initial boundary condition S_1 z_1 is set from the *measured robot joint states*; the
    object's state is the one the shifted solution predicts (no object or force feedback: the
-   push is faster than the controller can react, §5.4);
+   push is faster than the controller can react, §5.4); a contact predicted at t_k whose
+   gap the measured arm leaves open (φλ = 0, (4.2), with φ_0 fixed) moves to the next stage;
 3. the final boundary conditions: before the contact, the task's targets are advanced by one
    step of the predicted final state ("advancing the previous condition with a single step",
    a constant-T receding horizon; an object at rest at the end does not move them); once the
@@ -23,7 +24,14 @@ Options: the shrinking horizon (the end time stays at the task's T: h shrinks, t
 and compiled structure stay, §7), and a shorter NMPC horizon N_mpc < N (its own
 MultipleShooting on the same task and stage functions; its final robot state is pinned to the
 offline plan's at t_k + T_mpc, and the task's terminal cost pulls the object's outcome signals
-to the offline plan's at that time — a tail from the full-horizon solution).
+to the offline plan's at that time — a tail from the full-horizon solution).  The short
+window's tail is the plan *re-aimed* from the object's measured start (:func:`reaim`: it starts
+there and ends at the plan's outcome), so a displaced object is asked for the push that lands
+it, not for the plan's push from the moved start; and the stages the shift brings into the
+window — new ones and the previous window's last one, whose λ and τ were terminal conditions —
+take the plan's inputs, so the plan's strike is in the warm start from the moment it enters
+the window (bench/RESULTS.md, issue 11: the displaced ball 3/20 → 20/20 on 12 stages); past
+the plan's end the object keeps its final velocity (:meth:`MpcController.reference_stages`).
 
 The solve function is pluggable (:data:`SolveFn`): IPOPT contact-mode re-solves
 (planners.solve.branch_solve) by default, IPOPT primal-dual warm starts, or any faster method
@@ -157,6 +165,33 @@ def shift(win: Window, t0: float, h: float, N: int, ngs: int, ngt: int) -> Windo
     return Window(Z, lx, lg, t0, h)
 
 
+def reaim(win: Window, layout, nr: int, delta: np.ndarray, free: list[int]) -> None:
+    """The offline plan's object trajectory o(t) re-aimed, in place, at its own outcome from a
+    start moved by ``delta``: o'(t) = o(t) + (1 − α(t)) δ, α = (o(t) − o(0))·u / D the plan's
+    progress along its displacement o(T) − o(0) = D u (over the ``free`` object coordinates),
+    so o'(0) = o(0) + δ (the measured start) and o'(T) = o(T) (the plan's outcome, ≈ the task's
+    target); q̇' = q̇ − (q̇·u / D) δ.  A linear map of the plan's object states: a free motion
+    of the plan (the rolling ball, (5.35)) stays one.  The short window's final conditions are
+    read from it (:meth:`MpcController.bounds`, the tail): shifting the plan's trajectory by δ
+    instead would ask for the plan's push from the moved start and land δ off the target.  An
+    object the plan does not move is shifted by δ."""
+    qs, vs = layout.slice("q").start, layout.slice("v").start
+    cols = np.arange(nr, layout.nq)
+    o, v = win.Z[:, qs + cols], win.Z[:, vs + cols]
+    idx = [c - nr for c in free]
+    d = np.zeros(len(cols))
+    d[idx] = (o[-1] - o[0])[idx]
+    D = float(np.linalg.norm(d))
+    if D < 1e-9:
+        win.Z[:, qs + cols] += delta
+        return
+    u = d / D
+    alpha = (o - o[0]) @ u / D
+    rate = v @ u / D
+    win.Z[:, qs + cols] = o + np.outer(1.0 - alpha, delta)
+    win.Z[:, vs + cols] = v - np.outer(rate, delta)
+
+
 # ------------------------------------------------------------------------------ settings
 @dataclass(frozen=True)
 class MpcSettings:
@@ -244,6 +279,22 @@ class MpcController:
         lg = np.zeros(pr.ocp.n_constraints) if lg is None else np.asarray(lg, float)
         return Window(Z, lx, lg, 0.0, self.h_task)
 
+    def reference_stages(self, times) -> np.ndarray:
+        """The offline plan's stage vectors at ``times`` (linear between stages); past its end
+        T the arm stays at its final state (at rest) and the object moves on with its final
+        velocity — a short window reaching past T asks for the object where the plan's would
+        be then, not for the plan's T position later (which stopped a rolling ball short by
+        v·(t_end − T))."""
+        times = np.asarray(times, float)
+        Z = _interp_rows(self.reference.Z, times / self.h_task)
+        over = np.maximum(times - self.T_task, 0.0)
+        if np.any(over > 0):
+            L, nr = self.L, self.task.nr
+            qs, vs = L.slice("q").start, L.slice("v").start
+            v_end = self.reference.Z[-1, vs + nr:vs + L.nv]
+            Z[:, qs + nr:qs + L.nq] += np.outer(over, v_end)
+        return Z
+
     # -- helpers -----------------------------------------------------------------------------
     def _final_signals(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
         sig = np.asarray(self.ocp.signal_fn(z, p), float).ravel()
@@ -270,12 +321,18 @@ class MpcController:
         """Measured outcome signals of the object at rest (e.g. at the start, before the
         motion): move the predicted object coordinates so that they match, by Gauss–Newton
         on the task's signals, over the coordinates the bounds leave free (a coordinate the
-        bounds pin over the horizon, e.g. a yaw, keeps its value).  Applied to every stage of the current guess."""
+        bounds pin over the horizon, e.g. a yaw, keeps its value).  Applied to every stage of
+        the current guess; the reference is re-aimed from there (:func:`reaim`).  A task with
+        ``aim_from_start`` (push_ball: the push direction θ, from the measured start at the
+        target) gets its parameters re-aimed first."""
         L, nr = self.L, self.task.nr
         qs = L.slice("q").start
         free = self.free_object_coordinates()
         if not free:
             return
+        aim = getattr(self.task, "aim_from_start", None)
+        if aim is not None:       # a task whose push direction is a parameter aims it anew
+            self.values.update(aim(self.values, pose, [self.window.Z, self.reference.Z]))
         p = self._pvec(self.target, self.h_task)
         z = self.window.Z[0].copy()
         pose = np.asarray(pose, float)[:len(self.task.goal.final_signals)]
@@ -290,8 +347,8 @@ class MpcController:
                 J[:, c] = (self._final_signals(z + d, p) - self._final_signals(z - d, p)) / 2e-6
             z[[qs + i for i in free]] += np.linalg.lstsq(J, r, rcond=None)[0]
         delta = z[qs + nr:qs + L.nq] - self.window.Z[0, qs + nr:qs + L.nq]
-        for win in (self.window, self.reference):
-            win.Z[:, qs + nr:qs + L.nq] += delta
+        self.window.Z[:, qs + nr:qs + L.nq] += delta
+        reaim(self.reference, L, nr, delta, free)
 
     def free_object_coordinates(self) -> list[int]:
         """Object coordinates (indices into q) the bounds leave free inside the horizon."""
@@ -374,7 +431,7 @@ class MpcController:
         state free for the short horizon and once the task is done."""
         lb, ub = self.task.variable_bounds(self.N, x_init)
         L, nr = self.L, self.task.nr
-        ref = _interp_rows(self.reference.Z, [(t + (self.N - 1) * h) / self.h_task])[0]
+        ref = self.reference_stages([t + (self.N - 1) * h])[0]
         for part in ("q", "v"):
             sl = L.slice(part)
             if self.short:
@@ -398,8 +455,19 @@ class MpcController:
             s_ref = (t0 + np.arange(self.N) * h) / self.h_task
             new = t0 + np.arange(self.N) * h > prev.stage_time(prev.N - 1) + 1e-9
             if new.any():
-                guess.Z[new] = _interp_rows(self.reference.Z, s_ref[new])
+                guess.Z[new] = self.reference_stages(t0 + np.flatnonzero(new) * h)
                 guess.lam_x[new] = _interp_rows(self.reference.lam_x, s_ref[new])
+            # the previous window's last stage held its terminal conditions (λ = 0, holding
+            # torque), not the plan's inputs: inside the new window they come from the plan,
+            # or a contact entering the window at its end would be lost to the shift
+            last = np.flatnonzero(np.abs(t0 + np.arange(self.N) * h
+                                         - prev.stage_time(prev.N - 1)) < 0.5 * h)
+            if last.size:
+                u = np.r_[L.slice("v").stop:L.nz]
+                ref = self.reference_stages(t0 + last * h)
+                guess.Z[np.ix_(last, u)] = ref[:, u]
+                guess.lam_x[np.ix_(last, u)] = _interp_rows(self.reference.lam_x,
+                                                            s_ref[last])[:, u]
         # contact bookkeeping on the prediction (no force feedback)
         ahead = self.contact_stages(guess.Z)
         if not self.contact_started and self.contact_stages(prev.Z).size and (
@@ -412,7 +480,15 @@ class MpcController:
         x_init[:nr] = q_meas
         x_init[L.nq:L.nq + nr] = v_meas
         guess.Z[0, L.slice("q").start:L.slice("v").stop] = x_init
+        lam = L.slice("lam")
+        before = guess.Z[0, lam].copy()
         guess.Z[0] = self.consistent(guess.Z[0], self._pvec(self.target, h))
+        # a contact predicted now whose gap the measured arm has not closed yet (the arm lags
+        # the prediction): its force moves to the next stage instead of being lost — with λ_0
+        # held at 0 by the open gap, the branch NLP would not strike at all (φλ = 0, (4.2))
+        lost = np.maximum(before - guess.Z[0, lam], 0.0)
+        if self.N > 1 and np.any(lost > CONTACT_THRESHOLD):
+            guess.Z[1, lam] += lost
         x_init = L.state(guess.Z[0]).copy()
         # final conditions
         p_prev = self._pvec(self.target, prev.h)
@@ -420,7 +496,7 @@ class MpcController:
             target = self._final_signals(guess.Z[-1], self._pvec(self.target, h))
             window = OPEN_WINDOW
         elif self.short:     # the tail from the offline plan: its outcome signals at t + T_mpc
-            ref = _interp_rows(self.reference.Z, [(t + (self.N - 1) * h) / self.h_task])[0]
+            ref = self.reference_stages([t + (self.N - 1) * h])[0]
             target = self._final_signals(ref, self._pvec(self.target, h))
             window = OPEN_WINDOW
         else:
