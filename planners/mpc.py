@@ -30,7 +30,7 @@ there and ends at the plan's outcome), so a displaced object is asked for the pu
 it, not for the plan's push from the moved start; and the stages the shift brings into the
 window — new ones and the previous window's last one, whose λ and τ were terminal conditions —
 take the plan's inputs, so the plan's strike is in the warm start from the moment it enters
-the window (bench/RESULTS.md, issue 11: the displaced ball 3/20 → 20/20 on 12 stages); past
+the window (bench/RESULTS.md, issue 11: a displaced object 3/20 → 20/20 on 12 stages); past
 the plan's end the object keeps its final velocity (:meth:`MpcController.reference_stages`).
 
 The solve function is pluggable (:data:`SolveFn`): IPOPT contact-mode re-solves
@@ -171,7 +171,7 @@ def reaim(win: Window, layout, nr: int, delta: np.ndarray, free: list[int]) -> N
     progress along its displacement o(T) − o(0) = D u (over the ``free`` object coordinates),
     so o'(0) = o(0) + δ (the measured start) and o'(T) = o(T) (the plan's outcome, ≈ the task's
     target); q̇' = q̇ − (q̇·u / D) δ.  A linear map of the plan's object states: a free motion
-    of the plan (the rolling ball, (5.35)) stays one.  The short window's final conditions are
+    of the plan (a rolling object, (5.35)) stays one.  The short window's final conditions are
     read from it (:meth:`MpcController.bounds`, the tail): shifting the plan's trajectory by δ
     instead would ask for the plan's push from the moved start and land δ off the target.  An
     object the plan does not move is shifted by δ."""
@@ -283,7 +283,7 @@ class MpcController:
         """The offline plan's stage vectors at ``times`` (linear between stages); past its end
         T the arm stays at its final state (at rest) and the object moves on with its final
         velocity — a short window reaching past T asks for the object where the plan's would
-        be then, not for the plan's T position later (which stopped a rolling ball short by
+        be then, not for the plan's T position later (which stopped a rolling object short by
         v·(t_end − T))."""
         times = np.asarray(times, float)
         Z = _interp_rows(self.reference.Z, times / self.h_task)
@@ -323,8 +323,8 @@ class MpcController:
         on the task's signals, over the coordinates the bounds leave free (a coordinate the
         bounds pin over the horizon, e.g. a yaw, keeps its value).  Applied to every stage of
         the current guess; the reference is re-aimed from there (:func:`reaim`).  A task with
-        ``aim_from_start`` (push_ball: the push direction θ, from the measured start at the
-        target) gets its parameters re-aimed first."""
+        ``aim_from_start`` (e.g. a push direction θ, from the measured start at the target) gets
+        its parameters re-aimed first."""
         L, nr = self.L, self.task.nr
         qs = L.slice("q").start
         free = self.free_object_coordinates()

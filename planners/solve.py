@@ -60,7 +60,7 @@ class SolverSettings:
     #: iterations pushing a ≈ 1e-8 violation under 1e-9: exp1–3's warm re-solves took 1.2–2×
     #: as long at the same objective (bench/RESULTS.md, issue 9)
     branch_constr_viol_tol: float = 1e-7
-    #: IPOPT's δ_c = this · μ^¼ on the constraint block of the KKT matrix when it is singular
+    #: IPOPT's δ_c = this · μ^¼ on the constraint rows' diagonal of the KKT matrix when it is singular
     #: (IPOPT: jacobian_regularization_value, default 1e-8).  The branch NLPs have dependent
     #: rows: MUMPS finds the KKT matrix singular in every solve, so IPOPT regularises every
     #: iteration, and with the default (δ_c = 1.8e-10 at μ = 1e-7) the round after a mode switch
