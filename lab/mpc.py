@@ -264,7 +264,8 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     from lab.controller import TrackingController
     from lab.objects import object_spec
     from lab.world import World
-    from planners.mpc import MpcController, MpcSettings, Window, sample, stage_at
+    from planners.mpc import (MpcController, MpcSettings, Window, plan_parameters, sample,
+                              stage_at)
 
     cfg = cfg or proto.mpc
     mode = mode or cfg.mode
@@ -297,15 +298,17 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     L, nr = problem.task.layout, problem.task.nr
     lead = TrackingController.reference_lead(plan, ctrl.timing)
     lag = int(round(lead / dt))
-    params = problem.task.params.vector({**problem.task.parameter_values(
-        **plan.task.get("parameters", {})), "h": h})
-    comp = DelayCompensation(robot_acceleration(problem, robot_model, params), dt, known, lag)
     settings = MpcSettings(horizon_stages=cfg.horizon_stages, shrinking=cfg.shrinking,
                            max_iter=cfg.max_iter, budget_s=budget, solver=cfg.solver)
     mpc = (MpcController(problem, plan, settings, solve_fn=solve_fn)
            if mode != "open_loop_pd" else None)
     if mpc is not None and cfg.object_feedback == "start":
         mpc.set_object_pose(world.object_pose())       # the object at rest, before the motion
+    # the model the delay compensation integrates: the controller's parameters (re-aimed from
+    # the measured start), or the plan's in open loop
+    params = (mpc.parameters(h) if mpc is not None else
+              problem.task.params.vector({**plan_parameters(problem.task, plan), "h": h}))
+    comp = DelayCompensation(robot_acceleration(problem, robot_model, params), dt, known, lag)
     if mpc is not None:
         active = mpc.reference
     else:

@@ -192,6 +192,11 @@ def reaim(win: Window, layout, nr: int, delta: np.ndarray, free: list[int]) -> N
     win.Z[:, vs + cols] = v - np.outer(rate, delta)
 
 
+def plan_parameters(task, plan: Plan) -> dict:
+    """The task's parameter values ``plan`` was solved with (its own overrides applied)."""
+    return task.parameter_values(**plan.task.get("parameters", {}))
+
+
 # ------------------------------------------------------------------------------ settings
 @dataclass(frozen=True)
 class MpcSettings:
@@ -258,7 +263,7 @@ class MpcController:
         self.N = N
         self.ngs, self.ngt = len(self.ocp.stage_rows.names), len(self.ocp.terminal_rows.names)
         self.solve_fn = self.solve_fn or SOLVERS[st.solver]
-        self.values = self.task.parameter_values(**self.plan.task.get("parameters", {}))
+        self.values = plan_parameters(self.task, self.plan)
         self.values.update(self.overrides)
         goal = self.task.goal
         self.target0 = np.array([self.values[n] for n in goal.target_params])
@@ -300,6 +305,11 @@ class MpcController:
         sig = np.asarray(self.ocp.signal_fn(z, p), float).ravel()
         names = self.ocp.signal_names
         return sig[[names.index(n) for n in self.task.goal.final_signals]]
+
+    def parameters(self, h: float) -> np.ndarray:
+        """The NLP parameter vector the controller solves with at step ``h`` (its target, and
+        what :meth:`set_object_pose` re-aimed)."""
+        return self._pvec(self.target, h)
 
     def _pvec(self, target, h: float, window: float | None = None) -> np.ndarray:
         vals = dict(self.values)
