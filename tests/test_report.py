@@ -183,7 +183,6 @@ def test_report_from_mcap_alone_one_row_per_repetition(single):
     assert list(df["within_target"]) == [True, True, False]
     np.testing.assert_allclose(df["final_y"], [-1.265 + e for e in (0.02, 0.04, 0.15)])
     np.testing.assert_allclose(df["final_x"], 0.0, atol=1e-12)
-    np.testing.assert_allclose(df["error_vs_plan_m"], [0.02, 0.04, 0.15], atol=1e-9)
     np.testing.assert_allclose(df["impulse_plan_Ns"], LAM * H)
     np.testing.assert_allclose(df["impulse_measured_Ns"], PULSE_AREA, rtol=0.03)
     np.testing.assert_allclose(df["peak_force_N"], PULSE_PEAK, rtol=0.06)

@@ -126,9 +126,10 @@ def build_report(run_dirs: Sequence[str | Path], out: str | Path | None = None,
     p = fg.figure_final_error(reps, out_dir / "final_error.png", window)
     if p is not None:
         figures["final_error"] = p
-        captions["final_error"] = ("Final-position error of each repetition against the target "
-                                   "window (dotted): look for bars below the line; a red cross "
-                                   "is a repetition without an outcome.")
+        captions["final_error"] = ("Final-position error of each repetition, from where the plan "
+                                   "leaves the object, against the target window's half-width "
+                                   "(dotted): look for bars below the line; a red cross is a "
+                                   "repetition without an outcome.")
     p = fg.figure_by_experiment(reps, out_dir / "final_error_by_experiment.png") \
         if len(reps) else None
     if p is not None:

@@ -95,7 +95,6 @@ def repetition_row(run: Run, f: RunFile, est: ForceEstimate | None, robot) -> di
                        "ended: no impulse or peak force")
     o = f.outcome or {}
     fp = o.get("final_position") or [np.nan, np.nan]
-    pfp = o.get("planned_final_position")
     err = o.get("error_m")
     track = metrics.recorded_tracking(f)
     row = {
@@ -109,8 +108,6 @@ def repetition_row(run: Run, f: RunFile, est: ForceEstimate | None, robot) -> di
         "impulse_plan_Ns": f.plan.impulse() if f.plan is not None else np.nan,
         "max_tracking_error_rad": metrics.tracking(track)["max_tracking_error_rad"],
     }
-    row["error_vs_plan_m"] = (metrics.final_error((row["final_x"], row["final_y"]), pfp)
-                              if pfp is not None and o else np.nan)
     row["impulse_raw_Ns"] = est.impulse_raw if est else np.nan
     row["max_tool_error_m"] = np.nan
     if robot is not None and f.plan is not None and len(f.t_js):
