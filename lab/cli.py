@@ -353,8 +353,8 @@ def cmd_mpc(args) -> int:
     else:
         print(f"{proto.name} {out.mode} ({out.disturbance}): object at "
               f"{', '.join(f'{x:.3f}' for x in out.final_object_position)}, target "
-              f"{', '.join(f'{x:.3f}' for x in out.target)}, {out.error_m:.3f} from the plan's "
-              "end: "
+              f"{', '.join(f'{x:.3f}' for x in out.target)}, {out.error_m:.3f} m from the "
+              "plan's end: "
               f"{'SUCCESS' if out.success else 'NOT ACHIEVED'}")
         ms = doc["solve_ms"]
         if ms["median"] is not None:

@@ -57,9 +57,11 @@ def _yaw(yaw: float) -> fox.Quaternion:
     return _quaternion(pin.rpy.rpyToMatrix(0.0, 0.0, float(yaw)))
 
 
-def _primitive(shape: Shape, pose: fox.Pose) -> dict:
-    """The SceneEntity field that draws ``shape`` at ``pose``."""
-    color = fox.Color(r=shape.color[0], g=shape.color[1], b=shape.color[2], a=shape.color[3])
+def _primitive(shape: Shape, pose: fox.Pose, alpha: float | None = None) -> dict:
+    """The SceneEntity field that draws ``shape`` at ``pose`` (its own offset is the caller's
+    to put in ``pose``), opaque as its colour says or as ``alpha``."""
+    r, g, b, a = shape.color
+    color = fox.Color(r=r, g=g, b=b, a=a if alpha is None else alpha)
     if shape.kind == "sphere":
         return {"spheres": [fox.SpherePrimitive(pose=pose, size=_vec(shape.size), color=color)]}
     return {"cubes": [fox.CubePrimitive(pose=pose, size=_vec(shape.size), color=color)]}
@@ -132,13 +134,12 @@ class Scene:
         if len(target) == len(self.obj.replay_signals):       # the object where it should end
             origin, yaw = self.obj.replay_frame(target)
             shape = self.obj.shape()
-            rot = _yaw(yaw)
             centre = np.asarray(origin) + pin.rpy.rpyToMatrix(0.0, 0.0, yaw) @ np.asarray(
                 shape.offset)
-            ghost = Shape(shape.kind, shape.size, (0.0, 0.0, 0.0), shape.color[:3] + (0.25,))
             out.append(fox.SceneEntity(timestamp=stamp, frame_id=self.base, id="target",
-                                       **_primitive(ghost, fox.Pose(position=_vec(centre),
-                                                                    orientation=rot))))
+                                       **_primitive(shape, fox.Pose(position=_vec(centre),
+                                                                    orientation=_yaw(yaw)),
+                                                    alpha=0.25)))
         if len(target) == 2:                                  # a planar target: its window
             (tx, ty), w = target, float(plan.window)
             corners = [(tx - w, ty - w), (tx + w, ty - w), (tx + w, ty + w), (tx - w, ty + w),

@@ -63,13 +63,16 @@ def tool_links(root: ET.Element, tool_frame: str) -> set[str]:
     return out
 
 
-def unguarded_links(urdf_path, tool_frame: str) -> list[str]:
+def unguarded_links(urdf_path, tool_frame: str, capsules: list | None = None) -> list[str]:
     """Links with mass, other than the root and the tool, of which :func:`link_capsules` reads
     no primitive (none declared, or only meshes): the planner cannot keep them clear of the
-    object, and a simulator has no shape of them to touch it with."""
+    object, and a simulator has no shape of them to touch it with.  ``capsules``: that
+    function's answer, if the caller has it already."""
     root = ET.parse(urdf_path).getroot()
     children = {j.find("child").get("link") for j in root.findall("joint")}
-    guarded = {c.link for c in link_capsules(urdf_path, tool_frame)}
+    if capsules is None:
+        capsules = link_capsules(urdf_path, tool_frame)
+    guarded = {c.link for c in capsules}
     skip = tool_links(root, tool_frame)
     return [lk.get("name") for lk in root.findall("link")
             if lk.get("name") in children and lk.get("name") not in skip | guarded

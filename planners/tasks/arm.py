@@ -21,7 +21,7 @@ class ArmTask:
         self.q_start = np.asarray(q_start, float)
         self.tool_radius = float(tool_radius)
         self.clearance = Clearance(robot)       # the other links' capsules, kept off the object
-        bare = unguarded_links(robot.urdf_path, robot.tool_frame)
+        bare = unguarded_links(robot.urdf_path, robot.tool_frame, self.clearance.capsules)
         if bare:    # said, not silently skipped: nothing keeps these links off the object
             warnings.warn(f"{robot.urdf_path}: links {', '.join(bare)} have no collision "
                           "primitive (sphere, cylinder or box; meshes are not read): the plan "
