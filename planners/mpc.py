@@ -527,6 +527,11 @@ class MpcController:
         else:
             w0 = time.perf_counter()
             free = self.decided_rows(x0[:L.nz], p)
+            if self.short and t0 + (self.N - 1) * h < self.T_task - 1e-9:
+                # a short window ending before the task's T: the task's terminal conditions
+                # (the object at rest in its window, the arm holding still) are about T, not
+                # about this window's end mid-motion, which is pinned to the plan instead
+                free = np.r_[free, (self.N - 1) * self.ngs + np.arange(self.ngt)]
             res = self.solve_fn(self.planner, x0, p, lbx, ubx, guess.lam_x.ravel(), guess.lam_g,
                                 free_rows=free)
             wall = time.perf_counter() - w0

@@ -544,3 +544,46 @@ def test_nmpc_lands_the_displaced_block_nearer_than_the_open_loop(block):
     assert nmpc.success, nmpc.summary()
     assert nmpc.error_m < open_loop.error_m, (nmpc.error_m, open_loop.error_m)
     assert nmpc.error_m < 0.6 * plan.window
+
+
+def test_a_short_window_ending_before_T_drops_the_tasks_terminal_rows(block):
+    """The task's terminal conditions (exp2: the block inside its window, the arm holding
+    still) are about T.  A short window that ends before T ends mid-motion, pinned to the
+    plan's state there: those rows are handed to the solver as dropped (with them, the first
+    real-time QP of a 12-stage window on exp2 failed at t = 0); a window that reaches T keeps
+    them."""
+    proto, problem, plan = block
+    seen = {}
+
+    def spy(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
+        seen["free"] = set(np.asarray(free_rows, int).tolist())
+        return FakeSolver()(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
+
+    N = 12
+    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=N), solve_fn=spy)
+    terminal = {(N - 1) * mpc.ngs + j for j in range(mpc.ngt)}
+    assert mpc.ngt > 0
+    mpc.step(0.0, plan.q[0], plan.v[0], latency=lambda wall: 0.0)
+    assert terminal <= seen["free"]
+    k = plan.N - N                                  # this window's last stage is T
+    mpc.step(k * plan.h, plan.q[k], plan.v[k], latency=lambda wall: 0.0)
+    assert not terminal & seen["free"]
+
+
+@pytest.mark.slow
+def test_a_12_stage_window_lands_the_block_nearer_than_the_open_loop(block):
+    """exp2 undisturbed on a 12-stage window (IPOPT branch re-solves, simulated clock): inside
+    the window and nearer the plan's outcome than the open loop + PD on the same world
+    (bench/RESULTS.md, issue 11: 0.011 against 0.040 m; before the short window's entering
+    stages took the plan's inputs, almost no 12-stage block solve converged and the block
+    ended 0.30 m off)."""
+    from lab import mpc as lab_mpc
+    proto, problem, plan0 = block
+    plan = problem.plan(warm=plan0)
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, horizon_stages=12,
+                  solver="ipopt_branch", disturbance="none")
+    pr = replace(proto, mpc=cfg)
+    nmpc = lab_mpc.run(pr, problem, plan, mode="nmpc_pd", seed=0)
+    open_loop = lab_mpc.run(pr, problem, plan, mode="open_loop_pd", seed=0)
+    assert nmpc.success, nmpc.summary()
+    assert nmpc.error_m < open_loop.error_m, (nmpc.error_m, open_loop.error_m)
