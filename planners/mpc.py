@@ -24,7 +24,8 @@ Options: the shrinking horizon (the end time stays at the task's T: h shrinks, t
 and compiled structure stay, §7), and a shorter NMPC horizon N_mpc < N (its own
 MultipleShooting on the same task and stage functions; its final robot state is pinned to the
 offline plan's at t_k + T_mpc, and the task's terminal cost pulls the object's outcome signals
-to the offline plan's at that time — a tail from the full-horizon solution).  The short
+to the offline plan's at that time — a tail from the full-horizon solution; the task's
+terminal constraints, which are about T, are dropped while the window ends before T).  The short
 window's tail is the plan *re-aimed* from the object's measured start (:func:`reaim`: it starts
 there and ends at the plan's outcome), so a displaced object is asked for the push that lands
 it, not for the plan's push from the moved start; and the stages the shift brings into the
