@@ -30,7 +30,10 @@ from planners.planar import Link, PlanarChain
 from planners.tasks.leg_kick_config import LegKickConfig
 from planners.tasks.planar_common import Goal, layout
 
-#: rolling without slip: a force through the centre accelerates a solid ball as 7m/5 (5.26)
+#: rolling without slip: a force through the centre accelerates a solid ball as 7m/5 (5.26),
+#: planners.objects.ball.effective_mass's number.  Not that function: it computes m/(5/7),
+#: which rounds differently in the generated code, and from seed 0 IPOPT then finds no
+#: feasible leg plan (tests/test_planar.py, measured 2026-12-15) — the plan is that fragile
 ROLLING_MASS_FACTOR = 7.0 / 5.0
 
 
