@@ -94,7 +94,7 @@ _MAX_PROBLEMS = 4                     # each holds a compiled NLP and three IPOP
 _RUNTIME_TASK = ("displacement", "window", "terminal_weight", "epsilon_n", "restitution")
 _RUNTIME_BLOCK = ("mu_s", "mass")
 _RUNTIME_SOLVER = ("schedule", "two_stage", "restarts", "time_budget_s", "noise",
-                   "land_tolerance")
+                   "land_tolerance", "seed_offset")
 
 
 def structure_key(robot_cfg, task_cfg, solver_cfg) -> str:

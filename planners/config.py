@@ -70,6 +70,11 @@ class SolverConfig:
     restarts: int = option(8, lo=1, hi=1000, doc="multi-start attempts before giving up")
     time_budget_s: float = option(600.0, lo=1.0, hi=1e6, doc="wall-time budget for all attempts")
     noise: float = option(1.0, lo=0.0, hi=100.0, doc="scale of the random guess perturbation")
+    seed_offset: int = option(
+        0, lo=0, hi=10**9,
+        doc="added to every caller's seed of the random initial guesses (`lab plan/run/mpc "
+            "--seed s` draws from s + seed_offset): a protocol whose seed-0 guess leads to a "
+            "plan it should not run names the guess that leads to the one it should")
     max_iter: int = option(1500, lo=10, hi=100000, doc="IPOPT iterations per solve")
     land_tolerance: float = option(
         0.02, lo=0.0, hi=10.0,

@@ -184,7 +184,7 @@ class PlanningProblem:
             warm = nearest(library, values, N, self.task.joint_names)
         t0 = time.perf_counter()
         attempts, best = [], None
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng(seed + self.solver_cfg.seed_offset)
         for attempt in range(self.solver_cfg.restarts):
             if warm is not None and attempt == 0:
                 result = self._warm_attempt(warm, pvec, lbx, ubx, hessian, on_step)
@@ -220,6 +220,7 @@ class PlanningProblem:
             "build_time_s": self.build_time_s, "solve_time_s": time.perf_counter() - t0,
             "objective": self.ocp.objective(result.x, pvec), "hessian": hessian or self.solver_cfg.hessian,
             "attempts": attempts, "history": result.history, "seed": seed,
+            "seed_offset": self.solver_cfg.seed_offset,
             "warm_start": warm is not None, "size": self.ocp.count(),
             "method": self.solver_cfg.method, "cached_structure": self.planner.cached_structure,
             "variable_order": [b for b, _ in self.task.layout.blocks],

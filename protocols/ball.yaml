@@ -23,10 +23,17 @@ task:
     radius: 0.11                    # R_ball [m]
     mass: 0.43                      # [kg]
     start: [0.0, -0.665]            # ball centre in {I} [m]
-    # table_friction: no bound λ ≤ 7/2 μ m g here.  Measured on ball.yaml (`lab mpc`, 20 trials,
-    # bench/RESULTS.md issue 11): with μ 0.48 the plan strikes early and softly (stage 6, 5 N),
-    # the μ −20 % trials succeed but an impulse on the arm 80 ms before that strike is missed
-    # (0/20); with 0.43, impulse and displaced fall to 13/20; without it only μ −20 % misses.
+    # rolling without slip on a table down to μ 0.48 (the μ_s −20 % trials): every planned λ ≤
+    # 7/2 μ m g = 7.09 N (planners.objects.ball.no_slip_force).  Unbounded, the seed-0 plan
+    # strikes once at stage 19 with 8.24 N and the μ −20 % trials skid (NMPC 7/20).  With the
+    # bound the plan depends on the guess (solver.seed_offset below); on 12-stage sqp_rti_gn
+    # NMPC (bench_mpc, 20 trials per row, none/impulse/displaced/μ ±20 %/delay):
+    #   guess 0:  stage 6 (0.23 s), 4.97 N — impulse at 0.15 s 2/10 (too soon after it);
+    #   guess 11: stage 12 (0.46 s), 6.09 N — 20/20 in every row, error ≤ 19 mm; lab sim 15 mm;
+    #   guess 1:  stage 15, 6.85 N — delay 0/10, displaced 7/10 (no headroom under the bound
+    #             for a strike the NMPC moves one stage later);
+    #   warm from the unbounded plan: stages 18–19, 1.13 + 7.05 N — NMPC 0/10 even undisturbed.
+    table_friction: 0.48
   displacement: 0.40                # [m]
   direction: 0.0                    # θ_desired [rad]: rolls along −y of {I}
   window: 0.02                      # success half-width around the target [m]
@@ -43,6 +50,7 @@ solver:
   hessian: exact
   schedule: [1.0e-3, 1.0e-5, 1.0e-7]
   restarts: 8
+  seed_offset: 11                   # the guess of the stage-12 strike (task.ball.table_friction)
 
 # The thesis's Gazebo gains, except the wrist (J4, J5) damped 3 instead of 1 N·m·s/rad: the
 # strike is a fast wrist motion, and with Kd = 1 the tracked tool keeps pushing after the

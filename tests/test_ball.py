@@ -170,22 +170,30 @@ def test_ball_rolls_with_five_sevenths_of_the_push(planned, name):
 def test_table_friction_bounds_the_push_by_rolling_without_slip(planned):
     """ball.table_friction μ: the push takes the table's 2λ/7 ≤ μ m g (planners.objects.ball.
     no_slip_force, (5.26)), so no planned λ exceeds 7/2 μ m g — a bound, not a new structure:
-    the same compiled library plans it."""
+    the same compiled library plans the protocol without it, and that plan (seed 0, the
+    thesis's one strike) needs more.  solver.seed_offset s plans seed 0 from guess s."""
     import dataclasses
     from planners.problem import PlanningProblem
     s = planned["ball"]
-    assert s.proto.task.ball.table_friction is None           # the protocol has no such bound
-    unbounded = float(np.max(s.plan.arrays[s.plan.force_name]))
-    mu = 0.8 * unbounded / (3.5 * s.proto.task.ball.mass * 9.81)   # below what the plan needs
+    mu, m = s.proto.task.ball.table_friction, s.proto.task.ball.mass
+    assert mu == 0.48                                  # μ_s −20 % of the sim's 0.6
+    bound = 3.5 * mu * m * 9.81
+    lam = s.plan.arrays[s.plan.force_name]
+    assert 6.0 < lam.max() <= bound + 1e-6
+    assert np.flatnonzero(lam > 1e-3).tolist() == [12]   # the protocol's chosen guess
     task = dataclasses.replace(s.proto.task, ball=dataclasses.replace(s.proto.task.ball,
-                                                                      table_friction=mu))
-    problem = PlanningProblem(s.proto.robot, task, s.proto.solver)
+                                                                      table_friction=None))
+    solver = dataclasses.replace(s.proto.solver, seed_offset=0)
+    problem = PlanningProblem(s.proto.robot, task, solver)
     assert problem.planner.library == s.problem.planner.library
-    plan = problem.plan(seed=0)
-    assert plan.status == "solved"
-    lam = plan.arrays[plan.force_name]
-    assert lam.max() <= 3.5 * mu * task.ball.mass * 9.81 + 1e-6 < unbounded
-    assert np.linalg.norm(plan.final_object_position - task.target()) <= task.window
+    unbounded = problem.plan(seed=0)
+    assert unbounded.status == "solved"
+    assert unbounded.arrays[unbounded.force_name].max() > 1.1 * bound
+    # the offset only moves the guess: seed 11 without it is the protocol's seed-0 plan
+    bounded = PlanningProblem(s.proto.robot, s.proto.task, solver).plan(
+        seed=s.proto.solver.seed_offset)
+    np.testing.assert_array_equal(bounded.arrays[bounded.force_name], lam)
+    assert bounded.solver["seed_offset"] == 0 and s.plan.solver["seed_offset"] == 11
 
 
 @pytest.mark.slow

@@ -8,8 +8,9 @@ impulse a skidding ball still ends rolling at 5/7 of its skidding speed whatever
 *tracked tool* does not give a given impulse: a skidding ball takes the push as a mass m, not
 7m/5, and receives less of it (measured: μ 0.48 against 0.6 left the ball 2 cm short of the
 target; bench/RESULTS.md, issue 11).  ``ball.table_friction`` bounds the planned push by
-λ ≤ 7/2 μ m g (planners.objects.ball.no_slip_force); the ball protocols leave it off, for the
-trade-off measured there.  No
+λ ≤ 7/2 μ m g (planners.objects.ball.no_slip_force); protocols/ball.yaml sets it to 0.48 (with
+the guess of a stage-12 strike, solver.seed_offset; its comment has the trials), ball_30 leaves
+it off.  No
 rolling or spinning friction and no damping: the plan has no decelerating force (§5.3.2), so
 the ball is still rolling at the plan's horizon (``settles = False``): its outcome is its
 pose at t = T, not at rest.
