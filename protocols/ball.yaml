@@ -27,9 +27,12 @@ task:
     # 7/2 μ m g = 7.09 N (planners.objects.ball.no_slip_force).  Unbounded, the seed-0 plan
     # strikes once at stage 19 with 8.24 N and the μ −20 % trials skid (NMPC 7/20).  With the
     # bound the plan depends on the guess (solver.seed_offset below); on 12-stage sqp_rti_gn
-    # NMPC (bench_mpc, 20 trials per row, none/impulse/displaced/μ ±20 %/delay):
+    # NMPC (bench_mpc, trials per row none/impulse/displaced/μ ±20 %/delay; 10, guess 11: 20):
     #   guess 0:  stage 6 (0.23 s), 4.97 N — impulse at 0.15 s 2/10 (too soon after it);
-    #   guess 11: stage 12 (0.46 s), 6.09 N — 20/20 in every row, error ≤ 19 mm; lab sim 15 mm;
+    #   guess 11: stage 12 (0.46 s), 6.09 N, objective 0.1004 — 20/20 in every row, error ≤
+    #             19 mm (trials 20–39: 20/20 except displaced 19/20); lab sim 15 mm;
+    #   guess 19: stage 12 too but another optimum (0.1112) — impulse 4/10, displaced 5/10;
+    #   guess 13 (stage 10): none 0/10; guess 14 (stage 13): impulse 2/10 (the optimum counts);
     #   guess 1:  stage 15, 6.85 N — delay 0/10, displaced 7/10 (no headroom under the bound
     #             for a strike the NMPC moves one stage later);
     #   warm from the unbounded plan: stages 18–19, 1.13 + 7.05 N — NMPC 0/10 even undisturbed.
