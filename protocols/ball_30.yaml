@@ -23,10 +23,9 @@ task:
     radius: 0.11                    # R_ball [m]
     mass: 0.43                      # [kg]
     start: [0.0, -0.665]            # ball centre in {I} [m]
-    # table_friction: no bound λ ≤ 7/2 μ m g here.  Measured on ball.yaml (`lab mpc`, 20 trials,
-    # bench/RESULTS.md issue 11): with μ 0.48 the plan strikes early and softly (stage 6, 5 N),
-    # the μ −20 % trials succeed but an impulse on the arm 80 ms before that strike is missed
-    # (0/20); with 0.43, impulse and displaced fall to 13/20; without it only μ −20 % misses.
+    # table_friction: no bound λ ≤ 7/2 μ m g here (so the μ_s −20 % trials skid).  On ball.yaml
+    # the bound 0.48 passes every NMPC trial row only with the guess of a stage-12 strike
+    # (solver.seed_offset 11, bench/RESULTS.md issue 11); along θ = −π/6 not measured.
   displacement: 0.40                # [m]
   direction: -0.5235987755982988   # θ_desired = −π/6 [rad]: rolls along (−1/2, −√3/2) of {I}
   window: 0.02                      # success half-width around the target [m]
