@@ -419,8 +419,8 @@ def test_real_time_iteration_on_a_short_horizon_recovers_a_displaced_ball(protoc
     """The ball protocol's real-time default (sqp_rti_gn on 12 stages), ball displaced 2 cm
     (seed 0: 1.0 cm along the push, 1.7 cm across; the open loop misses, see above): the short
     window's final conditions come from the plan re-aimed from the measured start, and the
-    strike the plan makes at stage 19 stays in the warm start when it enters the window, so
-    the ball lands in the box (before: it was never struck, 0.39 m off; bench/RESULTS.md)."""
+    plan's strike stays in the warm start when it enters the window, so the ball lands in the
+    box (before: it was never struck, 0.39 m off; bench/RESULTS.md)."""
     from lab import mpc as lab_mpc
     proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
@@ -430,6 +430,26 @@ def test_real_time_iteration_on_a_short_horizon_recovers_a_displaced_ball(protoc
     assert np.hypot(*out.perturbation.offset) == pytest.approx(0.02)
     assert out.success and out.error_m < 0.025, out.summary()
     assert max(out.normal_force) > 1.0                          # it was struck
+
+
+@pytest.mark.slow
+def test_the_ball_protocols_plan_rolls_on_a_table_20_percent_less_grippy(protocol_plans):
+    """μ_s −20 % (seed 0: 0.48 against the sim's 0.6): the protocol's plan pushes at most 7/2 μ m g of
+    that table (task.ball.table_friction), so the ball rolls instead of skidding and the
+    real-time NMPC lands it in the box (the unbounded plan's 8.24 N strike skidded: 7/20 of
+    the μ ±20 % trials; bench/RESULTS.md, issue 11)."""
+    from lab import mpc as lab_mpc
+    from lab.objects import object_spec
+    from planners.objects.ball import no_slip_force
+    proto, problem, plan = protocol_plans.plan("ball")
+    cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="friction")
+    out = lab_mpc.run(replace(proto, mpc=cfg), problem, plan, mode="nmpc_pd", seed=0)
+    nominal = object_spec("push_ball", "ball").draw(proto.task, proto.sim,
+                                                   np.random.default_rng(0)).mu_s
+    mu = out.perturbation.mu_s
+    assert mu == pytest.approx((1.0 - cfg.mu_error) * nominal)
+    assert plan.lam.max() <= no_slip_force(proto.task.ball.mass, mu) + 1e-6
+    assert out.success and out.error_m < 0.02, out.summary()
 
 
 # ==============================================================================================
