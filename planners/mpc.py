@@ -429,6 +429,14 @@ class MpcController:
                 out.append(j)
         return np.array(out, int)
 
+    def early_end_rows(self, t0: float, h: float) -> np.ndarray:
+        """Rows to drop at the window's end: the task's terminal conditions (e.g. the object at
+        rest in its window, the arm holding still) are about T, so a short window that ends
+        before T — mid-motion, its end pinned to the plan instead — does not hold them."""
+        if self.short and t0 + (self.N - 1) * h < self.T_task - 1e-9:
+            return (self.N - 1) * self.ngs + np.arange(self.ngt)
+        return np.zeros(0, int)
+
     # -- one sampling instant ----------------------------------------------------------------
     def grid(self, t: float) -> tuple[float, float]:
         """(t0, h) of the online problem at t: receding (h constant) or shrinking."""
@@ -527,12 +535,7 @@ class MpcController:
             res, wall = None, 0.0
         else:
             w0 = time.perf_counter()
-            free = self.decided_rows(x0[:L.nz], p)
-            if self.short and t0 + (self.N - 1) * h < self.T_task - 1e-9:
-                # a short window ending before the task's T: the task's terminal conditions
-                # (the object at rest in its window, the arm holding still) are about T, not
-                # about this window's end mid-motion, which is pinned to the plan instead
-                free = np.r_[free, (self.N - 1) * self.ngs + np.arange(self.ngt)]
+            free = np.r_[self.decided_rows(x0[:L.nz], p), self.early_end_rows(t0, h)]
             res = self.solve_fn(self.planner, x0, p, lbx, ubx, guess.lam_x.ravel(), guess.lam_g,
                                 free_rows=free)
             wall = time.perf_counter() - w0

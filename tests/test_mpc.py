@@ -86,13 +86,15 @@ def block(protocol_plans):
 
 
 class FakeSolver:
-    """Returns its warm start with the torques set to ``tau`` (or unchanged), 'converged'."""
+    """Returns its warm start with the torques set to ``tau`` (or unchanged), 'converged';
+    ``last`` keeps what the latest call was given."""
 
     def __init__(self, tau=None, success=True):
-        self.tau, self.success, self.calls = tau, success, 0
+        self.tau, self.success, self.calls, self.last = tau, success, 0, {}
 
     def __call__(self, planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
         self.calls += 1
+        self.last = {"x0": np.array(x0, float), "lbx": lbx, "ubx": ubx, "free_rows": free_rows}
         L = planner.ocp.layout
         Z = np.array(x0, float).reshape(planner.ocp.N, L.nz)
         if self.tau is not None:
@@ -149,18 +151,13 @@ def test_a_stop_mid_loop_is_recorded_in_the_log(block, tmp_path):
 
 def test_initial_state_is_the_measured_arm_and_the_predicted_object(block):
     proto, problem, plan = block
-    seen = {}
-
-    def spy(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
-        seen["lbx"], seen["ubx"] = lbx, ubx
-        return FakeSolver()(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
-
-    mpc = MpcController(problem, plan, MpcSettings(), solve_fn=spy)
+    seen = FakeSolver()
+    mpc = MpcController(problem, plan, MpcSettings(), solve_fn=seen)
     L, nr = problem.task.layout, problem.task.nr
     q = plan.q[0] + 0.01
     mpc.step(0.0, q, plan.v[0], latency=lambda w: 0.0)
-    x_lo = seen["lbx"][:L.nz][L.slice("q").start:L.slice("v").stop]
-    x_hi = seen["ubx"][:L.nz][L.slice("q").start:L.slice("v").stop]
+    x_lo = seen.last["lbx"][:L.nz][L.slice("q").start:L.slice("v").stop]
+    x_hi = seen.last["ubx"][:L.nz][L.slice("q").start:L.slice("v").stop]
     np.testing.assert_allclose(x_lo, x_hi)                        # S_1 z_1 fixed
     np.testing.assert_allclose(x_lo[:nr], q)                      # measured arm
     np.testing.assert_allclose(x_lo[nr:L.nq], plan.q_obj[0], atol=1e-12)   # predicted object
@@ -182,14 +179,9 @@ def test_a_contact_entering_the_short_window_keeps_the_plans_force(block):
     inside the window, and its warm start must be the plan's λ_c again, not the previous
     window's terminal 0 (which lost the contact to the shift before)."""
     proto, problem, plan = block
-    seen = {}
-
-    def spy(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
-        seen["x0"] = np.array(x0, float)
-        return FakeSolver()(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
-
+    seen = FakeSolver()
     N = 5
-    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=N), solve_fn=spy)
+    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=N), solve_fn=seen)
     L, h = problem.task.layout, plan.h
     lam = L.slice("lam").start + L.force_names.index(problem.task.force_name)
     c = plan.contact_stages[0]
@@ -197,7 +189,7 @@ def test_a_contact_entering_the_short_window_keeps_the_plans_force(block):
     k = c - N + 1                                   # c is the window's last stage
     for j in range(k - 1, k + 2):
         mpc.step(j * h, plan.q[j], plan.v[j], latency=lambda wall: 0.0)
-        Z = seen["x0"].reshape(N, L.nz)
+        Z = seen.last["x0"].reshape(N, L.nz)
         if j == k:
             assert Z[-1, lam] == 0.0                # terminal: no force
     assert Z[N - 2, lam] == pytest.approx(plan.lam[c])      # inside again: the plan's force
@@ -209,18 +201,13 @@ def test_a_contact_the_lagging_arm_has_not_reached_moves_to_the_next_stage(block
     fixed by the measurement), so the warm start strikes one stage later with it instead of
     losing it (before: λ_0 zeroed, the branch NLP held every later stage off contact)."""
     proto, problem, plan = block
-    seen = {}
-
-    def spy(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
-        seen["x0"] = np.array(x0, float)
-        return FakeSolver()(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
-
-    mpc = MpcController(problem, plan, MpcSettings(), solve_fn=spy)
+    seen = FakeSolver()
+    mpc = MpcController(problem, plan, MpcSettings(), solve_fn=seen)
     L, h = problem.task.layout, plan.h
     lam = L.slice("lam").start + L.force_names.index(problem.task.force_name)
     c = plan.contact_stages[0]
     mpc.step(c * h, plan.q[c - 1], plan.v[c - 1], latency=lambda wall: 0.0)
-    Z = seen["x0"].reshape(plan.N, L.nz)
+    Z = seen.last["x0"].reshape(plan.N, L.nz)
     assert Z[0, lam] == 0.0
     assert Z[1, lam] == pytest.approx(plan.lam[c] + plan.lam[c + 1])
 
@@ -573,21 +560,16 @@ def test_a_short_window_ending_before_T_drops_the_tasks_terminal_rows(block):
     real-time QP of a 12-stage window on exp2 failed at t = 0); a window that reaches T keeps
     them."""
     proto, problem, plan = block
-    seen = {}
-
-    def spy(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
-        seen["free"] = set(np.asarray(free_rows, int).tolist())
-        return FakeSolver()(planner, x0, p, lbx, ubx, lam_x0, lam_g0)
-
+    seen = FakeSolver()
     N = 12
-    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=N), solve_fn=spy)
+    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=N), solve_fn=seen)
     terminal = {(N - 1) * mpc.ngs + j for j in range(mpc.ngt)}
     assert mpc.ngt > 0
     mpc.step(0.0, plan.q[0], plan.v[0], latency=lambda wall: 0.0)
-    assert terminal <= seen["free"]
+    assert terminal <= set(seen.last["free_rows"].tolist())
     k = plan.N - N                                  # this window's last stage is T
     mpc.step(k * plan.h, plan.q[k], plan.v[k], latency=lambda wall: 0.0)
-    assert not terminal & seen["free"]
+    assert not terminal & set(seen.last["free_rows"].tolist())
 
 
 @pytest.mark.slow
