@@ -54,13 +54,13 @@ PGS_SWEEPS = 60
 CONTACT_MARGIN = 0.01
 #: (K_p [N·m/rad], K_d [N·m·s/rad]) of (4.13) on each finger joint
 FINGER_GAINS = (0.5, 0.02)
-#: (K_p, K_d) of (4.13) on hip and knee.  Measured with GROUND_FRICTION = 1 on the
-#: leg_kick protocol's plans: seed 1 (ground force ≤ 48 N) ends 0.0 mm from the plan and
-#: stays within 4.7 mm all the way with (50, 1), +6.4 cm with (20, 0.5); the seed-0 plan
-#: (a 101 N one-interval push-off) is not reproduced by any gains (−26.6 cm at (20, 0.5),
-#: +8.2 cm at (50, 1), ends in ±1 cm only at a zero crossing near (300, 5) with the ball 5 cm
-#: off midway and the body 14 cm off); ±20 % on either gain moves seed 1's end by −1.3 … +1.6 cm
-#: and seed 0's by −6.4 … +19.8 cm (so the 0.0 mm of seed 1 at (50, 1) is partly a fit)
+#: (K_p, K_d) of (4.13) on hip and knee, chosen on the leg_kick protocol's plan (its seed 1, a
+#: stance push ≤ 48 N and the kick in flight) with GROUND_FRICTION = 1: it ends 0.02 mm from the
+#: plan and stays within 4.7 mm all the way with (50, 1), +6.4 cm with (20, 0.5).  Over K_p
+#: 40–60 × K_d 0.8–1.2 it ends −2.2 … +1.9 cm off (5 of 15 grid points within 1 cm: the kick's
+#: impulse follows the tracking); seed 0's plan (a 101 N one-interval push-off) is reproduced
+#: by no gains (−26.6 cm at (20, 0.5), +8.2 cm at (50, 1), −6.4 … +19.8 cm over ±20 %).
+#: bench/RESULTS.md, "The leg kicks the ball".
 LEG_GAINS = (50.0, 1.0)
 #: Coulomb coefficient of the leg's ground (foot and knee); 0 is §4.4's frictionless ground
 GROUND_FRICTION = 1.0

@@ -222,13 +222,14 @@ def test_forward_sim_of_the_finger_plan(finger_plan):
 
 @pytest.mark.slow
 def test_forward_sim_of_the_leg_plan(leg_plan):
+    """The protocol's plan (the guess of solver.seed_offset): the simulated ball follows the
+    planned roll within 1 cm all the way and ends inside the target window (issue 10), from
+    three draws of the sim's start noise."""
     plan, cfg = leg_plan
-    out = ps.simulate_leg(plan, cfg, seed=0)
-    _check_outcome(out, plan, 3)
-    assert out.final[0] > cfg.ball_start + 0.5 * (cfg.target_x - cfg.ball_start)   # kicked
-    if not abs(out.final_error[0]) <= ps.POSITION_TOL:
-        pytest.xfail(f"forward sim ends {out.final_error[0]:+.3f} m from the plan (issue 10 "
-                     "asks ≤ 1 cm): open — the plan pushes off the ground in single "
-                     "intervals (λ_g up to 100 N while the foot rises), which no time-stepping "
-                     "contact gives; see lab/planar_sim.py LEG_GAINS for the measurements")
-    assert out.ok
+    for seed in range(3):
+        out = ps.simulate_leg(plan, cfg, seed=seed)
+        _check_outcome(out, plan, 3)
+        assert out.final[0] > cfg.ball_start + 0.5 * (cfg.target_x - cfg.ball_start)  # kicked
+        assert abs(out.final_error[0]) <= ps.POSITION_TOL, (seed, out.final_error)
+        assert out.max_deviation[0] <= ps.POSITION_TOL, (seed, out.max_deviation)
+        assert out.ok
