@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass
 
 from planners.schema import option
+from planners.tasks.arm_task_config import ArmTaskConfig
 
 #: the thesis's bounds (§5.3.1): 0 ≤ θ_k ≤ π/2 − 0.1, |θ̇_k| ≤ 2π,
 #: θ_N ∈ [π/2 − 0.6, π/2 − 0.1], θ̇_N ∈ [0, 0.5]
@@ -47,15 +48,10 @@ class DoorConfig:
 
 
 @dataclass(frozen=True)
-class OpenDoorConfig:
+class OpenDoorConfig(ArmTaskConfig):
     type: str = option("open_door", choices=("open_door",))
     door: DoorConfig = option(default_factory=DoorConfig)
-    horizon: float = option(1.5, lo=0.1, hi=20.0, doc="time horizon T [s]")
     stages: int = option(30, lo=3, hi=400, doc="number of stages N")
-    substeps: int = option(2, lo=1, hi=20, doc="semi-implicit Euler steps per interval")
-    restitution: bool = option(True, doc="Newton's restitution law (4.19) on/off")
-    epsilon_n: float = option(0.0, lo=0.0, hi=1.0, doc="restitution coefficient ε_N")
-    min_tool_height: float = option(0.05, lo=0.0, hi=2.0, doc="lower bound on z_E [m] (§5.3.1)")
     theta_range: tuple[float, ...] = option(
         THETA_RANGE, length=2, lo=-math.pi, hi=math.pi,
         doc="bounds on the opening angle θ_k at every stage [rad]")
@@ -74,11 +70,6 @@ class OpenDoorConfig:
         1e-4, lo=0.0, hi=1.0,
         doc="weight [1/N²] of λ² in the stage cost (beyond the thesis's (5.14)): one push "
             "rather than several")
-    torque_weights: tuple[float, ...] = option((1, 1, 1, 1, 1), lo=0.0, doc="diag R of (5.14)")
-    velocity_weights: tuple[float, ...] = option((0, 0, 0, 1, 1), lo=0.0, doc="diag Q of (5.14)")
-    max_contact_force: float = option(500.0, lo=1.0, hi=1e5, doc="upper bound on λ [N]")
-    substep_gap: bool = option(True, doc="φ ≥ 0 also at the integrator's intermediate sub-step "
-                                         "point q_{k+1} − h_s q̇_{k+1}, not only at the stages")
 
     def validate(self):
         lo, hi = self.theta_range
@@ -97,8 +88,8 @@ class OpenDoorConfig:
             return "final_rate", f"needs lower ≤ upper, got {list(self.final_rate)}"
         if r_hi > self.theta_rate_max:
             return "final_rate", f"must lie within ±theta_rate_max ({self.theta_rate_max})"
-        if len(self.torque_weights) != len(self.velocity_weights):
-            return "velocity_weights", "needs as many entries as torque_weights"
+        if (err := super().validate()) is not None:
+            return err
         return None
 
     def target(self) -> float:
