@@ -164,6 +164,15 @@ class MpcConfig:
                              "iteration, HPIPM QP) on the branch NLP with the exact or the "
                              "Gauss–Newton Hessian")
     max_iter: int = option(100, lo=1, hi=10000, doc="iteration budget per online solve")
+    branch_rounds: int | None = option(None, lo=1, hi=100,
+                                       doc="contact-mode rounds of an ipopt_branch solve; "
+                                           "default the solver's (SolverSettings."
+                                           "branch_rounds); 1: no mode-switch re-solve online")
+    accept_constr_viol: float = option(0.0, lo=0.0, hi=1.0,
+                                       doc="a solve stopped by its budget (max_iter, "
+                                           "branch_rounds) is used when its last iterate "
+                                           "violates no constraint or bound by more than this "
+                                           "(SI units of each row); 0: never")
     budget_ms: float | None = option(None, lo=0.0, hi=10000.0,
                                      doc="deadline per solve [ms]; default one sampling period; "
                                          "a later answer is discarded (deadline miss)")

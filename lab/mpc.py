@@ -299,7 +299,9 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     lead = TrackingController.reference_lead(plan, ctrl.timing)
     lag = int(round(lead / dt))
     settings = MpcSettings(horizon_stages=cfg.horizon_stages, shrinking=cfg.shrinking,
-                           max_iter=cfg.max_iter, budget_s=budget, solver=cfg.solver)
+                           max_iter=cfg.max_iter, budget_s=budget, solver=cfg.solver,
+                           branch_rounds=cfg.branch_rounds,
+                           accept_constr_viol=cfg.accept_constr_viol)
     mpc = (MpcController(problem, plan, settings, solve_fn=solve_fn)
            if mode != "open_loop_pd" else None)
     if mpc is not None and cfg.object_feedback == "start":
@@ -368,7 +370,8 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                 row = {"t": t, "solve_ms": r.solve_time_s * 1e3, "latency_ms": lat * 1e3,
                        "iterations": r.iterations, "status": r.status,
                        "accepted": r.accepted, "deadline_miss": r.deadline_miss,
-                       "fallback": r.fallback, "contact_stage": r.contact_stage,
+                       "fallback": r.fallback, "last_iterate": r.last_iterate,
+                       "contact_stage": r.contact_stage,
                        "task_done": r.task_done, "solved": r.status != "not_solved",
                        "target": r.target.tolist(),
                        "object_predicted": mpc.predicted_outcome(r.window, 0).tolist(),

@@ -106,13 +106,22 @@ SOLVERS: dict[str, SolveFn] = {"ipopt_branch": ipopt_branch, "ipopt_warm": ipopt
                                "sqp_rti": sqp_rti, "sqp_rti_gn": sqp_rti_gn}
 
 
-def budgeted(planner: S.Planner, max_iter: int) -> S.Planner:
-    """The same transcription and compiled stage functions with an iteration cap per solve:
-    a shallow copy whose IPOPT instances are rebuilt (no code generation, no compile)."""
+def budgeted(planner: S.Planner, max_iter: int, branch_rounds: int | None = None
+             ) -> S.Planner:
+    """The same transcription and compiled stage functions with an iteration cap per solve
+    (and, given, a cap on the contact-mode rounds of a branch re-solve): a shallow copy whose
+    IPOPT instances are rebuilt (no code generation, no compile)."""
     out = copy.copy(planner)
-    out.settings = replace(planner.settings, max_iter=int(max_iter))
+    out.settings = replace(planner.settings, max_iter=int(max_iter),
+                           branch_rounds=int(branch_rounds or planner.settings.branch_rounds))
     out._solvers = {}
     return out
+
+
+#: statuses of a solve stopped by a budget (IPOPT's iteration cap, the branch re-solve's
+#: mode-switch rounds), not by a failure: its last iterate may still be usable
+#: (MpcSettings.accept_constr_viol)
+BUDGET_STOPS = ("Maximum_Iterations_Exceeded", "mode_switches_exhausted")
 
 
 def ca_dense(m) -> np.ndarray:
@@ -206,6 +215,13 @@ class MpcSettings:
     horizon_stages: int | None = None      # None: the task's N (receding with T constant)
     shrinking: bool = False                # end time fixed at the task's T (h shrinks)
     max_iter: int = 50                     # iteration budget per solve
+    #: contact-mode rounds of an ipopt_branch solve (None: the planner's, SolverSettings);
+    #: 1: no mode-switch re-solve online
+    branch_rounds: int | None = None
+    #: a solve stopped by its budget (BUDGET_STOPS) is used when its last iterate violates
+    #: no row of the online problem (complementarity products at ε = 0, the dropped rows
+    #: aside) and no bound by more than this [SI units of each row]; 0: never
+    accept_constr_viol: float = 0.0
     budget_s: float = 0.0385               # deadline per solve [s] (≈ one stage, h)
     solver: str = "ipopt_branch"           # SOLVERS key
     min_shrink_h: float = 0.004            # shrinking: stop re-solving below this h [s]
@@ -226,6 +242,7 @@ class StepResult:
     contact_stage: int           # first predicted contact stage of ``window`` (−1: none)
     task_done: bool
     target: np.ndarray
+    last_iterate: bool = False   # a budget stop's last iterate, used (accept_constr_viol)
 
 
 @dataclass
@@ -256,13 +273,16 @@ class MpcController:
             raise ValueError("a shrinking horizon runs on the full horizon's stages")
         if self.short:        # its own transcription; the same stage functions (cached C)
             ocp = MultipleShooting(self.task, N, (N - 1) * self.h_task, pr.ocp.substeps)
-            self.planner = S.Planner(ocp, replace(pr.planner.settings, max_iter=st.max_iter),
-                                     log=lambda *_: None)
+            self.planner = S.Planner(ocp, replace(
+                pr.planner.settings, max_iter=st.max_iter,
+                branch_rounds=st.branch_rounds or pr.planner.settings.branch_rounds),
+                log=lambda *_: None)
         else:
-            self.planner = budgeted(pr.planner, st.max_iter)
+            self.planner = budgeted(pr.planner, st.max_iter, st.branch_rounds)
         self.ocp = self.planner.ocp
         self.N = N
         self.ngs, self.ngt = len(self.ocp.stage_rows.names), len(self.ocp.terminal_rows.names)
+        self.lbg0, self.ubg0 = self.ocp.constraint_bounds(0.0)
         self.solve_fn = self.solve_fn or SOLVERS[st.solver]
         self.values = plan_parameters(self.task, self.plan)
         self.values.update(self.overrides)
@@ -437,6 +457,17 @@ class MpcController:
             return (self.N - 1) * self.ngs + np.arange(self.ngt)
         return np.zeros(0, int)
 
+    def violation(self, x, p, lbx, ubx, free_rows=()) -> float:
+        """Largest violation by ``x`` of the online problem: its rows with every
+        complementarity product at ε = 0 ((4.2): exactly zero), the dropped ``free_rows``
+        aside, and its bounds [SI units of each row]."""
+        g = np.asarray(self.ocp.constraint_values(x, p), float)
+        over = np.maximum(self.lbg0 - g, g - self.ubg0)
+        over[np.asarray(free_rows, int)] = 0.0
+        x = np.asarray(x, float)
+        return float(max(np.max(over, initial=0.0),
+                         np.max(np.maximum(lbx - x, x - ubx), initial=0.0)))
+
     # -- one sampling instant ----------------------------------------------------------------
     def grid(self, t: float) -> tuple[float, float]:
         """(t0, h) of the online problem at t: receding (h constant) or shrinking."""
@@ -531,6 +562,7 @@ class MpcController:
         p = self._pvec(target, h, window)
         lbx, ubx = self.bounds(x_init, t, h)
         x0 = np.clip(guess.Z.ravel(), lbx, ubx)
+        used_last = False
         if st.shrinking and h < st.min_shrink_h:
             res, wall = None, 0.0
         else:
@@ -538,6 +570,10 @@ class MpcController:
             free = np.r_[self.decided_rows(x0[:L.nz], p), self.early_end_rows(t0, h)]
             res = self.solve_fn(self.planner, x0, p, lbx, ubx, guess.lam_x.ravel(), guess.lam_g,
                                 free_rows=free)
+            if (not res.success and st.accept_constr_viol > 0
+                    and res.return_status in BUDGET_STOPS
+                    and self.violation(res.x, p, lbx, ubx, free) <= st.accept_constr_viol):
+                res, used_last = replace(res, success=True), True
             wall = time.perf_counter() - w0
         lat = wall if latency is None else latency(wall)
         miss = res is not None and lat > st.budget_s
@@ -553,6 +589,7 @@ class MpcController:
                          iterations=res.iterations if res is not None else 0,
                          solve_time_s=wall, deadline_miss=miss,
                          fallback=res is not None and not res.success,
+                         last_iterate=used_last,
                          contact_stage=int(cs[0]) if cs.size else -1,
                          task_done=self.task_done, target=np.asarray(target, float).copy())
         self.history.append(out)
