@@ -3,7 +3,8 @@
     .venv/bin/python bench/bench_mpc.py [--protocol protocols/exp2.yaml] [--plan PLAN]
         [--solvers ipopt_branch ipopt_warm] [--timing-latency measured]
         [--trials 5] [--disturb none displaced impulse friction delay] [--json OUT]
-        [--baseline REV] [--rounds R] [--trial-solver NAME]
+        [--baseline REV] [--rounds R] [--trial-solver NAME] [--max-iter N]
+        [--branch-rounds R] [--accept-constr-viol V]
 
 Timing table: one undisturbed NMPC + PD run per online solve method (the methods of
 planners.mpc.SOLVERS, plus planners.sqp's when that module exists), with the protocol's
@@ -108,6 +109,8 @@ def main(argv=None) -> int:
     ap.add_argument("--disturb", nargs="*", default=list(lab_mpc.DISTURBANCES))
     ap.add_argument("--horizon-stages", type=int, help="online horizon (default the task's N)")
     ap.add_argument("--max-iter", type=int, help="override mpc.max_iter")
+    ap.add_argument("--branch-rounds", type=int, help="override mpc.branch_rounds")
+    ap.add_argument("--accept-constr-viol", type=float, help="override mpc.accept_constr_viol")
     ap.add_argument("--json", help="write all rows here")
     ap.add_argument("--figures", metavar="PNG", help="the three modes, undisturbed, as one "
                                                      "figure (Figs 5.16–5.18) in this file")
@@ -125,6 +128,10 @@ def main(argv=None) -> int:
         cfg = replace(cfg, max_iter=args.max_iter)
     if args.horizon_stages:
         cfg = replace(cfg, horizon_stages=args.horizon_stages)
+    if args.branch_rounds:
+        cfg = replace(cfg, branch_rounds=args.branch_rounds)
+    if args.accept_constr_viol is not None:
+        cfg = replace(cfg, accept_constr_viol=args.accept_constr_viol)
     proto = replace(proto, mpc=cfg)
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
     if args.plan:
@@ -134,7 +141,9 @@ def main(argv=None) -> int:
     else:
         plan = problem.plan(seed=0)
     print(f"# bench_mpc: {proto.name}, N = {plan.N}, h = {plan.h * 1e3:.2f} ms, online "
-          f"horizon {cfg.horizon_stages or plan.N} stages, max_iter {cfg.max_iter}; "
+          f"horizon {cfg.horizon_stages or plan.N} stages, max_iter {cfg.max_iter}, "
+          f"branch_rounds {cfg.branch_rounds or problem.planner.settings.branch_rounds}, "
+          f"accept_constr_viol {cfg.accept_constr_viol:g}; "
           f"{platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d %H:%M')}\n")
     rows = {"timing": [], "comparison": []}
 

@@ -89,8 +89,9 @@ class FakeSolver:
     """Returns its warm start with the torques set to ``tau`` (or unchanged), 'converged';
     ``last`` keeps what the latest call was given."""
 
-    def __init__(self, tau=None, success=True):
+    def __init__(self, tau=None, success=True, status=None):
         self.tau, self.success, self.calls, self.last = tau, success, 0, {}
+        self.status = status
 
     def __call__(self, planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None):
         self.calls += 1
@@ -100,8 +101,8 @@ class FakeSolver:
         if self.tau is not None:
             Z[:, L.slice("tau")] = self.tau
         return SolveResult(Z.ravel(), np.zeros(Z.size), np.zeros(planner.ocp.n_constraints),
-                           self.success, "Solve_Succeeded" if self.success else "Failed", 3,
-                           0.0, 0.0)
+                           self.success, self.status or (
+                               "Solve_Succeeded" if self.success else "Failed"), 3, 0.0, 0.0)
 
 
 def test_missed_deadline_keeps_the_shifted_solution(block):
@@ -123,6 +124,48 @@ def test_missed_deadline_keeps_the_shifted_solution(block):
     failed = mpc.step(2 * h, plan.q[2], plan.v[2], latency=lambda wall: 0.0)
     assert failed.fallback and not failed.deadline_miss and not failed.accepted
     assert np.all(failed.window.Z[:, L.slice("tau")] == 7.0)
+
+
+def test_a_budget_stop_is_used_only_when_its_last_iterate_is_feasible_enough(block):
+    """accept_constr_viol: a solve stopped by its iteration budget whose last iterate meets
+    the online problem's rows and bounds to the tolerance is used (not a fallback); one off
+    the dynamics, one that stopped for another reason, or any with the default 0, is not."""
+    proto, problem, plan = block
+    L = problem.task.layout
+
+    def step(fake, tol):
+        mpc = MpcController(problem, plan, MpcSettings(accept_constr_viol=tol), solve_fn=fake)
+        return mpc, mpc.step(0.0, plan.q[0], plan.v[0], latency=lambda wall: 0.0)
+
+    # the plan itself from its own start: feasible to its solve's tolerance
+    mpc, r = step(FakeSolver(success=False, status="Maximum_Iterations_Exceeded"), 1e-4)
+    assert r.accepted and r.last_iterate and not r.fallback
+    for fake, tol in [(FakeSolver(success=False, status="Maximum_Iterations_Exceeded"), 0.0),
+                      (FakeSolver(success=False, status="Infeasible_Problem_Detected"), 1e-4),
+                      (FakeSolver(tau=7.0, success=False,
+                                  status="Maximum_Iterations_Exceeded"), 1e-4)]:
+        mpc, r = step(fake, tol)
+        assert not r.accepted and r.fallback and not r.last_iterate, (fake.status, tol)
+    # the constant 7 N·m torques break the dynamics defect by far more than 1e-4
+    Z = problem.stages_from_plan(plan)
+    Z[:, L.slice("tau")] = 7.0
+    lbx, ubx = mpc.bounds(L.state(Z[0]), 0.0, plan.h)
+    assert mpc.violation(Z.ravel(), mpc.parameters(plan.h), lbx, ubx) > 1e-2
+
+
+def test_branch_rounds_reach_the_online_solver(block):
+    """MpcSettings.branch_rounds caps the contact-mode rounds of the online branch solves (on
+    the full horizon and on a short window); by default the planner's own stay."""
+    proto, problem, plan = block
+    default = problem.planner.settings.branch_rounds
+    assert default > 1
+    for n in (None, 5):
+        mpc = MpcController(problem, plan, MpcSettings(horizon_stages=n, branch_rounds=1),
+                            solve_fn=FakeSolver())
+        assert mpc.planner.settings.branch_rounds == 1
+        mpc = MpcController(problem, plan, MpcSettings(horizon_stages=n), solve_fn=FakeSolver())
+        assert mpc.planner.settings.branch_rounds == default
+    assert problem.planner.settings.branch_rounds == default     # the offline one untouched
 
 
 def test_a_stop_mid_loop_is_recorded_in_the_log(block, tmp_path):
@@ -290,6 +333,13 @@ def test_bad_mpc_field_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError) as e:
         protocol.load(p)
     assert e.value.field == "mpc.shrinking"
+    for field, value in (("branch_rounds", 0), ("accept_constr_viol", -1e-3),
+                         ("accept_constr_viol", "small")):
+        p.write_text(base + f"\nmpc:\n  {field}: {value}\n")
+        with pytest.raises(ConfigError) as e:
+            protocol.load(p)
+        assert e.value.field == f"mpc.{field}" and str(p) in str(e.value)
+        assert cli.main(["mpc", str(p), "--json"]) == 2
 
 
 def test_sample_holds_torque_and_interpolates_states(block):
