@@ -20,8 +20,8 @@ at every sampling instant t_k:
    compiled stage library, warm-started primal *and* dual; a solve that fails or misses its
    deadline is discarded and the shifted previous solution kept (Algorithm 5.1, last step).
    A solve stopped by its budget (``max_iter``, or ``branch_rounds`` contact-mode rounds) is
-   used when its last iterate meets the online problem to ``accept_constr_viol``: on a 12-stage
-   block window an IPOPT iteration costs ≈ 4 ms, so a real-time budget is a few iterations
+   used when its last iterate meets the online problem to ``accept_constr_viol``: on exp2's
+   12-stage window an IPOPT iteration costs ≈ 4 ms, so a real-time budget is a few iterations
    (bench/RESULTS.md, issue 11).
 
 Options: the shrinking horizon (the end time stays at the task's T: h shrinks, the stage count
