@@ -275,12 +275,12 @@ class MpcController:
         self.short = N < pr.ocp.N
         if self.short and st.shrinking:
             raise ValueError("a shrinking horizon runs on the full horizon's stages")
-        if self.short:        # its own transcription; the same stage functions (cached C)
+        if self.short:        # its own transcription; the same stage functions (compiled C)
             ocp = MultipleShooting(self.task, N, (N - 1) * self.h_task, pr.ocp.substeps)
             self.planner = S.Planner(ocp, replace(
                 pr.planner.settings, max_iter=st.max_iter,
                 branch_rounds=st.branch_rounds or pr.planner.settings.branch_rounds),
-                log=lambda *_: None)
+                log=lambda *_: None, stages_of=pr.planner)
         else:
             self.planner = budgeted(pr.planner, st.max_iter, st.branch_rounds)
         self.ocp = self.planner.ocp

@@ -81,16 +81,25 @@ class Planner:
     """
 
     def __init__(self, ocp: MultipleShooting, settings: SolverSettings = SolverSettings(),
-                 log=None):
+                 log=None, stages_of: "Planner | None" = None):
+        """``stages_of``: a planner of the same task and sub-steps (another N or T) whose
+        stage functions are reused — they do not depend on N or T (h is a parameter) — so
+        neither the SX derivatives nor the C code are generated again."""
         self.ocp, self.settings = ocp, settings
         self._solvers: dict[tuple[str, bool], ca.Function] = {}
         t0 = time.perf_counter()
-        self.plain = stage_functions(ocp.stage_fn, ocp.terminal_fn)
-        log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-        lib = compiled(self.plain, log=log) if settings.compile else None
-        self.funcs = lib.functions if lib else self.plain
-        self.library = lib.path if lib else None
-        self.cached_structure = bool(lib) and not lib.compiled_now
+        if stages_of is not None:
+            if stages_of.ocp.task is not ocp.task or stages_of.ocp.substeps != ocp.substeps:
+                raise ValueError("stages_of: another task or sub-step count")
+            self.plain, self.funcs = stages_of.plain, stages_of.funcs
+            self.library, self.cached_structure = stages_of.library, True
+        else:
+            self.plain = stage_functions(ocp.stage_fn, ocp.terminal_fn)
+            log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+            lib = compiled(self.plain, log=log) if settings.compile else None
+            self.funcs = lib.functions if lib else self.plain
+            self.library = lib.path if lib else None
+            self.cached_structure = bool(lib) and not lib.compiled_now
         self._nlp = ocp.nlp(self.funcs, self.plain)     # shared by every IPOPT instance
         self.build_time_s = time.perf_counter() - t0
         self.pairs = M.pairs(ocp)

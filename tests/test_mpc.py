@@ -168,6 +168,24 @@ def test_branch_rounds_reach_the_online_solver(block):
     assert problem.planner.settings.branch_rounds == default     # the offline one untouched
 
 
+def test_a_short_window_reuses_the_plans_stage_functions(block):
+    """A short window is its own transcription on the offline planner's stage functions (they
+    do not depend on N or T): the same compiled library, nothing differentiated again; a
+    planner of another task cannot lend its stages."""
+    from planners.ocp import MultipleShooting
+    from planners.solve import Planner
+    proto, problem, plan = block
+    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=5), solve_fn=FakeSolver())
+    assert mpc.planner.ocp.N == 5 and mpc.planner.funcs is problem.planner.funcs
+    assert mpc.planner.plain is problem.planner.plain
+    assert mpc.planner.library == problem.planner.library
+    import copy
+    other = copy.copy(problem.task)           # another task object
+    with pytest.raises(ValueError):
+        Planner(MultipleShooting(other, 5, 4 * plan.h, problem.ocp.substeps),
+                stages_of=problem.planner)
+
+
 def test_a_stop_mid_loop_is_recorded_in_the_log(block, tmp_path):
     """Ctrl-C (or SIGTERM / SIGHUP, which `lab mpc` turns into it) during the closed loop: the
     exception reaches the caller, and the MCAP is closed with a /mpc/stopped record saying
