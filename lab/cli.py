@@ -367,20 +367,22 @@ def cmd_mpc(args) -> int:
 
 @contextmanager
 def _stop_signals_raise():
-    """SIGTERM and SIGHUP stop the command as Ctrl-C does (KeyboardInterrupt, so every
-    ``finally`` runs and the log records the stop); yields the list the signal's name goes to."""
+    """Ctrl-C, SIGTERM and SIGHUP stop the command with KeyboardInterrupt, so every
+    ``finally`` runs and the log records the stop — never in the middle of an MCAP write
+    (lab.stop_signals); yields the list the signal's name goes to."""
     import signal
+
+    from lab import stop_signals
     got: list[str] = []
 
     def stop(signum, frame):
         got.append(signal.Signals(signum).name)
         raise KeyboardInterrupt(got[-1])
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    previous = stop_signals.install(stop)
     try:
         yield got
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        stop_signals.restore(previous)
 
 
 def cmd_sweep(args) -> int:

@@ -45,6 +45,8 @@ from typing import Any, BinaryIO, Callable, Mapping, Sequence
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
+from lab.stop_signals import held
+
 _TIME = {"type": "object", "title": "time",
          "properties": {"sec": {"type": "integer", "minimum": 0},
                         "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
@@ -248,6 +250,8 @@ class Recorder:
         self.chunk_size = int(chunk_size)
         self.flush_every = flush_every
         self.fsync = fsync
+        # every write holds the lock inside stop_signals.held(): an e-stop handler that fires
+        # mid-write (and logs) runs after the write instead of waiting on the lock forever
         self._lock = threading.Lock()
         self._schema_defs: dict[str, dict[str, Any]] = dict(SCHEMAS)
         self._schemas: dict[str, int] = {}
@@ -284,7 +288,7 @@ class Recorder:
     def _add(self, topic: str, data: bytes, t: int, schema) -> None:
         """Append one message; ``schema``: a JSON schema's name, or the foxglove-sdk
         ``get_schema`` of a protobuf message (used when the topic's channel is new)."""
-        with self._lock:
+        with held(), self._lock:
             if self._closed:
                 self._check_open()
             ch = self._channels.get(topic)
@@ -302,7 +306,7 @@ class Recorder:
 
     def register_schema(self, name: str, schema: Mapping[str, Any]) -> None:
         """Make a JSON schema available to :meth:`log` for this recorder."""
-        with self._lock:
+        with held(), self._lock:
             self._schema_defs[name] = dict(schema)
 
     # ------------------------------------------------------------ typed API
@@ -383,7 +387,7 @@ class Recorder:
         bad = {k: v for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)}
         if bad:
             raise TypeError(f"metadata {name!r}: keys and values must be str, got {bad}")
-        with self._lock:
+        with held(), self._lock:
             self._check_open()
             self._w.add_metadata(name, dict(data))
             self._fh.flush()
@@ -391,7 +395,7 @@ class Recorder:
     def add_attachment(self, name: str, media_type: str, data: bytes,
                        t_ns: int | None = None) -> None:
         t = self._time_ns() if t_ns is None else int(t_ns)
-        with self._lock:
+        with held(), self._lock:
             self._check_open()
             self._w.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type,
                                    data=bytes(data))
@@ -400,13 +404,13 @@ class Recorder:
     # ------------------------------------------------------------ lifecycle
     def flush(self) -> None:
         """Close the current chunk and push it to the OS."""
-        with self._lock:
+        with held(), self._lock:
             if not self._closed:
                 self._flush_locked()
 
     def close(self) -> None:
         """Finish the file (summary, footer).  Idempotent."""
-        with self._lock:
+        with held(), self._lock:
             if self._closed:
                 return
             self._flush_locked()

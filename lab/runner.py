@@ -13,10 +13,8 @@ import dataclasses
 import json
 import signal
 import sys
-import threading
 import time
 import traceback
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -27,7 +25,7 @@ import yaml
 
 from calibration import friction
 from drivers.faults import DriveFault, EmergencyStop
-from lab import metrics, plan_cache, preflight
+from lab import metrics, plan_cache, preflight, stop_signals
 from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.objects import object_spec
@@ -123,8 +121,7 @@ class Runner:
         self.calibration: friction.FrictionCalibration | None = None
         self.rng = np.random.default_rng(protocol.seed)
         self.rate_hz = protocol.controller.rate_hz
-        self._stop_signal = self._held = None       # see run(): stop signals
-        self._holding = False
+        self._stop_signal = None                    # see run(): stop signals
 
     # ------------------------------------------------------------------ the whole procedure
     def run(self) -> RunSummary:
@@ -164,47 +161,21 @@ class Runner:
                 if self.rig is not None:
                     self.rig.close()
             finally:
-                for signum, handler in previous.items():
-                    signal.signal(signum, handler)
+                stop_signals.restore(previous)
                 s.write(self.run_dir / "summary.json")
         return s
 
-    #: signals that stop a run through the e-stop sequence: Ctrl-C, kill, a closed terminal
-    STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
-
     def _catch_stop_signals(self) -> dict:
-        """Install the e-stop handler for STOP_SIGNALS (main thread only); the old handlers."""
-        self._stop_signal = self._held = None
-        if threading.current_thread() is not threading.main_thread():
-            return {}
-        previous = {}
-        for name in self.STOP_SIGNALS:
-            signum = getattr(signal, name, None)
-            if signum is not None:
-                previous[signum] = signal.signal(signum, self._on_stop_signal)
-        return previous
-
-    @contextmanager
-    def _signals_held(self, deliver: bool = True):
-        """Stop signals wait while an MCAP file opens or closes, then take effect (unless
-        ``deliver`` is false: the file closes because the run is already stopping)."""
-        outer = self._holding
-        self._holding = True
-        try:
-            yield
-        finally:
-            self._holding = outer
-        if deliver and not outer and self._held is not None:
-            signum, self._held = self._held, None
-            self._on_stop_signal(signum, None)
+        """Install the e-stop handler for the stop signals (Ctrl-C, kill, a closed terminal;
+        main thread only); the old handlers.
+        It waits while an MCAP file opens, writes or closes (lab.stop_signals.held)."""
+        self._stop_signal = None
+        return stop_signals.install(self._on_stop_signal)
 
     def _on_stop_signal(self, signum, frame) -> None:
         """E-stop: the safe sequence (damping, then drives off) at once — or, inside a bus
         operation, as soon as it ends, which then raises EmergencyStop itself; otherwise
         EmergencyStop is raised here, wherever the procedure is (planning, operator prompt)."""
-        if self._holding:
-            self._held = self._held or signum
-            return
         if self._stop_signal is not None:
             return                                    # the stop is under way
         name = self._stop_signal = signal.Signals(signum).name
@@ -222,7 +193,7 @@ class Runner:
     def stop_signal(self) -> str | None:
         """The name of the signal that stopped the run, if one did."""
         sig = self._stop_signal
-        return sig if sig in self.STOP_SIGNALS else None
+        return sig if sig in stop_signals.STOP_SIGNALS else None
 
     # ------------------------------------------------------------------ steps
     def step_friction(self, cfg) -> None:
@@ -353,7 +324,7 @@ class Runner:
             r = self.runner
             rig = r.rig
             try:
-                with r._signals_held():      # a stop signal waits until the file is consistent
+                with stop_signals.held():    # a stop signal waits until the file is consistent
                     self.rec = Recorder(self.path, time_ns=rig.clock.now_ns)
                     self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
                     self.rec.add_attachment("protocol.yaml", "application/yaml",
@@ -376,7 +347,7 @@ class Runner:
 
         def __exit__(self, exc_type, exc, tb):
             rig = self.runner.rig
-            with self.runner._signals_held(deliver=exc is None):
+            with stop_signals.held(deliver=exc is None):
                 if exc is not None and not isinstance(exc, (DriveFault, RunAborted)):
                     try:             # a crash: the safe sequence now, while this file records it
                         rig.estop(f"{type(exc).__name__}: {exc}")

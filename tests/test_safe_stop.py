@@ -14,7 +14,8 @@ import yaml
 
 from drivers.faults import EmergencyStop
 from lab import protocol as P
-from lab.recorder import read_recording
+from lab import stop_signals
+from lab.recorder import Recorder, read_recording
 from lab.runner import Runner
 
 
@@ -148,3 +149,65 @@ def test_signal_during_execute_is_an_estop(tmp_path, repo, sig, code, moving):
             proc.communicate()
         for d in set(runs.iterdir()) - before:
             shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.mark.timeout(30)
+def test_a_stop_signal_inside_an_mcap_write_acts_after_the_write(tmp_path):
+    """The signal arrives while the main thread is inside a recorder write (its lock held, the
+    message half added) — during a run the arm's 3D scene and the block pose are written
+    between bus cycles.  The e-stop handler logs, as the bus's safe sequence does, and raises.
+    It must run after the write, with the lock free: called inside it, it waited on the lock
+    forever (SIGTERM while moving: no exit in 120 s), and its exception would cut the write."""
+    rec = Recorder(tmp_path / "stop.mcap")
+    order = []
+
+    class Stopped(Exception):
+        pass
+
+    def on_stop(signum, frame):
+        order.append("handler")
+        rec.log_event("estop", signal.Signals(signum).name, 2)
+        raise Stopped
+
+    previous = stop_signals.install(on_stop, ("SIGTERM",))
+    try:
+        sink_add = rec._sink.add
+
+        def add_then_signal(*args):
+            sink_add(*args)
+            if not order:
+                order.append("write")
+                signal.getsignal(signal.SIGTERM)(signal.SIGTERM, None)   # the handler, here
+        rec._sink.add = add_then_signal
+        with pytest.raises(Stopped):
+            rec.log_event("trajectory_start", "moving", 1)
+    finally:
+        stop_signals.restore(previous)
+    rec.close()
+    assert order == ["write", "handler"]
+    got = read_recording(tmp_path / "stop.mcap")
+    assert got.complete
+    events = [(m["kind"], m["message"]) for t, _, m in got.messages if t == "/events"]
+    assert events[-2:] == [("trajectory_start", "moving"), ("estop", "SIGTERM")]
+
+
+def test_stop_signals_held_nest_and_can_be_dropped():
+    """Inside nested sections the signal waits for the outermost one; a section that ends
+    because the command is stopping anyway drops what it kept."""
+    got = []
+    previous = stop_signals.install(lambda signum, frame: got.append(signum), ("SIGHUP",))
+    try:
+        handler = signal.getsignal(signal.SIGHUP)
+        with stop_signals.held():
+            with stop_signals.held():
+                handler(signal.SIGHUP, None)
+                handler(signal.SIGHUP, None)              # the same signal again: kept once
+            assert got == []
+        assert got == [signal.SIGHUP]
+        with stop_signals.held(deliver=False):
+            handler(signal.SIGHUP, None)
+        assert got == [signal.SIGHUP]
+        handler(signal.SIGHUP, None)                      # outside any section: at once
+        assert got == [signal.SIGHUP, signal.SIGHUP]
+    finally:
+        stop_signals.restore(previous)
