@@ -497,9 +497,10 @@ def cmd_run(args) -> int:
     _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")
     try:
         summary = runner.run()
-    except EmergencyStop as exc:
-        _eprint(f"E-STOP: {exc}. Everything recorded until now is in {runner.run_dir}")
+    except (EmergencyStop, KeyboardInterrupt) as exc:     # the latter: a solver's interrupt
         sig = runner.stop_signal
+        why = str(exc) if isinstance(exc, EmergencyStop) else f"{sig or 'Ctrl-C'} ({exc})"
+        _eprint(f"E-STOP: {why}. Everything recorded until now is in {runner.run_dir}")
         return 128 + signal.Signals[sig].value if sig else EXIT_ESTOP
     except (DriveFault, RunAborted) as exc:
         _eprint(f"stopped: {exc}\nrecorded so far: {runner.run_dir}")
@@ -643,13 +644,19 @@ def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = _warning
     t0 = time.perf_counter()
     try:
-        code = args.func(args)
+        # every command stops on Ctrl-C, SIGTERM (a job scheduler's time limit) or SIGHUP with
+        # its `finally`s run — files closed, a Dask cluster shut down; `lab run` and `lab mpc`
+        # put their own e-stop handling inside
+        with _stop_signals_raise() as stopped:
+            code = args.func(args)
     except (ConfigError, PlanError) as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        _eprint("interrupted")
-        return EXIT_ESTOP
+        import signal
+        name = stopped[-1] if stopped else "SIGINT"
+        _eprint(f"stopped by {name}")
+        return 128 + signal.Signals[name].value
     _eprint(f"done in {time.perf_counter() - t0:.1f} s")
     return code
 

@@ -148,8 +148,8 @@ class Runner:
         except RunAborted as exc:
             s.status, s.message = "aborted", str(exc)
             raise
-        except KeyboardInterrupt:
-            s.status, s.message = "estop", "Ctrl-C"
+        except KeyboardInterrupt:          # Ctrl-C, or a stop signal a solver reported back
+            s.status, s.message = "estop", self._stop_signal or "Ctrl-C"
             raise
         except BaseException as exc:
             s.status, s.message = "crashed", f"{type(exc).__name__}: {exc}"

@@ -208,6 +208,9 @@ class Planner:
         out = solver(**args)
         dt = time.perf_counter() - t0
         stats = solver.stats()
+        if stats["return_status"] in INTERRUPTED:
+            raise SolveInterrupted(f"the NLP solver stopped with {stats['return_status']} "
+                                   f"after {stats['iter_count']} iterations")
         return SolveResult(
             x=np.asarray(out["x"], float).ravel(), lam_x=np.asarray(out["lam_x"], float).ravel(),
             lam_g=np.asarray(out["lam_g"], float).ravel(), success=bool(stats["success"]),
@@ -216,6 +219,19 @@ class Planner:
             history=[{"relax": relax, "status": str(stats["return_status"]),
                       "iterations": int(stats["iter_count"]), "time_s": dt,
                       "eval_s": _evaluation_time(stats)}])
+
+
+#: return statuses of a solve that an exception raised inside it ended: CasADi catches what
+#: a Python signal handler raises while IPOPT (or fatrop) runs — Ctrl-C, SIGTERM, an e-stop —
+#: and reports it as this status instead of letting it through
+INTERRUPTED = ("NonIpopt_Exception_Thrown",)
+
+
+class SolveInterrupted(KeyboardInterrupt):
+    """The solve was interrupted (a stop signal while the NLP solver ran).  Raised instead of
+    returning a failed solve, so the stop is not lost: the planner would otherwise go on to its
+    next attempt and a run on to its motion.  A KeyboardInterrupt, so every caller's stop
+    handling applies."""
 
 
 def _evaluation_time(stats: dict) -> float:

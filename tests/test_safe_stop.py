@@ -7,6 +7,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -211,3 +212,56 @@ def test_stop_signals_held_nest_and_can_be_dropped():
         assert got == [signal.SIGHUP, signal.SIGHUP]
     finally:
         stop_signals.restore(previous)
+
+
+def test_a_stop_signal_ends_any_command_with_its_exit_code(monkeypatch, capsys):
+    """A command without an e-stop of its own (`lab plan`, `lab sim`, `lab sweep`) stopped
+    by SIGTERM (a job scheduler's time limit), SIGHUP or Ctrl-C: its ``finally`` blocks run
+    and it exits 128 + N, naming the signal; the previous handlers are back afterwards."""
+    from lab import cli
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
+    for name, code in (("SIGTERM", 143), ("SIGHUP", 129), ("SIGINT", 130)):
+        cleaned = []
+
+        def interrupted_plan(args, name=name, cleaned=cleaned):
+            signum = getattr(signal, name)
+            try:
+                signal.getsignal(signum)(signum, None)       # the signal, mid-command
+            finally:
+                cleaned.append(name)
+            return 0
+        monkeypatch.setattr(cli, "cmd_plan", interrupted_plan)
+        assert cli.main(["plan", "protocols/exp2.yaml"]) == code
+        assert cleaned == [name]
+        err = capsys.readouterr().err
+        assert f"stopped by {name}" in err and "Traceback" not in err
+        assert {s: signal.getsignal(s) for s in before} == before
+
+
+def test_a_stop_signal_while_ipopt_runs_ends_the_planning(repo):
+    """CasADi catches what a signal handler raises while IPOPT runs and reports it as a failed
+    solve (NonIpopt_Exception_Thrown): the planner then went on to its next guess, and `lab run`
+    SIGTERMed while planning planned on and moved the arm through all its repetitions.  The
+    solve now raises SolveInterrupted (a KeyboardInterrupt) and the planning ends there."""
+    from planners.problem import PlanningProblem
+    from planners.solve import SolveInterrupted
+    proto = P.load(repo / "protocols" / "exp2.yaml")
+    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    got = []
+
+    def on_stop(signum, frame):
+        got.append(signum)
+        raise KeyboardInterrupt("SIGTERM")
+    previous = stop_signals.install(on_stop, ("SIGTERM",))
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))   # while IPOPT runs
+    try:
+        t0 = time.monotonic()
+        timer.start()
+        with pytest.raises(KeyboardInterrupt) as stop:     # a cold exp2 plan takes ≈ 20 s
+            problem.plan(seed=0)
+        assert time.monotonic() - t0 < 10.0
+    finally:
+        timer.cancel()
+        stop_signals.restore(previous)
+    assert got == [signal.SIGTERM]
+    assert isinstance(stop.value, SolveInterrupted) or "SIGTERM" in str(stop.value)
