@@ -110,14 +110,12 @@ SOLVERS: dict[str, SolveFn] = {"ipopt_branch": ipopt_branch, "ipopt_warm": ipopt
                                "sqp_rti": sqp_rti, "sqp_rti_gn": sqp_rti_gn}
 
 
-def budgeted(planner: S.Planner, max_iter: int, branch_rounds: int | None = None
-             ) -> S.Planner:
-    """The same transcription and compiled stage functions with an iteration cap per solve
-    (and, given, a cap on the contact-mode rounds of a branch re-solve): a shallow copy whose
-    IPOPT instances are rebuilt (no code generation, no compile)."""
+def budgeted(planner: S.Planner, settings: S.SolverSettings) -> S.Planner:
+    """The same transcription and compiled stage functions with other solver settings (the
+    online iteration cap and contact-mode rounds): a shallow copy whose IPOPT instances are
+    rebuilt (no code generation, no compile)."""
     out = copy.copy(planner)
-    out.settings = replace(planner.settings, max_iter=int(max_iter),
-                           branch_rounds=int(branch_rounds or planner.settings.branch_rounds))
+    out.settings = settings
     out._solvers = {}
     return out
 
@@ -275,14 +273,14 @@ class MpcController:
         self.short = N < pr.ocp.N
         if self.short and st.shrinking:
             raise ValueError("a shrinking horizon runs on the full horizon's stages")
+        offline = pr.planner.settings
+        online = replace(offline, max_iter=int(st.max_iter),
+                         branch_rounds=int(st.branch_rounds or offline.branch_rounds))
         if self.short:        # its own transcription; the same stage functions (compiled C)
             ocp = MultipleShooting(self.task, N, (N - 1) * self.h_task, pr.ocp.substeps)
-            self.planner = S.Planner(ocp, replace(
-                pr.planner.settings, max_iter=st.max_iter,
-                branch_rounds=st.branch_rounds or pr.planner.settings.branch_rounds),
-                log=lambda *_: None, stages_of=pr.planner)
+            self.planner = S.Planner(ocp, online, log=lambda *_: None, stages_of=pr.planner)
         else:
-            self.planner = budgeted(pr.planner, st.max_iter, st.branch_rounds)
+            self.planner = budgeted(pr.planner, online)
         self.ocp = self.planner.ocp
         self.N = N
         self.ngs, self.ngt = len(self.ocp.stage_rows.names), len(self.ocp.terminal_rows.names)

@@ -222,8 +222,9 @@ class Planner:
 
 
 #: return statuses of a solve that an exception raised inside it ended: CasADi catches what
-#: a Python signal handler raises while IPOPT (or fatrop) runs — Ctrl-C, SIGTERM, an e-stop —
-#: and reports it as this status instead of letting it through
+#: a Python signal handler raises while IPOPT runs — Ctrl-C, SIGTERM, an e-stop — and reports
+#: it as this status instead of letting it through (fatrop's and the SQP's QP statuses for
+#: the same case are not known)
 INTERRUPTED = ("NonIpopt_Exception_Thrown",)
 
 

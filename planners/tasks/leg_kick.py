@@ -32,8 +32,9 @@ from planners.tasks.planar_common import Goal, layout
 
 #: rolling without slip: a force through the centre accelerates a solid ball as 7m/5 (5.26),
 #: planners.objects.ball.effective_mass's number.  Not that function: it computes m/(5/7),
-#: which rounds differently in the generated code, and from seed 0 IPOPT then finds no
-#: feasible leg plan (tests/test_planar.py, measured 2026-12-15) — the plan is that fragile
+#: which rounds differently in the generated code, and from the guess the protocol planned
+#: then (seed 0, before its solver.seed_offset) IPOPT found no feasible leg plan
+#: (tests/test_planar.py, measured 2026-12-15) — the plan is that fragile; not re-tried since
 ROLLING_MASS_FACTOR = 7.0 / 5.0
 
 
