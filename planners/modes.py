@@ -178,6 +178,25 @@ def switches(prs: list[Pair], zero: np.ndarray, x, g, lam_x, lam_g) -> list[int]
     return out
 
 
+def leaving(prs: list[Pair], zero: np.ndarray, x, g) -> list[int]:
+    """One-sided pairs whose *free* factor sits at zero at the last iterate of a branch solve
+    that found its NLP infeasible: the mode asks for the other branch there.
+
+    IPOPT ends an infeasible solve at a point of least constraint violation; a pair whose free
+    factor that point pushed to its bound cannot be met on the held side — e.g. a sliding
+    velocity held at zero at a stage where the warm start's object cannot have stopped yet
+    (a Coulomb pair (6.3) of the NMPC's window past T: the held velocity is violated and the
+    free slack sits at 0; bench/RESULTS.md, issue 11).  Flipping those pairs and solving
+    again is the same active-set step over modes as :func:`switches`, from the other side.
+    """
+    out = []
+    for i, (p, s) in enumerate(zip(prs, _scales(prs, x, g))):
+        if zero[i] < 0:
+            continue
+        if _value(p.factors[1 - zero[i]], x, g) <= BIACTIVE * s[1 - zero[i]]:
+            out.append(i)
+    return out
+
 
 def branch_multipliers(prs: list[Pair], zero: np.ndarray, x, g, lam_x, lam_g):
     """Multipliers for the branch NLP from those of the relaxed MPCC at (x, g).

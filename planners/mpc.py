@@ -394,18 +394,40 @@ class MpcController:
         sig = np.asarray(self.ocp.signal_fn(z, p), float).ravel()
         return sig[[self.ocp.signal_names.index(n) for n in names]]
 
-    def consistent(self, z0: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """Stage 0 with the predicted object moved, if needed, so that no gap is negative
-        against the *measured* arm (the tool cannot be inside the object: where the arm is
-        says where the face is at least), by Gauss–Newton on the violated gaps over the free
-        object coordinates; and with its contact forces zero where every gap is open (the
-        mode of a stage with a fixed state follows its gap, so the branch NLP is feasible)."""
+    def consistent(self, Z: np.ndarray, p: np.ndarray) -> None:
+        """The guess's first stages (``Z``, in place) made consistent with the *measured* arm
+        at stage 0, over the free object coordinates of the prediction (no object feedback:
+        where the arm is says where the object is at least):
+
+        - no gap is negative: the tool cannot be inside the object (Gauss–Newton on the
+          violated gaps over the object's position);
+        - every gap open: no contact force at stage 0 (the mode of a stage with a fixed state
+          follows its gap), and a force predicted there, which the arm has not reached yet
+          (it lags the prediction), moves to stage 1 instead of being lost;
+        - a touching gap that closes with no force at stage 0: the object moves at least as
+          fast as the tool along it (:meth:`_moving_with_the_tool`)."""
         L, gaps = self.L, tuple(self.task.gap_signals)
         if not gaps:
-            return z0
+            return
+        lam = L.slice("lam")
+        z = self._outside(Z[0], p, gaps)
+        phi = self._signals(z, p, gaps)
+        if np.all(phi > 1e-6):
+            lost = np.maximum(z[lam], 0.0)
+            z[lam] = 0.0
+            if self.N > 1 and np.any(lost > CONTACT_THRESHOLD):
+                Z[1, lam] += lost
+        elif np.all(z[lam] <= CONTACT_THRESHOLD):
+            z = self._moving_with_the_tool(z, p, gaps, phi <= 1e-6)
+        Z[0] = z
+
+    def _outside(self, z: np.ndarray, p: np.ndarray, gaps) -> np.ndarray:
+        """``z`` with the object moved by Gauss–Newton over its free coordinates so that no
+        gap is negative."""
+        L = self.L
         qs = L.slice("q").start
         free = [qs + i for i in self.free_object_coordinates()]
-        z = np.array(z0, float)
+        z = np.array(z, float)
         for _ in range(5):
             phi = self._signals(z, p, gaps)
             bad = phi < 0.0
@@ -418,8 +440,41 @@ class MpcController:
                 J[:, c] = ((self._signals(z + d, p, gaps) - self._signals(z - d, p, gaps))
                            / 2e-6)[bad]
             z[free] += np.linalg.lstsq(J, -phi[bad], rcond=None)[0]
-        if np.all(self._signals(z, p, gaps) > 1e-6):
-            z[L.slice("lam")] = 0.0
+        return z
+
+    def _closing_speeds(self, z: np.ndarray, p: np.ndarray, gaps) -> np.ndarray:
+        """dφ/dt = ∇_q φ · q̇ of each gap at z (a central difference along q̇; 0 where the
+        layout's velocities are not the coordinates' rates)."""
+        L = self.L
+        if L.nq != L.nv:
+            return np.zeros(len(gaps))
+        qs, vs = L.slice("q").start, L.slice("v").start
+        d = np.zeros(L.nz)
+        d[qs:qs + L.nq] = 1e-6 * z[vs:vs + L.nv]
+        return (self._signals(z + d, p, gaps) - self._signals(z - d, p, gaps)) / 2e-6
+
+    def _moving_with_the_tool(self, z: np.ndarray, p: np.ndarray, gaps, touching) -> np.ndarray:
+        """Stage 0 with the predicted object's velocity moved, if needed, so that no touching
+        gap closes (dφ/dt ≥ 0) against the measured arm when no force is predicted over the
+        first interval: the arm at the face and moving into it says the object moves at least
+        that fast — it was pushed harder than predicted.  Without it the window starts in a
+        collision that only an impulse at stage 0 could resolve, which its mode holds at zero:
+        an infeasible branch NLP (bench/RESULTS.md, issue 11).  One least-squares step over the
+        free object velocities (dφ/dt is linear in them)."""
+        L = self.L
+        vs = L.slice("v").start
+        free = [vs + i for i in self.free_object_coordinates()]
+        rate = self._closing_speeds(z, p, gaps)
+        bad = touching & (rate < 0.0)
+        if not bad.any() or not free:
+            return z
+        J = np.empty((int(bad.sum()), len(free)))
+        for c, i in enumerate(free):
+            d = np.zeros(L.nz)
+            d[i] = 1.0
+            J[:, c] = (self._closing_speeds(z + d, p, gaps) - rate)[bad]
+        z = np.array(z, float)
+        z[free] += np.linalg.lstsq(J, -rate[bad], rcond=None)[0]
         return z
 
     def decided_rows(self, z0: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -532,15 +587,7 @@ class MpcController:
         x_init[:nr] = q_meas
         x_init[L.nq:L.nq + nr] = v_meas
         guess.Z[0, L.slice("q").start:L.slice("v").stop] = x_init
-        lam = L.slice("lam")
-        before = guess.Z[0, lam].copy()
-        guess.Z[0] = self.consistent(guess.Z[0], self._pvec(self.target, h))
-        # a contact predicted now whose gap the measured arm has not closed yet (the arm lags
-        # the prediction): its force moves to the next stage instead of being lost — with λ_0
-        # held at 0 by the open gap, the branch NLP would not strike at all (φλ = 0, (4.2))
-        lost = np.maximum(before - guess.Z[0, lam], 0.0)
-        if self.N > 1 and np.any(lost > CONTACT_THRESHOLD):
-            guess.Z[1, lam] += lost
+        self.consistent(guess.Z, self._pvec(self.target, h))
         x_init = L.state(guess.Z[0]).copy()
         # final conditions
         p_prev = self._pvec(self.target, prev.h)

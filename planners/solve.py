@@ -226,6 +226,8 @@ class Planner:
 #: it as this status instead of letting it through (fatrop's and the SQP's QP statuses for
 #: the same case are not known)
 INTERRUPTED = ("NonIpopt_Exception_Thrown",)
+#: IPOPT's statuses of an NLP it found infeasible (its last iterate least infeasible)
+INFEASIBLE = ("Infeasible_Problem_Detected",)
 
 
 class SolveInterrupted(KeyboardInterrupt):
@@ -342,8 +344,12 @@ def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
     the first stage that its measured, fixed state alone decides).
 
     Solve the branch NLP of the mode at ``x0``; where the answer is biactive and not strongly
-    stationary, flip those pairs and solve again, up to ``branch_rounds`` times.  Success means
-    a strongly stationary point of the MPCC with every product exactly zero.
+    stationary, flip those pairs and solve again, up to ``branch_rounds`` times.  A round whose
+    branch is infeasible flips the pairs its last iterate leaves on the other side
+    (planners.modes.leaving) and solves again from that iterate.  No mode is solved twice.
+    Success means a point of the MPCC with every product exactly zero that is stationary on
+    its branch and strongly stationary but for pairs whose flip leads back to a mode already
+    solved.
     """
     ocp, prs = planner.ocp, planner.pairs
     x, lx, lg = np.asarray(x0, float), lam_x0, lam_g0
@@ -351,7 +357,7 @@ def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
     zero = M.modes_at(prs, x, g0)
     lx, lg = M.branch_multipliers(prs, zero, x, g0, lx, lg)
     lbg0, ubg0 = ocp.constraint_bounds(0.0)
-    total_it, total_t, hist, r = 0, 0.0, [], None
+    total_it, total_t, hist, r, visited = 0, 0.0, [], None, {zero.tobytes()}
     for round_ in range(planner.settings.branch_rounds):
         blx, bux, blg, bug = M.branch_bounds(prs, zero, lbx, ubx, lbg0, ubg0)
         if free_rows is not None:
@@ -360,18 +366,28 @@ def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
                           lbg=blg, ubg=bug, start="branch", method=method)
         total_it += r.iterations
         total_t += r.solve_time_s
-        flips = (M.switches(prs, zero, r.x, ocp.constraint_values(r.x, p), r.lam_x, r.lam_g)
-                 if r.success else [])
+        g = ocp.constraint_values(r.x, p)
+        flips = (M.switches(prs, zero, r.x, g, r.lam_x, r.lam_g) if r.success else
+                 M.leaving(prs, zero, r.x, g) if r.return_status in INFEASIBLE else [])
+        nxt = zero.copy()
+        nxt[flips] = 1 - nxt[flips]
+        # a mode solved before is not solved again: a biactive pair whose two branches each
+        # send the solve to the other, both ending at this point (seen on the NMPC's window
+        # past T: an object that stops exactly at a stage)
+        again = bool(flips) and nxt.tobytes() in visited
         step = {"relax": 0.0, "branch": round_, "status": r.return_status,
                 "iterations": r.iterations, "time_s": r.solve_time_s, "switched": len(flips),
-                "eval_s": r.history[-1]["eval_s"]}
+                "eval_s": r.history[-1]["eval_s"], "revisits": again}
         hist.append(step)
         if on_step:
             on_step(step)
-        if not r.success or not flips:
+        if not flips or again:
             break
-        zero[flips] = 1 - zero[flips]
-        x, lx, lg = r.x, r.lam_x, r.lam_g
+        zero = nxt
+        visited.add(zero.tobytes())
+        x = r.x
+        if r.success:    # an infeasible round's multipliers belong to its restoration phase
+            lx, lg = r.lam_x, r.lam_g
     else:
         r = replace(r, success=False, return_status="mode_switches_exhausted")
     return replace(r, iterations=total_it, solve_time_s=total_t, history=hist)

@@ -43,6 +43,34 @@ def test_biactive_point_that_is_not_strongly_stationary_switches():
     assert M.switches(prs, np.array([1]), x, g, lam_x, lam_g) == []
 
 
+def test_an_infeasible_branch_flips_the_pair_its_last_iterate_leaves():
+    """A block at v₀ = 0.02 m/s under Coulomb friction for one step (6.3): v₁ = v₀ − h (F_s − s)/m
+    with 0 ≤ v₁ ⟂ s ≥ 0 (s = F_s − F_f).  Held on the sliding side (s = 0) it would end at
+    v₁ < 0: infeasible; IPOPT's least-infeasible point has v₁ at its bound 0 — the free factor
+    leaves — and the at-rest branch (v₁ = 0, s = F_s − m v₀/h ≥ 0) is the solution."""
+    v0, h, m, F_s = 0.02, 0.04, 1.4, 1.79
+    x = ca.MX.sym("x", 2)                    # v₁, s
+    g = ca.vertcat(x[0] - v0 + h * (F_s - x[1]) / m, x[0] * x[1])
+    prs = [M.Pair("friction", 1, (M.Factor("x", 0), M.Factor("x", 1)))]
+    solver = ca.nlpsol("slide", "ipopt", {"x": x, "f": x[1] ** 2, "g": g},
+                       {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"})
+
+    def solve(zero):
+        lbx, ubx, lbg, ubg = M.branch_bounds(prs, np.array([zero]), [0, 0], [10, 10],
+                                             [0, -np.inf], [0, 0])
+        out = solver(x0=[0.01, 0.0], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        xs = np.asarray(out["x"]).ravel()
+        return solver.stats()["return_status"], xs, np.asarray(out["g"]).ravel()
+
+    status, xs, gs = solve(zero=1)                          # sliding: s held at 0
+    assert status == "Infeasible_Problem_Detected"
+    assert M.leaving(prs, np.array([1]), xs, gs) == [0]
+    status, xs, gs = solve(zero=0)                          # at rest: v₁ held at 0
+    assert status == "Solve_Succeeded"
+    np.testing.assert_allclose(xs, [0.0, F_s - m * v0 / h], atol=1e-7)
+    assert M.leaving(prs, np.array([0]), xs, gs) == []      # s > 0: strictly complementary
+
+
 def test_modes_compare_factors_relative_to_their_scale():
     prs = [M.Pair("gap_force", k, (M.Factor("g", k), M.Factor("x", k))) for k in range(3)]
     phi = np.array([0.30, 1e-9, 0.0])               # metres

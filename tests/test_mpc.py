@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from planners.mpc import MpcController, MpcSettings, Window, reaim, sample, shift
+from planners.plan import CONTACT_THRESHOLD
 from planners.solve import SolveResult
 
 REPO = Path(__file__).resolve().parent.parent
@@ -83,6 +84,15 @@ def block(protocol_plans):
     proto, problem = protocol_plans.problem("exp2")
     plan = plan_file.load(REPO / "tests" / "data" / "exp2_v1.plan.json")
     return proto, problem, plan
+
+
+@pytest.fixture(scope="module")
+def block_plan(block):
+    """The exp2 plan re-solved from tests/data's, with its multipliers (CIO_1)."""
+    proto, problem, plan0 = block
+    plan = problem.plan(warm=plan0)
+    assert plan.usable
+    return plan
 
 
 class FakeSolver:
@@ -222,6 +232,37 @@ def test_initial_state_is_the_measured_arm_and_the_predicted_object(block):
     np.testing.assert_allclose(x_lo, x_hi)                        # S_1 z_1 fixed
     np.testing.assert_allclose(x_lo[:nr], q)                      # measured arm
     np.testing.assert_allclose(x_lo[nr:L.nq], plan.q_obj[0], atol=1e-12)   # predicted object
+
+
+def test_an_arm_pushing_into_the_predicted_face_moves_the_predicted_object(block):
+    """Stage 0 against the measured arm (MpcController.consistent): the tool at the face and
+    moving into it with no force predicted there means the object was pushed harder than
+    predicted — its velocity along the normal becomes at least the tool's (dφ/dt ≥ 0).  exp2
+    one stage after its first strike (tool and block moving together at 0.106 m/s), with the
+    block predicted at rest: the prediction gets the plan's velocity back; with a force at
+    stage 0 (a strike now, its impulse moves the block) it is left alone."""
+    proto, problem, plan = block
+    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=12))
+    L, nr = problem.task.layout, problem.task.nr
+    vs, lam = L.slice("v").start, L.slice("lam")
+    obj_v = slice(vs + nr, vs + L.nv)
+    Z0 = problem.stages_from_plan(plan)
+    k = int(mpc.contact_stages(Z0)[0]) + 1
+    p = mpc.parameters(plan.h)
+    gaps = tuple(problem.task.gap_signals)
+    assert abs(mpc._signals(Z0[k], p, gaps)[0]) < 1e-6           # touching, no force
+    assert np.all(Z0[k, lam] <= CONTACT_THRESHOLD) and np.linalg.norm(Z0[k, obj_v]) > 0.1
+    slow = Z0[k:k + 2].copy()
+    slow[0, obj_v] = 0.0
+    assert mpc._closing_speeds(slow[0], p, gaps)[0] < -0.05      # the tool closes on it
+    struck = slow.copy()
+    struck[0, lam] = 5.0
+    mpc.consistent(struck, p)
+    np.testing.assert_array_equal(struck[0, obj_v], 0.0)          # a force acts: left alone
+    mpc.consistent(slow, p)
+    assert mpc._closing_speeds(slow[0], p, gaps)[0] == pytest.approx(0.0, abs=1e-6)
+    np.testing.assert_allclose(slow[0, obj_v], Z0[k, obj_v], atol=2e-3)   # the plan's again
+    np.testing.assert_allclose(slow[0, :vs + nr], Z0[k, :vs + nr], atol=1e-8)   # positions, arm
 
 
 def test_object_pose_at_start_moves_the_predicted_object(block):
@@ -372,13 +413,12 @@ def test_sample_holds_torque_and_interpolates_states(block):
 
 # ------------------------------------------------------------------------------ closed loop (slow)
 @pytest.mark.slow
-def test_nmpc_closed_loop_block_displaced(block):
+def test_nmpc_closed_loop_block_displaced(block, block_plan):
     """exp2, block displaced 2 cm after planning: NMPC + PD (IPOPT branch re-solves, simulated
     clock) ends inside the window; compared with the open loop + PD on the same world."""
     from lab import mpc as lab_mpc
-    proto, problem, plan0 = block
-    plan = problem.plan(warm=plan0)                 # with multipliers (CIO_1)
-    assert plan.usable
+    proto, problem, _ = block
+    plan = block_plan
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, max_iter=200,
                   disturbance="displaced")
     pr = replace(proto, mpc=cfg)
@@ -600,7 +640,7 @@ def test_nmpc_lands_the_ball_under_a_known_10ms_sensing_delay(protocol_plans):
 
 
 @pytest.mark.slow
-def test_nmpc_lands_the_displaced_block_nearer_than_the_open_loop(block):
+def test_nmpc_lands_the_displaced_block_nearer_than_the_open_loop(block, block_plan):
     """exp2, block displaced 2 cm (seed 1: along −x, so the planned strikes would hit 1.8 cm
     off the face's centre line): NMPC + PD with the protocol's gains (mpc.kp/kd: the open
     loop's) re-plans from the measured start pose, lands inside the window and nearer the
@@ -608,8 +648,8 @@ def test_nmpc_lands_the_displaced_block_nearer_than_the_open_loop(block):
     ended 0.126 m off, outside, against 0.030 now and the open loop's 0.075; bench/RESULTS.md,
     issue 11)."""
     from lab import mpc as lab_mpc
-    proto, problem, plan0 = block
-    plan = problem.plan(warm=plan0)                 # with multipliers (CIO_1)
+    proto, problem, _ = block
+    plan = block_plan
     assert proto.mpc.kp == proto.mpc.open_loop_kp and proto.mpc.kd == proto.mpc.open_loop_kd
     pr = replace(proto, mpc=replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0,
                                     disturbance="displaced"))
@@ -640,16 +680,40 @@ def test_a_short_window_ending_before_T_drops_the_tasks_terminal_rows(block):
     assert not terminal & set(seen.last["free_rows"].tolist())
 
 
+def test_a_window_past_T_lets_the_predicted_block_stop_inside_it(block, block_plan):
+    """A 12-stage window that reaches past T: the block the controller predicts (no object
+    feedback) still slides, and its warm start's contact mode says "at rest" one stage before
+    the block can stop there (the plan's inputs of its last stage) — an infeasible branch NLP
+    at every step past T, each one falling back to the shift (10 of 10 along the plan's own
+    states before the fix, bench/RESULTS.md, issue 11).  The branch solve flips the friction
+    pair that infeasible round leaves (planners.modes.leaving) and solves again; and where the
+    predicted block stops exactly at a stage, its biactive pair's two branches send the solve
+    to each other (mode_switches_exhausted at every step past T, until no mode is solved twice):
+    every step past T is accepted."""
+    proto, problem, _ = block
+    plan, N = block_plan, 12
+    mpc = MpcController(problem, plan, MpcSettings(horizon_stages=N, budget_s=10.0))
+    nr = problem.task.nr
+    past_T = []
+    for k in range(plan.N - 1):
+        r = mpc.step(k * plan.h, plan.q[k][:nr], plan.v[k][:nr])
+        if r.t + (N - 1) * plan.h > plan.horizon + 1e-9:
+            past_T.append(r)
+    assert len(past_T) >= 8
+    assert all(r.accepted for r in past_T), [(round(r.t, 3), r.status) for r in past_T
+                                            if not r.accepted]
+
+
 @pytest.mark.slow
-def test_a_12_stage_window_lands_the_block_nearer_than_the_open_loop(block):
+def test_a_12_stage_window_lands_the_block_nearer_than_the_open_loop(block, block_plan):
     """exp2 undisturbed on a 12-stage window (IPOPT branch re-solves, simulated clock): inside
     the window and nearer the plan's outcome than the open loop + PD on the same world
     (bench/RESULTS.md, issue 11: 0.011 against 0.040 m; before the short window's entering
     stages took the plan's inputs, almost no 12-stage block solve converged and the block
     ended 0.30 m off)."""
     from lab import mpc as lab_mpc
-    proto, problem, plan0 = block
-    plan = problem.plan(warm=plan0)
+    proto, problem, _ = block
+    plan = block_plan
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, horizon_stages=12,
                   solver="ipopt_branch", disturbance="none")
     pr = replace(proto, mpc=cfg)
