@@ -9,7 +9,9 @@ at every sampling instant t_k:
    stage is repeated where the shift runs past the end ("add z_{N+1} = z_N", Algorithm 5.1);
 2. the initial boundary condition S_1 z_1 is set from the *measured robot joint states*; the
    object's state is the one the shifted solution predicts (no object or force feedback: the
-   push is faster than the controller can react, §5.4); a contact predicted at t_k whose
+   push is faster than the controller can react, §5.4), made consistent with the measured
+   arm (:meth:`MpcController.consistent`): the tool is never inside it, a measured arm
+   pushing into its face moves it at least as fast, and a contact predicted at t_k whose
    gap the measured arm leaves open (φλ = 0, (4.2), with φ_0 fixed) moves to the next stage;
 3. the final boundary conditions: before the contact, the task's targets are advanced by one
    step of the predicted final state ("advancing the previous condition with a single step",
