@@ -14,27 +14,44 @@ tree to run (this one, or an older revision's worktree), for side-by-side counts
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 
 
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be ≥ 1, got {value}")
+    return value
+
+
 def main(argv=None) -> int:
+    from planners.mpc import SOLVERS, MpcController, MpcSettings
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--protocol", default="protocols/exp2.yaml")
     ap.add_argument("--plan", required=True, help="offline plan with multipliers (lab plan)")
-    ap.add_argument("--horizon-stages", type=int, default=None)
-    ap.add_argument("--max-iter", type=int, default=50)
-    ap.add_argument("--solver", default="ipopt_branch")
+    ap.add_argument("--horizon-stages", type=_positive, default=None)
+    ap.add_argument("--max-iter", type=_positive, default=50)
+    ap.add_argument("--solver", default="ipopt_branch", choices=sorted(SOLVERS))
     args = ap.parse_args(argv)
 
-    from lab import protocol as P
-    from planners import plan as plan_file
-    from planners.mpc import MpcController, MpcSettings
+    from lab import preflight
+    from planners.plan import PlanError
     from planners.problem import PlanningProblem
+    from planners.schema import ConfigError
 
-    proto = P.load(args.protocol)
-    plan = plan_file.load(args.plan)
-    problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+    try:                      # what lab mpc checks: the protocol, and a solved plan that fits it
+        proto = preflight.protocol(args.protocol)
+        problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
+        plan = preflight.plan(args.plan, proto, problem.robot)
+        if args.horizon_stages is not None and not 3 <= args.horizon_stages <= plan.N:
+            raise ConfigError("--horizon-stages", "value",
+                              f"between 3 and the plan's N = {plan.N}, got {args.horizon_stages}")
+    except (ConfigError, PlanError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     mpc = MpcController(problem, plan, MpcSettings(
         horizon_stages=args.horizon_stages, max_iter=args.max_iter, solver=args.solver,
         budget_s=float("inf")))
@@ -60,4 +77,11 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from lab import stop_signals
+    try:                        # Ctrl-C, SIGTERM, SIGHUP: nothing moves or is written, said so
+        with stop_signals.raising() as stopped:
+            code = main()
+    except KeyboardInterrupt:
+        name, code = stop_signals.stopped_by(stopped)
+        print(f"stopped by {name}", file=sys.stderr)
+    raise SystemExit(code)

@@ -7,10 +7,10 @@ import math
 import sys
 import time
 import warnings
-from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
+from lab import stop_signals
 from planners.constants import REPO
 from planners.plan import PlanError
 from planners.schema import ConfigError
@@ -339,14 +339,13 @@ def cmd_mpc(args) -> int:
             return EXIT_FAILED
     _eprint(f"closed loop {proto.name}: {cfg.mode}, disturbance {cfg.disturbance} …")
     try:
-        with _stdout_to_stderr(), _stop_signals_raise() as stopped:
+        with _stdout_to_stderr(), stop_signals.raising() as stopped:
             out = lab_mpc.run(proto, problem, plan, seed=args.seed, mcap=mcap)
     except KeyboardInterrupt:
-        import signal
-        name = stopped[0] if stopped else "SIGINT"
+        name, code = stop_signals.stopped_by(stopped)
         _eprint(f"stopped by {name}; " + (f"the log so far, with the stop: {mcap}"
                                            if mcap.is_file() else "before the loop started"))
-        return 128 + signal.Signals[name].value
+        return code
     doc = {"protocol": proto.name, **out.summary(), "mcap": str(mcap)}
     if args.json:
         print(_json(doc))
@@ -363,26 +362,6 @@ def cmd_mpc(args) -> int:
                   f"{doc['fallbacks']} fallbacks; L2 torque {doc['l2_torque']:.2f}")
         print(f"  log: {mcap}")
     return 0 if out.success else EXIT_FAILED
-
-
-@contextmanager
-def _stop_signals_raise():
-    """Ctrl-C, SIGTERM and SIGHUP stop the command with KeyboardInterrupt, so every
-    ``finally`` runs and the log records the stop — never in the middle of an MCAP write
-    (lab.stop_signals); yields the list the signal's name goes to."""
-    import signal
-
-    from lab import stop_signals
-    got: list[str] = []
-
-    def stop(signum, frame):
-        got.append(signal.Signals(signum).name)
-        raise KeyboardInterrupt(got[-1])
-    previous = stop_signals.install(stop)
-    try:
-        yield got
-    finally:
-        stop_signals.restore(previous)
 
 
 def cmd_sweep(args) -> int:
@@ -647,16 +626,15 @@ def main(argv: list[str] | None = None) -> int:
         # every command stops on Ctrl-C, SIGTERM (a job scheduler's time limit) or SIGHUP with
         # its `finally`s run — files closed, a Dask cluster shut down; `lab run` and `lab mpc`
         # put their own e-stop handling inside
-        with _stop_signals_raise() as stopped:
+        with stop_signals.raising() as stopped:
             code = args.func(args)
     except (ConfigError, PlanError) as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        import signal
-        name = stopped[-1] if stopped else "SIGINT"
+        name, code = stop_signals.stopped_by(stopped)
         _eprint(f"stopped by {name}")
-        return 128 + signal.Signals[name].value
+        return code
     _eprint(f"done in {time.perf_counter() - t0:.1f} s")
     return code
 

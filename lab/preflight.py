@@ -64,10 +64,8 @@ def plan(path: str | Path, proto: Protocol, model=None) -> Plan:
 
 
 def _same_task(p: Plan, proto: Protocol, src: str) -> None:
-    kind = p.task.get("type")
-    if kind != proto.task.type:
-        raise PlanError(src, "task.type", f"plan is for task {kind!r}, the protocol's is "
-                        f"{proto.task.type!r}")
+    from lab.sim import check_task_type
+    check_task_type(p, proto.task, src, required=True)
     if abs(p.horizon - proto.task.horizon * p.time_scale) > 1e-6 * max(1.0, proto.task.horizon):
         raise PlanError(src, "arrays.t", f"plan lasts {p.horizon:g} s, the protocol's "
                         f"task.horizon is {proto.task.horizon:g} s")

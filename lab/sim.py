@@ -129,6 +129,15 @@ class SimOutcome:
 
 
 # ------------------------------------------------------------------------------ running
+def check_task_type(plan: Plan, task, source: str = "<plan>", required: bool = False) -> None:
+    """Refuse a plan made for another task type; one that names none (a cio-plan/1 file of the
+    block push) is taken as the protocol's unless ``required``."""
+    kind = plan.task.get("type")
+    if (kind is not None or required) and kind != task.type:
+        raise PlanError(source, "task.type", f"plan is for task {kind!r}, the protocol's is "
+                        f"{task.type!r}")
+
+
 def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) -> None:
     """Refuse a plan that must not move the arm, or that belongs to another set-up: not solved,
     other joints, start or horizon, torques, velocities or positions beyond the robot model's
@@ -139,6 +148,7 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     if not plan.usable:
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
+    check_task_type(plan, task, source)
     if tuple(plan.joint_names) != tuple(robot_cfg.actuated_joints):
         raise PlanError(source, "joint_names", f"plan is for joints {list(plan.joint_names)}, the "
                         f"protocol's robot has {list(robot_cfg.actuated_joints)}")

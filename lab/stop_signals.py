@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import signal
 import threading
+from contextlib import contextmanager
 from typing import Callable
 
 #: the signals that stop a command: Ctrl-C, kill, a closed terminal
@@ -84,3 +85,27 @@ class held:
                 for handler, signum in kept:
                     handler(signum, None)
         return False
+
+
+@contextmanager
+def raising():
+    """``with raising() as stopped:`` — Ctrl-C, SIGTERM and SIGHUP stop the block with
+    KeyboardInterrupt, so every ``finally`` runs and a log records the stop (never in the middle
+    of an MCAP write: :func:`held`); the signals' names go to ``stopped``."""
+    got: list[str] = []
+
+    def stop(signum, frame):
+        got.append(signal.Signals(signum).name)
+        raise KeyboardInterrupt(got[-1])
+    previous = install(stop)
+    try:
+        yield got
+    finally:
+        restore(previous)
+
+
+def stopped_by(names: list[str]) -> tuple[str, int]:
+    """(the first stop signal's name, the exit code 128 + N); SIGINT when none was caught (a
+    KeyboardInterrupt raised by Ctrl-C itself, or by a solver that reported a stop)."""
+    name = names[0] if names else "SIGINT"
+    return name, 128 + signal.Signals[name].value

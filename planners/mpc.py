@@ -132,6 +132,18 @@ def ca_dense(m) -> np.ndarray:
     return np.asarray(ca.DM(m).full(), float)
 
 
+def central_columns(f: Callable[[np.ndarray], np.ndarray], z: np.ndarray, cols,
+                    step: float = 1e-6) -> np.ndarray:
+    """∂f/∂z[cols] by central differences (f: a few signals of one stage vector)."""
+    out = []
+    for i in cols:
+        d = np.zeros(len(z))
+        d[i] = step
+        out.append((np.asarray(f(z + d), float) - np.asarray(f(z - d), float)).ravel()
+                   / (2 * step))
+    return np.column_stack(out) if out else np.zeros((np.size(f(z)), 0))
+
+
 # ------------------------------------------------------------------------------ shifting
 def _interp_rows(A: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Rows of A (n, m) at fractional indices s, linear between rows, clamped at the ends."""
@@ -375,11 +387,7 @@ class MpcController:
             r = pose - self._final_signals(z, p)
             if np.max(np.abs(r)) < 1e-9:
                 break
-            J = np.empty((len(r), len(free)))
-            for c, i in enumerate(free):         # central differences: a few signals only
-                d = np.zeros(L.nz)
-                d[qs + i] = 1e-6
-                J[:, c] = (self._final_signals(z + d, p) - self._final_signals(z - d, p)) / 2e-6
+            J = central_columns(lambda zz: self._final_signals(zz, p), z, [qs + i for i in free])
             z[[qs + i for i in free]] += np.linalg.lstsq(J, r, rcond=None)[0]
         delta = z[qs + nr:qs + L.nq] - self.window.Z[0, qs + nr:qs + L.nq]
         self.window.Z[:, qs + nr:qs + L.nq] += delta
@@ -435,12 +443,7 @@ class MpcController:
             bad = phi < 0.0
             if not bad.any() or not free:
                 break
-            J = np.empty((int(bad.sum()), len(free)))
-            for c, i in enumerate(free):
-                d = np.zeros(L.nz)
-                d[i] = 1e-6
-                J[:, c] = ((self._signals(z + d, p, gaps) - self._signals(z - d, p, gaps))
-                           / 2e-6)[bad]
+            J = central_columns(lambda zz: self._signals(zz, p, gaps), z, free)[bad]
             z[free] += np.linalg.lstsq(J, -phi[bad], rcond=None)[0]
         return z
 
@@ -470,11 +473,8 @@ class MpcController:
         bad = touching & (rate < 0.0)
         if not bad.any() or not free:
             return z
-        J = np.empty((int(bad.sum()), len(free)))
-        for c, i in enumerate(free):
-            d = np.zeros(L.nz)
-            d[i] = 1.0
-            J[:, c] = (self._closing_speeds(z + d, p, gaps) - rate)[bad]
+        # dφ/dt is linear in the velocities: a unit step differentiates it exactly
+        J = central_columns(lambda zz: self._closing_speeds(zz, p, gaps), z, free, 1.0)[bad]
         z = np.array(z, float)
         z[free] += np.linalg.lstsq(J, -rate[bad], rcond=None)[0]
         return z

@@ -366,9 +366,11 @@ def branch_solve(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0,
                           lbg=blg, ubg=bug, start="branch", method=method)
         total_it += r.iterations
         total_t += r.solve_time_s
-        g = ocp.constraint_values(r.x, p)
-        flips = (M.switches(prs, zero, r.x, g, r.lam_x, r.lam_g) if r.success else
-                 M.leaving(prs, zero, r.x, g) if r.return_status in INFEASIBLE else [])
+        flips = []
+        if r.success or r.return_status in INFEASIBLE:
+            g = ocp.constraint_values(r.x, p)
+            flips = (M.switches(prs, zero, r.x, g, r.lam_x, r.lam_g) if r.success else
+                     M.leaving(prs, zero, r.x, g))
         nxt = zero.copy()
         nxt[flips] = 1 - nxt[flips]
         # a mode solved before is not solved again: a biactive pair whose two branches each

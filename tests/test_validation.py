@@ -247,6 +247,7 @@ PLAN_CASES = [
     (_plan_edit(["arrays", "t"], lambda a: np.linspace(0, 3.0, N_STAGES).tolist()), "arrays.t",
      "task.horizon"),
     (_plan_edit(["joint_names"], ["a", "b", "c", "d", "e"]), "joint_names", "protocol's robot"),
+    (_plan_edit(["task", "type"], "push_ball"), "task.type", "protocol's is 'push_block'"),
 ]
 
 
