@@ -20,7 +20,7 @@ from typing import Any
 from lab.config import ControllerConfig, MpcConfig, RigConfig, SimConfig
 from lab.procedure import Step, parse_steps
 from planners.config import REPO, RobotConfig, SolverConfig
-from planners.schema import ConfigError, parse, to_dict
+from planners.schema import ConfigError, option, parse, to_dict
 from planners.tasks import TASK_CONFIGS
 from planners.textfile import load_yaml
 
@@ -36,18 +36,22 @@ DEFAULT_CALIBRATION = "data/calibration/friction.yaml"
 
 @dataclass(frozen=True)
 class Protocol:
-    name: str
+    name: str = option(doc="the experiment's name, also its run folder's: 1–64 letters, digits, "
+                           "'.', '_' or '-', starting with a letter or digit")
     robot: RobotConfig | None          # None: the task brings its own model (OWN_ROBOT)
     task: Any
     solver: SolverConfig
-    description: str = ""
+    description: str = option("", doc="free text about the experiment")
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     rig: RigConfig = field(default_factory=RigConfig)
     mpc: MpcConfig = field(default_factory=MpcConfig)
-    calibration: str = DEFAULT_CALIBRATION
+    calibration: str = option(DEFAULT_CALIBRATION,
+                              doc="the friction calibration file (a relative path is relative "
+                                  "to the repository)")
     steps: tuple[Step, ...] = ()
-    seed: int = 0
+    seed: int = option(0, lo=0, doc="seed of the run's random draws (the repetitions' "
+                                    "randomization, sweep samples)")
     path: Path | None = field(default=None, compare=False)
 
     def calibration_path(self) -> Path:
