@@ -6,6 +6,9 @@ count), stop (0x0000) and set-bias (0x0042).  Emission is lock-step by default
 (:meth:`AtiEmulator.emit`, e.g. as an :class:`~drivers.emulators.EmulatedRig`
 step callback) or free-running at ``rate_hz`` in its own thread.  Packet drops
 are injected by skipping rdt_sequence numbers.
+
+Bad arguments raise TypeError (not a number, or a bool) or ValueError (out of range,
+non-finite), naming the parameter.
 """
 
 from __future__ import annotations
@@ -17,19 +20,47 @@ from typing import Callable
 
 import numpy as np
 
-from .ati_netft import (CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP, FTCalibration, RdtRecord,
-                        pack_record, unpack_request)
+from .ati_netft import (_SEQ_MOD, _U16, CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP,
+                        FTCalibration, RdtRecord, _int_arg, _real_arg, _timeout_arg,
+                        _vector6_arg, pack_record, unpack_request)
+
+_SEQ_MAX = _SEQ_MOD - 1
 
 
 class AtiEmulator:
+    """:param wrench_source: callable -> the true wrench (6 values, N and N m).
+    :param noise_std: Gaussian noise std per axis (a number or 6), finite, >= 0.
+    :param sensor_bias: constant offset (6 finite values).
+    :param seed: noise seed, an integer >= 0.
+    :param port: UDP port to bind, 0..65535 (0: a free one).
+    :param rate_hz: free-running emission rate, finite and > 0 (None: lock-step).
+    :param first_rdt_sequence: 0..2**32-1.
+    """
+
     def __init__(self, wrench_source: Callable[[], np.ndarray], *,
                  noise_std: float | np.ndarray = 0.0, sensor_bias: np.ndarray | None = None,
                  seed: int = 0, calibration: FTCalibration = FTCalibration(),
                  host: str = "127.0.0.1", port: int = 0, rate_hz: float | None = None,
                  first_rdt_sequence: int = 1):
+        who = "AtiEmulator"
+        if not callable(wrench_source):
+            raise TypeError(f"{who}: wrench_source must be callable, got {wrench_source!r}")
+        noise = np.asarray(noise_std)
+        if noise.ndim == 0 and noise.dtype.kind in "iuf":
+            noise = np.full(6, noise, dtype=float)
+        self.noise_std = _vector6_arg(who, "noise_std", noise, nonnegative=True)
+        self.sensor_bias = (np.zeros(6) if sensor_bias is None
+                            else _vector6_arg(who, "sensor_bias", sensor_bias))
+        seed = _int_arg(who, "seed", seed, 0)
+        if not isinstance(calibration, FTCalibration):
+            raise TypeError(f"{who}: calibration must be an FTCalibration, got {calibration!r}")
+        if not isinstance(host, str) or not host:
+            raise TypeError(f"{who}: host must be a non-empty string, got {host!r}")
+        port = _int_arg(who, "port", port, 0, 65535)
+        if rate_hz is not None:
+            rate_hz = _real_arg(who, "rate_hz", rate_hz, gt=0.0)
+        first_rdt_sequence = _int_arg(who, "first_rdt_sequence", first_rdt_sequence, 0, _SEQ_MAX)
         self.wrench_source = wrench_source
-        self.noise_std = np.broadcast_to(np.asarray(noise_std, dtype=float), (6,)).copy()
-        self.sensor_bias = np.zeros(6) if sensor_bias is None else np.asarray(sensor_bias, float)
         self.calibration = calibration
         self.rate_hz = rate_hz
         self._rng = np.random.default_rng(seed)
@@ -45,7 +76,7 @@ class AtiEmulator:
         self._rdt_seq = first_rdt_sequence
         self._ft_seq = 0
         self._drop_next = 0
-        self.drop_every: int | None = None  # drop every n-th packet when set
+        self._drop_every: int | None = None
         self.commands: list[tuple[int, int]] = []
         self.sent = 0
         self.dropped = 0
@@ -65,34 +96,55 @@ class AtiEmulator:
     def streaming(self) -> bool:
         return self._streaming
 
+    @property
+    def drop_every(self) -> int | None:
+        """Drop every packet whose rdt_sequence is a multiple of this (>= 1); None: off."""
+        return self._drop_every
+
+    @drop_every.setter
+    def drop_every(self, n: int | None) -> None:
+        self._drop_every = None if n is None else _int_arg("AtiEmulator", "drop_every", n, 1)
+
     def drop_next(self, k: int = 1) -> None:
-        """Skip the next ``k`` rdt_sequence numbers (those packets are not sent)."""
+        """Skip the next ``k`` (>= 0) rdt_sequence numbers (those packets are not sent)."""
+        k = _int_arg("AtiEmulator.drop_next", "k", k, 0)
         with self._lock:
-            self._drop_next += int(k)
+            self._drop_next += k
 
     def restart(self, first_rdt_sequence: int = 1) -> None:
         """A sensor reboot as the client sees it: both sequences start over."""
+        seq = _int_arg("AtiEmulator.restart", "first_rdt_sequence", first_rdt_sequence, 0,
+                       _SEQ_MAX)
         with self._lock:
-            self._rdt_seq = int(first_rdt_sequence) % (1 << 32)
+            self._rdt_seq = seq
             self._ft_seq = 0
 
     def send_stray(self, rdt_sequence: int, wrench=(0.0,) * 6) -> None:
         """One record with an arbitrary rdt_sequence (a corrupted or foreign-stream
-        record), outside the emulator's own sequence."""
+        record), outside the emulator's own sequence (``rdt_sequence`` 0..2**32-1)."""
+        rdt_sequence = _int_arg("AtiEmulator.send_stray", "rdt_sequence", rdt_sequence, 0,
+                                _SEQ_MAX)
+        counts = self.calibration.to_counts(wrench)
         with self._lock:
             client = self._client
         if client is None:
             raise RuntimeError("no client has started streaming")
-        rec = RdtRecord(int(rdt_sequence), 0, 0, self.calibration.to_counts(wrench))
+        rec = RdtRecord(rdt_sequence, 0, 0, counts)
         self._sock.sendto(pack_record(rec), client)
 
     def wait_streaming(self, streaming: bool = True, timeout: float = 2.0) -> bool:
-        """Wait until a start (or stop) request has been processed."""
+        """Wait until a start (or stop) request has been processed (``timeout`` >= 0 s)."""
+        timeout = _timeout_arg("AtiEmulator.wait_streaming", timeout)
         with self._lock:
             return self._lock.wait_for(lambda: self._streaming == streaming, timeout)
 
     def wait_for_command(self, command: int, n: int = 1, timeout: float = 2.0) -> bool:
-        """Wait until ``n`` requests with ``command`` have been processed."""
+        """Wait until ``n`` (>= 1) requests with ``command`` (uint16) have been
+        processed (``timeout`` >= 0 s)."""
+        who = "AtiEmulator.wait_for_command"
+        command = _int_arg(who, "command", command, 0, _U16)
+        n = _int_arg(who, "n", n, 1)
+        timeout = _timeout_arg(who, timeout)
         with self._lock:
             return self._lock.wait_for(
                 lambda: sum(1 for c, _ in self.commands if c == command) >= n, timeout)
@@ -117,7 +169,8 @@ class AtiEmulator:
         return np.asarray(self.wrench_source(), dtype=float) + self.sensor_bias + noise
 
     def emit(self, n: int = 1) -> int:
-        """Produce ``n`` samples (if streaming); returns datagrams actually sent."""
+        """Produce ``n`` (>= 0) samples (if streaming); returns datagrams actually sent."""
+        n = _int_arg("AtiEmulator.emit", "n", n, 0)
         sent = 0
         for _ in range(n):
             with self._lock:
@@ -126,8 +179,8 @@ class AtiEmulator:
                 seq = self._rdt_seq
                 self._rdt_seq = (self._rdt_seq + 1) % (1 << 32)
                 self._ft_seq = (self._ft_seq + 1) % (1 << 32)
-                drop = self._drop_next > 0 or (self.drop_every is not None
-                                               and seq % self.drop_every == 0)
+                every = self._drop_every
+                drop = self._drop_next > 0 or (every is not None and seq % every == 0)
                 if self._drop_next > 0:
                     self._drop_next -= 1
                 w = self.reading() - self._tare
