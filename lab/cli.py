@@ -11,6 +11,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from lab import stop_signals
+from lab.plan_check import PlanNotReproduced
+from lab.stdio import stdout_to_stderr
 from planners.constants import REPO
 from planners.plan import PlanError
 from planners.schema import ConfigError
@@ -84,7 +86,7 @@ def _milliseconds(text: str) -> float:
 
 
 def cmd_plan(args) -> int:
-    from lab import preflight
+    from lab import plan_check, preflight
     from planners import plan as plan_file
     from planners.problem import PlanningProblem
 
@@ -105,14 +107,15 @@ def cmd_plan(args) -> int:
             f"{size['equalities']} equalities, {size['inequalities']} inequalities")
     bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
     try:
-        plan = problem.plan(seed=args.seed, warm=warm, on_step=bar)
+        plan = plan_check.plan(problem, proto, seed=args.seed, check=not args.no_check,
+                               robot_model=problem.robot, warm=warm, on_step=bar)
     finally:
         bar.close()
     plan.source["protocol_name"] = proto.name
     plan_file.save(plan, out)
     summary = {**plan.summary(), "plan_path": str(out)}
     iters = summary["iterations"] or 0
-    summary.update(solver=plan.solver.get("method"),
+    summary.update(check=plan.check, solver=plan.solver.get("method"),
                    cached_structure=plan.solver.get("cached_structure"),
                    timing={"build_s": summary["build_time_s"], "solve_s": summary["solve_time_s"],
                            "per_iteration_ms": 1e3 * summary["solve_time_s"] / max(iters, 1)})
@@ -132,6 +135,9 @@ def cmd_plan(args) -> int:
         print(f"  {'/'.join(plan.final_signals)} ends at ({final}), target ({target}) ± "
               f"{plan.window:.3g}: {'inside' if plan.within_target else 'OUTSIDE'} the window")
         print(f"  contact stages {summary['contact_stages']}, impulse {plan.impulse():.3f} N·s")
+        start = plan.check.get("start") or {}
+        print(f"  check: {plan_check.describe(plan)}; from start {start.get('attempt')} "
+              f"({start.get('kind')})")
         print("  residuals: " + ", ".join(f"{k} {v:.1e}" for k, v in r.items()
                                           if isinstance(v, (int, float))))
         print(f"  plan: {out}" + ("" if plan.usable else "  (NOT usable: it will not be run)"))
@@ -204,7 +210,7 @@ def cmd_sim(args) -> int:
         if args.no_restitution:
             _eprint("error: --no-restitution chooses how to plan; it cannot apply to --plan")
             return EXIT_BAD_INPUT
-        plan = preflight.plan(args.plan, proto, model)      # refused before any motion
+        plan = preflight.plan(args.plan, proto, model, args.no_check)  # before any motion
         source = str(args.plan)
     else:
         off = args.no_restitution
@@ -216,22 +222,23 @@ def cmd_sim(args) -> int:
         bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
         try:
             plan = sim.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
-                                     on_step=bar)
+                                     on_step=bar, check=not args.no_check)
         finally:
             bar.close()
         source = f"plan of {args.protocol}"
         if not plan.usable:
-            _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved': "
-                    "it is not run")
+            from lab.plan_check import describe
+            _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved' "
+                    f"({describe(plan)}): it is not run")
             return EXIT_FAILED
     head = {"protocol": proto.name, "task": proto.task.type, "plan": source,
-            "plan_status": plan.status}
+            "plan_status": plan.status, "plan_check": plan.check}
     if entry.forward_sim is not None:
         return _forward_sim(args, entry, proto, plan, head)
     _eprint(f"simulating {proto.name} in pybullet …")
     from lab.world import WorldError
     try:
-        with _stdout_to_stderr():               # pybullet's C code may print to fd 1
+        with stdout_to_stderr():               # pybullet's C code may print to fd 1
             out = sim.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
                                seed=args.seed, gui=args.gui, source=source, robot_model=model)
     except WorldError as exc:
@@ -282,28 +289,12 @@ def _forward_sim(args, entry, proto, plan, head: dict) -> int:
     return 0 if out.ok else EXIT_FAILED
 
 
-class _stdout_to_stderr:
-    """Send file descriptor 1 to stderr for a while, so that stdout carries only our JSON."""
-
-    def __enter__(self):
-        import os
-        sys.stdout.flush()
-        self._saved = os.dup(1)
-        os.dup2(2, 1)
-
-    def __exit__(self, *exc):
-        import os
-        sys.stdout.flush()
-        os.dup2(self._saved, 1)
-        os.close(self._saved)
-
-
 def cmd_mpc(args) -> int:
     """Algorithm 5.1 in closed loop with the pybullet world (lab.mpc): one JSON object."""
     from dataclasses import replace as _replace
 
     from lab import mpc as lab_mpc
-    from lab import plan_cache, preflight
+    from lab import plan_cache, plan_check, preflight
     from lab.objects import lab_task
     from planners.problem import PlanningProblem
 
@@ -326,20 +317,22 @@ def cmd_mpc(args) -> int:
     _out_path(mcap, "mpc", "--mcap")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
     if args.plan:
-        plan = preflight.plan(args.plan, proto, problem.robot)
+        plan = preflight.plan(args.plan, proto, problem.robot, args.no_check)
     else:
         def new_plan():
             _eprint(f"planning {proto.name} (offline, CIO_1) …")
-            return problem.plan(seed=args.seed)
+            return plan_check.plan(problem, proto, seed=args.seed, check=not args.no_check,
+                                   robot_model=problem.robot)
 
         key = plan_cache.key(proto.robot, proto.task, proto.solver, args.seed)
         plan, _ = plan_cache.solved(proto.name, key, new_plan)
         if not plan.usable:
-            _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved'")
+            _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved' "
+                    f"({plan_check.describe(plan)})")
             return EXIT_FAILED
     _eprint(f"closed loop {proto.name}: {cfg.mode}, disturbance {cfg.disturbance} …")
     try:
-        with _stdout_to_stderr(), stop_signals.raising() as stopped:
+        with stdout_to_stderr(), stop_signals.raising() as stopped:
             out = lab_mpc.run(proto, problem, plan, seed=args.seed, mcap=mcap)
     except KeyboardInterrupt:
         name, code = stop_signals.stopped_by(stopped)
@@ -376,7 +369,8 @@ def cmd_sweep(args) -> int:
         if value is not None and value < 1:
             raise ConfigError(flag, flag[2:], f"{value} < 1: expected a whole number ≥ 1")
     samples = args.samples or SP.DEFAULT_SAMPLES[args.mode]
-    sweep = W.prepare(proto, SP.SweepSpec(args.mode, samples, vary, proto.seed), args.plan)
+    sweep = W.prepare(proto, SP.SweepSpec(args.mode, samples, vary, proto.seed), args.plan,
+                      no_check=args.no_check)
     session = W.run(sweep, sweeps_dir=Path(args.sweeps_dir) if args.sweeps_dir else None,
                     resume=args.resume, scheduler=args.scheduler, workers=args.workers,
                     quiet=args.quiet or args.json)
@@ -472,7 +466,7 @@ def cmd_run(args) -> int:
         raise ConfigError("lab run", "--predict", f"{args.predict}: expected a whole number ≥ 0 "
                           "(0: use a matching predict sweep if one exists)")
     runner = Runner(proto, gui=args.gui, quiet=args.quiet,  # ... and robot, calibration: no folder yet
-                    predict=args.predict)
+                    predict=args.predict, no_check=args.no_check)
     _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")
     try:
         summary = runner.run()
@@ -506,6 +500,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--mcap", metavar="PATH", help="also write the plan as an MCAP for "
                                                   "Foxglove's 3D panel (README)")
+    p.add_argument("--no-check", action="store_true", help="skip the physics check inside "
+                   "planning (the plan says so; tracking it then needs --no-check too)")
     p.set_defaults(func=cmd_plan)
 
     f = sub.add_parser("friction-id", help="identify μ_s block–table by pull tests (§6.1)")
@@ -540,6 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plan without Newton's restitution law (the ablation of §6.2)")
     s.add_argument("--out", metavar="DIR", help="write the plan, the time series, the figures "
                    "and report.html into DIR (lab report DIR rebuilds them)")
+    s.add_argument("--no-check", action="store_true", help="track a plan whose physics "
+                   "check failed or was skipped (and plan without the check)")
     s.set_defaults(func=cmd_sim)
     r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
                        description="Reads only the MCAP files of each run folder; prints the "
@@ -576,6 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                     "instead of the measured wall time")
     m.add_argument("--plan", metavar="PATH", help="offline plan (default: plan or plan cache)")
     m.add_argument("--mcap", metavar="PATH", help="the run's log (default data/runs/mpc/...)")
+    m.add_argument("--no-check", action="store_true", help="track a plan whose physics "
+                   "check failed or was skipped (and plan without the check)")
     m.set_defaults(func=cmd_mpc)
 
     w = sub.add_parser("sweep", help="many plan + simulate runs on Dask: predicted error "
@@ -600,6 +600,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--sweeps-dir", metavar="DIR", help="where sweep folders go (data/sweeps)")
     w.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
+    w.add_argument("--no-check", action="store_true", help="track a plan whose physics "
+                   "check failed or was skipped (and plan without the check)")
     w.set_defaults(func=cmd_sweep)
 
     u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
@@ -610,6 +612,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--predict", type=int, default=0, metavar="N",
                    help="before the repetitions, predict their final error from N simulated "
                         "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")
+    u.add_argument("--no-check", action="store_true", help="track a plan whose physics "
+                   "check failed or was skipped (and plan without the check)")
     u.set_defaults(func=cmd_run)
     return ap
 
@@ -628,6 +632,9 @@ def main(argv: list[str] | None = None) -> int:
         # put their own e-stop handling inside
         with stop_signals.raising() as stopped:
             code = args.func(args)
+    except PlanNotReproduced as exc:      # a well-formed plan that is not one to track
+        _eprint(f"error: {exc}")
+        return EXIT_FAILED
     except (ConfigError, PlanError) as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT

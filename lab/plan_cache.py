@@ -34,14 +34,15 @@ def path(name: str, plan_key: str, cache_dir: Path | None = None) -> Path:
 
 
 def load(name: str, plan_key: str, cache_dir: Path | None = None):
-    """The cached usable plan, or None."""
+    """The cached usable plan that passed its physics check, or None."""
     p = path(name, plan_key, cache_dir)
     if not p.is_file():
         return None
     try:
-        return plan_file.load(p, require_usable=True)
+        plan = plan_file.load(p, require_usable=True)
     except plan_file.PlanError:
         return None
+    return plan if plan.reproduced else None
 
 
 def solved(name: str, plan_key: str, new_plan: Callable[[], "plan_file.Plan"], *,
@@ -49,7 +50,8 @@ def solved(name: str, plan_key: str, new_plan: Callable[[], "plan_file.Plan"], *
            cache_dir: Path | None = None) -> tuple["plan_file.Plan", bool]:
     """(plan, from_cache): the cached usable plan of ``plan_key`` — if ``check(plan, source)``
     (raising PlanError when the plan does not fit) accepts it — or ``new_plan()``, which is
-    cached when usable.  ``new_plan`` runs only on a miss (it may build the NLP)."""
+    cached when usable and reproduced (a plan made without the check is never cached).
+    ``new_plan`` runs only on a miss (it may build the NLP)."""
     cached = path(name, plan_key, cache_dir)
     if use_cache:
         plan = load(name, plan_key, cache_dir)
@@ -62,6 +64,6 @@ def solved(name: str, plan_key: str, new_plan: Callable[[], "plan_file.Plan"], *
                 pass
     plan = new_plan()
     plan.source["protocol_name"] = name
-    if plan.usable:
+    if plan.usable and plan.reproduced:
         plan_file.save(plan, cached)
     return plan, False

@@ -52,14 +52,20 @@ def calibrated_task(proto: Protocol):
     return cal, friction.calibrated_task(proto.task, cal, str(path))
 
 
-def plan(path: str | Path, proto: Protocol, model=None) -> Plan:
-    """A solved plan file that fits the protocol (see lab.sim.check_plan)."""
+def plan(path: str | Path, proto: Protocol, model=None, no_check: bool = False) -> Plan:
+    """A solved plan file that fits the protocol (see lab.sim.check_plan) and passed its
+    physics check (lab.plan_check; ``no_check``: the operator tracks it anyway)."""
+    from lab.plan_check import require_reproduced
     from lab.sim import check_plan
-    p = plan_file.load(path, require_usable=True)
+    p = plan_file.load(path)
+    if not p.converged:
+        raise PlanError(str(path), "status", f"plan is {p.status!r}, not 'solved': it must not "
+                        "be run")
     if proto.robot is None:                # a task with its own model: same task and horizon
         _same_task(p, proto, str(path))
-        return p
-    check_plan(p, proto.robot, proto.task, str(path), model)
+    else:
+        check_plan(p, proto.robot, proto.task, str(path), model)
+    require_reproduced(p, str(path), no_check)
     return p
 
 

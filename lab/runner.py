@@ -25,7 +25,7 @@ import yaml
 
 from calibration import friction
 from drivers.faults import DriveFault, EmergencyStop
-from lab import metrics, plan_cache, preflight, stop_signals
+from lab import metrics, plan_cache, plan_check, preflight, stop_signals
 from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.objects import object_spec
@@ -98,8 +98,10 @@ class Runner:
     def __init__(self, protocol: Protocol, *, runs_dir: Path | None = None,
                  ask: Callable[[str], str] = input, quiet: bool = False, gui: bool = False,
                  on_cycle: Callable[["Runner", str, int], None] | None = None,
-                 log: Callable[[str], None] | None = None, predict: int = 0):
+                 log: Callable[[str], None] | None = None, predict: int = 0,
+                 no_check: bool = False):
         self.proto = protocol
+        self.no_check = no_check              # plan without the physics check, and track anyway
         self.predict = predict                # rows of a predicted distribution (0: look one up)
         self.ask = ask
         self.quiet, self.gui = quiet, gui
@@ -218,7 +220,10 @@ class Runner:
             bar = _bar(len(self.proto.solver.schedule) * self.proto.solver.restarts, "planning",
                        self.quiet)
             try:
-                return problem.plan(seed=cfg.seed, on_step=lambda h: bar.update(1))
+                return plan_check.plan(problem, self.proto, seed=cfg.seed,
+                                       task_cfg=self.task_cfg, check=not self.no_check,
+                                       robot_model=self.robot_model,
+                                       on_step=lambda h: bar.update(1))
             finally:
                 bar.close()
 
@@ -231,8 +236,12 @@ class Runner:
         plan_file.save(plan, self.run_dir / "plan.plan.json")
         self.summary.plan = {**plan.summary(), "cache_key": key}
         if not plan.usable:
-            raise RunAborted(f"the plan is {plan.status!r} (residuals {plan.residuals}); "
-                             "nothing will be run")
+            raise RunAborted(f"the plan is {plan.status!r} (residuals {plan.residuals}; "
+                             f"{plan_check.describe(plan)}); nothing will be run")
+        try:
+            plan_check.require_reproduced(plan, "the run's plan", self.no_check)
+        except plan_check.PlanNotReproduced as exc:
+            raise RunAborted(str(exc)) from None
         self.plan = plan
         self.log(f"plan: {plan.status}, block to {np.round(plan.final_object_position, 3)} m, "
                  f"contact at stages {plan.contact_stages}")

@@ -145,7 +145,7 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     object refuses (the block: other links too near it).
     ``robot_cfg`` is the protocol's RobotConfig; ``model`` its RobotModel when already built."""
     from lab.objects import object_spec
-    if not plan.usable:
+    if not plan.converged:       # a plan that did not reproduce: lab.plan_check's gate decides
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
     check_task_type(plan, task, source)
@@ -292,13 +292,16 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
 
 # ------------------------------------------------------------------------------ with planning
 def plan_protocol(proto, *, seed: int = 0, restitution: bool | None = None,
-                  on_step=None) -> Plan:
-    """Plan a protocol's experiment (``restitution`` overrides task.restitution)."""
+                  on_step=None, check: bool = True) -> Plan:
+    """Plan a protocol's experiment (``restitution`` overrides task.restitution), with the
+    task's physics check inside planning (lab.plan_check) unless ``check`` is False."""
+    from lab import plan_check
     from planners.problem import PlanningProblem
 
     task = proto.task if restitution is None else replace(proto.task, restitution=restitution)
     problem = PlanningProblem(proto.robot, task, proto.solver, source=str(proto.path))
-    plan = problem.plan(seed=seed, on_step=on_step)
+    plan = plan_check.plan(problem, proto, seed=seed, task_cfg=task, check=check,
+                           robot_model=problem.robot, on_step=on_step)
     plan.source["protocol_name"] = proto.name
     return plan
 

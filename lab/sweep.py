@@ -81,8 +81,11 @@ def prediction_key(proto, task_cfg, spreads, plan_key: str) -> str:
 
 
 def prepare(proto, spec: SP.SweepSpec, plan_path: str | None = None, plan=None,
-            plan_key: str | None = None) -> Sweep:
-    """Check and fix the sweep (raises ConfigError / PlanError: exit 2, nothing created)."""
+            plan_key: str | None = None, no_check: bool = False) -> Sweep:
+    """Check and fix the sweep (raises ConfigError / PlanError: exit 2, nothing created; a
+    plan whose physics check did not pass: PlanNotReproduced, exit 1, unless ``no_check``).
+    Plans the sweep solves itself are always checked (lab.sweep_tasks.obtain_plan)."""
+    from lab.plan_check import require_reproduced
     from lab.sim import check_plan
 
     task = planned_task(proto)
@@ -93,8 +96,9 @@ def prepare(proto, spec: SP.SweepSpec, plan_path: str | None = None, plan=None,
         if spec.mode != "predict":
             raise ConfigError("--plan", "plan", "a fixed plan is for --mode predict only")
         if plan is None:
-            plan = plan_file.load(plan_path, require_usable=True)
+            plan = plan_file.load(plan_path)
         check_plan(plan, proto.robot, task, str(plan_path or "the run's plan"))
+        require_reproduced(plan, str(plan_path or "the run's plan"), no_check)
         text = plan_file.dumps(plan)
         if plan_key is None:                      # a plan file: known by its content
             plan_key = "file-" + SP.definition_hash({"plan": text})

@@ -18,7 +18,7 @@ import time
 import typing
 from dataclasses import asdict, dataclass, fields, replace
 
-from lab import plan_cache
+from lab import plan_cache, plan_check
 from lab.sim import Perturbation
 from planners import plan as plan_file
 from planners.schema import to_dict
@@ -157,7 +157,8 @@ def obtain_plan(proto, task_cfg, seed: int, key: str, cached_text: str | None = 
     solver_cfg = solver_cfg or proto.solver
     problem = planner(proto.robot, task_cfg, solver_cfg, str(proto.path))
     usable_warm = warm if warm is not None and warm.usable else None
-    plan = problem.plan(seed=seed, warm=usable_warm)
+    plan = plan_check.plan(problem, proto, seed=seed, task_cfg=task_cfg, warm=usable_warm,
+                           robot_model=robot_model(proto.robot))
     plan.source["protocol_name"] = proto.name
     plan.source["cache_key"] = key
     if plan.usable:
@@ -190,7 +191,8 @@ def multistart_row(proto, task_cfg, row: Row, perturbation: Perturbation):
     try:
         solver = replace(proto.solver, restarts=1)
         problem = planner(proto.robot, task_cfg, solver, str(proto.path))
-        plan = problem.plan(seed=row.seed)
+        plan = plan_check.plan(problem, proto, seed=row.seed, task_cfg=task_cfg,
+                               robot_model=robot_model(proto.robot))
         plan.source["protocol_name"] = proto.name
     except Exception as exc:
         return replace(row, status="error", message=f"{type(exc).__name__}: {exc}"[:500],

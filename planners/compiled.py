@@ -27,6 +27,12 @@ import casadi as ca
 from planners.atomic import atomic_path
 from planners.constants import REPO
 
+def enabled() -> bool:
+    """Compiled stage functions unless ``$CIO_COMPILE`` is 0 (then CasADi's own virtual
+    machine evaluates them: slower, and another optimum can come out — issue 22's variation)."""
+    return os.environ.get("CIO_COMPILE", "1").strip() not in ("0", "no", "false", "off")
+
+
 NAMES = ("sg", "sjac", "sl", "sgl", "sh", "tg", "tjac", "tl", "tgl", "th")
 #: libraries compiled by this process (a re-plan with a cached structure adds nothing here)
 COMPILED: list[Path] = []

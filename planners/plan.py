@@ -59,6 +59,11 @@ def package_version() -> str:
         return "0+unknown"
 
 
+#: the check of a plan made before checks existed, or with the check skipped
+UNCHECKED = {"passed": None, "skipped": True, "why": "not checked"}
+#: the status of a plan whose NLP solved but which did not reproduce in the task's check
+NOT_REPRODUCED = "not_reproduced"
+
 #: the stage arrays every plan has, in the file's "arrays" beside the task's own
 CORE_ARRAYS = ("t", "tau", "q", "v", "q_obj", "v_obj")
 
@@ -96,12 +101,17 @@ class Plan(plan_legacy.LegacyFields):
     final_signals: tuple[str, ...]          # the outcome: these signals at the last stage
     force_name: str                         # arrays[force_name] is λ (contact, impulse)
     gap_signals: tuple[str, ...]            # signals that stay ≥ 0
+    #: the task's own physics check of the plan, run by the planner (lab.plan_check):
+    #: ``passed`` True / False, or None when it was skipped (``lab plan --no-check``) or the
+    #: plan predates it; ``start``: which start of the planner the plan came from; the
+    #: check's numbers beside them
+    check: dict
 
     def __init__(self, t, tau, q, v, q_obj, v_obj, joint_names, object_coordinates,
                  arrays=None, status="unsolved", signals=None, solver=None, residuals=None,
                  task=None, source=None, target=(), window=0.0, time_scale=1.0, version=None,
                  warm_start=None, final_signals=(), force_name="lam", gap_signals=(),
-                 **old_fields):
+                 check=None, **old_fields):
         arrays, signals, final_signals, gap_signals = plan_legacy.stage_arrays(
             old_fields, arrays or {}, signals or {}, final_signals, gap_signals)
         self.t, self.tau, self.q, self.v, self.q_obj, self.v_obj = t, tau, q, v, q_obj, v_obj
@@ -114,10 +124,22 @@ class Plan(plan_legacy.LegacyFields):
         self.warm_start = warm_start or {}
         self.final_signals, self.force_name = tuple(final_signals), force_name
         self.gap_signals = tuple(gap_signals)
+        self.check = check if check is not None else dict(UNCHECKED)
+
+    @property
+    def reproduced(self) -> bool:
+        """The task's physics check ran on this plan and the plan reproduced in it."""
+        return self.check.get("passed") is True
+
+    @property
+    def converged(self) -> bool:
+        """The NLP solved inside the window (whether or not the plan then reproduced)."""
+        return self.status in ("solved", NOT_REPRODUCED)
 
     @property
     def usable(self) -> bool:
-        """Only a solved plan may move a robot."""
+        """Only a solved plan may move a robot (solved: converged, and reproduced when it
+        was checked)."""
         return self.status == "solved"
 
     @property
@@ -179,6 +201,7 @@ class Plan(plan_legacy.LegacyFields):
             "within_target": self.within_target,
             "contact_stages": self.contact_stages,
             "impulse_Ns": self.impulse(),
+            "check": plain(self.check),
         }
 
 
@@ -197,6 +220,7 @@ def dumps(plan: Plan) -> str:
                    **{k: np.asarray(v).tolist() for k, v in plan.arrays.items()}},
         "signals": {k: np.asarray(v).tolist() for k, v in plan.signals.items()},
         "warm_start": {k: np.asarray(v).tolist() for k, v in plan.warm_start.items()},
+        "check": plain(plan.check),
     }
     return json.dumps(doc, indent=1, allow_nan=True)
 
@@ -328,10 +352,21 @@ def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) 
                 time_scale=_number(doc, "time_scale", src, 1.0, 0.0, positive=True),
                 version=_field(doc, "version", str, src, default="0+unknown"),
                 warm_start={str(k): _array(v, src, f"warm_start.{k}", (None,))
-                            for k, v in warm.items()})
+                            for k, v in warm.items()},
+                check=_check_field(doc, src))
     if require_usable and not plan.usable:
         raise PlanError(src, "status", f"plan is {plan.status!r}, not 'solved': it must not be run")
     return plan
+
+
+def _check_field(doc: dict, src: str) -> dict:
+    """The plan's check record; ``passed`` must be true, false or null (a file without one
+    is unchecked)."""
+    check = _field(doc, "check", dict, src, default=dict(UNCHECKED))
+    passed = check.get("passed", "missing")
+    if not (passed is None or isinstance(passed, bool)):
+        raise PlanError(src, "check.passed", "expected true, false or null")
+    return check
 
 
 def plain(x):

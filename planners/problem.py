@@ -18,7 +18,7 @@ from planners import solve as S
 from planners.config import REPO, RobotConfig, SolverConfig  # noqa: F401  (re-exported)
 from planners.library import nearest
 from planners.ocp import MultipleShooting
-from planners.plan import Plan
+from planners.plan import NOT_REPRODUCED, Plan
 from planners.robot import RobotModel, RobotModelError
 from planners.schema import ConfigError, to_dict
 from planners.tasks import TASKS
@@ -158,8 +158,13 @@ class PlanningProblem:
 
     def plan(self, seed: int = 0, warm: Plan | None = None, hessian: str | None = None,
              on_step: Callable[[dict], None] | None = None, library: Iterable[Plan] = (),
-             **param_overrides) -> Plan:
+             check: Callable[[Plan], dict] | None = None, **param_overrides) -> Plan:
         """Solve; restart from fresh random guesses until success or the budget is spent.
+
+        ``check(plan) -> {"passed": bool, ...numbers}``: the task's physics check
+        (lab.plan_check), run on every converged attempt inside the window; an attempt that
+        fails it does not end the search, and a plan that only such attempts gave has status
+        ``not_reproduced``.  The plan's ``check`` holds the verdict and the start it came from.
 
         Without ``warm``, the nearest solved plan of ``library`` with this structure (in the
         NLP's parameters, planners.library) is the warm start, if there is one.
@@ -188,9 +193,15 @@ class PlanningProblem:
         for attempt in range(self.solver_cfg.restarts):
             if warm is not None and attempt == 0:
                 result = self._warm_attempt(warm, pvec, lbx, ubx, hessian, on_step)
+                start = {"attempt": attempt, "kind": "warm",
+                         "from": warm.source.get("path") or warm.source.get("protocol")}
             else:
                 x0 = self.task.initial_guess(N, T, rng, self.solver_cfg.noise, x_init).ravel()
                 result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
+                # the k-th draw of the guess generator seeded with seed + seed_offset
+                start = {"attempt": attempt, "kind": "guess",
+                         "seed": seed + self.solver_cfg.seed_offset,
+                         "draw": attempt - (warm is not None)}
             res = self._residuals(result.x, pvec, lbx, ubx)
             ok = result.success and self._usable(res, pvec)
             # another link nearer to the object than its margin: not a plan to run; re-plan
@@ -198,23 +209,38 @@ class PlanningProblem:
             ok = ok and not close
             miss = self._miss(result.x, pvec, values)
             lands = ok and miss <= self.solver_cfg.land_tolerance
+            candidate = self._plan_of(result, res, pvec, values)
+            # a converged NLP is a plan only if it reproduces in the task's own physics check
+            # (a forward simulation, pybullet tracking): another machine's BLAS or compiled
+            # code can lead the solve to another local optimum, which may not
+            verdict = (dict(check(candidate), start=start) if check is not None and ok
+                       and candidate.within_target else None)
+            passed = verdict is None or bool(verdict["passed"])
             attempts.append({"attempt": attempt, "success": bool(ok), "status": result.return_status,
                              "iterations": result.iterations, "solve_time_s": result.solve_time_s,
-                             "strategy": "warm" if warm is not None and attempt == 0 else "cold",
-                             "miss_m": miss, "links_too_close": close})
-            score = (ok, lands, -miss if ok else 0.0,
+                             "strategy": start["kind"] if start["kind"] == "warm" else "cold",
+                             "start": start, "miss_m": miss, "links_too_close": close,
+                             "check": None if verdict is None else _brief(verdict)})
+            score = (ok, passed, lands, -miss if ok else 0.0,
                      -sum(v for k, v in res.items() if k not in ("min_gap",)))
             if best is None or score > best[0]:
-                best = (score, result, res, ok, close)
-            if lands or time.perf_counter() - t0 > self.solver_cfg.time_budget_s:
+                best = (score, candidate, result, ok, close, verdict, start)
+            if (lands and passed) or time.perf_counter() - t0 > self.solver_cfg.time_budget_s:
                 break
-        _, result, res, ok, close = best
-        plan = self.to_plan(result.x, pvec, values)
-        plan.residuals = res
-        plan.warm_start = {"lam_x": result.lam_x, "lam_g": result.lam_g}
-        plan.status = "solved" if ok and plan.within_target else (
+        _, plan, result, ok, close, verdict, start = best
+        reproduced = verdict is None or bool(verdict["passed"])
+        plan.status = "solved" if ok and plan.within_target and reproduced else (
+            NOT_REPRODUCED if ok and plan.within_target else
             "outside_target" if ok else "link_collision" if close
             else _failure_word(result.return_status))
+        if verdict is not None:
+            plan.check = verdict
+        elif check is None:
+            plan.check = {"passed": None, "skipped": True, "why": "planned without the check "
+                          "(--no-check)", "start": start}
+        else:
+            plan.check = {"passed": None, "skipped": True, "why": f"not checked: {plan.status}",
+                          "start": start}
         plan.solver = {
             "status": result.return_status, "iterations": sum(a["iterations"] for a in attempts),
             "build_time_s": self.build_time_s, "solve_time_s": time.perf_counter() - t0,
@@ -225,6 +251,13 @@ class PlanningProblem:
             "method": self.solver_cfg.method, "cached_structure": self.planner.cached_structure,
             "variable_order": [b for b, _ in self.task.layout.blocks],
         }
+        return plan
+
+    def _plan_of(self, result, res, pvec, values) -> Plan:
+        plan = self.to_plan(result.x, pvec, values)
+        plan.residuals = res
+        plan.warm_start = {"lam_x": result.lam_x, "lam_g": result.lam_g}
+        plan.status = "solved"            # for the check; the loop's verdict replaces it
         return plan
 
     # -- conversions ---------------------------------------------------------------------------
@@ -265,6 +298,12 @@ class PlanningProblem:
                     "robot": None if self.robot_cfg is None else to_dict(self.robot_cfg)},
             target=tuple(values[n] for n in goal.target_params),
             window=values[goal.window_param])
+
+
+def _brief(verdict: dict) -> dict:
+    """What an attempt's record keeps of a check: the verdict and its scalar numbers."""
+    return {k: v for k, v in verdict.items()
+            if k != "start" and (isinstance(v, (bool, int, float, str)) or v is None)}
 
 
 def _failure_word(ipopt_status: str) -> str:

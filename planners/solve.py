@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from planners import modes as M
-from planners.compiled import compiled, stage_functions
+from planners.compiled import compiled, enabled as compiled_enabled, stage_functions
 from planners.config import DEFAULT_SCHEDULE, METHODS  # noqa: F401  (re-exported)
 from planners.ocp import MultipleShooting
 
@@ -96,7 +96,8 @@ class Planner:
         else:
             self.plain = stage_functions(ocp.stage_fn, ocp.terminal_fn)
             log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-            lib = compiled(self.plain, log=log) if settings.compile else None
+            lib = (compiled(self.plain, log=log) if settings.compile and compiled_enabled()
+                   else None)
             self.funcs = lib.functions if lib else self.plain
             self.library = lib.path if lib else None
             self.cached_structure = bool(lib) and not lib.compiled_now

@@ -34,10 +34,12 @@ class ProtocolPlans:
         return self._problems[name]
 
     def plan(self, name: str, seed: int = 0):
-        """(protocol, problem, plan) with the plan solved as `lab plan --seed` would."""
+        """(protocol, problem, plan) with the plan solved as `lab plan --seed` would: with
+        the task's physics check inside planning (lab.plan_check)."""
+        from lab import plan_check
         proto, problem = self.problem(name)
         if (name, seed) not in self._plans:
-            plan = problem.plan(seed=seed)
+            plan = plan_check.plan(problem, proto, seed=seed, robot_model=problem.robot)
             plan.source["protocol_name"] = proto.name
             self._plans[name, seed] = plan
         return proto, problem, self._plans[name, seed]

@@ -19,11 +19,14 @@ from planners.tasks.leg_kick import LegKick, LegKickConfig
 PROTOCOLS = Path(__file__).resolve().parent.parent / "protocols"
 
 
-def _plan(name, **task_changes):
-    """(plan, task config) of protocols/<name>.yaml, planned as `lab plan` does (seed 0)."""
+def _plan(name, check=True, **task_changes):
+    """(plan, task config) of protocols/<name>.yaml, planned as `lab plan` does (seed 0, with
+    the forward-simulation check inside planning unless ``check`` is False)."""
+    from lab import plan_check
     proto = load(PROTOCOLS / f"{name}.yaml")
     task_cfg = dataclasses.replace(proto.task, **task_changes)
-    plan = PlanningProblem(None, task_cfg, proto.solver, source=str(proto.path)).plan(seed=0)
+    problem = PlanningProblem(None, task_cfg, proto.solver, source=str(proto.path))
+    plan = plan_check.plan(problem, proto, seed=0, task_cfg=task_cfg, check=check)
     return plan, task_cfg
 
 
@@ -38,8 +41,10 @@ def _usable(plan, restitution=True):
 
 @pytest.fixture(scope="module")
 def finger_thesis_plan():
-    """§4.2's grid: N = 11, h = 0.2 s, one step per interval, the original CIO (4.5)."""
-    return _plan("finger_ellipse", stages=11, substeps=1, restitution=False)
+    """§4.2's grid: N = 11, h = 0.2 s, one step per interval, the original CIO (4.5).  Its one
+    Euler step per 0.2 s is no model of the finger's physics (protocols/finger_ellipse.yaml):
+    planned without the forward-simulation check, for the NLP's own physics."""
+    return _plan("finger_ellipse", check=False, stages=11, substeps=1, restitution=False)
 
 
 @pytest.fixture(scope="module")
@@ -209,10 +214,12 @@ def _check_outcome(out, plan, n_robot):
 
 @pytest.mark.slow
 def test_forward_sim_of_the_finger_plan(finger_plan):
-    """The protocol's plan (N = 41, 4 sub-steps, (4.19)): the simulated E3 ends within 0.05 rad
-    of the plan and stays within it all the way."""
+    """The protocol's plan (N = 41, 4 sub-steps, (4.19)), whichever start of the planner it
+    came from: its check passed inside planning, and the simulated E3 ends within 0.05 rad of
+    the plan and stays within it all the way."""
     plan, cfg = finger_plan
     _usable(plan)
+    assert plan.check["passed"] is True and plan.check["kind"] == "forward_sim"
     out = ps.simulate_finger(plan, cfg, seed=0)
     _check_outcome(out, plan, 2)
     assert abs(out.final_error[0]) <= ps.ANGLE_TOL
@@ -224,8 +231,9 @@ def test_forward_sim_of_the_finger_plan(finger_plan):
 def test_forward_sim_of_the_leg_plan(leg_plan):
     """The protocol's plan (the guess of solver.seed_offset): the simulated ball follows the
     planned roll within 1 cm all the way and ends inside the target window (issue 10), from
-    three draws of the sim's start noise."""
+    three draws of the sim's start noise (the check inside planning drew the first)."""
     plan, cfg = leg_plan
+    assert plan.check["passed"] is True
     for seed in range(3):
         out = ps.simulate_leg(plan, cfg, seed=seed)
         _check_outcome(out, plan, 3)
