@@ -43,27 +43,34 @@ the plan's end the object keeps its final velocity (:meth:`MpcController.referen
 The solve function is pluggable (:data:`SolveFn`): IPOPT contact-mode re-solves
 (planners.solve.branch_solve) by default, IPOPT primal-dual warm starts, or any faster method
 with the same signature (planners.sqp's real-time iteration when it lands).
+
+This module is the controller: the solve functions (:data:`SOLVERS`), the warm-start
+:func:`shift`, :class:`MpcController` (the per-step policy :meth:`MpcController.step`, stage-0
+consistency with the measured arm, the fallbacks) and the readers of its answer
+(:func:`sample`, :func:`stage_at`).  The online problem each step solves — its transcription,
+the plan as a window and its re-aimed tail, the bounds, the dropped rows — is built by
+planners.mpc_window (:class:`planners.mpc_window.WindowProblem`, which the controller
+subclasses; :class:`Window`, :func:`reaim` and :func:`plan_parameters` are imported from it).
+This module imports planners.solve, planners.mpc_window and planners.plan (planners.modes for
+the real-time iteration); none of them imports it.
 """
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
-import casadi as ca
 import numpy as np
 
 from planners import solve as S
-from planners.ocp import MultipleShooting
+from planners.mpc_window import (OPEN_WINDOW, Window, WindowProblem, central_columns,
+                                 interp_rows, plan_parameters, reaim)
 from planners.plan import CONTACT_THRESHOLD, Plan
 
 #: (planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows) -> SolveResult; ``free_rows``: the
 #: constraint rows to drop (those of stage 0 its fixed, measured state alone decides)
 SolveFn = Callable[..., S.SolveResult]
-#: a window this wide [units of the final signals] is "no window": the task is over
-OPEN_WINDOW = 1e3
 
 
 def ipopt_branch(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
@@ -111,67 +118,13 @@ def sqp_rti_gn(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=No
 SOLVERS: dict[str, SolveFn] = {"ipopt_branch": ipopt_branch, "ipopt_warm": ipopt_warm,
                                "sqp_rti": sqp_rti, "sqp_rti_gn": sqp_rti_gn}
 
-
-def budgeted(planner: S.Planner, settings: S.SolverSettings) -> S.Planner:
-    """The same transcription and compiled stage functions with other solver settings (the
-    online iteration cap and contact-mode rounds): a shallow copy whose IPOPT instances are
-    rebuilt (no code generation, no compile)."""
-    out = copy.copy(planner)
-    out.settings = settings
-    out._solvers = {}
-    return out
-
-
 #: statuses of a solve stopped by a budget (IPOPT's iteration cap, the branch re-solve's
 #: mode-switch rounds), not by a failure: its last iterate may still be usable
 #: (MpcSettings.accept_constr_viol)
 BUDGET_STOPS = ("Maximum_Iterations_Exceeded", "mode_switches_exhausted")
 
 
-def ca_dense(m) -> np.ndarray:
-    return np.asarray(ca.DM(m).full(), float)
-
-
-def central_columns(f: Callable[[np.ndarray], np.ndarray], z: np.ndarray, cols,
-                    step: float = 1e-6) -> np.ndarray:
-    """∂f/∂z[cols] by central differences (f: a few signals of one stage vector)."""
-    out = []
-    for i in cols:
-        d = np.zeros(len(z))
-        d[i] = step
-        out.append((np.asarray(f(z + d), float) - np.asarray(f(z - d), float)).ravel()
-                   / (2 * step))
-    return np.column_stack(out) if out else np.zeros((np.size(f(z)), 0))
-
-
 # ------------------------------------------------------------------------------ shifting
-def _interp_rows(A: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Rows of A (n, m) at fractional indices s, linear between rows, clamped at the ends."""
-    s = np.clip(np.asarray(s, float), 0.0, A.shape[0] - 1)
-    lo = np.floor(s).astype(int)
-    hi = np.minimum(lo + 1, A.shape[0] - 1)
-    w = (s - lo)[:, None]
-    return (1.0 - w) * A[lo] + w * A[hi]
-
-
-@dataclass
-class Window:
-    """One NLP solution on its time grid: stage j at t0 + j·h."""
-
-    Z: np.ndarray            # (N, nz) stage vectors
-    lam_x: np.ndarray        # (N, nz) bound multipliers
-    lam_g: np.ndarray        # (n_g,) constraint multipliers, per-stage rows then terminal rows
-    t0: float
-    h: float
-
-    @property
-    def N(self) -> int:
-        return self.Z.shape[0]
-
-    def stage_time(self, j) -> np.ndarray:
-        return self.t0 + np.asarray(j, float) * self.h
-
-
 def shift(win: Window, t0: float, h: float, N: int, ngs: int, ngt: int) -> Window:
     """``win`` resampled on the grid t0 + j·h, j < N (the shifted warm start).
 
@@ -181,46 +134,14 @@ def shift(win: Window, t0: float, h: float, N: int, ngs: int, ngt: int) -> Windo
     per interval; the ``ngt`` terminal rows are the terminal stage's and stay).
     """
     s = (t0 + np.arange(N) * h - win.t0) / win.h
-    Z = _interp_rows(win.Z, s)
-    lx = _interp_rows(win.lam_x, s)
+    Z = interp_rows(win.Z, s)
+    lx = interp_rows(win.lam_x, s)
     M_old = win.N - 1
     per_stage = win.lam_g[:ngs * M_old].reshape(M_old, ngs)
     sb = np.minimum(s[:-1], M_old - 1)
-    lg_stage = _interp_rows(per_stage, sb).ravel() if M_old > 0 else np.zeros(0)
+    lg_stage = interp_rows(per_stage, sb).ravel() if M_old > 0 else np.zeros(0)
     lg = np.concatenate([lg_stage, win.lam_g[ngs * M_old:ngs * M_old + ngt]])
     return Window(Z, lx, lg, t0, h)
-
-
-def reaim(win: Window, layout, nr: int, delta: np.ndarray, free: list[int]) -> None:
-    """The offline plan's object trajectory o(t) re-aimed, in place, at its own outcome from a
-    start moved by ``delta``: o'(t) = o(t) + (1 − α(t)) δ, α = (o(t) − o(0))·u / D the plan's
-    progress along its displacement o(T) − o(0) = D u (over the ``free`` object coordinates),
-    so o'(0) = o(0) + δ (the measured start) and o'(T) = o(T) (the plan's outcome, ≈ the task's
-    target); q̇' = q̇ − (q̇·u / D) δ.  A linear map of the plan's object states: a free motion
-    of the plan (a rolling object, (5.35)) stays one.  The short window's final conditions are
-    read from it (:meth:`MpcController.bounds`, the tail): shifting the plan's trajectory by δ
-    instead would ask for the plan's push from the moved start and land δ off the target.  An
-    object the plan does not move is shifted by δ."""
-    qs, vs = layout.slice("q").start, layout.slice("v").start
-    cols = np.arange(nr, layout.nq)
-    o, v = win.Z[:, qs + cols], win.Z[:, vs + cols]
-    idx = [c - nr for c in free]
-    d = np.zeros(len(cols))
-    d[idx] = (o[-1] - o[0])[idx]
-    D = float(np.linalg.norm(d))
-    if D < 1e-9:
-        win.Z[:, qs + cols] += delta
-        return
-    u = d / D
-    alpha = (o - o[0]) @ u / D
-    rate = v @ u / D
-    win.Z[:, qs + cols] = o + np.outer(1.0 - alpha, delta)
-    win.Z[:, vs + cols] = v - np.outer(rate, delta)
-
-
-def plan_parameters(task, plan: Plan) -> dict:
-    """The task's parameter values ``plan`` was solved with (its own overrides applied)."""
-    return task.parameter_values(**plan.task.get("parameters", {}))
 
 
 # ------------------------------------------------------------------------------ settings
@@ -262,7 +183,7 @@ class StepResult:
 
 
 @dataclass
-class MpcController:
+class MpcController(WindowProblem):
     """Algorithm 5.1's online part on a planning problem (planners.problem.PlanningProblem).
 
     ``plan`` is the offline solution CIO_1 (with its multipliers); ``solve_fn`` any
@@ -276,29 +197,8 @@ class MpcController:
     overrides: dict = field(default_factory=dict)   # NLP parameter overrides (e.g. μ_s)
 
     def __post_init__(self):
-        pr, st = self.problem, self.settings
-        self.task = pr.task
-        self.L = self.task.layout
-        self.h_task = float(self.plan.h)
-        self.T_task = float(self.plan.horizon)
-        N = st.horizon_stages or pr.ocp.N
-        if N > pr.ocp.N or N < 3:
-            raise ValueError(f"horizon_stages {N}: between 3 and the task's N = {pr.ocp.N}")
-        self.short = N < pr.ocp.N
-        if self.short and st.shrinking:
-            raise ValueError("a shrinking horizon runs on the full horizon's stages")
-        offline = pr.planner.settings
-        online = replace(offline, max_iter=int(st.max_iter),
-                         branch_rounds=int(st.branch_rounds or offline.branch_rounds))
-        if self.short:        # its own transcription; the same stage functions (compiled C)
-            ocp = MultipleShooting(self.task, N, (N - 1) * self.h_task, pr.ocp.substeps)
-            self.planner = S.Planner(ocp, online, log=lambda *_: None, stages_of=pr.planner)
-        else:
-            self.planner = budgeted(pr.planner, online)
-        self.ocp = self.planner.ocp
-        self.N = N
-        self.ngs, self.ngt = len(self.ocp.stage_rows.names), len(self.ocp.terminal_rows.names)
-        self.lbg0, self.ubg0 = self.ocp.constraint_bounds(0.0)
+        st = self.settings
+        self._build_window()
         self.solve_fn = self.solve_fn or SOLVERS[st.solver]
         self.values = plan_parameters(self.task, self.plan)
         self.values.update(self.overrides)
@@ -306,55 +206,16 @@ class MpcController:
         self.target0 = np.array([self.values[n] for n in goal.target_params])
         self.target = self.target0.copy()
         self.reference = self._plan_window()
-        self.window = shift(self.reference, 0.0, self.h_task, N, self.ngs, self.ngt)
+        self.window = shift(self.reference, 0.0, self.h_task, self.N, self.ngs, self.ngt)
         self.task_done = False
         self.contact_started = False
         self.history: list[StepResult] = []
 
-    # -- the offline plan as a window ---------------------------------------------------------
-    def _plan_window(self) -> Window:
-        pr = self.problem
-        Z = pr.stages_from_plan(self.plan)
-        lx, lg = self.plan.warm_start.get("lam_x"), self.plan.warm_start.get("lam_g")
-        n_full = pr.ocp.N
-        lx = np.zeros_like(Z) if lx is None else np.asarray(lx, float).reshape(n_full, -1)
-        lg = np.zeros(pr.ocp.n_constraints) if lg is None else np.asarray(lg, float)
-        return Window(Z, lx, lg, 0.0, self.h_task)
-
-    def reference_stages(self, times) -> np.ndarray:
-        """The offline plan's stage vectors at ``times`` (linear between stages); past its end
-        T the arm stays at its final state (at rest) and the object moves on with its final
-        velocity — a short window reaching past T asks for the object where the plan's would
-        be then, not for the plan's T position later (which stopped a rolling object short by
-        v·(t_end − T))."""
-        times = np.asarray(times, float)
-        Z = _interp_rows(self.reference.Z, times / self.h_task)
-        over = np.maximum(times - self.T_task, 0.0)
-        if np.any(over > 0):
-            L, nr = self.L, self.task.nr
-            qs, vs = L.slice("q").start, L.slice("v").start
-            v_end = self.reference.Z[-1, vs + nr:vs + L.nv]
-            Z[:, qs + nr:qs + L.nq] += np.outer(over, v_end)
-        return Z
-
-    # -- helpers -----------------------------------------------------------------------------
-    def _final_signals(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
-        sig = np.asarray(self.ocp.signal_fn(z, p), float).ravel()
-        names = self.ocp.signal_names
-        return sig[[names.index(n) for n in self.task.goal.final_signals]]
-
+    # -- the controller's target and prediction ----------------------------------------------
     def parameters(self, h: float) -> np.ndarray:
         """The NLP parameter vector the controller solves with at step ``h`` (its target, and
         what :meth:`set_object_pose` re-aimed)."""
         return self._pvec(self.target, h)
-
-    def _pvec(self, target, h: float, window: float | None = None) -> np.ndarray:
-        vals = dict(self.values)
-        vals.update(zip(self.task.goal.target_params, np.asarray(target, float).tolist()))
-        vals["h"] = h
-        if window is not None:
-            vals[self.task.goal.window_param] = window
-        return self.task.params.vector(vals)
 
     def predicted_outcome(self, win: Window, stage: int) -> np.ndarray:
         """The goal's signals (the object's outcome coordinates) at one stage of a window."""
@@ -393,17 +254,7 @@ class MpcController:
         self.window.Z[:, qs + nr:qs + L.nq] += delta
         reaim(self.reference, L, nr, delta, free)
 
-    def free_object_coordinates(self) -> list[int]:
-        """Object coordinates (indices into q) the bounds leave free inside the horizon."""
-        L, nr = self.L, self.task.nr
-        qs = L.slice("q").start
-        lb, ub = self.task.variable_bounds(self.N)
-        return [i for i in range(nr, L.nq) if ub[1, qs + i] > lb[1, qs + i]]
-
-    def _signals(self, z, p, names) -> np.ndarray:
-        sig = np.asarray(self.ocp.signal_fn(z, p), float).ravel()
-        return sig[[self.ocp.signal_names.index(n) for n in names]]
-
+    # -- stage-0 consistency ---------------------------------------------------------------
     def consistent(self, Z: np.ndarray, p: np.ndarray) -> None:
         """The guess's first stages (``Z``, in place) made consistent with the *measured* arm
         at stage 0, over the free object coordinates of the prediction (no object feedback:
@@ -479,78 +330,7 @@ class MpcController:
         z[free] += np.linalg.lstsq(J, -rate[bad], rcond=None)[0]
         return z
 
-    def decided_rows(self, z0: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """Rows of stage 0 to drop: its state is fixed at the measurement, so a constraint it
-        alone decides (no dependence on τ_0, λ_0, the extras) and that it violates cannot be
-        met, and the two-sided products λ·γ whose γ the state alone decides (no tangential
-        tool velocity in contact (6.5), no rotation: a measured velocity is never exactly the
-        planned one) would forbid any contact force over the first interval.  Products whose
-        γ the inputs move (the impact law (4.19) on the next state) stay: without them λ_0
-        would be a free impulse.  Never the dynamics defect."""
-        rows, L = self.ocp.stage_rows, self.L
-        g = np.asarray(self.planner.funcs["sg"](z0, z0, p), float).ravel()
-        J = np.asarray(ca_dense(self.planner.funcs["sjac"](z0, p)), float)
-        u = np.r_[0:L.slice("q").start, L.slice("v").stop:L.nz]
-        # a two-sided product λ·γ is decided by the state when γ is: its derivative in the
-        # inputs other than λ vanishes (evaluated with λ = 1, so that λ·∂γ shows)
-        z1 = np.array(z0, float)
-        z1[L.slice("lam")] = 1.0
-        J1 = np.asarray(ca_dense(self.planner.funcs["sjac"](z1, p)), float)
-        u_not_lam = np.setdiff1d(u, np.arange(L.nz)[L.slice("lam")])
-        lo, hi = np.array(rows.lb, float), np.array(rows.ub, float)
-        out = []
-        for j, kind in enumerate(rows.kind):
-            if kind == "two_sided":
-                if not np.any(J1[j, u_not_lam]):
-                    out.append(j)
-            elif kind == "plain" and not np.any(J[j, u]) and (g[j] < lo[j] - 1e-9
-                                                                or g[j] > hi[j] + 1e-9):
-                out.append(j)
-        return np.array(out, int)
-
-    def early_end_rows(self, t0: float, h: float) -> np.ndarray:
-        """Rows to drop at the window's end: the task's terminal conditions (e.g. the object at
-        rest in its window, the arm holding still) are about T, so a short window that ends
-        before T — mid-motion, its end pinned to the plan instead — does not hold them."""
-        if self.short and t0 + (self.N - 1) * h < self.T_task - 1e-9:
-            return (self.N - 1) * self.ngs + np.arange(self.ngt)
-        return np.zeros(0, int)
-
-    def violation(self, x, p, lbx, ubx, free_rows=()) -> float:
-        """Largest violation by ``x`` of the online problem: its rows with every
-        complementarity product at ε = 0 ((4.2): exactly zero), the dropped ``free_rows``
-        aside, and its bounds [SI units of each row]."""
-        g = np.asarray(self.ocp.constraint_values(x, p), float)
-        over = np.maximum(self.lbg0 - g, g - self.ubg0)
-        over[np.asarray(free_rows, int)] = 0.0
-        x = np.asarray(x, float)
-        return float(max(np.max(over, initial=0.0),
-                         np.max(np.maximum(lbx - x, x - ubx), initial=0.0)))
-
     # -- one sampling instant ----------------------------------------------------------------
-    def grid(self, t: float) -> tuple[float, float]:
-        """(t0, h) of the online problem at t: receding (h constant) or shrinking."""
-        if not self.settings.shrinking:
-            return t, self.h_task
-        return t, max((self.T_task - t) / (self.N - 1), 1e-6)
-
-    def bounds(self, x_init: np.ndarray, t: float, h: float):
-        """Variable bounds at t: the task's, with S_1 z_1 = x_init; for the short horizon
-        the final robot state pinned to the offline plan's at t + T_mpc; the object's final
-        state free for the short horizon and once the task is done."""
-        lb, ub = self.task.variable_bounds(self.N, x_init)
-        L, nr = self.L, self.task.nr
-        ref = self.reference_stages([t + (self.N - 1) * h])[0]
-        for part in ("q", "v"):
-            sl = L.slice(part)
-            if self.short:
-                robot = slice(sl.start, sl.start + nr)
-                lb[-1, robot] = ub[-1, robot] = ref[robot]
-            if self.short or self.task_done:   # the object's end no longer matters (or is
-                obj = slice(sl.start + nr, sl.stop)     # beyond the window): as inside
-                lb[-1, obj], ub[-1, obj] = lb[1, obj], ub[1, obj]
-        return lb.ravel(), ub.ravel()
-
     def step(self, t: float, q_meas, v_meas, latency: Callable[[float], float] | None = None
              ) -> StepResult:
         """Algorithm 5.1 at time t with the measured robot joint states.  ``latency`` maps the
@@ -565,7 +345,7 @@ class MpcController:
             new = t0 + np.arange(self.N) * h > prev.stage_time(prev.N - 1) + 1e-9
             if new.any():
                 guess.Z[new] = self.reference_stages(t0 + np.flatnonzero(new) * h)
-                guess.lam_x[new] = _interp_rows(self.reference.lam_x, s_ref[new])
+                guess.lam_x[new] = interp_rows(self.reference.lam_x, s_ref[new])
             # the previous window's last stage held its terminal conditions (λ = 0, holding
             # torque), not the plan's inputs: inside the new window they come from the plan,
             # or a contact entering the window at its end would be lost to the shift
@@ -575,8 +355,8 @@ class MpcController:
                 u = np.r_[L.slice("v").stop:L.nz]
                 ref = self.reference_stages(t0 + last * h)
                 guess.Z[np.ix_(last, u)] = ref[:, u]
-                guess.lam_x[np.ix_(last, u)] = _interp_rows(self.reference.lam_x,
-                                                            s_ref[last])[:, u]
+                guess.lam_x[np.ix_(last, u)] = interp_rows(self.reference.lam_x,
+                                                           s_ref[last])[:, u]
         # contact bookkeeping on the prediction (no force feedback)
         ahead = self.contact_stages(guess.Z)
         if not self.contact_started and self.contact_stages(prev.Z).size and (
@@ -661,6 +441,6 @@ def sample(win: Window, t: float, layout, nr: int, lead: float = 0.0
     s_q = (t - win.t0) / win.h
     s_a = (t + lead - win.t0) / win.h
     tau = win.Z[stage_at(win, t, lead), layout.slice("tau")]
-    q = _interp_rows(win.Z[:, layout.slice("q")][:, :nr], [s_q])[0]
-    v = _interp_rows(win.Z[:, layout.slice("v")][:, :nr], [s_a])[0]
+    q = interp_rows(win.Z[:, layout.slice("q")][:, :nr], [s_q])[0]
+    v = interp_rows(win.Z[:, layout.slice("v")][:, :nr], [s_a])[0]
     return tau.copy(), q, v

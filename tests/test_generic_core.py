@@ -14,7 +14,8 @@ from planners import plan as plan_file
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
-GENERIC = ("ocp.py", "solve.py", "problem.py", "modes.py", "plan.py", "sqp.py", "mpc.py")
+GENERIC = ("ocp.py", "solve.py", "problem.py", "modes.py", "plan.py", "sqp.py", "mpc.py",
+           "mpc_window.py")
 #: lab modules that reach their task only through the registry (lab.objects)
 LAB_GENERIC = ("replay3d.py", "objects/base.py")
 #: words only a task module may use (task names, objects, task-specific constraints/parameters)
