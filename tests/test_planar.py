@@ -1,7 +1,7 @@
 """The thesis's planar examples (§4.2 finger rolls ellipse, §4.4 leg kicks ball): plans solved
 through planners.problem.PlanningProblem with the protocols' settings (seed 0), physics asserted
-on the solved plan; the independent forward simulation (lab/planar_sim.py) of the protocols'
-own plans against them."""
+on the solved plan; the independent forward simulation (lab/planar_sim.py, its contact solver
+lab/planar_contact.py) of the protocols' own plans against them."""
 import dataclasses
 import json
 from pathlib import Path
@@ -10,6 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from lab import planar_contact as pc
 from lab import planar_sim as ps
 from lab.protocol import load
 from planners.problem import PlanningProblem
@@ -78,14 +79,14 @@ def test_planner_gap_is_the_simulators_separation(finger_thesis_plan):
     phi = task._gap(g)
     f = ca.Function("f", [q, e, P], [phi, ca.jacobian(phi, q), g["n2"], g["P3"], g["P2"]])
     pv = task.params.vector(plan.task["parameters"])
-    chain = ps._Chain(finger_chain(cfg))
+    chain = pc.Chain(finger_chain(cfg))
     for k in range(len(plan.t)):
         qk = np.r_[plan.q[k], plan.q_obj[k]]
         ph, dph, n2, P3, P2 = (np.asarray(x, float).ravel()
                                for x in f(qk, plan.arrays["varphi2"][k], pv))
         fr = chain.frames(qk[:2])
         bodies = ps._finger_bodies(cfg, fr, qk[2])
-        s, n, p_l, p_o, _ = ps.ellipse_separation(*bodies[1], *bodies[2])
+        s, n, p_l, p_o, _ = pc.ellipse_separation(*bodies[1], *bodies[2])
         J = np.zeros(3)
         J[:2] = -n @ chain.point_jacobian(qk[:2], fr, 1, p_l)[:, :2]
         J[2] = n @ np.array([-(p_o - bodies[2][0])[1], (p_o - bodies[2][0])[0]])
@@ -113,35 +114,35 @@ def test_leg_kicks_ball(leg_plan):
     assert abs(sig["ball_x"][-1] - cfg.target_x) <= cfg.window + 1e-9
 
 
-# -- the independent forward simulation (lab/planar_sim.py) ----------------------------------
+# -- the independent forward simulation (lab/planar_sim.py, lab/planar_contact.py) ----------
 
 
 def test_support_function_separation_is_the_distance():
     I = np.eye(2)
-    s, n, pl, po, _ = ps.ellipse_separation(np.zeros(2), 0.1 * I, np.array([0.5, 0.0]), 0.2 * I)
+    s, n, pl, po, _ = pc.ellipse_separation(np.zeros(2), 0.1 * I, np.array([0.5, 0.0]), 0.2 * I)
     assert s == pytest.approx(0.2, abs=1e-9) and n == pytest.approx([1, 0], abs=1e-6)
     assert pl == pytest.approx([0.1, 0], abs=1e-6) and po == pytest.approx([0.3, 0], abs=1e-6)
     # overlapping: minus the penetration depth along the best axis
-    s, *_ = ps.ellipse_separation(np.zeros(2), 0.1 * I, np.array([0.0, 0.25]), 0.2 * I)
+    s, *_ = pc.ellipse_separation(np.zeros(2), 0.1 * I, np.array([0.0, 0.25]), 0.2 * I)
     assert s == pytest.approx(-0.05, abs=1e-9)
     # ellipses side by side along their major axes: dx − a1 − a2
     A1, A2 = np.diag([0.1, 0.02]), np.diag([0.15, 0.05])
-    s, *_ = ps.ellipse_separation(np.zeros(2), A1, np.array([0.4, 0.0]), A2)
+    s, *_ = pc.ellipse_separation(np.zeros(2), A1, np.array([0.4, 0.0]), A2)
     assert s == pytest.approx(0.15, abs=1e-9)
 
 
 def test_inelastic_impulse_conserves_momentum_and_stops_the_approach():
     # two point masses on a line, 1 kg at 2 m/s onto 3 kg at rest, just touching
     Minv = np.diag([1.0, 1 / 3.0])
-    c = ps.Contact(0.0, np.array([-1.0, 1.0]), tool=True)     # gap rate = v2 − v1
+    c = pc.Contact(0.0, np.array([-1.0, 1.0]), tool=True)     # gap rate = v2 − v1
     v = np.array([2.0, 0.0])
-    p, pt = ps.solve_impulses(Minv, [c], v, ps.DT)
+    p, pt = pc.solve_impulses(Minv, [c], v, pc.DT)
     v_after = v + Minv @ (c.J * p[0])
     assert v_after[1] - v_after[0] == pytest.approx(0.0, abs=1e-9)          # inelastic
     assert v_after @ [1.0, 3.0] == pytest.approx(2.0, abs=1e-9)             # momentum
     assert p[0] == pytest.approx(1.5, abs=1e-9) and pt[0] == 0.0            # frictionless
     # separating: no impulse
-    assert ps.solve_impulses(Minv, [c], -v, ps.DT)[0][0] == 0.0
+    assert pc.solve_impulses(Minv, [c], -v, pc.DT)[0][0] == 0.0
 
 
 @pytest.mark.parametrize("vx, mu, slides", [(0.05, 1.0, False), (1.0, 1.0, True),
@@ -152,9 +153,9 @@ def test_coulomb_friction_sticks_inside_the_cone_and_slides_on_its_edge(vx, mu, 
     it (stick), else it is exactly −μ p_n and the point keeps sliding (max. dissipation)."""
     m = 2.0
     Minv = np.eye(2) / m
-    c = ps.Contact(0.0, np.array([0.0, 1.0]), tool=False, Jt=np.array([1.0, 0.0]), mu=mu)
+    c = pc.Contact(0.0, np.array([0.0, 1.0]), tool=False, Jt=np.array([1.0, 0.0]), mu=mu)
     v = np.array([vx, -0.1])
-    p, pt = ps.solve_impulses(Minv, [c], v, ps.DT)
+    p, pt = pc.solve_impulses(Minv, [c], v, pc.DT)
     v_after = v + Minv @ (p[0] * c.J + pt[0] * c.Jt)
     assert p[0] == pytest.approx(m * 0.1, abs=1e-9) and v_after[1] == pytest.approx(0.0, abs=1e-9)
     assert abs(pt[0]) <= mu * p[0] + 1e-12
@@ -197,7 +198,7 @@ def test_frames_strip_has_one_axes_per_frame(n_frames):
 def _check_outcome(out, plan, n_robot):
     s = out.series()
     lengths = {len(a) for a in s.values()}
-    assert len(lengths) == 1 and lengths.pop() == int(round(plan.t[-1] / ps.DT)) + 1
+    assert len(lengths) == 1 and lengths.pop() == int(round(plan.t[-1] / pc.DT)) + 1
     assert {f"q_{i}" for i in range(n_robot)} | {"t", "q_ref_0", "object_0",
                                                  "normal_force"} <= set(s)
     summary = json.loads(json.dumps(out.summary()))
