@@ -31,8 +31,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.drive_bus import DriveBus, JointCommand  # noqa: E402
+from drivers.drive_bus import DriveBus  # noqa: E402
 from drivers.emulators import EmulatedRig  # noqa: E402
+from drivers.joint_command import JointCommand  # noqa: E402
 from drivers.mit_protocol import (MINI_CHEETAH, MitCommand, MitReply, pack_command,  # noqa: E402
                                   pack_reply, unpack_reply)
 from drivers.plant import IdealJointPlant  # noqa: E402

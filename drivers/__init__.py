@@ -3,19 +3,25 @@
 * :mod:`drivers.mit_protocol` -- MIT-mode actuator frames (pure functions).
 * :mod:`drivers.drive_config` -- drive models, joint limits, bus settings.
 * :mod:`drivers.drive_bus` -- N drives on one python-can bus (lifecycle,
-  synchronous cycle with lock-step hook, watchdog, clamps, e-stop).
+  synchronous cycle with lock-step hook, watchdog, clamps, e-stop), with its
+  helpers :mod:`drivers.joint_command`, :mod:`drivers.joint_states`,
+  :mod:`drivers.command_frames`, :mod:`drivers.frame_io`,
+  :mod:`drivers.bus_recording`, :mod:`drivers.bus_stats` and
+  :mod:`drivers.sigint_estop`.
 * :mod:`drivers.ati_netft` -- ATI Net F/T RDT client over UDP.
 * :mod:`drivers.plant`, :mod:`drivers.emulators`, :mod:`drivers.ati_emulator`
   -- the simulated rig's devices.
 """
 
 from .ati_netft import FTCalibration, FTSample, FTStats, NetFT
-from .drive_bus import BusState, CycleResult, DriveBus, JointCommand, JointState
+from .drive_bus import BusState, DriveBus
 from .drive_config import (BusConfig, ConfigError, DriveBusConfig, DriveSpec, JointLimits,
                            ReplyMargin)
 from .faults import (BusErrorFault, BusSilentFault, CycleErrorFault, DriveErrorFault, DriveFault,
                      EmergencyStop, InvalidCommandFault, LifecycleError, NonFiniteCommandFault,
                      OutOfRangeFault, OverTemperatureFault, StaleSensorFault, WatchdogFault)
+from .joint_command import JointCommand
+from .joint_states import CycleResult, JointState
 from .mit_protocol import (MINI_CHEETAH, DriveModel, MitCommand, MitReply, ProtocolError,
                            load_drive_models, pack_command, pack_reply, unpack_command,
                            unpack_reply)

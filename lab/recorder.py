@@ -228,7 +228,7 @@ class Recorder:
     """Incremental MCAP writer (thread safe: the F/T reader thread and the
     control loop may log concurrently).
 
-    Implements the drive bus' ``BusRecorder`` protocol.
+    Implements the drive bus' ``BusRecorder`` protocol (:mod:`drivers.bus_recording`).
     """
 
     def __init__(self, path: str | os.PathLike, *, chunk_size: int = 64 * 1024,

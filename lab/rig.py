@@ -23,7 +23,8 @@ from typing import Callable
 import numpy as np
 
 from drivers.ati_netft import FTCalibration, NetFT
-from drivers.drive_bus import BusState, DriveBus, JointCommand
+from drivers.drive_bus import BusState, DriveBus
+from drivers.joint_command import JointCommand
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
 from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel

@@ -7,10 +7,11 @@ import time
 
 import pytest
 
-from drivers.drive_bus import BusState, DriveBus, JointCommand
+from drivers.drive_bus import BusState, DriveBus
 from drivers.emulators import EmulatedRig, FaultMode
 from drivers.faults import (BusSilentFault, EmergencyStop, InvalidCommandFault, LifecycleError,
                             NonFiniteCommandFault, OutOfRangeFault, WatchdogFault)
+from drivers.joint_command import JointCommand
 from drivers.mit_protocol import EXIT_MOTOR_MODE, MINI_CHEETAH, special_frame_kind, unpack_command
 from drivers.plant import IdealJointPlant
 from drivers.testing import FrameListener, example_config

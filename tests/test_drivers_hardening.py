@@ -10,12 +10,13 @@ from dataclasses import replace
 import can
 import pytest
 
-from drivers.drive_bus import BusState, DriveBus, JointCommand
+from drivers.drive_bus import BusState, DriveBus
 from drivers.drive_config import (BusConfig, ConfigError, DriveBusConfig, JointLimits,
                                   ReplyMargin)
 from drivers.emulators import FaultMode
 from drivers.faults import (CycleErrorFault, DriveErrorFault, InvalidCommandFault,
                             NonFiniteCommandFault, OverTemperatureFault, WatchdogFault)
+from drivers.joint_command import JointCommand
 from drivers.mit_protocol import (EXIT_MOTOR_MODE, MINI_CHEETAH, MitReply, ProtocolError,
                                   DriveModel, pack_reply, special_frame_kind, unpack_command)
 from drivers.testing import example_config

@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from drivers.drive_bus import DriveBus, JointCommand
+from drivers.drive_bus import DriveBus
 from drivers.emulators import EmulatedRig, FaultMode
 from drivers.faults import WatchdogFault
+from drivers.joint_command import JointCommand
 from drivers.plant import IdealJointPlant
 from drivers.testing import example_config
 from lab.clock import SimClock

@@ -1,0 +1,178 @@
+"""Frame I/O of the drive bus: one frame to every drive, the replies collected
+and classified.
+
+:class:`FrameIO` does the transport jobs, each in one method:
+
+* :meth:`~FrameIO.transact` -- drain stale frames, send ``frames[i]`` to drive
+  *i*, run the lock-step hook, collect one reply per drive (with a hook: what
+  is queued when it returns; without: until ``reply_timeout_s`` after sending);
+* :meth:`~FrameIO.accept` -- classify one received frame: only standard-id
+  data frames on the host id, of a reply length the drive is configured for,
+  naming a configured drive, are replies; everything else is counted in
+  :class:`~drivers.bus_stats.FrameCounters` and ignored;
+* :meth:`~FrameIO.drain` -- frames queued before a transaction are counted as
+  stale and never taken as its replies;
+* :meth:`~FrameIO.send_best_effort` -- the safe-state frames: every frame is
+  attempted even if some fail, replies are optional.
+
+Every frame sent and received goes to the recorder (:attr:`FrameIO.recorder`).
+What a missing or bad reply means (watchdog, faults, safe state) is decided by
+:class:`~drivers.drive_bus.DriveBus`.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, Sequence
+
+import can
+
+from .bus_recording import BusRecorder
+from .bus_stats import FrameCounters
+from .drive_config import BusConfig, DriveSpec
+from .mit_protocol import REPLY_LENGTHS, MitReply, unpack_reply
+
+#: {drive index: (decoded reply, t_ns received)}
+Replies = dict[int, tuple[MitReply, int]]
+
+
+class FrameIO:
+    """Sends to and receives from the configured drives on a python-can bus
+    (given per call: the bus opens and closes with the drive bus' lifecycle).
+
+    :param counters: frame counters to update (the drive bus' ``stats.frames``).
+    :param time_ns: clock of the frame timestamps.
+    """
+
+    def __init__(self, drives: Sequence[DriveSpec], bus_config: BusConfig,
+                 counters: FrameCounters, time_ns: Callable[[], int],
+                 recorder: BusRecorder | None = None):
+        self.drives: tuple[DriveSpec, ...] = tuple(drives)
+        self.counters = counters
+        self.recorder = recorder
+        self._time_ns = time_ns
+        self._host_id = bus_config.host_id
+        self._timeout_s = bus_config.reply_timeout_s
+        self._by_id = {d.can_id: i for i, d in enumerate(self.drives)}
+        self._lengths = [REPLY_LENGTHS if d.reply_length is None else (d.reply_length,)
+                         for d in self.drives]
+
+    def drain(self, bus: can.BusABC) -> None:
+        """Frames queued before a transaction (late replies, other nodes) are
+        classified and counted, but never taken as this cycle's replies."""
+        while (msg := bus.recv(timeout=0)) is not None:
+            self.counters.stale += 1
+            self.accept(msg, {})
+
+    def transact(self, bus: can.BusABC, frames: Sequence[bytes],
+                 hook: Callable[[], None] | None) -> tuple[Replies, int, int | None]:
+        """Send frames[i] to drive i, run the hook, collect replies.
+        Returns ({drive index: (reply, t_ns)}, t_ns at send, latency ns or None).
+        A send error is counted and raised (:class:`can.CanError`)."""
+        rec = self.recorder
+        fr = self.counters
+        self.drain(bus)
+        t_ns = self._time_ns()
+        t0 = time.monotonic_ns()
+        for d, data in zip(self.drives, frames):
+            msg = can.Message(arbitration_id=d.can_id, data=data, is_extended_id=False)
+            try:
+                bus.send(msg)
+            except can.CanError:
+                fr.send_errors += 1
+                raise
+            fr.sent += 1
+            if rec is not None:
+                rec.log_can_frame("tx", d.can_id, data, t_ns)
+        replies: Replies = {}
+        n = len(self.drives)
+        t_last = None
+        if hook is not None:
+            hook()
+            while True:
+                msg = bus.recv(timeout=0)
+                if msg is None:
+                    break
+                if self.accept(msg, replies):
+                    t_last = time.monotonic_ns()
+        else:
+            deadline = t0 + int(self._timeout_s * 1e9)
+            while len(replies) < n:
+                left = (deadline - time.monotonic_ns()) * 1e-9
+                if left <= 0:
+                    break
+                msg = bus.recv(timeout=left)
+                if msg is None:
+                    break
+                if self.accept(msg, replies):
+                    t_last = time.monotonic_ns()
+        latency = None if t_last is None or len(replies) < n else t_last - t0
+        return replies, t_ns, latency
+
+    def accept(self, msg: can.Message, replies: dict) -> bool:
+        """Classify one received frame; store it if it is a valid reply."""
+        fr = self.counters
+        fr.received += 1
+        data = bytes(msg.data)
+        t_ns = self._time_ns()
+        if self.recorder is not None:
+            self.recorder.log_can_frame("rx", msg.arbitration_id, data, t_ns)
+        if msg.is_error_frame:
+            fr.error_frames += 1
+            return False
+        if msg.is_extended_id:  # MIT drives reply on 11-bit ids: a 29-bit frame is another node's
+            fr.extended_id += 1
+            return False
+        if msg.is_remote_frame:
+            fr.remote_frames += 1
+            return False
+        if self._host_id is not None and msg.arbitration_id != self._host_id:
+            fr.foreign_id += 1
+            return False
+        if len(data) not in REPLY_LENGTHS or msg.dlc != len(data):
+            fr.malformed_length += 1
+            return False
+        i = self._by_id.get(data[0])
+        if i is None:
+            fr.unknown_id += 1
+            return False
+        if len(data) not in self._lengths[i]:
+            fr.malformed_length += 1
+            return False
+        if i in replies:
+            fr.duplicates += 1
+        replies[i] = (unpack_reply(data, self.drives[i].model), t_ns)
+        return True
+
+    def send_best_effort(self, bus: can.BusABC, frames: Sequence[bytes],
+                         hook: Callable[[], None] | None) -> bool:
+        """Send frames[i] to drive i, every one even if some fail, then take what
+        replies come (run the hook, or wait up to ``reply_timeout_s``); errors while
+        receiving are ignored.  True if every frame was sent."""
+        ok = True
+        t_ns = self._time_ns()
+        for d, data in zip(self.drives, frames):
+            try:
+                bus.send(can.Message(arbitration_id=d.can_id, data=data, is_extended_id=False))
+                self.counters.sent += 1
+                if self.recorder is not None:
+                    self.recorder.log_can_frame("tx", d.can_id, data, t_ns)
+            except Exception:  # noqa: BLE001 - keep trying the other drives
+                self.counters.send_errors += 1
+                ok = False
+        got: dict = {}
+        try:
+            if hook is not None:
+                hook()
+                while (msg := bus.recv(timeout=0)) is not None:
+                    self.accept(msg, got)
+            else:
+                deadline = time.monotonic() + self._timeout_s
+                while len(got) < len(self.drives) and (left := deadline - time.monotonic()) > 0:
+                    msg = bus.recv(timeout=left)
+                    if msg is None:
+                        break
+                    self.accept(msg, got)
+        except Exception:  # noqa: BLE001 - replies are optional here
+            pass
+        return ok
