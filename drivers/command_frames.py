@@ -21,6 +21,8 @@ from .faults import InvalidCommandFault, NonFiniteCommandFault
 from .joint_command import COMMAND_FIELDS, JointCommand
 from .mit_protocol import MitCommand, pack_command
 
+_NOT_NUMBERS = (bool, np.bool_, str, bytes)  # float() takes them (float("1"), float(True))
+
 
 class CommandPacker:
     """The per-joint clamps of the configured drives and the packing of one
@@ -58,12 +60,11 @@ class CommandPacker:
         isfinite = math.isfinite
         rows = []
         for d, c in zip(self.drives, cmds):
-            try:
+            if type(c) is JointCommand:  # checked when made; finite once more, cheaply
                 row = (c.position, c.velocity, c.kp, c.kd, c.torque_ff)
-                ok = isfinite(row[0] + row[1] + row[2] + row[3] + row[4])  # fast path
-            except (AttributeError, TypeError):  # not a JointCommand, or a field is no number
-                ok = False
-            if not ok:
+                if not isfinite(row[0] + row[1] + row[2] + row[3] + row[4]):
+                    row = checked_row(d, c)
+            else:  # any other object: every field is looked at
                 row = checked_row(d, c)
             rows.append(row)
         frames = []
@@ -83,16 +84,45 @@ class CommandPacker:
         return frames, refs, clamped
 
 
-def commands_from_arrays(n: int, position, velocity, kp, kd, torque_ff) -> list[JointCommand]:
+def commands_from_arrays(drives: Sequence[DriveSpec], position, velocity, kp, kd,
+                         torque_ff) -> list[JointCommand]:
     """One :class:`JointCommand` per drive from arrays of the fields (or scalars
-    broadcast to all ``n``).  Raises :class:`InvalidCommandFault` if they do not fit."""
+    broadcast to all drives).  Raises :class:`InvalidCommandFault` if they do not fit
+    the drives, hold a bool or a string (numpy would read True as 1.0 and '1' as
+    1.0) or a negative gain, :class:`NonFiniteCommandFault` for NaN or +-inf (numpy
+    reads None as NaN), naming the field (and the drive)."""
+    n = len(drives)
+    args = (position, velocity, kp, kd, torque_ff)
+    for f, x in zip(COMMAND_FIELDS, args):
+        if _holds_non_numbers(x):
+            raise InvalidCommandFault(f"command arrays for {n} drives: {f}={x!r} holds a bool "
+                                      "or a string; give finite numbers")
     try:
-        cols = [np.broadcast_to(np.asarray(x, dtype=float), (n,))
-                for x in (position, velocity, kp, kd, torque_ff)]
+        cols = [np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in args]
     except (TypeError, ValueError) as e:
         raise InvalidCommandFault(f"command arrays for {n} drives: {e}")
-    return [JointCommand(float(a), float(b), float(c), float(d), float(e))
-            for a, b, c, d, e in zip(*cols)]
+    cmds = []
+    for d, row in zip(drives, zip(*(c.tolist() for c in cols))):
+        for f, x in zip(COMMAND_FIELDS, row):
+            if not math.isfinite(x):
+                raise NonFiniteCommandFault(
+                    f"non-finite {f}={x!r} in command; nothing of this cycle was sent", d.name)
+        try:
+            cmds.append(JointCommand(*row))
+        except ValueError as e:  # a negative gain
+            raise InvalidCommandFault(f"{e}; nothing of this cycle was sent", d.name)
+    return cmds
+
+
+def _holds_non_numbers(x) -> bool:
+    """True if ``x`` is or holds a bool or a string (a numeric ndarray never does)."""
+    if isinstance(x, np.ndarray) and x.dtype.kind in "iuf":
+        return False
+    try:
+        items = np.asarray(x, dtype=object).flat
+    except (TypeError, ValueError):
+        return False  # the conversion to float says what is wrong
+    return any(isinstance(e, _NOT_NUMBERS) for e in items)
 
 
 def checked_row(d: DriveSpec, c) -> tuple[float, ...]:
@@ -101,13 +131,13 @@ def checked_row(d: DriveSpec, c) -> tuple[float, ...]:
     for f in COMMAND_FIELDS:
         x = getattr(c, f, None)
         try:
-            if isinstance(x, (str, bytes)):  # float("1") would pass: a string is a bug
+            if isinstance(x, _NOT_NUMBERS):  # a string or a bool in a command is a bug
                 raise TypeError
             xf = float(x)
         except (TypeError, ValueError):
             raise InvalidCommandFault(
-                f"{f}={x!r} in {type(c).__name__} is not a number; nothing of this cycle "
-                "was sent", d.name)
+                f"{f}={x!r} in {type(c).__name__} is not a number (a finite int or float; "
+                "not a bool or a string); nothing of this cycle was sent", d.name)
         if not math.isfinite(xf):
             raise NonFiniteCommandFault(
                 f"non-finite {f}={x!r} in command; nothing of this cycle was sent", d.name)

@@ -23,9 +23,13 @@ then exit motor mode -- and then raises a :class:`~drivers.faults.DriveFault`
 naming the drive and the reason):
 
 * commands are clamped to the per-joint limits before packing;
-* NaN / inf in any command field -> :class:`NonFiniteCommandFault`, a field that
-  is no number (None, ...) or commands that do not match the drives ->
-  :class:`InvalidCommandFault`; nothing of that cycle is sent;
+* a :class:`JointCommand` refuses a bool, a string, NaN / inf or a negative gain
+  when it is made (TypeError / ValueError, before the bus sees it); in what
+  reaches the bus anyway (:meth:`DriveBus.cycle_arrays`, other command objects)
+  NaN / inf -> :class:`NonFiniteCommandFault`, a field that is no number (None,
+  a bool, a string, ...), a negative gain in the arrays or commands that do not
+  match the drives -> :class:`InvalidCommandFault` (both are ValueErrors);
+  nothing of that cycle is sent;
 * an 8-byte reply with a non-zero error code -> :class:`DriveErrorFault`, with a
   temperature above ``bus.max_temperature_c`` -> :class:`OverTemperatureFault`
   (temperature and error code go to the recorder whenever they change);
@@ -270,12 +274,14 @@ class DriveBus:
 
     def cycle_arrays(self, position, velocity=0.0, kp=0.0, kd=0.0, torque_ff=0.0,
                      on_sent: Callable[[], None] | None = None) -> CycleResult:
-        """:meth:`cycle` from arrays (or scalars broadcast to all joints)."""
+        """:meth:`cycle` from arrays (or scalars broadcast to all joints).  Arrays that
+        do not fit, or hold a bool, a string, NaN / inf or a negative gain fault the
+        bus as a bad command in :meth:`cycle` does (nothing of the cycle is sent)."""
         if self._state is not BusState.ARMED:  # cycle() says why
             return self.cycle([JointCommand()] * len(self.drives), on_sent)
         try:
-            cmds = commands_from_arrays(len(self.drives), position, velocity, kp, kd, torque_ff)
-        except InvalidCommandFault as f:
+            cmds = commands_from_arrays(self.drives, position, velocity, kp, kd, torque_ff)
+        except (InvalidCommandFault, NonFiniteCommandFault) as f:
             with self._operation():
                 self._fail(f)
         return self.cycle(cmds, on_sent)

@@ -46,7 +46,7 @@ class OutOfRangeFault(DriveFault):
     kind = "out_of_range"
 
 
-class NonFiniteCommandFault(DriveFault):
+class NonFiniteCommandFault(DriveFault, ValueError):
     """A command contained NaN or inf; nothing of that cycle was sent."""
 
     kind = "non_finite_command"

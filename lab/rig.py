@@ -24,7 +24,6 @@ import numpy as np
 
 from drivers.ati_netft import FTCalibration, NetFT
 from drivers.drive_bus import BusState, DriveBus
-from drivers.joint_command import JointCommand
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
 from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
@@ -119,12 +118,10 @@ class Rig:
 
     def cycle(self, cmd: DriveCommand):
         """One control period: send the commands, collect the replies (q, q̇, τ)."""
-        commands = [JointCommand(p, v, kp, kd, t) for p, v, kp, kd, t in
-                    zip(cmd.p_ref.tolist(), cmd.v_ref.tolist(), cmd.kp.tolist(),
-                        cmd.kd.tolist(), cmd.tau_ff.tolist())]
         sample = self.recorder is not None and self._cycles % SAMPLE_EVERY == 0
         pose = self.block_pose() if sample else None          # at t, with the q sent back
-        r = self.bus.cycle(commands)
+        # the bus checks the arrays (a NaN faults it to the safe state, nothing is sent)
+        r = self.bus.cycle_arrays(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff)
         self._cycles += 1
         if sample:
             self._log_block(r.t_ns, pose)

@@ -4,6 +4,7 @@ lifecycle, clamps, NaN/inf, watchdog, malformed frames, range checks, e-stop."""
 import math
 import signal
 import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -160,7 +161,7 @@ def test_commands_clamped_to_joint_limits_before_packing(make):
     s = make().armed()  # limits: q +-3, v +-20, tau +-12, kp/kd model 500/5
     s.host_frames()
     cmds = s.hold()
-    cmds[1] = JointCommand(position=5.0, velocity=-100.0, kp=900.0, kd=-1.0, torque_ff=50.0)
+    cmds[1] = JointCommand(position=5.0, velocity=-100.0, kp=900.0, kd=9.0, torque_ff=50.0)
     s.bus.cycle(cmds)
     frames = dict(s.host_frames())
     c = unpack_command(frames[2], MINI_CHEETAH)
@@ -168,7 +169,7 @@ def test_commands_clamped_to_joint_limits_before_packing(make):
     assert c.position == pytest.approx(3.0, abs=m.p_step)
     assert c.velocity == pytest.approx(-20.0, abs=m.v_step)
     assert c.kp == pytest.approx(500.0, abs=m.kp_step)
-    assert c.kd == 0.0
+    assert c.kd == pytest.approx(5.0, abs=m.kd_step)
     assert c.torque == pytest.approx(12.0, abs=m.t_step)
     # the emulated drive received exactly that (clamped, quantised) command
     assert s.rig.emulator(2).command == c
@@ -186,8 +187,10 @@ def test_non_finite_command_is_a_fault_and_never_sent(make, field, bad):
         s.bus.cycle(s.hold())
     s.host_frames()
     cmds = s.hold()
-    cmds[2] = JointCommand(**{**dict(position=0.0, velocity=0.0, kp=20.0, kd=1.0,
-                                     torque_ff=0.0), field: bad})
+    # a JointCommand refuses NaN / inf when it is made (test_adversarial_drivers); the bus
+    # checks any other command object it is given
+    cmds[2] = SimpleNamespace(**{**dict(position=0.0, velocity=0.0, kp=20.0, kd=1.0,
+                                        torque_ff=0.0), field: bad})
     with pytest.raises(NonFiniteCommandFault) as ei:
         s.bus.cycle(cmds)
     assert ei.value.drive == "j3" and field in str(ei.value)

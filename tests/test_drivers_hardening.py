@@ -6,6 +6,7 @@ limits are refused."""
 import math
 import warnings
 from dataclasses import replace
+from types import SimpleNamespace
 
 import can
 import pytest
@@ -16,7 +17,6 @@ from drivers.drive_config import (BusConfig, ConfigError, DriveBusConfig, JointL
 from drivers.emulators import FaultMode
 from drivers.faults import (CycleErrorFault, DriveErrorFault, InvalidCommandFault,
                             NonFiniteCommandFault, OverTemperatureFault, WatchdogFault)
-from drivers.joint_command import JointCommand
 from drivers.mit_protocol import (EXIT_MOTOR_MODE, MINI_CHEETAH, MitReply, ProtocolError,
                                   DriveModel, pack_reply, special_frame_kind, unpack_command)
 from drivers.testing import example_config
@@ -151,14 +151,16 @@ def test_error_code_faults_at_once_and_at_arm(make):
 
 # ---------------------------------------------------- exceptions inside a cycle
 @pytest.mark.parametrize("field", ["position", "kp", "torque_ff"])
-@pytest.mark.parametrize("bad", [None, "1.0", object(), 1j])
+@pytest.mark.parametrize("bad", [None, "1.0", object(), 1j, True])
 def test_command_field_that_is_no_number_faults_to_safe_state(make, field, bad):
     s = make().armed()
     s.bus.cycle(s.hold())
     s.host_frames()
     cmds = s.hold()
-    cmds[1] = JointCommand(**{**dict(position=0.0, velocity=0.0, kp=20.0, kd=1.0,
-                                     torque_ff=0.0), field: bad})
+    # a JointCommand refuses these when it is made (test_adversarial_drivers); the bus checks
+    # any other command object it is given
+    cmds[1] = SimpleNamespace(**{**dict(position=0.0, velocity=0.0, kp=20.0, kd=1.0,
+                                        torque_ff=0.0), field: bad})
     with pytest.raises(InvalidCommandFault, match=f"{field}=") as ei:
         s.bus.cycle(cmds)
     assert ei.value.drive == "j2"
