@@ -6,11 +6,12 @@ limits are refused."""
 import math
 import warnings
 from dataclasses import replace
+from types import SimpleNamespace
 
 import can
 import pytest
 
-from drivers.drive_bus import BusState, DriveBus, JointCommand
+from drivers.drive_bus import BusState, DriveBus
 from drivers.drive_config import (BusConfig, ConfigError, DriveBusConfig, JointLimits,
                                   ReplyMargin)
 from drivers.emulators import FaultMode
@@ -150,14 +151,16 @@ def test_error_code_faults_at_once_and_at_arm(make):
 
 # ---------------------------------------------------- exceptions inside a cycle
 @pytest.mark.parametrize("field", ["position", "kp", "torque_ff"])
-@pytest.mark.parametrize("bad", [None, "1.0", object(), 1j])
+@pytest.mark.parametrize("bad", [None, "1.0", object(), 1j, True])
 def test_command_field_that_is_no_number_faults_to_safe_state(make, field, bad):
     s = make().armed()
     s.bus.cycle(s.hold())
     s.host_frames()
     cmds = s.hold()
-    cmds[1] = JointCommand(**{**dict(position=0.0, velocity=0.0, kp=20.0, kd=1.0,
-                                     torque_ff=0.0), field: bad})
+    # a JointCommand refuses these when it is made (test_adversarial_drivers); the bus checks
+    # any other command object it is given
+    cmds[1] = SimpleNamespace(**{**dict(position=0.0, velocity=0.0, kp=20.0, kd=1.0,
+                                        torque_ff=0.0), field: bad})
     with pytest.raises(InvalidCommandFault, match=f"{field}=") as ei:
         s.bus.cycle(cmds)
     assert ei.value.drive == "j2"
