@@ -41,8 +41,8 @@ the window (bench/RESULTS.md, issue 11: a displaced object 3/20 → 20/20 on 12 
 the plan's end the object keeps its final velocity (:meth:`MpcController.reference_stages`).
 
 The solve function is pluggable (:data:`SolveFn`): IPOPT contact-mode re-solves
-(planners.solve.branch_solve) by default, IPOPT primal-dual warm starts, or any faster method
-with the same signature (planners.sqp's real-time iteration when it lands).
+(planners.strategy.branch.branch_solve) by default, IPOPT primal-dual warm starts, or any faster method
+with the same signature (planners.backends.sqp's real-time iteration when it lands).
 
 This module is the controller: the solve functions (:data:`SOLVERS`), the warm-start
 :func:`shift`, :class:`MpcController` (the per-step policy :meth:`MpcController.step`, stage-0
@@ -51,7 +51,7 @@ consistency with the measured arm, the fallbacks) and the readers of its answer
 the plan as a window and its re-aimed tail, the bounds, the dropped rows — is built by
 planners.mpc_window (:class:`planners.mpc_window.WindowProblem`, which the controller
 subclasses; :class:`Window`, :func:`reaim` and :func:`plan_parameters` are imported from it).
-This module imports planners.solve, planners.mpc_window and planners.plan (planners.modes for
+This module imports planners.backends, planners.strategy, planners.mpc_window and planners.plan (planners.modes for
 the real-time iteration); none of them imports it.
 """
 from __future__ import annotations
@@ -63,24 +63,26 @@ from typing import Callable
 
 import numpy as np
 
-from planners import solve as S
+from planners.backends.base import SolveResult
+from planners.backends.nlp import Planner
+from planners.strategy.branch import branch_solve
 from planners.mpc_window import (OPEN_WINDOW, Window, WindowProblem, central_columns,
                                  interp_rows, plan_parameters, reaim)
 from planners.plan import CONTACT_THRESHOLD, Plan
 
 #: (planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows) -> SolveResult; ``free_rows``: the
 #: constraint rows to drop (those of stage 0 its fixed, measured state alone decides)
-SolveFn = Callable[..., S.SolveResult]
+SolveFn = Callable[..., SolveResult]
 
 
-def ipopt_branch(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
-                 ) -> S.SolveResult:
+def ipopt_branch(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
+                 ) -> SolveResult:
     """IPOPT on the contact-mode branch NLP of the warm start (planners.modes)."""
-    return S.branch_solve(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=free_rows)
+    return branch_solve(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=free_rows)
 
 
-def ipopt_warm(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None,
-               relax: float = 1e-7) -> S.SolveResult:
+def ipopt_warm(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None,
+               relax: float = 1e-7) -> SolveResult:
     """IPOPT primal-dual warm start on the relaxed MPCC at the fixed online ε."""
     lbg, ubg = planner.ocp.constraint_bounds(relax)
     if free_rows is not None:
@@ -89,9 +91,9 @@ def ipopt_warm(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=No
                          lbg=lbg, ubg=ubg)
 
 
-def sqp_rti(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None,
-            hessian: str = "exact") -> S.SolveResult:
-    """Real-time iteration: one QP step (planners.sqp, HPIPM, per-stage convexified exact
+def sqp_rti(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None,
+            hessian: str = "exact") -> SolveResult:
+    """Real-time iteration: one QP step (planners.backends.sqp, HPIPM, per-stage convexified exact
     Hessian, or the cost's alone with ``hessian="gauss-newton"``) on the contact-mode branch
     NLP of the warm start — the shifted solution is improved once per sampling instant
     instead of solved to convergence."""
@@ -108,8 +110,8 @@ def sqp_rti(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None,
     return sqp.solve(x0, p, blx, bux, blg, bug, lx, lg, real_time=True)
 
 
-def sqp_rti_gn(planner: S.Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
-               ) -> S.SolveResult:
+def sqp_rti_gn(planner: Planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows=None
+               ) -> SolveResult:
     """:func:`sqp_rti` with the Gauss–Newton (cost-only) Hessian: no second derivatives of
     the dynamics and contact constraints per step."""
     return sqp_rti(planner, x0, p, lbx, ubx, lam_x0, lam_g0, free_rows, "gauss-newton")

@@ -24,7 +24,7 @@ What :class:`planners.mpc.MpcController` solves at t_k, built on the planner's t
 
 :class:`WindowProblem` is the part of :class:`planners.mpc.MpcController` that builds these;
 the controller (planners.mpc: the per-step policy, the warm-start shift, stage-0 consistency,
-the fallbacks) subclasses it.  This module imports planners.solve, planners.ocp and
+the fallbacks) subclasses it.  This module imports planners.backends, planners.ocp and
 planners.plan, never planners.mpc.
 """
 from __future__ import annotations
@@ -36,7 +36,8 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from planners import solve as S
+from planners.backends.base import SolverSettings
+from planners.backends.nlp import Planner
 from planners.ocp import MultipleShooting
 from planners.plan import Plan
 
@@ -44,7 +45,7 @@ from planners.plan import Plan
 OPEN_WINDOW = 1e3
 
 
-def budgeted(planner: S.Planner, settings: S.SolverSettings) -> S.Planner:
+def budgeted(planner: Planner, settings: SolverSettings) -> Planner:
     """The same transcription and compiled stage functions with other solver settings (the
     online iteration cap and contact-mode rounds): a shallow copy whose IPOPT instances are
     rebuilt (no code generation, no compile)."""
@@ -159,7 +160,7 @@ class WindowProblem:
                          branch_rounds=int(st.branch_rounds or offline.branch_rounds))
         if self.short:        # its own transcription; the same stage functions (compiled C)
             ocp = MultipleShooting(self.task, N, (N - 1) * self.h_task, pr.ocp.substeps)
-            self.planner = S.Planner(ocp, online, log=lambda *_: None, stages_of=pr.planner)
+            self.planner = Planner(ocp, online, log=lambda *_: None, stages_of=pr.planner)
         else:
             self.planner = budgeted(pr.planner, online)
         self.ocp = self.planner.ocp

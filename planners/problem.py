@@ -1,24 +1,19 @@
-"""From configuration to a plan: build the robot, the task and its NLP once, then solve.
+"""The planning problem, apart from how it is solved: the robot, the task and its
+multiple-shooting transcription built from configuration; the residuals that decide whether a
+solution is a usable plan; and the plan assembled from a solution vector.
 
-``PlanningProblem`` is the one object the CLI, the lab runner and the benchmarks use:
-
-    problem = PlanningProblem(robot_cfg, task_cfg, solver_cfg)   # builds (timed)
-    plan = problem.plan(seed=0)                                  # solves (timed)
-    plan = problem.plan(warm=previous_plan, target=(0.0, -1.2))  # re-solve, no rebuild
+:class:`Problem` imports nothing of the solve strategy (planners.strategy, planners.planning)
+or of the back ends (planners.backends): planners.planning.PlanningProblem adds those.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import replace
-from typing import Callable, Iterable
 
 import numpy as np
 
-from planners import solve as S
 from planners.config import REPO, RobotConfig, SolverConfig  # noqa: F401  (re-exported)
-from planners.library import nearest
 from planners.ocp import MultipleShooting
-from planners.plan import NOT_REPRODUCED, Plan
+from planners.plan import Plan
 from planners.robot import RobotModel, RobotModelError
 from planners.schema import ConfigError, to_dict
 from planners.tasks import TASKS
@@ -62,8 +57,78 @@ def transcription(task, task_cfg) -> MultipleShooting:
     return MultipleShooting(task, task_cfg.stages, task_cfg.horizon, task_cfg.substeps)
 
 
-class PlanningProblem:
-    """Robot + task + transcription + IPOPT, built once.
+#: a plan is usable only if every residual is at most this (SI units of each constraint) and its
+#: smallest gap at least −this
+TOLERANCE = 1e-6
+
+
+def residuals(ocp: MultipleShooting, x: np.ndarray, p: np.ndarray,
+              lbx: np.ndarray, ubx: np.ndarray) -> dict[str, float]:
+    """Unrelaxed residuals of a solution, grouped as the task declares them (ocp.task).
+
+    "dynamics": the largest defect of (5.16); one entry per ``task.residual_groups`` name (the
+    largest violation of its constraints, complementarity products unrelaxed); "min_gap": the
+    smallest value of the ``task.gap_signals``; "other": the largest violation of every
+    constraint in no group; "bounds": the largest bound violation.  The task's staged switch
+    is forced on for the measurement, so a plan solved with it off shows how far it is from
+    satisfying the staged constraints.
+    """
+    task = ocp.task
+    check_declarations(ocp)
+    p_on = np.array(p, float)
+    if task.staged_switch is not None:
+        p_on[task.params.index(task.staged_switch)] = 1.0
+    worst = ocp.evaluate(x, p_on)
+    sig = ocp.signals(x, p)
+    out = {"dynamics": worst.get("dynamics", 0.0)}
+    for group, names in task.residual_groups.items():
+        out[group] = max([worst.get(n, 0.0) for n in names], default=0.0)
+    grouped = {n for names in task.residual_groups.values() for n in names} | {"dynamics"}
+    gaps = [float(np.min(sig[n])) for n in task.gap_signals]
+    out["min_gap"] = min(gaps) if gaps else 0.0
+    out["other"] = max([v for n, v in worst.items() if n not in grouped], default=0.0)
+    out["bounds"] = float(np.max(np.maximum(0.0, np.maximum(lbx - x, x - ubx))))
+    return out
+
+
+#: names the core adds to a task's residual groups (a task may not declare them)
+CORE_RESIDUALS = ("dynamics", "min_gap", "other", "bounds")
+
+
+def check_declarations(ocp: MultipleShooting) -> None:
+    """ValueError if the task's residual groups, gap signals or staged switch name something
+    its transcription does not have (a task-author error: it would report 0 silently)."""
+    task = ocp.task
+    constraints = set(ocp.stage_rows.names) | set(ocp.terminal_rows.names)
+    for group, names in task.residual_groups.items():
+        if group in CORE_RESIDUALS:
+            raise ValueError(f"residual group '{group}' is one the core adds {CORE_RESIDUALS}")
+        unknown = sorted(set(names) - constraints)
+        if unknown:
+            raise ValueError(f"residual group '{group}' names no constraint {unknown}")
+    unknown = sorted(set(task.gap_signals) - set(ocp.signal_names))
+    if unknown:
+        raise ValueError(f"gap_signals {unknown} are not signals of the task")
+    sw = task.staged_switch
+    if sw is not None and (sw not in task.params.names or sw not in task.residual_groups):
+        raise ValueError(f"staged_switch '{sw}' must be a parameter and a residual group")
+
+
+def residuals_ok(res: dict[str, float], staged_on: bool = True, staged: str | None = None
+                 ) -> bool:
+    """Is a plan with residuals ``res`` usable: every residual ≤ TOLERANCE and the smallest
+    gap ≥ −TOLERANCE; the ``staged`` group (the task's staged switch) only when it is on."""
+    for name, value in res.items():
+        if name == "min_gap":
+            if value < -TOLERANCE:
+                return False
+        elif (name != staged or staged_on) and not value <= TOLERANCE:
+            return False
+    return True
+
+
+class Problem:
+    """Robot + task + transcription, built once.
 
     Everything task-specific comes from the task's declarations (planners.ocp.Task): its staged
     switch, goal, residual groups and layout names.  ``robot_cfg`` may be None for a task whose
@@ -76,52 +141,7 @@ class PlanningProblem:
             robot_cfg, task_cfg, solver_cfg, source)
         self.robot, self.task = build_task(robot_cfg, task_cfg, source)
         self.ocp = transcription(self.task, task_cfg)
-        self.planner = S.Planner(self.ocp, S.SolverSettings(hessian=solver_cfg.hessian,
-                                                            max_iter=solver_cfg.max_iter,
-                                                            method=solver_cfg.method))
         self.build_time_s = time.perf_counter() - t0
-
-    # -- one attempt ---------------------------------------------------------------------------
-    def _attempt(self, x0, pvec, lbx, ubx, hessian, on_step, lam=None, schedule=None):
-        sched = tuple(schedule or self.solver_cfg.schedule)
-        switch = self.task.staged_switch
-        if self.solver_cfg.two_stage and lam is None and switch is not None:
-            p_off = pvec.copy()                # §6.1: first without the staged constraints
-            p_off[self.task.params.index(switch)] = 0.0
-            first = S.homotopy(self.planner, x0, p_off, lbx, ubx, sched, hessian=hessian,
-                               on_step=on_step)
-            if not first.success:
-                return first
-            second = S.homotopy(self.planner, first.x, pvec, lbx, ubx, sched[-2:],
-                                first.lam_x, first.lam_g, hessian=hessian, on_step=on_step)
-            return replace(second, iterations=first.iterations + second.iterations,
-                           solve_time_s=first.solve_time_s + second.solve_time_s,
-                           history=first.history + second.history)
-        lx, lg = lam if lam is not None else (None, None)
-        return S.homotopy(self.planner, x0, pvec, lbx, ubx, sched, lx, lg, hessian=hessian,
-                          on_step=on_step)
-
-    def _warm_attempt(self, warm: Plan, pvec, lbx, ubx, hessian, on_step):
-        """Re-solve from a stored plan.  With its multipliers: first on its contact mode
-        (S.branch_solve, the fast path), then the relaxed MPCC at the final ε; without them
-        (another NLP size), the last two rungs of the homotopy."""
-        x0 = self.stages_from_plan(warm).ravel()
-        lam = (self._stored_lam_x(warm), warm.warm_start.get("lam_g"))
-        n_g = self.ocp.n_constraints
-        if lam[0] is not None and lam[0].size == x0.size and lam[1].size == n_g:
-            result = S.branch_solve(self.planner, x0, pvec, lbx, ubx, *lam, hessian=hessian,
-                                    on_step=on_step)
-            if result.success and self._usable(self._residuals(result.x, pvec, lbx, ubx), pvec):
-                return result
-            mpcc = self._attempt(x0, pvec, lbx, ubx, hessian, on_step, lam=lam,
-                                 schedule=self.solver_cfg.schedule[-1:])
-            mpcc = replace(mpcc, iterations=mpcc.iterations + result.iterations,
-                           solve_time_s=mpcc.solve_time_s + result.solve_time_s,
-                           history=result.history + mpcc.history)
-            if mpcc.success:
-                return mpcc
-        return self._attempt(x0, pvec, lbx, ubx, hessian, on_step,
-                             schedule=self.solver_cfg.schedule[-2:])
 
     def _stored_lam_x(self, warm: Plan):
         """A stored plan's bound multipliers in this NLP's variable order (plans written before
@@ -148,33 +168,18 @@ class PlanningProblem:
         return float(np.linalg.norm(final - np.array([values[n] for n in goal.target_params])))
 
     def _residuals(self, x, pvec, lbx, ubx) -> dict[str, float]:
-        return S.residuals(self.ocp, x, pvec, lbx, ubx)
+        return residuals(self.ocp, x, pvec, lbx, ubx)
 
     def _usable(self, res: dict[str, float], pvec) -> bool:
         """Residuals within tolerance; the staged group only when its switch is on."""
         switch = self.task.staged_switch
         on = switch is None or pvec[self.task.params.index(switch)] > 0.5
-        return S.residuals_ok(res, on, switch)
+        return residuals_ok(res, on, switch)
 
-    def plan(self, seed: int = 0, warm: Plan | None = None, hessian: str | None = None,
-             on_step: Callable[[dict], None] | None = None, library: Iterable[Plan] = (),
-             check: Callable[[Plan], dict] | None = None, **param_overrides) -> Plan:
-        """Solve; restart from fresh random guesses until success or the budget is spent.
-
-        ``check(plan) -> {"passed": bool, ...numbers}``: the task's physics check
-        (lab.plan_check), run on every converged attempt inside the window; an attempt that
-        fails it does not end the search, and a plan that only such attempts gave has status
-        ``not_reproduced``.  The plan's ``check`` holds the verdict and the start it came from.
-
-        Without ``warm``, the nearest solved plan of ``library`` with this structure (in the
-        NLP's parameters, planners.library) is the warm start, if there is one.
-
-        ``param_overrides`` are NLP run-time parameters (``task.params.names``: physical
-        parameters, the staged switch, the window, h, cost weights, ...) or ``target=(...)``
-        (one value per ``task.goal.target_params``); ``x_init`` replaces the initial state.
-        """
-        N, T = self.ocp.N, self.ocp.T
-        x_init = param_overrides.pop("x_init", None)
+    def parameters(self, **param_overrides) -> tuple[dict, np.ndarray]:
+        """(values by name, parameter vector) of the task's run-time parameters:
+        ``param_overrides`` by name (``task.params.names``) or ``target=(...)`` (one value per
+        ``task.goal.target_params``)."""
         if "target" in param_overrides:
             target, names = param_overrides.pop("target"), self.task.goal.target_params
             target = np.atleast_1d(np.asarray(target, float))
@@ -183,82 +188,7 @@ class PlanningProblem:
                                  f"for {names}")
             param_overrides.update(zip(names, target.tolist()))
         values = self.task.parameter_values(**param_overrides)
-        pvec = self.task.params.vector(values)
-        lbx, ubx = (a.ravel() for a in self.task.variable_bounds(N, x_init))
-        if warm is None:
-            warm = nearest(library, values, N, self.task.joint_names)
-        t0 = time.perf_counter()
-        attempts, best = [], None
-        rng = np.random.default_rng(seed + self.solver_cfg.seed_offset)
-        for attempt in range(self.solver_cfg.restarts):
-            if warm is not None and attempt == 0:
-                result = self._warm_attempt(warm, pvec, lbx, ubx, hessian, on_step)
-                start = {"attempt": attempt, "kind": "warm",
-                         "from": warm.source.get("path") or warm.source.get("protocol")}
-            else:
-                x0 = self.task.initial_guess(N, T, rng, self.solver_cfg.noise, x_init).ravel()
-                result = self._attempt(x0, pvec, lbx, ubx, hessian, on_step)
-                # the k-th draw of the guess generator seeded with seed + seed_offset
-                start = {"attempt": attempt, "kind": "guess",
-                         "seed": seed + self.solver_cfg.seed_offset,
-                         "draw": attempt - (warm is not None)}
-            res = self._residuals(result.x, pvec, lbx, ubx)
-            ok = result.success and self._usable(res, pvec)
-            # another link nearer to the object than its margin: not a plan to run; re-plan
-            close = self.task.links_too_close(self.ocp.stages(result.x)) if ok else {}
-            ok = ok and not close
-            miss = self._miss(result.x, pvec, values)
-            lands = ok and miss <= self.solver_cfg.land_tolerance
-            candidate = self._plan_of(result, res, pvec, values)
-            # a converged NLP is a plan only if it reproduces in the task's own physics check
-            # (a forward simulation, pybullet tracking): another machine's BLAS or compiled
-            # code can lead the solve to another local optimum, which may not
-            verdict = (dict(check(candidate), start=start) if check is not None and ok
-                       and candidate.within_target else None)
-            passed = verdict is None or bool(verdict["passed"])
-            attempts.append({"attempt": attempt, "success": bool(ok), "status": result.return_status,
-                             "iterations": result.iterations, "solve_time_s": result.solve_time_s,
-                             "strategy": start["kind"] if start["kind"] == "warm" else "cold",
-                             "start": start, "miss_m": miss, "links_too_close": close,
-                             "check": None if verdict is None else _brief(verdict)})
-            score = (ok, passed, lands, -miss if ok else 0.0,
-                     -sum(v for k, v in res.items() if k not in ("min_gap",)))
-            if best is None or score > best[0]:
-                best = (score, candidate, result, ok, close, verdict, start)
-            if (lands and passed) or time.perf_counter() - t0 > self.solver_cfg.time_budget_s:
-                break
-        _, plan, result, ok, close, verdict, start = best
-        reproduced = verdict is None or bool(verdict["passed"])
-        plan.status = "solved" if ok and plan.within_target and reproduced else (
-            NOT_REPRODUCED if ok and plan.within_target else
-            "outside_target" if ok else "link_collision" if close
-            else _failure_word(result.return_status))
-        if verdict is not None:
-            plan.check = verdict
-        elif check is None:
-            plan.check = {"passed": None, "skipped": True, "why": "planned without the check "
-                          "(--no-check)", "start": start}
-        else:
-            plan.check = {"passed": None, "skipped": True, "why": f"not checked: {plan.status}",
-                          "start": start}
-        plan.solver = {
-            "status": result.return_status, "iterations": sum(a["iterations"] for a in attempts),
-            "build_time_s": self.build_time_s, "solve_time_s": time.perf_counter() - t0,
-            "objective": self.ocp.objective(result.x, pvec), "hessian": hessian or self.solver_cfg.hessian,
-            "attempts": attempts, "history": result.history, "seed": seed,
-            "seed_offset": self.solver_cfg.seed_offset,
-            "warm_start": warm is not None, "size": self.ocp.count(),
-            "method": self.solver_cfg.method, "cached_structure": self.planner.cached_structure,
-            "variable_order": [b for b, _ in self.task.layout.blocks],
-        }
-        return plan
-
-    def _plan_of(self, result, res, pvec, values) -> Plan:
-        plan = self.to_plan(result.x, pvec, values)
-        plan.residuals = res
-        plan.warm_start = {"lam_x": result.lam_x, "lam_g": result.lam_g}
-        plan.status = "solved"            # for the check; the loop's verdict replaces it
-        return plan
+        return values, self.task.params.vector(values)
 
     # -- conversions ---------------------------------------------------------------------------
     def stages_from_plan(self, plan: Plan) -> np.ndarray:
@@ -300,13 +230,8 @@ class PlanningProblem:
             window=values[goal.window_param])
 
 
-def _brief(verdict: dict) -> dict:
-    """What an attempt's record keeps of a check: the verdict and its scalar numbers."""
-    return {k: v for k, v in verdict.items()
-            if k != "start" and (isinstance(v, (bool, int, float, str)) or v is None)}
-
-
-def _failure_word(ipopt_status: str) -> str:
+def failure_word(ipopt_status: str) -> str:
+    """A plan's status for a solve that did not converge."""
     s = ipopt_status.lower()
     if "infeasible" in s:
         return "infeasible"
@@ -314,3 +239,9 @@ def _failure_word(ipopt_status: str) -> str:
         return "max_iterations"
     return "failed"
 
+
+def __getattr__(name):          # TEMPORARY while lab/ moves (issue 23); removed before it closes
+    if name == "PlanningProblem":
+        from planners.planning import PlanningProblem
+        return PlanningProblem
+    raise AttributeError(name)

@@ -28,12 +28,17 @@ solver:
   hessian: exact
   schedule: [1.0e-3, 1.0e-5, 1.0e-7]
   two_stage: true                   # without (4.19) first, then with it (§6.1)
-  restarts: 8
+  # 16 starts: on another machine (BLAS, CPU) the same guesses can end elsewhere — on one, seed
+  # 1's attempts 0–5 found no feasible point and attempt 6 gave a plan that reproduces (issue
+  # 22) — and the planner keeps going until a plan passes the forward-sim check inside planning
+  restarts: 16
   max_iter: 3000
   # The leg's MPCC has few solutions reachable from the random guesses, and they differ in how
   # they kick (the protocol's multi-start, seeds 0–6 of `lab plan --seed`, bench/RESULTS.md,
   # "The leg's guesses"): seed 0's plan (objective 0.1226; a 101 N one-interval push-off) ends
   # the forward sim +8.2 cm from the plan, seed 6's (0.1907) +7.5 cm, seeds 2–5 find no feasible
   # point in 8 attempts; seed 1's (0.1143, the lowest; one stance push ≤ 48 N, the kick in
-  # flight) ends within 3.1 mm over the sim's start noise.  So the protocol plans that one.
+  # flight) ends within 3.1 mm over the sim's start noise.  So the protocol starts there.  The
+  # check inside planning (lab.plan_check) is what makes the choice safe: a plan that does not
+  # reproduce in the forward sim is never returned as solved, whichever guess it came from.
   seed_offset: 1

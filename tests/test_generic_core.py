@@ -273,8 +273,8 @@ def test_own_robot_task_is_built_without_a_robot(monkeypatch):
     monkeypatch.setattr(P, "TASKS", {"own": (Config, Task)})
     monkeypatch.setattr(P, "build_robot", no_robot)
     monkeypatch.setattr(P, "MultipleShooting", lambda task, N, T, s: ("ocp", N, T, s))
-    monkeypatch.setattr(P.S, "Planner", lambda ocp, settings: ("planner", ocp))
-    problem = P.PlanningProblem(None, Config(), SolverConfig())
+    problem = P.Problem(None, Config(), SolverConfig())     # the problem alone: no solver
     assert seen == {"robot": None, "q_start": None, "tool_radius": None}
-    assert problem.robot is None and problem.planner == ("planner", ("ocp", 3, 1.0, 1))
+    assert problem.robot is None and problem.ocp == ("ocp", 3, 1.0, 1)
+    assert not hasattr(problem, "planner")
     assert planners.tasks.TASK_CONFIGS          # the real registry is untouched

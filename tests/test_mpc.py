@@ -436,8 +436,9 @@ def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
     import json
 
     from lab import cli
+    # a cio-plan/1 file predates the physics check (issue 22): tracked with --no-check
     code = cli.main(["mpc", str(REPO / "protocols" / "exp2.yaml"), "--json", "--latency-ms", "0",
-                     "--plan", str(REPO / "tests" / "data" / "exp2_v1.plan.json"),
+                     "--no-check", "--plan", str(REPO / "tests" / "data" / "exp2_v1.plan.json"),
                      "--mcap", str(tmp_path / "run.mcap")])
     doc = json.loads(capsys.readouterr().out)
     for key in ("success", "final_object_position", "target", "error_m", "steps", "solve_ms",
@@ -455,7 +456,7 @@ def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
     # `lab report` of the recordings alone: the modes side by side (Figs 5.16–5.18)
     from lab import mpc_report
     assert cli.main(["mpc", str(REPO / "protocols" / "exp2.yaml"), "--json", "--latency-ms",
-                     "0", "--mode", "open_loop_pd", "--plan",
+                     "0", "--mode", "open_loop_pd", "--no-check", "--plan",
                      str(REPO / "tests" / "data" / "exp2_v1.plan.json"),
                      "--mcap", str(tmp_path / "open.mcap")]) in (0, 1)
     capsys.readouterr()

@@ -1,6 +1,6 @@
 """The solved-plan cache's one policy (lab.plan_cache.solved), shared by `lab run` and `lab mpc`:
 a hit never plans, a plan the caller's check refuses is planned again, and only usable plans
-are kept."""
+are kept — and only those whose physics check passed (issue 22)."""
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,7 +18,9 @@ def planner():
 
     def new_plan():
         calls.append(1)
-        return plan_file.load(PLAN)
+        plan = plan_file.load(PLAN)
+        plan.check = {"passed": True, "kind": "test"}
+        return plan
     return new_plan, calls
 
 
@@ -50,3 +52,17 @@ def test_an_unusable_plan_is_returned_but_not_kept(tmp_path):
     plan, hit = plan_cache.solved("exp2", "k3", failed, cache_dir=tmp_path)
     assert not hit and not plan.usable
     assert not plan_cache.path("exp2", "k3", tmp_path).exists()
+
+
+@pytest.mark.parametrize("check", [{"passed": False, "kind": "test"}, dict(plan_file.UNCHECKED)])
+def test_a_plan_whose_check_did_not_pass_is_not_kept(tmp_path, check):
+    """Not reproduced, or planned with --no-check: returned to the caller (whose gate decides)
+    but never cached, so a later checked command never meets it."""
+    def unchecked():
+        return replace(plan_file.load(PLAN), check=check)
+    plan, hit = plan_cache.solved("exp2", "k4", unchecked, cache_dir=tmp_path)
+    assert not hit and not plan.reproduced
+    assert not plan_cache.path("exp2", "k4", tmp_path).exists()
+    # and one put there by hand is not read back
+    plan_file.save(plan, plan_cache.path("exp2", "k4", tmp_path))
+    assert plan_cache.load("exp2", "k4", tmp_path) is None

@@ -98,7 +98,9 @@ def test_lab_plan_json_has_the_check_and_lab_sim_reproduces_it(repo, capsys, fin
     # the plan `lab plan` returned reproduces in `lab sim`: the same check, not a cached verdict
     assert cli.main(["sim", protocol, "--plan", str(finger_plan_file), "--json"]) == 0
     sim = json.loads(capsys.readouterr().out)
-    assert sim["success"] and sim["final_error"] == pytest.approx(check["final_error"])
+    assert sim["success"] and sim["matches_plan"]
+    assert abs(sim["final_error"][0]) <= sim["tolerance"][0]
+    assert sim["plan_check"]["passed"] is True
 
 
 @pytest.mark.slow
