@@ -8,7 +8,8 @@
   :mod:`drivers.command_frames`, :mod:`drivers.frame_io`,
   :mod:`drivers.bus_recording`, :mod:`drivers.bus_stats` and
   :mod:`drivers.sigint_estop`.
-* :mod:`drivers.ati_netft` -- ATI Net F/T RDT client over UDP.
+* :mod:`drivers.rdt_protocol` -- the ATI Net F/T RDT wire format;
+  :mod:`drivers.ati_netft` -- its client over UDP.
 * :mod:`drivers.plant`, :mod:`drivers.emulators`, :mod:`drivers.ati_emulator`
   -- the simulated rig's devices.
 """

@@ -20,11 +20,11 @@ from typing import Callable
 
 import numpy as np
 
-from .ati_netft import (_SEQ_MOD, _U16, CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP,
-                        FTCalibration, RdtRecord, _int_arg, _real_arg, _timeout_arg,
-                        _vector6_arg, pack_record, unpack_request)
+from .rdt_protocol import (CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP, SEQ_MOD, U16,
+                           FTCalibration, RdtRecord, int_arg, pack_record, real_arg, timeout_arg,
+                           unpack_request, vector6_arg)
 
-_SEQ_MAX = _SEQ_MOD - 1
+_SEQ_MAX = SEQ_MOD - 1
 
 
 class AtiEmulator:
@@ -48,18 +48,18 @@ class AtiEmulator:
         noise = np.asarray(noise_std)
         if noise.ndim == 0 and noise.dtype.kind in "iuf":
             noise = np.full(6, noise, dtype=float)
-        self.noise_std = _vector6_arg(who, "noise_std", noise, nonnegative=True)
+        self.noise_std = vector6_arg(who, "noise_std", noise, nonnegative=True)
         self.sensor_bias = (np.zeros(6) if sensor_bias is None
-                            else _vector6_arg(who, "sensor_bias", sensor_bias))
-        seed = _int_arg(who, "seed", seed, 0)
+                            else vector6_arg(who, "sensor_bias", sensor_bias))
+        seed = int_arg(who, "seed", seed, 0)
         if not isinstance(calibration, FTCalibration):
             raise TypeError(f"{who}: calibration must be an FTCalibration, got {calibration!r}")
         if not isinstance(host, str) or not host:
             raise TypeError(f"{who}: host must be a non-empty string, got {host!r}")
-        port = _int_arg(who, "port", port, 0, 65535)
+        port = int_arg(who, "port", port, 0, 65535)
         if rate_hz is not None:
-            rate_hz = _real_arg(who, "rate_hz", rate_hz, gt=0.0)
-        first_rdt_sequence = _int_arg(who, "first_rdt_sequence", first_rdt_sequence, 0, _SEQ_MAX)
+            rate_hz = real_arg(who, "rate_hz", rate_hz, gt=0.0)
+        first_rdt_sequence = int_arg(who, "first_rdt_sequence", first_rdt_sequence, 0, _SEQ_MAX)
         self.wrench_source = wrench_source
         self.calibration = calibration
         self.rate_hz = rate_hz
@@ -103,17 +103,17 @@ class AtiEmulator:
 
     @drop_every.setter
     def drop_every(self, n: int | None) -> None:
-        self._drop_every = None if n is None else _int_arg("AtiEmulator", "drop_every", n, 1)
+        self._drop_every = None if n is None else int_arg("AtiEmulator", "drop_every", n, 1)
 
     def drop_next(self, k: int = 1) -> None:
         """Skip the next ``k`` (>= 0) rdt_sequence numbers (those packets are not sent)."""
-        k = _int_arg("AtiEmulator.drop_next", "k", k, 0)
+        k = int_arg("AtiEmulator.drop_next", "k", k, 0)
         with self._lock:
             self._drop_next += k
 
     def restart(self, first_rdt_sequence: int = 1) -> None:
         """A sensor reboot as the client sees it: both sequences start over."""
-        seq = _int_arg("AtiEmulator.restart", "first_rdt_sequence", first_rdt_sequence, 0,
+        seq = int_arg("AtiEmulator.restart", "first_rdt_sequence", first_rdt_sequence, 0,
                        _SEQ_MAX)
         with self._lock:
             self._rdt_seq = seq
@@ -122,7 +122,7 @@ class AtiEmulator:
     def send_stray(self, rdt_sequence: int, wrench=(0.0,) * 6) -> None:
         """One record with an arbitrary rdt_sequence (a corrupted or foreign-stream
         record), outside the emulator's own sequence (``rdt_sequence`` 0..2**32-1)."""
-        rdt_sequence = _int_arg("AtiEmulator.send_stray", "rdt_sequence", rdt_sequence, 0,
+        rdt_sequence = int_arg("AtiEmulator.send_stray", "rdt_sequence", rdt_sequence, 0,
                                 _SEQ_MAX)
         counts = self.calibration.to_counts(wrench)
         with self._lock:
@@ -134,7 +134,7 @@ class AtiEmulator:
 
     def wait_streaming(self, streaming: bool = True, timeout: float = 2.0) -> bool:
         """Wait until a start (or stop) request has been processed (``timeout`` >= 0 s)."""
-        timeout = _timeout_arg("AtiEmulator.wait_streaming", timeout)
+        timeout = timeout_arg("AtiEmulator.wait_streaming", timeout)
         with self._lock:
             return self._lock.wait_for(lambda: self._streaming == streaming, timeout)
 
@@ -142,9 +142,9 @@ class AtiEmulator:
         """Wait until ``n`` (>= 1) requests with ``command`` (uint16) have been
         processed (``timeout`` >= 0 s)."""
         who = "AtiEmulator.wait_for_command"
-        command = _int_arg(who, "command", command, 0, _U16)
-        n = _int_arg(who, "n", n, 1)
-        timeout = _timeout_arg(who, timeout)
+        command = int_arg(who, "command", command, 0, U16)
+        n = int_arg(who, "n", n, 1)
+        timeout = timeout_arg(who, timeout)
         with self._lock:
             return self._lock.wait_for(
                 lambda: sum(1 for c, _ in self.commands if c == command) >= n, timeout)
@@ -170,7 +170,7 @@ class AtiEmulator:
 
     def emit(self, n: int = 1) -> int:
         """Produce ``n`` (>= 0) samples (if streaming); returns datagrams actually sent."""
-        n = _int_arg("AtiEmulator.emit", "n", n, 0)
+        n = int_arg("AtiEmulator.emit", "n", n, 0)
         sent = 0
         for _ in range(n):
             with self._lock:

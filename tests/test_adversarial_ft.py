@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from drivers.ati_emulator import AtiEmulator
-from drivers.ati_netft import (CMD_START_REALTIME, MAX_DATAGRAM_SIZE, MAX_RECORDS_PER_DATAGRAM,
-                               RECORD_SIZE, RECV_BUFFER_SIZE, UDP_MAX_PAYLOAD, FTCalibration,
-                               NetFT, RdtRecord, pack_record, pack_request, unpack_records,
-                               unpack_request)
+from drivers.ati_netft import NetFT
+from drivers.rdt_protocol import (CMD_START_REALTIME, MAX_DATAGRAM_SIZE, MAX_RECORDS_PER_DATAGRAM,
+                                  RECORD_SIZE, RECV_BUFFER_SIZE, UDP_MAX_PAYLOAD, FTCalibration,
+                                  RdtRecord, pack_record, pack_request, unpack_records,
+                                  unpack_request)
 
 WAIT_S = 5.0   # bound of every wait on the client's own receive / queue
 

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from drivers.ati_emulator import AtiEmulator
-from drivers.ati_netft import (CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP, RECORD_SIZE,
-                               FTCalibration, NetFT, RdtRecord, pack_record, pack_request,
-                               unpack_records, unpack_request)
+from drivers.ati_netft import NetFT
+from drivers.rdt_protocol import (CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP, RECORD_SIZE,
+                                  FTCalibration, RdtRecord, pack_record, pack_request,
+                                  unpack_records, unpack_request)
 from lab.clock import SimClock
 
 WRENCH = np.array([1.0, -2.0, 9.81, 0.1, -0.2, 0.05])
