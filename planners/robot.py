@@ -11,7 +11,9 @@ Everything is in SI units and in the base frame {I} (the URDF root link).
 """
 from __future__ import annotations
 
+import math
 import os
+import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
@@ -22,6 +24,28 @@ import numpy as np
 import pinocchio as pin
 
 from planners import rbd
+
+#: Ceilings on an actuated joint's URDF limits, per joint type (revolute: N·m and rad/s;
+#: prismatic: N and m/s).  Above them the number is a placeholder for "unbounded" (1e308, 1e30),
+#: not a drive, and as a bound of the NLP it is worse than none: IPOPT takes |bound| ≥ 1e19 as
+#: infinite and squares of 1e308 overflow.  Physics, with a factor of 5-10 to spare:
+#: * effort, revolute: the heaviest serial arm (FANUC M-2000iA/2300: 2.3 t payload at 3.7 m
+#:   reach, ~11 t of arm) needs ~2e5 N·m at its shoulder (2300 kg · 9.81 m/s² · 3.7 m = 8e4 N·m
+#:   for the payload alone); the ANYpulator's joints give 30 N·m, the UR5's 150 N·m;
+#: * effort, prismatic: 1e6 N is a 100-tonne press cylinder; gantry axes give ~1e5 N;
+#: * velocity, revolute: 1e3 rad/s is ~9500 rpm at the joint output, a bare motor shaft before
+#:   its gearbox; the fastest arms (delta pickers) move their joints at ~30 rad/s;
+#: * velocity, prismatic: linear motors reach ~10 m/s; 100 m/s is a bullet train.
+MAX_EFFORT = {"revolute": 1e6, "prismatic": 1e6}
+MAX_VELOCITY = {"revolute": 1e3, "prismatic": 1e2}
+LIMIT_UNITS = {"revolute": ("N·m", "rad/s", "rad"), "prismatic": ("N", "m/s", "m")}
+#: slack of the triangle inequality I_a ≤ I_b + I_c of the principal moments, relative to the
+#: trace: a thin disc or a point mass off the axis meets it with equality, and a URDF writing
+#: the moments to 3–4 significant digits may then exceed it by ~1e-4 of the trace (the UR5
+#: wrist links of example-robot-data are 0.7 % inside it; garbage misses it by far more)
+INERTIA_TOL = 1e-3
+#: a RobotModelError's message is at most this long (UTF-8 bytes)
+MAX_MESSAGE_BYTES = 1024
 
 
 class RobotModelError(ValueError):
@@ -35,6 +59,20 @@ class RobotModelError(ValueError):
 
 def _names(names) -> str:
     return ", ".join(names) if names else "(none)"
+
+
+def _clip(text, n: int = 80) -> str:
+    """A name or value from the URDF, as written but at most ``n`` characters."""
+    text = str(text)
+    return text if len(text) <= n else text[:n - 1] + "…"
+
+
+def _number(raw) -> float:
+    """A URDF attribute's number (NaN when missing or not a number: never allowed)."""
+    try:
+        return float(raw)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 class RobotModel:
@@ -52,6 +90,9 @@ class RobotModel:
                  q_min: Sequence[float] | None = None, q_max: Sequence[float] | None = None):
         self.urdf_path = Path(urdf_path)
         locked = dict(locked_joints)
+        # the URDF's numbers first: pinocchio takes a negative mass, a NaN inertia or a zero
+        # velocity limit without a word, and refuses an infinite one with no word of where
+        self._check_urdf_values(list(actuated_joints))
         full = self._load_urdf()
         self._check_joint_names(full, list(actuated_joints), locked)
         self.pin_model = self._reduce(full, locked)
@@ -75,7 +116,10 @@ class RobotModel:
     # --- construction helpers -----------------------------------------------------------------
 
     def _error(self, message: str, option: str | None = None) -> RobotModelError:
-        return RobotModelError(f"{self.urdf_path}: {message}", option)
+        text = f"{self.urdf_path}: {message}"
+        if len(text.encode()) > MAX_MESSAGE_BYTES:
+            text = text.encode()[:MAX_MESSAGE_BYTES - 3].decode(errors="ignore") + "…"
+        return RobotModelError(text, option)
 
     def _load_urdf(self):
         if not self.urdf_path.is_file():
@@ -102,6 +146,87 @@ class RobotModel:
         if unassigned:
             raise self._error(f"joint(s) neither actuated nor locked: {_names(unassigned)}; "
                               f"joints in this URDF: {_names(known)}")
+
+    def _check_urdf_values(self, actuated: list[str]) -> None:
+        """The URDF's numbers, before anything is built from them: every link's inertial and
+        every actuated joint's limits (a name that is no joint is refused after loading)."""
+        if not self.urdf_path.is_file():
+            raise self._error("URDF file not found")
+        try:
+            root = ET.parse(self.urdf_path).getroot()
+        except (ET.ParseError, OSError) as exc:
+            raise self._error(f"cannot parse URDF: {exc}") from None
+        for link in root.findall("link"):       # urdfdom reads the <robot>'s children only
+            inertial = link.find("inertial")
+            if inertial is not None:
+                self._check_inertial(_clip(link.get("name")), inertial)
+        joints = {j.get("name"): j for j in root.findall("joint")}
+        for name in actuated:
+            joint = joints.get(name)
+            kind = None if joint is None else joint.get("type")
+            if kind in LIMIT_UNITS:             # other types are refused by their type later
+                self._check_limits(name, kind, joint.find("limit"))
+
+    def _check_inertial(self, link: str, inertial) -> None:
+        """Mass finite and > 0; inertia finite, positive definite, principal moments meeting
+        the triangle inequality.  Mass 0 with a zero inertia is a massless frame (the tool0 and
+        ee_link of example-robot-data's UR5), as a link without <inertial> is."""
+        mass_el = inertial.find("mass")
+        raw_mass = None if mass_el is None else mass_el.get("value")
+        mass = _number(raw_mass)
+        el = inertial.find("inertia")
+        keys = ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")
+        raw = {k: None if el is None else el.get(k) for k in keys}
+        v = {k: _number(raw[k]) for k in keys}
+        written = " ".join(f"{k}={_clip(raw[k], 24)}" for k in keys)
+        where = f"link '{link}' <inertial>"
+        massless = "a link without <inertial>, or mass 0 with a zero inertia, is a massless frame"
+        if not math.isfinite(mass) or mass < 0:
+            raise self._error(f"{where} <mass value>: {_clip(raw_mass, 40)!r}; allowed: a finite "
+                              f"number > 0 kg ({massless})")
+        if not all(math.isfinite(x) for x in v.values()):
+            raise self._error(f"{where} <inertia>: {written}; allowed: six finite numbers "
+                              "[kg·m²]")
+        if mass == 0:
+            if any(x != 0 for x in v.values()):
+                raise self._error(f"{where} <mass value>: 0 with a non-zero inertia ({written});"
+                                  f" allowed: a finite number > 0 kg ({massless})")
+            return
+        inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
+                            [v["ixz"], v["iyz"], v["izz"]]])
+        moments = np.linalg.eigvalsh(inertia)               # ascending
+        shown = ", ".join(f"{m:.4g}" for m in moments)
+        if not moments[0] > 0:
+            raise self._error(f"{where} <inertia>: {written} is not positive definite "
+                              f"(principal moments {shown}); allowed: a tensor with every "
+                              "principal moment > 0 kg·m²")
+        if moments[2] > moments[0] + moments[1] + INERTIA_TOL * moments.sum():
+            raise self._error(f"{where} <inertia>: {written} has principal moments {shown}, "
+                              "breaking the triangle inequality; allowed: each at most the sum "
+                              "of the other two (no rigid body has a larger one)")
+
+    def _check_limits(self, joint: str, kind: str, limit) -> None:
+        """Effort and velocity finite, > 0 and below the ceiling of the joint type; position
+        limits finite with lower < upper."""
+        torque, speed, length = LIMIT_UNITS[kind]
+        where = f"joint '{_clip(joint)}' ({kind}) <limit"
+        if limit is None:
+            raise self._error(f"{where}>: missing; allowed: <limit lower upper effort velocity> "
+                              "with finite numbers")
+        for attr, ceiling, unit in (("effort", MAX_EFFORT[kind], torque),
+                                    ("velocity", MAX_VELOCITY[kind], speed)):
+            raw = limit.get(attr)
+            x = _number(raw)
+            if not (math.isfinite(x) and 0 < x <= ceiling):
+                raise self._error(f"{where} {attr}>: {_clip(raw, 40)!r}; allowed: a finite "
+                                  f"number > 0 and ≤ {ceiling:g} {unit} (above it, a placeholder "
+                                  "for unbounded, not a drive)")
+        raw_lo, raw_hi = limit.get("lower"), limit.get("upper")
+        lo, hi = _number(raw_lo), _number(raw_hi)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise self._error(f"{where} lower upper>: {_clip(raw_lo, 40)!r}, "
+                              f"{_clip(raw_hi, 40)!r}; allowed: finite numbers [{length}] with "
+                              "lower < upper")
 
     def _reduce(self, full, locked: dict[str, float]):
         q_ref = pin.neutral(full)
