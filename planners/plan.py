@@ -5,9 +5,10 @@ the object's stage arrays (t, τ, q, q̇, q_o, q̇_o), the task's force and extr
 names its layout gives them (planners.ocp.Layout), its named signals (gaps, tool position,
 object position, ...), which signals are the outcome (``final_signals``) and which are gaps,
 solver statistics, residuals, the contact schedule, and where it came from.  :func:`load`
-validates it (cio-plan/1 files are read through planners.plan_legacy); :func:`reference`
-samples it for a tracking controller (ZOH on τ, linear interpolation on states, 4.14–4.15);
-:func:`time_scaled` applies dynamic scaling (6.6).
+validates it (cio-plan/1 files are read through planners.plan_legacy; a key given twice
+anywhere is refused) and planners.verify checks it against the problem it is used with;
+:func:`reference` samples it for a tracking controller (ZOH on τ, linear interpolation on
+states, 4.14–4.15); :func:`time_scaled` applies dynamic scaling (6.6).
 """
 from __future__ import annotations
 
@@ -31,6 +32,8 @@ CONTACT_THRESHOLD = 1e-3
 #: slack on the window's edge (units of the final signals): a plan solved to land exactly on the
 #: edge counts as inside
 WINDOW_TOL = 1e-9
+#: a plan's first stage time is 0 within this [s]
+T0_TOL = 1e-9
 
 
 def within_target(position, target, window: float) -> bool:
@@ -285,14 +288,64 @@ def _number(doc: dict, name: str, src: str, default: float, lo: float, positive:
     return float(x)
 
 
-def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) -> Plan:
-    """Parse and validate plan-file text; ``src`` names it in errors."""
+class _Repeated(dict):
+    """A JSON object in which some key was given more than once (``counts``: how often)."""
+
+    counts: dict[str, int]
+
+
+def _parse_json(text: str | bytes, src: str):
+    """JSON text to plain data, refusing a key given twice in any object (json keeps the last
+    value silently: a "status" of "failed" then "solved" would read as solved)."""
+    repeated: list[_Repeated] = []
+
+    def pairs_hook(pairs):
+        obj = dict(pairs)
+        if len(obj) == len(pairs):
+            return obj
+        obj = _Repeated(obj)
+        obj.counts = {}
+        for key, _ in pairs:
+            obj.counts[key] = obj.counts.get(key, 0) + 1
+        repeated.append(obj)
+        return obj
+
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, object_pairs_hook=pairs_hook)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise PlanError(src, "<file>", f"not a readable JSON plan: {exc}") from None
     except RecursionError:
         raise PlanError(src, "<file>", "nested too deeply to be a plan") from None
+    if repeated:
+        path, obj = _first_repeated(doc)
+        key, n = next((k, n) for k, n in obj.counts.items() if n > 1)
+        where = f"{path}.{key}" if path else key
+        raise PlanError(src, where[:200], f"duplicate key, given "
+                        f"{'twice' if n == 2 else f'{n} times'}: each key may appear once "
+                        "(which one would count is anyone's guess)")
+    return doc
+
+
+def _first_repeated(doc) -> tuple[str, _Repeated]:
+    """The field path of the first object (in document order) with a repeated key."""
+    stack = [("", doc)]
+    while stack:
+        path, x = stack.pop()
+        if isinstance(x, _Repeated):
+            return path, x
+        if isinstance(x, dict):
+            items = [(f"{path}.{k}" if path else str(k), v) for k, v in x.items()]
+        elif isinstance(x, list):
+            items = [(f"{path}[{i}]", v) for i, v in enumerate(x)]
+        else:
+            continue
+        stack.extend(reversed([(p, v) for p, v in items if isinstance(v, (dict, list))]))
+    raise AssertionError("a repeated key was recorded but is not in the document")
+
+
+def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) -> Plan:
+    """Parse and validate plan-file text; ``src`` names it in errors."""
+    doc = _parse_json(text, src)
     if not isinstance(doc, dict):
         raise PlanError(src, "<file>", "not a JSON plan object")
     if doc.get("format") not in READABLE:
@@ -314,6 +367,9 @@ def loads(text: str | bytes, src: str = "<plan>", require_usable: bool = False) 
     N = len(t)
     if N < 2 or np.any(np.diff(t) <= 0):
         raise PlanError(src, "arrays.t", "needs at least 2 strictly increasing stage times")
+    if abs(t[0]) > T0_TOL:
+        raise PlanError(src, "arrays.t", f"starts at {t[0]:g} s; allowed: stage times from 0 "
+                        "(the plan's start is t = 0)")
     # τ has one column per actuated joint: as many as q for an arm, fewer for a robot with
     # unactuated coordinates (a free-floating body)
     shapes = {"tau": (N, None), "q": (N, nr), "v": (N, nr), "q_obj": (N, no), "v_obj": (N, no)}
