@@ -31,10 +31,7 @@ import numpy as np
 
 from planners.plan import Plan, PlanError, time_scaled, within_target
 
-try:
-    from planners.problem import TOLERANCE
-except ImportError:           # before issue 23's split the residual rule lived in planners.solve
-    from planners.solve import TOLERANCE
+from planners.problem import TOLERANCE
 
 #: stage times are the protocol's grid within this, relative to the (scaled) horizon
 GRID_TOL = 1e-9
@@ -87,10 +84,8 @@ def _allowed(task, allow: Iterable[str]) -> set[str]:
     return names
 
 
-def _task_type(problem) -> str | None:
-    cfg = getattr(problem, "task_cfg", None)
-    return getattr(cfg, "type", None) or getattr(getattr(problem.task, "config", None),
-                                                 "type", None)
+def _task_type(problem) -> str:
+    return problem.task_cfg.type
 
 
 def _same_task(problem, plan: Plan, src: str) -> None:
@@ -131,12 +126,8 @@ def _same_task(problem, plan: Plan, src: str) -> None:
 
 # ------------------------------------------------------------------------------ the protocol
 def _problem_values(problem) -> dict:
-    """The problem's run-time parameter values (planners.problem.Problem.parameters, or the
-    task's own defaults for a problem object without that method)."""
-    parameters = getattr(problem, "parameters", None)
-    if callable(parameters):
-        return dict(parameters()[0])
-    return dict(problem.task.parameter_values())
+    """The problem's run-time parameter values (planners.problem.Problem.parameters)."""
+    return dict(problem.parameters()[0])
 
 
 def _same_parameters(problem, plan: Plan, src: str, allowed: set[str]) -> dict[str, float]:

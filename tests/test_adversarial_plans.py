@@ -22,10 +22,7 @@ from planners import plan as plan_file
 from planners.plan import PlanError
 from planners.verify import verify
 
-try:
-    from planners.planning import PlanningProblem
-except ImportError:                          # before issue 23's split of planners.problem
-    from planners.problem import PlanningProblem
+from planners.planning import PlanningProblem
 
 SRC = "adversarial.plan.json"
 TOL = 1e-6
