@@ -165,3 +165,20 @@ def test_run_stops_on_a_plan_that_does_not_reproduce(repo, tmp_path, monkeypatch
     assert summary["status"] != "complete" and "check" in summary["message"]
     assert summary["plan"]["check"]["passed"] is False
     assert not list(runner.run_dir.glob("execute_*.mcap"))
+
+
+SHIPPED = ("exp1", "exp2", "exp3", "ur5_push", "ball", "ball_30", "door", "finger_ellipse",
+           "leg_kick")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SHIPPED)
+def test_every_shipped_protocol_plans_a_plan_that_reproduces(protocol_plans, name):
+    """Whatever start the planner's plan came from on this machine, it passed its check; and
+    the check run again on the returned plan — what `lab sim --plan` runs — passes too."""
+    proto, problem, plan = protocol_plans.plan(name)
+    assert plan.status == "solved" and plan.reproduced, (plan.status, plan.check)
+    start = plan.check["start"]
+    assert 0 <= start["attempt"] < proto.solver.restarts
+    again = plan_check.checker(proto, robot_model=problem.robot)(plan)
+    assert again["passed"] is True, again

@@ -49,13 +49,16 @@ def finger_thesis_plan():
 
 
 @pytest.fixture(scope="module")
-def finger_plan():
-    return _plan("finger_ellipse")
+def finger_plan(protocol_plans):
+    """The protocol's plan as `lab plan` makes it (shared with tests/test_plan_check.py)."""
+    proto, _, plan = protocol_plans.plan("finger_ellipse")
+    return plan, proto.task
 
 
 @pytest.fixture(scope="module")
-def leg_plan():
-    return _plan("leg_kick")
+def leg_plan(protocol_plans):
+    proto, _, plan = protocol_plans.plan("leg_kick")
+    return plan, proto.task
 
 
 def test_finger_rolls_ellipse_thesis_grid(finger_thesis_plan):
