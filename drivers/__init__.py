@@ -11,6 +11,13 @@
 * :mod:`drivers.ati_netft` -- ATI Net F/T RDT client over UDP.
 * :mod:`drivers.plant`, :mod:`drivers.emulators`, :mod:`drivers.ati_emulator`
   -- the simulated rig's devices.
+* :mod:`drivers.can_timing` -- classic CAN frame times and bus load (pure);
+  :mod:`drivers.can_wire` -- an emulated CAN wire in arbitration order.
+* The slcan rig (the hardware path over a pty, in wall-clock time):
+  :mod:`drivers.slcan_adapter` (the adapter process), :mod:`drivers.slcan_protocol`
+  (its line protocol), :mod:`drivers.slcan_drives` (drives + plant on the
+  monotonic clock), :mod:`drivers.slcan_rig` (the host's end: start the process,
+  control it, open the python-can bus).
 """
 
 from .ati_netft import FTCalibration, FTSample, FTStats, NetFT

@@ -1,0 +1,264 @@
+"""The host's end of the emulated slcan rig: start an adapter process
+(:mod:`drivers.slcan_adapter`), talk to it over its control socket, and open the
+python-can bus on its pty.
+
+* :func:`start_adapter_process` -- spawn ``python -m drivers.slcan_adapter`` with
+  a control socket, wait (bounded) for its ready line, return an
+  :class:`AdapterProcess` (``.proc``, ``.slave_path``, control requests, signals,
+  clean stop with the exit statistics).
+* :func:`open_host_bus` -- ``can.Bus(interface="slcan", channel=slave_path,
+  bitrate=...)`` without python-can's 2 s sleep after opening (a pty needs none),
+  optionally with :class:`ChunkedSlcanBus`.
+* :class:`ChunkedSlcanBus` -- python-can's ``slcanBus`` whose receive path reads
+  all waiting bytes at once and waits in ``select`` with the exact timeout; the
+  stock one reads the port one byte per system call (~7 µs a byte here, ~0.8 ms
+  for five 8-byte replies) and blocks a whole port timeout in ``recv(timeout=0)``.
+  The protocol is unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+from can.interfaces.slcan import slcanBus
+
+from .slcan_drives import AdapterConfig
+
+__all__ = ["AdapterError", "AdapterProcess", "ChunkedSlcanBus", "open_host_bus",
+           "start_adapter_process"]
+
+_ROOT = Path(__file__).resolve().parent.parent
+
+
+class AdapterError(RuntimeError):
+    """The adapter process failed to start, refused a request or went away."""
+
+
+class AdapterProcess:
+    """A running adapter process and its control socket (JSON lines)."""
+
+    def __init__(self, proc: subprocess.Popen, sock: socket.socket):
+        self.proc = proc
+        self.pid = proc.pid
+        self.slave_path: str | None = None  # set by the ready line
+        self.exit_stats: dict | None = None
+        self._sock = sock
+        self._buf = bytearray()
+        self._lock = threading.Lock()
+
+    # --------------------------------------------------------------- control
+    def _read_line(self, timeout: float) -> dict:
+        deadline = time.monotonic() + timeout
+        while (i := self._buf.find(b"\n")) < 0:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AdapterError(f"adapter {self.pid}: no answer within {timeout} s")
+            self._sock.settimeout(left)
+            try:
+                data = self._sock.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError as e:
+                raise AdapterError(f"adapter {self.pid}: control socket: {e}") from e
+            if not data:
+                raise AdapterError(f"adapter {self.pid}: control socket closed "
+                                   f"(exit status {self.proc.poll()})")
+            self._buf += data
+        line = bytes(self._buf[:i])
+        del self._buf[:i + 1]
+        return json.loads(line)
+
+    def request(self, op: str, timeout: float = 5.0, **args: Any) -> dict:
+        """Send one request and return its answer (AdapterError if refused)."""
+        with self._lock:
+            try:
+                self._sock.sendall((json.dumps({"op": op, **args}) + "\n").encode())
+            except OSError as e:
+                raise AdapterError(f"adapter {self.pid}: control socket: {e}") from e
+            while True:
+                msg = self._read_line(timeout)
+                if msg.get("event") == "exit":
+                    self.exit_stats = msg["stats"]
+                    raise AdapterError(f"adapter {self.pid} exited "
+                                       f"({msg['stats'].get('stop_reason')})")
+                if not msg.get("ok"):
+                    raise AdapterError(f"adapter {self.pid}: {op}: {msg.get('error')}")
+                return msg
+
+    def stats(self) -> dict:
+        """Wire (frames, bytes, busy fraction since the last reset), slcan commands,
+        adapter counters, physics."""
+        return self.request("stats")["stats"]
+
+    def reset_stats(self) -> None:
+        self.request("reset_stats")
+
+    def frames(self, clear: bool = True) -> list[tuple[int, int, bytes]]:
+        """Frames the drives received: (t_ns on the wire, CAN id, data)."""
+        return [(t, i, bytes.fromhex(h)) for t, i, h in self.request("frames", clear=clear)
+                ["frames"]]
+
+    def drives(self) -> list[dict]:
+        return self.request("drives")["drives"]
+
+    def set_status(self, can_id: int, temperature_c: float | None = None,
+                   error_code: int | None = None) -> None:
+        self.request("set_status", can_id=can_id, temperature_c=temperature_c,
+                     error_code=error_code)
+
+    def heat(self, can_id: int, rate_c_per_s: float, to_c: float) -> None:
+        self.request("heat", can_id=can_id, rate_c_per_s=rate_c_per_s, to_c=to_c)
+
+    def inject(self, can_id: int, mode: str, count: int | None = None) -> None:
+        self.request("inject", can_id=can_id, mode=mode, count=count)
+
+    def sync(self, timeout: float = 5.0) -> None:
+        """Wait until the adapter has put every queued frame through the wire."""
+        self.request("sync", timeout=timeout)
+
+    def close_pty(self) -> None:
+        self.request("close_pty")
+
+    # --------------------------------------------------------------- process
+    def send_signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def stop(self, wait: bool = True) -> None:
+        """SIGSTOP; with ``wait``, return once the process is stopped."""
+        os.kill(self.pid, signal.SIGSTOP)
+        if wait:
+            os.waitpid(self.pid, os.WUNTRACED)
+
+    def cont(self) -> None:
+        os.kill(self.pid, signal.SIGCONT)
+
+    def terminate(self, timeout: float = 10.0) -> dict | None:
+        """SIGTERM, then the exit statistics (None if they never came); the
+        process is reaped (killed if it overstays ``timeout``)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + timeout
+            try:
+                while self.exit_stats is None:
+                    msg = self._read_line(max(0.0, deadline - time.monotonic()))
+                    if msg.get("event") == "exit":
+                        self.exit_stats = msg["stats"]
+            except AdapterError:
+                pass
+            try:
+                self.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._sock.close()
+        return self.exit_stats
+
+    def kill(self) -> None:
+        """SIGKILL and reap."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.cont()
+            self.terminate()
+        else:
+            self.proc.wait()
+            self._sock.close()
+
+    def __enter__(self) -> "AdapterProcess":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def start_adapter_process(config: AdapterConfig, *, timeout: float = 30.0,
+                          python: str = sys.executable,
+                          extra_args: tuple[str, ...] = ()) -> AdapterProcess:
+    """Spawn the adapter for ``config`` and wait for its ready line (no sleep:
+    a bounded read on the control socket).  Raises AdapterError on failure."""
+    parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+    cfg_r, cfg_w = os.pipe()
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(_ROOT)] + [p for p in
+                                        env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    cmd = [python, "-m", "drivers.slcan_adapter", "--config", f"/dev/fd/{cfg_r}",
+           "--control-fd", str(child.fileno()), *extra_args]
+    try:
+        proc = subprocess.Popen(cmd, pass_fds=(child.fileno(), cfg_r), cwd=str(_ROOT), env=env,
+                                stdin=subprocess.DEVNULL)
+    finally:
+        child.close()
+        os.close(cfg_r)
+    with os.fdopen(cfg_w, "w") as fh:
+        fh.write(config.to_json())
+    ap = AdapterProcess(proc, parent)
+    try:
+        ready = ap._read_line(timeout)
+        if ready.get("event") != "ready":
+            raise AdapterError(f"adapter {proc.pid}: unexpected first line {ready}")
+    except BaseException:
+        ap.kill()
+        parent.close()
+        raise
+    ap.slave_path = ready["slave"]
+    return ap
+
+
+class ChunkedSlcanBus(slcanBus):
+    """python-can's slcan bus with a receive path that reads every waiting byte in
+    one call and waits in ``select`` for exactly the time left (see module doc)."""
+
+    def _read(self, timeout: float | None) -> str | None:
+        buf = self._buffer
+        port = self.serialPortOrig
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            for i, b in enumerate(buf):
+                if b == 13 or b == 7:        # \r (OK / end of line) or \a (BELL)
+                    line = buf[:i + 1].decode()
+                    del buf[:i + 1]
+                    return line
+            try:
+                n = port.in_waiting
+                if n:
+                    buf += port.read(n)
+                    continue
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return None
+                r, _, _ = select.select([port.fileno()], [], [], left)
+                if r:
+                    chunk = port.read(max(1, port.in_waiting))
+                    if not chunk:
+                        raise can.CanOperationError("slcan port closed (no data on ready)")
+                    buf += chunk
+            except (OSError, ValueError) as e:  # serial.SerialException is an OSError
+                raise can.CanOperationError(f"Could not read from serial device: {e}") from e
+
+
+def open_host_bus(slave_path: str, bitrate: int = 1_000_000, *, chunked: bool = False,
+                  port_timeout_s: float = 1e-3, **kwargs: Any) -> can.BusABC:
+    """The host's python-can bus on the adapter's pty: ``interface="slcan"``
+    (``chunked``: :class:`ChunkedSlcanBus`), ``bitrate`` sent as the S command,
+    no sleep after opening; ``port_timeout_s`` is pyserial's read timeout (the
+    stock bus blocks that long in every ``recv(timeout=0)``)."""
+    kwargs.setdefault("sleep_after_open", 0)
+    if chunked:
+        return ChunkedSlcanBus(channel=slave_path, bitrate=bitrate, timeout=port_timeout_s,
+                               **kwargs)
+    return can.Bus(interface="slcan", channel=slave_path, bitrate=bitrate,
+                   timeout=port_timeout_s, **kwargs)
