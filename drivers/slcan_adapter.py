@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import errno
+import gc
 import json
 import os
 import select
@@ -287,6 +288,9 @@ class SlcanAdapter:
     def run(self, wakeup_fd: int | None = None) -> dict:
         """The event loop until SIGTERM / quit / control closed; returns the stats."""
         self.counters["scheduling"] = tune_scheduling(self.cfg.realtime_priority)
+        gc.collect()
+        gc.freeze()      # start-up objects out of the collector's way: shorter gen-2 pauses
+        self.drive_side.t_next = time.monotonic() + self.drive_side.dt  # the world starts now
         if self.control is not None:
             self.control.setblocking(False)
         while self.stop_reason is None:

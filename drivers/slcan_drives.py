@@ -54,6 +54,7 @@ class AdapterConfig:
     tx_queue: int = 64                  # frames waiting for the wire before BELL
     max_lag_s: float = 0.02             # physics further behind than this: a stall
     frame_log: int = 100000             # frames the drives received, kept for `frames`
+    emulator_log: int = 1000            # DriveEmulator.log size (GC-tracked objects: small)
     out_buffer: int = 65536             # bytes to the host kept while it does not read
     realtime_priority: int | None = None  # SCHED_FIFO priority (Linux, needs the right)
 
@@ -113,7 +114,7 @@ class DriveSide:
         for i, d in enumerate(cfg.drives):
             j = i if d.joint_index is None else d.joint_index
             emu = DriveEmulator(d.can_id, d.model, j, host_id=cfg.host_id,
-                                reply_length=d.reply_length)
+                                reply_length=d.reply_length, log_size=cfg.emulator_log)
             temp = 25.0 if d.temperature_c is None else d.temperature_c
             emu.set_status(temperature_c=temp)
             self.temperature[d.can_id] = temp
@@ -125,6 +126,7 @@ class DriveSide:
         self.steps = 0
         self.stalls = 0
         self.stall_s = 0.0
+        self.stall_log: list[tuple[float, float]] = []  # (monotonic s, lag s) of the first ones
         self.max_lag_s = 0.0
         self.ignored_frames = 0
         self.received: deque[tuple[int, int, str]] = deque(maxlen=cfg.frame_log)
@@ -148,6 +150,8 @@ class DriveSide:
         if lag > self.cfg.max_lag_s:      # stopped (SIGSTOP) or starved: resume from here
             self.stalls += 1
             self.stall_s += lag
+            if len(self.stall_log) < 20:
+                self.stall_log.append((now, lag))
             self.t_next = now
         elif lag > self.max_lag_s:
             self.max_lag_s = lag
@@ -194,5 +198,5 @@ class DriveSide:
 
     def stats(self) -> dict:
         return {"steps": self.steps, "dt_s": self.dt, "stalls": self.stalls,
-                "stall_s": self.stall_s, "max_lag_s": self.max_lag_s,
+                "stall_s": self.stall_s, "max_lag_s": self.max_lag_s, "stall_log": self.stall_log,
                 "ignored_frames": self.ignored_frames}

@@ -171,7 +171,8 @@ def test_slcan_frames_round_trip():
     assert parse_frame("r0013").remote
     for bad in ("t8001", "t00190000000000000000", "t001", "tXYZ0", "t0012zz00"):
         assert parse_frame(bad) is None, bad
-    assert format_frame(WireFrame(0, b"\x01"), timestamp_ms=61234) == b"t000101" + b"04D2\r"  # 61234 ms mod 60000
+    # the timestamp wraps at 60000 ms: 61234 -> 1234 = 0x04D2
+    assert format_frame(WireFrame(0, b"\x01"), timestamp_ms=61234) == b"t000101" + b"04D2\r"
 
 
 def test_slcan_channel_answers_python_cans_open_sequence():
