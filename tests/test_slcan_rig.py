@@ -23,7 +23,8 @@ from drivers.joint_command import JointCommand
 from drivers.mit_protocol import (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, MINI_CHEETAH, MitCommand,
                                   pack_command, special_frame_kind, unpack_command)
 from drivers.slcan_drives import AdapterConfig
-from drivers.slcan_rig import AdapterError, open_host_bus, start_adapter_process
+from drivers.slcan_rig import (AdapterError, ChunkedSlcanBus, open_host_bus,
+                               start_adapter_process)
 from drivers.testing import example_config
 
 pytestmark = pytest.mark.timeout(120)
@@ -36,7 +37,8 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 class Rig:
     """An adapter process, the host's slcan bus on its pty, a DriveBus on that bus."""
 
-    def __init__(self, n=5, bitrate=1_000_000, reply_length=6, adapter=None, **bus):
+    def __init__(self, n=5, bitrate=1_000_000, reply_length=6, adapter=None, chunked=False,
+                 **bus):
         bus.setdefault("damping_kd", DAMPING)
         bus.setdefault("reply_timeout_s", REPLY_TIMEOUT)
         self.cfg = example_config(n, channel="(pty)", interface="slcan", bitrate=bitrate, **bus)
@@ -45,7 +47,7 @@ class Rig:
                                           for d in acfg.drives))
         self.adapter = start_adapter_process(acfg)
         self.cfg = replace(self.cfg, bus=replace(self.cfg.bus, channel=self.adapter.slave_path))
-        self.host = open_host_bus(self.adapter.slave_path, bitrate)
+        self.host = open_host_bus(self.adapter.slave_path, bitrate, chunked=chunked)
         self.bus = DriveBus(self.cfg, bus=self.host)
         self.ids = [d.can_id for d in self.cfg.drives]
 
@@ -220,6 +222,24 @@ def test_the_adapter_closing_its_pty_is_a_fault_not_a_hang(make):
     assert r.adapter.stats()["connected"] is False    # the process lives on
     with pytest.raises(can.CanError):
         r.host.recv(timeout=0.1)
+
+
+def test_the_chunked_host_reader_runs_the_same_cycles_and_faults_the_same_way(make):
+    r = make(chunked=True, reply_length=8).armed()
+    assert isinstance(r.host, ChunkedSlcanBus)
+    hold = [JointCommand(0.0, 0.0, 5.0, 0.5, 0.0)] * 5
+    for _ in range(50):
+        assert r.bus.cycle(hold).missing == ()
+    assert r.host.recv(timeout=0) is None             # nothing left over, and no wait
+    assert r.bus.stats.frames.stale == 0
+    want = pack_command(MitCommand(0.0, 0.0, 5.0, 0.5, 0.0), MINI_CHEETAH)
+    per = frames_by_drive(r.adapter.frames(), r.ids)
+    assert all(fs[-50:] == [want] * 50 for fs in per.values())
+    r.adapter.close_pty()
+    with pytest.raises(BusErrorFault):
+        for _ in range(r.cfg.bus.watchdog_cycles):
+            r.bus.cycle(hold)
+    assert r.bus.state is BusState.FAULTED
 
 
 def test_a_silent_drive_trips_its_watchdog(make):
