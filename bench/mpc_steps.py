@@ -77,7 +77,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from lab import stop_signals
+    from lab.system import stop_signals
     try:                        # Ctrl-C, SIGTERM, SIGHUP: nothing moves or is written, said so
         with stop_signals.raising() as stopped:
             code = main()

@@ -10,9 +10,9 @@ import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 
-from lab import stop_signals
+from lab.system import stop_signals
 from lab.plan_check import PlanNotReproduced
-from lab.stdio import stdout_to_stderr
+from lab.system.stdio import stdout_to_stderr
 from planners.constants import REPO
 from planners.plan import PlanError
 from planners.schema import ConfigError

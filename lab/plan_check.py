@@ -50,7 +50,7 @@ def checker(proto, task_cfg=None, robot_model=None, seed: int = 0) -> Callable[[
         return check
 
     from lab import sim
-    from lab.stdio import stdout_to_stderr
+    from lab.system.stdio import stdout_to_stderr
     from planners.problem import build_robot
     model = robot_model if robot_model is not None else build_robot(proto.robot,
                                                                     str(proto.path))

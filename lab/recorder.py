@@ -45,7 +45,7 @@ from typing import Any, BinaryIO, Callable, Mapping, Sequence
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
-from lab.stop_signals import held
+from lab.system.stop_signals import held
 
 _TIME = {"type": "object", "title": "time",
          "properties": {"sec": {"type": "integer", "minimum": 0},

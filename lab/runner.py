@@ -25,7 +25,8 @@ import yaml
 
 from calibration import friction
 from drivers.faults import DriveFault, EmergencyStop
-from lab import metrics, plan_cache, plan_check, preflight, stop_signals
+from lab import metrics, plan_cache, plan_check, preflight
+from lab.system import stop_signals
 from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.objects import object_spec
@@ -170,7 +171,7 @@ class Runner:
     def _catch_stop_signals(self) -> dict:
         """Install the e-stop handler for the stop signals (Ctrl-C, kill, a closed terminal;
         main thread only); the old handlers.
-        It waits while an MCAP file opens, writes or closes (lab.stop_signals.held)."""
+        It waits while an MCAP file opens, writes or closes (lab.system.stop_signals.held)."""
         self._stop_signal = None
         return stop_signals.install(self._on_stop_signal)
 

@@ -15,7 +15,7 @@ import yaml
 
 from drivers.faults import EmergencyStop
 from lab import protocol as P
-from lab import stop_signals
+from lab.system import stop_signals
 from lab.recorder import Recorder, read_recording
 from lab.runner import Runner
 
