@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lab import protocol as P                      # noqa: E402
+from lab.protocol import protocol as P             # noqa: E402
 from planners import compiled as C                 # noqa: E402
 from planners.problem import build_task, transcription  # noqa: E402
 

@@ -41,7 +41,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from lab import mpc as lab_mpc                     # noqa: E402
-from lab import protocol as P                      # noqa: E402
+from lab.protocol import protocol as P             # noqa: E402
 from planners import mpc as M                      # noqa: E402
 from planners import plan as plan_file             # noqa: E402
 from planners.problem import PlanningProblem       # noqa: E402

@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lab import protocol as P                      # noqa: E402
+from lab.protocol import protocol as P             # noqa: E402
 from planners.problem import PlanningProblem      # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent

@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lab import protocol as P          # noqa: E402
+from lab.protocol import protocol as P  # noqa: E402
 from lab import report                 # noqa: E402
 from lab.runner import Runner          # noqa: E402
 

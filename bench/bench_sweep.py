@@ -23,7 +23,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from lab import protocol as P          # noqa: E402
+from lab.protocol import protocol as P  # noqa: E402
 from lab import sweep as W             # noqa: E402
 from lab import sweep_spec as SP       # noqa: E402
 from lab import sweep_table as ST      # noqa: E402

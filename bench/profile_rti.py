@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from lab import mpc as lab_mpc
-    from lab import protocol as P
+    from lab.protocol import protocol as P
     from planners import modes
     from planners import mpc as M
     from planners import plan as plan_file

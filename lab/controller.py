@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lab.config import GAZEBO_KD, GAZEBO_KP, ControllerConfig  # noqa: F401  (re-exported)
+from lab.protocol.config import GAZEBO_KD, GAZEBO_KP, ControllerConfig  # noqa: F401  (re-exported)
 from planners.plan import Plan, Reference, reference
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from lab import metrics
-from lab.config import MpcConfig, Perturbation
+from lab.protocol.config import MpcConfig, Perturbation
 from planners.plan import Plan, within_target
 
 MODES = ("nmpc", "nmpc_pd", "open_loop_pd")

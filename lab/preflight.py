@@ -1,7 +1,7 @@
 """Validation before anything: every file a command will use, checked in one pass.
 
 `lab plan`, `lab sim` and `lab run` call these before a run folder exists, a rig starts or a
-solver runs.  lab.protocol checks the protocol on its own (schema and the rules between its
+solver runs.  lab.protocol.protocol checks the protocol on its own (schema and the rules between its
 sections); here are the checks that need another file or the robot model: the URDF with the
 protocol's joints and start configuration, the friction calibration against the task's
 ranges, and a plan against the protocol's robot, limits and horizon.  Every error is a
@@ -13,7 +13,7 @@ import dataclasses
 from pathlib import Path
 
 from calibration import friction
-from lab.protocol import Protocol, load as load_protocol
+from lab.protocol.protocol import Protocol, load as load_protocol
 from planners import plan as plan_file
 from planners.plan import Plan, PlanError
 

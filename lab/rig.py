@@ -28,7 +28,7 @@ from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimi
 from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
 from lab.clock import RealTimeClock, SimClock
-from lab.config import RigConfig
+from lab.protocol.config import RigConfig
 from lab.controller import DriveCommand
 from lab.recorder import stamp
 from planners.config import RobotConfig

@@ -30,8 +30,8 @@ from lab.system import stop_signals
 from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.objects import object_spec
-from lab.procedure import Placement
-from lab.protocol import Protocol
+from lab.protocol.steps import Placement
+from lab.protocol.protocol import Protocol
 from lab.recorder import Recorder, run_file_name
 from lab.replay3d import Scene
 from lab.sim import check_plan

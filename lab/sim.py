@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from lab import metrics
-from lab.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
+from lab.protocol.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
 from lab.controller import ControllerConfig
 from lab.tracking import settled, track
 from planners.plan import Plan, PlanError

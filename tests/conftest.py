@@ -25,7 +25,7 @@ class ProtocolPlans:
     def problem(self, name: str):
         """(protocol, PlanningProblem) of protocols/<name>.yaml."""
         if name not in self._problems:
-            from lab import protocol as P
+            from lab.protocol import protocol as P
             from planners.problem import PlanningProblem
 
             proto = P.load(REPO / "protocols" / f"{name}.yaml")

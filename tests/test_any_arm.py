@@ -13,7 +13,7 @@ import pybullet as pb
 import pytest
 import yaml
 
-from lab import protocol as P
+from lab.protocol import protocol as P
 from lab import sim as S
 from lab.objects.block import BlockSpec
 from lab.world import World

@@ -41,7 +41,7 @@ def test_plane_point_and_centre_are_inverse():
 
 # ------------------------------------------------------------------------- the protocol
 def _protocol_with(repo, **task_fields):
-    from lab import protocol as P
+    from lab.protocol import protocol as P
     from planners.textfile import load_yaml
     data = load_yaml(repo / "protocols" / "ball.yaml", "protocol")
     data["task"].update(task_fields)
@@ -49,7 +49,7 @@ def _protocol_with(repo, **task_fields):
 
 
 def test_protocols_give_the_thesis_tasks(repo):
-    from lab import protocol as P
+    from lab.protocol import protocol as P
     a, b = (P.load(repo / "protocols" / f"{n}.yaml").task for n in ("ball", "ball_30"))
     assert (a.ball.radius, a.ball.mass, a.horizon, a.max_final_speed) == (0.11, 0.43, 1.5, 1.0)
     np.testing.assert_allclose(a.target(), np.asarray(a.ball.start) + [0.0, -0.40])

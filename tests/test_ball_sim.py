@@ -59,7 +59,7 @@ def _spec(direction=0.0, **ball):
 
 
 def test_spec_from_task_and_perturbation():
-    from lab.config import Perturbation, Randomization, SimConfig
+    from lab.protocol.config import Perturbation, Randomization, SimConfig
     from lab.objects import object_spec
     from lab.objects.ball import BALL_TABLE_FRICTION
     from lab.objects.base import ObjectSpec

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from lab import protocol as P
+from lab.protocol import protocol as P
 from planners.problem import build_robot
 from planners.tasks.push_block import PushBlock
 

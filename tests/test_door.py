@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from lab import protocol as P
+from lab.protocol import protocol as P
 from planners.schema import ConfigError
 
 PROTOCOL = "protocols/door.yaml"
@@ -293,7 +293,7 @@ def test_sim_door_free_swing_decays_at_the_damping_rate(bare_door):
 
 
 def test_sim_door_from_task_takes_the_perturbation(repo):
-    from lab.config import Perturbation
+    from lab.protocol.config import Perturbation
     from lab.objects.door import DoorSpec
     task = P.load(repo / PROTOCOL).task
     spec = DoorSpec.from_task(task, None, Perturbation(mu_s=0.1, mass=16.0, offset=(0.01, -0.02),

@@ -191,7 +191,7 @@ def exp2_nlp():
     """exp2's task and transcription (no solver: residuals need the stage functions only)."""
     from types import SimpleNamespace
 
-    from lab.protocol import load
+    from lab.protocol.protocol import load
     from planners.ocp import MultipleShooting
     from planners.problem import PlanningProblem, build_robot
     from planners.tasks import TASKS

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from lab import protocol as P
+from lab.protocol import protocol as P
 from lab.motion import IKError, min_jerk, min_jerk_duration, solve_ik
 from planners.problem import build_robot
 

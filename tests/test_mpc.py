@@ -378,7 +378,7 @@ def _without_mpc(text: str) -> str:
 
 def test_bad_mpc_field_is_a_config_error(tmp_path):
     from lab import cli
-    from lab import protocol
+    from lab.protocol import protocol
     from planners.schema import ConfigError
     base = _without_mpc((REPO / "protocols" / "exp2.yaml").read_text())
     text = base + "\nmpc:\n  kp: -1\n"
@@ -597,7 +597,7 @@ def test_bad_sensing_delay_is_a_config_error(tmp_path):
     import yaml
 
     from lab import cli
-    from lab import protocol
+    from lab.protocol import protocol
     from planners.schema import ConfigError
     data = yaml.safe_load((REPO / "protocols" / "ball.yaml").read_text())
     p = tmp_path / "bad.yaml"

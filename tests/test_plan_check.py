@@ -13,7 +13,7 @@ import json
 import pytest
 
 from lab import cli, plan_check
-from lab.protocol import load
+from lab.protocol.protocol import load
 from planners import plan as plan_file
 from planners.problem import PlanningProblem
 

@@ -12,7 +12,7 @@ import pytest
 
 from lab import planar_contact as pc
 from lab import planar_sim as ps
-from lab.protocol import load
+from lab.protocol.protocol import load
 from planners.problem import PlanningProblem
 from planners.tasks.finger_ellipse import FingerEllipse, FingerEllipseConfig, finger_chain
 from planners.tasks.leg_kick import LegKick, LegKickConfig

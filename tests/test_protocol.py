@@ -2,7 +2,7 @@
 import pytest
 import yaml
 
-from lab import protocol as P
+from lab.protocol import protocol as P
 from planners.schema import ConfigError
 
 

@@ -9,9 +9,9 @@ import typing
 
 import pytest
 
-from lab import procedure
-from lab import protocol_doc as D
-from lab.protocol import SECTIONS, Protocol
+from lab.protocol import steps
+from lab.protocol import protocol_doc as D
+from lab.protocol.protocol import SECTIONS, Protocol
 from planners.config import SolverConfig
 from planners.tasks import TASK_CONFIGS
 
@@ -72,7 +72,7 @@ def test_docs_file_is_up_to_date(repo):
     current = path.read_text(encoding="utf-8") if path.exists() else ""
     if current != D.render():
         pytest.fail("docs/protocol.md is out of date with the config classes: run "
-                    "`python -m lab.protocol_doc` and commit the result", pytrace=False)
+                    "`python -m lab.protocol.protocol_doc` and commit the result", pytrace=False)
 
 
 def test_render_is_deterministic_and_portable(repo):
@@ -101,7 +101,7 @@ def test_every_field_of_every_section_is_rendered():
                                  [(path, f, tp)])
         elif s == "steps":
             parts = _chunks(body, "### ")
-            for name, cls in procedure.STEPS.items():
+            for name, cls in steps.STEPS.items():
                 part = parts[f"### `{name}`"]
                 fields = list(_fields(cls, f"steps[].{name}"))
                 _assert_rows(part, f"step {name}", fields)
@@ -121,7 +121,7 @@ def test_field_count_matches_the_classes():
         if s == "task":
             continue
         if s == "steps":
-            expected += sum(len(list(_fields(c, "x"))) for c in procedure.STEPS.values())
+            expected += sum(len(list(_fields(c, "x"))) for c in steps.STEPS.values())
         elif _config(hints[s]) is not None:
             expected += len(list(_fields(_config(hints[s]), s)))
         else:
@@ -159,7 +159,7 @@ def test_check_fails_when_a_doc_changes(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
     assert D.main(["--check", "--output", str(copy)]) == 1
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "python -m lab.protocol_doc" in err
+    assert err.count("\n") == 1 and "python -m lab.protocol.protocol_doc" in err
     assert copy.read_text(encoding="utf-8") == committed       # --check never writes
 
     assert D.main(["--output", str(copy)]) == 0                 # writing brings it up to date
@@ -176,7 +176,7 @@ def test_undocumented_field_is_marked(monkeypatch):
 
 
 def test_import_pulls_in_no_physics_or_solver_library(repo):
-    code = ("import sys, lab.protocol_doc; "
+    code = ("import sys, lab.protocol.protocol_doc; "
             "print(sorted({m.split('.')[0] for m in sys.modules} & {'pybullet', 'casadi'}))")
     out = subprocess.run([sys.executable, "-c", code], cwd=repo, capture_output=True, text=True,
                          check=True, timeout=60)

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from drivers.faults import EmergencyStop
-from lab import protocol as P
+from lab.protocol import protocol as P
 from lab.recorder import read_recording
 from lab.runner import RunAborted, Runner
 

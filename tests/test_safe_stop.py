@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from drivers.faults import EmergencyStop
-from lab import protocol as P
+from lab.protocol import protocol as P
 from lab.system import stop_signals
 from lab.recorder import Recorder, read_recording
 from lab.runner import Runner

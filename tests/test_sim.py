@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from drivers.plant import JointPlant
-from lab import protocol as P
+from lab.protocol import protocol as P
 from lab import sim as S
 from lab.controller import ControllerConfig
 from lab.objects.block import BlockSpec

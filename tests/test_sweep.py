@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from lab import protocol as P
+from lab.protocol import protocol as P
 from lab import sweep as W
 from lab import sweep_spec as SP
 from lab import sweep_table as ST

@@ -346,7 +346,8 @@ def test_json_output_has_no_bare_nan():
 
 
 def test_protocol_import_is_light(repo):
-    code = ("import sys, lab.protocol; heavy = {'can', 'casadi', 'pinocchio', 'pybullet'}; "
+    code = ("import sys, lab.protocol.protocol; "
+            "heavy = {'can', 'casadi', 'pinocchio', 'pybullet'}; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in heavy))")
     r = subprocess.run([sys.executable, "-c", code], cwd=repo, capture_output=True, text=True,
                        timeout=120)
@@ -354,7 +355,7 @@ def test_protocol_import_is_light(repo):
     assert r.stdout.strip() == "[]"
     # and a protocol still loads, with its config classes where they always were importable
     from lab.controller import ControllerConfig
-    from lab.protocol import load
+    from lab.protocol.protocol import load
     from planners.problem import RobotConfig, SolverConfig
     proto = load(repo / "protocols" / "exp2.yaml")
     assert isinstance(proto.robot, RobotConfig) and isinstance(proto.solver, SolverConfig)

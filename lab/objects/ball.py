@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from lab.config import Perturbation, SimConfig
+from lab.protocol.config import Perturbation, SimConfig
 from lab.objects.base import ObjectSpec, Shape
 
 #: ball–table lateral friction coefficient (pybullet multiplies it with the table's 1.0): a

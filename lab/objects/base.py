@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lab.config import Perturbation, SimConfig
+from lab.protocol.config import Perturbation, SimConfig
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from lab.config import Perturbation, SimConfig
+from lab.protocol.config import Perturbation, SimConfig
 from lab.objects.base import ObjectSpec, Shape
 from planners.constants import GRAVITY
 from planners.objects.block import body_yaw, push_normal, yaw_of_body

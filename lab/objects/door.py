@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
-from lab.config import Perturbation, SimConfig
+from lab.protocol.config import Perturbation, SimConfig
 from lab.objects.base import ObjectSpec, Shape
 
 
@@ -58,8 +58,9 @@ class DoorSpec(ObjectSpec):
     @classmethod
     def from_task(cls, task_cfg, sim: SimConfig | None = None,
                   pert: Perturbation | None = None) -> "DoorSpec":
-        """From the protocol's ``task.door``; a perturbation (lab.config.Perturbation) moves the
-        hinge by its ``offset``, turns the door by its ``yaw_offset`` and sets the ``mass``."""
+        """From the protocol's ``task.door``; a perturbation (lab.protocol.config.Perturbation)
+        moves the hinge by its ``offset``, turns the door by its ``yaw_offset`` and sets the
+        ``mass``."""
         d = task_cfg.door
         off, dyaw, mass = (0.0, 0.0), 0.0, d.mass
         if pert is not None:

@@ -40,7 +40,7 @@ class Kinematics:
         from planners.problem import RobotConfig, build_robot
         from planners.schema import ConfigError
         try:
-            from lab.protocol import from_mapping
+            from lab.protocol.protocol import from_mapping
             cfg = from_mapping(doc, "protocol.yaml attachment").robot
         except Exception:  # noqa: BLE001 - any section this version does not know or accept
             # sections a newer runner added: the robot section is all the report needs

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from lab.config import Randomization
+from lab.protocol.config import Randomization
 from planners.schema import ConfigError, option, parse
 
 

@@ -3,11 +3,11 @@
 Every row comes from a dataclass field declared with planners.schema.option: its YAML path,
 type, default, allowed range or choices (worded as the validation errors word them), unit (the
 ``[…]`` its doc names) and doc.  Nothing here describes a field by hand, so the reference
-cannot drift from what lab.protocol accepts; a field without a doc is shown as
+cannot drift from what lab.protocol.protocol accepts; a field without a doc is shown as
 ``(undocumented)``.
 
-    python -m lab.protocol_doc            # writes docs/protocol.md
-    python -m lab.protocol_doc --check    # exit 1 (one line) if docs/protocol.md is out of date
+    python -m lab.protocol.protocol_doc          # writes docs/protocol.md
+    python -m lab.protocol.protocol_doc --check  # exit 1 (one line) if docs/protocol.md is stale
 
 Imports only the config modules (no pybullet, no CasADi).
 """
@@ -25,15 +25,15 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from lab import procedure
-from lab.protocol import REQUIRED, SECTIONS, Protocol
+from lab.protocol import steps
+from lab.protocol.protocol import REQUIRED, SECTIONS, Protocol
 from planners.atomic import write_atomic
 from planners.constants import REPO
 from planners.schema import _allowed
 from planners.tasks import TASK_CONFIGS
 
 OUTPUT = REPO / "docs" / "protocol.md"
-COMMAND = "python -m lab.protocol_doc"
+COMMAND = "python -m lab.protocol.protocol_doc"
 UNDOCUMENTED = "(undocumented)"
 REQUIRED_VALUE = "required"          # the Default of a field that has none
 NESTED = "(its fields below)"        # the Default of a nested mapping
@@ -280,12 +280,12 @@ def _task_blocks() -> Iterator[tuple[str, str, list[Row]]]:
 
 def _steps_intro() -> str:
     return ("A list of steps, each a step's name or a one-key mapping `{name: {settings}}`; each "
-            "step at most once, in the order " + " → ".join(procedure.ORDER) + ".  Without a "
-            "`steps` section: " + ", ".join(procedure.DEFAULT_STEPS) + ".")
+            "step at most once, in the order " + " → ".join(steps.ORDER) + ".  Without a "
+            "`steps` section: " + ", ".join(steps.DEFAULT_STEPS) + ".")
 
 
 def _step_blocks() -> Iterator[tuple[str, str, list[Row]]]:
-    for name, cls in procedure.STEPS.items():
+    for name, cls in steps.STEPS.items():
         rows = config_rows(cls, f"steps[].{name}")
         intro = [class_doc(cls)] if class_doc(cls) else []
         if not rows:

@@ -3,11 +3,11 @@
 Sections: ``name`` (also the run folder's name: letters, digits, ``.``, ``_``, ``-``),
 ``description``, ``seed``, ``robot`` (planners.config.RobotConfig), ``task`` (the config class
 registered for ``task.type`` in planners.tasks), ``solver`` (planners.config.SolverConfig),
-``controller``, ``sim``, ``rig``, ``mpc`` (lab.config), ``calibration`` and ``steps`` (lab.procedure).
-``name``, ``robot``, ``task`` and ``solver`` are required — they define the experiment and are
-never filled in silently; the others have defaults (the thesis's gains, the simulated rig,
-data/calibration/friction.yaml, the whole procedure).  Every error names the file, the field
-and what is allowed.  This module imports only the schema (no hardware, physics or solver
+``controller``, ``sim``, ``rig``, ``mpc`` (lab.protocol.config), ``calibration`` and ``steps``
+(lab.protocol.steps).  ``name``, ``robot``, ``task`` and ``solver`` are required — they define
+the experiment and are never filled in silently; the others have defaults (the thesis's gains,
+the simulated rig, data/calibration/friction.yaml, the whole procedure).  Every error names the
+file, the field and what is allowed.  This module imports only the schema (no hardware, physics or solver
 library); the checks that need the robot model or other files are in lab.preflight.
 """
 from __future__ import annotations
@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lab.config import ControllerConfig, MpcConfig, RigConfig, SimConfig
-from lab.procedure import Step, parse_steps
+from lab.protocol.config import ControllerConfig, MpcConfig, RigConfig, SimConfig
+from lab.protocol.steps import Step, parse_steps
 from planners.config import REPO, RobotConfig, SolverConfig
 from planners.schema import ConfigError, option, parse, to_dict
 from planners.tasks import TASK_CONFIGS
