@@ -103,7 +103,7 @@ def bench_host_only(n: int, record: bool = False) -> np.ndarray:
     tmp = tempfile.TemporaryDirectory()
     rec = None
     if record:
-        from lab.recorder import Recorder
+        from lab.logs.recorder import Recorder
         rec = Recorder(Path(tmp.name) / "bench.mcap")
     bus = DriveBus(cfg, on_sent=respond, recorder=rec)
     out = np.empty(n, dtype=np.int64)

@@ -32,7 +32,7 @@ def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
     import tempfile
 
     from lab.objects.block import BlockSpec
-    from lab.recorder import Recorder
+    from lab.logs.recorder import Recorder
     from lab.replay3d import Scene
     from lab.rig import open_rig
     from lab.tracking import track

@@ -128,7 +128,7 @@ class CycleResult:
 
 
 class BusRecorder(Protocol):
-    """What the drive bus logs to (``lab.recorder.Recorder`` implements it)."""
+    """What the drive bus logs to (``lab.logs.recorder.Recorder`` implements it)."""
 
     def log_can_frame(self, direction: str, arbitration_id: int, data: bytes,
                       t_ns: int) -> None: ...

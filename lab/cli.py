@@ -392,7 +392,7 @@ def cmd_sweep(args) -> int:
 
 def cmd_recover(args) -> int:
     """Rewrite the truncated MCAP files of run folders as complete, indexed ones."""
-    from lab import recovery
+    from lab.logs import recovery
 
     bad = [d for d in args.run_dirs if not Path(d).is_dir()]
     if bad:
@@ -410,7 +410,8 @@ def cmd_recover(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from lab import recovery, report, sweep_figures
+    from lab import report, sweep_figures
+    from lab.logs import recovery
     from lab import sweep as W
 
     if all(W.is_sweep_dir(d) for d in args.run_dirs):

@@ -23,7 +23,7 @@ simulates) is compensated (:class:`DelayCompensation`): the NMPC starts from the
 predicted forward with the torques applied since, and the PD terms act on that prediction
 (``delay_pd: predicted``) or compare the report with the reference of its own time.
 
-One MCAP per run (lab.recorder): ``/mpc/step`` per solve (solve time, iterations, status,
+One MCAP per run (lab.logs.recorder): ``/mpc/step`` per solve (solve time, iterations, status,
 predicted contact stage, accepted / miss / fallback, latency), ``/mpc/torque`` per period
 (applied and PD torque), ``/joint_states`` per period, ``/object/pose`` every 10 periods,
 ``/mpc/outcome`` once.
@@ -449,7 +449,7 @@ def _recorder(path, world, plan, proto, robot_model, mode, disturbance, seed):
     """The run's MCAP, and its 3D scene (lab.replay3d: URDF, /tf, /scene)."""
     import json
 
-    from lab.recorder import Recorder
+    from lab.logs.recorder import Recorder
     from lab.replay3d import Scene
     from planners import plan as plan_file
     rec = Recorder(path, time_ns=lambda: int(world.t * 1e9), profile="cio-lab mpc")

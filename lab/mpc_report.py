@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.recording import read_recording
+from lab.logs.recording import read_recording
 
 
 @dataclass

@@ -164,7 +164,7 @@ def export_plan(plan: Plan, robot_cfg, robot_model, path, obj: ObjectSpec,
                 rate_hz: float = 100.0) -> Path:
     """A plan as an MCAP the 3D panel replays: the arm along q_opt(t), the object along the
     plan's ``obj.replay_signals``, before anything moves."""
-    from lab.recorder import Recorder
+    from lab.logs.recorder import Recorder
 
     path = Path(path)
     with Recorder(path, time_ns=lambda: 0) as rec:

@@ -30,7 +30,7 @@ from drivers.mit_protocol import DriveModel
 from lab.clock import RealTimeClock, SimClock
 from lab.protocol.config import RigConfig
 from lab.controller import DriveCommand
-from lab.recorder import stamp
+from lab.logs.recorder import stamp
 from planners.config import RobotConfig
 from planners.robot import RobotModel
 

@@ -32,7 +32,7 @@ from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.objects import object_spec
 from lab.protocol.steps import Placement
 from lab.protocol.protocol import Protocol
-from lab.recorder import Recorder, run_file_name
+from lab.logs.recorder import Recorder, run_file_name
 from lab.replay3d import Scene
 from lab.sim import check_plan
 from lab.tracking import track

@@ -224,7 +224,7 @@ def _html(figures: list[Path], rows, path: Path) -> Path:
 # ------------------------------------------------------------------------------ a run's band
 def measured_repetitions(run_dir: Path) -> list[dict]:
     """The /outcome message of each execute repetition, from the run's MCAP files."""
-    from lab.recorder import read_recording
+    from lab.logs.recorder import read_recording
     out = []
     for f in sorted(Path(run_dir).glob("execute_rep*.mcap")):
         msgs = [m for t, _, m in read_recording(f).messages if t == "/outcome"]

@@ -19,7 +19,7 @@ from drivers.faults import (CycleErrorFault, DriveErrorFault, InvalidCommandFaul
 from drivers.mit_protocol import (EXIT_MOTOR_MODE, MINI_CHEETAH, MitReply, ProtocolError,
                                   DriveModel, pack_reply, special_frame_kind, unpack_command)
 from drivers.testing import example_config
-from lab.recorder import Recorder, read_recording
+from lab.logs.recorder import Recorder, read_recording
 from test_drivers_bus import DAMPING, Setup, assert_only_safe_sequence, make  # noqa: F401
 
 HOST = 0

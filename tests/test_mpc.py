@@ -201,7 +201,7 @@ def test_a_stop_mid_loop_is_recorded_in_the_log(block, tmp_path):
     exception reaches the caller, and the MCAP is closed with a /mpc/stopped record saying
     when and why, after the steps that ran."""
     from lab import mpc as lab_mpc
-    from lab.recording import read_messages
+    from lab.logs.recording import read_messages
     proto, problem, plan = block
     fake = FakeSolver()
 
@@ -446,7 +446,7 @@ def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
     assert set(doc["solve_ms"]) == {"median", "p99", "max"}
     assert code == (0 if doc["success"] else 1)
     assert doc["steps"] == 39 and doc["mode"] == "nmpc_pd"
-    from lab.recording import read_messages
+    from lab.logs.recording import read_messages
     msgs = [m[0] for m in read_messages(tmp_path / "run.mcap")]
     assert {"/mpc/step", "/mpc/torque", "/joint_states", "/object/pose",
             "/robot_description", "/scene", "/tf"} <= set(msgs)     # and the 3D replay

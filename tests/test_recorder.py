@@ -1,4 +1,4 @@
-"""lab.recorder: MCAP round trip, truncation tolerance, SIGKILLed writer, bus logging."""
+"""lab.logs.recorder: MCAP round trip, truncation tolerance, SIGKILLed writer, bus logging."""
 
 import json
 import os
@@ -18,7 +18,7 @@ from drivers.faults import WatchdogFault
 from drivers.plant import IdealJointPlant
 from drivers.testing import example_config
 from lab.clock import SimClock
-from lab.recorder import Recorder, read_messages, read_recording, run_file_path, stamp
+from lab.logs.recorder import Recorder, read_messages, read_recording, run_file_path, stamp
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -105,7 +105,7 @@ def test_not_an_mcap_and_empty(tmp_path):
 
 CHILD = textwrap.dedent("""
     import sys
-    from lab.recorder import Recorder
+    from lab.logs.recorder import Recorder
     rec = Recorder(sys.argv[1], chunk_size=4096)
     seen = 0
     k = 0

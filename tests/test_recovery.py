@@ -1,4 +1,4 @@
-"""lab.recovery / `lab recover`: a SIGKILLed recorder's files become complete, indexed MCAPs
+"""lab.logs.recovery / `lab recover`: a SIGKILLed recorder's files become complete, indexed MCAPs
 that mcap.reader.make_reader reads, with every record up to the last complete chunk."""
 import json
 import os
@@ -8,15 +8,15 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from lab import recovery
+from lab.logs import recovery
 from lab.cli import main
-from lab.recorder import read_recording
+from lab.logs.recorder import read_recording
 from test_recorder import _write_sample, sigkill_writer
 
 
 CHILD = textwrap.dedent("""
     import sys
-    from lab.recorder import Recorder
+    from lab.logs.recorder import Recorder
     rec = Recorder(sys.argv[1], chunk_size=4096)
     rec.add_metadata("protocol", {"name": "exp2", "repetition": "1"})
     rec.add_attachment("plan.json", "application/json", b'{"knots": [1, 2, 3]}')

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from lab.protobuf_decode import Decoder
-from lab.recorder import Recorder
+from lab.logs.protobuf_decode import Decoder
+from lab.logs.recorder import Recorder
 from lab.replay3d import Scene, export_plan
 from lab.rig import SimRig
 from lab.tracking import track

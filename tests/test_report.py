@@ -1,4 +1,4 @@
-"""`lab report`: synthetic run folders written with lab.recorder after the runner's contract,
+"""`lab report`: synthetic run folders written with lab.logs.recorder after the runner's contract,
 reported from their MCAP files alone (figures, CSVs, self-contained HTML, KF/RTS force)."""
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from lab import report as R
-from lab.recorder import Recorder, read_recording
+from lab.logs.recorder import Recorder, read_recording
 from planners import plan as plan_file
 from planners.plan import Plan, PlanError, reference
 from planners.problem import RobotConfig, build_robot

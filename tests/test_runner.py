@@ -9,7 +9,7 @@ import yaml
 
 from drivers.faults import EmergencyStop
 from lab.protocol import protocol as P
-from lab.recorder import read_recording
+from lab.logs.recorder import read_recording
 from lab.runner import RunAborted, Runner
 
 pytestmark = pytest.mark.slow

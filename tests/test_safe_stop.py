@@ -16,7 +16,7 @@ import yaml
 from drivers.faults import EmergencyStop
 from lab.protocol import protocol as P
 from lab.system import stop_signals
-from lab.recorder import Recorder, read_recording
+from lab.logs.recorder import Recorder, read_recording
 from lab.runner import Runner
 
 

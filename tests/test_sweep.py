@@ -276,7 +276,7 @@ def test_cli_json_on_a_separately_started_scheduler(tmp_path, repo):
 # ------------------------------------------------------------------------------ a run's band
 @pytest.mark.slow
 def test_measured_repetitions_against_the_predicted_band(predict_sweep, exp3, tmp_path):
-    from lab.recorder import Recorder
+    from lab.logs.recorder import Recorder
     from lab.sweep_figures import predicted_overlay
     _, session, _, _ = predict_sweep
     df = ST.Table(session.folder).read()

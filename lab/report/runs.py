@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from lab.recorder import read_recording
+from lab.logs.recorder import read_recording
 from planners import plan as plan_file
 from planners.plan import Plan, PlanError
 

@@ -26,7 +26,7 @@ Crash safety: messages go into chunks that are closed and flushed to the OS
 every ``chunk_size`` bytes (default 64 KiB) and optionally every
 ``flush_every`` messages, so a process killed with SIGKILL leaves a file whose
 messages up to the last complete chunk read back with :func:`read_messages`
-(:mod:`lab.recording`, a stream reader that stops cleanly at the truncation).  Protocol,
+(:mod:`lab.logs.recording`, a stream reader that stops cleanly at the truncation).  Protocol,
 calibration and plan go in as metadata (``add_metadata``) or attachments
 (``add_attachment``).
 """
@@ -466,8 +466,8 @@ class Recorder:
         self._pending_bytes = 0
 
 
-# reading lives in lab.recording; re-exported for the callers that know it from here
-from lab.recording import (MCAP_MAGIC, RecordingContents, read_messages,  # noqa: E402,F401
+# reading lives in lab.logs.recording; re-exported for the callers that know it from here
+from lab.logs.recording import (MCAP_MAGIC, RecordingContents, read_messages,  # noqa: E402,F401
                            read_recording)
 
 __all__ = ["MCAP_MAGIC", "Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",

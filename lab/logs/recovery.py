@@ -1,7 +1,7 @@
 """Make MCAP files of a crashed run readable by standard MCAP readers.
 
 A recorder killed with SIGKILL leaves a file without summary and footer (and maybe a
-torn last chunk): :func:`lab.recorder.read_messages` streams it up to the truncation,
+torn last chunk): :func:`lab.logs.recorder.read_messages` streams it up to the truncation,
 but seeking readers such as ``mcap.reader.make_reader`` and the tools built on them
 refuse it.  :func:`recover_file` rewrites such a file as a complete, indexed MCAP with
 every record up to the last complete chunk -- schemas, channels, messages, metadata and
@@ -23,7 +23,7 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
 from planners.atomic import atomic_path
-from lab.recording import MCAP_MAGIC, _iter_records
+from lab.logs.recording import MCAP_MAGIC, _iter_records
 
 
 class RecoveryError(ValueError):

@@ -1,7 +1,7 @@
 """Reading MCAP run recordings, also truncated ones: a stream reader that stops cleanly at the
-truncation of a crashed writer (lab.recorder writes them; lab.recovery rewrites them whole).
-JSON-encoded messages come back as dicts, protobuf-encoded ones (the Foxglove 3D replay) are
-decoded from the schema stored in the file."""
+truncation of a crashed writer (lab.logs.recorder writes them; lab.logs.recovery rewrites them
+whole).  JSON-encoded messages come back as dicts, protobuf-encoded ones (the Foxglove 3D
+replay) are decoded from the schema stored in the file."""
 from __future__ import annotations
 
 import json
@@ -17,7 +17,7 @@ from mcap.records import Channel as McapChannel
 from mcap.records import Schema as McapSchema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from lab.protobuf_decode import Decoder
+from lab.logs.protobuf_decode import Decoder
 
 
 # ============================================================== reading
