@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lab import metrics
+from lab.report import metrics
 from lab.protocol.config import MpcConfig, Perturbation
 from planners.plan import Plan, within_target
 
@@ -91,7 +91,7 @@ class MpcOutcome:
 
     @property
     def error_m(self) -> float:
-        """From where the plan leaves the object, as in `lab sim` (lab.metrics.final_error);
+        """From where the plan leaves the object, as in `lab sim` (lab.report.metrics.final_error);
         the target is judged by ``within_target``."""
         return metrics.final_error(self.final_object_position, self.planned_final_object_position,
                                    self.error_scale)

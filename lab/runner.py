@@ -25,7 +25,8 @@ import yaml
 
 from calibration import friction
 from drivers.faults import DriveFault, EmergencyStop
-from lab import metrics, plan_cache, plan_check, preflight
+from lab import plan_cache, plan_check, preflight
+from lab.report import metrics
 from lab.system import stop_signals
 from lab.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik

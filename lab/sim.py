@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from lab import metrics
+from lab.report import metrics
 from lab.protocol.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
 from lab.controller import ControllerConfig
 from lab.tracking import settled, track

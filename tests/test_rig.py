@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from lab import metrics
+from lab.report import metrics
 from lab.rig import SimRig
 from lab.tracking import track
 from planners.objects.block import push_normal
@@ -38,7 +38,7 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
     # planner, 11.4 mm for the three-contact plan (stages 10, 12, 16) of the parameterised NLP
     assert np.linalg.norm(final[:2] - direct.final_object_pose[:2]) <= 0.015
     # the emulated F/T sensor over UDP (σ = 0.5 N noise, tared on one sample) measured the
-    # impulse the simulated contact delivered, over the contact windows (lab.metrics: a plain
+    # impulse the simulated contact delivered, over the contact windows (lab.report.metrics: a plain
     # sum over the whole run also integrates the tare's offset, 0.11 N here), and that push is
     # the direct run's
     t = np.arange(1, len(force) + 1) / proto.controller.rate_hz

@@ -105,7 +105,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "lab.Outcome": {
         "title": "lab.Outcome", "type": "object",
         "description": "Result of one repetition: final block centre against the plan [m], "
-                       "contact force and tracking (lab.metrics); of a time-scaling rung: "
+                       "contact force and tracking (lab.report.metrics); of a time-scaling rung: "
                        "its tracking error",
         "properties": {"final_position": {"type": "array", "items": {"type": "number"}},
                        "planned_final_position": {"type": "array", "items": {"type": "number"}},

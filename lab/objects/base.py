@@ -39,7 +39,7 @@ class ObjectSpec:
     #: (:meth:`replay_frame` reads their values, in this order)
     replay_name: str = "object"
     replay_signals: tuple[str, ...] = ()
-    #: metres per unit of the plan's final signals in ``error_m`` (lab.metrics.final_error)
+    #: metres per unit of the plan's final signals in ``error_m`` (lab.report.metrics.final_error)
     error_scale: float = 1.0
     #: False: the object keeps moving after the horizon (a rolling object with no force to
     #: stop it, §5.3.2), so the simulation ends at the horizon and measures the object there

@@ -9,19 +9,24 @@ only their MCAP files are read (:mod:`lab.report.runs`).  Outputs (in ``--out``,
   several folders also ``final_error_by_experiment.png``), :mod:`lab.report.figures`;
 * ``repetitions.csv`` (one row per execute repetition; the columns of
   :data:`REPETITION_COLUMNS` first), ``summary.csv`` per protocol, ``time_scaling.csv``
-  (:mod:`lab.report.tables`); the metrics are those of :mod:`lab.metrics`, the same numbers
-  as the run's ``summary.json``;
+  (:mod:`lab.report.tables`); the metrics are those of :mod:`lab.report.metrics`, the same
+  numbers as the run's ``summary.json``;
 * ``report.html`` with every figure embedded and the tables (:mod:`lab.report.html`).
 
-Modules: ``runs`` (reading), ``force`` (Kalman/RTS force estimation), ``tables``,
-``figures``, ``html``, ``build`` (:func:`build_report`).
+Modules: ``runs`` (reading), ``force`` (Kalman/RTS force estimation), ``metrics`` (each
+outcome metric, once: also what the runner, `lab sim` and `lab mpc` measure), ``tables``,
+``figures``, ``task_figures``, ``html`` (also the page of `lab sim`, `lab mpc` and sweep
+reports), ``build`` (:func:`build_report`).
+
+Imports lab.logs (the MCAP reader) and lab.protocol (a run's protocol file) and no other
+package of lab/.
 """
 from __future__ import annotations
 
 import importlib
 
-# Names are loaded on first use: `lab.metrics` (runner, `lab sim`) imports lab.report.force and
-# lab.report.runs, which must not pull in matplotlib and pandas with the package.
+# Names are loaded on first use: lab.report.metrics (runner, `lab sim`) imports lab.report.force
+# and lab.report.runs, which must not pull in matplotlib and pandas with the package.
 _EXPORTS = {
     "Report": "build", "build_report": "build", "default_out_dir": "build",
     "Section": "html",
@@ -31,16 +36,14 @@ _EXPORTS = {
     "kalman_rts": "force", "q_from_bandwidth": "force", "smooth_force": "force",
     "CONTACT_PAD_S": "force", "DEFAULT_FT_NOISE_STD": "force", "BANDWIDTHS_HZ": "force",
     "REPETITION_COLUMNS": "tables", "tool_positions": "tables",
+    "tracking_errors": "metrics",
 }
-_METRICS = ("tracking_errors",)
-__all__ = sorted([*_EXPORTS, *_METRICS])
+__all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name: str):
     if name in _EXPORTS:
         return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    if name in _METRICS:
-        return getattr(importlib.import_module("lab.metrics"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -9,7 +9,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from lab import metrics
+from lab.report import metrics
 from lab.report.force import ForceEstimate, contact_recorded
 from lab.report.runs import Run
 from lab.report.tables import fk_samples, in_view, plan_tool, tool_positions

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from lab import metrics
+from lab.report import metrics
 from lab.report.force import ForceEstimate
 from lab.report.runs import Run, RunFile
 from planners.plan import Plan
