@@ -37,7 +37,7 @@ from drivers.mit_protocol import (MINI_CHEETAH, MitCommand, MitReply, pack_comma
                                   pack_reply, unpack_reply)
 from drivers.plant import IdealJointPlant  # noqa: E402
 from drivers.testing import example_config  # noqa: E402
-from lab.clock import SimClock  # noqa: E402
+from lab.control.clock import SimClock  # noqa: E402
 
 N_DRIVES = 5
 

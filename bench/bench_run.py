@@ -35,7 +35,7 @@ def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
     from lab.logs.recorder import Recorder
     from lab.replay3d import Scene
     from lab.rig import open_rig
-    from lab.tracking import track
+    from lab.control.tracking import track
     from planners import plan as plan_file
     from planners.objects.block import push_normal
 

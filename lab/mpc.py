@@ -162,7 +162,7 @@ class DelayCompensation:
     d forward-dynamics evaluations per prediction (ABA off contact).
 
     The NLP's q̇_k is the velocity ``lag`` periods before t_k (semi-implicit staggering,
-    lab.controller): a report when lag ≥ d, else a point of the predicted trajectory.
+    lab.control.controller): a report when lag ≥ d, else a point of the predicted trajectory.
 
     The PD terms (4.13), ``mpc.delay_pd``: ``delayed`` compares the report with the reference
     the loop commanded at the time it was measured (:meth:`reference`) — comparing it with the
@@ -261,7 +261,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     ``proto``) in a fresh pybullet world; see the module doc."""
     import pybullet as pb
 
-    from lab.controller import TrackingController
+    from lab.control.controller import TrackingController
     from lab.objects import object_spec
     from lab.world import World
     from planners.mpc import (MpcController, MpcSettings, Window, plan_parameters, sample,
@@ -321,7 +321,7 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                   if mcap else (None, None))
 
     horizon = float(plan.horizon)
-    from lab.tracking import settled
+    from lab.control.tracking import settled
     rest = settled(world.object_speed, proto.sim.rest_speed, proto.sim.rest_time, ctrl.rate_hz)
     n_min = int(round(horizon / dt))
     cap = n_min + (int(round(proto.sim.max_settle_s / dt)) if obj.settles else 0)
@@ -352,8 +352,8 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
                 # sampling instant k on the exact grid k/rate (one stage apart at 1/h),
                 # measured at the nearest control tick
                 # the NLP's q̇_k is the velocity h_s/2 before t_k (semi-implicit Euler
-                # staggering, lab.controller): the one the sensors reported that much earlier;
-                # with a known delay, the report predicted forward to t (DelayCompensation)
+                # staggering, lab.control.controller): the one the sensors reported that much
+                # earlier; with a known delay, the report predicted forward to t (DelayCompensation)
                 earlier = (buf[max(0, len(buf) - 1 - delay - (lag - known))][1]
                            if lag >= known else None)
                 q_nlp, v_nlp = comp.predict(qm, vm, earlier) if known else (qm, earlier)

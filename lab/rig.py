@@ -27,9 +27,9 @@ from drivers.drive_bus import BusState, DriveBus, JointCommand
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
 from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
-from lab.clock import RealTimeClock, SimClock
+from lab.control.clock import RealTimeClock, SimClock
 from lab.protocol.config import RigConfig
-from lab.controller import DriveCommand
+from lab.control.controller import DriveCommand
 from lab.logs.recorder import stamp
 from planners.config import RobotConfig
 from planners.robot import RobotModel
@@ -168,8 +168,8 @@ class Rig:
         return None
 
     def rest_check(self, rest_speed: float, rest_time: float) -> Callable[[], bool] | None:
-        """A predicate true once the block is at rest (for :func:`lab.tracking.track`), or None
-        where the rig cannot see the block (the plan's horizon is then the end)."""
+        """A predicate true once the block is at rest (for :func:`lab.control.tracking.track`), or
+        None where the rig cannot see the block (the plan's horizon is then the end)."""
         return None
 
     def place_block(self, centre, yaw, ask: Callable[[str], str]) -> None:
@@ -249,7 +249,7 @@ class SimRig(Rig):
         return p
 
     def rest_check(self, rest_speed, rest_time):
-        from lab.tracking import settled
+        from lab.control.tracking import settled
         return settled(self.world.block_speed, rest_speed, rest_time, 1e9 / self.clock.period_ns)
 
     def place_block(self, centre, yaw, ask=None) -> None:

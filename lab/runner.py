@@ -28,7 +28,7 @@ from drivers.faults import DriveFault, EmergencyStop
 from lab import plan_cache, plan_check, preflight
 from lab.report import metrics
 from lab.system import stop_signals
-from lab.controller import DriveCommand
+from lab.control.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.objects import object_spec
 from lab.protocol.steps import Placement
@@ -36,7 +36,7 @@ from lab.protocol.protocol import Protocol
 from lab.logs.recorder import Recorder, run_file_name
 from lab.replay3d import Scene
 from lab.sim import check_plan
-from lab.tracking import track
+from lab.control.tracking import track
 from planners import plan as plan_file
 from planners.constants import REPO
 from planners.objects.block import push_normal

@@ -1,8 +1,8 @@
 """A plan tracked in pybullet, and what became of the object (the simulations of §5.2 and §6.2).
 
 :func:`simulate` runs one plan in a fresh :class:`lab.world.World` under the tracking
-controller (4.13)–(4.15) — the rigs' control loop :func:`lab.tracking.track`, on the world
-wrapped as a :class:`DirectPlant` — past the horizon until the object has come to rest, and
+controller (4.13)–(4.15) — the rigs' control loop :func:`lab.control.tracking.track`, on the
+world wrapped as a :class:`DirectPlant` — past the horizon until the object has come to rest, and
 returns a :class:`SimOutcome`: time series, the object's final pose against the plan's, the
 contact impulse ∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  :func:`ablation` does thesis
 §6.2's comparison (Figs 6.4/6.5): the same experiment planned with and without Newton's
@@ -23,8 +23,8 @@ import numpy as np
 
 from lab.report import metrics
 from lab.protocol.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
-from lab.controller import ControllerConfig
-from lab.tracking import settled, track
+from lab.control.controller import ControllerConfig
+from lab.control.tracking import settled, track
 from planners.plan import Plan, PlanError
 
 
@@ -192,7 +192,7 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
 
 
 class DirectPlant:
-    """A pybullet world as a :class:`lab.tracking.Plant`: the drives' law
+    """A pybullet world as a :class:`lab.control.tracking.Plant`: the drives' law
     τ = τ_ff + k_p (q_ref − q) + k_d (q̇_ref − q̇) evaluated on the host from the world's own
     state and applied as joint torques, saturated at ±τ_max (no bus, no sensor noise)."""
 

@@ -9,7 +9,7 @@ from drivers.ati_emulator import AtiEmulator
 from drivers.ati_netft import (CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP, RECORD_SIZE,
                                FTCalibration, NetFT, RdtRecord, pack_record, pack_request,
                                unpack_records, unpack_request)
-from lab.clock import SimClock
+from lab.control.clock import SimClock
 
 WRENCH = np.array([1.0, -2.0, 9.81, 0.1, -0.2, 0.05])
 SENSOR_BIAS = np.array([3.0, 1.5, -4.0, 0.3, 0.2, -0.1])

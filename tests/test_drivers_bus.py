@@ -14,7 +14,7 @@ from drivers.faults import (BusSilentFault, EmergencyStop, InvalidCommandFault, 
 from drivers.mit_protocol import EXIT_MOTOR_MODE, MINI_CHEETAH, special_frame_kind, unpack_command
 from drivers.plant import IdealJointPlant
 from drivers.testing import FrameListener, example_config
-from lab.clock import SimClock
+from lab.control.clock import SimClock
 
 DAMPING = 1.5
 

@@ -1,10 +1,10 @@
-"""lab.clock: SimClock and RealTimeClock (fake time for overruns, real time briefly)."""
+"""lab.control.clock: SimClock and RealTimeClock (fake time for overruns, real time briefly)."""
 
 import time
 
 import pytest
 
-from lab.clock import RealTimeClock, SimClock
+from lab.control.clock import RealTimeClock, SimClock
 
 
 def test_sim_clock_is_deterministic():

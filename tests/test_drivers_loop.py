@@ -11,7 +11,7 @@ from drivers.emulators import EmulatedRig
 from drivers.mit_protocol import MINI_CHEETAH as M
 from drivers.plant import IdealJointPlant
 from drivers.testing import example_config
-from lab.clock import SimClock
+from lab.control.clock import SimClock
 
 I, KP, KD = 0.05, 100.0, 2.0           # kg m^2, N m/rad, N m s/rad
 W = 2 * math.pi * 1.0                  # 1 Hz

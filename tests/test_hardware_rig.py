@@ -13,7 +13,7 @@ from drivers.emulators import EmulatedRig
 from drivers.faults import StaleSensorFault
 from drivers.plant import IdealJointPlant
 from drivers.testing import unique_channel
-from lab.controller import DriveCommand
+from lab.control.controller import DriveCommand
 from lab.rig import HardwareRig, RigConfig
 
 # what bus_config reads of a robot model (no URDF needed for the drive side)

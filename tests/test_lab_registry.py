@@ -14,7 +14,7 @@ from planners.tasks import TASK_CONFIGS
 
 ROOT = Path(__file__).resolve().parents[1]
 GENERIC = ("lab/world.py", "lab/sim.py", "lab/sim_report.py", "lab/report/task_figures.py",
-           "lab/objects/base.py", "lab/cli.py", "lab/tracking.py")   # (the registry itself
+           "lab/objects/base.py", "lab/cli.py", "lab/control/tracking.py")   # (the registry itself
 #                                                         lab/objects/__init__.py names them)
 
 

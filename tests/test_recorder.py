@@ -17,7 +17,7 @@ from drivers.emulators import EmulatedRig, FaultMode
 from drivers.faults import WatchdogFault
 from drivers.plant import IdealJointPlant
 from drivers.testing import example_config
-from lab.clock import SimClock
+from lab.control.clock import SimClock
 from lab.logs.recorder import Recorder, read_messages, read_recording, run_file_path, stamp
 
 REPO = Path(__file__).resolve().parents[1]

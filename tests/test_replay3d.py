@@ -12,7 +12,7 @@ from lab.logs.protobuf_decode import Decoder
 from lab.logs.recorder import Recorder
 from lab.replay3d import Scene, export_plan
 from lab.rig import SimRig
-from lab.tracking import track
+from lab.control.tracking import track
 from lab.objects.block import BlockSpec
 from planners.objects.block import push_normal
 

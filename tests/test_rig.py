@@ -4,7 +4,7 @@ import pytest
 
 from lab.report import metrics
 from lab.rig import SimRig
-from lab.tracking import track
+from lab.control.tracking import track
 from planners.objects.block import push_normal
 from lab.sim import simulate
 from lab.objects.block import BlockSpec

@@ -18,7 +18,7 @@ import yaml
 from drivers.plant import JointPlant
 from lab.protocol import protocol as P
 from lab import sim as S
-from lab.controller import ControllerConfig
+from lab.control.controller import ControllerConfig
 from lab.objects.block import BlockSpec
 from lab.world import GRAVITY, World, WorldError
 from planners import plan as plan_file

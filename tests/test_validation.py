@@ -354,7 +354,7 @@ def test_protocol_import_is_light(repo):
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
     # and a protocol still loads, with its config classes where they always were importable
-    from lab.controller import ControllerConfig
+    from lab.control.controller import ControllerConfig
     from lab.protocol.protocol import load
     from planners.problem import RobotConfig, SolverConfig
     proto = load(repo / "protocols" / "exp2.yaml")

@@ -16,7 +16,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from lab.controller import ControllerConfig, DriveCommand, TrackingController
+from lab.control.controller import ControllerConfig, DriveCommand, TrackingController
 from planners.plan import Plan
 
 
