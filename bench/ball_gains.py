@@ -6,7 +6,7 @@ damping gains Kd (the thesis's Gazebo gains are (10, 15, 15, 1, 1)); final error
 """
 import numpy as np
 from dataclasses import replace
-from lab import sim as S
+from lab.sim import sim as S
 from lab.protocol import protocol as P
 from planners.problem import PlanningProblem
 for name in ("ball_30", "ball"):

@@ -31,9 +31,9 @@ def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
     """Median wall/CPU per cycle of the plan tracked on the recorded and unrecorded SimRig."""
     import tempfile
 
-    from lab.objects.block import BlockSpec
+    from lab.sim.objects.block import BlockSpec
     from lab.logs.recorder import Recorder
-    from lab.replay3d import Scene
+    from lab.sim.replay3d import Scene
     from lab.rig import open_rig
     from lab.control.tracking import track
     from planners import plan as plan_file

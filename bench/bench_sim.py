@@ -27,7 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from lab.protocol import protocol as P             # noqa: E402
-from lab import sim as S                           # noqa: E402
+from lab.sim import sim as S                       # noqa: E402
 from planners import plan as plan_file             # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent

@@ -96,7 +96,7 @@ def cmd_plan(args) -> int:
                     "--out")
     if args.mcap:
         _out_path(Path(args.mcap), "plan", "--mcap")     # before the solve, not after
-        from lab.objects import lab_task
+        from lab.sim.objects import lab_task
         if lab_task(proto.task.type, str(args.protocol)).sim_object is None:
             raise ConfigError("lab plan", "--mcap", f"the 3D replay draws the arm tasks; "
                               f"{proto.task.type!r} is planar (its frames: lab report)")
@@ -120,8 +120,8 @@ def cmd_plan(args) -> int:
                    timing={"build_s": summary["build_time_s"], "solve_s": summary["solve_time_s"],
                            "per_iteration_ms": 1e3 * summary["solve_time_s"] / max(iters, 1)})
     if args.mcap:                                  # to look at in Foxglove's 3D panel
-        from lab.objects import object_spec
-        from lab.replay3d import export_plan
+        from lab.sim.objects import object_spec
+        from lab.sim.replay3d import export_plan
         obj = object_spec(proto.task.type).from_task(proto.task)
         summary["mcap_path"] = str(export_plan(plan, proto.robot, problem.robot, args.mcap, obj))
     if args.json:
@@ -196,8 +196,8 @@ def cmd_sim(args) -> int:
     """Track a plan (given, or planned now) in pybullet — or, for a planar task, run its own
     forward simulation — and report what became of the object."""
     from lab import preflight
-    from lab import sim
-    from lab.objects import lab_task
+    from lab.sim import sim
+    from lab.sim.objects import lab_task
 
     proto = preflight.protocol(args.protocol)
     entry = lab_task(proto.task.type, str(args.protocol))
@@ -236,7 +236,7 @@ def cmd_sim(args) -> int:
     if entry.forward_sim is not None:
         return _forward_sim(args, entry, proto, plan, head)
     _eprint(f"simulating {proto.name} in pybullet …")
-    from lab.world import WorldError
+    from lab.sim.world import WorldError
     try:
         with stdout_to_stderr():               # pybullet's C code may print to fd 1
             out = sim.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
@@ -248,7 +248,7 @@ def cmd_sim(args) -> int:
                                                      getattr(proto.task, "restitution", False))),
            **out.summary()}
     if args.out:
-        from lab import sim_report
+        from lab.sim import sim_report
         _eprint(f"report: {sim_report.write(args.out, plan, out, doc)}")
     if args.json:
         print(_json(doc))
@@ -274,12 +274,12 @@ def cmd_sim(args) -> int:
 
 def _forward_sim(args, entry, proto, plan, head: dict) -> int:
     """`lab sim` of a planar task: its independent forward simulation of the planned torques."""
-    from lab.objects import resolve
+    from lab.sim.objects import resolve
     _eprint(f"simulating {proto.name} forward (own contact solver) …")
     out = resolve(entry.forward_sim)(plan, proto.task, seed=args.seed)
     doc = {**head, **out.summary()}
     if args.out:
-        from lab import sim_report
+        from lab.sim import sim_report
         _eprint(f"report: {sim_report.write(args.out, plan, out, doc)}")
     if args.json:
         print(_json(doc))
@@ -295,7 +295,7 @@ def cmd_mpc(args) -> int:
 
     from lab import mpc as lab_mpc
     from lab import plan_cache, plan_check, preflight
-    from lab.objects import lab_task
+    from lab.sim.objects import lab_task
     from planners.problem import PlanningProblem
 
     proto = preflight.protocol(args.protocol)
@@ -417,7 +417,8 @@ def cmd_report(args) -> int:
     if all(W.is_sweep_dir(d) for d in args.run_dirs):
         print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))
         return 0
-    from lab import mpc_report, sim_report
+    from lab import mpc_report
+    from lab.sim import sim_report
     if all(mpc_report.recordings([d]) for d in args.run_dirs):    # `lab mpc` recordings
         first = Path(args.run_dirs[0])
         out = (Path(args.out) if args.out else first.parent / f"{first.stem}-report"
@@ -458,7 +459,7 @@ def cmd_run(args) -> int:
     from lab.runner import RunAborted, Runner
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
-    from lab.objects import lab_task
+    from lab.sim.objects import lab_task
     if not lab_task(proto.task.type, str(args.protocol)).procedure:
         raise ConfigError(str(args.protocol), "task.type", f"{proto.task.type!r}: lab run runs "
                           "the lab procedure of the block experiments (friction identification, "

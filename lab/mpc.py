@@ -262,8 +262,8 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     import pybullet as pb
 
     from lab.control.controller import TrackingController
-    from lab.objects import object_spec
-    from lab.world import World
+    from lab.sim.objects import object_spec
+    from lab.sim.world import World
     from planners.mpc import (MpcController, MpcSettings, Window, plan_parameters, sample,
                               stage_at)
 
@@ -446,11 +446,11 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
 
 
 def _recorder(path, world, plan, proto, robot_model, mode, disturbance, seed):
-    """The run's MCAP, and its 3D scene (lab.replay3d: URDF, /tf, /scene)."""
+    """The run's MCAP, and its 3D scene (lab.sim.replay3d: URDF, /tf, /scene)."""
     import json
 
     from lab.logs.recorder import Recorder
-    from lab.replay3d import Scene
+    from lab.sim.replay3d import Scene
     from planners import plan as plan_file
     rec = Recorder(path, time_ns=lambda: int(world.t * 1e9), profile="cio-lab mpc")
     for name in ("lab.MpcStep", "lab.MpcTorque", "lab.ObjectPose", "lab.MpcOutcome",

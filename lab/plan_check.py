@@ -1,8 +1,8 @@
 """A plan is solved only when it reproduces: the task's own physics check, run inside planning.
 
 :func:`checker` gives the planner (``PlanningProblem.plan(check=...)``) the check of a
-protocol's task: for a planar task its independent forward simulation (lab.planar_sim), for an
-arm task tracking in pybullet at the protocol's gains (lab.sim.simulate, thesis §5.2) — the
+protocol's task: for a planar task its independent forward simulation (lab.sim.planar_sim), for an
+arm task tracking in pybullet at the protocol's gains (lab.sim.sim.simulate, thesis §5.2) — the
 same code, seed and settings that `lab sim` runs, so a plan that passed here passes there.
 :func:`plan` is the one way every command plans (`lab plan`, `lab sim`, `lab mpc`, `lab run`,
 `lab sweep`); :func:`require_reproduced` is the one gate every command that tracks a plan
@@ -32,7 +32,7 @@ class PlanNotReproduced(PlanError):
 
 def checker(proto, task_cfg=None, robot_model=None, seed: int = 0) -> Callable[[Plan], dict]:
     """The check of ``proto``'s task (``task_cfg``: the task as planned, e.g. calibrated)."""
-    from lab.objects import lab_task, resolve
+    from lab.sim.objects import lab_task, resolve
 
     task_cfg = task_cfg if task_cfg is not None else proto.task
     entry = lab_task(task_cfg.type, str(proto.path))
@@ -49,7 +49,7 @@ def checker(proto, task_cfg=None, robot_model=None, seed: int = 0) -> Callable[[
                               seed + worst), "draws": NOISE_DRAWS}
         return check
 
-    from lab import sim
+    from lab.sim import sim
     from lab.system.stdio import stdout_to_stderr
     from planners.problem import build_robot
     model = robot_model if robot_model is not None else build_robot(proto.robot,

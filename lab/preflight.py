@@ -53,10 +53,10 @@ def calibrated_task(proto: Protocol):
 
 
 def plan(path: str | Path, proto: Protocol, model=None, no_check: bool = False) -> Plan:
-    """A solved plan file that fits the protocol (see lab.sim.check_plan) and passed its
+    """A solved plan file that fits the protocol (see lab.sim.sim.check_plan) and passed its
     physics check (lab.plan_check; ``no_check``: the operator tracks it anyway)."""
     from lab.plan_check import require_reproduced
-    from lab.sim import check_plan
+    from lab.sim.sim import check_plan
     p = plan_file.load(path)
     if not p.converged:
         raise PlanError(str(path), "status", f"plan is {p.status!r}, not 'solved': it must not "
@@ -70,7 +70,7 @@ def plan(path: str | Path, proto: Protocol, model=None, no_check: bool = False) 
 
 
 def _same_task(p: Plan, proto: Protocol, src: str) -> None:
-    from lab.sim import check_task_type
+    from lab.sim.sim import check_task_type
     check_task_type(p, proto.task, src, required=True)
     if abs(p.horizon - proto.task.horizon * p.time_scale) > 1e-6 * max(1.0, proto.task.horizon):
         raise PlanError(src, "arrays.t", f"plan lasts {p.horizon:g} s, the protocol's "

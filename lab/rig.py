@@ -3,7 +3,7 @@
 Like python-can's Bus in front of its backends, :class:`Rig` is one class with two
 back-ends chosen by the protocol's ``rig.kind``:
 
-* ``sim`` (default) — the pybullet :class:`lab.world.World` behind emulated MIT-mode drives on
+* ``sim`` (default) — the pybullet :class:`lab.sim.world.World` behind emulated MIT-mode drives on
   an in-process python-can link (:mod:`drivers.loopback_bus`) and an emulated ATI Net F/T on UDP
   loopback, all in lock-step with a simulated clock: every byte of a hardware run is packed,
   sent and decoded, deterministically and faster than real time;
@@ -67,14 +67,14 @@ class Rig:
         self.bus, self.ft, self.clock = bus, ft, clock
         self.joint_names = tuple(joint_names)
         self.recorder = None
-        self.scene = None                 # lab.replay3d.Scene while a recording is attached
+        self.scene = None                 # lab.sim.replay3d.Scene while a recording is attached
         self._ft_count = 0
         self._cycles = 0
 
     # -- recording -------------------------------------------------------------------------
     def attach(self, recorder, scene=None) -> None:
         """Route frames, states, references, F/T samples and events to ``recorder`` (or None),
-        and the 3D scene's transforms to ``scene`` (a :class:`lab.replay3d.Scene`)."""
+        and the 3D scene's transforms to ``scene`` (a :class:`lab.sim.replay3d.Scene`)."""
         self.recorder, self.scene = recorder, scene
         self.bus.recorder = recorder
         self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
@@ -163,8 +163,9 @@ class Rig:
         raise NotImplementedError
 
     def perturb(self, randomization, rng: np.random.Generator, mu_s: float, mass: float):
-        """Apply a repetition's seeded variation (``lab.sim.Randomization``) and return the
-        :class:`lab.sim.Perturbation` it ran with, or None where nothing can be varied."""
+        """Apply a repetition's seeded variation (``lab.protocol.config.Randomization``) and
+        return the :class:`lab.protocol.config.Perturbation` it ran with, or None where nothing
+        can be varied."""
         return None
 
     def rest_check(self, rest_speed: float, rest_time: float) -> Callable[[], bool] | None:
@@ -197,7 +198,7 @@ class SimRig(Rig):
         from drivers.ati_emulator import AtiEmulator
         from drivers.emulators import EmulatedRig
         from drivers.loopback_bus import loopback_pair
-        from lab.world import World
+        from lab.sim.world import World
 
         self.sim = sim
         self.world = World(robot_cfg, block, physics_dt=1.0 / sim.physics_rate_hz,
@@ -331,7 +332,7 @@ def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
     """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated)."""
     rate_hz = proto.controller.rate_hz
     if proto.rig.kind == "sim":
-        from lab.objects.block import BlockSpec
+        from lab.sim.objects.block import BlockSpec
         return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
                       rate_hz, seed=proto.seed, gui=gui)
     return HardwareRig(robot_model, proto.rig, rate_hz)

@@ -30,12 +30,12 @@ from lab.report import metrics
 from lab.system import stop_signals
 from lab.control.controller import DriveCommand
 from lab.motion import min_jerk, min_jerk_duration, solve_ik
-from lab.objects import object_spec
+from lab.sim.objects import object_spec
 from lab.protocol.steps import Placement
 from lab.protocol.protocol import Protocol
 from lab.logs.recorder import Recorder, run_file_name
-from lab.replay3d import Scene
-from lab.sim import check_plan
+from lab.sim.replay3d import Scene
+from lab.sim.sim import check_plan
 from lab.control.tracking import track
 from planners import plan as plan_file
 from planners.constants import REPO

@@ -44,7 +44,7 @@ class Sweep:
     proto: object
     spec: SP.SweepSpec
     task_cfg: object                      # the task as planned (calibration applied)
-    spreads: object                       # lab.sim.Randomization of the execute step
+    spreads: object                       # lab.protocol.config.Randomization of the execute step
     plan_seed: int
     plan_key: str                         # predict: the fixed plan; grid: the root point's
     plan_text: str | None                 # the fixed plan's text when known here
@@ -86,7 +86,7 @@ def prepare(proto, spec: SP.SweepSpec, plan_path: str | None = None, plan=None,
     plan whose physics check did not pass: PlanNotReproduced, exit 1, unless ``no_check``).
     Plans the sweep solves itself are always checked (lab.sweep_tasks.obtain_plan)."""
     from lab.plan_check import require_reproduced
-    from lab.sim import check_plan
+    from lab.sim.sim import check_plan
 
     task = planned_task(proto)
     spreads = SP.execute_spreads(proto)

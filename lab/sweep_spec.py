@@ -7,8 +7,8 @@ is a pure function of (protocol, plan, seed, perturbation) and a resumed sweep r
 exactly the rows that are missing.
 
 * ``predict`` — the plan fixed; the world of each row drawn from the execute step's
-  randomisation (:class:`lab.sim.Randomization`), a varied field instead uniform in [LO, HI]
-  (or stepped with STEPS).
+  randomisation (:class:`lab.protocol.config.Randomization`), a varied field instead uniform in
+  [LO, HI] (or stepped with STEPS).
 * ``grid`` — task fields varied with STEPS, each point re-planned (warm-started from a
   neighbour), each row simulated with the execute randomisation around the point.
 * ``multistart`` — row r is a cold plan from seed r (one attempt), simulated as in grid.
@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from lab.sim import Perturbation, Randomization
+from lab.protocol.config import Perturbation, Randomization
 from planners.schema import ConfigError, to_dict
 
 MODES = ("predict", "grid", "multistart")

@@ -19,7 +19,7 @@ import typing
 from dataclasses import asdict, dataclass, fields, replace
 
 from lab import plan_cache, plan_check
-from lab.sim import Perturbation
+from lab.protocol.config import Perturbation
 from planners import plan as plan_file
 from planners.schema import to_dict
 
@@ -174,7 +174,7 @@ def simulate_row(proto, task_cfg, plan, row: Row, perturbation: Perturbation) ->
     if not plan.usable:
         return replace(row, status=f"plan_{plan.status}", task_s=time.perf_counter() - t0)
     try:
-        from lab import sim as S
+        from lab.sim import sim as S
         out = S.simulate(plan, proto.robot, task_cfg, proto.controller, proto.sim,
                          seed=row.seed, source=f"sweep row {row.row}", perturbation=perturbation,
                          robot_model=robot_model(proto.robot))

@@ -3,7 +3,7 @@
 # may not slide while on the ground; N = 40 as in the thesis.  No robot section: the leg is
 # the task's own planar model (parameters in planners/tasks/leg_kick_config.py).
 #
-# Against the independent forward sim (lab/planar_sim.py, hip/knee gains (50, 1), Coulomb
+# Against the independent forward sim (lab/sim/planar_sim.py, hip/knee gains (50, 1), Coulomb
 # ground μ = 1): this protocol's plan (solver.seed_offset below) ends 0.02 mm from the plan's
 # ball position and stays within 4.7 mm of it all the way.  How the settings below were found
 # (sub-steps, the pushing kick, the force cap) and every variant tried: bench/RESULTS.md,

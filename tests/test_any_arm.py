@@ -14,9 +14,9 @@ import pytest
 import yaml
 
 from lab.protocol import protocol as P
-from lab import sim as S
-from lab.objects.block import BlockSpec
-from lab.world import World
+from lab.sim import sim as S
+from lab.sim.objects.block import BlockSpec
+from lab.sim.world import World
 from planners.clearance import Clearance, box_distance
 from planners.plan import PlanError
 from planners.problem import build_robot

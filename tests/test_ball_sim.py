@@ -1,4 +1,4 @@
-"""The ball's pybullet model (lab/objects/ball.py) in a bare pybullet client: it is the
+"""The ball's pybullet model (lab/sim/objects/ball.py) in a bare pybullet client: it is the
 planner's ball of §5.3.2 — solid-sphere inertia (5.29), rolling without slip (5.26) with the
 acceleration 5/(7m) of the push (5.34), no decelerating force — and it reports what the plan's
 final signals mean (ball centre x, y)."""
@@ -10,12 +10,12 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from lab.objects.ball import BallSpec
+from lab.sim.objects.ball import BallSpec
 from planners.tasks.push_ball_config import PushBallConfig
 
 
 class _BareWorld:
-    """What BallSpec.build needs of lab.world.World (SPEC10 B): ``call`` in its client and a
+    """What BallSpec.build needs of lab.sim.world.World (SPEC10 B): ``call`` in its client and a
     table plane at z = 0 with lateral friction 1 (pybullet multiplies the coefficients)."""
 
     def __init__(self, dt: float = 1e-3):
@@ -60,9 +60,9 @@ def _spec(direction=0.0, **ball):
 
 def test_spec_from_task_and_perturbation():
     from lab.protocol.config import Perturbation, Randomization, SimConfig
-    from lab.objects import object_spec
-    from lab.objects.ball import BALL_TABLE_FRICTION
-    from lab.objects.base import ObjectSpec
+    from lab.sim.objects import object_spec
+    from lab.sim.objects.ball import BALL_TABLE_FRICTION
+    from lab.sim.objects.base import ObjectSpec
     assert object_spec("push_ball") is BallSpec and issubclass(BallSpec, ObjectSpec)
     cfg = PushBallConfig(direction=-math.pi / 6)
     # the ball–table μ is the ball's own (not the block's μ_s) unless the sim section sets it
@@ -160,8 +160,8 @@ def test_planned_strike_rolls_the_ball_to_its_target_in_pybullet(protocol_plans,
     """Issue 10's done-when: the plan of each §5.3.2 task, tracked by the controller (4.13)–(4.15)
     in pybullet (sphere rolling on the table, frictionless tool), leaves the ball within 2 cm of
     its target at T, struck by the tool only, along θ_desired."""
-    from lab.sim import simulate
-    proto, _, plan = protocol_plans.plan(name)          # as lab.sim.plan_protocol plans it
+    from lab.sim.sim import simulate
+    proto, _, plan = protocol_plans.plan(name)          # as lab.sim.sim.plan_protocol plans it
     assert plan.status == "solved"
     out = simulate(plan, proto.robot, proto.task, proto.controller, proto.sim, seed=0)
     c = proto.task

@@ -195,7 +195,7 @@ def test_bad_door_size_names_field(repo):
 
 # ------------------------------------------------------------------------------ pybullet door
 class BareWorld:
-    """The two things DoorSpec.build needs from lab.world.World: ``call`` in its client and the
+    """The two things DoorSpec.build needs from lab.sim.world.World: ``call`` in its client and the
     table (a plane at z = 0), with gravity on and 1 kHz steps."""
 
     def __init__(self, dt=1e-3):
@@ -216,7 +216,7 @@ class BareWorld:
 
 @pytest.fixture
 def bare_door(repo):
-    from lab.objects.door import DoorSpec
+    from lab.sim.objects.door import DoorSpec
     spec = DoorSpec.from_task(P.load(repo / PROTOCOL).task)
     world = BareWorld()
     body, link = spec.build(world)
@@ -294,7 +294,7 @@ def test_sim_door_free_swing_decays_at_the_damping_rate(bare_door):
 
 def test_sim_door_from_task_takes_the_perturbation(repo):
     from lab.protocol.config import Perturbation
-    from lab.objects.door import DoorSpec
+    from lab.sim.objects.door import DoorSpec
     task = P.load(repo / PROTOCOL).task
     spec = DoorSpec.from_task(task, None, Perturbation(mu_s=0.1, mass=16.0, offset=(0.01, -0.02),
                                                       yaw_offset=0.03, force_noise=0.0))

@@ -16,8 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
 GENERIC = ("ocp.py", "solve.py", "problem.py", "modes.py", "plan.py", "sqp.py", "mpc.py",
            "mpc_window.py")
-#: lab modules that reach their task only through the registry (lab.objects)
-LAB_GENERIC = ("replay3d.py", "objects/base.py")
+#: lab modules that reach their task only through the registry (lab.sim.objects)
+LAB_GENERIC = ("sim/replay3d.py", "sim/objects/base.py")
 #: words only a task module may use (task names, objects, task-specific constraints/parameters)
 TASK_WORDS = ("push_block", "block", "ball", "door", "finger", "ellipse", "leg", "restitution",
               "friction", "breakaway", "gap_force", "target_x", "block_x")

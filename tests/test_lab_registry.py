@@ -1,5 +1,5 @@
 """lab/ reaches each task's object, forward simulation and figures through one registry
-(lab.objects.LAB_TASKS) keyed by task type: every planner task has a lab side, and the generic
+(lab.sim.objects.LAB_TASKS) keyed by task type: every planner task has a lab side, and the generic
 lab modules name no task type (issue 10)."""
 from __future__ import annotations
 
@@ -8,14 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from lab.objects import LAB_TASKS, lab_task, object_spec, resolve
+from lab.sim.objects import LAB_TASKS, lab_task, object_spec, resolve
 from planners.schema import ConfigError
 from planners.tasks import TASK_CONFIGS
 
 ROOT = Path(__file__).resolve().parents[1]
-GENERIC = ("lab/world.py", "lab/sim.py", "lab/sim_report.py", "lab/report/task_figures.py",
-           "lab/objects/base.py", "lab/cli.py", "lab/control/tracking.py")   # (the registry itself
-#                                                         lab/objects/__init__.py names them)
+GENERIC = ("lab/sim/world.py", "lab/sim/sim.py", "lab/sim/sim_report.py",
+           "lab/report/task_figures.py", "lab/sim/objects/base.py", "lab/cli.py",
+           "lab/control/tracking.py")   # (the registry itself, lab/sim/objects/__init__.py,
+#                                         names them)
 
 
 def test_every_task_has_a_lab_side_that_resolves():

@@ -534,7 +534,7 @@ def test_the_ball_protocols_plan_rolls_on_a_table_20_percent_less_grippy(protoco
     real-time NMPC lands it in the box (the unbounded plan's 8.24 N strike skidded: 7/20 of
     the μ ±20 % trials; bench/RESULTS.md, issue 11)."""
     from lab import mpc as lab_mpc
-    from lab.objects import object_spec
+    from lab.sim.objects import object_spec
     from planners.objects.ball import no_slip_force
     proto, problem, plan = protocol_plans.plan("ball")
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="friction")

@@ -127,8 +127,8 @@ def test_arm_commands_refuse_an_unchecked_plan(repo, capsys, tmp_path, monkeypat
     did not pass: exit 1 naming the check, before any world is built."""
     from tests.test_validation import _good_plan_doc
     monkeypatch.chdir(repo)
-    import lab.world
-    monkeypatch.setattr(lab.world, "World", lambda *a, **k: pytest.fail("a world was built"))
+    import lab.sim.world
+    monkeypatch.setattr(lab.sim.world, "World", lambda *a, **k: pytest.fail("a world was built"))
     doc = _good_plan_doc()
     doc["status"], doc["check"] = "not_reproduced", {"passed": False, "kind": "pybullet",
                                                     "error_m": 0.3}

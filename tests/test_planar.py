@@ -1,7 +1,7 @@
 """The thesis's planar examples (§4.2 finger rolls ellipse, §4.4 leg kicks ball): plans solved
 through planners.problem.PlanningProblem with the protocols' settings (seed 0), physics asserted
-on the solved plan; the independent forward simulation (lab/planar_sim.py, its contact solver
-lab/planar_contact.py) of the protocols' own plans against them."""
+on the solved plan; the independent forward simulation (lab/sim/planar_sim.py, its contact solver
+lab/sim/planar_contact.py) of the protocols' own plans against them."""
 import dataclasses
 import json
 from pathlib import Path
@@ -10,8 +10,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lab import planar_contact as pc
-from lab import planar_sim as ps
+from lab.sim import planar_contact as pc
+from lab.sim import planar_sim as ps
 from lab.protocol.protocol import load
 from planners.problem import PlanningProblem
 from planners.tasks.finger_ellipse import FingerEllipse, FingerEllipseConfig, finger_chain
@@ -119,7 +119,7 @@ def test_leg_kicks_ball(leg_plan):
     assert abs(sig["ball_x"][-1] - cfg.target_x) <= cfg.window + 1e-9
 
 
-# -- the independent forward simulation (lab/planar_sim.py, lab/planar_contact.py) ----------
+# -- the independent forward simulation (lab/sim/planar_sim.py, lab/sim/planar_contact.py) ---
 
 
 def test_support_function_separation_is_the_distance():
@@ -172,7 +172,7 @@ def test_coulomb_friction_sticks_inside_the_cone_and_slides_on_its_edge(vx, mu, 
 
 
 def _guess_plan(task, cfg):
-    """What lab.planar_sim reads of a plan, from the task's initial guess (no solve)."""
+    """What lab.sim.planar_sim reads of a plan, from the task's initial guess (no solve)."""
     from types import SimpleNamespace
     from planners.ocp import MultipleShooting
     ocp = MultipleShooting(task, cfg.stages, cfg.horizon, cfg.substeps)

@@ -10,10 +10,10 @@ from mcap.reader import make_reader
 
 from lab.logs.protobuf_decode import Decoder
 from lab.logs.recorder import Recorder
-from lab.replay3d import Scene, export_plan
+from lab.sim.replay3d import Scene, export_plan
 from lab.rig import SimRig
 from lab.control.tracking import track
-from lab.objects.block import BlockSpec
+from lab.sim.objects.block import BlockSpec
 from planners.objects.block import push_normal
 
 pytestmark = pytest.mark.slow
@@ -135,7 +135,7 @@ def test_a_plan_exports_for_a_look_before_it_runs(solved_plans, tmp_path):
 def test_the_ball_and_the_door_replay_from_their_plans(protocol_plans, tmp_path, name, kind):
     """Any arm task's plan replays: the object's frame (from the registry's ObjectSpec) follows
     the plan's signals — the ball's centre at z = R, the door turned about its hinge by θ(t)."""
-    from lab.objects import object_spec
+    from lab.sim.objects import object_spec
     proto, problem, plan = protocol_plans.plan(name)
     obj = object_spec(proto.task.type).from_task(proto.task)
     path = export_plan(plan, proto.robot, problem.robot, tmp_path / "plan.mcap", obj)

@@ -6,8 +6,8 @@ from lab.report import metrics
 from lab.rig import SimRig
 from lab.control.tracking import track
 from planners.objects.block import push_normal
-from lab.sim import simulate
-from lab.objects.block import BlockSpec
+from lab.sim.sim import simulate
+from lab.sim.objects.block import BlockSpec
 
 pytestmark = pytest.mark.slow
 

@@ -17,10 +17,10 @@ import yaml
 
 from drivers.plant import JointPlant
 from lab.protocol import protocol as P
-from lab import sim as S
+from lab.sim import sim as S
 from lab.control.controller import ControllerConfig
-from lab.objects.block import BlockSpec
-from lab.world import GRAVITY, World, WorldError
+from lab.sim.objects.block import BlockSpec
+from lab.sim.world import GRAVITY, World, WorldError
 from planners import plan as plan_file
 from planners.plan import PlanError
 from planners.problem import build_robot
@@ -352,12 +352,12 @@ def test_outcome_reports_what_lab_sim_prints(outcomes):
 
 def test_refuses_an_unusable_plan_before_any_motion(solved_plans, monkeypatch):
     proto, _, plan = solved_plans["exp3"]
-    import lab.world
+    import lab.sim.world
 
     def no_world(*a, **k):
         raise AssertionError("a world was built for a plan that must not run")
 
-    monkeypatch.setattr(lab.world, "World", no_world)
+    monkeypatch.setattr(lab.sim.world, "World", no_world)
     with pytest.raises(PlanError, match="'status'.*infeasible.*must not be run"):
         S.simulate(replace(plan, status="infeasible"), proto.robot, proto.task)
     moved = replace(proto.task, block=replace(proto.task.block, start=(0.1, -0.665)))

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from lab import sim_report
+from lab.sim import sim_report
 from planners import plan as plan_file
 
 ROOT = Path(__file__).resolve().parents[1]

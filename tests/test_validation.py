@@ -31,8 +31,8 @@ def no_motion(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("a world or rig was built for bad input")
     import lab.rig
-    import lab.world
-    monkeypatch.setattr(lab.world.World, "__init__", refuse)
+    import lab.sim.world
+    monkeypatch.setattr(lab.sim.world.World, "__init__", refuse)
     monkeypatch.setattr(lab.rig.Rig, "__init__", refuse)
 
 
@@ -262,7 +262,7 @@ def test_good_plan_passes_the_checks(repo):
     from lab import preflight
     proto = preflight.protocol(repo / "protocols" / "exp2.yaml")
     plan = plan_file.loads(json.dumps(_good_plan_doc()), "good")
-    from lab.sim import check_plan
+    from lab.sim.sim import check_plan
     check_plan(plan, proto.robot, proto.task, "good", preflight.robot_model(proto))
 
 
@@ -325,7 +325,7 @@ def test_output_paths_that_cannot_be_written(tmp_path, repo, capsys, monkeypatch
 
 
 def test_json_output_has_no_bare_nan():
-    from lab.sim import Perturbation, SimOutcome
+    from lab.sim.sim import Perturbation, SimOutcome
     z = np.zeros((2, 5))
     out = SimOutcome(
         t=np.array([0.0, 0.001]), q=z, v=z, tau=z, q_ref=z, normal_force=np.zeros(2),

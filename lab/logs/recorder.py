@@ -13,7 +13,7 @@ Topics (schema name in brackets; Foxglove schemas where one fits), JSON-encoded:
 ``/drives/status``         drive temperature, error code on change [lab.DriveStatus]
 =========================  ==========================================
 
-and, for Foxglove's 3D panel (:mod:`lab.replay3d`), ``/robot_description`` (JSON) and the
+and, for Foxglove's 3D panel (:mod:`lab.sim.replay3d`), ``/robot_description`` (JSON) and the
 protobuf-encoded ``/tf`` [foxglove.FrameTransforms] and ``/scene`` [foxglove.SceneUpdate]
 written through :meth:`Recorder.log_foxglove`; :func:`read_messages` decodes both encodings.
 

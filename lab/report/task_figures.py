@@ -2,7 +2,7 @@
 contact force, gaps and lateral offset against time (Figs 5.9, 5.12), joint tracking (Fig 5.15)
 and the object's path against the plan (Figs 5.13/5.14).  Everything is read by name from the
 plan (its force array, its ``gap_signals``, ``psi`` if the task has one, its ``final_signals``)
-and from the simulation's time series (:func:`lab.sim_report.series`), so no task is named.
+and from the simulation's time series (:func:`lab.sim.sim_report.series`), so no task is named.
 """
 from __future__ import annotations
 

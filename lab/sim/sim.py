@@ -1,6 +1,6 @@
 """A plan tracked in pybullet, and what became of the object (the simulations of §5.2 and §6.2).
 
-:func:`simulate` runs one plan in a fresh :class:`lab.world.World` under the tracking
+:func:`simulate` runs one plan in a fresh :class:`lab.sim.world.World` under the tracking
 controller (4.13)–(4.15) — the rigs' control loop :func:`lab.control.tracking.track`, on the
 world wrapped as a :class:`DirectPlant` — past the horizon until the object has come to rest, and
 returns a :class:`SimOutcome`: time series, the object's final pose against the plan's, the
@@ -144,7 +144,7 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     limits (the protocol's, capped by the URDF's), another object start, or what the task's
     object refuses (the block: other links too near it).
     ``robot_cfg`` is the protocol's RobotConfig; ``model`` its RobotModel when already built."""
-    from lab.objects import object_spec
+    from lab.sim.objects import object_spec
     if not plan.converged:       # a plan that did not reproduce: lab.plan_check's gate decides
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
@@ -231,8 +231,8 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
     ``perturbation`` gives the world's values instead of a draw from ``sim.randomization``
     (the seed then only drives the force-sensor noise); ``robot_model``: the protocol's
     RobotModel when the caller has built it (built here otherwise)."""
-    from lab.objects import object_spec
-    from lab.world import World
+    from lab.sim.objects import object_spec
+    from lab.sim.world import World
     from planners.problem import build_robot
 
     robot_model = robot_model if robot_model is not None else build_robot(robot_cfg, source)

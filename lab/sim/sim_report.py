@@ -9,7 +9,7 @@
   ``tau_<j>``, ``normal_force``, ``object_<i>`` (the measured values of the plan's final
   signals), whatever the task's simulation records;
 * ``*.png`` and ``report.html`` — the figures of lab.report.task_figures (and a strip of frames
-  for tasks that draw one, lab.objects).
+  for tasks that draw one, lab.sim.objects).
 
 ``lab report DIR`` rebuilds the figures and the page from those files alone.
 """
@@ -67,7 +67,7 @@ def build(folder: str | Path) -> Path:
     """Figures and report.html of a `lab sim` folder, from its files."""
     import pandas as pd
 
-    from lab.objects import LAB_TASKS, resolve
+    from lab.sim.objects import LAB_TASKS, resolve
     from lab.report import task_figures as TF
     from lab.report.html import CSS, figure
     folder = Path(folder)

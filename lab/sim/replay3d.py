@@ -15,7 +15,7 @@ Topics (foxglove-sdk schemas, protobuf-encoded, except the URDF text):
                             tool path (base frame) [foxglove.SceneUpdate], once
 ==========================  ===============================================================
 
-The object comes from the task's registry entry (lab.objects): this module names no task.
+The object comes from the task's registry entry (lab.sim.objects): this module names no task.
 
 The URDF is also attached (``robot.urdf``).  Transforms carry the timestamp of the joint
 states they were computed from (the same ``log_time`` as the ``/joint_states`` message).
@@ -30,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 from foxglove import messages as fox
 
-from lab.objects.base import ObjectSpec, Shape
+from lab.sim.objects.base import ObjectSpec, Shape
 from planners.plan import Plan, reference
 
 ROBOT_DESCRIPTION = "std_msgs/String"     # the schema the URDF layer's topic source looks for

@@ -9,7 +9,7 @@ One :class:`World` is one pybullet physics client (DIRECT unless ``gui``), holdi
   file, the tool's spherical head of radius ``tool_radius`` at {E} and whatever collision
   shapes the URDF gives the other links (contacts of those with the object are recorded by link);
   pybullet's default velocity motors are disabled and the actuated joints are torque-driven;
-* the task's object, built by its spec (lab.objects, one per task type: the block of chapter 6,
+* the task's object, built by its spec (lab.sim.objects, one per task type: the block of chapter 6,
   the ball, the door ...), which also says what to measure of it.
 
 Contact between tool and object is frictionless by default, as in the planner (§6.1: tangential
@@ -138,9 +138,9 @@ def prepare_urdf(cfg: RobotConfig, source: str = "<protocol>") -> tuple[str, dic
 class World:
     """Arm + table + one task object in one pybullet client; a :class:`drivers.plant.JointPlant`.
 
-    ``obj`` is the task's :class:`lab.objects.base.ObjectSpec` (lab.objects: one per task
+    ``obj`` is the task's :class:`lab.sim.objects.base.ObjectSpec` (lab.sim.objects: one per task
     type); the world touches it only through that interface.  ``block_model`` is read by the
-    block's spec (lab.objects.block)."""
+    block's spec (lab.sim.objects.block)."""
 
     def __init__(self, robot: RobotConfig, obj, *, q0=None, v0=None,
                  physics_dt: float = 1e-3, control_dt: float | None = None,

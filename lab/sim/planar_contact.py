@@ -1,4 +1,4 @@
-"""The contact solver of the independent planar forward simulation (lab.planar_sim): planar
+"""The contact solver of the independent planar forward simulation (lab.sim.planar_sim): planar
 rigid bodies stepped in time with unilateral contacts, no task in it.
 
 Independent of the planner's contact model: a robot's rigid-body terms M(q), b(q, q̇), g(q)
@@ -22,8 +22,8 @@ come from a planners.planar.PlanarChain (the model, not the transcription), read
 - **chain kinematics** (:class:`Chain`): link frames, point Jacobians and the dynamics terms;
 - the result (:class:`PlanarOutcome`): per-step series and the object's end against the plan.
 
-A task (lab.planar_sim) gives :func:`run` its bodies' dynamics, its contacts at each step and
-what it measures.  This module imports numpy and scipy only: never lab.planar_sim (nor the
+A task (lab.sim.planar_sim) gives :func:`run` its bodies' dynamics, its contacts at each step and
+what it measures.  This module imports numpy and scipy only: never lab.sim.planar_sim (nor the
 planner).
 """
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Each task's lab side, in one registry keyed by task type.
 
-A 3-D task has an object in the pybullet world (an :class:`lab.objects.base.ObjectSpec`:
+A 3-D task has an object in the pybullet world (an :class:`lab.sim.objects.base.ObjectSpec`:
 how to build it, what to measure of it); a planar task has an independent forward simulation
 instead; either may draw a strip of frames.  Adding a task adds a module here and one line to
-``LAB_TASKS``: lab.world, lab.sim, the CLI and the report stay as they are.
+``LAB_TASKS``: lab.sim.world, lab.sim.sim, the CLI and the report stay as they are.
 
 Entries are "module:attribute" strings, imported on use, so that reading a protocol imports
 neither pybullet nor any task's code.
@@ -29,13 +29,13 @@ class LabTask:
 
 
 LAB_TASKS: dict[str, LabTask] = {
-    "push_block": LabTask(sim_object="lab.objects.block:BlockSpec", procedure=True),
-    "push_ball": LabTask(sim_object="lab.objects.ball:BallSpec"),
-    "open_door": LabTask(sim_object="lab.objects.door:DoorSpec"),
-    "finger_ellipse": LabTask(forward_sim="lab.planar_sim:simulate_finger",
-                              frames="lab.planar_sim:frames_finger"),
-    "leg_kick": LabTask(forward_sim="lab.planar_sim:simulate_leg",
-                        frames="lab.planar_sim:frames_leg"),
+    "push_block": LabTask(sim_object="lab.sim.objects.block:BlockSpec", procedure=True),
+    "push_ball": LabTask(sim_object="lab.sim.objects.ball:BallSpec"),
+    "open_door": LabTask(sim_object="lab.sim.objects.door:DoorSpec"),
+    "finger_ellipse": LabTask(forward_sim="lab.sim.planar_sim:simulate_finger",
+                              frames="lab.sim.planar_sim:frames_finger"),
+    "leg_kick": LabTask(forward_sim="lab.sim.planar_sim:simulate_leg",
+                        frames="lab.sim.planar_sim:frames_leg"),
 }
 
 

@@ -1,7 +1,7 @@
-"""What the pybullet world and the simulation need from a task's object (lab.objects).
+"""What the pybullet world and the simulation need from a task's object (lab.sim.objects).
 
 A spec is plain data (frozen dataclass) built from the task's configuration; :meth:`build`
-creates its bodies in a :class:`lab.world.World`, and the measuring methods read them.  The
+creates its bodies in a :class:`lab.sim.world.World`, and the measuring methods read them.  The
 world then knows the object only through this interface: which body and link the tool
 touches, where the object is (in the units of the plan's ``final_signals``) and how fast any
 point of it moves.
@@ -17,7 +17,7 @@ from lab.protocol.config import Perturbation, SimConfig
 
 @dataclass(frozen=True)
 class Shape:
-    """How the object looks in a 3-D replay (lab.replay3d), in its own frame {O}: a ``box`` with
+    """How the object looks in a 3-D replay (lab.sim.replay3d), in its own frame {O}: a ``box`` with
     edges ``size`` along {O}'s x, y, z, or a ``sphere`` of diameter ``size[0]``, centred at
     ``offset`` [m]; ``color`` RGBA in [0, 1]."""
 

@@ -27,7 +27,7 @@ import numpy as np
 import pybullet as pb
 
 from lab.protocol.config import Perturbation, SimConfig
-from lab.objects.base import ObjectSpec, Shape
+from lab.sim.objects.base import ObjectSpec, Shape
 
 
 @dataclass(frozen=True)

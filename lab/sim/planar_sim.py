@@ -3,12 +3,12 @@ finger rolls ellipse, §4.4 leg kicks ball), and their strip-of-frames figures (
 
 The two tasks: their bodies, their contacts, what they measure, their gains; the time-stepping,
 the contact solver (the inelastic LCP by projected Gauss–Seidel), the support-function
-separation and the chain kinematics are :mod:`lab.planar_contact`'s, independent of the
+separation and the chain kinematics are :mod:`lab.sim.planar_contact`'s, independent of the
 planner's contact model: only the robot's rigid-body terms M(q), b(q, q̇), g(q) are taken from
 :mod:`planners.planar` (the model, not the transcription).  Per task:
 
 - **contact detection**: each finger link against E3, ellipse–ellipse by the support-function
-  separation (:func:`lab.planar_contact.ellipse_separation`) — no use of the planner's contour
+  separation (:func:`lab.sim.planar_contact.ellipse_separation`) — no use of the planner's contour
   parameters (4.7)–(4.11); foot sphere against ground, knee against ground, foot sphere against
   ball by centre distances;
 - **friction**: the finger–ellipse and foot–ball contacts are frictionless as in (4.1).
@@ -19,16 +19,16 @@ planner's contact model: only the robot's rigid-body terms M(q), b(q, q̇), g(q)
   (inside the cone for μ = 1 unless the plan leans steeply); a frictionless sim lets the foot
   slide where the plan holds it.
 
-The joints follow the thesis's tracking law (4.13) (:func:`lab.planar_contact.run`) with gains
+The joints follow the thesis's tracking law (4.13) (:func:`lab.sim.planar_contact.run`) with gains
 ``FINGER_GAINS``, ``LEG_GAINS`` (per actuated joint), kept low so that the object
 motion comes from the planned torques and the contact, not from a stiff position servo (the
 leg's measured against its plans, see ``LEG_GAINS``).  The objects: E3 is a uniform elliptical
 plate on a damped hinge; the ball rolls without slip, so its centre moves as a mass 7m/5 under
 a force through it ((5.26), planners.objects.ball.effective_mass; it stays on the ground).
 
-This module imports lab.planar_contact, planners.objects.ball and, on use, the tasks' configs
+This module imports lab.sim.planar_contact, planners.objects.ball and, on use, the tasks' configs
 and chains (planners.tasks.finger_ellipse, planners.tasks.leg_kick) and matplotlib;
-lab.planar_contact never imports it.
+lab.sim.planar_contact never imports it.
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from lab.planar_contact import (CONTACT_MARGIN, DT, Chain, Contact, PlanarOutcome,
+from lab.sim.planar_contact import (CONTACT_MARGIN, DT, Chain, Contact, PlanarOutcome,
                                 ellipse_separation, run)
 from planners.objects.ball import effective_mass
 

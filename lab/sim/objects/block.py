@@ -13,7 +13,7 @@ import numpy as np
 import pybullet as pb
 
 from lab.protocol.config import Perturbation, SimConfig
-from lab.objects.base import ObjectSpec, Shape
+from lab.sim.objects.base import ObjectSpec, Shape
 from planners.constants import GRAVITY
 from planners.objects.block import body_yaw, push_normal, yaw_of_body
 
@@ -96,7 +96,7 @@ class BlockSpec(ObjectSpec):
         (A box kept upright *while* resting on the table by contact behaves badly in pybullet:
         the four corner forces become indeterminate and the block spins, so it is not offered.)
         """
-        from lab.world import WorldError
+        from lab.sim.world import WorldError
         if world.block_model not in BLOCK_MODELS:
             raise WorldError(f"block_model {world.block_model!r}: allowed "
                              f"{', '.join(BLOCK_MODELS)}")

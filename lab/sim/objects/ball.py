@@ -24,7 +24,7 @@ import numpy as np
 import pybullet as pb
 
 from lab.protocol.config import Perturbation, SimConfig
-from lab.objects.base import ObjectSpec, Shape
+from lab.sim.objects.base import ObjectSpec, Shape
 
 #: ball–table lateral friction coefficient (pybullet multiplies it with the table's 1.0): a
 #: rubber ball on a table; rolls without slip for pushes up to 3.5 μ m g ≈ 8.9 N for the thesis's
@@ -106,7 +106,7 @@ class BallSpec(ObjectSpec):
     @staticmethod
     def _state(world):
         """Centre position, linear and angular velocity of the ball ({I}) in ``world``, whose
-        ``body`` is the one :meth:`build` returned (lab.world.World sets it)."""
+        ``body`` is the one :meth:`build` returned (lab.sim.world.World sets it)."""
         pos, _ = world.call(pb.getBasePositionAndOrientation, world.body)
         lin, ang = world.call(pb.getBaseVelocity, world.body)
         return np.asarray(pos, float), np.asarray(lin, float), np.asarray(ang, float)
