@@ -26,6 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from lab.planning import experiment                # noqa: E402
 from lab.protocol import protocol as P             # noqa: E402
 from lab.sim import sim as S                       # noqa: E402
 from planners import plan as plan_file             # noqa: E402
@@ -40,7 +41,7 @@ def get_plan(proto, restitution: bool, seed: int, cache: Path | None):
     if path is not None and path.is_file():
         return plan_file.load(path), 0.0
     t0 = time.perf_counter()
-    plan = S.plan_protocol(proto, seed=seed, restitution=restitution)
+    plan = experiment.plan_protocol(proto, seed=seed, restitution=restitution)
     took = time.perf_counter() - t0
     if path is not None:
         plan_file.save(plan, path)

@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     sweep = W.prepare(proto, SP.SweepSpec("predict", args.rows, seed=proto.seed))
     if sweep.plan_text is None:
         print("planning once (not in the plan cache) …", file=sys.stderr)
-        from lab import plan_cache
+        from lab.planning import plan_cache
         from planners import plan as plan_file
         plan = T.obtain_plan(proto, sweep.task_cfg, sweep.plan_seed, sweep.plan_key)
         plan_file.save(plan, plan_cache.path(proto.name, sweep.plan_key))

@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--solver", default="ipopt_branch", choices=sorted(SOLVERS))
     args = ap.parse_args(argv)
 
-    from lab import preflight
+    from lab.planning import preflight
     from planners.plan import PlanError
     from planners.problem import PlanningProblem
     from planners.schema import ConfigError

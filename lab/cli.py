@@ -11,7 +11,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from lab.system import stop_signals
-from lab.plan_check import PlanNotReproduced
+from lab.planning.plan_check import PlanNotReproduced
 from lab.system.stdio import stdout_to_stderr
 from planners.constants import REPO
 from planners.plan import PlanError
@@ -86,7 +86,7 @@ def _milliseconds(text: str) -> float:
 
 
 def cmd_plan(args) -> int:
-    from lab import plan_check, preflight
+    from lab.planning import plan_check, preflight
     from planners import plan as plan_file
     from planners.problem import PlanningProblem
 
@@ -195,7 +195,7 @@ def _check_friction_args(args) -> None:
 def cmd_sim(args) -> int:
     """Track a plan (given, or planned now) in pybullet — or, for a planar task, run its own
     forward simulation — and report what became of the object."""
-    from lab import preflight
+    from lab.planning import experiment, preflight
     from lab.sim import sim
     from lab.sim.objects import lab_task
 
@@ -221,13 +221,14 @@ def cmd_sim(args) -> int:
                                             if hasattr(proto.task, "restitution") else "") + " …")
         bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
         try:
-            plan = sim.plan_protocol(proto, seed=args.seed, restitution=False if off else None,
-                                     on_step=bar, check=not args.no_check)
+            plan = experiment.plan_protocol(proto, seed=args.seed,
+                                            restitution=False if off else None, on_step=bar,
+                                            check=not args.no_check)
         finally:
             bar.close()
         source = f"plan of {args.protocol}"
         if not plan.usable:
-            from lab.plan_check import describe
+            from lab.planning.plan_check import describe
             _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved' "
                     f"({describe(plan)}): it is not run")
             return EXIT_FAILED
@@ -294,7 +295,7 @@ def cmd_mpc(args) -> int:
     from dataclasses import replace as _replace
 
     from lab import mpc as lab_mpc
-    from lab import plan_cache, plan_check, preflight
+    from lab.planning import plan_cache, plan_check, preflight
     from lab.sim.objects import lab_task
     from planners.problem import PlanningProblem
 
@@ -358,7 +359,7 @@ def cmd_mpc(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from lab import preflight
+    from lab.planning import preflight
     from lab import sweep as W
     from lab import sweep_spec as SP
 
@@ -455,7 +456,7 @@ def cmd_run(args) -> int:
     import traceback
 
     from drivers.faults import DriveFault, EmergencyStop
-    from lab import preflight
+    from lab.planning import preflight
     from lab.runner import RunAborted, Runner
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything

@@ -25,7 +25,7 @@ import yaml
 
 from calibration import friction
 from drivers.faults import DriveFault, EmergencyStop
-from lab import plan_cache, plan_check, preflight
+from lab.planning import plan_cache, plan_check, preflight
 from lab.report import metrics
 from lab.system import stop_signals
 from lab.control.controller import DriveCommand

@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from lab import plan_cache
+from lab.planning import plan_cache
 from lab import sweep_spec as SP
 from lab import sweep_tasks as T
 from lab.sweep_table import (BEST_PLAN, DEFINITION, RESULTS, SESSIONS, Session, Table,
@@ -64,7 +64,7 @@ def planned_task(proto):
     the calibration file (a missing file is bad input: run `lab friction-id` first)."""
     if "friction" not in [s.name for s in proto.steps]:
         return proto.task
-    from lab import preflight
+    from lab.planning import preflight
     return preflight.calibrated_task(proto)[1]       # checked against the task's ranges
 
 
@@ -85,7 +85,7 @@ def prepare(proto, spec: SP.SweepSpec, plan_path: str | None = None, plan=None,
     """Check and fix the sweep (raises ConfigError / PlanError: exit 2, nothing created; a
     plan whose physics check did not pass: PlanNotReproduced, exit 1, unless ``no_check``).
     Plans the sweep solves itself are always checked (lab.sweep_tasks.obtain_plan)."""
-    from lab.plan_check import require_reproduced
+    from lab.planning.plan_check import require_reproduced
     from lab.sim.sim import check_plan
 
     task = planned_task(proto)

@@ -4,7 +4,7 @@ Every task is pure: the same arguments give the same row, so Dask may re-run one
 died.  A worker process builds each distinct planning problem once (:func:`planner`, keyed
 on the NLP's structure: robot, block geometry, stages, … but not the run-time parameters μ_s,
 mass, target, window, weights) and re-uses it for every point and seed; plans come from the
-plan cache (:mod:`lab.plan_cache`) whenever they are there.
+plan cache (:mod:`lab.planning.plan_cache`) whenever they are there.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import time
 import typing
 from dataclasses import asdict, dataclass, fields, replace
 
-from lab import plan_cache, plan_check
+from lab.planning import plan_cache, plan_check
 from lab.protocol.config import Perturbation
 from planners import plan as plan_file
 from planners.schema import to_dict

@@ -35,8 +35,8 @@ class ProtocolPlans:
 
     def plan(self, name: str, seed: int = 0):
         """(protocol, problem, plan) with the plan solved as `lab plan --seed` would: with
-        the task's physics check inside planning (lab.plan_check)."""
-        from lab import plan_check
+        the task's physics check inside planning (lab.planning.plan_check)."""
+        from lab.planning import plan_check
         proto, problem = self.problem(name)
         if (name, seed) not in self._plans:
             plan = plan_check.plan(problem, proto, seed=seed, robot_model=problem.robot)

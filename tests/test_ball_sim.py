@@ -161,7 +161,7 @@ def test_planned_strike_rolls_the_ball_to_its_target_in_pybullet(protocol_plans,
     in pybullet (sphere rolling on the table, frictionless tool), leaves the ball within 2 cm of
     its target at T, struck by the tool only, along θ_desired."""
     from lab.sim.sim import simulate
-    proto, _, plan = protocol_plans.plan(name)          # as lab.sim.sim.plan_protocol plans it
+    proto, _, plan = protocol_plans.plan(name)   # as lab.planning.experiment.plan_protocol plans it
     assert plan.status == "solved"
     out = simulate(plan, proto.robot, proto.task, proto.controller, proto.sim, seed=0)
     c = proto.task

@@ -1,12 +1,12 @@
-"""The solved-plan cache's one policy (lab.plan_cache.solved), shared by `lab run` and `lab mpc`:
-a hit never plans, a plan the caller's check refuses is planned again, and only usable plans
-are kept."""
+"""The solved-plan cache's one policy (lab.planning.plan_cache.solved), shared by `lab run` and
+`lab mpc`: a hit never plans, a plan the caller's check refuses is planned again, and only
+usable plans are kept."""
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from lab import plan_cache
+from lab.planning import plan_cache
 from planners import plan as plan_file
 
 PLAN = Path(__file__).resolve().parent / "data" / "exp2_v1.plan.json"

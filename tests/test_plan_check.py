@@ -12,7 +12,8 @@ import json
 
 import pytest
 
-from lab import cli, plan_check
+from lab import cli
+from lab.planning import plan_check
 from lab.protocol.protocol import load
 from planners import plan as plan_file
 from planners.problem import PlanningProblem

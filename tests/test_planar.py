@@ -23,7 +23,7 @@ PROTOCOLS = Path(__file__).resolve().parent.parent / "protocols"
 def _plan(name, check=True, **task_changes):
     """(plan, task config) of protocols/<name>.yaml, planned as `lab plan` does (seed 0, with
     the forward-simulation check inside planning unless ``check`` is False)."""
-    from lab import plan_check
+    from lab.planning import plan_check
     proto = load(PROTOCOLS / f"{name}.yaml")
     task_cfg = dataclasses.replace(proto.task, **task_changes)
     problem = PlanningProblem(None, task_cfg, proto.solver, source=str(proto.path))

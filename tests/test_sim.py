@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from drivers.plant import JointPlant
+from lab.planning import experiment
 from lab.protocol import protocol as P
 from lab.sim import sim as S
 from lab.control.controller import ControllerConfig
@@ -405,7 +406,7 @@ def test_ablation_restitution_plan_is_the_trackable_one(solved_plans):
     without it is reproduced worse.  (The thesis's stronger outcome — without the law the block
     barely moves — is not what pybullet shows here: bench/RESULTS.md has the numbers.)"""
     proto, _, plan = solved_plans["exp1"]
-    ab = S.ablation(proto, plans={True: plan})
+    ab = experiment.ablation(proto, plans={True: plan})
     (_, with_), (plan_off, without) = ab.with_restitution, ab.without_restitution
     assert plan_off.usable and plan_off.task["restitution"] is False
     assert without is not None and with_ is not None

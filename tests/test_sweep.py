@@ -156,7 +156,7 @@ def test_predict_statistics_and_resume(predict_sweep, client, exp3):
                   sweeps_dir=folder.parent, client=client, quiet=True)
     assert again.folder == folder and again.computed == 0
     # `lab run --predict` hands over its plan and cache key: the same sweep, the same folder
-    from lab import plan_cache
+    from lab.planning import plan_cache
     plan = plan_cache.load(exp3.name, sweep.plan_key)
     handed = W.prepare(exp3, SP.SweepSpec("predict", 8, seed=exp3.seed), plan=plan,
                        plan_key=sweep.plan_key)

@@ -259,7 +259,7 @@ def _sim_plan(tmp_path, capsys, doc, field, words, text=None):
 
 
 def test_good_plan_passes_the_checks(repo):
-    from lab import preflight
+    from lab.planning import preflight
     proto = preflight.protocol(repo / "protocols" / "exp2.yaml")
     plan = plan_file.loads(json.dumps(_good_plan_doc()), "good")
     from lab.sim.sim import check_plan

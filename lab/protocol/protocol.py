@@ -8,7 +8,7 @@ registered for ``task.type`` in planners.tasks), ``solver`` (planners.config.Sol
 the experiment and are never filled in silently; the others have defaults (the thesis's gains,
 the simulated rig, data/calibration/friction.yaml, the whole procedure).  Every error names the
 file, the field and what is allowed.  This module imports only the schema (no hardware, physics or solver
-library); the checks that need the robot model or other files are in lab.preflight.
+library); the checks that need the robot model or other files are in lab.planning.preflight.
 """
 from __future__ import annotations
 
@@ -138,7 +138,7 @@ def _largest(limit) -> float:
 
 def check_sections(proto: Protocol, src: str) -> None:
     """The rules that join sections, each stated once (a section's own rules are its
-    ``validate``; those that need the robot model or another file are in lab.preflight)."""
+    ``validate``; those that need the robot model or another file are in lab.planning.preflight)."""
     if proto.robot is None:           # a task with its own (planar) model: no arm, no rig
         return
     robot, ctrl, rig, n = proto.robot, proto.controller, proto.rig, len(proto.robot.actuated_joints)

@@ -8,7 +8,7 @@ solver :mod:`~lab.sim.planar_contact`), the Foxglove 3D replay of a push
 (:mod:`~lab.sim.sim_report`).
 
 Imports lab.protocol, lab.control, lab.report (the outcome metrics, the page and the task
-figures) and lab.logs (the recorder the 3D replay writes to) — never lab.planning, which plans
-with this package's check: planning uses the simulation, the simulation knows nothing of
+figures) and lab.logs (the recorder the 3D replay writes to) — never lab.planning: planning
+runs this package's simulation as the task's physics check, the simulation does not import
 planning.  pybullet is imported only when a world is built.
 """

@@ -4,10 +4,11 @@
 controller (4.13)–(4.15) — the rigs' control loop :func:`lab.control.tracking.track`, on the
 world wrapped as a :class:`DirectPlant` — past the horizon until the object has come to rest, and
 returns a :class:`SimOutcome`: time series, the object's final pose against the plan's, the
-contact impulse ∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  :func:`ablation` does thesis
-§6.2's comparison (Figs 6.4/6.5): the same experiment planned with and without Newton's
-restitution law (4.19), both simulated.  :class:`Randomization` perturbs a repetition (friction,
-mass, placement, yaw, force-sensor noise), seeded.
+contact impulse ∫F_n dt against the plan's ∫λ dt, tracking errors and timings.  Thesis §6.2's
+comparison (Figs 6.4/6.5), the same experiment planned with and without Newton's restitution
+law (4.19) and both simulated, plans too: it is :func:`lab.planning.experiment.ablation`.
+:class:`Randomization` perturbs a repetition (friction, mass, placement, yaw, force-sensor
+noise), seeded.
 
 pybullet is imported only when a world is built, so loading protocols stays light.
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -145,7 +146,7 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     object refuses (the block: other links too near it).
     ``robot_cfg`` is the protocol's RobotConfig; ``model`` its RobotModel when already built."""
     from lab.sim.objects import object_spec
-    if not plan.converged:       # a plan that did not reproduce: lab.plan_check's gate decides
+    if not plan.converged:   # a plan that did not reproduce: lab.planning.plan_check decides
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
     check_task_type(plan, task, source)
@@ -288,61 +289,3 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
                   "control_rate_hz": controller.rate_hz, "mu_s": pert.mu_s, "mass": pert.mass,
                   "tool_friction": sim.tool_friction},
         other_link_contacts=others)
-
-
-# ------------------------------------------------------------------------------ with planning
-def plan_protocol(proto, *, seed: int = 0, restitution: bool | None = None,
-                  on_step=None, check: bool = True) -> Plan:
-    """Plan a protocol's experiment (``restitution`` overrides task.restitution), with the
-    task's physics check inside planning (lab.plan_check) unless ``check`` is False."""
-    from lab import plan_check
-    from planners.problem import PlanningProblem
-
-    task = proto.task if restitution is None else replace(proto.task, restitution=restitution)
-    problem = PlanningProblem(proto.robot, task, proto.solver, source=str(proto.path))
-    plan = plan_check.plan(problem, proto, seed=seed, task_cfg=task, check=check,
-                           robot_model=problem.robot, on_step=on_step)
-    plan.source["protocol_name"] = proto.name
-    return plan
-
-
-def simulate_protocol(proto, plan: Plan | None = None, *, seed: int = 0,
-                      restitution: bool | None = None, gui: bool = False,
-                      source: str | None = None) -> tuple[Plan, SimOutcome]:
-    """Plan (unless ``plan`` is given) and simulate a protocol's experiment."""
-    if plan is None:
-        plan = plan_protocol(proto, seed=seed, restitution=restitution)
-        source = source or f"plan of {proto.path}"
-    out = simulate(plan, proto.robot, proto.task, proto.controller, proto.sim, seed=seed,
-                   gui=gui, source=source or "<plan>")
-    return plan, out
-
-
-@dataclass
-class Ablation:
-    """Thesis §6.2 (Figs 6.4/6.5): one experiment planned with and without restitution."""
-
-    name: str
-    with_restitution: tuple[Plan, SimOutcome | None]
-    without_restitution: tuple[Plan, SimOutcome | None]
-
-    def rows(self) -> list[tuple[str, Plan, SimOutcome | None]]:
-        return [("with restitution", *self.with_restitution),
-                ("without restitution", *self.without_restitution)]
-
-
-def ablation(proto, *, seed: int = 0, plans: dict[bool, Plan] | None = None,
-             sim: SimConfig | None = None) -> Ablation:
-    """Plan ``proto`` with restitution on and off and simulate both (a plan that is not solved
-    is reported with outcome None: it is never run)."""
-    proto = proto if sim is None else replace(proto, sim=sim)
-    plans = dict(plans or {})
-    result = {}
-    for on in (True, False):
-        plan = plans.get(on) or plan_protocol(proto, seed=seed, restitution=on)
-        task = replace(proto.task, restitution=on)
-        out = (simulate(plan, proto.robot, task, proto.controller, proto.sim, seed=seed,
-                        source=f"{proto.name} plan, restitution {'on' if on else 'off'}")
-               if plan.usable else None)
-        result[on] = (plan, out)
-    return Ablation(proto.name, result[True], result[False])

@@ -54,8 +54,8 @@ def calibrated_task(proto: Protocol):
 
 def plan(path: str | Path, proto: Protocol, model=None, no_check: bool = False) -> Plan:
     """A solved plan file that fits the protocol (see lab.sim.sim.check_plan) and passed its
-    physics check (lab.plan_check; ``no_check``: the operator tracks it anyway)."""
-    from lab.plan_check import require_reproduced
+    physics check (lab.planning.plan_check; ``no_check``: the operator tracks it anyway)."""
+    from lab.planning.plan_check import require_reproduced
     from lab.sim.sim import check_plan
     p = plan_file.load(path)
     if not p.converged:
