@@ -34,7 +34,7 @@ def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
     from lab.sim.objects.block import BlockSpec
     from lab.logs.recorder import Recorder
     from lab.sim.replay3d import Scene
-    from lab.rig import open_rig
+    from lab.rig.rig import open_rig
     from lab.control.tracking import track
     from planners import plan as plan_file
     from planners.objects.block import push_normal

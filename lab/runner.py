@@ -317,7 +317,7 @@ class Runner:
 
     def _rig(self):
         if self.rig is None:
-            from lab.rig import open_rig
+            from lab.rig.rig import open_rig
             self.rig = open_rig(self.proto, self.robot_model, self.task_cfg, gui=self.gui)
             self.rig.start()
         return self.rig

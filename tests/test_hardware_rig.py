@@ -14,7 +14,7 @@ from drivers.faults import StaleSensorFault
 from drivers.plant import IdealJointPlant
 from drivers.testing import unique_channel
 from lab.control.controller import DriveCommand
-from lab.rig import HardwareRig, RigConfig
+from lab.rig.rig import HardwareRig, RigConfig
 
 # what bus_config reads of a robot model (no URDF needed for the drive side)
 ROBOT = SimpleNamespace(nq=2, joint_names=("j1", "j2"), q_lower=[-2.0, -2.0],
@@ -60,6 +60,6 @@ def test_stale_ft_sample_faults_the_hardware_rig():
 
 def test_rig_limits_reach_the_drive_bus():
     cfg = RigConfig(drive_ids=(3, 4), max_temperature_c=65.0, damping_kd=1.0)
-    from lab.rig import bus_config
+    from lab.rig.rig import bus_config
     bus = bus_config(ROBOT, cfg, 500.0, unique_channel(), "virtual")
     assert bus.bus.max_temperature_c == 65.0 and [d.can_id for d in bus.drives] == [3, 4]

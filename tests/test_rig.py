@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from lab.report import metrics
-from lab.rig import SimRig
+from lab.rig.rig import SimRig
 from lab.control.tracking import track
 from planners.objects.block import push_normal
 from lab.sim.sim import simulate

@@ -30,10 +30,10 @@ def no_motion(monkeypatch):
     """Building a pybullet world or a rig fails the test: nothing may move."""
     def refuse(*a, **k):
         raise AssertionError("a world or rig was built for bad input")
-    import lab.rig
+    import lab.rig.rig
     import lab.sim.world
     monkeypatch.setattr(lab.sim.world.World, "__init__", refuse)
-    monkeypatch.setattr(lab.rig.Rig, "__init__", refuse)
+    monkeypatch.setattr(lab.rig.rig.Rig, "__init__", refuse)
 
 
 def _exp2(repo):

@@ -2,7 +2,7 @@
 
 :func:`track` runs the tracking controller (4.13)–(4.15) at the controller's rate on anything
 with the small :class:`Plant` interface — ``read()``, ``cycle(DriveCommand)``, ``wrench()`` —
-which a :class:`lab.rig.Rig` has (MIT-mode drives close the PD loop) and which
+which a :class:`lab.rig.rig.Rig` has (MIT-mode drives close the PD loop) and which
 :class:`lab.sim.sim.DirectPlant` gives a bare pybullet world (the same law evaluated on the host,
 torques applied directly).  It returns the time series as :class:`Tracked`.
 

@@ -1,8 +1,8 @@
 """Protocol sections ``controller``, ``sim`` and ``rig``: configuration only.
 
 Plain dataclasses on planners.schema, importing no hardware, physics or solver library, so
-that validating a protocol stays light; lab.control.controller, lab.sim.sim and lab.rig re-export
-them.
+that validating a protocol stays light; lab.control.controller, lab.sim.sim and lab.rig.rig
+re-export them.
 """
 from __future__ import annotations
 

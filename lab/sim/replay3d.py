@@ -8,7 +8,7 @@ Topics (foxglove-sdk schemas, protobuf-encoded, except the URDF text):
 ``/tf``                     every URDF joint's parent → child link transform, from forward
                             kinematics of the joint positions, and base → the object's frame
                             (named by its ObjectSpec.replay_name)
-                            [foxglove.FrameTransforms], at 100 Hz (``lab.rig.SAMPLE_EVERY``)
+                            [foxglove.FrameTransforms], at 100 Hz (``lab.rig.rig.SAMPLE_EVERY``)
 ``/scene``                  the object's shape in its frame (ObjectSpec.shape), the tool's
                             sphere (frame of the tool), the target (the object's shape at the
                             target, faint; a planar target's window as a square) and the planned
