@@ -40,7 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lab import mpc as lab_mpc                     # noqa: E402
+from lab.mpc import mpc as lab_mpc                 # noqa: E402
 from lab.protocol import protocol as P             # noqa: E402
 from planners import mpc as M                      # noqa: E402
 from planners import plan as plan_file             # noqa: E402
@@ -173,7 +173,7 @@ def main(argv=None) -> int:
               f"{r['error_m']:.3f} | {r['l2_torque']:.2f} |", flush=True)
 
     if args.figures:
-        from lab.mpc_figures import comparison
+        from lab.mpc.mpc_figures import comparison
         c = replace(cfg, latency="fixed", fixed_latency_ms=0.0)
         outs = {m: lab_mpc.run(replace(proto, mpc=c), problem, plan, mode=m, disturbance="none")
                 for m in lab_mpc.MODES}

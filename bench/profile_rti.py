@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=3)
     args = ap.parse_args(argv)
 
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     from lab.protocol import protocol as P
     from planners import modes
     from planners import mpc as M

@@ -291,10 +291,10 @@ def _forward_sim(args, entry, proto, plan, head: dict) -> int:
 
 
 def cmd_mpc(args) -> int:
-    """Algorithm 5.1 in closed loop with the pybullet world (lab.mpc): one JSON object."""
+    """Algorithm 5.1 in closed loop with the pybullet world (lab.mpc.mpc): one JSON object."""
     from dataclasses import replace as _replace
 
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     from lab.planning import plan_cache, plan_check, preflight
     from lab.sim.objects import lab_task
     from planners.problem import PlanningProblem
@@ -418,7 +418,7 @@ def cmd_report(args) -> int:
     if all(W.is_sweep_dir(d) for d in args.run_dirs):
         print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))
         return 0
-    from lab import mpc_report
+    from lab.mpc import mpc_report
     from lab.sim import sim_report
     if all(mpc_report.recordings([d]) for d in args.run_dirs):    # `lab mpc` recordings
         first = Path(args.run_dirs[0])

@@ -1,5 +1,5 @@
-"""NMPC (Algorithm 5.1, planners.mpc) and its closed loop with pybullet (lab.mpc): behaviour, not
-timing — fake solvers and a simulated clock, no sleeps."""
+"""NMPC (Algorithm 5.1, planners.mpc) and its closed loop with pybullet (lab.mpc.mpc): behaviour,
+not timing — fake solvers and a simulated clock, no sleeps."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -200,7 +200,7 @@ def test_a_stop_mid_loop_is_recorded_in_the_log(block, tmp_path):
     """Ctrl-C (or SIGTERM / SIGHUP, which `lab mpc` turns into it) during the closed loop: the
     exception reaches the caller, and the MCAP is closed with a /mpc/stopped record saying
     when and why, after the steps that ran."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     from lab.logs.recording import read_messages
     proto, problem, plan = block
     fake = FakeSolver()
@@ -333,7 +333,7 @@ def test_the_reference_past_the_plans_end_keeps_the_object_moving(block):
 
 
 def _short_run(proto, problem, plan, fake, latency_ms, seconds=0.12, mode="nmpc"):
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     cfg = replace(proto.mpc, mode=mode, latency="fixed", fixed_latency_ms=latency_ms)
     return lab_mpc.run(replace(proto, mpc=cfg), problem, plan, solve_fn=fake,
                        max_time_s=seconds)
@@ -416,7 +416,7 @@ def test_sample_holds_torque_and_interpolates_states(block):
 def test_nmpc_closed_loop_block_displaced(block, block_plan):
     """exp2, block displaced 2 cm after planning: NMPC + PD (IPOPT branch re-solves, simulated
     clock) ends inside the window; compared with the open loop + PD on the same world."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     proto, problem, _ = block
     plan = block_plan
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, max_iter=200,
@@ -453,7 +453,7 @@ def test_lab_mpc_cli_prints_one_json_object(tmp_path, capsys):
     assert msgs.count("/tf") == msgs.count("/object/pose") > 100      # 100 Hz, with the pose
 
     # `lab report` of the recordings alone: the modes side by side (Figs 5.16–5.18)
-    from lab import mpc_report
+    from lab.mpc import mpc_report
     assert cli.main(["mpc", str(REPO / "protocols" / "exp2.yaml"), "--json", "--latency-ms",
                      "0", "--mode", "open_loop_pd", "--plan",
                      str(REPO / "tests" / "data" / "exp2_v1.plan.json"),
@@ -474,7 +474,7 @@ def test_nmpc_recovers_a_displaced_ball_that_open_loop_misses(protocol_plans):
     """push_ball (§5.3.2), ball displaced 2 cm after planning (seed 2): the open-loop plan + PD
     misses the ±2 cm box by far; NMPC + PD (object pose measured once at the start, none during
     the push; simulated clock) ends inside it."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
     # IPOPT on the full horizon (the protocol's real-time default is sqp_rti_gn on 12 stages)
@@ -495,7 +495,7 @@ def test_real_time_iteration_lands_the_ball_on_a_short_horizon(protocol_plans):
     """push_ball with the real-time iteration (planners.mpc.sqp_rti: one HPIPM QP step per
     sampling instant) on a 12-stage online horizon, undisturbed, simulated clock: every step
     is one QP, most are accepted, and the ball ends inside the ±2 cm box."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     from planners import mpc as M
     proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
@@ -516,7 +516,7 @@ def test_real_time_iteration_on_a_short_horizon_recovers_a_displaced_ball(protoc
     window's final conditions come from the plan re-aimed from the measured start, and the
     plan's strike stays in the warm start when it enters the window, so the ball lands in the
     box (before: it was never struck, 0.39 m off; bench/RESULTS.md)."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
     assert proto.mpc.solver == "sqp_rti_gn" and proto.mpc.horizon_stages == 12
@@ -533,7 +533,7 @@ def test_the_ball_protocols_plan_rolls_on_a_table_20_percent_less_grippy(protoco
     that table (task.ball.table_friction), so the ball rolls instead of skidding and the
     real-time NMPC lands it in the box (the unbounded plan's 8.24 N strike skidded: 7/20 of
     the μ ±20 % trials; bench/RESULTS.md, issue 11)."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     from lab.sim.objects import object_spec
     from planners.objects.ball import no_slip_force
     proto, problem, plan = protocol_plans.plan("ball")
@@ -548,7 +548,7 @@ def test_the_ball_protocols_plan_rolls_on_a_table_20_percent_less_grippy(protoco
 
 
 # ==============================================================================================
-# sensing-delay compensation (issue 11: lab.mpc.DelayCompensation, mpc.sensing_delay_ms) — the
+# sensing-delay compensation (issue 11: lab.mpc.mpc.DelayCompensation, mpc.sensing_delay_ms) — the
 # delay helper's block
 # ==============================================================================================
 def _double_integrator_run(n_ticks=40, dt=1e-3, seed=0):
@@ -571,7 +571,7 @@ def test_delay_compensation_predicts_the_state_now_from_a_delayed_report(lag):
     """With the model right, the report of t − d integrated with the applied torques is the
     state at t (to rounding), and the NLP's velocity is the one of t − lag: predicted when
     lag < d, the earlier report when lag ≥ d (passed by the loop)."""
-    from lab.mpc import DelayCompensation
+    from lab.mpc.mpc import DelayCompensation
     d, dt = 10, 1e-3
     states, taus = _double_integrator_run(dt=dt)
     comp = DelayCompensation(lambda q, v, tau, z: tau, dt, d, lag)
@@ -624,7 +624,7 @@ def test_nmpc_lands_the_ball_under_a_known_10ms_sensing_delay(protocol_plans):
     (the default: it predicts the report forward with the applied torques) ends inside the
     ±2 cm box; the same loop with the compensation off (sensing_delay_ms: 0) misses it by far
     (measured 0.169 m: every solve starts from where the arm was 10 ms ago)."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     proto, problem, plan = protocol_plans.plan("ball")
     assert plan.usable
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, disturbance="delay",
@@ -647,7 +647,7 @@ def test_nmpc_lands_the_displaced_block_nearer_than_the_open_loop(block, block_p
     target than the open loop + PD on the same world (with the thesis's k_d = 0.1 this seed
     ended 0.126 m off, outside, against 0.030 now and the open loop's 0.075; bench/RESULTS.md,
     issue 11)."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     proto, problem, _ = block
     plan = block_plan
     assert proto.mpc.kp == proto.mpc.open_loop_kp and proto.mpc.kd == proto.mpc.open_loop_kd
@@ -711,7 +711,7 @@ def test_a_12_stage_window_lands_the_block_nearer_than_the_open_loop(block, bloc
     (bench/RESULTS.md, issue 11: 0.011 against 0.040 m; before the short window's entering
     stages took the plan's inputs, almost no 12-stage block solve converged and the block
     ended 0.30 m off)."""
-    from lab import mpc as lab_mpc
+    from lab.mpc import mpc as lab_mpc
     proto, problem, _ = block
     plan = block_plan
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0, horizon_stages=12,

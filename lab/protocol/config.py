@@ -144,7 +144,7 @@ class RigConfig:
 @dataclass(frozen=True)
 class MpcConfig:
     """Protocol section ``mpc``: the closed loop of Algorithm 5.1 (§5.4) against the simulated
-    world (`lab mpc`, lab.mpc)."""
+    world (`lab mpc`, lab.mpc.mpc)."""
 
     mode: str = option("nmpc_pd", choices=("nmpc", "nmpc_pd", "open_loop_pd"),
                        doc="nmpc: NMPC torques only; nmpc_pd: NMPC + PD (kp, kd); "
@@ -205,7 +205,7 @@ class MpcConfig:
                                  "(what the world does) [ms]")
     sensing_delay_ms: float | None = option(
         None, lo=0.0, hi=1000.0,
-        doc="sensing delay the controller assumes and compensates (lab.mpc.DelayCompensation): "
+        doc="sensing delay the controller assumes and compensates (lab.mpc.mpc.DelayCompensation): "
             "the NMPC starts from the delayed report predicted forward by this much with the "
             "applied torques; default: the delay the loop has (delay_ms under disturbance "
             "delay, else 0) — a known latency is compensated; 0: no compensation [ms]")

@@ -1,4 +1,4 @@
-"""The thesis's NMPC comparison as one figure (Figs 5.16–5.18) from closed-loop runs (lab.mpc).
+"""The thesis's NMPC comparison as one figure (Figs 5.16–5.18) from closed-loop runs (lab.mpc.mpc).
 
 Panels: (a) online solver outcome per sampling instant (accepted / not converged / deadline
 missed), (b) a joint's measured position against the reference in force (the NMPC's prediction
@@ -11,7 +11,7 @@ import numpy as np
 
 
 def comparison(outcomes: dict, joint: int = 1):
-    """``outcomes``: mode name → :class:`lab.mpc.MpcOutcome`; returns a matplotlib Figure."""
+    """``outcomes``: mode name → :class:`lab.mpc.mpc.MpcOutcome`; returns a matplotlib Figure."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -1,10 +1,10 @@
 """`lab report` of `lab mpc` recordings: the thesis's NMPC comparison (Figs 5.16–5.18) from the
 MCAP files alone.
 
-Each `lab mpc` run is one MCAP (lab.mpc: ``/mpc/step`` per sampling instant, ``/mpc/torque``
+Each `lab mpc` run is one MCAP (lab.mpc.mpc: ``/mpc/step`` per sampling instant, ``/mpc/torque``
 and ``/joint_states`` per control period, ``/object/pose``, ``/mpc/outcome``, metadata ``mpc``
 with protocol, mode, disturbance and seed).  :func:`read` turns one back into the fields
-lab.mpc_figures draws; :func:`build` writes, for every (protocol, disturbance) group, the
+lab.mpc.mpc_figures draws; :func:`build` writes, for every (protocol, disturbance) group, the
 comparison figure of its modes, a table of every run and ``report.html``.
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ from lab.logs.recording import read_recording
 
 @dataclass
 class MpcRecord:
-    """One recorded closed-loop run, as lab.mpc_figures.comparison reads it."""
+    """One recorded closed-loop run, as lab.mpc.mpc_figures.comparison reads it."""
 
     path: Path
     protocol: str
@@ -41,7 +41,7 @@ class MpcRecord:
         return np.asarray(self.summary.get("target", []), float)
 
 
-#: the MCAP header's profile of a `lab mpc` recording (lab.mpc._recorder)
+#: the MCAP header's profile of a `lab mpc` recording (lab.mpc.mpc._recorder)
 PROFILE = b"cio-lab mpc"
 
 
@@ -94,7 +94,7 @@ def read(path: str | Path) -> MpcRecord:
 
 def build(paths, out_dir: str | Path) -> Path:
     """Figures and report.html of `lab mpc` recordings into ``out_dir``; returns the page."""
-    from lab.mpc_figures import comparison
+    from lab.mpc.mpc_figures import comparison
     from lab.report.html import CSS, figure
     from planners.atomic import write_atomic
     runs = [read(p) for p in recordings(paths)]
