@@ -23,11 +23,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from lab.protocol import protocol as P  # noqa: E402
-from lab import sweep as W             # noqa: E402
-from lab import sweep_spec as SP       # noqa: E402
-from lab import sweep_table as ST      # noqa: E402
-from lab import sweep_tasks as T       # noqa: E402
+from lab.protocol import protocol as P   # noqa: E402
+from lab.sweep import sweep as W         # noqa: E402
+from lab.sweep import sweep_spec as SP   # noqa: E402
+from lab.sweep import sweep_table as ST  # noqa: E402
+from lab.sweep import sweep_tasks as T   # noqa: E402
 
 
 def _q(xs, q):
@@ -112,7 +112,7 @@ def main(argv=None) -> int:
             assert args.grid % 2, "an odd number of points keeps the protocol's own as the root"
             results.append(on_cluster(proto, SP.SweepSpec("grid", 1, vary, proto.seed), 2,
                                       Path(tmp)))
-        from lab import sweep_figures
+        from lab.sweep import sweep_figures
         fig = sweep_figures.throughput([s for r in results if r["mode"] == "predict"
                                         for s in ST.sessions(r["folder"])],
                                        Path(tempfile.gettempdir()) / "sweep_throughput.png")

@@ -360,8 +360,8 @@ def cmd_mpc(args) -> int:
 
 def cmd_sweep(args) -> int:
     from lab.planning import preflight
-    from lab import sweep as W
-    from lab import sweep_spec as SP
+    from lab.sweep import sweep as W
+    from lab.sweep import sweep_spec as SP
 
     proto = preflight.protocol(args.protocol)
     preflight.robot_model(proto)                           # URDF and limits, before any cluster
@@ -411,9 +411,10 @@ def cmd_recover(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from lab import report, sweep_figures
+    from lab import report
+    from lab.sweep import sweep_figures
     from lab.logs import recovery
-    from lab import sweep as W
+    from lab.sweep import sweep as W
 
     if all(W.is_sweep_dir(d) for d in args.run_dirs):
         print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))

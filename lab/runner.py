@@ -77,7 +77,7 @@ class RunSummary:
     plan: dict = field(default_factory=dict)
     time_scaling: list = field(default_factory=list)
     repetitions: list = field(default_factory=list)
-    predicted: dict = field(default_factory=dict)      # lab.sweep.prediction_for_run
+    predicted: dict = field(default_factory=dict)      # lab.sweep.sweep.prediction_for_run
     step_times_s: dict = field(default_factory=dict)
     status: str = "running"
     message: str = ""
@@ -283,7 +283,7 @@ class Runner:
             bar.close()
 
     def step_execute(self, cfg) -> None:
-        from lab import sweep
+        from lab.sweep import sweep
         self.summary.predicted = sweep.prediction_for_run(
             self.proto, self.task_cfg, self.plan, self.summary.plan["cache_key"], self.predict,
             quiet=self.quiet) or {}
@@ -306,7 +306,8 @@ class Runner:
         self._print_table()
 
     def step_report(self, cfg) -> None:
-        from lab import report, sweep_figures
+        from lab import report
+        from lab.sweep import sweep_figures
         html = report.build_report([self.run_dir],
                                    extra=[sweep_figures.predicted_section(self.run_dir)])
         self.summary.report = str(html)

@@ -14,9 +14,9 @@ import pytest
 import yaml
 
 from lab.protocol import protocol as P
-from lab import sweep as W
-from lab import sweep_spec as SP
-from lab import sweep_table as ST
+from lab.sweep import sweep as W
+from lab.sweep import sweep_spec as SP
+from lab.sweep import sweep_table as ST
 from planners.schema import ConfigError
 
 VENV_BIN = Path(sys.executable).parent
@@ -196,7 +196,7 @@ def test_grid_replans_warm_from_the_neighbour(client, exp3, tmp_path):
 
 
 def _problems_built():
-    from lab import sweep_tasks
+    from lab.sweep import sweep_tasks
     return len(sweep_tasks._PROBLEMS)
 
 
@@ -277,7 +277,7 @@ def test_cli_json_on_a_separately_started_scheduler(tmp_path, repo):
 @pytest.mark.slow
 def test_measured_repetitions_against_the_predicted_band(predict_sweep, exp3, tmp_path):
     from lab.logs.recorder import Recorder
-    from lab.sweep_figures import predicted_overlay
+    from lab.sweep.sweep_figures import predicted_overlay
     _, session, _, _ = predict_sweep
     df = ST.Table(session.folder).read()
     p5, p95 = np.percentile(df["error_m"], [5, 95])

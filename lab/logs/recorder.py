@@ -468,7 +468,7 @@ class Recorder:
 
 # reading lives in lab.logs.recording; re-exported for the callers that know it from here
 from lab.logs.recording import (MCAP_MAGIC, RecordingContents, read_messages,  # noqa: E402,F401
-                           read_recording)
+                                read_recording)
 
 __all__ = ["MCAP_MAGIC", "Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
            "read_recording", "run_file_name", "run_file_path", "stamp"]

@@ -38,7 +38,7 @@ import math
 import numpy as np
 
 from lab.sim.planar_contact import (CONTACT_MARGIN, DT, Chain, Contact, PlanarOutcome,
-                                ellipse_separation, run)
+                                    ellipse_separation, run)
 from planners.objects.ball import effective_mass
 
 #: (K_p [N·m/rad], K_d [N·m·s/rad]) of (4.13) on each finger joint

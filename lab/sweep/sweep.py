@@ -1,6 +1,6 @@
 """`lab sweep`: many plan + simulate runs of one protocol on Dask distributed.
 
-:func:`prepare` fixes everything a sweep computes (:mod:`lab.sweep_spec`) and checks it
+:func:`prepare` fixes everything a sweep computes (:mod:`lab.sweep.sweep_spec`) and checks it
 before any folder or cluster exists.  :func:`run` finds or makes the sweep's folder
 ``data/sweeps/<UTC>-<protocol>-<mode>/`` (the same definition always finds the same folder, so
 a re-run resumes), connects to a scheduler (a LocalCluster of one single-threaded worker
@@ -27,10 +27,10 @@ import yaml
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from lab.planning import plan_cache
-from lab import sweep_spec as SP
-from lab import sweep_tasks as T
-from lab.sweep_table import (BEST_PLAN, DEFINITION, RESULTS, SESSIONS, Session, Table,
-                             is_sweep_dir, summarize)
+from lab.sweep import sweep_spec as SP
+from lab.sweep import sweep_tasks as T
+from lab.sweep.sweep_table import (BEST_PLAN, DEFINITION, RESULTS, SESSIONS, Session, Table,
+                                   is_sweep_dir, summarize)
 from planners import plan as plan_file
 from planners.constants import REPO
 from planners.schema import ConfigError, to_dict
@@ -84,7 +84,7 @@ def prepare(proto, spec: SP.SweepSpec, plan_path: str | None = None, plan=None,
             plan_key: str | None = None, no_check: bool = False) -> Sweep:
     """Check and fix the sweep (raises ConfigError / PlanError: exit 2, nothing created; a
     plan whose physics check did not pass: PlanNotReproduced, exit 1, unless ``no_check``).
-    Plans the sweep solves itself are always checked (lab.sweep_tasks.obtain_plan)."""
+    Plans the sweep solves itself are always checked (lab.sweep.sweep_tasks.obtain_plan)."""
     from lab.planning.plan_check import require_reproduced
     from lab.sim.sim import check_plan
 

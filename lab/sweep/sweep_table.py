@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lab import sweep_tasks as T
+from lab.sweep import sweep_tasks as T
 
 DEFINITION, RESULTS, SESSIONS, BEST_PLAN = ("sweep.json", "results.parquet", "sessions.jsonl",
                                             "best.plan.json")

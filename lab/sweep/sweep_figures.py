@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lab import sweep_table as ST
+from lab.sweep import sweep_table as ST
 
 SENSITIVITY_FIELDS = (("mu_s", "μ_s", 1.0), ("mass", "mass [kg]", 1.0),
                       ("offset_x", "placement x [mm]", 1e3), ("offset_y", "placement y [mm]", 1e3),
@@ -242,7 +242,7 @@ def _prediction_table(run_dir: Path, sweeps_dir: Path | None) -> Path | None:
     key = (doc.get("plan") or {}).get("cache_key")
     if key is None:
         return None
-    from lab.sweep import SWEEPS_DIR, find_folder
+    from lab.sweep.sweep import SWEEPS_DIR, find_folder
     folder = find_folder(sweeps_dir or SWEEPS_DIR, lambda d: d.get("plan_key") == key and
                          d["sweep"]["mode"] == "predict" and not d["sweep"]["vary"])
     return folder / ST.RESULTS if folder is not None and (folder / ST.RESULTS).is_file() \
