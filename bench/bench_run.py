@@ -20,9 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lab.protocol import protocol as P  # noqa: E402
-from lab import report                 # noqa: E402
-from lab.runner import Runner          # noqa: E402
+from lab.protocol import protocol as P   # noqa: E402
+from lab import report                   # noqa: E402
+from lab.procedure.runner import Runner  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 

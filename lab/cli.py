@@ -458,7 +458,7 @@ def cmd_run(args) -> int:
 
     from drivers.faults import DriveFault, EmergencyStop
     from lab.planning import preflight
-    from lab.runner import RunAborted, Runner
+    from lab.procedure.runner import RunAborted, Runner
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
     from lab.sim.objects import lab_task

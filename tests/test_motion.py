@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from lab.protocol import protocol as P
-from lab.motion import IKError, min_jerk, min_jerk_duration, solve_ik
+from lab.procedure.motion import IKError, min_jerk, min_jerk_duration, solve_ik
 from planners.problem import build_robot
 
 

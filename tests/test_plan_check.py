@@ -149,7 +149,7 @@ def test_arm_commands_refuse_an_unchecked_plan(repo, capsys, tmp_path, monkeypat
 def test_run_stops_on_a_plan_that_does_not_reproduce(repo, tmp_path, monkeypatch):
     """The runner's plan step plans with the protocol's check; a plan that fails it stops the
     run before the rig moves (RunAborted: exit 1), and says so in summary.json."""
-    from lab import runner as R
+    from lab.procedure import runner as R
     monkeypatch.setattr(plan_check, "checker", lambda *a, **k: (
         lambda plan: {"passed": False, "kind": "pybullet", "error_m": 0.42}))
     monkeypatch.setattr(R.plan_cache, "load", lambda *a, **k: None)

@@ -475,7 +475,7 @@ def test_extra_sections_are_appended(tmp_path, plan):
 
 def test_metrics_import_no_plotting_or_tables():
     """Runner and `lab sim` use lab.report.metrics; it must not drag in matplotlib or pandas."""
-    code = ("import sys, lab.report.metrics, lab.runner, lab.sim.sim; "
+    code = ("import sys, lab.report.metrics, lab.procedure.runner, lab.sim.sim; "
             "print(sorted({'matplotlib', 'pandas'} & set(sys.modules)))")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
                        timeout=120, check=True)

@@ -10,7 +10,7 @@ import yaml
 from drivers.faults import EmergencyStop
 from lab.protocol import protocol as P
 from lab.logs.recorder import read_recording
-from lab.runner import RunAborted, Runner
+from lab.procedure.runner import RunAborted, Runner
 
 pytestmark = pytest.mark.slow
 

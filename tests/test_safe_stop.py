@@ -17,7 +17,7 @@ from drivers.faults import EmergencyStop
 from lab.protocol import protocol as P
 from lab.system import stop_signals
 from lab.logs.recorder import Recorder, read_recording
-from lab.runner import Runner
+from lab.procedure.runner import Runner
 
 
 def _protocol(tmp_path, repo, steps, **edits):
@@ -70,7 +70,7 @@ def test_unexpected_exception_leaves_crashed_summary(tmp_path, repo, monkeypatch
 
 def test_crash_exit_code(tmp_path, repo, monkeypatch, capsys):
     from lab import cli
-    from lab import runner as runner_module
+    from lab.procedure import runner as runner_module
 
     path = _protocol(tmp_path, repo, ["friction"])
     monkeypatch.setattr(runner_module, "REPO", tmp_path)          # runs land in tmp_path/data

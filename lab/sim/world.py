@@ -292,7 +292,7 @@ class World:
         """How far the object is from upright [rad] (0 for objects that cannot tip)."""
         return self.obj.tilt(self)
 
-    # the block procedure's names (lab.rig.rig, lab.runner)
+    # the block procedure's names (lab.rig.rig, lab.procedure.runner)
     block_pose, block_speed, block_tilt = object_pose, object_speed, object_tilt
 
     def block_height(self) -> float:

@@ -29,7 +29,7 @@ from lab.planning import plan_cache, plan_check, preflight
 from lab.report import metrics
 from lab.system import stop_signals
 from lab.control.controller import DriveCommand
-from lab.motion import min_jerk, min_jerk_duration, solve_ik
+from lab.procedure.motion import min_jerk, min_jerk_duration, solve_ik
 from lab.sim.objects import object_spec
 from lab.protocol.steps import Placement
 from lab.protocol.protocol import Protocol
