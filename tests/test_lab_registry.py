@@ -14,7 +14,7 @@ from planners.tasks import TASK_CONFIGS
 
 ROOT = Path(__file__).resolve().parents[1]
 GENERIC = ("lab/sim/world.py", "lab/sim/sim.py", "lab/sim/sim_report.py",
-           "lab/report/task_figures.py", "lab/sim/objects/base.py", "lab/cli.py",
+           "lab/report/task_figures.py", "lab/sim/objects/base.py", "lab/cli/parser.py",
            "lab/control/tracking.py")   # (the registry itself, lab/sim/objects/__init__.py,
 #                                         names them)
 

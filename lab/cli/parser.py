@@ -649,6 +649,3 @@ def main(argv: list[str] | None = None) -> int:
     _eprint(f"done in {time.perf_counter() - t0:.1f} s")
     return code
 
-
-if __name__ == "__main__":
-    sys.exit(main())
