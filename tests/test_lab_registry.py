@@ -14,9 +14,9 @@ from planners.tasks import TASK_CONFIGS
 
 ROOT = Path(__file__).resolve().parents[1]
 GENERIC = ("lab/sim/world.py", "lab/sim/sim.py", "lab/sim/sim_report.py",
-           "lab/report/task_figures.py", "lab/sim/objects/base.py", "lab/cli/parser.py",
-           "lab/control/tracking.py")   # (the registry itself, lab/sim/objects/__init__.py,
-#                                         names them)
+           "lab/report/task_figures.py", "lab/sim/objects/base.py", "lab/control/tracking.py",
+           *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "lab" / "cli").glob("*.py")))
+#            (the registry itself, lab/sim/objects/__init__.py, names them)
 
 
 def test_every_task_has_a_lab_side_that_resolves():

@@ -219,7 +219,7 @@ def test_a_stop_signal_ends_any_command_with_its_exit_code(monkeypatch, capsys):
     by SIGTERM (a job scheduler's time limit), SIGHUP or Ctrl-C: its ``finally`` blocks run
     and it exits 128 + N, naming the signal; the previous handlers are back afterwards."""
     from lab import cli
-    from lab.cli import parser as cli_parser
+    from lab.cli import plan as cli_plan
     before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
     for name, code in (("SIGTERM", 143), ("SIGHUP", 129), ("SIGINT", 130)):
         cleaned = []
@@ -231,7 +231,7 @@ def test_a_stop_signal_ends_any_command_with_its_exit_code(monkeypatch, capsys):
             finally:
                 cleaned.append(name)
             return 0
-        monkeypatch.setattr(cli_parser, "cmd_plan", interrupted_plan)
+        monkeypatch.setattr(cli_plan, "cmd_plan", interrupted_plan)
         assert cli.main(["plan", "protocols/exp2.yaml"]) == code
         assert cleaned == [name]
         err = capsys.readouterr().err

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from lab import cli
-from lab.cli import parser as cli_parser
+from lab.cli import args as cli_args
 from planners import plan as plan_file
 from planners.plan import Plan
 
@@ -338,7 +338,7 @@ def test_json_output_has_no_bare_nan():
         upright=True, sim_wall_time_s=0.0, simulated_time_s=0.0, horizon_s=1.5, seed=0,
         perturbation=Perturbation(0.13, 1.4, (0.0, 0.0), 0.0, 0.0))
     assert math.isnan(out.impulse_ratio)               # 0/0: the case that printed bare NaN
-    text = cli_parser._json({"protocol": "exp2", **out.summary()})
+    text = cli_args._json({"protocol": "exp2", **out.summary()})
 
     def refuse(name):
         raise AssertionError(f"bare {name} in JSON output")

@@ -1,0 +1,49 @@
+"""`lab run`: carry out a protocol's procedure on a rig (§6.1–6.2); its exit code says how the
+run ended (e-stop, fault, abort, crash)."""
+from __future__ import annotations
+
+import sys
+
+from lab.cli.args import EXIT_CRASHED, EXIT_ESTOP, EXIT_FAILED, _eprint
+from planners.schema import ConfigError
+
+
+def cmd_run(args) -> int:
+    import signal
+    import traceback
+
+    from drivers.faults import DriveFault, EmergencyStop
+    from lab.planning import preflight
+    from lab.procedure.runner import RunAborted, Runner
+
+    proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
+    from lab.sim.objects import lab_task
+    if not lab_task(proto.task.type, str(args.protocol)).procedure:
+        raise ConfigError(str(args.protocol), "task.type", f"{proto.task.type!r}: lab run runs "
+                          "the lab procedure of the block experiments (friction identification, "
+                          "placement, time-scaling ladder); check this task with lab sim")
+    if args.predict < 0:
+        raise ConfigError("lab run", "--predict", f"{args.predict}: expected a whole number ≥ 0 "
+                          "(0: use a matching predict sweep if one exists)")
+    runner = Runner(proto, gui=args.gui, quiet=args.quiet,  # ... and robot, calibration: no folder yet
+                    predict=args.predict, no_check=args.no_check)
+    _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")
+    try:
+        summary = runner.run()
+    except (EmergencyStop, KeyboardInterrupt) as exc:     # the latter: a solver's interrupt
+        sig = runner.stop_signal
+        why = str(exc) if isinstance(exc, EmergencyStop) else f"{sig or 'Ctrl-C'} ({exc})"
+        _eprint(f"E-STOP: {why}. Everything recorded until now is in {runner.run_dir}")
+        return 128 + signal.Signals[sig].value if sig else EXIT_ESTOP
+    except (DriveFault, RunAborted) as exc:
+        _eprint(f"stopped: {exc}\nrecorded so far: {runner.run_dir}")
+        return EXIT_FAILED
+    except Exception as exc:                  # a bug: safe stop done, summary.json says crashed
+        traceback.print_exc(file=sys.stderr)
+        _eprint(f"CRASHED: {type(exc).__name__}: {exc}; drives stopped, recorded so far: "
+                f"{runner.run_dir}")
+        return EXIT_CRASHED
+    print(f"run complete: {summary.run_dir}")
+    if summary.report:
+        print(f"report: {summary.report}")
+    return 0
