@@ -98,7 +98,7 @@ def test_temporary_names_are_unique_hidden_and_beside_the_target(tmp_path):
 
 
 def test_run_summary_writes_atomically(tmp_path, monkeypatch):
-    from lab.procedure.runner import RunSummary
+    from lab.procedure.summary import RunSummary
 
     used = []
     orig = atomic.temporary_path

@@ -149,16 +149,18 @@ def test_arm_commands_refuse_an_unchecked_plan(repo, capsys, tmp_path, monkeypat
 def test_run_stops_on_a_plan_that_does_not_reproduce(repo, tmp_path, monkeypatch):
     """The runner's plan step plans with the protocol's check; a plan that fails it stops the
     run before the rig moves (RunAborted: exit 1), and says so in summary.json."""
+    from lab.planning import plan_cache
     from lab.procedure import runner as R
+    from lab.procedure.summary import RunAborted
     monkeypatch.setattr(plan_check, "checker", lambda *a, **k: (
         lambda plan: {"passed": False, "kind": "pybullet", "error_m": 0.42}))
-    monkeypatch.setattr(R.plan_cache, "load", lambda *a, **k: None)
+    monkeypatch.setattr(plan_cache, "load", lambda *a, **k: None)
     proto = load(repo / "protocols" / "exp2.yaml")
     proto = dataclasses.replace(proto, steps=tuple(s for s in proto.steps
                                                    if s.name in ("friction", "plan")),
                                 solver=dataclasses.replace(proto.solver, restarts=1))
     runner = R.Runner(proto, runs_dir=tmp_path, quiet=True)
-    with pytest.raises(R.RunAborted, match="error_m 0.42"):
+    with pytest.raises(RunAborted, match="error_m 0.42"):
         runner.run()
     summary = json.loads((runner.run_dir / "summary.json").read_text())
     assert summary["status"] != "complete" and "check" in summary["message"]

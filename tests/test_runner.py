@@ -10,7 +10,8 @@ import yaml
 from drivers.faults import EmergencyStop
 from lab.protocol import protocol as P
 from lab.logs.recorder import read_recording
-from lab.procedure.runner import RunAborted, Runner
+from lab.procedure.runner import Runner
+from lab.procedure.summary import RunAborted
 
 pytestmark = pytest.mark.slow
 

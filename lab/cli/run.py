@@ -14,7 +14,8 @@ def cmd_run(args) -> int:
 
     from drivers.faults import DriveFault, EmergencyStop
     from lab.planning import preflight
-    from lab.procedure.runner import RunAborted, Runner
+    from lab.procedure.runner import Runner
+    from lab.procedure.summary import RunAborted
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
     from lab.sim.objects import lab_task
