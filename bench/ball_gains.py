@@ -6,8 +6,8 @@ damping gains Kd (the thesis's Gazebo gains are (10, 15, 15, 1, 1)); final error
 """
 import numpy as np
 from dataclasses import replace
-from lab.sim import sim as S
 from lab.protocol import protocol as P
+from lab.sim import sim as S
 from planners.problem import PlanningProblem
 for name in ("ball_30", "ball"):
     proto = P.load(f"protocols/{name}.yaml")

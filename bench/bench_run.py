@@ -20,9 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lab.protocol import protocol as P   # noqa: E402
 from lab import report                   # noqa: E402
 from lab.procedure.runner import Runner  # noqa: E402
+from lab.protocol import protocol as P   # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -31,11 +31,11 @@ def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
     """Median wall/CPU per cycle of the plan tracked on the recorded and unrecorded SimRig."""
     import tempfile
 
-    from lab.sim.objects.block import BlockSpec
-    from lab.logs.recorder import Recorder
-    from lab.sim.replay3d import Scene
-    from lab.rig.rig import open_rig
     from lab.control.tracking import track
+    from lab.logs.recorder import Recorder
+    from lab.rig.rig import open_rig
+    from lab.sim.objects.block import BlockSpec
+    from lab.sim.replay3d import Scene
     from planners import plan as plan_file
     from planners.objects.block import push_normal
 

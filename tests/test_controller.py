@@ -8,8 +8,8 @@ import yaml
 
 from drivers.mit_protocol import MitCommand, drive_torque
 from drivers.plant import IdealJointPlant
-from lab.protocol import protocol as P
 from lab.control.controller import GAZEBO_KD, GAZEBO_KP, ControllerConfig, TrackingController
+from lab.protocol import protocol as P
 from planners.plan import Plan
 from planners.schema import ConfigError
 

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from lab.protocol import protocol as P
 from lab.procedure.motion import IKError, min_jerk, min_jerk_duration, solve_ik
+from lab.protocol import protocol as P
 from planners.problem import build_robot
 
 

@@ -200,8 +200,8 @@ def test_a_stop_mid_loop_is_recorded_in_the_log(block, tmp_path):
     """Ctrl-C (or SIGTERM / SIGHUP, which `lab mpc` turns into it) during the closed loop: the
     exception reaches the caller, and the MCAP is closed with a /mpc/stopped record saying
     when and why, after the steps that ran."""
-    from lab.mpc import mpc as lab_mpc
     from lab.logs.recording import read_messages
+    from lab.mpc import mpc as lab_mpc
     proto, problem, plan = block
     fake = FakeSolver()
 

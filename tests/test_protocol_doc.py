@@ -9,8 +9,8 @@ import typing
 
 import pytest
 
-from lab.protocol import steps
 from lab.protocol import protocol_doc as D
+from lab.protocol import steps
 from lab.protocol.protocol import SECTIONS, Protocol
 from planners.config import SolverConfig
 from planners.tasks import TASK_CONFIGS

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from lab.logs import recovery
 from lab.cli import main
+from lab.logs import recovery
 from lab.logs.recorder import read_recording
 from test_recorder import _write_sample, sigkill_writer
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from lab.control.tracking import track
 from lab.logs.protobuf_decode import Decoder
 from lab.logs.recorder import Recorder
-from lab.sim.replay3d import Scene, export_plan
 from lab.rig.rig import SimRig
-from lab.control.tracking import track
 from lab.sim.objects.block import BlockSpec
+from lab.sim.replay3d import Scene, export_plan
 from planners.objects.block import push_normal
 
 pytestmark = pytest.mark.slow

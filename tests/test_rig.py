@@ -2,12 +2,12 @@
 import numpy as np
 import pytest
 
+from lab.control.tracking import track
 from lab.report import metrics
 from lab.rig.rig import SimRig
-from lab.control.tracking import track
 from planners.objects.block import push_normal
-from lab.sim.sim import simulate
 from lab.sim.objects.block import BlockSpec
+from lab.sim.sim import simulate
 
 pytestmark = pytest.mark.slow
 

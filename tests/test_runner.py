@@ -8,10 +8,10 @@ import pytest
 import yaml
 
 from drivers.faults import EmergencyStop
-from lab.protocol import protocol as P
 from lab.logs.recorder import read_recording
 from lab.procedure.runner import Runner
 from lab.procedure.summary import RunAborted
+from lab.protocol import protocol as P
 
 pytestmark = pytest.mark.slow
 

@@ -14,10 +14,10 @@ import pytest
 import yaml
 
 from drivers.faults import EmergencyStop
-from lab.protocol import protocol as P
-from lab.system import stop_signals
 from lab.logs.recorder import Recorder, read_recording
 from lab.procedure.runner import Runner
+from lab.protocol import protocol as P
+from lab.system import stop_signals
 
 
 def _protocol(tmp_path, repo, steps, **edits):

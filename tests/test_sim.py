@@ -16,10 +16,10 @@ import pytest
 import yaml
 
 from drivers.plant import JointPlant
+from lab.control.controller import ControllerConfig
 from lab.planning import experiment
 from lab.protocol import protocol as P
 from lab.sim import sim as S
-from lab.control.controller import ControllerConfig
 from lab.sim.objects.block import BlockSpec
 from lab.sim.world import GRAVITY, World, WorldError
 from planners import plan as plan_file

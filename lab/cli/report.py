@@ -10,9 +10,9 @@ from planners.schema import ConfigError
 
 def cmd_report(args) -> int:
     from lab import report
-    from lab.sweep import sweep_figures
     from lab.logs import recovery
     from lab.sweep import sweep as W
+    from lab.sweep import sweep_figures
 
     if all(W.is_sweep_dir(d) for d in args.run_dirs):
         print(sweep_figures.build_report([Path(d) for d in args.run_dirs], args.out))

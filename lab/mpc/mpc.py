@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.report import metrics
 from lab.protocol.config import MpcConfig, Perturbation
+from lab.report import metrics
 from planners.plan import Plan, within_target
 
 MODES = ("nmpc", "nmpc_pd", "open_loop_pd")

@@ -28,9 +28,9 @@ from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimi
 from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
 from lab.control.clock import RealTimeClock, SimClock
-from lab.protocol.config import RigConfig
 from lab.control.controller import DriveCommand
 from lab.logs.recorder import stamp
+from lab.protocol.config import RigConfig
 from planners.config import RobotConfig
 from planners.robot import RobotModel
 

@@ -22,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from lab.report import metrics
-from lab.protocol.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
 from lab.control.controller import ControllerConfig
 from lab.control.tracking import settled, track
+from lab.protocol.config import Perturbation, Randomization, SimConfig  # noqa: F401  (re-exported)
+from lab.report import metrics
 from planners.plan import Plan, PlanError
 
 

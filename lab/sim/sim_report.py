@@ -67,9 +67,9 @@ def build(folder: str | Path) -> Path:
     """Figures and report.html of a `lab sim` folder, from its files."""
     import pandas as pd
 
-    from lab.sim.objects import LAB_TASKS, resolve
     from lab.report import task_figures as TF
     from lab.report.html import CSS, figure
+    from lab.sim.objects import LAB_TASKS, resolve
     folder = Path(folder)
     plan = plan_file.load(folder / PLAN)
     summary = json.loads((folder / SUMMARY).read_text())
