@@ -7,8 +7,9 @@ registered for ``task.type`` in planners.tasks), ``solver`` (planners.config.Sol
 (lab.protocol.steps).  ``name``, ``robot``, ``task`` and ``solver`` are required — they define
 the experiment and are never filled in silently; the others have defaults (the thesis's gains,
 the simulated rig, data/calibration/friction.yaml, the whole procedure).  Every error names the
-file, the field and what is allowed.  This module imports only the schema (no hardware, physics or solver
-library); the checks that need the robot model or other files are in lab.planning.preflight.
+file, the field and what is allowed.  This module imports only the schema (no hardware,
+physics or solver library); the checks that need the robot model or other files are in
+lab.planning.preflight.
 """
 from __future__ import annotations
 
