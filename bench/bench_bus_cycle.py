@@ -38,7 +38,7 @@ from drivers.mit_protocol import (MINI_CHEETAH, MitCommand, MitReply, pack_comma
                                   pack_reply, unpack_reply)
 from drivers.plant import IdealJointPlant  # noqa: E402
 from drivers.testing import example_config  # noqa: E402
-from lab.clock import SimClock  # noqa: E402
+from lab.control.clock import SimClock  # noqa: E402
 
 N_DRIVES = 5
 
@@ -104,7 +104,7 @@ def bench_host_only(n: int, record: bool = False) -> np.ndarray:
     tmp = tempfile.TemporaryDirectory()
     rec = None
     if record:
-        from lab.recorder import Recorder
+        from lab.logs.recorder import Recorder
         rec = Recorder(Path(tmp.name) / "bench.mcap")
     bus = DriveBus(cfg, on_sent=respond, recorder=rec)
     out = np.empty(n, dtype=np.int64)

@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--solver", default="ipopt_branch", choices=sorted(SOLVERS))
     args = ap.parse_args(argv)
 
-    from lab import preflight
+    from lab.planning import preflight
     from planners.plan import PlanError
     from planners.problem import PlanningProblem
     from planners.schema import ConfigError
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from lab import stop_signals
+    from lab.system import stop_signals
     try:                        # Ctrl-C, SIGTERM, SIGHUP: nothing moves or is written, said so
         with stop_signals.raising() as stopped:
             code = main()

@@ -53,7 +53,7 @@ def _segment(a: np.ndarray, b: np.ndarray, r: float) -> tuple[np.ndarray, float]
 
 def tool_links(root: ET.Element, tool_frame: str) -> set[str]:
     """The tool: the tool frame's link and, if that is a massless frame on a fixed joint, the
-    link it is fixed to (the one that carries the head, as lab.world.prepare_urdf sees it)."""
+    link it is fixed to (the one that carries the head, as lab.sim.world.prepare_urdf sees it)."""
     out = {tool_frame}
     frame = next((lk for lk in root.findall("link") if lk.get("name") == tool_frame), None)
     for j in root.findall("joint"):

@@ -439,7 +439,7 @@ def sample(win: Window, t: float, layout, nr: int, lead: float = 0.0
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(τ, q, q̇) of the robot from a window at time t: τ zero-order held per stage (4.14),
     q and q̇ interpolated linearly (4.15); q̇ and τ read ``lead`` ahead (the plan's
-    semi-implicit Euler staggering, lab.controller)."""
+    semi-implicit Euler staggering, lab.control.controller)."""
     s_q = (t - win.t0) / win.h
     s_a = (t + lead - win.t0) / win.h
     tau = win.Z[stage_at(win, t, lead), layout.slice("tau")]

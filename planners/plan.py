@@ -104,7 +104,7 @@ class Plan(plan_legacy.LegacyFields):
     final_signals: tuple[str, ...]          # the outcome: these signals at the last stage
     force_name: str                         # arrays[force_name] is λ (contact, impulse)
     gap_signals: tuple[str, ...]            # signals that stay ≥ 0
-    #: the task's own physics check of the plan, run by the planner (lab.plan_check):
+    #: the task's own physics check of the plan, run by the planner (lab.planning.plan_check):
     #: ``passed`` True / False, or None when it was skipped (``lab plan --no-check``) or the
     #: plan predates it; ``start``: which start of the planner the plan came from; the
     #: check's numbers beside them

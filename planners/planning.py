@@ -88,7 +88,7 @@ class PlanningProblem(Problem):
         """Solve; restart from fresh random guesses until success or the budget is spent.
 
         ``check(plan) -> {"passed": bool, ...numbers}``: the task's physics check
-        (lab.plan_check), run on every converged attempt inside the window; an attempt that
+        (lab.planning.plan_check), run on every converged attempt inside the window; an attempt that
         fails it does not end the search, and a plan that only such attempts gave has status
         ``not_reproduced``.  The plan's ``check`` holds the verdict and the start it came from.
 

@@ -12,8 +12,9 @@ import json
 
 import pytest
 
-from lab import cli, plan_check
-from lab.protocol import load
+from lab import cli
+from lab.planning import plan_check
+from lab.protocol.protocol import load
 from planners import plan as plan_file
 from planners.problem import PlanningProblem
 
@@ -129,8 +130,8 @@ def test_arm_commands_refuse_an_unchecked_plan(repo, capsys, tmp_path, monkeypat
     did not pass: exit 1 naming the check, before any world is built."""
     from tests.test_validation import _good_plan_doc
     monkeypatch.chdir(repo)
-    import lab.world
-    monkeypatch.setattr(lab.world, "World", lambda *a, **k: pytest.fail("a world was built"))
+    import lab.sim.world
+    monkeypatch.setattr(lab.sim.world, "World", lambda *a, **k: pytest.fail("a world was built"))
     doc = _good_plan_doc()
     doc["status"], doc["check"] = "not_reproduced", {"passed": False, "kind": "pybullet",
                                                     "error_m": 0.3}
@@ -150,16 +151,18 @@ def test_arm_commands_refuse_an_unchecked_plan(repo, capsys, tmp_path, monkeypat
 def test_run_stops_on_a_plan_that_does_not_reproduce(repo, tmp_path, monkeypatch):
     """The runner's plan step plans with the protocol's check; a plan that fails it stops the
     run before the rig moves (RunAborted: exit 1), and says so in summary.json."""
-    from lab import runner as R
+    from lab.planning import plan_cache
+    from lab.procedure import runner as R
+    from lab.procedure.summary import RunAborted
     monkeypatch.setattr(plan_check, "checker", lambda *a, **k: (
         lambda plan: {"passed": False, "kind": "pybullet", "error_m": 0.42}))
-    monkeypatch.setattr(R.plan_cache, "load", lambda *a, **k: None)
+    monkeypatch.setattr(plan_cache, "load", lambda *a, **k: None)
     proto = load(repo / "protocols" / "exp2.yaml")
     proto = dataclasses.replace(proto, steps=tuple(s for s in proto.steps
                                                    if s.name in ("friction", "plan")),
                                 solver=dataclasses.replace(proto.solver, restarts=1))
     runner = R.Runner(proto, runs_dir=tmp_path, quiet=True)
-    with pytest.raises(R.RunAborted, match="error_m 0.42"):
+    with pytest.raises(RunAborted, match="error_m 0.42"):
         runner.run()
     summary = json.loads((runner.run_dir / "summary.json").read_text())
     assert summary["status"] != "complete" and "check" in summary["message"]

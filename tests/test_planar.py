@@ -1,7 +1,7 @@
 """The thesis's planar examples (§4.2 finger rolls ellipse, §4.4 leg kicks ball): plans solved
 through planners.problem.PlanningProblem with the protocols' settings (seed 0), physics asserted
-on the solved plan; the independent forward simulation (lab/planar_sim.py, its contact solver
-lab/planar_contact.py) of the protocols' own plans against them."""
+on the solved plan; the independent forward simulation (lab/sim/planar_sim.py, its contact solver
+lab/sim/planar_contact.py) of the protocols' own plans against them."""
 import dataclasses
 import json
 from pathlib import Path
@@ -10,9 +10,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lab import planar_contact as pc
-from lab import planar_sim as ps
-from lab.protocol import load
+from lab.protocol.protocol import load
+from lab.sim import planar_contact as pc
+from lab.sim import planar_sim as ps
 from planners.problem import PlanningProblem
 from planners.tasks.finger_ellipse import FingerEllipse, FingerEllipseConfig, finger_chain
 from planners.tasks.leg_kick import LegKick, LegKickConfig
@@ -23,7 +23,7 @@ PROTOCOLS = Path(__file__).resolve().parent.parent / "protocols"
 def _plan(name, check=True, **task_changes):
     """(plan, task config) of protocols/<name>.yaml, planned as `lab plan` does (seed 0, with
     the forward-simulation check inside planning unless ``check`` is False)."""
-    from lab import plan_check
+    from lab.planning import plan_check
     proto = load(PROTOCOLS / f"{name}.yaml")
     task_cfg = dataclasses.replace(proto.task, **task_changes)
     problem = PlanningProblem(None, task_cfg, proto.solver, source=str(proto.path))
@@ -122,7 +122,7 @@ def test_leg_kicks_ball(leg_plan):
     assert abs(sig["ball_x"][-1] - cfg.target_x) <= cfg.window + 1e-9
 
 
-# -- the independent forward simulation (lab/planar_sim.py, lab/planar_contact.py) ----------
+# -- the independent forward simulation (lab/sim/planar_sim.py, lab/sim/planar_contact.py) ---
 
 
 def test_support_function_separation_is_the_distance():
@@ -175,7 +175,7 @@ def test_coulomb_friction_sticks_inside_the_cone_and_slides_on_its_edge(vx, mu, 
 
 
 def _guess_plan(task, cfg):
-    """What lab.planar_sim reads of a plan, from the task's initial guess (no solve)."""
+    """What lab.sim.planar_sim reads of a plan, from the task's initial guess (no solve)."""
     from types import SimpleNamespace
     from planners.ocp import MultipleShooting
     ocp = MultipleShooting(task, cfg.stages, cfg.horizon, cfg.substeps)

@@ -1,4 +1,4 @@
-"""`lab report`: synthetic run folders written with lab.recorder after the runner's contract,
+"""`lab report`: synthetic run folders written with lab.logs.recorder after the runner's contract,
 reported from their MCAP files alone (figures, CSVs, self-contained HTML, KF/RTS force)."""
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from lab import report as R
-from lab.recorder import Recorder, read_recording
+from lab.logs.recorder import Recorder, read_recording
 from planners import plan as plan_file
 from planners.plan import Plan, PlanError, reference
 from planners.problem import RobotConfig, build_robot
@@ -474,8 +474,8 @@ def test_extra_sections_are_appended(tmp_path, plan):
 
 
 def test_metrics_import_no_plotting_or_tables():
-    """Runner and `lab sim` use lab.metrics; it must not drag in matplotlib or pandas."""
-    code = ("import sys, lab.metrics, lab.runner, lab.sim; "
+    """Runner and `lab sim` use lab.report.metrics; it must not drag in matplotlib or pandas."""
+    code = ("import sys, lab.report.metrics, lab.procedure.runner, lab.sim.sim; "
             "print(sorted({'matplotlib', 'pandas'} & set(sys.modules)))")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
                        timeout=120, check=True)

@@ -14,10 +14,10 @@ import pytest
 import yaml
 
 from drivers.faults import EmergencyStop
-from lab import protocol as P
-from lab import stop_signals
-from lab.recorder import Recorder, read_recording
-from lab.runner import Runner
+from lab.logs.recorder import Recorder, read_recording
+from lab.procedure.runner import Runner
+from lab.protocol import protocol as P
+from lab.system import stop_signals
 
 
 def _protocol(tmp_path, repo, steps, **edits):
@@ -70,7 +70,7 @@ def test_unexpected_exception_leaves_crashed_summary(tmp_path, repo, monkeypatch
 
 def test_crash_exit_code(tmp_path, repo, monkeypatch, capsys):
     from lab import cli
-    from lab import runner as runner_module
+    from lab.procedure import runner as runner_module
 
     path = _protocol(tmp_path, repo, ["friction"])
     monkeypatch.setattr(runner_module, "REPO", tmp_path)          # runs land in tmp_path/data
@@ -219,6 +219,7 @@ def test_a_stop_signal_ends_any_command_with_its_exit_code(monkeypatch, capsys):
     by SIGTERM (a job scheduler's time limit), SIGHUP or Ctrl-C: its ``finally`` blocks run
     and it exits 128 + N, naming the signal; the previous handlers are back afterwards."""
     from lab import cli
+    from lab.cli import plan as cli_plan
     before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
     for name, code in (("SIGTERM", 143), ("SIGHUP", 129), ("SIGINT", 130)):
         cleaned = []
@@ -230,7 +231,7 @@ def test_a_stop_signal_ends_any_command_with_its_exit_code(monkeypatch, capsys):
             finally:
                 cleaned.append(name)
             return 0
-        monkeypatch.setattr(cli, "cmd_plan", interrupted_plan)
+        monkeypatch.setattr(cli_plan, "cmd_plan", interrupted_plan)
         assert cli.main(["plan", "protocols/exp2.yaml"]) == code
         assert cleaned == [name]
         err = capsys.readouterr().err

@@ -16,11 +16,12 @@ import pytest
 import yaml
 
 from drivers.plant import JointPlant
-from lab import protocol as P
-from lab import sim as S
-from lab.controller import ControllerConfig
-from lab.objects.block import BlockSpec
-from lab.world import GRAVITY, World, WorldError
+from lab.control.controller import ControllerConfig
+from lab.planning import experiment
+from lab.protocol import protocol as P
+from lab.sim import sim as S
+from lab.sim.objects.block import BlockSpec
+from lab.sim.world import GRAVITY, World, WorldError
 from planners import plan as plan_file
 from planners.plan import PlanError
 from planners.problem import build_robot
@@ -352,12 +353,12 @@ def test_outcome_reports_what_lab_sim_prints(outcomes):
 
 def test_refuses_an_unusable_plan_before_any_motion(solved_plans, monkeypatch):
     proto, _, plan = solved_plans["exp3"]
-    import lab.world
+    import lab.sim.world
 
     def no_world(*a, **k):
         raise AssertionError("a world was built for a plan that must not run")
 
-    monkeypatch.setattr(lab.world, "World", no_world)
+    monkeypatch.setattr(lab.sim.world, "World", no_world)
     with pytest.raises(PlanError, match="'status'.*infeasible.*must not be run"):
         S.simulate(replace(plan, status="infeasible"), proto.robot, proto.task)
     moved = replace(proto.task, block=replace(proto.task.block, start=(0.1, -0.665)))
@@ -405,7 +406,7 @@ def test_ablation_restitution_plan_is_the_trackable_one(solved_plans):
     without it is reproduced worse.  (The thesis's stronger outcome — without the law the block
     barely moves — is not what pybullet shows here: bench/RESULTS.md has the numbers.)"""
     proto, _, plan = solved_plans["exp1"]
-    ab = S.ablation(proto, plans={True: plan})
+    ab = experiment.ablation(proto, plans={True: plan})
     (_, with_), (plan_off, without) = ab.with_restitution, ab.without_restitution
     assert plan_off.usable and plan_off.task["restitution"] is False
     assert without is not None and with_ is not None

@@ -13,10 +13,10 @@ import pandas as pd
 import pytest
 import yaml
 
-from lab import protocol as P
-from lab import sweep as W
-from lab import sweep_spec as SP
-from lab import sweep_table as ST
+from lab.protocol import protocol as P
+from lab.sweep import sweep as W
+from lab.sweep import sweep_spec as SP
+from lab.sweep import sweep_table as ST
 from planners.schema import ConfigError
 
 VENV_BIN = Path(sys.executable).parent
@@ -156,7 +156,7 @@ def test_predict_statistics_and_resume(predict_sweep, client, exp3):
                   sweeps_dir=folder.parent, client=client, quiet=True)
     assert again.folder == folder and again.computed == 0
     # `lab run --predict` hands over its plan and cache key: the same sweep, the same folder
-    from lab import plan_cache
+    from lab.planning import plan_cache
     plan = plan_cache.load(exp3.name, sweep.plan_key)
     handed = W.prepare(exp3, SP.SweepSpec("predict", 8, seed=exp3.seed), plan=plan,
                        plan_key=sweep.plan_key)
@@ -196,7 +196,7 @@ def test_grid_replans_warm_from_the_neighbour(client, exp3, tmp_path):
 
 
 def _problems_built():
-    from lab import sweep_tasks
+    from lab.sweep import sweep_tasks
     return len(sweep_tasks._PROBLEMS)
 
 
@@ -276,8 +276,8 @@ def test_cli_json_on_a_separately_started_scheduler(tmp_path, repo):
 # ------------------------------------------------------------------------------ a run's band
 @pytest.mark.slow
 def test_measured_repetitions_against_the_predicted_band(predict_sweep, exp3, tmp_path):
-    from lab.recorder import Recorder
-    from lab.sweep_figures import predicted_overlay
+    from lab.logs.recorder import Recorder
+    from lab.sweep.sweep_figures import predicted_overlay
     _, session, _, _ = predict_sweep
     df = ST.Table(session.folder).read()
     p5, p95 = np.percentile(df["error_m"], [5, 95])

@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from lab import cli
+from lab.cli import args as cli_args
 from planners import plan as plan_file
 from planners.plan import Plan
 
@@ -30,10 +31,10 @@ def no_motion(monkeypatch):
     """Building a pybullet world or a rig fails the test: nothing may move."""
     def refuse(*a, **k):
         raise AssertionError("a world or rig was built for bad input")
-    import lab.rig
-    import lab.world
-    monkeypatch.setattr(lab.world.World, "__init__", refuse)
-    monkeypatch.setattr(lab.rig.Rig, "__init__", refuse)
+    import lab.rig.rig
+    import lab.sim.world
+    monkeypatch.setattr(lab.sim.world.World, "__init__", refuse)
+    monkeypatch.setattr(lab.rig.rig.Rig, "__init__", refuse)
 
 
 def _exp2(repo):
@@ -259,10 +260,10 @@ def _sim_plan(tmp_path, capsys, doc, field, words, text=None):
 
 
 def test_good_plan_passes_the_checks(repo):
-    from lab import preflight
+    from lab.planning import preflight
     proto = preflight.protocol(repo / "protocols" / "exp2.yaml")
     plan = plan_file.loads(json.dumps(_good_plan_doc()), "good")
-    from lab.sim import check_plan
+    from lab.sim.sim import check_plan
     check_plan(plan, proto.robot, proto.task, "good", preflight.robot_model(proto))
 
 
@@ -325,7 +326,7 @@ def test_output_paths_that_cannot_be_written(tmp_path, repo, capsys, monkeypatch
 
 
 def test_json_output_has_no_bare_nan():
-    from lab.sim import Perturbation, SimOutcome
+    from lab.sim.sim import Perturbation, SimOutcome
     z = np.zeros((2, 5))
     out = SimOutcome(
         t=np.array([0.0, 0.001]), q=z, v=z, tau=z, q_ref=z, normal_force=np.zeros(2),
@@ -337,7 +338,7 @@ def test_json_output_has_no_bare_nan():
         upright=True, sim_wall_time_s=0.0, simulated_time_s=0.0, horizon_s=1.5, seed=0,
         perturbation=Perturbation(0.13, 1.4, (0.0, 0.0), 0.0, 0.0))
     assert math.isnan(out.impulse_ratio)               # 0/0: the case that printed bare NaN
-    text = cli._json({"protocol": "exp2", **out.summary()})
+    text = cli_args._json({"protocol": "exp2", **out.summary()})
 
     def refuse(name):
         raise AssertionError(f"bare {name} in JSON output")
@@ -346,15 +347,16 @@ def test_json_output_has_no_bare_nan():
 
 
 def test_protocol_import_is_light(repo):
-    code = ("import sys, lab.protocol; heavy = {'can', 'casadi', 'pinocchio', 'pybullet'}; "
+    code = ("import sys, lab.protocol.protocol; "
+            "heavy = {'can', 'casadi', 'pinocchio', 'pybullet'}; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in heavy))")
     r = subprocess.run([sys.executable, "-c", code], cwd=repo, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
     # and a protocol still loads, with its config classes where they always were importable
-    from lab.controller import ControllerConfig
-    from lab.protocol import load
+    from lab.control.controller import ControllerConfig
+    from lab.protocol.protocol import load
     from planners.problem import RobotConfig, SolverConfig
     proto = load(repo / "protocols" / "exp2.yaml")
     assert isinstance(proto.robot, RobotConfig) and isinstance(proto.solver, SolverConfig)

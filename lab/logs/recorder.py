@@ -1,0 +1,474 @@
+"""MCAP run recorder: one file per step / repetition (:func:`run_file_name`).
+
+Topics (schema name in brackets; Foxglove schemas where one fits), JSON-encoded:
+
+=========================  ==========================================
+``/can/tx``, ``/can/rx``   every command / reply frame [lab.CanFrame]
+``/joint_states``          decoded drive replies [foxglove.JointStates]
+``/controller/reference``  clamped references sent [lab.JointReference]
+``/ft/wrench``             F/T samples [lab.Wrench]
+``/events``                arm, fault, e-stop, ... [foxglove.Log + kind, drive]
+``/block/pose``            block centre and yaw, 100 Hz (simulated rig) [lab.BlockPose]
+``/outcome``               one repetition's result, once [lab.Outcome]
+``/drives/status``         drive temperature, error code on change [lab.DriveStatus]
+=========================  ==========================================
+
+and, for Foxglove's 3D panel (:mod:`lab.sim.replay3d`), ``/robot_description`` (JSON) and the
+protobuf-encoded ``/tf`` [foxglove.FrameTransforms] and ``/scene`` [foxglove.SceneUpdate]
+written through :meth:`Recorder.log_foxglove`; :func:`read_messages` decodes both encodings.
+
+Timestamps: ``log_time`` / ``publish_time`` in ns from the recorder's clock
+(monotonic by default, sim time in simulation; the wall-clock/monotonic pair
+at start is in the ``recording`` metadata record); message ``timestamp`` fields
+use the Foxglove ``{sec, nsec}`` layout.
+
+Crash safety: messages go into chunks that are closed and flushed to the OS
+every ``chunk_size`` bytes (default 64 KiB) and optionally every
+``flush_every`` messages, so a process killed with SIGKILL leaves a file whose
+messages up to the last complete chunk read back with :func:`read_messages`
+(:mod:`lab.logs.recording`, a stream reader that stops cleanly at the truncation).  Protocol,
+calibration and plan go in as metadata (``add_metadata``) or attachments
+(``add_attachment``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import threading
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, BinaryIO, Callable, Mapping, Sequence
+
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, Writer
+
+from lab.system.stop_signals import held
+
+_TIME = {"type": "object", "title": "time",
+         "properties": {"sec": {"type": "integer", "minimum": 0},
+                        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "foxglove.JointStates": {
+        "title": "foxglove.JointStates", "description": "The state of a set of joints",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "joints": {"type": "array", "items": {
+                "title": "foxglove.JointState", "type": "object",
+                "properties": {"name": {"type": "string"},
+                               "position": {"type": "number"},
+                               "velocity": {"type": "number"},
+                               "effort": {"type": "number"}}}}}},
+    "lab.JointReference": {
+        "title": "lab.JointReference",
+        "description": "Per-joint MIT references after clamping: tau = kp (position - q) + "
+                       "kd (velocity - v) + effort (thesis eq. 4.13)",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "joints": {"type": "array", "items": {
+                "type": "object",
+                "properties": {"name": {"type": "string"}, "position": {"type": "number"},
+                               "velocity": {"type": "number"}, "kp": {"type": "number"},
+                               "kd": {"type": "number"}, "effort": {"type": "number"}}}}}},
+    "lab.CanFrame": {
+        "title": "lab.CanFrame", "type": "object",
+        "properties": {"timestamp": _TIME, "direction": {"type": "string", "enum": ["tx", "rx"]},
+                       "id": {"type": "integer"}, "dlc": {"type": "integer"},
+                       "data": {"type": "string", "description": "hex"}}},
+    "lab.Wrench": {
+        "title": "lab.Wrench", "type": "object",
+        "description": "Force [N] and torque [N m] in the sensor frame",
+        "properties": {
+            "timestamp": _TIME, "frame_id": {"type": "string"},
+            "force": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
+            "torque": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
+            "rdt_sequence": {"type": "integer"}, "ft_sequence": {"type": "integer"},
+            "status": {"type": "integer"}}},
+    "lab.DriveStatus": {
+        "title": "lab.DriveStatus", "type": "object",
+        "description": "Temperature [°C] and error code of each drive (8-byte MIT replies), "
+                       "logged when they change",
+        "properties": {"timestamp": _TIME, "drives": {"type": "array", "items": {
+            "type": "object", "properties": {"name": {"type": "string"},
+                                             "temperature_c": {"type": ["number", "null"]},
+                                             "error_code": {"type": ["integer", "null"]}}}}}},
+    "lab.BlockPose": {
+        "title": "lab.BlockPose", "type": "object",
+        "description": "Block footprint centre x, y [m] and yaw [rad] in {I} (simulation ground truth)",
+        "properties": {"timestamp": _TIME, "x": {"type": "number"}, "y": {"type": "number"},
+                       "yaw": {"type": "number"}}},
+    "lab.Outcome": {
+        "title": "lab.Outcome", "type": "object",
+        "description": "Result of one repetition: final block centre against the plan [m], "
+                       "contact force and tracking (lab.report.metrics); of a time-scaling rung: "
+                       "its tracking error",
+        "properties": {"final_position": {"type": "array", "items": {"type": "number"}},
+                       "planned_final_position": {"type": "array", "items": {"type": "number"}},
+                       "target": {"type": "array", "items": {"type": "number"}},
+                       "window": {"type": "number"}, "error_m": {"type": "number"},
+                       "within_target": {"type": "boolean"},
+                       "peak_force_N": {"type": "number"},
+                       "impulse_measured_Ns": {"type": "number"},
+                       "max_tracking_error_rad": {"type": "number"},
+                       "max_tracking_error_per_joint_rad": {"type": "array",
+                                                            "items": {"type": "number"}},
+                       "ok": {"type": "boolean"}}},
+    "foxglove.Log": {
+        "title": "foxglove.Log", "type": "object",
+        "description": "A log message (plus lab fields kind, drive)",
+        "properties": {
+            "timestamp": _TIME,
+            "level": {"type": "integer", "description": "1 DEBUG 2 INFO 3 WARNING 4 ERROR 5 FATAL"},
+            "message": {"type": "string"}, "name": {"type": "string"},
+            "file": {"type": "string"}, "line": {"type": "integer", "minimum": 0},
+            "kind": {"type": "string"}, "drive": {"type": ["string", "null"]}}},
+}
+
+TOPICS: dict[str, str] = {
+    "/can/tx": "lab.CanFrame",
+    "/can/rx": "lab.CanFrame",
+    "/joint_states": "foxglove.JointStates",
+    "/controller/reference": "lab.JointReference",
+    "/ft/wrench": "lab.Wrench",
+    "/events": "foxglove.Log",
+    "/drives/status": "lab.DriveStatus",
+    "/block/pose": "lab.BlockPose",
+    "/outcome": "lab.Outcome",
+}
+
+_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+
+
+def _num(x) -> float | None:
+    """float, or None (JSON null) for NaN/inf, which JSON cannot carry."""
+    x = float(x)
+    return x if x - x == 0.0 else None
+
+
+def _jf(x) -> str:
+    """A float as json.dumps(allow_nan=True) writes it."""
+    x = float(x)
+    if x - x == 0.0:
+        return repr(x)
+    return "NaN" if x != x else ("Infinity" if x > 0 else "-Infinity")
+
+
+def stamp(t_ns: int) -> dict[str, int]:
+    """ns -> Foxglove ``{sec, nsec}``."""
+    t = int(t_ns)
+    return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
+
+
+_MESSAGE = struct.Struct("<BQHIQQ")     # MCAP message record: opcode, length, channel, seq, times
+
+
+class _MessageSink:
+    """``Writer.add_message`` at a fraction of its cost: the message record packed with one
+    ``struct`` call into the open chunk, chunk and file statistics kept as the writer keeps
+    them.  It relies on the mcap 1.x writer's internals (checked here); without them every
+    message goes through the public call."""
+
+    def __init__(self, writer: Writer):
+        self.w = writer
+        cb = getattr(writer, "_Writer__chunk_builder", None)
+        self.fast = (cb is not None and hasattr(getattr(cb, "record_writer", None), "_buffer")
+                     and hasattr(cb, "message_indices")
+                     and hasattr(getattr(writer, "_Writer__statistics", None),
+                                 "channel_message_counts"))
+
+    def add(self, ch: int, t: int, data: bytes, seq: int) -> None:
+        w = self.w
+        if not self.fast:
+            w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=seq)
+            return
+        cb, st = w._Writer__chunk_builder, w._Writer__statistics
+        buf = cb.record_writer._buffer
+        index = cb.message_indices.get(ch)
+        if index is None:
+            index = cb.message_indices[ch] = MessageIndex(channel_id=ch, records=[])
+        index.records.append((t, buf.tell()))
+        buf.write(_MESSAGE.pack(0x05, 22 + len(data), ch, seq, t, t))
+        buf.write(data)
+        if cb.num_messages == 0 or t < cb.message_start_time:
+            cb.message_start_time = t
+        if t > cb.message_end_time:
+            cb.message_end_time = t
+        cb.num_messages += 1
+        if st.message_count == 0 or t < st.message_start_time:
+            st.message_start_time = t
+        if t > st.message_end_time:
+            st.message_end_time = t
+        st.channel_message_counts[ch] += 1
+        st.message_count += 1
+
+
+def run_file_name(step: str, repetition: int | None = None, k: float = 1.0) -> str:
+    """A file in a run folder (the runner's, the report's): ``<step>_rep<NN>.mcap`` per
+    repetition, ``<step>_k<k>.mcap`` per time scale (``execute_rep01.mcap``,
+    ``time_scaling_k1.50.mcap``)."""
+    return (f"{step}_rep{repetition:02d}.mcap" if repetition is not None
+            else f"{step}_k{k:.2f}.mcap")
+
+
+def run_file_path(directory: str | os.PathLike, run: str, repetition: int | None = None,
+                  when: datetime | None = None) -> Path:
+    """A recording outside a run folder: ``<directory>/<run>[_rep<NNN>]_<UTC timestamp>.mcap``
+    (one file per run or repetition)."""
+    when = when or datetime.now(timezone.utc)
+    rep = "" if repetition is None else f"_rep{repetition:03d}"
+    return Path(directory) / f"{run}{rep}_{when.strftime('%Y%m%dT%H%M%S%fZ')}.mcap"
+
+
+class Recorder:
+    """Incremental MCAP writer (thread safe: the F/T reader thread and the
+    control loop may log concurrently).
+
+    Implements the drive bus' ``BusRecorder`` protocol (:mod:`drivers.bus_recording`).
+    """
+
+    def __init__(self, path: str | os.PathLike, *, chunk_size: int = 64 * 1024,
+                 flush_every: int | None = None, compression: str = "zstd",
+                 time_ns: Callable[[], int] = time.monotonic_ns, profile: str = "",
+                 fsync: bool = False):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._time_ns = time_ns
+        self._fh: BinaryIO = open(self.path, "wb")
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE, "": CompressionType.NONE}[compression]
+        # The writer's own chunking is disabled in favour of ours (it finalises a
+        # chunk only when full but never flushes the file object).
+        self._w = Writer(self._fh, chunk_size=1 << 62, compression=comp)
+        self._w.start(profile=profile, library="cio-lab recorder")
+        self._sink = _MessageSink(self._w)
+        self._names: dict[tuple, list[str]] = {}
+        self.chunk_size = int(chunk_size)
+        self.flush_every = flush_every
+        self.fsync = fsync
+        # every write holds the lock inside stop_signals.held(): an e-stop handler that fires
+        # mid-write (and logs) runs after the write instead of waiting on the lock forever
+        self._lock = threading.Lock()
+        self._schema_defs: dict[str, dict[str, Any]] = dict(SCHEMAS)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self._pending_bytes = 0
+        self._pending_msgs = 0
+        self.messages_written = 0      # added to the writer
+        self.messages_flushed = 0      # in complete chunks on disk
+        self.chunks_written = 0
+        self._closed = False
+        self.add_metadata("recording", {
+            "wall_start_utc": datetime.now(timezone.utc).isoformat(),
+            "clock_start_ns": str(self._time_ns()),
+            "monotonic_start_ns": str(time.monotonic_ns()),
+            "chunk_size": str(self.chunk_size),
+        })
+
+    # ------------------------------------------------------------- generic
+    def log(self, topic: str, msg: Mapping[str, Any], t_ns: int | None = None,
+            schema_name: str | None = None) -> None:
+        """Write one JSON message; ``schema_name`` required for unknown topics
+        (a schema of that name must be in :data:`SCHEMAS` or registered with
+        :meth:`register_schema`)."""
+        t = self._time_ns() if t_ns is None else int(t_ns)
+        data = json.dumps(msg, separators=(",", ":"), allow_nan=True).encode()
+        self._add(topic, data, t, schema_name or TOPICS.get(topic))
+
+    def log_foxglove(self, topic: str, message, t_ns: int) -> None:
+        """Write one foxglove-sdk message (``foxglove.messages.*``), protobuf-encoded with the
+        SDK's own schema, as Foxglove's panels read it."""
+        self._add(topic, message.encode(), int(t_ns), type(message).get_schema)
+
+    def _add(self, topic: str, data: bytes, t: int, schema) -> None:
+        """Append one message; ``schema``: a JSON schema's name, or the foxglove-sdk
+        ``get_schema`` of a protobuf message (used when the topic's channel is new)."""
+        with held(), self._lock:
+            if self._closed:
+                self._check_open()
+            ch = self._channels.get(topic)
+            if ch is None:
+                ch = (self._register_protobuf(topic, schema()) if callable(schema)
+                      else self._register_channel(topic, schema))
+            seq = self._seq[ch] = self._seq[ch] + 1
+            self._sink.add(ch, t, data, seq)
+            self.messages_written += 1
+            self._pending_msgs += 1
+            self._pending_bytes += len(data) + 31
+            if self._pending_bytes >= self.chunk_size or (
+                    self.flush_every is not None and self._pending_msgs >= self.flush_every):
+                self._flush_locked()
+
+    def register_schema(self, name: str, schema: Mapping[str, Any]) -> None:
+        """Make a JSON schema available to :meth:`log` for this recorder."""
+        with held(), self._lock:
+            self._schema_defs[name] = dict(schema)
+
+    # ------------------------------------------------------------ typed API
+    def log_can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
+        if direction not in ("tx", "rx"):
+            raise ValueError(f"CAN direction {direction!r}: 'tx' or 'rx'")
+        self._log_text(f"/can/{direction}", t_ns, f'"direction":"{direction}",'
+                       f'"id":{int(arbitration_id)},"dlc":{len(data)},'
+                       f'"data":"{bytes(data).hex()}"')
+
+    def log_joint_states(self, names: Sequence[str], positions: Sequence[float],
+                         velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
+        # foxglove.JointState: position/velocity/effort are optional -> omitted if NaN
+        joints = ",".join(
+            "{" + ",".join([f'"name":{n}'] + [f'"{k}":{x!r}' for k, x in
+                                               (("position", _num(p)), ("velocity", _num(v)),
+                                                ("effort", _num(e))) if x is not None]) + "}"
+            for n, p, v, e in zip(self._json_names(names), positions, velocities, efforts))
+        self._log_text("/joint_states", t_ns, '"joints":[' + joints + "]")
+
+    def log_reference(self, names: Sequence[str], positions: Sequence[float],
+                      velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
+                      torque_ff: Sequence[float], t_ns: int) -> None:
+        joints = ",".join(
+            f'{{"name":{n},"position":{_jf(p)},"velocity":{_jf(v)},"kp":{_jf(a)},'
+            f'"kd":{_jf(b)},"effort":{_jf(e)}}}'
+            for n, p, v, a, b, e in zip(self._json_names(names), positions, velocities, kp, kd,
+                                        torque_ff))
+        self._log_text("/controller/reference", t_ns, '"joints":[' + joints + "]")
+
+    def log_drive_status(self, names: Sequence[str], temperatures_c: Sequence[float | None],
+                         error_codes: Sequence[int | None], t_ns: int) -> None:
+        drives = [{"name": n, "temperature_c": None if t is None else _num(t),
+                   "error_code": None if e is None else int(e)}
+                  for n, t, e in zip(names, temperatures_c, error_codes)]
+        self.log("/drives/status", {"timestamp": stamp(t_ns), "drives": drives}, t_ns)
+
+    def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
+                   ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
+        w = ["null" if x is None else repr(x) for x in (_num(x) for x in wrench)]
+        self._log_text("/ft/wrench", t_ns,
+                       f'"frame_id":{json.dumps(frame_id)},'
+                       f'"force":{{"x":{w[0]},"y":{w[1]},"z":{w[2]}}},'
+                       f'"torque":{{"x":{w[3]},"y":{w[4]},"z":{w[5]}}},'
+                       f'"rdt_sequence":{int(rdt_sequence)},"ft_sequence":{int(ft_sequence)},'
+                       f'"status":{int(status)}')
+
+    # the per-cycle messages are formatted, not json.dumps'd (they are most of a cycle's cost)
+    def _log_text(self, topic: str, t_ns: int, fields: str) -> None:
+        """One message ``{"timestamp": {sec, nsec}, <fields>}`` on a known topic."""
+        t = int(t_ns)
+        text = f'{{"timestamp":{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}},{fields}}}'
+        self._add(topic, text.encode(), t, TOPICS[topic])
+
+    def _json_names(self, names: Sequence[str]) -> list[str]:
+        key = tuple(names)
+        out = self._names.get(key)
+        if out is None:
+            out = self._names[key] = [json.dumps(str(n)) for n in key]
+        return out
+
+    def log_ft_sample(self, sample) -> None:
+        """Adapter for ``drivers.ati_netft.NetFT(on_sample=recorder.log_ft_sample)``."""
+        self.log_wrench(sample.t_ns, sample.wrench, sample.rdt_sequence, sample.ft_sequence,
+                        sample.status)
+
+    def log_event(self, kind: str, message: str, t_ns: int | None = None,
+                  drive: str | None = None, level: str = "info") -> None:
+        t = self._time_ns() if t_ns is None else int(t_ns)
+        self.log("/events", {"timestamp": stamp(t), "level": _LEVELS.get(level, 0),
+                             "message": message, "name": "lab", "file": "", "line": 0,
+                             "kind": kind, "drive": drive}, t)
+        if level in ("error", "fatal"):
+            self.flush()  # faults reach the disk at once
+
+    # ----------------------------------------------------- metadata, files
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        bad = {k: v for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)}
+        if bad:
+            raise TypeError(f"metadata {name!r}: keys and values must be str, got {bad}")
+        with held(), self._lock:
+            self._check_open()
+            self._w.add_metadata(name, dict(data))
+            self._fh.flush()
+
+    def add_attachment(self, name: str, media_type: str, data: bytes,
+                       t_ns: int | None = None) -> None:
+        t = self._time_ns() if t_ns is None else int(t_ns)
+        with held(), self._lock:
+            self._check_open()
+            self._w.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type,
+                                   data=bytes(data))
+            self._fh.flush()
+
+    # ------------------------------------------------------------ lifecycle
+    def flush(self) -> None:
+        """Close the current chunk and push it to the OS."""
+        with held(), self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def close(self) -> None:
+        """Finish the file (summary, footer).  Idempotent."""
+        with held(), self._lock:
+            if self._closed:
+                return
+            self._flush_locked()
+            self._w.finish()
+            self._fh.flush()
+            if self.fsync:
+                os.fsync(self._fh.fileno())
+            self._fh.close()
+            self._closed = True
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ internals
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"recorder {self.path} is closed")
+
+    def _register_channel(self, topic: str, schema_name: str | None) -> int:
+        if schema_name is None or schema_name not in self._schema_defs:
+            raise ValueError(f"topic {topic!r}: unknown schema {schema_name!r}")
+        sid = self._schemas.get(schema_name)
+        if sid is None:
+            sid = self._w.register_schema(schema_name, "jsonschema",
+                                          json.dumps(self._schema_defs[schema_name]).encode())
+            self._schemas[schema_name] = sid
+        return self._new_channel(topic, "json", sid)
+
+    def _register_protobuf(self, topic: str, schema) -> int:
+        sid = self._schemas.get(schema.name)
+        if sid is None:
+            sid = self._schemas[schema.name] = self._w.register_schema(
+                schema.name, schema.encoding, bytes(schema.data))
+        return self._new_channel(topic, "protobuf", sid)
+
+    def _new_channel(self, topic: str, encoding: str, schema_id: int) -> int:
+        ch = self._w.register_channel(topic, encoding, schema_id)
+        self._channels[topic] = ch
+        self._seq[ch] = 0
+        return ch
+
+    def _flush_locked(self) -> None:
+        if self._pending_msgs:
+            self._w.flush()  # finalise the chunk, write it out, flush the file object
+            self.chunks_written += 1
+            self.messages_flushed += self._pending_msgs
+            if self.fsync:
+                os.fsync(self._fh.fileno())
+        self._pending_msgs = 0
+        self._pending_bytes = 0
+
+
+# reading lives in lab.logs.recording; re-exported for the callers that know it from here
+from lab.logs.recording import (MCAP_MAGIC, RecordingContents, read_messages,  # noqa: E402,F401
+                                read_recording)
+
+__all__ = ["MCAP_MAGIC", "Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
+           "read_recording", "run_file_name", "run_file_path", "stamp"]

@@ -1,0 +1,336 @@
+"""The rig: the one interface the lab procedure talks to (drives, F/T sensor, block, clock).
+
+Like python-can's Bus in front of its backends, :class:`Rig` is one class with two
+back-ends chosen by the protocol's ``rig.kind``:
+
+* ``sim`` (default) — the pybullet :class:`lab.sim.world.World` behind emulated MIT-mode drives on
+  an in-process python-can link (:mod:`drivers.loopback_bus`) and an emulated ATI Net F/T on UDP
+  loopback, all in lock-step with a simulated clock: every byte of a hardware run is packed,
+  sent and decoded, deterministically and faster than real time;
+* ``hardware`` — the same :class:`drivers.drive_bus.DriveBus` on SocketCAN, the same
+  :class:`drivers.ati_netft.NetFT` client on the sensor's address, a fixed-rate real-time clock,
+  and the operator for what only a person can do (placing and measuring the block).
+
+Everything the runner needs is a method here — start, arm, confirm, perturb (a repetition's
+seeded variation), rest_check (the block at rest), place/remove the block, its pose, e-stop,
+close — so the runner never asks which kind it has; :func:`open_rig` builds the protocol's.
+"""
+from __future__ import annotations
+
+import uuid
+from typing import Callable
+
+import numpy as np
+
+from drivers.ati_netft import FTCalibration, NetFT
+from drivers.drive_bus import BusState, DriveBus
+from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
+from drivers.faults import StaleSensorFault
+from drivers.mit_protocol import DriveModel
+from lab.control.clock import RealTimeClock, SimClock
+from lab.control.controller import DriveCommand
+from lab.logs.recorder import stamp
+from lab.protocol.config import RigConfig
+from planners.config import RobotConfig
+from planners.robot import RobotModel
+
+
+def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
+               interface: str) -> DriveBusConfig:
+    """Drive-bus configuration from the robot's limits and the rig's drive model."""
+    if len(rig.drive_ids) != robot_model.nq:
+        raise ValueError(f"rig.drive_ids has {len(rig.drive_ids)} ids, the robot "
+                         f"{robot_model.nq} actuated joints")
+    model = DriveModel("arm_drive", -rig.p_range, rig.p_range, -rig.v_range, rig.v_range,
+                       0.0, rig.kp_max, 0.0, rig.kd_max, -rig.t_range, rig.t_range)
+    drives = tuple(
+        DriveSpec(name, can_id, model, JointLimits(float(lo), float(hi), float(vm), float(tm)))
+        for name, can_id, lo, hi, vm, tm in zip(robot_model.joint_names, rig.drive_ids,
+                                                robot_model.q_lower, robot_model.q_upper,
+                                                robot_model.v_max, robot_model.tau_max))
+    bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
+                    reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
+                    damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c)
+    return DriveBusConfig(bus=bus, drives=drives)
+
+
+SAMPLE_EVERY = 10       # control cycles between block poses and 3D transforms (100 Hz at 1 kHz)
+
+
+class Rig:
+    """Drives + F/T sensor + clock, and the block as far as the rig can handle it."""
+
+    kind = "abstract"
+    sensor_thread = True      # the F/T client reads datagrams in its own thread (live rigs)
+
+    def __init__(self, bus: DriveBus, ft: NetFT, clock, joint_names):
+        self.bus, self.ft, self.clock = bus, ft, clock
+        self.joint_names = tuple(joint_names)
+        self.recorder = None
+        self.scene = None                 # lab.sim.replay3d.Scene while a recording is attached
+        self._ft_count = 0
+        self._cycles = 0
+
+    # -- recording -------------------------------------------------------------------------
+    def attach(self, recorder, scene=None) -> None:
+        """Route frames, states, references, F/T samples and events to ``recorder`` (or None),
+        and the 3D scene's transforms to ``scene`` (a :class:`lab.sim.replay3d.Scene`)."""
+        self.recorder, self.scene = recorder, scene
+        self.bus.recorder = recorder
+        self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
+
+    def event(self, kind: str, message: str, level: str = "info") -> None:
+        if self.recorder is not None:
+            self.recorder.log_event(kind, message, self.clock.now_ns(), level=level)
+
+    # -- motion ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Configure the drives (read-only), start the F/T stream and tare it."""
+        self.bus.configure()
+        self.ft.start(reader=self.sensor_thread)
+        self._sensor_streaming()
+        self.ft.bias()
+        self._sensor_biased()
+
+    def _sensor_streaming(self) -> None:
+        self._after_cycle()                      # let the first samples arrive
+
+    def _sensor_biased(self) -> None:
+        pass
+
+    def arm(self) -> None:
+        """Enter motor mode (once: the arm stays armed and held between motions)."""
+        if self.bus.state is not BusState.ARMED:
+            self.bus.arm()
+            self.event("arm", "drives armed")
+
+    @property
+    def armed(self) -> bool:
+        return self.bus.state is BusState.ARMED
+
+    def read(self):
+        """Latest joint positions and velocities (a read cycle unless the drives are armed)."""
+        if self.bus.state is BusState.ARMED:
+            st = self.bus.last_states
+            return (np.array([s.position for s in st]), np.array([s.velocity for s in st]))
+        r = self.bus.read_states()
+        return r.q, r.v
+
+    def cycle(self, cmd: DriveCommand):
+        """One control period: send the commands, collect the replies (q, q̇, τ)."""
+        sample = self.recorder is not None and self._cycles % SAMPLE_EVERY == 0
+        pose = self.block_pose() if sample else None          # at t, with the q sent back
+        # the bus checks the arrays (a NaN faults it to the safe state, nothing is sent)
+        r = self.bus.cycle_arrays(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff)
+        self._cycles += 1
+        if sample:
+            self._log_block(r.t_ns, pose)
+            if self.scene is not None:
+                self.scene.log_state(r.t_ns, r.q, pose)      # stamped as /joint_states
+        self._after_cycle()
+        return r.q, r.v, r.tau
+
+    def _log_block(self, t_ns: int, pose) -> None:
+        pass
+
+    def _after_cycle(self) -> None:
+        self.clock.wait_next()
+
+    def wrench(self) -> np.ndarray:
+        s = self.ft.latest()
+        return np.zeros(6) if s is None else np.asarray(s.wrench, float)
+
+    def disarm(self) -> None:
+        if self.armed:
+            self.bus.disarm()
+            self.event("disarm", "drives disarmed")
+
+    def estop(self, reason: str) -> None:
+        self.bus.estop(reason)
+
+    def close(self) -> None:
+        for closer in (self.ft.stop, self.bus.close):
+            try:
+                closer()
+            except Exception:            # closing must not mask the error that brought us here
+                pass
+
+    # -- the procedure's questions and the block ---------------------------------------------
+    def confirm(self, question: str, ask: Callable[[str], str]) -> bool:
+        """May the next motion go ahead?  (The operator's answer on the arm.)"""
+        raise NotImplementedError
+
+    def perturb(self, randomization, rng: np.random.Generator, mu_s: float, mass: float):
+        """Apply a repetition's seeded variation (``lab.protocol.config.Randomization``) and
+        return the :class:`lab.protocol.config.Perturbation` it ran with, or None where nothing
+        can be varied."""
+        return None
+
+    def rest_check(self, rest_speed: float, rest_time: float) -> Callable[[], bool] | None:
+        """A predicate true once the block is at rest (for :func:`lab.control.tracking.track`), or
+        None where the rig cannot see the block (the plan's horizon is then the end)."""
+        return None
+
+    def place_block(self, centre, yaw, ask: Callable[[str], str]) -> None:
+        raise NotImplementedError
+
+    def remove_block(self, ask: Callable[[str], str]) -> None:
+        raise NotImplementedError
+
+    def block_pose(self) -> np.ndarray | None:
+        """(x, y, θ) of the block as far as the rig knows it now, None if it is not placed."""
+        raise NotImplementedError
+
+    def block_final_pose(self, ask: Callable[[str], str]) -> np.ndarray:
+        raise NotImplementedError
+
+
+class SimRig(Rig):
+    """pybullet world behind emulated devices, stepped in lock-step with a simulated clock."""
+
+    kind = "sim"
+    sensor_thread = False     # lock-step: each sample is received in the loop's thread
+
+    def __init__(self, robot_cfg: RobotConfig, robot_model: RobotModel, block, rig: RigConfig,
+                 sim, rate_hz: float, seed: int = 0, gui: bool = False):
+        from drivers.ati_emulator import AtiEmulator
+        from drivers.emulators import EmulatedRig
+        from drivers.loopback_bus import loopback_pair
+        from lab.sim.world import World
+
+        self.sim = sim
+        self.world = World(robot_cfg, block, physics_dt=1.0 / sim.physics_rate_hz,
+                           control_dt=1.0 / rate_hz, tool_friction=sim.tool_friction,
+                           solver_iterations=sim.solver_iterations, block_model=sim.block_model,
+                           gui=gui, tau_max=robot_model.tau_max)
+        clock = SimClock(rate_hz)
+        channel = f"sim-{uuid.uuid4().hex}"
+        cfg = bus_config(robot_model, rig, rate_hz, channel, "loopback")
+        host_end, drive_end = self._link = loopback_pair(channel)   # in-process, no copies
+        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
+        bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
+        sigma = sim.randomization.force_noise
+        noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
+        self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
+        ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
+        super().__init__(bus, ft, clock, robot_model.joint_names)
+
+    def _tool_wrench(self) -> np.ndarray:
+        """What the sensor on the tool feels: the contact force (normal) on the tool."""
+        wrench = np.zeros(6)
+        wrench[:3] = self.world.contact_force_on_tool()
+        return wrench
+
+    def _sensor_streaming(self) -> None:
+        self.ati.wait_streaming()
+
+    def _sensor_biased(self) -> None:
+        from drivers.ati_netft import CMD_SET_BIAS
+        self.ati.wait_for_command(CMD_SET_BIAS, 1)
+
+    def _after_cycle(self) -> None:
+        # lock-step F/T: one sample per period, waited for by count (no clock, no sleep)
+        self._ft_count += self.ati.emit(1)
+        if not self.ft.wait_for_samples(self._ft_count, timeout=2.0):
+            raise RuntimeError("the emulated F/T sensor stopped answering")
+
+    def _log_block(self, t_ns: int, pose) -> None:
+        x, y, yaw = pose
+        self.recorder.log("/block/pose", {"timestamp": stamp(t_ns), "x": float(x),
+                                          "y": float(y), "yaw": float(yaw)}, t_ns)
+
+    def confirm(self, question: str, ask=None) -> bool:
+        return True                       # nobody to ask: the simulated procedure runs through
+
+    def perturb(self, randomization, rng, mu_s, mass):
+        p = randomization.sample(rng, self.sim.block_mu(mu_s), mass)
+        self.world.set_block_properties(mu=p.mu_s, mass=p.mass)
+        return p
+
+    def rest_check(self, rest_speed, rest_time):
+        from lab.control.tracking import settled
+        return settled(self.world.block_speed, rest_speed, rest_time, 1e9 / self.clock.period_ns)
+
+    def place_block(self, centre, yaw, ask=None) -> None:
+        self.world.place_block(centre, yaw)
+        self.event("block_placed", f"block at ({centre[0]:.4f}, {centre[1]:.4f}) m, "
+                                   f"yaw {yaw:.4f} rad")
+
+    def remove_block(self, ask=None) -> None:
+        self.world.remove_block()
+
+    def block_pose(self) -> np.ndarray | None:
+        return self.world.block_pose()          # ground truth (off the table when removed)
+
+    def block_final_pose(self, ask=None) -> np.ndarray:
+        """Ground truth (the runner has waited until the block is at rest)."""
+        return self.world.block_pose()
+
+    def close(self) -> None:
+        super().close()
+        for closer in (self.ati.close, self.emulated.close, *(end.shutdown for end in self._link),
+                       self.world.close):
+            try:
+                closer()
+            except Exception:
+                pass
+
+
+class HardwareRig(Rig):
+    """SocketCAN drives, the Net F/T on the network, the operator for the block."""
+
+    kind = "hardware"
+
+    def __init__(self, robot_model: RobotModel, rig: RigConfig, rate_hz: float):
+        cfg = bus_config(robot_model, rig, rate_hz, rig.can_channel, rig.can_interface)
+        clock = RealTimeClock(rate_hz)
+        bus = DriveBus(cfg, time_ns=clock.now_ns)
+        ft = NetFT(rig.ft_address, calibration=FTCalibration(rig.ft_counts_per_force,
+                                                              rig.ft_counts_per_torque),
+                   time_ns=clock.now_ns)
+        super().__init__(bus, ft, clock, robot_model.joint_names)
+        self.ft_max_age_s = rig.ft_max_age_s
+        self._placed: np.ndarray | None = None
+
+    def cycle(self, cmd: DriveCommand):
+        out = super().cycle(cmd)
+        age = self.ft.age_s()  # a silent sensor must stop the arm, not feed it stale forces
+        if age is not None and age > self.ft_max_age_s:
+            self.bus.trip(StaleSensorFault(f"newest F/T sample is {age:.3f} s old "
+                                           f"(rig.ft_max_age_s {self.ft_max_age_s:g} s)"))
+        return out
+
+    def confirm(self, question: str, ask) -> bool:
+        return ask(question + " [y/N] ").strip().lower() in ("y", "yes")
+
+    def place_block(self, centre, yaw, ask) -> None:
+        ask(f"Place the block against the tool: centre ({centre[0]:.3f}, {centre[1]:.3f}) m, "
+            f"yaw {yaw:.3f} rad. Press Enter when it is in place")
+        self._placed = np.array([centre[0], centre[1], yaw], float)
+
+    def remove_block(self, ask) -> None:
+        ask("Remove the block from the table (time-scaling runs are without it). Press Enter")
+        self._placed = None
+
+    def block_pose(self) -> np.ndarray | None:
+        """Where the block was placed (no sensor sees it move)."""
+        return self._placed
+
+    def block_final_pose(self, ask) -> np.ndarray:
+        while True:
+            text = ask("Measured final block centre 'x y' in {I} [m]: ")
+            try:
+                x, y = (float(v) for v in text.replace(",", " ").split())
+                return np.array([x, y, np.nan])
+            except ValueError:
+                print(f"  '{text}': type two numbers, e.g. 0.01 -1.22")
+
+
+def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
+    """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated)."""
+    rate_hz = proto.controller.rate_hz
+    if proto.rig.kind == "sim":
+        from lab.sim.objects.block import BlockSpec
+        return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
+                      rate_hz, seed=proto.seed, gui=gui)
+    return HardwareRig(robot_model, proto.rig, rate_hz)
