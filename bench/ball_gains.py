@@ -8,7 +8,7 @@ import numpy as np
 from dataclasses import replace
 from lab.protocol import protocol as P
 from lab.sim import sim as S
-from planners.problem import PlanningProblem
+from planners.planning import PlanningProblem
 for name in ("ball_30", "ball"):
     proto = P.load(f"protocols/{name}.yaml")
     pb = PlanningProblem(proto.robot, proto.task, proto.solver)

@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def stage_functions(name: str) -> dict:
-    """The stage functions planners.solve.Planner compiles for a protocol (no compile here)."""
+    """The stage functions planners.backends.nlp.Planner compiles for a protocol (no compile here)."""
     proto = P.load(REPO / "protocols" / f"{name}.yaml")
     _, task = build_task(proto.robot, proto.task, str(proto.path))
     ocp = transcription(task, proto.task)

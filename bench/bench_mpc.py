@@ -44,7 +44,7 @@ from lab.mpc import mpc as lab_mpc                 # noqa: E402
 from lab.protocol import protocol as P             # noqa: E402
 from planners import mpc as M                      # noqa: E402
 from planners import plan as plan_file             # noqa: E402
-from planners.problem import PlanningProblem       # noqa: E402
+from planners.planning import PlanningProblem       # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -30,7 +30,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from lab.protocol import protocol as P             # noqa: E402
-from planners.problem import PlanningProblem      # noqa: E402
+from planners.backends.nlp import Planner                 # noqa: E402
+from planners.config import METHODS                     # noqa: E402
+from planners.planning import PlanningProblem      # noqa: E402
+from planners.problem import residuals_ok          # noqa: E402
+from planners.strategy.branch import branch_solve  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -92,15 +96,15 @@ def warm_resolves(problem: PlanningProblem, ref, repeats: int = 3) -> dict[str, 
     ``land_tolerance`` from the request.  Time = median of ``repeats`` runs.
     Rows: (usable, median s, iterations, miss m, objective, attempts).
     """
-    from planners import solve as S
+    from planners.strategy.homotopy import homotopy
     out: dict[str, list[tuple]] = {"branch NLP (warm attempt)": [], "relaxed MPCC, final ε": [],
                                    "plan(warm=…) end to end": []}
     x0 = problem.stages_from_plan(ref).ravel()
     lam = (ref.warm_start["lam_x"], ref.warm_start["lam_g"])
     lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
     strategies = {
-        "branch NLP (warm attempt)": lambda p: S.branch_solve(problem.planner, x0, p, lbx, ubx, *lam),
-        "relaxed MPCC, final ε": lambda p: S.homotopy(problem.planner, x0, p, lbx, ubx,
+        "branch NLP (warm attempt)": lambda p: branch_solve(problem.planner, x0, p, lbx, ubx, *lam),
+        "relaxed MPCC, final ε": lambda p: homotopy(problem.planner, x0, p, lbx, ubx,
                                                       problem.solver_cfg.schedule[-1:], *lam),
     }
     for shift in SHIFTS:
@@ -113,7 +117,7 @@ def warm_resolves(problem: PlanningProblem, ref, repeats: int = 3) -> dict[str, 
                 t0 = time.perf_counter()
                 r = run(p)
                 times.append(time.perf_counter() - t0)
-            ok = r.success and S.residuals_ok(problem._residuals(r.x, p, lbx, ubx), True)
+            ok = r.success and residuals_ok(problem._residuals(r.x, p, lbx, ubx), True)
             out[label].append((ok, med(times), r.iterations, problem._miss(r.x, p, values),
                                problem.ocp.objective(r.x, p), 1))
         times = []
@@ -148,24 +152,24 @@ def perturbations(task) -> list[tuple[str, dict]]:
 def method_runs(problem: PlanningProblem, ref, repeats: int = 1) -> dict[str, list[dict]]:
     """Each method's branch re-solve from ``ref`` on every perturbation, same start, same NLP.
     Success: solver success and every residual ≤ 1e-6; time: median of ``repeats``."""
-    from planners import solve as S
+
     x0 = problem.stages_from_plan(ref).ravel()
     lam = (ref.warm_start["lam_x"], ref.warm_start["lam_g"])
     lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
-    out: dict[str, list[dict]] = {m: [] for m in S.METHODS}
+    out: dict[str, list[dict]] = {m: [] for m in METHODS}
     for label, over in perturbations(problem.task):
         values = problem.task.parameter_values(**over)
         p = problem.task.params.vector(values)
-        for method in S.METHODS:
+        for method in METHODS:
             times = []
             for _ in range(repeats if method == "ipopt" else 1):
                 t0 = time.perf_counter()
-                r = S.branch_solve(problem.planner, x0, p, lbx, ubx, *lam, method=method)
+                r = branch_solve(problem.planner, x0, p, lbx, ubx, *lam, method=method)
                 times.append(time.perf_counter() - t0)
             res = problem._residuals(r.x, p, lbx, ubx)
             ev = sum(h.get("eval_s", 0.0) for h in r.history)
             out[method].append({
-                "case": label, "ok": r.success and S.residuals_ok(res, True), "time": med(times),
+                "case": label, "ok": r.success and residuals_ok(res, True), "time": med(times),
                 "it": r.iterations, "eval_s": ev, "solver_s": r.solve_time_s - ev,
                 "res": max(res["dynamics"], res["complementarity"], res["restitution"],
                            res["friction"], res["other"], res["bounds"], -res["min_gap"]),
@@ -235,7 +239,7 @@ def methods_bench(names, seeds: int, max_iter: int) -> None:
 
 def parse_settings(variant: str) -> dict:
     """"NAME=VALUE[,NAME=VALUE…]" as SolverSettings overrides (numbers where they parse)."""
-    from planners.solve import SolverSettings
+    from planners.backends.base import SolverSettings
     fields = {f.name for f in dataclasses.fields(SolverSettings)}
     out = {}
     for pair in variant.split(","):
@@ -260,14 +264,14 @@ def settings_cases(task) -> list[tuple[str, dict]]:
 
 def settings_runs(problem: PlanningProblem, ref, variants: list[dict], repeats: int
                   ) -> dict[str, list[dict]]:
-    """IPOPT's branch re-solve (S.branch_solve) from ``ref`` on every settings_cases() case with
+    """IPOPT's branch re-solve (branch_solve) from ``ref`` on every settings_cases() case with
     the problem's settings and with each of ``variants`` (overrides), same start, same NLP and
     compiled stage functions, alternating case by case; time = median of ``repeats`` runs."""
-    from planners import solve as S
+
     planners = {"defaults": problem.planner}
     for over in variants:
         label = ", ".join(f"{k}={v}" for k, v in over.items())
-        planners[label] = S.Planner(problem.ocp,
+        planners[label] = Planner(problem.ocp,
                                     dataclasses.replace(problem.planner.settings, **over))
     x0 = problem.stages_from_plan(ref).ravel()
     lam = (ref.warm_start["lam_x"], ref.warm_start["lam_g"])
@@ -279,12 +283,12 @@ def settings_runs(problem: PlanningProblem, ref, variants: list[dict], repeats: 
             times = []
             for _ in range(repeats):
                 t0 = time.perf_counter()
-                r = S.branch_solve(planner, x0, p, lbx, ubx, *lam)
+                r = branch_solve(planner, x0, p, lbx, ubx, *lam)
                 times.append(time.perf_counter() - t0)
             res = problem._residuals(r.x, p, lbx, ubx)
             ev = sum(h.get("eval_s", 0.0) for h in r.history)
             out[name].append({
-                "case": case, "ok": r.success and S.residuals_ok(res, True), "time": med(times),
+                "case": case, "ok": r.success and residuals_ok(res, True), "time": med(times),
                 "it": r.iterations, "rounds": [h["iterations"] for h in r.history],
                 "eval_s": ev, "solver_s": r.solve_time_s - ev,
                 "res": max(v for k, v in res.items() if k != "min_gap"),
@@ -428,7 +432,7 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=300,
                     help="--methods, --settings: iteration limit of each warm (branch) solve")
     ap.add_argument("--settings", nargs="+", metavar="NAME=VALUE[,NAME=VALUE]",
-                    help="IPOPT's warm branch re-solve (planners.solve.branch_solve) with the "
+                    help="IPOPT's warm branch re-solve (planners.strategy.branch.branch_solve) with the "
                          "default SolverSettings and with each given set of overrides (one "
                          "argument each, e.g. branch_constr_viol_tol=1e-9,"
                          "branch_jacobian_regularization=1e-8, the earlier defaults), side by "

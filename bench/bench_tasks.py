@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from lab.protocol import protocol as P             # noqa: E402
-from planners.problem import PlanningProblem      # noqa: E402
+from planners.planning import PlanningProblem      # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 #: protocol → what the thesis reports for that task

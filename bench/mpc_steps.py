@@ -39,7 +39,7 @@ def main(argv=None) -> int:
 
     from lab.planning import preflight
     from planners.plan import PlanError
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
     from planners.schema import ConfigError
 
     try:                      # what lab mpc checks: the protocol, and a solved plan that fits it

@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     from planners import modes
     from planners import mpc as M
     from planners import plan as plan_file
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
 
     proto = P.load(args.protocol)
     cfg = replace(proto.mpc, latency="fixed", fixed_latency_ms=0.0)

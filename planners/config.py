@@ -61,7 +61,7 @@ class SolverConfig:
         "ipopt", choices=METHODS,
         doc="NLP solver of the contact-mode (warm) re-solves: ipopt (IPOPT + MUMPS), or fatrop "
             "(structure-exploiting interior point on the same NLP and compiled stage functions; "
-            "experimental), or sqp (planners.sqp: SQP with HPIPM QPs on the declared OCP structure; "
+            "experimental), or sqp (planners.backends.sqp: SQP with HPIPM QPs on the declared OCP structure; "
             "experimental); see bench/RESULTS.md; cold starts always use IPOPT + homotopy")
     hessian: str = option("exact", choices=("exact", "limited-memory"))
     schedule: tuple[float, ...] = option(DEFAULT_SCHEDULE, lo=0.0, hi=10.0,

@@ -2,7 +2,7 @@
 
 A cold start from the interpolated guess costs a whole homotopy (hundreds of IPOPT iterations);
 a solved plan of the same structure for a nearby block, target or weight is a far better start
-— the contact-mode re-solve of planners.solve takes it from there.  "Nearby" is measured on
+— the contact-mode re-solve of planners.strategy takes it from there.  "Nearby" is measured on
 the NLP's run-time parameters, each difference relative to the requested value's magnitude.
 """
 from __future__ import annotations

@@ -192,7 +192,7 @@ class Task(Protocol):
     ``point_constraints``, ``interval_constraints``, ``terminal_constraints``, ``stage_cost``,
     ``terminal_cost`` and ``signals`` (name → SX scalar: every quantity reports need).
 
-    Declarations read by planners.solve / planners.problem / planners.plan:
+    Declarations read by planners.problem / planners.problem / planners.plan:
 
     - ``nr``: number of robot coordinates at the front of q (the rest are the object's);
     - ``joint_names`` (nr names), ``object_coordinates`` (nq − nr names);

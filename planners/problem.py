@@ -238,10 +238,3 @@ def failure_word(ipopt_status: str) -> str:
     if "maximum" in s or "exceeded" in s:
         return "max_iterations"
     return "failed"
-
-
-def __getattr__(name):          # TEMPORARY while lab/ moves (issue 23); removed before it closes
-    if name == "PlanningProblem":
-        from planners.planning import PlanningProblem
-        return PlanningProblem
-    raise AttributeError(name)

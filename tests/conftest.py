@@ -26,7 +26,7 @@ class ProtocolPlans:
         """(protocol, PlanningProblem) of protocols/<name>.yaml."""
         if name not in self._problems:
             from lab.protocol import protocol as P
-            from planners.problem import PlanningProblem
+            from planners.planning import PlanningProblem
 
             proto = P.load(REPO / "protocols" / f"{name}.yaml")
             self._problems[name] = (proto, PlanningProblem(proto.robot, proto.task, proto.solver,

@@ -185,7 +185,7 @@ def test_links_without_readable_collision_shapes_are_named(ur5, repo, tmp_path):
 # ------------------------------------------------------------------------------ slow: plan, sim
 @pytest.fixture(scope="module")
 def ur5_plan(ur5):
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
     problem = PlanningProblem(ur5.robot, ur5.task, ur5.solver, source=str(ur5.path))
     return problem, problem.plan(seed=0)
 

@@ -173,7 +173,7 @@ def test_table_friction_bounds_the_push_by_rolling_without_slip(planned):
     the same compiled library plans the protocol without it, and that plan (seed 0, the
     thesis's one strike) needs more.  solver.seed_offset s plans seed 0 from guess s."""
     import dataclasses
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
     s = planned["ball"]
     mu, m = s.proto.task.ball.table_friction, s.proto.task.ball.mass
     assert mu == 0.48                                  # μ_s −20 % of the sim's 0.6

@@ -9,11 +9,12 @@ def test_fatrop_detects_the_declared_stage_structure(protocol_plans):
     """CasADi's structure detection can silently mis-detect: from the Jacobian's sparsity it
     must find exactly the stages the transcription declares (x_k = [q, q̇], u_k = [τ, λ, F_f],
     the dynamics defect first in every stage's rows)."""
-    from planners import solve as S
+    from planners.backends.base import SolverSettings
+    from planners.backends.nlp import Planner
 
     _, problem = protocol_plans.problem("exp2")
     ocp, L = problem.ocp, problem.task.layout
-    planner = S.Planner(ocp, S.SolverSettings(max_iter=1))
+    planner = Planner(ocp, SolverSettings(max_iter=1))
     declared = ocp.stage_structure()
     assert declared["N"] == ocp.N - 1
     assert declared["nx"] == [L.nx] * ocp.N == [16] * 40

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from planners import plan as plan_file
+from planners.problem import residuals_ok
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
@@ -173,7 +174,7 @@ def test_layout_names_forces_and_extras():
 
 
 # ------------------------------------------------------------------ residual groups
-#: planners.solve.residuals of the cio-plan/1 code (names hard-wired in solve.py) for exp2's
+#: planners.problem.residuals of the cio-plan/1 code (names hard-wired in solve.py) for exp2's
 #: plan (V1_PLAN) and for that plan plus 0.01·N(0, 1) noise (seed 0), restitution on and off
 OLD_RESIDUALS = {
     "plan": {"dynamics": 4.999982164410888e-10, "complementarity": 1.0097392096326763e-07,
@@ -193,7 +194,8 @@ def exp2_nlp():
 
     from lab.protocol.protocol import load
     from planners.ocp import MultipleShooting
-    from planners.problem import PlanningProblem, build_robot
+    from planners.problem import build_robot
+    from planners.planning import PlanningProblem
     from planners.tasks import TASKS
     proto = load(ROOT / "protocols" / "exp2.yaml")
     robot = build_robot(proto.robot)
@@ -206,7 +208,7 @@ def exp2_nlp():
 
 
 def test_push_block_residual_groups_equal_the_old_hard_wired_ones(exp2_nlp):
-    from planners import solve as S
+    from planners.problem import residuals, residuals_ok
     task, ocp, plan, Z, _ = exp2_nlp
     L = task.layout
     np.testing.assert_array_equal(Z[:, L.slice("lam")][:, 0], plan.lam)
@@ -218,18 +220,18 @@ def test_push_block_residual_groups_equal_the_old_hard_wired_ones(exp2_nlp):
     for name, xx in xs.items():
         for on in (1.0, 0.0):                    # measured with the switch on either way
             p = task.params.vector({**values, "restitution": on})
-            res = S.residuals(ocp, xx, p, lb, ub)
+            res = residuals(ocp, xx, p, lb, ub)
             assert list(res) == list(OLD_RESIDUALS[name])        # same keys, same order
             for k, ref in OLD_RESIDUALS[name].items():
                 assert res[k] == pytest.approx(ref, rel=1e-12, abs=1e-300), (name, k)
-            assert S.residuals_ok(res, on > 0.5, task.staged_switch) is (name == "plan")
+            assert residuals_ok(res, on > 0.5, task.staged_switch) is (name == "plan")
 
 
 def test_to_plan_keeps_the_cio_plan_1_content(exp2_nlp):
     """The generic to_plan of the exp2 solution gives the arrays and outcome the old one did."""
     from types import SimpleNamespace
 
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
     task, ocp, plan, Z, proto = exp2_nlp
     values = task.parameter_values(**plan.task["parameters"])
     fake = SimpleNamespace(task=task, ocp=ocp, task_cfg=proto.task, robot_cfg=proto.robot,
@@ -244,12 +246,12 @@ def test_to_plan_keeps_the_cio_plan_1_content(exp2_nlp):
 
 
 def test_residuals_ok_requires_the_staged_group_only_when_on():
-    from planners import solve as S
+
     res = {"dynamics": 1e-9, "contact": 1e-9, "switch": 1e-3, "min_gap": -1e-9, "other": 0.0,
            "bounds": 0.0}
-    assert S.residuals_ok(res, False, "switch") and not S.residuals_ok(res, True, "switch")
-    assert not S.residuals_ok({**res, "switch": 0.0, "min_gap": -1e-5}, True, "switch")
-    assert not S.residuals_ok({**res, "switch": 0.0, "contact": float("nan")}, True, "switch")
+    assert residuals_ok(res, False, "switch") and not residuals_ok(res, True, "switch")
+    assert not residuals_ok({**res, "switch": 0.0, "min_gap": -1e-5}, True, "switch")
+    assert not residuals_ok({**res, "switch": 0.0, "contact": float("nan")}, True, "switch")
 
 
 # ------------------------------------------------------------------ tasks with their own robot

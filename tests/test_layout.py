@@ -141,7 +141,8 @@ def test_lab_is_packages_by_capability():
 
 
 def test_the_problem_knows_nothing_of_how_it_is_solved():
-    strategy = {m for m in MODULES if m.startswith(("planners.strategy", "planners.backends"))}
+    strategy = {m for m in MODULES if m.startswith(("planners.strategy", "planners.backends",
+                                                    "planners.planning"))}
     assert strategy, "the strategy and back-end modules moved: update this test"
     reach, todo = set(), ["planners.problem"]
     while todo:                                  # everything the problem module loads
@@ -161,6 +162,6 @@ def test_no_module_over_500_lines(top):
 
 def test_the_graph_sees_the_imports():
     """The check can fail: it finds imports at module level and inside functions."""
-    assert "planners.plan" in GRAPH["lab.plan_check"] or any(
-        "planners.plan" in GRAPH[m] for m in MODULES if m.endswith("plan_check"))
+    assert "planners.plan" in GRAPH["lab.planning.plan_check"]          # module level
+    assert "lab.sim.objects" in GRAPH["lab.planning.plan_check"]        # inside a function
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

@@ -10,7 +10,7 @@ import pytest
 
 from planners.mpc import MpcController, MpcSettings, Window, reaim, sample, shift
 from planners.plan import CONTACT_THRESHOLD
-from planners.solve import SolveResult
+from planners.backends.base import SolveResult
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -183,7 +183,7 @@ def test_a_short_window_reuses_the_plans_stage_functions(block):
     do not depend on N or T): the same compiled library, nothing differentiated again; a
     planner of another task cannot lend its stages."""
     from planners.ocp import MultipleShooting
-    from planners.solve import Planner
+    from planners.backends.nlp import Planner
     proto, problem, plan = block
     mpc = MpcController(problem, plan, MpcSettings(horizon_stages=5), solve_fn=FakeSolver())
     assert mpc.planner.ocp.N == 5 and mpc.planner.funcs is problem.planner.funcs

@@ -12,7 +12,7 @@ pytestmark = pytest.mark.slow
 def test_new_block_target_and_weights_reuse_the_compiled_library(solved_plans):
     """exp2 with another block (size, mass, μ_s, start, yaw), target, window, weights, horizon,
     tool radius and minimum tool height: same .so, no compile, and the plan is solved."""
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
 
     proto, problem, _ = solved_plans["exp2"]
     t = proto.task

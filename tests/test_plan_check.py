@@ -16,7 +16,7 @@ from lab import cli
 from lab.planning import plan_check
 from lab.protocol.protocol import load
 from planners import plan as plan_file
-from planners.problem import PlanningProblem
+from planners.planning import PlanningProblem
 
 
 @pytest.fixture(scope="module")

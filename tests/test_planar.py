@@ -13,7 +13,7 @@ import pytest
 from lab.protocol.protocol import load
 from lab.sim import planar_contact as pc
 from lab.sim import planar_sim as ps
-from planners.problem import PlanningProblem
+from planners.planning import PlanningProblem
 from planners.tasks.finger_ellipse import FingerEllipse, FingerEllipseConfig, finger_chain
 from planners.tasks.leg_kick import LegKick, LegKickConfig
 

@@ -62,7 +62,7 @@ def test_warm_resolve_with_new_target_does_not_rebuild(solved_plans):
 
 def test_unreachable_target_fails_explicitly(solved_plans):
     proto, _, _ = solved_plans["exp2"]
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
 
     task = dataclasses.replace(proto.task, displacement=5.0)
     solver = dataclasses.replace(proto.solver, restarts=1)
@@ -94,7 +94,7 @@ def test_contact_mode_resolve_matches_the_relaxed_mpcc_in_fewer_iterations(solve
     """exp2 with the target 3 cm further: the branch re-solve (default warm path) and the relaxed
     MPCC at the final ε, both from the same plan, reach the same optimum; the branch one has
     every product exactly zero and needs fewer iterations."""
-    from planners import solve as S
+    from planners.strategy.homotopy import homotopy
 
     proto, problem, plan = solved_plans["exp2"]
     target = np.asarray(plan.target) + np.array([0.0, -0.03])
@@ -108,7 +108,7 @@ def test_contact_mode_resolve_matches_the_relaxed_mpcc_in_fewer_iterations(solve
     values = problem.task.parameter_values(target_x=target[0], target_y=target[1])
     p = problem.task.params.vector(values)
     lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
-    mpcc = S.homotopy(problem.planner, problem.stages_from_plan(plan).ravel(), p, lbx, ubx,
+    mpcc = homotopy(problem.planner, problem.stages_from_plan(plan).ravel(), p, lbx, ubx,
                       proto.solver.schedule[-1:], plan.warm_start["lam_x"],
                       plan.warm_start["lam_g"])
     assert mpcc.success

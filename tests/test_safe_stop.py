@@ -244,8 +244,8 @@ def test_a_stop_signal_while_ipopt_runs_ends_the_planning(repo):
     solve (NonIpopt_Exception_Thrown): the planner then went on to its next guess, and `lab run`
     SIGTERMed while planning planned on and moved the arm through all its repetitions.  The
     solve now raises SolveInterrupted (a KeyboardInterrupt) and the planning ends there."""
-    from planners.problem import PlanningProblem
-    from planners.solve import SolveInterrupted
+    from planners.planning import PlanningProblem
+    from planners.backends.base import SolveInterrupted
     proto = P.load(repo / "protocols" / "exp2.yaml")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
     got = []

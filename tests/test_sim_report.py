@@ -26,7 +26,9 @@ def lab(*args):
 @pytest.mark.slow
 def test_sim_folder_and_its_report(tmp_path):
     out = tmp_path / "exp2-sim"
-    r = lab("sim", "protocols/exp2.yaml", "--plan", str(PLAN), "--out", str(out), "--json")
+    # a cio-plan/1 file predates the physics check (issue 22): tracked with --no-check
+    r = lab("sim", "protocols/exp2.yaml", "--plan", str(PLAN), "--no-check", "--out", str(out),
+            "--json")
     assert r.returncode == 0, r.stderr[-2000:]
     doc = json.loads(r.stdout)
     saved = json.loads((out / sim_report.SUMMARY).read_text())

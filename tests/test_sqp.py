@@ -1,13 +1,14 @@
-"""planners.sqp: the SQP with HPIPM QPs on the contact-mode branch NLP of exp2 (issue 9)."""
+"""planners.backends.sqp: the SQP with HPIPM QPs on the contact-mode branch NLP of exp2 (issue 9)."""
 import casadi as ca
 import numpy as np
 import pytest
+from planners.problem import residuals, residuals_ok
 
 
 @pytest.fixture(scope="module")
 def exp2(protocol_plans):
     """exp2, its seed-0 plan and an SQP on the same planner."""
-    from planners.sqp import SQP
+    from planners.backends.sqp import SQP
 
     _, problem, plan = protocol_plans.plan("exp2")
     assert plan.usable
@@ -16,7 +17,7 @@ def exp2(protocol_plans):
 
 def branch(problem, plan, **over):
     """The branch NLP at the plan's contact mode for parameters changed by ``over``: start,
-    multipliers and bounds exactly as planners.solve.branch_solve builds them."""
+    multipliers and bounds exactly as planners.strategy.branch.branch_solve builds them."""
     from planners import modes as M
     pl, ocp, task = problem.planner, problem.ocp, problem.task
     x0 = problem.stages_from_plan(plan).ravel()
@@ -100,7 +101,7 @@ def test_real_time_step_reduces_the_violation_of_a_perturbed_plan(exp2):
 def test_resolve_on_the_plans_branch_matches_ipopt(exp2):
     """Re-solving the plan's own branch NLP: residuals ≤ 1e-6 and the objective of IPOPT's
     branch solve within 1e-4 relative."""
-    from planners import solve as S
+    from planners.problem import residuals, residuals_ok
     problem, plan, sqp = exp2
     args, (lbx, ubx) = branch(problem, plan)
     r = sqp.solve(**args, max_iter=40)
@@ -108,7 +109,7 @@ def test_resolve_on_the_plans_branch_matches_ipopt(exp2):
                                 args["lam_x0"], args["lam_g0"], warm=True, lbg=args["lbg"],
                                 ubg=args["ubg"], start="branch")
     assert ref.success
-    assert S.residuals_ok(S.residuals(problem.ocp, r.x, args["p"], lbx, ubx))
+    assert residuals_ok(residuals(problem.ocp, r.x, args["p"], lbx, ubx))
     assert abs(r.objective - ref.objective) <= 1e-4 * abs(ref.objective)
 
 
@@ -118,7 +119,7 @@ def test_resolve_on_the_plans_branch_matches_ipopt(exp2):
                    "convexified Hessian); see bench/RESULTS.md")
 @pytest.mark.parametrize("change", ["target +3 cm", "target -3 cm", "mass +10 %"])
 def test_warm_resolve_meets_the_issue_9_bar(exp2, change):
-    from planners import solve as S
+
     problem, plan, sqp = exp2
     v = problem.task.parameter_values()
     over = {"target +3 cm": {"target_y": v["target_y"] + 0.03},
@@ -129,12 +130,12 @@ def test_warm_resolve_meets_the_issue_9_bar(exp2, change):
     ref = problem.planner.solve(args["x0"], args["p"], args["lbx"], args["ubx"], 0.0,
                                 args["lam_x0"], args["lam_g0"], warm=True, lbg=args["lbg"],
                                 ubg=args["ubg"], start="branch")
-    assert r.success and S.residuals_ok(S.residuals(problem.ocp, r.x, args["p"], lbx, ubx))
+    assert r.success and residuals_ok(residuals(problem.ocp, r.x, args["p"], lbx, ubx))
     assert abs(r.objective - ref.objective) <= 1e-4 * abs(ref.objective)
 
 
 def test_buffered_qp_repeats_the_plain_call(exp2):
-    """The QP goes through Function.buffer on numpy nonzeros (planners.sqp._Buffered): over
+    """The QP goes through Function.buffer on numpy nonzeros (planners.backends.sqp_eval.Buffered): over
     repeated calls (CasADi 3.8's hpipm adds into its outputs and returns zeros from a reused
     buffer) the step and multipliers equal CasADi's ordinary call with DM matrices."""
     problem, plan, sqp = exp2
@@ -180,7 +181,7 @@ def test_gauss_newton_blocks_are_the_lagrangian_hessian_without_constraints(exp2
     """hessian="gauss-newton" evaluates the cost's Hessian from SX functions; it equals the
     compiled Lagrangian Hessian with every constraint multiplier zero, and differs from the
     exact one with the plan's multipliers (the constraints' curvature is left out)."""
-    from planners.sqp import SQP
+    from planners.backends.sqp import SQP
     problem, plan, sqp = exp2
     gn = SQP(problem.planner, hessian="gauss-newton", qp="hpipm")
     args, _ = branch(problem, plan)

@@ -1,4 +1,4 @@
-"""Warm re-solve on the contact-mode branch (planners.solve.branch_solve) with the branch NLPs'
+"""Warm re-solve on the contact-mode branch (planners.strategy.branch.branch_solve) with the branch NLPs'
 own IPOPT settings (SolverSettings.branch_constr_viol_tol, branch_jacobian_regularization;
 issue 9) against the earlier ones (the cold solves' feasibility tolerance, IPOPT's default
 Jacobian regularisation): the same plan, to the residual bar."""
@@ -11,13 +11,15 @@ pytestmark = pytest.mark.slow                   # the session's exp2 plan is a c
 
 @pytest.mark.parametrize("change", ["target +2 cm", "size -2 cm"])
 def test_branch_resolve_with_its_own_settings_matches_the_earlier_ones(solved_plans, change):
-    from planners import solve as S
+    from planners.backends.nlp import Planner
+    from planners.problem import TOLERANCE, residuals, residuals_ok
+    from planners.strategy.branch import branch_solve
 
     _, problem, plan = solved_plans["exp2"]
     settings = problem.planner.settings
     assert settings.branch_constr_viol_tol > settings.constr_viol_tol
-    assert settings.branch_constr_viol_tol <= 0.1 * S.TOLERANCE     # a margin under the bar
-    earlier = S.Planner(problem.ocp, dataclasses.replace(
+    assert settings.branch_constr_viol_tol <= 0.1 * TOLERANCE     # a margin under the bar
+    earlier = Planner(problem.ocp, dataclasses.replace(
         settings, branch_constr_viol_tol=settings.constr_viol_tol,
         branch_jacobian_regularization=1e-8))
     v = problem.task.parameter_values()
@@ -28,11 +30,11 @@ def test_branch_resolve_with_its_own_settings_matches_the_earlier_ones(solved_pl
     lam = (plan.warm_start["lam_x"], plan.warm_start["lam_g"])
     lbx, ubx = (a.ravel() for a in problem.task.variable_bounds(problem.ocp.N))
 
-    new = S.branch_solve(problem.planner, x0, p, lbx, ubx, *lam)
-    old = S.branch_solve(earlier, x0, p, lbx, ubx, *lam)
+    new = branch_solve(problem.planner, x0, p, lbx, ubx, *lam)
+    old = branch_solve(earlier, x0, p, lbx, ubx, *lam)
     assert new.success and old.success, (new.return_status, old.return_status)
-    res = S.residuals(problem.ocp, new.x, p, lbx, ubx)
-    assert S.residuals_ok(res)
+    res = residuals(problem.ocp, new.x, p, lbx, ubx)
+    assert residuals_ok(res)
     # IPOPT stopped at its feasibility tolerance, every product exactly zero on the branch
     assert max(v for k, v in res.items() if k != "min_gap") <= settings.branch_constr_viol_tol
     assert res["min_gap"] >= -settings.branch_constr_viol_tol

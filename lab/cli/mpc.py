@@ -18,7 +18,7 @@ def cmd_mpc(args) -> int:
     from lab.mpc import mpc as lab_mpc
     from lab.planning import plan_cache, plan_check, preflight
     from lab.sim.objects import lab_task
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
 
     proto = preflight.protocol(args.protocol)
     entry = lab_task(proto.task.type, str(args.protocol))

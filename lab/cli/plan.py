@@ -18,7 +18,7 @@ def default_plan_path(name: str) -> Path:
 def cmd_plan(args) -> int:
     from lab.planning import plan_check, preflight
     from planners import plan as plan_file
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
 
     proto = preflight.protocol(args.protocol)
     warm = preflight.warm_plan(args.warm, proto) if args.warm else None

@@ -38,9 +38,11 @@ def cmd_sim(args) -> int:
                                             if hasattr(proto.task, "restitution") else "") + " …")
         bar = _Progress(len(proto.solver.schedule) * proto.solver.restarts, args.json)
         try:
+            # the ablation (§6.2) plans without the check: this simulation is its check, and
+            # the thesis's point is that such a plan does not reproduce
             plan = experiment.plan_protocol(proto, seed=args.seed,
                                             restitution=False if off else None, on_step=bar,
-                                            check=not args.no_check)
+                                            check=not (args.no_check or off))
         finally:
             bar.close()
         source = f"plan of {args.protocol}"

@@ -17,7 +17,7 @@ def plan_protocol(proto, *, seed: int = 0, restitution: bool | None = None,
                   on_step=None, check: bool = True) -> Plan:
     """Plan a protocol's experiment (``restitution`` overrides task.restitution), with the
     task's physics check inside planning (lab.planning.plan_check) unless ``check`` is False."""
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
 
     task = proto.task if restitution is None else replace(proto.task, restitution=restitution)
     problem = PlanningProblem(proto.robot, task, proto.solver, source=str(proto.path))
@@ -55,12 +55,14 @@ class Ablation:
 def ablation(proto, *, seed: int = 0, plans: dict[bool, Plan] | None = None,
              sim: SimConfig | None = None) -> Ablation:
     """Plan ``proto`` with restitution on and off and simulate both (a plan that is not solved
-    is reported with outcome None: it is never run)."""
+    is reported with outcome None: it is never run).  The plan without restitution is planned
+    without the physics check: simulating it is the experiment — the thesis's point is that it
+    does not reproduce (§6.2) — and its plan says it was not checked."""
     proto = proto if sim is None else replace(proto, sim=sim)
     plans = dict(plans or {})
     result = {}
     for on in (True, False):
-        plan = plans.get(on) or plan_protocol(proto, seed=seed, restitution=on)
+        plan = plans.get(on) or plan_protocol(proto, seed=seed, restitution=on, check=on)
         task = replace(proto.task, restitution=on)
         out = (simulate(plan, proto.robot, task, proto.controller, proto.sim, seed=seed,
                         source=f"{proto.name} plan, restitution {'on' if on else 'off'}")

@@ -32,7 +32,7 @@ from lab.system import stop_signals
 from planners import plan as plan_file
 from planners.objects.block import push_normal
 from planners.plan import Plan
-from planners.problem import PlanningProblem
+from planners.planning import PlanningProblem
 from planners.schema import ConfigError
 
 

@@ -124,7 +124,7 @@ def robot_model(robot_cfg):
 def planner(robot_cfg, task_cfg, solver_cfg, source: str = "<sweep>"):
     """This worker's PlanningProblem for the structure of (robot, task, solver), bound to
     ``task_cfg``'s run-time values: built on first use, a cheap view afterwards."""
-    from planners.problem import PlanningProblem
+    from planners.planning import PlanningProblem
 
     k = structure_key(robot_cfg, task_cfg, solver_cfg)
     base = _PROBLEMS.pop(k, None)

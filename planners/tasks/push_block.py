@@ -25,7 +25,7 @@ class PushBlock(ArmTask):
     #: the outcome: the block centre (x, y) at the last stage, against (target_x, target_y)
     #: within ± window on both axes (§6.2)
     goal = Goal(("block_x", "block_y"), ("target_x", "target_y"), "window")
-    #: plan residual → constraints it reports (planners.solve.residuals adds dynamics, min_gap,
+    #: plan residual → constraints it reports (planners.problem.residuals adds dynamics, min_gap,
     #: other, bounds): φλ (4.2), Newton's law (4.19), Coulomb friction (6.3)
     residual_groups = {"complementarity": ("gap_force",), "restitution": ("restitution",),
                        "friction": ("friction", "breakaway", "slide_direction")}
