@@ -1,22 +1,8 @@
 """ATI Net F/T force/torque sensor client: RDT over UDP (the wire format is
 drivers.rdt_protocol).
 
-
-Request (host -> sensor port 49152), 8 bytes ``>HHI``: header 0x1234, command,
-sample count (0 = infinite).  Commands: 0x0000 stop streaming, 0x0002 start
-high-speed real-time streaming, 0x0042 set software bias (the sensor subtracts
-its current reading from all following ones).
-
-Record (sensor -> host), 36 bytes ``>IIIiiiiii``: rdt_sequence, ft_sequence,
-status, Fx, Fy, Fz, Tx, Ty, Tz in counts; a datagram may hold several records.
-Counts are converted with the configured counts per force / torque (defaults
-1e6 counts/N and 1e6 counts/(N m), the Net F/T defaults; read the real values
-from the sensor's calibration page).  Both are positive, finite scales.
-
-Datagram size: nothing in the request bounds the records per datagram, so the
-bound is the IPv4 UDP payload limit rounded down to whole records
-(:data:`MAX_DATAGRAM_SIZE`, 1819 records = 65484 bytes).  The client reads one
-byte more than that, so a larger datagram is recognised instead of being parsed
+Datagrams: the wire format bounds them (drivers.rdt_protocol.MAX_DATAGRAM_SIZE).  The client
+reads one byte more than that, so a larger datagram is recognised instead of being parsed
 from a truncated part: it is dropped and counted in ``stats.oversize``.  A datagram
 whose length is not a positive whole number of records is dropped and counted in
 ``stats.malformed``.  The two counters never count the same datagram.
