@@ -12,7 +12,7 @@ import pytest
 from drivers.drive_bus import BusState
 from drivers.faults import InvalidCommandFault, NonFiniteCommandFault
 from drivers.joint_command import COMMAND_FIELDS, JointCommand
-from lab.clock import SimClock
+from lab.control.clock import SimClock
 from lab.controller import DriveCommand
 from lab.rig import Rig
 from test_drivers_bus import assert_only_safe_sequence, make  # noqa: F401
