@@ -13,8 +13,8 @@ from drivers.drive_bus import BusState
 from drivers.faults import InvalidCommandFault, NonFiniteCommandFault
 from drivers.joint_command import COMMAND_FIELDS, JointCommand
 from lab.control.clock import SimClock
-from lab.controller import DriveCommand
-from lab.rig import Rig
+from lab.control.controller import DriveCommand
+from lab.rig.rig import Rig
 from test_drivers_bus import assert_only_safe_sequence, make  # noqa: F401
 
 VALID = dict(position=0.5, velocity=-1.0, kp=50.0, kd=1.0, torque_ff=0.25)
