@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from lab import protocol as P
+from lab.protocol import protocol as P
 from planners import plan as plan_file
 from planners.plan import PlanError
 from planners.verify import verify
