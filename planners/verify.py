@@ -153,8 +153,8 @@ def _same_parameters(problem, plan: Plan, src: str, allowed: set[str]) -> dict[s
         values[name] = float(x)
         if name not in allowed and not _equal(x, expected[name]):
             raise PlanError(src, field, f"plan was solved with {x!r}, the problem has "
-                            f"{expected[name]!r} (a caller may allow it to differ, e.g. a warm "
-                            "start at another target)")
+                            f"{float(expected[name])!r} (a caller may allow it to differ, e.g. "
+                            "a warm start at another target)")
     target = tuple(values[n] for n in goal.target_params)
     if len(plan.target) != len(target) or not all(map(_equal, plan.target, target)):
         raise PlanError(src, "target", f"{_short([float(x) for x in plan.target])}, the plan's "

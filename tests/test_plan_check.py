@@ -126,13 +126,14 @@ def test_tracking_commands_refuse_a_plan_whose_check_failed(repo, capsys, tmp_pa
 
 
 def test_arm_commands_refuse_an_unchecked_plan(repo, capsys, tmp_path, monkeypatch):
-    """lab sim, lab mpc and lab sweep on an exp2 plan that fits the protocol but whose check
-    did not pass: exit 1 naming the check, before any world is built."""
-    from tests.test_validation import _good_plan_doc
+    """lab sim, lab mpc and lab sweep on an exp2 plan that is a solution of its problem (it
+    passes planners.verify: tests/data/exp2_v1.plan.json) but whose check did not pass: exit 1
+    naming the check, before any world is built."""
     monkeypatch.chdir(repo)
     import lab.sim.world
     monkeypatch.setattr(lab.sim.world, "World", lambda *a, **k: pytest.fail("a world was built"))
-    doc = _good_plan_doc()
+    doc = json.loads(plan_file.dumps(plan_file.load(repo / "tests" / "data" /
+                                                    "exp2_v1.plan.json")))
     doc["status"], doc["check"] = "not_reproduced", {"passed": False, "kind": "pybullet",
                                                     "error_m": 0.3}
     path = tmp_path / "exp2.plan.json"

@@ -156,8 +156,9 @@ def test_predict_statistics_and_resume(predict_sweep, client, exp3):
                   sweeps_dir=folder.parent, client=client, quiet=True)
     assert again.folder == folder and again.computed == 0
     # `lab run --predict` hands over its plan and cache key: the same sweep, the same folder
-    from lab.planning import plan_cache
-    plan = plan_cache.load(exp3.name, sweep.plan_key)
+    from lab.planning import plan_cache, plan_check
+    plan = plan_cache.load(exp3.name, sweep.plan_key,
+                           check=plan_check.gate(exp3, W.planned_task(exp3)))
     handed = W.prepare(exp3, SP.SweepSpec("predict", 8, seed=exp3.seed), plan=plan,
                        plan_key=sweep.plan_key)
     assert handed.hash == sweep.hash

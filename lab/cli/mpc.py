@@ -39,7 +39,7 @@ def cmd_mpc(args) -> int:
     _out_path(mcap, "mpc", "--mcap")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
     if args.plan:
-        plan = preflight.plan(args.plan, proto, problem.robot, args.no_check)
+        plan = preflight.plan(args.plan, proto, problem.robot, args.no_check, problem=problem)
     else:
         def new_plan():
             _eprint(f"planning {proto.name} (offline, CIO_1) …")
@@ -47,7 +47,8 @@ def cmd_mpc(args) -> int:
                                    robot_model=problem.robot)
 
         key = plan_cache.key(proto.robot, proto.task, proto.solver, args.seed)
-        plan, _ = plan_cache.solved(proto.name, key, new_plan)
+        plan, _ = plan_cache.solved(proto.name, key, new_plan,
+                                    check=plan_check.gate(proto, problem=problem))
         if not plan.usable:
             _eprint(f"error: the plan of {proto.name} is {plan.status!r}, not 'solved' "
                     f"({plan_check.describe(plan)})")

@@ -5,11 +5,16 @@ protocol's task: for a planar task its independent forward simulation (lab.sim.p
 arm task tracking in pybullet at the protocol's gains (lab.sim.sim.simulate, thesis §5.2) — the
 same code, seed and settings that `lab sim` runs, so a plan that passed here passes there.
 :func:`plan` is the one way every command plans (`lab plan`, `lab sim`, `lab mpc`, `lab run`,
-`lab sweep`); :func:`require_reproduced` is the one gate every command that tracks a plan
-passes it through.
+`lab sweep`); :func:`accept` is the one gate every plan a command did not solve itself passes
+before it is tracked, swept or warm-started from (`lab sim --plan`, `lab mpc --plan`,
+`lab sweep --plan`, `lab plan --warm`, a plan from the plan cache, a sweep grid's warm start):
+verified, not believed (issue 24); :func:`require_reproduced` is its last step for a plan to
+track.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
+from pathlib import Path
 from typing import Callable
 
 from planners.plan import Plan, PlanError
@@ -101,3 +106,84 @@ def require_reproduced(plan: Plan, source: str, no_check: bool = False) -> None:
         return
     raise PlanNotReproduced(source, "check", f"the plan is not tracked: {describe(plan)}; "
                             "re-plan it with `lab plan`, or pass --no-check to track it anyway")
+
+
+# ------------------------------------------------------------------------------ the gate
+#: parameters a warm start may have been solved with at other values than the problem's
+#: (planners.verify's ``allow``; names the task does not have are ignored).  `lab plan --warm`:
+#: none — it re-solves the protocol as written from an earlier plan of that protocol, so the
+#: plan's target, window, block, horizon, stages and robot are the protocol's (issue 24)
+WARM_PLAN = ()
+#: a sweep grid point's warm start, its neighbour's plan (lab.sweep.sweep_tasks.obtain_plan):
+#: the task fields a grid steps (lab.sweep.sweep_spec.TASK_FIELDS: the displacement is the
+#: target; μ_s, the mass and the block's size are NLP parameters)
+GRID_WARM = ("target", "mu_s", "mass", "length", "width", "height")
+
+
+def accept(plan: Plan | str | Path, proto, *, task_cfg=None, problem=None, model=None,
+           source: str | None = None, warm: bool = False, allow: Iterable[str] = (),
+           no_check: bool = False) -> Plan:
+    """The plan (a file: read size-limited, a key given twice refused) if ``proto`` may use it:
+
+    1. its stages are the protocol's and it converged (a warm start too: a plan that did not
+       is not one to start from);
+    2. it fits the robot (lab.sim.sim.check_plan: task type, joints, start, horizon, limits,
+       the object's start; a task without a robot section: its task type);
+    3. it is a solution of the protocol's problem (planners.verify: task, parameters, the
+       time grid, residuals recomputed from its arrays, the file's residuals, signals and
+       claims its own) — ``task_cfg`` is the task as planned (default the protocol's; `lab run`
+       and `lab sweep`: the calibrated task); ``problem``: the command's Problem or
+       PlanningProblem of that task if it has one (else a Problem is built: no solver, ~50 ms);
+    4. to be tracked (``warm`` False): its physics check passed (:func:`require_reproduced`,
+       exit 1, unless ``no_check``).  A warm start (``warm``) need not have one: the new plan
+       gets its own; ``allow``: the parameters it may have been solved with at other values
+       (:data:`WARM_PLAN`, :data:`GRID_WARM`).
+
+    A mismatch or a failed residual is a PlanError naming the field (exit 2)."""
+    from lab.sim.sim import check_plan, check_task_type
+    from planners import plan as plan_file
+    from planners.verify import verify
+
+    if not isinstance(plan, Plan):
+        source = source or str(plan)
+        plan = plan_file.load(plan)
+    src = source or "<plan>"
+    if task_cfg is None:
+        task_cfg = problem.task_cfg if problem is not None else proto.task
+    if plan.N != task_cfg.stages:
+        raise PlanError(src, "arrays.t", f"plan has {plan.N} stages, the protocol's "
+                        f"task.stages is {task_cfg.stages}")
+    if not plan.converged:
+        raise PlanError(src, "status", f"plan is {plan.status!r}, not 'solved': it must not be "
+                        + ("a warm start" if warm else "run"))
+    problem = problem if problem is not None else _problem(proto, task_cfg)
+    if proto.robot is None:                # a task with its own model
+        check_task_type(plan, task_cfg, src, required=True)
+    else:
+        check_plan(plan, proto.robot, task_cfg, src, model if model is not None
+                   else problem.robot)
+    names = set(problem.task.params.names) | {"target"}
+    verify(problem, plan, src, allow=[n for n in allow if n in names])
+    if not warm:
+        require_reproduced(plan, src, no_check)
+    return plan
+
+
+def gate(proto, task_cfg=None, *, problem=None, model=None) -> Callable[[Plan, str], Plan]:
+    """:func:`accept` of a plan to track, bound to ``proto`` and the task as planned: the plan
+    cache's ``check(plan, source)``.  The Problem is built on the first plan it meets (a cache
+    miss builds none)."""
+    built = [problem]
+
+    def check(plan: Plan, source: str) -> Plan:
+        if built[0] is None:
+            built[0] = _problem(proto, task_cfg if task_cfg is not None else proto.task)
+        return accept(plan, proto, task_cfg=task_cfg, problem=built[0], model=model,
+                      source=source)
+    return check
+
+
+def _problem(proto, task_cfg):
+    """The protocol's problem of ``task_cfg``: robot, task and transcription, no solver."""
+    from planners.problem import Problem
+    return Problem(proto.robot, task_cfg, proto.solver, source=str(proto.path))

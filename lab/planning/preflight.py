@@ -4,8 +4,9 @@
 solver runs.  lab.protocol.protocol checks the protocol on its own (schema and the rules between its
 sections); here are the checks that need another file or the robot model: the URDF with the
 protocol's joints and start configuration, the friction calibration against the task's
-ranges, and a plan against the protocol's robot, limits and horizon.  Every error is a
-ConfigError or PlanError naming the file and the field (exit 2).
+ranges, and a plan against the protocol (lab.planning.plan_check.accept: its robot, limits,
+horizon and problem).  Every error is a ConfigError or PlanError naming the file and the field
+(exit 2).
 """
 from __future__ import annotations
 
@@ -14,8 +15,7 @@ from pathlib import Path
 
 from calibration import friction
 from lab.protocol.protocol import Protocol, load as load_protocol
-from planners import plan as plan_file
-from planners.plan import Plan, PlanError
+from planners.plan import Plan
 
 
 def protocol(path: str | Path, rig_kind: str | None = None) -> Protocol:
@@ -52,43 +52,22 @@ def calibrated_task(proto: Protocol):
     return cal, friction.calibrated_task(proto.task, cal, str(path))
 
 
-def plan(path: str | Path, proto: Protocol, model=None, no_check: bool = False) -> Plan:
-    """A solved plan file that fits the protocol (see lab.sim.sim.check_plan) and passed its
-    physics check (lab.planning.plan_check; ``no_check``: the operator tracks it anyway)."""
-    from lab.planning.plan_check import require_reproduced
-    from lab.sim.sim import check_plan
-    p = plan_file.load(path)
-    if not p.converged:
-        raise PlanError(str(path), "status", f"plan is {p.status!r}, not 'solved': it must not "
-                        "be run")
-    if proto.robot is None:                # a task with its own model: same task and horizon
-        _same_task(p, proto, str(path))
-    else:
-        check_plan(p, proto.robot, proto.task, str(path), model)
-    require_reproduced(p, str(path), no_check)
-    return p
+def plan(path: str | Path, proto: Protocol, model=None, no_check: bool = False,
+         problem=None) -> Plan:
+    """A solved plan file the protocol may track: verified against the protocol's problem and
+    its physics check passed (``no_check``: the operator tracks it anyway) —
+    lab.planning.plan_check.accept, the one gate; ``problem``: the command's, if it has one."""
+    from lab.planning.plan_check import accept
+    return accept(path, proto, problem=problem, model=model, source=str(path),
+                  no_check=no_check)
 
 
-def _same_task(p: Plan, proto: Protocol, src: str) -> None:
-    from lab.sim.sim import check_task_type
-    check_task_type(p, proto.task, src, required=True)
-    if abs(p.horizon - proto.task.horizon * p.time_scale) > 1e-6 * max(1.0, proto.task.horizon):
-        raise PlanError(src, "arrays.t", f"plan lasts {p.horizon:g} s, the protocol's "
-                        f"task.horizon is {proto.task.horizon:g} s")
-
-
-def warm_plan(path: str | Path, proto: Protocol) -> Plan:
-    """A plan to warm-start the protocol's NLP from: same joints, same number of stages."""
-    p = plan_file.load(path)
-    if proto.robot is None:
-        _same_task(p, proto, str(path))
-    elif tuple(p.joint_names) != tuple(proto.robot.actuated_joints):
-        raise PlanError(str(path), "joint_names", f"plan is for joints {list(p.joint_names)}, "
-                        f"the protocol's robot has {list(proto.robot.actuated_joints)}")
-    if p.N != proto.task.stages:
-        raise PlanError(str(path), "arrays.t", f"plan has {p.N} stages, the protocol's "
-                        f"task.stages is {proto.task.stages}")
-    return p
+def warm_plan(path: str | Path, proto: Protocol, problem=None) -> Plan:
+    """A plan to warm-start the protocol's NLP from (`lab plan --warm`): one that passes the
+    same gate (lab.planning.plan_check.accept) but for the physics check, which the new plan
+    gets for itself; parameters it may differ in: plan_check.WARM_PLAN."""
+    from lab.planning.plan_check import WARM_PLAN, accept
+    return accept(path, proto, problem=problem, source=str(path), warm=True, allow=WARM_PLAN)
 
 
 def for_run(proto: Protocol):

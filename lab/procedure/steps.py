@@ -77,8 +77,7 @@ class Steps:
 
         plan, from_cache = plan_cache.solved(
             self.proto.name, key, new_plan, use_cache=cfg.cache,
-            check=lambda p, src: check_plan(p, self.proto.robot, self.task_cfg, src,
-                                            self.robot_model))
+            check=plan_check.gate(self.proto, self.task_cfg, model=self.robot_model))
         if from_cache:
             self.log(f"plan: cached {plan_cache.path(self.proto.name, key).name}")
         plan_file.save(plan, self.run_dir / "plan.plan.json")

@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from lab.planning import plan_cache
+from lab.planning import plan_cache, plan_check
 from lab.sweep import sweep_spec as SP
 from lab.sweep import sweep_tasks as T
 from lab.sweep.sweep_table import (BEST_PLAN, DEFINITION, RESULTS, SESSIONS, Session, Table,
@@ -84,10 +84,9 @@ def prepare(proto, spec: SP.SweepSpec, plan_path: str | None = None, plan=None,
             plan_key: str | None = None, no_check: bool = False) -> Sweep:
     """Check and fix the sweep (raises ConfigError / PlanError: exit 2, nothing created; a
     plan whose physics check did not pass: PlanNotReproduced, exit 1, unless ``no_check``).
-    Plans the sweep solves itself are always checked (lab.sweep.sweep_tasks.obtain_plan)."""
-    from lab.planning.plan_check import require_reproduced
-    from lab.sim.sim import check_plan
-
+    A fixed plan (a file, or the run's) passes the one gate (lab.planning.plan_check.accept)
+    against the task as planned; so does a cached one; plans the sweep solves itself are
+    always checked (lab.sweep.sweep_tasks.obtain_plan)."""
     task = planned_task(proto)
     spreads = SP.execute_spreads(proto)
     seed = plan_seed(proto)
@@ -95,16 +94,14 @@ def prepare(proto, spec: SP.SweepSpec, plan_path: str | None = None, plan=None,
     if plan_path is not None or plan is not None:
         if spec.mode != "predict":
             raise ConfigError("--plan", "plan", "a fixed plan is for --mode predict only")
-        if plan is None:
-            plan = plan_file.load(plan_path)
-        check_plan(plan, proto.robot, task, str(plan_path or "the run's plan"))
-        require_reproduced(plan, str(plan_path or "the run's plan"), no_check)
+        plan = plan_check.accept(plan if plan is not None else plan_path, proto, task_cfg=task,
+                                 source=str(plan_path or "the run's plan"), no_check=no_check)
         text = plan_file.dumps(plan)
         if plan_key is None:                      # a plan file: known by its content
             plan_key = "file-" + SP.definition_hash({"plan": text})
     else:
         plan_key = plan_cache.key(proto.robot, task, proto.solver, seed)
-        cached = plan_cache.load(proto.name, plan_key)
+        cached = plan_cache.load(proto.name, plan_key, check=plan_check.gate(proto, task))
         text = plan_file.dumps(cached) if cached is not None else None
     definition = {"protocol": proto.name, "sweep": spec.to_dict(), "plan_key": plan_key,
                   "plan_seed": seed, "task_as_planned": to_dict(task),
@@ -277,7 +274,8 @@ def _submit(client, sweep: Sweep, todo: list[int]):
             warm = plan_future(parent[p]) if parent[p] is not None else None
             text = sweep.plan_text if key_of(p) == sweep.plan_key else None
             if text is None:
-                cached = plan_cache.load(proto.name, key_of(p))
+                cached = plan_cache.load(proto.name, key_of(p),
+                                         check=plan_check.gate(proto, tasks[p]))
                 text = plan_file.dumps(cached) if cached is not None else None
             plans[p] = client.submit(T.obtain_plan, proto, tasks[p], sweep.plan_seed,
                                      key_of(p), text, None if text else warm,

@@ -148,22 +148,39 @@ def _where() -> str:
 def obtain_plan(proto, task_cfg, seed: int, key: str, cached_text: str | None = None,
                 warm=None, solver_cfg=None):
     """The plan of (protocol robot, ``task_cfg``, solver, seed[, warm start]): the text the
-    client found in its cache, this machine's cache, or solved here (and cached if usable)."""
+    client found in its cache (verified there), this machine's cache (verified here:
+    lab.planning.plan_check.gate), or solved here (and cached if usable) — from ``warm``, the
+    neighbour's plan, if it passes the gate as a warm start (plan_check.GRID_WARM), cold
+    otherwise."""
     if cached_text is not None:
         return plan_file.loads(cached_text, f"plan cache {key}")
-    plan = plan_cache.load(proto.name, key)
+    model = robot_model(proto.robot)
+    plan = plan_cache.load(proto.name, key, check=plan_check.gate(proto, task_cfg, model=model))
     if plan is not None:
         return plan
     solver_cfg = solver_cfg or proto.solver
     problem = planner(proto.robot, task_cfg, solver_cfg, str(proto.path))
-    usable_warm = warm if warm is not None and warm.usable else None
-    plan = plan_check.plan(problem, proto, seed=seed, task_cfg=task_cfg, warm=usable_warm,
-                           robot_model=robot_model(proto.robot))
+    plan = plan_check.plan(problem, proto, seed=seed, task_cfg=task_cfg,
+                           warm=_warm_start(proto, task_cfg, problem, warm),
+                           robot_model=model)
     plan.source["protocol_name"] = proto.name
     plan.source["cache_key"] = key
     if plan.usable:
         plan_file.save(plan, plan_cache.path(proto.name, key))
     return plan
+
+
+def _warm_start(proto, task_cfg, problem, warm):
+    """``warm`` if it is a usable plan that passes the gate as a warm start of ``problem``
+    (its grid fields may differ: plan_check.GRID_WARM), else None (a cold start)."""
+    if warm is None or not warm.usable:
+        return None
+    try:
+        return plan_check.accept(warm, proto, task_cfg=task_cfg, problem=problem,
+                                 source="the neighbour's plan", warm=True,
+                                 allow=plan_check.GRID_WARM)
+    except plan_file.PlanError:
+        return None
 
 
 def simulate_row(proto, task_cfg, plan, row: Row, perturbation: Perturbation) -> Row:
