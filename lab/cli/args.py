@@ -11,8 +11,10 @@ from pathlib import Path
 
 from planners.schema import ConfigError
 
-#: exit codes (README): 0 done; 1 not achieved; 2 bad input, nothing ran; 3 crashed (a bug:
-#: drives stopped, summary.json says crashed); 130 e-stop; 128 + N stopped by signal N
+#: exit codes (README): 0 done; 1 not achieved (also `lab run` stopped by a full disk); 2 bad
+#: input, nothing ran (also `lab report` / `lab recover` refusing a folder another process
+#: holds, or short of space); 3 crashed (a bug: drives stopped, summary.json says crashed);
+#: 130 e-stop; 128 + N stopped by signal N
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_CRASHED, EXIT_ESTOP = 1, 2, 3, 130
 
 

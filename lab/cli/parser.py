@@ -66,20 +66,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=sim.cmd_sim)
     r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
                        description="Reads only the MCAP files of each run folder; prints the "
-                                   "path of the HTML report. Exit 2: bad input.")
+                                   "path of the HTML report. Exit 2: bad input, a run folder "
+                                   "another process is writing (named; see --read-only), or "
+                                   "no space left for the report.")
     r.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/ "
                    "(or sweep folders data/sweeps/<UTC>-<protocol>-<mode>/, a `lab sim --out` "
                    "folder, or `lab mpc` recordings: *.mcap files or data/runs/mpc/)")
     r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/, or "
                                                 "report-<UTC>/ next to the first of several)")
+    r.add_argument("--read-only", action="store_true", help="change nothing in the run folders "
+                   "(no recovery; the report goes to --out or a new temporary folder); also "
+                   "while `lab run` is writing one")
     r.set_defaults(func=report.cmd_report)
     c = sub.add_parser("recover", help="make the MCAP files of a crashed run readable by any "
                                        "MCAP tool (`lab report` does this by itself)",
                        description="Rewrites each truncated *.mcap of RUN_DIR as a complete, "
                                    "indexed MCAP with every record up to the last complete "
                                    "chunk; the original is kept as *.mcap.orig. Complete files "
-                                   "are left alone. Exit 2: bad input.")
+                                   "are left alone. Exit 2: bad input, a folder another "
+                                   "process is writing (named; see --read-only), or not "
+                                   "enough free space (nothing changed).")
     c.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/")
+    c.add_argument("--read-only", action="store_true", help="change nothing: say what would "
+                   "be recovered (also while `lab run` is writing the folder)")
     c.set_defaults(func=recover.cmd_recover)
 
     m = sub.add_parser("mpc", help="NMPC (Algorithm 5.1) in closed loop with the pybullet "
@@ -139,6 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")
     u.add_argument("--no-check", action="store_true", help="track a plan whose physics "
                    "check failed or was skipped (and plan without the check)")
+    u.add_argument("--runs-dir", metavar="DIR", help="where the run folder goes (default "
+                   "$LAB_RUNS_DIR, else data/runs)")
     u.set_defaults(func=run.cmd_run)
     return ap
 

@@ -1,8 +1,10 @@
 """`lab run`: carry out a protocol's procedure on a rig (§6.1–6.2); its exit code says how the
-run ended (e-stop, fault, abort, crash)."""
+run ended (e-stop, fault, abort, a full disk, crash)."""
 from __future__ import annotations
 
+import os
 import sys
+from pathlib import Path
 
 from lab.cli.args import EXIT_CRASHED, EXIT_ESTOP, EXIT_FAILED, _eprint
 from planners.schema import ConfigError
@@ -14,7 +16,7 @@ def cmd_run(args) -> int:
 
     from drivers.faults import DriveFault, EmergencyStop
     from lab.planning import preflight
-    from lab.procedure.runner import Runner
+    from lab.procedure.runner import RUNS_DIR_ENV, Runner
     from lab.procedure.summary import RunAborted
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
@@ -26,8 +28,16 @@ def cmd_run(args) -> int:
     if args.predict < 0:
         raise ConfigError("lab run", "--predict", f"{args.predict}: expected a whole number ≥ 0 "
                           "(0: use a matching predict sweep if one exists)")
+    runs_dir = _runs_dir(args.runs_dir, "--runs-dir") if args.runs_dir else (
+        _runs_dir(os.environ[RUNS_DIR_ENV], RUNS_DIR_ENV) if os.environ.get(RUNS_DIR_ENV)
+        else None)
     runner = Runner(proto, gui=args.gui, quiet=args.quiet,  # ... and robot, calibration: no folder yet
-                    predict=args.predict, no_check=args.no_check)
+                    predict=args.predict, no_check=args.no_check, runs_dir=runs_dir)
+    try:
+        runner.claim()                        # the run's own folder, locked; summary reserved
+    except RunAborted as exc:                 # no space even for that
+        _eprint(f"stopped: {exc}")
+        return EXIT_FAILED
     _eprint(f"run {proto.name} on the {proto.rig.kind} rig -> {runner.run_dir}")
     try:
         summary = runner.run()
@@ -48,3 +58,12 @@ def cmd_run(args) -> int:
     if summary.report:
         print(f"report: {summary.report}")
     return 0
+
+
+def _runs_dir(text: str, flag: str) -> Path:
+    path = Path(text)
+    if path.exists() and not path.is_dir() or any(p.exists() and not p.is_dir()
+                                                  for p in path.parents):
+        raise ConfigError("lab run", flag, f"{text}: expected a folder (run folders are "
+                          "created in it)")
+    return path

@@ -29,6 +29,14 @@ messages up to the last complete chunk read back with :func:`read_messages`
 (:mod:`lab.logs.recording`, a stream reader that stops cleanly at the truncation).  Protocol,
 calibration and plan go in as metadata (``add_metadata``) or attachments
 (``add_attachment``).
+
+A write that fails (a full disk: ``ENOSPC``) raises its OSError once, where it happened; the
+recorder then keeps it in :attr:`Recorder.error`, closes its file as it is (truncated at the
+last complete chunk: :mod:`lab.logs.recovery` makes it whole once there is space) and drops
+every later message without raising (counted in ``messages_dropped``), so that the safe
+sequence of the drives, which logs its frames, is never interrupted by the full disk.
+:meth:`Recorder.check` raises the error again for whoever must stop on it (the runner asks
+every control cycle).
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ import os
 import struct
 import threading
 import time
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, BinaryIO, Callable, Mapping, Sequence
@@ -45,101 +54,8 @@ from typing import Any, BinaryIO, Callable, Mapping, Sequence
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
+from lab.logs.schemas import SCHEMAS, TOPICS
 from lab.system.stop_signals import held
-
-_TIME = {"type": "object", "title": "time",
-         "properties": {"sec": {"type": "integer", "minimum": 0},
-                        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
-
-SCHEMAS: dict[str, dict[str, Any]] = {
-    "foxglove.JointStates": {
-        "title": "foxglove.JointStates", "description": "The state of a set of joints",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "joints": {"type": "array", "items": {
-                "title": "foxglove.JointState", "type": "object",
-                "properties": {"name": {"type": "string"},
-                               "position": {"type": "number"},
-                               "velocity": {"type": "number"},
-                               "effort": {"type": "number"}}}}}},
-    "lab.JointReference": {
-        "title": "lab.JointReference",
-        "description": "Per-joint MIT references after clamping: tau = kp (position - q) + "
-                       "kd (velocity - v) + effort (thesis eq. 4.13)",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "joints": {"type": "array", "items": {
-                "type": "object",
-                "properties": {"name": {"type": "string"}, "position": {"type": "number"},
-                               "velocity": {"type": "number"}, "kp": {"type": "number"},
-                               "kd": {"type": "number"}, "effort": {"type": "number"}}}}}},
-    "lab.CanFrame": {
-        "title": "lab.CanFrame", "type": "object",
-        "properties": {"timestamp": _TIME, "direction": {"type": "string", "enum": ["tx", "rx"]},
-                       "id": {"type": "integer"}, "dlc": {"type": "integer"},
-                       "data": {"type": "string", "description": "hex"}}},
-    "lab.Wrench": {
-        "title": "lab.Wrench", "type": "object",
-        "description": "Force [N] and torque [N m] in the sensor frame",
-        "properties": {
-            "timestamp": _TIME, "frame_id": {"type": "string"},
-            "force": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
-            "torque": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
-            "rdt_sequence": {"type": "integer"}, "ft_sequence": {"type": "integer"},
-            "status": {"type": "integer"}}},
-    "lab.DriveStatus": {
-        "title": "lab.DriveStatus", "type": "object",
-        "description": "Temperature [°C] and error code of each drive (8-byte MIT replies), "
-                       "logged when they change",
-        "properties": {"timestamp": _TIME, "drives": {"type": "array", "items": {
-            "type": "object", "properties": {"name": {"type": "string"},
-                                             "temperature_c": {"type": ["number", "null"]},
-                                             "error_code": {"type": ["integer", "null"]}}}}}},
-    "lab.BlockPose": {
-        "title": "lab.BlockPose", "type": "object",
-        "description": "Block footprint centre x, y [m] and yaw [rad] in {I} (simulation ground truth)",
-        "properties": {"timestamp": _TIME, "x": {"type": "number"}, "y": {"type": "number"},
-                       "yaw": {"type": "number"}}},
-    "lab.Outcome": {
-        "title": "lab.Outcome", "type": "object",
-        "description": "Result of one repetition: final block centre against the plan [m], "
-                       "contact force and tracking (lab.report.metrics); of a time-scaling rung: "
-                       "its tracking error",
-        "properties": {"final_position": {"type": "array", "items": {"type": "number"}},
-                       "planned_final_position": {"type": "array", "items": {"type": "number"}},
-                       "target": {"type": "array", "items": {"type": "number"}},
-                       "window": {"type": "number"}, "error_m": {"type": "number"},
-                       "within_target": {"type": "boolean"},
-                       "peak_force_N": {"type": "number"},
-                       "impulse_measured_Ns": {"type": "number"},
-                       "max_tracking_error_rad": {"type": "number"},
-                       "max_tracking_error_per_joint_rad": {"type": "array",
-                                                            "items": {"type": "number"}},
-                       "ok": {"type": "boolean"}}},
-    "foxglove.Log": {
-        "title": "foxglove.Log", "type": "object",
-        "description": "A log message (plus lab fields kind, drive)",
-        "properties": {
-            "timestamp": _TIME,
-            "level": {"type": "integer", "description": "1 DEBUG 2 INFO 3 WARNING 4 ERROR 5 FATAL"},
-            "message": {"type": "string"}, "name": {"type": "string"},
-            "file": {"type": "string"}, "line": {"type": "integer", "minimum": 0},
-            "kind": {"type": "string"}, "drive": {"type": ["string", "null"]}}},
-}
-
-TOPICS: dict[str, str] = {
-    "/can/tx": "lab.CanFrame",
-    "/can/rx": "lab.CanFrame",
-    "/joint_states": "foxglove.JointStates",
-    "/controller/reference": "lab.JointReference",
-    "/ft/wrench": "lab.Wrench",
-    "/events": "foxglove.Log",
-    "/drives/status": "lab.DriveStatus",
-    "/block/pose": "lab.BlockPose",
-    "/outcome": "lab.Outcome",
-}
 
 _LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
@@ -238,13 +154,15 @@ class Recorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._time_ns = time_ns
-        self._fh: BinaryIO = open(self.path, "wb")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE, "": CompressionType.NONE}[compression]
+        self.error: OSError | None = None      # the failed write (see the module doc)
+        self.messages_dropped = 0              # messages given after it
+        self._closed = False
+        self._fh: BinaryIO = open(self.path, "wb")
         # The writer's own chunking is disabled in favour of ours (it finalises a
         # chunk only when full but never flushes the file object).
         self._w = Writer(self._fh, chunk_size=1 << 62, compression=comp)
-        self._w.start(profile=profile, library="cio-lab recorder")
         self._sink = _MessageSink(self._w)
         self._names: dict[tuple, list[str]] = {}
         self.chunk_size = int(chunk_size)
@@ -262,7 +180,8 @@ class Recorder:
         self.messages_written = 0      # added to the writer
         self.messages_flushed = 0      # in complete chunks on disk
         self.chunks_written = 0
-        self._closed = False
+        with self._io():
+            self._w.start(profile=profile, library="cio-lab recorder")
         self.add_metadata("recording", {
             "wall_start_utc": datetime.now(timezone.utc).isoformat(),
             "clock_start_ns": str(self._time_ns()),
@@ -290,6 +209,9 @@ class Recorder:
         ``get_schema`` of a protobuf message (used when the topic's channel is new)."""
         with held(), self._lock:
             if self._closed:
+                if self.error is not None:
+                    self.messages_dropped += 1
+                    return
                 self._check_open()
             ch = self._channels.get(topic)
             if ch is None:
@@ -388,18 +310,20 @@ class Recorder:
         if bad:
             raise TypeError(f"metadata {name!r}: keys and values must be str, got {bad}")
         with held(), self._lock:
-            self._check_open()
-            self._w.add_metadata(name, dict(data))
-            self._fh.flush()
+            if self._check_open():
+                with self._io():
+                    self._w.add_metadata(name, dict(data))
+                    self._fh.flush()
 
     def add_attachment(self, name: str, media_type: str, data: bytes,
                        t_ns: int | None = None) -> None:
         t = self._time_ns() if t_ns is None else int(t_ns)
         with held(), self._lock:
-            self._check_open()
-            self._w.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type,
-                                   data=bytes(data))
-            self._fh.flush()
+            if self._check_open():
+                with self._io():
+                    self._w.add_attachment(create_time=t, log_time=t, name=name,
+                                           media_type=media_type, data=bytes(data))
+                    self._fh.flush()
 
     # ------------------------------------------------------------ lifecycle
     def flush(self) -> None:
@@ -414,12 +338,19 @@ class Recorder:
             if self._closed:
                 return
             self._flush_locked()
-            self._w.finish()
-            self._fh.flush()
-            if self.fsync:
-                os.fsync(self._fh.fileno())
-            self._fh.close()
+            with self._io():
+                self._w.finish()
+                self._fh.flush()
+                if self.fsync:
+                    os.fsync(self._fh.fileno())
+                self._fh.close()
             self._closed = True
+
+    def check(self) -> None:
+        """Raise the failed write's error again (an OSError naming this file), if one failed."""
+        if self.error is not None:
+            e = self.error
+            raise OSError(e.errno, e.strerror or str(e), str(self.path))
 
     def __enter__(self) -> "Recorder":
         return self
@@ -428,9 +359,29 @@ class Recorder:
         self.close()
 
     # ------------------------------------------------------------ internals
-    def _check_open(self) -> None:
+    def _check_open(self) -> bool:
+        """True if the file takes writes; False if a write failed (they are dropped)."""
         if self._closed:
+            if self.error is not None:
+                return False
             raise ValueError(f"recorder {self.path} is closed")
+        return True
+
+    @contextmanager
+    def _io(self):
+        """Writes to the file: a failure is kept, the file closed as it is, the error raised."""
+        try:
+            yield
+        except OSError as exc:
+            if self.error is None:
+                self.error = exc if exc.filename else OSError(exc.errno, exc.strerror,
+                                                               str(self.path))
+            self._closed = True
+            try:
+                self._fh.close()            # flushes what it can, closes the descriptor anyway
+            except OSError:
+                pass
+            raise self.error from None
 
     def _register_channel(self, topic: str, schema_name: str | None) -> int:
         if schema_name is None or schema_name not in self._schema_defs:
@@ -457,11 +408,12 @@ class Recorder:
 
     def _flush_locked(self) -> None:
         if self._pending_msgs:
-            self._w.flush()  # finalise the chunk, write it out, flush the file object
+            with self._io():
+                self._w.flush()  # finalise the chunk, write it out, flush the file object
+                if self.fsync:
+                    os.fsync(self._fh.fileno())
             self.chunks_written += 1
             self.messages_flushed += self._pending_msgs
-            if self.fsync:
-                os.fsync(self._fh.fileno())
         self._pending_msgs = 0
         self._pending_bytes = 0
 

@@ -9,9 +9,22 @@ attachments -- keeps the original beside it as ``<name>.orig`` and swaps the new
 in with one atomic rename.  The new file carries a ``recovery`` metadata record (the
 original's name and size, what was kept), so a reader can still tell that the run was
 cut short.  Complete files are left alone, so recovering twice is a no-op.
+
+Only the folder's owner rewrites (issue 24): recovery takes the folder's lock
+(:mod:`lab.logs.ownership`) and raises :class:`~lab.logs.ownership.FolderBusy` naming the
+owner when `lab run` (or another recovery) holds it — a file still being written is not a
+crashed one.  Before rewriting anything it checks that the folder's disk has room for every
+rewrite (:data:`REWRITE_FACTOR` × the file + 1 MiB each) and raises :class:`NoSpace` if not;
+an ENOSPC during a rewrite removes the partial new file and leaves the original untouched
+(also :class:`NoSpace`).  A folder recovered while its writer was still writing (before the
+lock existed) holds the truncated copy as ``<name>`` and the writer's complete file as
+``<name>.orig``: :func:`best_file` points readers at the complete one, and recovery puts it
+back under its name (status ``restored``).  :func:`plan_run` says what recovery would do,
+changing nothing.
 """
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 from dataclasses import dataclass
@@ -22,18 +35,30 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
-from planners.atomic import atomic_path
+from lab.logs import ownership
 from lab.logs.recording import MCAP_MAGIC, _iter_records
+from lab.system import disk
+from planners.atomic import atomic_path
+
+#: a rewrite needs this many times the original's size free (+ 1 MiB): the new index, chunks
+#: compressed anew
+REWRITE_FACTOR = 1.1
 
 
 class RecoveryError(ValueError):
     """A file that cannot be recovered (not an MCAP file)."""
 
 
+class NoSpace(OSError):
+    """Not enough free space to rewrite the files (nothing was changed)."""
+
+
 @dataclass(frozen=True)
 class Recovery:
     path: str
-    status: str               # "complete" (left alone), "recovered" or "not_mcap"
+    status: str               # "complete" (left alone), "recovered", "restored" (the complete
+    #                           original put back), "not_mcap"; plan_run: "would_recover",
+    #                           "would_restore"
     original: str = ""        # where the truncated original was kept
     error: str = ""           # why a file could not be recovered
     messages: int = 0         # messages in the recovered file
@@ -55,32 +80,119 @@ def is_complete(path: str | os.PathLike) -> bool:
         return False
 
 
+def _messages(path: Path) -> int:
+    with open(path, "rb") as fh:
+        stats = make_reader(fh).get_summary().statistics
+    return stats.message_count if stats is not None else 0
+
+
+def _recovered_from(path: Path) -> bool:
+    """True if ``path`` (complete) is a recovery's rewrite (its ``recovery`` metadata)."""
+    try:
+        with open(path, "rb") as fh:
+            return any(m.name == "recovery" for m in make_reader(fh).iter_metadata())
+    except Exception:  # noqa: BLE001 - unreadable: not one of ours
+        return False
+
+
+def complete_original(path: str | os.PathLike) -> Path | None:
+    """The writer's complete file kept as ``<name>.orig[.N]`` beside a recovered ``path``
+    that has fewer messages (the recovery ran while the writer still wrote), else None."""
+    path = Path(path)
+    origs = sorted(path.parent.glob(path.name + ".orig*"))
+    if not origs or not is_complete(path) or not _recovered_from(path):
+        return None
+    best = [(_messages(o), o) for o in origs if is_complete(o)]
+    if not best:
+        return None
+    n, orig = max(best)
+    return orig if n > _messages(path) else None
+
+
+def best_file(path: str | os.PathLike) -> Path:
+    """The file to read for ``path``: itself, or its complete original (:func:`complete_original`)."""
+    return complete_original(path) or Path(path)
+
+
 def recover_file(path: str | os.PathLike) -> Recovery:
-    """Rewrite a truncated MCAP as a complete one (see module doc)."""
+    """Rewrite a truncated MCAP as a complete one (see module doc), holding its folder's lock.
+    Raises FolderBusy (another process holds it) or :class:`NoSpace`."""
     src = Path(path)
-    if is_complete(src):
-        return Recovery(str(src), "complete")
-    kept = _aside(src)
-    counts = {"messages": 0, "attachments": 0, "metadata": 0}
-    with atomic_path(src) as tmp:
-        with open(tmp, "xb") as out:
-            _copy(src, out, counts)
-        if not is_complete(tmp):
-            raise RecoveryError(f"{src}: the rewritten file does not read back")
-        _keep(src, kept)          # the original stays, under its new name, before the swap
-    return Recovery(str(src), "recovered", str(kept), **counts)
+    with ownership.acquire(src.parent, command="lab recover"):
+        orig = complete_original(src)
+        if orig is not None:
+            os.replace(orig, src)        # the complete file back under its name, atomically
+            return Recovery(str(src), "restored", str(orig), messages=_messages(src))
+        if is_complete(src):
+            return Recovery(str(src), "complete")
+        _check_space([src])
+        kept = _aside(src)
+        counts = {"messages": 0, "attachments": 0, "metadata": 0}
+        try:
+            with atomic_path(src) as tmp:
+                with open(tmp, "xb") as out:
+                    _copy(src, out, counts)
+                if not is_complete(tmp):
+                    raise RecoveryError(f"{src}: the rewritten file does not read back")
+                _keep(src, kept)      # the original stays, under its new name, before the swap
+        except OSError as exc:
+            if kept.exists():         # the swap did not happen: no second name left behind
+                kept.unlink()
+            full = disk.no_space(exc)
+            if full is None:
+                raise
+            raise NoSpace(full.errno, f"{src}: {disk.describe(full)} while rewriting it "
+                          f"({disk.size(disk.free_bytes(src.parent))} free); the original "
+                          "is untouched") from None
+        return Recovery(str(src), "recovered", str(kept), **counts)
+
+
+def _check_space(paths: list[Path]) -> None:
+    if not paths:
+        return
+    need = sum(int(REWRITE_FACTOR * p.stat().st_size) + (1 << 20) for p in paths)
+    free = disk.free_bytes(paths[0].parent)
+    if free < need:
+        raise NoSpace(errno.ENOSPC, f"{paths[0].parent}: not enough free space to recover "
+                      f"{len(paths)} file(s): {disk.size(free)} free, the rewrite needs up to "
+                      f"{disk.size(need)}; nothing was changed")
+
+
+def plan_run(run_dir: str | os.PathLike) -> list[Recovery]:
+    """What :func:`recover_run` would do, changing nothing (statuses ``would_recover``,
+    ``would_restore``, ``complete``, ``not_mcap``; ``messages``: those readable now)."""
+    out = []
+    for p in sorted(Path(run_dir).glob("*.mcap")):
+        orig = complete_original(p)
+        if orig is not None:
+            out.append(Recovery(str(p), "would_restore", str(orig), messages=_messages(orig)))
+        elif is_complete(p):
+            out.append(Recovery(str(p), "complete"))
+        else:
+            try:
+                n = sum(isinstance(r, Message) for r in _iter_records(p, {}))
+            except ValueError as exc:
+                out.append(Recovery(str(p), "not_mcap", error=str(exc)))
+                continue
+            out.append(Recovery(str(p), "would_recover", messages=n))
+    return out
 
 
 def recover_run(run_dir: str | os.PathLike) -> list[Recovery]:
     """:func:`recover_file` on every ``*.mcap`` of a run folder (the files `lab report`
-    reads); a file that is no MCAP at all is listed as ``not_mcap`` and left alone."""
-    out = []
-    for p in sorted(Path(run_dir).glob("*.mcap")):
-        try:
-            out.append(recover_file(p))
-        except RecoveryError as exc:
-            out.append(Recovery(str(p), "not_mcap", error=str(exc)))
-    return out
+    reads), holding the folder's lock throughout; a file that is no MCAP at all is listed as
+    ``not_mcap`` and left alone.  The space for every rewrite is checked first."""
+    run_dir = Path(run_dir)
+    with ownership.acquire(run_dir, command="lab recover"):
+        todo = [Path(r.path) for r in plan_run(run_dir) if r.status == "would_recover"]
+        _check_space(todo)
+        out = []
+        for p in sorted(run_dir.glob("*.mcap")):
+            try:
+                out.append(recover_file(p))
+            except RecoveryError as exc:
+                out.append(Recovery(str(p), "not_mcap", error=str(exc)))
+        return out
 
 
 def _copy(src: Path, out, counts: dict) -> None:

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planners.objects.block import push_normal
 from planners.robot import RobotModel
 
 
@@ -66,3 +67,14 @@ def min_jerk_duration(q_from, q_to, v_limit: np.ndarray, fraction: float = 0.1,
     """Duration whose peak joint speed (1.875 Δq / T) is ``fraction`` of the speed limits."""
     d = np.abs(np.asarray(q_to, float) - np.asarray(q_from, float))
     return float(max(minimum, np.max(1.875 * d / (fraction * np.asarray(v_limit, float)))))
+
+
+def placement_target(robot_cfg, task_cfg, placement) -> np.ndarray:
+    """The tool position in {I} for placing the block: at the block's start face, the tool's
+    radius plus ``placement.gap`` away from it, ``placement.contact_height`` above the table."""
+    b = task_cfg.block
+    n = push_normal(b.yaw)
+    face = np.r_[b.start, 0.0] - 0.5 * b.size[0] * n
+    tool = face - (robot_cfg.tool_radius + placement.gap) * n
+    tool[2] = placement.contact_height
+    return tool

@@ -21,7 +21,7 @@ from lab.control.controller import DriveCommand
 from lab.control.tracking import track
 from lab.logs.recorder import Recorder, run_file_name
 from lab.planning import plan_cache, plan_check, preflight
-from lab.procedure.motion import min_jerk, min_jerk_duration, solve_ik
+from lab.procedure.motion import min_jerk, min_jerk_duration, placement_target, solve_ik
 from lab.procedure.summary import Repetition, RunAborted
 from lab.protocol.steps import Placement
 from lab.report import metrics
@@ -206,18 +206,24 @@ class Steps:
         def __exit__(self, exc_type, exc, tb):
             rig = self.runner.rig
             with stop_signals.held(deliver=exc is None):
-                if exc is not None and not isinstance(exc, (DriveFault, RunAborted)):
-                    try:             # a crash: the safe sequence now, while this file records it
-                        rig.estop(f"{type(exc).__name__}: {exc}")
-                    except Exception:  # noqa: BLE001 - the original exception is what matters
-                        pass
-                if exc is not None:
-                    kind = ("estop" if isinstance(exc, (EmergencyStop, KeyboardInterrupt))
-                            else "fault")
-                    self.rec.log_event(kind, f"{type(exc).__name__}: {exc}", rig.clock.now_ns(),
-                                       level="error")
-                rig.attach(None)
-                self.rec.close()
+                try:
+                    if exc is not None and not isinstance(exc, (DriveFault, RunAborted)):
+                        try:         # a crash: the safe sequence now, while this file records it
+                            rig.estop(f"{type(exc).__name__}: {exc}")
+                        except Exception:  # noqa: BLE001 - the original exception matters
+                            pass
+                    if exc is not None:
+                        kind = ("estop" if isinstance(exc, (EmergencyStop, KeyboardInterrupt))
+                                else "fault")
+                        self.rec.log_event(kind, f"{type(exc).__name__}: {exc}",
+                                           rig.clock.now_ns(), level="error")
+                finally:                     # (a full disk: the recorder drops what follows)
+                    rig.attach(None)
+                    try:
+                        self.rec.close()
+                    except OSError:
+                        if exc is None:      # else the error that ended the recording counts
+                            raise
             return False
 
     def _recording(self, step: str, repetition: int | None, k: float = 1.0,
@@ -235,9 +241,17 @@ class Steps:
                             np.clip(tau_ff, -self.robot_model.tau_max, self.robot_model.tau_max))
 
     def _cycle(self, cmd: DriveCommand, step: str, i: int):
+        self._each_cycle(step, i)
+        return self.rig.cycle(cmd)
+
+    def _each_cycle(self, step: str, i: int) -> None:
+        """Before each control cycle: stop if the recording failed (a full disk, met in the
+        F/T reader's thread or swallowed on the way), then the test hook."""
+        rec = self.rig.recorder
+        if rec is not None and rec.error is not None:
+            rec.check()
         if self.on_cycle is not None:
             self.on_cycle(self, step, i)
-        return self.rig.cycle(cmd)
 
     def _hold(self, q, seconds: float, step: str = "hold"):
         n = int(round(seconds * self.rate_hz))
@@ -270,10 +284,7 @@ class Steps:
     def _place(self, placement: Placement, perturbation=None) -> None:
         """IK to the block's start face, place the block against the tool, return to start."""
         b = self.task_cfg.block
-        n = push_normal(b.yaw)
-        face = np.r_[b.start, 0.0] - 0.5 * b.size[0] * n
-        tool = face - (self.proto.robot.tool_radius + placement.gap) * n
-        tool[2] = placement.contact_height
+        tool = placement_target(self.proto.robot, self.task_cfg, placement)
         q_start = np.asarray(self.proto.robot.q_start)
         ik = solve_ik(self.robot_model, tool, q_start)
         self._confirm(f"Move the tool to the block's start face {np.round(tool, 3).tolist()} m?")
@@ -292,8 +303,7 @@ class Steps:
         rec.log_event("trajectory_start", f"k = {plan.time_scale:g}", self.rig.clock.now_ns())
         out = track(self.rig, plan, self.proto.controller, self.robot_model.tau_max,
                     push_normal(self.task_cfg.block.yaw), extra_s=0.5, until=until,
-                    timeout_s=timeout_s,
-                    on_cycle=(lambda i: self.on_cycle(self, step, i)) if self.on_cycle else None)
+                    timeout_s=timeout_s, on_cycle=lambda i: self._each_cycle(step, i))
         rec.log_event("trajectory_end", f"{plan.horizon:g} s plan", self.rig.clock.now_ns())
         return out
 

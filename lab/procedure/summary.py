@@ -1,15 +1,37 @@
 """What a `lab run` says of itself: ``summary.json`` (:class:`RunSummary`), one execute
-repetition's outcome in it (:class:`Repetition`) and the stop on purpose (:class:`RunAborted`)."""
+repetition's outcome in it (:class:`Repetition`) and the stops on purpose (:class:`RunAborted`,
+:class:`DiskFull`).
+
+summary.json is reserved at the start of a run, so that the last word fits on a full disk:
+every write pads the document with spaces (valid JSON whitespace) to at least
+:data:`RESERVE_BYTES`, so the file always holds that many bytes of real, allocated blocks (the
+padding is written, not a hole).  A write goes to a temporary file renamed over the old one
+(readers see the old or the new document, never a part); when that write finds no space left
+(ENOSPC), the document is written in place into the reserved bytes instead — the full one if it
+fits, else a short one (:meth:`RunSummary.short`: the outcome, the safe state, the repetitions
+if they fit) — overwriting blocks the file already has, which needs no free space.
+"""
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from lab.system import disk
+
+#: summary.json is never smaller than this (its reserve for a full disk)
+RESERVE_BYTES = 64 * 1024
 
 
 class RunAborted(RuntimeError):
     """The procedure stopped on purpose (failed plan, tracking limit, operator said no)."""
+
+
+class DiskFull(RunAborted):
+    """Not enough free space for the next step, or none left (ENOSPC) during one: a safe
+    stop (status ``disk_full``)."""
 
 
 @dataclass
@@ -43,9 +65,59 @@ class RunSummary:
     step_times_s: dict = field(default_factory=dict)
     status: str = "running"
     message: str = ""
+    safe_state: str = ""           # what the drives were left in when the run ended
     report: str = ""
     traceback: str = ""            # when status is "crashed"
 
+    def document(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def short(self, level: int = 0) -> dict:
+        """The last word on a full disk: outcome and safe state, with the repetitions and the
+        time-scaling rungs (``level`` 0), their count only (1), or the outcome alone (2)."""
+        doc = {k: getattr(self, k) for k in ("run_dir", "protocol", "rig", "status", "message",
+                                             "safe_state")}
+        doc["short"] = ("the disk was full: this is the short summary; every repetition's "
+                        "outcome is also in its MCAP file (/outcome)")
+        if level == 0:
+            doc.update(repetitions=self.repetitions, time_scaling=self.time_scaling,
+                       plan={k: self.plan[k] for k in ("status", "cache_key") if k in self.plan},
+                       step_times_s=self.step_times_s, report=self.report)
+        elif level == 1:
+            doc.update(repetitions_count=len(self.repetitions),
+                       time_scaling_count=len(self.time_scaling))
+        return doc
+
     def write(self, path: Path) -> None:
+        """Write summary.json (see the module doc: padded, atomic; in place on a full disk)."""
         from planners.atomic import write_atomic
-        write_atomic(path, json.dumps(dataclasses.asdict(self), indent=1, default=float))
+        data = _padded(self.document(), RESERVE_BYTES)
+        try:
+            write_atomic(path, data)
+        except OSError as exc:
+            if disk.no_space(exc) is None:
+                raise
+            self._write_in_place(Path(path), exc)
+
+    def _write_in_place(self, path: Path, exc: OSError) -> None:
+        try:
+            fd = os.open(path, os.O_WRONLY)
+        except OSError:
+            raise exc from None                  # nothing reserved: nowhere to write
+        try:
+            room = os.fstat(fd).st_size
+            for doc in (self.document(), self.short(0), self.short(1), self.short(2)):
+                data = _padded(doc, room)
+                if len(data) <= room:
+                    os.pwrite(fd, data, 0)
+                    os.fsync(fd)
+                    return
+            raise exc
+        finally:
+            os.close(fd)
+
+
+def _padded(doc: dict, size: int) -> bytes:
+    """``doc`` as JSON, padded with spaces and a newline to ``size`` bytes if it is shorter."""
+    raw = json.dumps(doc, indent=1, default=float).encode()
+    return raw + b" " * max(0, size - len(raw) - 1) + b"\n"

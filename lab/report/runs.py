@@ -5,7 +5,9 @@ come from each file's attachments (``plan.json``, ``protocol.yaml``, ``calibrati
 step, repetition and time-scaling factor from its ``run`` metadata record (or, failing that,
 from the file name).  No plan or summary file on disk is consulted.  Truncated files (a killed
 run) are read up to their last complete chunk; a repetition without ``/outcome`` gets no final
-error.
+error.  A file recovered while its writer was still writing (a folder of before issue 24) is
+read from the writer's complete original beside it (``<name>.orig``,
+:func:`lab.logs.recovery.best_file`), not from the truncated copy.
 
 Time axis: seconds from the ``trajectory_start`` event on ``/events`` (the plan's t = 0); a
 file without that event falls back to its first ``/controller/reference`` message (noted).
@@ -21,6 +23,7 @@ import numpy as np
 import yaml
 
 from lab.logs.recorder import read_recording
+from lab.logs.recovery import best_file
 from planners import plan as plan_file
 from planners.plan import Plan, PlanError
 
@@ -158,15 +161,18 @@ def _joint_matrix(msgs, names: tuple[str, ...], key: str, t0: int) -> tuple[np.n
     return t, out
 
 
-def read_run_file(path: str | Path, run: str = "") -> RunFile:
-    """Decode one run MCAP (complete or truncated).  Raises :class:`ReportError` if the file
-    is not an MCAP at all."""
+def read_run_file(path: str | Path, run: str = "", source: str | Path | None = None) -> RunFile:
+    """Decode one run MCAP (complete or truncated), from ``source`` if given (the complete
+    original of ``path``).  Raises :class:`ReportError` if the file is not an MCAP at all."""
     path = Path(path)
     try:
-        rc = read_recording(path)
+        rc = read_recording(source or path)
     except (OSError, ValueError) as exc:
         raise ReportError(f"{path}: cannot read: {exc}") from None
     notes: list[str] = []
+    if source is not None and Path(source) != path:
+        notes.append(f"read from {Path(source).name}: the complete file, recovered while it "
+                     "was still being written")
     meta = rc.metadata.get("run", {})
     step = meta.get("step") or _step_from_name(path.stem)
     rep = _to_int(meta.get("repetition"))
@@ -257,7 +263,7 @@ def load_run(run_dir: str | Path) -> Run:
     files, skipped = [], []
     for p in paths:
         try:
-            f = read_run_file(p, run_dir.name)
+            f = read_run_file(p, run_dir.name, best_file(p))
         except ReportError as exc:
             skipped.append((p.name, str(exc).split(": ", 1)[-1]))
             continue
