@@ -10,7 +10,6 @@
 import errno
 import json
 import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -47,12 +46,38 @@ def _lab(*args, timeout=600):
                           capture_output=True, text=True, timeout=timeout)
 
 
-def _start_run(protocol: Path, runs: Path, env_var: bool = False) -> subprocess.Popen:
-    """`lab run` into ``runs`` (by --runs-dir, or by $LAB_RUNS_DIR)."""
+#: `lab run` (its main()) that holds still at one control cycle of the execute step until the
+#: file $ADV_GATE exists — between two cycles, where no wall-clock timeout of the simulated
+#: F/T sensor is running (a SIGSTOP could land inside one and fail the sensor's 2 s wait)
+PAUSING_RUN = textwrap.dedent("""
+    import os, sys, time
+    from pathlib import Path
+    from lab import cli
+    from lab.procedure import steps
+    gate = Path(os.environ["ADV_GATE"])
+    each = steps.Steps._each_cycle
+    def pausing(self, step, i):
+        if step == "execute" and i == 300 and not gate.with_suffix(".passed").exists():
+            gate.with_suffix(".paused").touch()
+            while not gate.exists():
+                time.sleep(0.01)
+            gate.with_suffix(".passed").touch()
+        each(self, step, i)
+    steps.Steps._each_cycle = pausing
+    sys.exit(cli.main(sys.argv[1:]))
+""")
+
+
+def _start_run(protocol: Path, runs: Path, env_var: bool = False,
+               gate: Path | None = None) -> subprocess.Popen:
+    """`lab run` into ``runs`` (by --runs-dir, or by $LAB_RUNS_DIR); with ``gate``, one that
+    holds still during execute until ``gate`` exists (:data:`PAUSING_RUN`)."""
     where = [] if env_var else ["--runs-dir", str(runs)]
-    env = {**os.environ, "LAB_RUNS_DIR": str(runs)} if env_var else None
-    return subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(protocol), "--quiet",
-                             *where], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    env = {**os.environ, **({"LAB_RUNS_DIR": str(runs)} if env_var else {}),
+           **({"ADV_GATE": str(gate)} if gate else {})}
+    lab = ["-c", PAUSING_RUN] if gate else ["-m", "lab.cli"]
+    return subprocess.Popen([sys.executable, *lab, "run", str(protocol), "--quiet", *where],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
 
 
@@ -104,10 +129,10 @@ def reference(tmp_path_factory):
 @pytest.mark.slow
 def test_a_run_in_progress_survives_report_and_recover_of_its_folder(tmp_path, reference):
     proto, ref = reference
-    runs = tmp_path / "runs"
-    proc = _start_run(proto, runs)
+    runs, gate = tmp_path / "runs", tmp_path / "gate"
+    proc = _start_run(proto, runs, gate=gate)
     try:
-        d = _wait_writing(proc, runs, "execute_rep01.mcap", 300_000)
+        d = _wait_writing(proc, runs, "execute_rep01.mcap", 100_000)
         lock = json.loads((d / ownership.LOCK_NAME).read_text())
         assert lock["pid"] == proc.pid and lock["host"] and lock["since"]
         assert "run" in lock["command"]
@@ -116,8 +141,13 @@ def test_a_run_in_progress_survives_report_and_recover_of_its_folder(tmp_path, r
             assert r.returncode == 2, (cmd, r.stderr)
             assert f"pid {proc.pid}" in r.stderr and lock["since"] in r.stderr, r.stderr
             assert "Traceback" not in r.stderr
-        proc.send_signal(signal.SIGSTOP)          # the folder holds still while we compare
+        deadline = time.monotonic() + 300        # the run holds still while we compare
+        while not gate.with_suffix(".paused").exists() and proc.poll() is None \
+                and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert gate.with_suffix(".paused").exists(), proc.communicate(timeout=60)[1][-3000:]
         try:
+            assert ownership.owner(d).pid == proc.pid
             before = _snapshot(d)
             r = _lab("report", "--read-only", d, "--out", tmp_path / "ro-report")
             assert r.returncode == 0, r.stderr[-3000:]
@@ -128,7 +158,7 @@ def test_a_run_in_progress_survives_report_and_recover_of_its_folder(tmp_path, r
             assert r.returncode == 2 and "field '--out'" in r.stderr
             assert _snapshot(d) == before            # not a byte, not a time stamp changed
         finally:
-            proc.send_signal(signal.SIGCONT)
+            gate.touch()
         code, out, err = _finish(proc)
         assert code == 0, err[-3000:]
     finally:

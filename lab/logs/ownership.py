@@ -93,9 +93,9 @@ _held: dict[str, Lock] = {}      # folder (real path) → this process's lock on
 def _me(command: str | None) -> dict:
     return {"pid": os.getpid(), "host": socket.gethostname(),
             "since": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            "command": command if command is not None else
-            shlex.join(["lab", *sys.argv[1:]] if sys.argv and sys.argv[0].endswith(
-                ("lab", "__main__.py")) else sys.argv)}
+            "command": command if command is not None else shlex.join(
+                ["lab", *sys.argv[1:]] if sys.argv and sys.argv[0].endswith(
+                    ("/lab", os.path.join("lab", "cli", "__main__.py"))) else sys.argv)}
 
 
 def _read_owner(fd: int) -> Owner:
