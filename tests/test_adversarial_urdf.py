@@ -14,7 +14,7 @@ import xml.etree.ElementTree as ET
 import pinocchio as pin
 import pytest
 
-from lab import protocol as P
+from lab.protocol import protocol as P
 from planners import rbd
 from planners.problem import build_robot
 from planners.robot import RobotModel, RobotModelError

@@ -15,8 +15,10 @@ from planners.problem import residuals_ok
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
-GENERIC = ("ocp.py", "solve.py", "problem.py", "modes.py", "plan.py", "sqp.py", "mpc.py",
-           "mpc_window.py")
+GENERIC = ("ocp.py", "problem.py", "planning.py", "verify.py", "modes.py", "plan.py", "mpc.py",
+           "mpc_window.py", "backends/base.py", "backends/nlp.py", "backends/nlpsol.py",
+           "backends/sqp.py", "backends/sqp_eval.py", "strategy/branch.py",
+           "strategy/homotopy.py")
 #: lab modules that reach their task only through the registry (lab.sim.objects)
 LAB_GENERIC = ("sim/replay3d.py", "sim/objects/base.py")
 #: words only a task module may use (task names, objects, task-specific constraints/parameters)
