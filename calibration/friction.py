@@ -25,7 +25,8 @@ class FrictionCalibration:
     block_mass: float = option(lo=0.001, hi=1000.0, doc="block mass [kg]")
     mu_s: float = option(lo=0.0, hi=5.0, doc="static friction coefficient")
     mu_s_std: float | None = option(None, lo=0.0, hi=5.0, doc="sample standard deviation of μ_s")
-    readings_N: tuple[float, ...] = option((), lo=0.0, doc="breakaway forces F_s of each pull [N]")
+    readings_N: tuple[float, ...] = option((), lo=0.0, hi=5e4,       # μ_s ≤ 5 of m ≤ 1000 kg
+                                           doc="breakaway forces F_s of each pull [N]")
     date: str = option("", doc="UTC date of the identification")
     source: str = option("wizard", choices=("wizard", "sim", "thesis"))
     operator_note: str = option("")
@@ -96,7 +97,7 @@ def save(cal: FrictionCalibration, path: str | Path = DEFAULT_PATH) -> Path:
 
 def load(path: str | Path = DEFAULT_PATH) -> FrictionCalibration:
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():            # (a directory, a device, a FIFO: load_yaml says what it is)
         raise ConfigError(str(path), "<file>", "no friction calibration here: run `lab friction-id`"
                           " (or `lab friction-id --rig sim` on the simulated rig)")
     return parse(FrictionCalibration, load_yaml(path, "friction calibration"), str(path))

@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from planners import plan_legacy
+from planners.schema import error_text
 from planners.textfile import read_text
 
 FORMAT = "cio-plan/2"
@@ -52,7 +53,7 @@ class PlanError(ValueError):
 
     def __init__(self, source: str, field: str, message: str):
         self.source, self.field = source, field
-        super().__init__(f"{source}: field '{field}': {message}")
+        super().__init__(error_text(source, field, message))     # at most 1 kB
 
 
 def package_version() -> str:

@@ -24,6 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 from planners import rbd
+from planners.textfile import read_bytes
 
 #: Ceilings on an actuated joint's URDF limits, per joint type (revolute: N·m and rad/s;
 #: prismatic: N and m/s).  Above them the number is a placeholder for "unbounded" (1e308, 1e30),
@@ -46,6 +47,9 @@ LIMIT_UNITS = {"revolute": ("N·m", "rad/s", "rad"), "prismatic": ("N", "m/s", "
 INERTIA_TOL = 1e-3
 #: a RobotModelError's message is at most this long (UTF-8 bytes)
 MAX_MESSAGE_BYTES = 1024
+#: a URDF is read only if at most this large: the biggest of example-robot-data (a humanoid,
+#: meshes referenced, not inlined) is ~0.3 MB
+MAX_URDF_BYTES = 16 << 20
 
 
 class RobotModelError(ValueError):
@@ -150,11 +154,13 @@ class RobotModel:
     def _check_urdf_values(self, actuated: list[str]) -> None:
         """The URDF's numbers, before anything is built from them: every link's inertial and
         every actuated joint's limits (a name that is no joint is refused after loading)."""
-        if not self.urdf_path.is_file():
+        if not self.urdf_path.exists():
             raise self._error("URDF file not found")
+        data = read_bytes(self.urdf_path, "URDF", MAX_URDF_BYTES,         # a file, bounded
+                          lambda _src, _field, message: self._error(message))
         try:
-            root = ET.parse(self.urdf_path).getroot()
-        except (ET.ParseError, OSError) as exc:
+            root = ET.fromstring(data)
+        except ET.ParseError as exc:
             raise self._error(f"cannot parse URDF: {exc}") from None
         for link in root.findall("link"):       # urdfdom reads the <robot>'s children only
             inertial = link.find("inertial")
@@ -235,6 +241,12 @@ class RobotModel:
             if joint.nq != 1:
                 raise self._error(f"locked joint '{name}' has {joint.nq} configuration "
                                   f"variables; only 1-DoF joints can be locked at a value")
+            lo, hi = full.lowerPositionLimit[joint.idx_q], full.upperPositionLimit[joint.idx_q]
+            if not lo <= float(value) <= hi:
+                unit = LIMIT_UNITS["prismatic" if joint.shortname().startswith("JointModelP")
+                                   else "revolute"][2]
+                raise self._error(f"locked joint '{name}' at {float(value):g} {unit} is outside "
+                                  f"its URDF limits ({lo:g} … {hi:g} {unit})", "locked_joints")
             q_ref[joint.idx_q] = float(value)
         return pin.buildReducedModel(full, [full.getJointId(n) for n in locked], q_ref)
 

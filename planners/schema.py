@@ -17,12 +17,34 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
+#: seeds are 32-bit: what every generator of the stack takes (numpy's legacy RandomState,
+#: pybullet, C's unsigned int), and short enough to be part of a file name
+MAX_SEED = 2**32 - 1
+#: an error message is at most this long (UTF-8 bytes): one line a person reads, whatever the
+#: input (a YAML alias bomb's field path, a 4 kB file name, a value pasted in whole)
+MAX_MESSAGE_BYTES = 1024
+
+
+def _clip(text: str, limit: int) -> str:
+    data = str(text).encode()
+    if len(data) <= limit:
+        return str(text)
+    return data[:limit - 3].decode(errors="ignore") + "…"
+
+
+def error_text(source: str, field: str, message: str) -> str:
+    """``source: field 'field': message`` in at most MAX_MESSAGE_BYTES: source and field
+    at most 256 bytes each, the message what is left."""
+    head = f"{_clip(source, 256)}: field '{_clip(field, 256)}': "
+    return head + _clip(message, MAX_MESSAGE_BYTES - len(head.encode()))
+
+
 class ConfigError(ValueError):
-    """A configuration value is missing, unknown or out of range."""
+    """A configuration value is missing, unknown or out of range (its text: error_text)."""
 
     def __init__(self, source: str, field: str, message: str):
         self.source, self.field, self.message = source, field, message
-        super().__init__(f"{source}: field '{field}': {message}")
+        super().__init__(error_text(source, field, message))
 
 
 def option(default: Any = dataclasses.MISSING, *, doc: str = "", lo: float | None = None,

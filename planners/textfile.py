@@ -7,8 +7,10 @@ built (never a UnicodeDecodeError or a RecursionError from deep inside).
 """
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, BinaryIO, Callable
 
 import yaml
 
@@ -24,24 +26,71 @@ MAX_FLOW_DEPTH = 64
 ErrorType = Callable[[str, str, str], Exception]
 
 
-def read_text(path: str | Path, kind: str, max_bytes: int = MAX_CONFIG_BYTES,
-              error: ErrorType = ConfigError) -> str:
-    """The file's text: it must exist, be at most ``max_bytes`` long and be UTF-8."""
-    path = Path(path)
+def file_kind(mode: int) -> str:
+    """What a ``st_mode`` is, in words (for the messages about files that are not files)."""
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISREG, "a regular file")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def open_regular(path: str | Path, kind: str, max_bytes: int,
+                 error: ErrorType = ConfigError) -> BinaryIO:
+    """``path`` opened for binary reading: it must be a regular file (a link to one will do) of
+    at most ``max_bytes``.  A directory, a device (/dev/zero streams without end), a FIFO (an
+    open blocks until a writer comes) or a socket is refused before it is opened; the file
+    opened is checked again (fstat), so a file swapped in between is refused too."""
     src = str(path)
-    if not path.is_file():
-        raise error(src, "<file>", f"no such {kind} file")
+
+    def check(st: os.stat_result) -> None:
+        if not stat.S_ISREG(st.st_mode):
+            raise error(src, "<file>", f"{file_kind(st.st_mode)}, not a regular file ({kind} "
+                        "files are)")
+        if st.st_size > max_bytes:
+            raise error(src, "<file>", f"{st.st_size} bytes, larger than the {max_bytes} "
+                        f"bytes allowed for {kind} files")
     try:
-        with path.open("rb") as fh:
-            data = fh.read(max_bytes + 1)
+        check(os.stat(path))
+        # O_NONBLOCK: a FIFO swapped in after the stat cannot block the open (fstat refuses it)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0)
+                     | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise error(src, "<file>", f"no such {kind} file") from None
     except OSError as exc:
         raise error(src, "<file>", f"cannot be read: {exc.strerror or exc}") from None
+    try:
+        check(os.fstat(fd))
+        os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def read_bytes(path: str | Path, kind: str, max_bytes: int = MAX_CONFIG_BYTES,
+               error: ErrorType = ConfigError) -> bytes:
+    """The whole content of a regular file of at most ``max_bytes`` (:func:`open_regular`)."""
+    with open_regular(path, kind, max_bytes, error) as fh:
+        try:
+            data = fh.read(max_bytes + 1)     # the file may have grown since its fstat
+        except OSError as exc:
+            raise error(str(path), "<file>", f"cannot be read: {exc.strerror or exc}") from None
     if len(data) > max_bytes:
-        raise error(src, "<file>", f"larger than {max_bytes} bytes: not a {kind} file")
+        raise error(str(path), "<file>", f"larger than the {max_bytes} bytes allowed for {kind} "
+                    "files")
+    return data
+
+
+def read_text(path: str | Path, kind: str, max_bytes: int = MAX_CONFIG_BYTES,
+              error: ErrorType = ConfigError) -> str:
+    """The file's text: it must exist, be a regular file of at most ``max_bytes`` and be UTF-8."""
+    data = read_bytes(path, kind, max_bytes, error)
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise error(src, "<file>", f"not UTF-8 text (byte {exc.start}): a {kind} file is "
+        raise error(str(path), "<file>", f"not UTF-8 text (byte {exc.start}): a {kind} file is "
                     "a text file") from None
 
 
@@ -113,6 +162,10 @@ def parse_yaml(text: str, src: str) -> Any:
         return loader.construct_document(node)
     except yaml.YAMLError as exc:
         raise ConfigError(src, "<file>", f"not valid YAML: {exc}") from None
+    except ConfigError:
+        raise
+    except (ValueError, OverflowError) as exc:   # e.g. a number of 5000 digits (int() refuses)
+        raise ConfigError(src, "<file>", f"a value cannot be read: {exc}") from None
     except RecursionError:
         raise ConfigError(src, "<file>", "nested too deeply to be a configuration file") from None
     finally:

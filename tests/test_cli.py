@@ -53,7 +53,7 @@ def test_plan_mcap_of_a_planar_task_is_bad_input_before_the_solve(tmp_path, repo
 @pytest.mark.slow
 def test_unreachable_target_exits_nonzero_and_plan_not_usable(tmp_path, repo):
     data = yaml.safe_load((repo / "protocols" / "exp2.yaml").read_text())
-    data["task"]["displacement"] = 5.0
+    data["task"]["displacement"] = 4.3      # the target 4.965 m out: on the table (±5 m), too far
     data["solver"]["restarts"] = 1
     far = tmp_path / "far.yaml"
     far.write_text(yaml.safe_dump(data))

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 from lab.cli.args import EXIT_BAD_INPUT, _eprint, _out_path
+from planners.constants import GRAVITY
 from planners.schema import ConfigError
 
 
@@ -47,9 +49,21 @@ def _check_friction_args(args) -> None:
                             ("--max-spread", args.max_spread, 10.0)):
         if value is not None and not (math.isfinite(value) and 0 < value <= hi):
             bad(flag, f"{value!r}: expected a number above 0 and at most {hi:g}")
-    for value in args.reading or ():
+    from calibration.friction import FrictionCalibration, to_newton
+    mu_max = next(f.metadata["hi"] for f in fields(FrictionCalibration) if f.name == "mu_s")
+    readings = args.reading or ()
+    if len(readings) > 1000:
+        bad("--reading", f"{len(readings)} readings: at most 1000 (as --pulls)")
+    # μ_s = F_s / (m g) must be one a calibration file holds (≤ 5); with the mass still to be
+    # asked, the heaviest block a calibration holds (1000 kg) bounds the reading
+    mass = args.mass or 1000.0
+    for value in readings:
         if not (math.isfinite(value) and value > 0):
             bad("--reading", f"{value!r}: a breakaway reading is a positive number")
+        mu = to_newton(value, args.unit) / (mass * GRAVITY)
+        if mu > mu_max:
+            bad("--reading", f"{value:g} {args.unit} of a {mass:g} kg block is μ_s = {mu:.3g}: "
+                f"a calibration holds μ_s ≤ {mu_max:g}")
     for flag, value in (("--pulls", args.pulls), ("--min-pulls", args.min_pulls)):
         if not 1 <= value <= 1000:
             bad(flag, f"{value}: expected a whole number from 1 to 1000")

@@ -17,8 +17,11 @@ def cmd_mpc(args) -> int:
 
     from lab.mpc import mpc as lab_mpc
     from lab.planning import plan_cache, plan_check, preflight
+    from lab.protocol.config import MpcConfig
+    from lab.protocol.protocol import latency_problem
     from lab.sim.objects import lab_task
     from planners.planning import PlanningProblem
+    from planners.schema import check_field
 
     proto = preflight.protocol(args.protocol)
     entry = lab_task(proto.task.type, str(args.protocol))
@@ -30,13 +33,19 @@ def cmd_mpc(args) -> int:
         cfg = _replace(cfg, mode=args.mode)
     if args.disturb:
         cfg = _replace(cfg, disturbance=args.disturb)
-    if args.latency_ms is not None:
-        cfg = _replace(cfg, latency="fixed", fixed_latency_ms=args.latency_ms)
+    if args.latency_ms is not None:       # the protocol field's bound, and the horizon's
+        ms = check_field(MpcConfig, "fixed_latency_ms", args.latency_ms, "lab mpc",
+                         "--latency-ms")
+        late = latency_problem(ms, proto.task.horizon)
+        if late:
+            raise ConfigError("lab mpc", "--latency-ms", late)
+        cfg = _replace(cfg, latency="fixed", fixed_latency_ms=ms)
     proto = _replace(proto, mpc=cfg)
     mcap = Path(args.mcap) if args.mcap else (
         REPO / "data" / "runs" / "mpc" / f"{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}-"
         f"{proto.name}-{cfg.mode}-{cfg.disturbance}-s{args.seed}.mcap")
     _out_path(mcap, "mpc", "--mcap")
+    preflight.for_plan(proto)                    # what `lab run` checks too, before any compile
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
     if args.plan:
         plan = preflight.plan(args.plan, proto, problem.robot, args.no_check)

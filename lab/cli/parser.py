@@ -6,16 +6,30 @@ import time
 import warnings
 
 from lab.cli import friction_id, mpc, plan, recover, report, run, sim, sweep
-from lab.cli.args import EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _milliseconds, _seed
+from lab.cli.args import (EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _milliseconds, _predict_rows,
+                          _seed, max_workers, whole_number)
 from lab.planning.plan_check import PlanNotReproduced
 from lab.system import stop_signals
 from planners.constants import REPO
 from planners.plan import PlanError
-from planners.schema import ConfigError
+from planners.schema import MAX_MESSAGE_BYTES, ConfigError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its error messages as short as every other input error's (≤ 1 kB: a
+    flag's value is echoed, and a value can be long)."""
+
+    def error(self, message: str):
+        usage = self.format_usage()                 # ≤ 300 bytes for every command of lab
+        room = MAX_MESSAGE_BYTES - len(usage.encode()) - len(f"{self.prog}: error: \n")
+        text = message.encode()
+        if len(text) > room:
+            message = text[:room - 3].decode(errors="ignore") + "…"
+        self.exit(2, f"{usage}{self.prog}: error: {message}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="lab", description=__doc__)
+    ap = _Parser(prog="lab", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
     p = sub.add_parser("plan", help="solve the contact-implicit plan of a protocol")
     p.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
@@ -110,8 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "some rows failed; 2: bad input.")
     w.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
     w.add_argument("--mode", choices=("predict", "grid", "multistart"), required=True)
-    w.add_argument("--samples", type=int, help="rows per point (predict 100, grid 1) or cold "
-                                               "seeds (multistart 8)")
+    w.add_argument("--samples", type=whole_number(1), help="rows per point (predict 100, grid "
+                   "1) or cold seeds (multistart 8); at most 100 000 rows (multistart 1000)")
     w.add_argument("--vary", action="append", default=[], metavar="FIELD=LO:HI[:STEPS]",
                    help="predict: mu_s, mass, offset_x, offset_y, yaw_offset, force_noise "
                         "(uniform in LO..HI, or STEPS values); grid: displacement, mu_s, mass, "
@@ -120,7 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                   "protocol's plan from the plan cache)")
     w.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. "
                                                           "tcp://host:8786 (default: LocalCluster)")
-    w.add_argument("--workers", type=int, help="LocalCluster worker processes (default: cores)")
+    w.add_argument("--workers", type=whole_number(1, max_workers, "4 per core"),
+                   help="LocalCluster worker processes (default: cores; at most 4 per core)")
     w.add_argument("--resume", metavar="DIR", help="continue this sweep folder")
     w.add_argument("--sweeps-dir", metavar="DIR", help="where sweep folders go (data/sweeps)")
     w.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -134,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--rig", choices=("sim", "hardware"), help="override the protocol's rig.kind")
     u.add_argument("--gui", action="store_true", help="show the simulated rig (needs a display)")
     u.add_argument("--quiet", action="store_true", help="no progress bars")
-    u.add_argument("--predict", type=int, default=0, metavar="N",
+    u.add_argument("--predict", type=_predict_rows, default=0, metavar="N",
                    help="before the repetitions, predict their final error from N simulated "
                         "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")
     u.add_argument("--no-check", action="store_true", help="track a plan whose physics "

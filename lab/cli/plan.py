@@ -21,7 +21,6 @@ def cmd_plan(args) -> int:
     from planners.planning import PlanningProblem
 
     proto = preflight.protocol(args.protocol)
-    warm = preflight.warm_plan(args.warm, proto) if args.warm else None
     out = _out_path(Path(args.out) if args.out else default_plan_path(proto.name), "plan",
                     "--out")
     if args.mcap:
@@ -30,8 +29,12 @@ def cmd_plan(args) -> int:
         if lab_task(proto.task.type, str(args.protocol)).sim_object is None:
             raise ConfigError("lab plan", "--mcap", f"the 3D replay draws the arm tasks; "
                               f"{proto.task.type!r} is planar (its frames: lab report)")
+    preflight.for_plan(proto)            # what `lab run` checks too, before any compile
+    warm = preflight.warm_plan(args.warm, proto) if args.warm else None
     _eprint(f"building the NLP for {proto.name} …")
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(args.protocol))
+    if warm is not None:
+        preflight.warm_fits(problem, warm, args.warm)
     size = problem.ocp.count()
     _eprint(f"built in {problem.build_time_s:.1f} s: {size['variables']} variables, "
             f"{size['equalities']} equalities, {size['inequalities']} inequalities")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lab.cli.args import EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _json, _Progress
+from lab.cli.args import EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _json, _out_dir, _Progress
 from lab.system.stdio import stdout_to_stderr
 from planners.schema import ConfigError
 
@@ -18,11 +18,9 @@ def cmd_sim(args) -> int:
 
     proto = preflight.protocol(args.protocol)
     entry = lab_task(proto.task.type, str(args.protocol))
-    if args.out and (Path(args.out).exists() and not Path(args.out).is_dir()
-                     or any(p.exists() and not p.is_dir() for p in Path(args.out).parents)):
-        raise ConfigError("lab sim", "--out", f"{args.out} cannot be a folder: a file is in "
-                          "the way")
-    model = preflight.robot_model(proto) if proto.robot is not None else None
+    if args.out:
+        _out_dir(Path(args.out), "sim", "--out", depth=1)   # its files regular, or new
+    model = preflight.for_plan(proto)
     if args.plan:
         if args.no_restitution:
             _eprint("error: --no-restitution chooses how to plan; it cannot apply to --plan")

@@ -3,8 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lab.cli.args import EXIT_FAILED, _json
-from planners.schema import ConfigError
+from lab.cli.args import EXIT_FAILED, _json, _out_dir
 
 
 def cmd_sweep(args) -> int:
@@ -13,17 +12,18 @@ def cmd_sweep(args) -> int:
     from lab.sweep import sweep_spec as SP
 
     proto = preflight.protocol(args.protocol)
-    preflight.robot_model(proto)                           # URDF and limits, before any cluster
+    sweeps_dir = _out_dir(Path(args.sweeps_dir) if args.sweeps_dir else W.SWEEPS_DIR, "sweep",
+                          "--sweeps-dir", depth=1)
+    preflight.for_plan(proto)                              # URDF and limits, before any cluster
     vary = SP.parse_vary(args.vary, args.mode)            # bad fields: exit 2, nothing made
-    for flag, value in (("--samples", args.samples), ("--workers", args.workers)):
-        if value is not None and value < 1:
-            raise ConfigError(flag, flag[2:], f"{value} < 1: expected a whole number ≥ 1")
     samples = args.samples or SP.DEFAULT_SAMPLES[args.mode]
     sweep = W.prepare(proto, SP.SweepSpec(args.mode, samples, vary, proto.seed), args.plan,
                       no_check=args.no_check)
-    session = W.run(sweep, sweeps_dir=Path(args.sweeps_dir) if args.sweeps_dir else None,
-                    resume=args.resume, scheduler=args.scheduler, workers=args.workers,
-                    quiet=args.quiet or args.json)
+    folder = W.existing_folder(sweep, sweeps_dir, args.resume)   # the rows go on in it
+    if folder is not None:
+        _out_dir(folder, "sweep", "--resume" if args.resume else "--sweeps-dir")
+    session = W.run(sweep, sweeps_dir=sweeps_dir, resume=args.resume, scheduler=args.scheduler,
+                    workers=args.workers, quiet=args.quiet or args.json)
     doc = W.summarize(session.folder, session)
     if args.json:
         print(_json(doc))

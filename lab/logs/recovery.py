@@ -23,7 +23,7 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
 from planners.atomic import atomic_path
-from lab.logs.recording import MCAP_MAGIC, _iter_records
+from lab.logs.recording import MCAP_MAGIC, RecordingError, _iter_records, open_recording
 
 
 class RecoveryError(ValueError):
@@ -58,13 +58,20 @@ def is_complete(path: str | os.PathLike) -> bool:
 def recover_file(path: str | os.PathLike) -> Recovery:
     """Rewrite a truncated MCAP as a complete one (see module doc)."""
     src = Path(path)
+    try:                  # a regular file of bounded size (a link to /dev/zero never ends)
+        open_recording(src).close()
+    except RecordingError as exc:
+        raise RecoveryError(str(exc)) from None
     if is_complete(src):
         return Recovery(str(src), "complete")
     kept = _aside(src)
     counts = {"messages": 0, "attachments": 0, "metadata": 0}
     with atomic_path(src) as tmp:
         with open(tmp, "xb") as out:
-            _copy(src, out, counts)
+            try:
+                _copy(src, out, counts)
+            except RecordingError as exc:
+                raise RecoveryError(str(exc)) from None
         if not is_complete(tmp):
             raise RecoveryError(f"{src}: the rewritten file does not read back")
         _keep(src, kept)          # the original stays, under its new name, before the swap

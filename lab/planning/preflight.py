@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
+
 from calibration import friction
 from lab.protocol.protocol import Protocol, load as load_protocol
 from planners import plan as plan_file
@@ -27,21 +29,84 @@ def protocol(path: str | Path, rig_kind: str | None = None) -> Protocol:
 
 
 def robot_model(proto: Protocol):
-    """The RobotModel of the protocol's ``robot`` (URDF, joints, q_start inside the limits)."""
+    """The RobotModel of the protocol's ``robot`` (URDF, joints, q_start and locked joints
+    inside the limits), which the rig's drives can command and whose tool reaches the object."""
     from planners.problem import build_robot
-    from planners.schema import ConfigError
     model = build_robot(proto.robot, str(proto.path))
-    # the limits may come from the URDF (not written in the protocol): the drives must still
-    # be able to encode them, or a saturated MIT field would silently cap the torque
+    _drive_ranges(proto, model)
+    _object_in_reach(proto, model)
+    return model
+
+
+def _drive_ranges(proto: Protocol, model) -> None:
+    """The limits may come from the URDF (not written in the protocol): the drives must still
+    be able to encode them — a saturated MIT field would silently cap the torque, and a joint
+    range beyond rig.p_range stops the rig at start.  Then the rig's own bus configuration
+    (lab.rig.rig.bus_config: what `lab run` builds at rig start), so that nothing it refuses
+    gets past validation."""
+    from planners.schema import ConfigError
+    src, rig = str(proto.path), proto.rig
+    top_q = np.maximum(np.abs(model.q_lower), np.abs(model.q_upper))
+    j = int(np.argmax(top_q))
+    if top_q[j] > rig.p_range:
+        raise ConfigError(src, "rig.p_range", f"±{rig.p_range:g} rad does not cover joint "
+                          f"{model.joint_names[j]}'s range {model.q_lower[j]:.4g} … "
+                          f"{model.q_upper[j]:.4g} rad (the URDF's unless robot.q_min/q_max "
+                          f"narrow it): widen rig.p_range to ≥ {top_q[j]:.4g} or narrow the "
+                          "joint's range")
     for limit, values, rng, unit in (("torque_limit", model.tau_max, "t_range", "N·m"),
                                      ("velocity_limit", model.v_max, "v_range", "rad/s")):
         top = float(max(values))
-        if top > getattr(proto.rig, rng):
-            raise ConfigError(str(proto.path), f"robot.{limit}", f"{top:g} {unit} (from the URDF "
+        if top > getattr(rig, rng):
+            raise ConfigError(src, f"robot.{limit}", f"{top:g} {unit} (from the URDF "
                               f"unless the protocol sets it) is beyond what the drives encode "
-                              f"(rig.{rng} = ±{getattr(proto.rig, rng):g} {unit}): ask for less "
+                              f"(rig.{rng} = ±{getattr(rig, rng):g} {unit}): ask for less "
                               f"or widen rig.{rng}")
-    return model
+    from lab.rig.rig import bus_config
+    try:
+        bus_config(model, rig, proto.controller.rate_hz, rig.can_channel, rig.can_interface)
+    except ValueError as exc:          # drivers' ConfigError and ProtocolError are ValueErrors
+        raise ConfigError(src, "rig", f"the drives cannot be configured: {exc}") from None
+
+
+def arm_reach(model) -> float:
+    """An upper bound on the tool point's distance from the base origin over every
+    configuration [m]: the lengths of the kinematic chain from the base to the tool frame
+    (each joint's offset from its parent, the tool's from its joint, a prismatic joint's
+    travel)."""
+    pm = model.pin_model
+    frame = pm.frames[pm.getFrameId(model.tool_frame)]
+    reach = float(np.linalg.norm(frame.placement.translation))
+    j = frame.parentJoint
+    while j > 0:
+        reach += float(np.linalg.norm(pm.jointPlacements[j].translation))
+        joint = pm.joints[j]
+        if joint.shortname().startswith("JointModelP"):
+            reach += float(max(abs(pm.lowerPositionLimit[joint.idx_q]),
+                               abs(pm.upperPositionLimit[joint.idx_q])))
+        j = pm.parents[j]
+    return reach
+
+
+def _object_in_reach(proto: Protocol, model) -> None:
+    """The object's start within the arm's reach: the tool must touch it to push it (a block
+    on the far side of the table would build and compile an NLP that cannot be solved)."""
+    from planners.schema import ConfigError
+    task = proto.task
+    for name in ("block", "ball"):
+        obj = getattr(task, name, None)
+        if obj is None or not hasattr(obj, "start"):
+            continue
+        size = getattr(obj, "size", None)
+        half = (float(np.hypot(size[0], size[1])) / 2 if size is not None
+                else float(getattr(obj, "radius", 0.0)))
+        reach = arm_reach(model) + proto.robot.tool_radius
+        distance = float(np.hypot(*obj.start))
+        if distance - half > reach:
+            raise ConfigError(str(proto.path), f"task.{name}.start", f"{list(obj.start)} is "
+                              f"{distance:.3g} m from the arm's base: its nearest side "
+                              f"({distance - half:.3g} m) is beyond the tool's reach "
+                              f"({reach:.3g} m, the URDF's kinematic chain and the tool radius)")
 
 
 def calibrated_task(proto: Protocol):
@@ -78,23 +143,52 @@ def _same_task(p: Plan, proto: Protocol, src: str) -> None:
 
 
 def warm_plan(path: str | Path, proto: Protocol) -> Plan:
-    """A plan to warm-start the protocol's NLP from: same joints, same number of stages."""
+    """A plan to warm-start the protocol's NLP from: same task type, joints and torques as
+    the protocol's robot (lab.sim.sim.check_plan_shape, as a tracked plan), the same number of
+    stages, its multipliers in pairs.  What only the built NLP knows (its object coordinates,
+    its sizes) is :func:`warm_fits`."""
+    from lab.sim.sim import check_plan_shape
     p = plan_file.load(path)
+    src = str(path)
     if proto.robot is None:
-        _same_task(p, proto, str(path))
-    elif tuple(p.joint_names) != tuple(proto.robot.actuated_joints):
-        raise PlanError(str(path), "joint_names", f"plan is for joints {list(p.joint_names)}, "
-                        f"the protocol's robot has {list(proto.robot.actuated_joints)}")
+        _same_task(p, proto, src)
+    else:
+        check_plan_shape(p, proto.robot, proto.task, src)
     if p.N != proto.task.stages:
-        raise PlanError(str(path), "arrays.t", f"plan has {p.N} stages, the protocol's "
+        raise PlanError(src, "arrays.t", f"plan has {p.N} stages, the protocol's "
                         f"task.stages is {proto.task.stages}")
+    have = sorted(k for k in ("lam_x", "lam_g") if k in p.warm_start)
+    if len(have) == 1:
+        raise PlanError(src, f"warm_start.{have[0]}", "the multipliers come in pairs: lam_x "
+                        "and lam_g, or neither")
+    order = p.solver.get("variable_order")
+    if order is not None and not (isinstance(order, list) and all(isinstance(b, str)
+                                                                  for b in order)):
+        raise PlanError(src, "solver.variable_order", "expected a list of block names")
     return p
 
 
+def warm_fits(problem, warm: Plan, path: str | Path) -> None:
+    """The warm plan against the built NLP (its stage vectors: planners.problem
+    stages_from_plan), before any solve."""
+    try:
+        problem.stages_from_plan(warm)
+    except ValueError as exc:
+        raise PlanError(str(path), "arrays", str(exc)) from None
+
+
+def for_plan(proto: Protocol):
+    """Everything a plan of the protocol depends on beyond the protocol file, checked before
+    any NLP is built or compiled: the robot model (returned; None for a task with its own
+    model) with the drives' ranges and the object's reach.  `lab plan`, `lab sim`, `lab mpc`,
+    `lab sweep` and (through :func:`for_run`) `lab run` all call this one."""
+    return robot_model(proto) if proto.robot is not None else None
+
+
 def for_run(proto: Protocol):
-    """Everything `lab run` reads, checked: the robot model (returned), and the calibration if
-    the procedure has the friction step."""
-    model = robot_model(proto)
+    """Everything `lab run` reads, checked: :func:`for_plan` (the robot model, returned), and
+    the calibration if the procedure has the friction step."""
+    model = for_plan(proto)
     if any(s.name == "friction" for s in proto.steps):
         calibrated_task(proto)
     return model

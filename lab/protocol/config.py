@@ -115,9 +115,13 @@ class RigConfig:
     drive_ids: tuple[int, ...] = option((1, 2, 3, 4, 5), lo=1, hi=127,
                                         doc="standard (11-bit) CAN ids; the drives' replies "
                                             "carry the id in one byte and 0 is the host")
-    p_range: float = option(12.5, lo=0.1, hi=1000.0, doc="MIT position range ± [rad]")
-    v_range: float = option(30.0, lo=0.1, hi=1000.0, doc="MIT velocity range ± [rad/s]")
-    t_range: float = option(40.0, lo=0.1, hi=1000.0, doc="MIT torque range ± [N·m]")
+    # each must cover the robot's limits (lab.planning.preflight: the rig refuses to start)
+    p_range: float = option(12.5, lo=0.1, hi=1000.0,
+                            doc="MIT position range ± [rad]; covers every joint's position range")
+    v_range: float = option(30.0, lo=0.1, hi=1000.0,
+                            doc="MIT velocity range ± [rad/s]; covers every velocity limit")
+    t_range: float = option(40.0, lo=0.1, hi=1000.0,
+                            doc="MIT torque range ± [N·m]; covers every torque limit")
     kp_max: float = option(500.0, lo=1.0, hi=1e5)
     kd_max: float = option(20.0, lo=0.1, hi=1e4)
     watchdog_cycles: int = option(5, lo=1, hi=1000)
@@ -128,8 +132,11 @@ class RigConfig:
     can_interface: str = option("socketcan")
     can_channel: str = option("can0")
     ft_address: str = option("192.168.1.1", doc="ATI Net F/T address")
-    ft_counts_per_force: float = option(1e6, lo=1.0)
-    ft_counts_per_torque: float = option(1e6, lo=1.0)
+    # the Net F/T sends int32 counts: beyond 2³¹ counts per unit, 1 N (1 N·m) is out of range
+    ft_counts_per_force: float = option(1e6, lo=1.0, hi=2.0**31,
+                                        doc="the sensor's counts per N (its calibration)")
+    ft_counts_per_torque: float = option(1e6, lo=1.0, hi=2.0**31,
+                                         doc="the sensor's counts per N·m")
     ft_max_age_s: float = option(0.1, lo=0.001, hi=10.0,
                                  doc="fault (safe state) when the newest F/T sample is older [s]")
     # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are

@@ -21,7 +21,8 @@ from typing import Any
 from lab.protocol.config import ControllerConfig, MpcConfig, RigConfig, SimConfig
 from lab.protocol.steps import Step, parse_steps
 from planners.config import REPO, RobotConfig, SolverConfig
-from planners.schema import ConfigError, option, parse, to_dict
+from planners.constants import WORKSPACE_M
+from planners.schema import MAX_SEED, ConfigError, option, parse, to_dict
 from planners.tasks import TASK_CONFIGS
 from planners.textfile import load_yaml
 
@@ -51,8 +52,8 @@ class Protocol:
                               doc="the friction calibration file (a relative path is relative "
                                   "to the repository)")
     steps: tuple[Step, ...] = ()
-    seed: int = option(0, lo=0, doc="seed of the run's random draws (the repetitions' "
-                                    "randomization, sweep samples)")
+    seed: int = option(0, lo=0, hi=MAX_SEED, doc="seed of the run's random draws (the "
+                                                 "repetitions' randomization, sweep samples)")
     path: Path | None = field(default=None, compare=False)
 
     def calibration_path(self) -> Path:
@@ -109,8 +110,9 @@ def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
     if not isinstance(calibration, str) or not calibration or not calibration.isprintable():
         raise ConfigError(src, "calibration", "expected the path of a friction calibration file")
     seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError(src, "seed", f"expected a whole number ≥ 0, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ConfigError(src, "seed", f"expected a whole number from 0 to {MAX_SEED}, got "
+                          f"{str(seed)[:40]!r}")
     proto = Protocol(
         name=name, description=desc,
         robot=None if own_robot else parse(RobotConfig, data["robot"], src, "robot"),
@@ -123,6 +125,32 @@ def from_mapping(data: Any, src: str, path: Path | None = None) -> Protocol:
         steps=parse_steps(data.get("steps"), src), seed=seed, path=path)
     check_sections(proto, src)
     return proto
+
+
+def latency_problem(latency_ms: float, horizon_s: float) -> str | None:
+    """Why a fixed NMPC solve latency cannot be run (None: it can): an answer that arrives
+    after the task's horizon is never applied — the run would be the offline plan, reported
+    as NMPC."""
+    if latency_ms / 1e3 >= horizon_s:
+        return (f"{latency_ms:g} ms: every solve's answer would arrive after the task's "
+                f"horizon ({horizon_s:g} s) and never apply; allowed: below "
+                f"{horizon_s * 1e3:g} ms")
+    return None
+
+
+def _target_on_table(task, src: str) -> None:
+    """The requested object position within ±WORKSPACE_M too (its start is, by the schema):
+    the target is the start moved by ``displacement``, so |start| + displacement bounds it."""
+    for name in ("block", "ball"):
+        obj = getattr(task, name, None)
+        if obj is None or not hasattr(task, "displacement"):
+            continue
+        far = max(abs(x) for x in obj.start) + task.displacement
+        if far > WORKSPACE_M:
+            raise ConfigError(src, "task.displacement", f"{task.displacement:g} m from "
+                              f"task.{name}.start {list(obj.start)} may put the target "
+                              f"{far:g} m from the robot's base: allowed within ±{WORKSPACE_M:g} "
+                              "m on both axes (the table)")
 
 
 def _per_joint(values, n: int, src: str, where: str, what: str, one_for_all: bool = False):
@@ -140,6 +168,11 @@ def _largest(limit) -> float:
 def check_sections(proto: Protocol, src: str) -> None:
     """The rules that join sections, each stated once (a section's own rules are its
     ``validate``; those that need the robot model or another file are in lab.planning.preflight)."""
+    mpc = proto.mpc
+    if mpc.latency == "fixed" and (late := latency_problem(mpc.fixed_latency_ms,
+                                                           proto.task.horizon)):
+        raise ConfigError(src, "mpc.fixed_latency_ms", late)
+    _target_on_table(proto.task, src)
     if proto.robot is None:           # a task with its own (planar) model: no arm, no rig
         return
     robot, ctrl, rig, n = proto.robot, proto.controller, proto.rig, len(proto.robot.actuated_joints)

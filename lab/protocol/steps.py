@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from lab.protocol.config import Randomization
-from planners.schema import ConfigError, option, parse
+from planners.schema import MAX_SEED, ConfigError, option, parse
 
 
 @dataclass(frozen=True)
@@ -26,7 +26,7 @@ class FrictionStep:
 
 @dataclass(frozen=True)
 class PlanStep:
-    seed: int = option(0, lo=0, doc="seed of the planner's random guesses")
+    seed: int = option(0, lo=0, hi=MAX_SEED, doc="seed of the planner's random guesses")
     cache: bool = option(True, doc="reuse a solved plan of the same protocol and calibration")
 
 

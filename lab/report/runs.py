@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from lab.logs.recorder import read_recording
+from lab.logs.recording import MCAP_MAGIC
 from planners import plan as plan_file
 from planners.plan import Plan, PlanError
 
@@ -158,14 +159,26 @@ def _joint_matrix(msgs, names: tuple[str, ...], key: str, t0: int) -> tuple[np.n
     return t, out
 
 
+def _recorded(rc) -> bool:
+    """Whether the file's recorder began it (its MCAP magic: a repetition that started, if
+    perhaps killed at once); a file lab.logs.recovery rewrote says so of its original."""
+    rec = rc.metadata.get("recovery")
+    if rec is None:
+        return rc.started
+    size = rec.get("original_bytes", "")
+    return not size.isdigit() or int(size) >= len(MCAP_MAGIC)
+
+
 def read_run_file(path: str | Path, run: str = "") -> RunFile:
     """Decode one run MCAP (complete or truncated).  Raises :class:`ReportError` if the file
     is not an MCAP at all."""
     path = Path(path)
-    try:
+    try:       # lab.logs.recording: a regular file of bounded size, or RecordingError
         rc = read_recording(path)
     except (OSError, ValueError) as exc:
-        raise ReportError(f"{path}: cannot read: {exc}") from None
+        raise ReportError(f"{path}: cannot read: {str(exc).removeprefix(f'{path}: ')}") from None
+    if not rc.messages and not _recorded(rc):
+        raise ReportError(f"{path}: empty (nothing was recorded): not counted")
     notes: list[str] = []
     meta = rc.metadata.get("run", {})
     step = meta.get("step") or _step_from_name(path.stem)
@@ -266,8 +279,10 @@ def load_run(run_dir: str | Path) -> Run:
             continue
         files.append(f)
     if not files:
-        reasons = "; ".join(f"{n}: {r}" for n, r in skipped)
-        raise ReportError(f"{run_dir}: no readable execute or time-scaling MCAP ({reasons})")
+        reasons = "; ".join(f"{n}: {r}" for n, r in skipped[:3]) + (
+            f"; and {len(skipped) - 3} more" if len(skipped) > 3 else "")
+        raise ReportError(f"{run_dir}: no readable execute or time-scaling MCAP "
+                          f"({reasons[:600]})")
     # a truncated repetition may have lost its attachments: borrow the plan of a sibling
     for f in files:
         if f.plan is None:

@@ -139,6 +139,18 @@ def check_task_type(plan: Plan, task, source: str = "<plan>", required: bool = F
                         f"{task.type!r}")
 
 
+def check_plan_shape(plan: Plan, robot_cfg, task, source: str = "<plan>") -> None:
+    """Refuse a plan of another task type, other joints or another number of torques than the
+    protocol's robot (what a tracked plan and a warm start must share)."""
+    check_task_type(plan, task, source)
+    if tuple(plan.joint_names) != tuple(robot_cfg.actuated_joints):
+        raise PlanError(source, "joint_names", f"plan is for joints {list(plan.joint_names)}, the "
+                        f"protocol's robot has {list(robot_cfg.actuated_joints)}")
+    if plan.tau.shape[1] != len(robot_cfg.actuated_joints):
+        raise PlanError(source, "arrays.tau", f"{plan.tau.shape[1]} torque columns, the "
+                        f"protocol's robot has {len(robot_cfg.actuated_joints)} actuated joints")
+
+
 def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) -> None:
     """Refuse a plan that must not move the arm, or that belongs to another set-up: not solved,
     other joints, start or horizon, torques, velocities or positions beyond the robot model's
@@ -149,13 +161,7 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
     if not plan.converged:   # a plan that did not reproduce: lab.planning.plan_check decides
         raise PlanError(source, "status", f"plan is {plan.status!r}, not 'solved': it must not "
                         "be run")
-    check_task_type(plan, task, source)
-    if tuple(plan.joint_names) != tuple(robot_cfg.actuated_joints):
-        raise PlanError(source, "joint_names", f"plan is for joints {list(plan.joint_names)}, the "
-                        f"protocol's robot has {list(robot_cfg.actuated_joints)}")
-    if plan.tau.shape[1] != len(robot_cfg.actuated_joints):
-        raise PlanError(source, "arrays.tau", f"{plan.tau.shape[1]} torque columns, the "
-                        f"protocol's robot has {len(robot_cfg.actuated_joints)} actuated joints")
+    check_plan_shape(plan, robot_cfg, task, source)
     if not np.allclose(plan.q[0], robot_cfg.q_start, atol=1e-6):
         raise PlanError(source, "arrays.q", f"plan starts at q = {plan.q[0].round(4).tolist()}, "
                         f"the protocol's robot.q_start is {list(robot_cfg.q_start)}")

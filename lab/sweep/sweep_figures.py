@@ -227,7 +227,10 @@ def measured_repetitions(run_dir: Path) -> list[dict]:
     from lab.logs.recorder import read_recording
     out = []
     for f in sorted(Path(run_dir).glob("execute_rep*.mcap")):
-        msgs = [m for t, _, m in read_recording(f).messages if t == "/outcome"]
+        try:                   # what is no recording the report lists as skipped already
+            msgs = [m for t, _, m in read_recording(f).messages if t == "/outcome"]
+        except (OSError, ValueError):
+            continue
         if msgs:
             out.append({"file": f.name, **msgs[-1]})
     return out

@@ -28,6 +28,19 @@ from planners.schema import ConfigError, to_dict
 
 MODES = ("predict", "grid", "multistart")
 DEFAULT_SAMPLES = {"predict": 100, "grid": 1, "multistart": 8}
+#: what one submitted row holds until it is done, in this process and the Dask scheduler (its
+#: task, the pickled protocol, task and perturbation, its future): 15.6 kB measured over
+#: 20 000 rows of exp2 (multistart; predict and grid rows carry the same arguments)
+ROW_BYTES = 16_000
+#: the most rows of one sweep, per mode.  predict and grid: 100 000 rows hold ~1.6 GB (and take
+#: ~70 s to submit), a tenth of a 16 GB workstation — 1e9 rows would ask for 16 TB;
+#: 100 000 simulated rows put even the 1 % tails of an error distribution on 1 000 rows.
+#: multistart: each row is a cold plan (10–60 s) that returns its plan to this process —
+#: 1 000 of them are 3–17 h on two cores; more are a cluster's job, run in parts (--resume)
+MAX_ROWS = {"predict": 100_000, "grid": 100_000, "multistart": 1_000}
+#: the most points of a grid (the product of its STEPS): each point is a re-plan (10–60 s),
+#: 1 000 of them are 3–17 h on two cores; a predict sweep's stepped points only multiply rows
+MAX_POINTS = {"predict": MAX_ROWS["predict"], "grid": 1_000, "multistart": 1}
 
 # field -> (lo, hi, meaning); bounds as in the protocol schema of what the field replaces
 WORLD_FIELDS = {
@@ -98,9 +111,17 @@ def parse_vary(texts: list[str], mode: str) -> tuple[Vary, ...]:
                                   "number") from None
             if steps < 1:
                 raise ConfigError("--vary", name, f"STEPS {steps} < 1")
+            if steps > MAX_POINTS[mode]:
+                raise ConfigError("--vary", name, f"STEPS {steps} > {MAX_POINTS[mode]}: at most "
+                                  f"{MAX_POINTS[mode]} points in {mode} mode")
         elif mode == "grid":
             raise ConfigError("--vary", name, "grid mode needs LO:HI:STEPS (points to re-plan)")
         out.append(Vary(name, lo, hi, steps))
+    points = math.prod(v.steps for v in out if v.steps is not None)
+    if points > MAX_POINTS[mode]:
+        raise ConfigError("--vary", "STEPS", f"{' × '.join(str(v.steps) for v in out if v.steps)}"
+                          f" = {points} points; at most {MAX_POINTS[mode]} in {mode} mode"
+                          + (" (each point is a re-plan of 10–60 s)" if mode == "grid" else ""))
     return tuple(out)
 
 
@@ -111,9 +132,26 @@ class SweepSpec:
     vary: tuple[Vary, ...] = ()
     seed: int = 0                     # the protocol's seed: row seeds derive from it
 
+    def __post_init__(self):
+        """The sweep's size, before anything is made: rows = points × samples within
+        MAX_ROWS (see there: the memory it holds), or ConfigError naming --samples."""
+        rows, most = self.n_points * self.samples, MAX_ROWS[self.mode]
+        if self.samples < 1 or rows > most:
+            per = f" ({self.n_points} points × {self.samples})" if self.n_points > 1 else ""
+            raise ConfigError("lab sweep", "--samples", f"{self.samples}: {rows} rows{per} "
+                              f"would hold ~{_size(rows * ROW_BYTES)} of sweep state "
+                              f"(~{ROW_BYTES // 1000} kB a row); at most {most} rows in "
+                              f"{self.mode} mode" + (" (each a cold plan of 10–60 s)"
+                                                     if self.mode == "multistart" else ""))
+
     @property
     def stepped(self) -> tuple[Vary, ...]:
         return tuple(v for v in self.vary if v.steps is not None)
+
+    @property
+    def n_points(self) -> int:
+        """How many points: the product of the STEPS (counted, not listed)."""
+        return math.prod(v.steps for v in self.stepped)
 
     def points(self) -> list[dict[str, float]]:
         """The stepped fields' values per point (one empty point if nothing is stepped)."""
@@ -123,7 +161,7 @@ class SweepSpec:
 
     @property
     def rows(self) -> int:
-        return len(self.points()) * self.samples
+        return self.n_points * self.samples
 
     def row_seed(self, row: int) -> int:
         """A seed per row, independent of how many rows there are."""
@@ -147,6 +185,13 @@ class SweepSpec:
     def to_dict(self) -> dict:
         return {"mode": self.mode, "samples": self.samples, "seed": self.seed,
                 "vary": [to_dict(v) for v in self.vary], "rows": self.rows}
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if n < 1000 or unit == "PB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
 
 
 def point_task(task_cfg, point: dict[str, float]):

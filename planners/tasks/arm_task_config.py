@@ -17,8 +17,12 @@ class ArmTaskConfig:
     restitution: bool = option(True, doc="Newton's restitution law (4.19) on/off")
     epsilon_n: float = option(0.0, lo=0.0, hi=1.0, doc="restitution coefficient ε_N")
     min_tool_height: float = option(0.05, lo=0.0, hi=2.0, doc="lower bound on z_E [m]")
-    torque_weights: tuple[float, ...] = option((1, 1, 1, 1, 1), lo=0.0, doc="diag R of (5.14)")
-    velocity_weights: tuple[float, ...] = option((0, 0, 0, 1, 1), lo=0.0, doc="diag Q of (5.14)")
+    # weights as the terminal ones: at most 1e6 (their squares of SI torques and speeds stay
+    # far from float overflow and IPOPT's 1e19 "infinity")
+    torque_weights: tuple[float, ...] = option((1, 1, 1, 1, 1), lo=0.0, hi=1e6,
+                                               doc="diag R of (5.14)")
+    velocity_weights: tuple[float, ...] = option((0, 0, 0, 1, 1), lo=0.0, hi=1e6,
+                                                 doc="diag Q of (5.14)")
     max_contact_force: float = option(500.0, lo=1.0, hi=1e5, doc="upper bound on λ [N]")
     substep_gap: bool = option(True, doc="φ ≥ 0 also at the integrator's intermediate sub-step "
                                          "point q_{k+1} − h_s q̇_{k+1}, not only at the stages")

@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from planners.constants import WORKSPACE_M
 from planners.schema import option
 
 
@@ -29,7 +30,8 @@ class FingerEllipseConfig:
                              "finer grid")
     substeps: int = option(1, lo=1, hi=20, doc="semi-implicit Euler steps per interval")
     # -- finger (links are ellipses: joint at one end of the major axis) ----------------------
-    base: tuple[float, ...] = option((0.0, 0.30), length=2, doc="finger base joint x y [m]")
+    base: tuple[float, ...] = option((0.0, 0.30), length=2, lo=-WORKSPACE_M, hi=WORKSPACE_M,
+                                     doc="finger base joint x y [m]")
     link_semi_axes: tuple[float, ...] = option(
         (0.07, 0.015), length=2, lo=0.001, hi=1.0,
         doc="semi-axes a, b of both finger link ellipses [m] (link length 2a)")
@@ -41,7 +43,8 @@ class FingerEllipseConfig:
     velocity_limit: float = option(10.0, lo=0.1, hi=100.0, doc="|q̇| limit per joint [rad/s]")
     gravity: float = option(9.81, lo=0.0, hi=20.0, doc="gravity along −y [m/s²] (vertical plane)")
     # -- object ellipse E3, hinged at its centre -----------------------------------------------
-    object_centre: tuple[float, ...] = option((0.0, 0.0), length=2, doc="E3 hinge x y [m]")
+    object_centre: tuple[float, ...] = option((0.0, 0.0), length=2, lo=-WORKSPACE_M,
+                                              hi=WORKSPACE_M, doc="E3 hinge x y [m]")
     object_semi_axes: tuple[float, ...] = option((0.10, 0.05), length=2, lo=0.001, hi=1.0,
                                                  doc="semi-axes a, b of E3 [m]")
     object_mass: float = option(0.5, lo=1e-3, hi=100.0, doc="mass of E3 [kg] (uniform plate)")

@@ -38,8 +38,10 @@ class LegKickConfig:
     q_start: tuple[float, ...] = option((0.5, -1.0), length=2, lo=-math.pi, hi=math.pi,
                                         doc="hip, knee angle at the start [rad] (0: straight "
                                             "down); the body starts at rest, foot on the ground")
-    q_min: tuple[float, ...] = option((-1.2, -2.6), length=2, doc="hip, knee lower limit [rad]")
-    q_max: tuple[float, ...] = option((1.6, 0.0), length=2, doc="hip, knee upper limit [rad]")
+    q_min: tuple[float, ...] = option((-1.2, -2.6), length=2, lo=-math.tau, hi=math.tau,
+                                      doc="hip, knee lower limit [rad]")
+    q_max: tuple[float, ...] = option((1.6, 0.0), length=2, lo=-math.tau, hi=math.tau,
+                                      doc="hip, knee upper limit [rad]")
     body_height_range: tuple[float, ...] = option((0.15, 0.6), length=2, lo=0.0, hi=5.0,
                                                   doc="bounds on the body (hip) height [m]")
     torque_limit: float = option(10.0, lo=0.01, hi=1000.0, doc="|τ| limit per joint [N·m]")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from planners.constants import WORKSPACE_M
 from planners.schema import option
 from planners.tasks.arm_task_config import ArmTaskConfig
 
@@ -27,7 +28,7 @@ class DoorConfig:
     mass: float = option(15.0, lo=0.1, hi=500.0, doc="door mass [kg]")
     damping: float = option(3.0, lo=0.01, hi=1000.0, doc="hinge damping c [N·m·s/rad]")
     hinge: tuple[float, ...] = option(
-        (0.6, -0.55), length=2, lo=-5.0, hi=5.0,
+        (0.6, -0.55), length=2, lo=-WORKSPACE_M, hi=WORKSPACE_M,
         doc="hinge axis (mid-thickness of the hinged edge), x y in {I} [m]")
     yaw: float = option(0.0, lo=-math.pi, hi=math.pi,
                         doc="yaw θ_0 of the closed door's frame {O} [rad]: its face normal is "

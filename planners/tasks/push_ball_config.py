@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planners.constants import WORKSPACE_M
 from planners.schema import option
 from planners.tasks.arm_task_config import ArmTaskConfig
 
@@ -18,7 +19,7 @@ from planners.tasks.arm_task_config import ArmTaskConfig
 class BallConfig:
     radius: float = option(0.11, lo=0.01, hi=1.0, doc="ball radius R_ball [m] (§5.3.2)")
     mass: float = option(0.43, lo=0.01, hi=100.0, doc="ball mass m [kg] (§5.3.2)")
-    start: tuple[float, ...] = option((0.0, -0.665), length=2,
+    start: tuple[float, ...] = option((0.0, -0.665), length=2, lo=-WORKSPACE_M, hi=WORKSPACE_M,
                                       doc="ball centre at the start, x y in {I} [m]")
     table_friction: float | None = option(
         None, lo=0.01, hi=5.0,

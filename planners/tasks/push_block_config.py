@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planners.constants import WORKSPACE_M
 from planners.schema import option
 from planners.tasks.arm_task_config import ArmTaskConfig
 
@@ -20,7 +21,7 @@ class BlockConfig:
                                      doc="length along the push, width along the face, height [m]")
     mass: float = option(1.4, lo=0.01, hi=100.0, doc="block mass [kg]")
     mu_s: float = option(0.13, lo=0.0, hi=2.0, doc="static friction coefficient block–table")
-    start: tuple[float, ...] = option((0.0, -0.665), length=2,
+    start: tuple[float, ...] = option((0.0, -0.665), length=2, lo=-WORKSPACE_M, hi=WORKSPACE_M,
                                       doc="block centre at the start, x y in {I} [m]")
     yaw: float = option(0.0, lo=-math.pi, hi=math.pi,
                         doc="block yaw [rad]; 0 pushes along -y of {I} (Fig 5.5)")
