@@ -36,7 +36,7 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
 from lab.logs import ownership
-from lab.logs.recording import MCAP_MAGIC, _iter_records
+from lab.logs.recording import MCAP_MAGIC, RecordingError, _iter_records, open_recording
 from lab.system import disk
 from planners.atomic import atomic_path
 
@@ -118,6 +118,10 @@ def recover_file(path: str | os.PathLike) -> Recovery:
     """Rewrite a truncated MCAP as a complete one (see module doc), holding its folder's lock.
     Raises FolderBusy (another process holds it) or :class:`NoSpace`."""
     src = Path(path)
+    try:                  # a regular file of bounded size (a link to /dev/zero never ends)
+        open_recording(src).close()
+    except RecordingError as exc:
+        raise RecoveryError(str(exc)) from None
     with ownership.acquire(src.parent, command="lab recover"):
         orig = complete_original(src)
         if orig is not None:
@@ -131,7 +135,10 @@ def recover_file(path: str | os.PathLike) -> Recovery:
         try:
             with atomic_path(src) as tmp:
                 with open(tmp, "xb") as out:
-                    _copy(src, out, counts)
+                    try:
+                        _copy(src, out, counts)
+                    except RecordingError as exc:
+                        raise RecoveryError(str(exc)) from None
                 if not is_complete(tmp):
                     raise RecoveryError(f"{src}: the rewritten file does not read back")
                 _keep(src, kept)      # the original stays, under its new name, before the swap
