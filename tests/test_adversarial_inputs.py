@@ -22,7 +22,6 @@ import yaml
 
 from lab import cli
 from planners import plan as plan_file
-from planners.plan import Plan
 
 REPO = Path(__file__).resolve().parent.parent
 EXP2 = yaml.safe_load((REPO / "protocols" / "exp2.yaml").read_text())
@@ -224,15 +223,11 @@ def test_the_sweep_folder_that_goes_on_holds_only_regular_files(tmp_path, capsys
 
 # ------------------------------------------------------------------------------ 1. inputs
 def _good_plan_doc() -> dict:
-    """A plan that fits exp2 (the arm held at q_start); the cases break it."""
-    N = N_STAGES
-    plan = Plan(t=np.linspace(0.0, 1.5, N), tau=np.zeros((N, 5)), q=np.tile(Q_START, (N, 1)),
-                v=np.zeros((N, 5)), q_obj=np.zeros((N, 3)), v_obj=np.zeros((N, 3)),
-                lam=np.zeros(N), friction=np.zeros(N), phi=np.ones(N), psi=np.zeros(N),
-                joint_names=("J1", "J2", "J3", "J4", "J5"), object_coordinates=("x", "y", "yaw"),
-                status="solved", signals={"block_x": np.zeros(N), "block_y": np.full(N, -0.665)},
-                task={"substeps": 2, "type": "push_block"}, target=(0.0, -1.265), window=0.1)
-    return json.loads(plan_file.dumps(plan))
+    """A plan that fits exp2 (the arm held at q_start), naming its task; the cases break it."""
+    from test_validation import _good_plan_doc as good
+    doc = good()
+    doc["task"]["type"] = "push_block"
+    return doc
 
 
 def _not_a_file(tmp_path: Path, kind: str, name: str) -> Path:

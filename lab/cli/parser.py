@@ -28,6 +28,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{usage}{self.prog}: error: {message}\n")
 
 
+def _no_check(p: argparse.ArgumentParser) -> None:
+    """The flag of every command that tracks a plan (issue 22)."""
+    p.add_argument("--no-check", action="store_true", help="track a plan whose physics "
+                   "check failed or was skipped (and plan without the check)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="lab", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -75,8 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plan without Newton's restitution law (the ablation of §6.2)")
     s.add_argument("--out", metavar="DIR", help="write the plan, the time series, the figures "
                    "and report.html into DIR (lab report DIR rebuilds them)")
-    s.add_argument("--no-check", action="store_true", help="track a plan whose physics "
-                   "check failed or was skipped (and plan without the check)")
+    _no_check(s)
     s.set_defaults(func=sim.cmd_sim)
     r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
                        description="Reads only the MCAP files of each run folder; prints the "
@@ -122,8 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                     "instead of the measured wall time")
     m.add_argument("--plan", metavar="PATH", help="offline plan (default: plan or plan cache)")
     m.add_argument("--mcap", metavar="PATH", help="the run's log (default data/runs/mpc/...)")
-    m.add_argument("--no-check", action="store_true", help="track a plan whose physics "
-                   "check failed or was skipped (and plan without the check)")
+    _no_check(m)
     m.set_defaults(func=mpc.cmd_mpc)
 
     w = sub.add_parser("sweep", help="many plan + simulate runs on Dask: predicted error "
@@ -149,8 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--sweeps-dir", metavar="DIR", help="where sweep folders go (data/sweeps)")
     w.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
-    w.add_argument("--no-check", action="store_true", help="track a plan whose physics "
-                   "check failed or was skipped (and plan without the check)")
+    _no_check(w)
     w.set_defaults(func=sweep.cmd_sweep)
 
     u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
@@ -161,8 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--predict", type=_predict_rows, default=0, metavar="N",
                    help="before the repetitions, predict their final error from N simulated "
                         "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")
-    u.add_argument("--no-check", action="store_true", help="track a plan whose physics "
-                   "check failed or was skipped (and plan without the check)")
+    _no_check(u)
     u.add_argument("--runs-dir", metavar="DIR", help="where the run folder goes (default "
                    "$LAB_RUNS_DIR, else data/runs)")
     u.set_defaults(func=run.cmd_run)

@@ -67,7 +67,12 @@ class Recovery:
 
 
 def is_complete(path: str | os.PathLike) -> bool:
-    """True if a seeking reader can open ``path`` (footer and summary intact)."""
+    """True if a seeking reader can open ``path`` (footer and summary intact); a path that is
+    no regular file of bounded size (a link to /dev/zero would be read without end) is not."""
+    try:
+        open_recording(path).close()
+    except (RecordingError, OSError):
+        return False
     try:
         with open(path, "rb") as fh:
             fh.seek(-len(MCAP_MAGIC), os.SEEK_END)
@@ -170,6 +175,11 @@ def plan_run(run_dir: str | os.PathLike) -> list[Recovery]:
     ``would_restore``, ``complete``, ``not_mcap``; ``messages``: those readable now)."""
     out = []
     for p in sorted(Path(run_dir).glob("*.mcap")):
+        try:              # a regular file of bounded size, before anything reads it
+            open_recording(p).close()
+        except RecordingError as exc:
+            out.append(Recovery(str(p), "not_mcap", error=str(exc)))
+            continue
         orig = complete_original(p)
         if orig is not None:
             out.append(Recovery(str(p), "would_restore", str(orig), messages=_messages(orig)))

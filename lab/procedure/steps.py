@@ -27,7 +27,6 @@ from lab.protocol.steps import Placement
 from lab.report import metrics
 from lab.sim.objects import object_spec
 from lab.sim.replay3d import Scene
-from lab.sim.sim import check_plan
 from lab.system import stop_signals
 from planners import plan as plan_file
 from planners.objects.block import push_normal
