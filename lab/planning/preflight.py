@@ -132,8 +132,9 @@ def warm_plan(path: str | Path, proto: Protocol, problem=None) -> Plan:
     same gate (lab.planning.plan_check.accept) but for the physics check, which the new plan
     gets for itself; parameters it may differ in: plan_check.WARM_PLAN."""
     from lab.planning.plan_check import WARM_PLAN, accept
-    p = accept(path, proto, problem=problem, source=str(path), warm=True, allow=WARM_PLAN)
+    from planners import plan as plan_file
     src = str(path)
+    p = plan_file.load(path)              # the file's own structure first: cheaper than verify
     have = sorted(k for k in ("lam_x", "lam_g") if k in p.warm_start)
     if len(have) == 1:
         raise PlanError(src, f"warm_start.{have[0]}", "the multipliers come in pairs: lam_x "
@@ -142,7 +143,7 @@ def warm_plan(path: str | Path, proto: Protocol, problem=None) -> Plan:
     if order is not None and not (isinstance(order, list) and all(isinstance(b, str)
                                                                   for b in order)):
         raise PlanError(src, "solver.variable_order", "expected a list of block names")
-    return p
+    return accept(p, proto, problem=problem, source=src, warm=True, allow=WARM_PLAN)
 
 
 def warm_fits(problem, warm: Plan, path: str | Path) -> None:
