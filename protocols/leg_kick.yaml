@@ -32,6 +32,10 @@ solver:
   # 1's attempts 0–5 found no feasible point and attempt 6 gave a plan that reproduces (issue
   # 22) — and the planner keeps going until a plan passes the forward-sim check inside planning
   restarts: 16
+  # the starts, not the clock, bound the search: with the default 600 s budget an uncompiled
+  # (CIO_COMPILE=0) solve on a loaded 2-core machine stopped after start 3, before the start
+  # that reproduces (6 here) — an outcome that depended on the machine's speed
+  time_budget_s: 3600
   max_iter: 3000
   # The leg's MPCC has few solutions reachable from the random guesses, and they differ in how
   # they kick (the protocol's multi-start, seeds 0–6 of `lab plan --seed`, bench/RESULTS.md,
