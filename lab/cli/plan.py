@@ -73,7 +73,9 @@ def cmd_plan(args) -> int:
               f"({start.get('kind')})")
         print("  residuals: " + ", ".join(f"{k} {v:.1e}" for k, v in r.items()
                                           if isinstance(v, (int, float))))
-        print(f"  plan: {out}" + ("" if plan.usable else "  (NOT usable: it will not be run)"))
+        print(f"  plan: {out}" + ("  (NOT usable: it will not be run)" if not plan.usable else
+                                  "" if plan.reproduced else
+                                  "  (not checked: tracking it needs --no-check)"))
         if args.mcap:
             print(f"  3D replay: {summary['mcap_path']}")
     return 0 if plan.usable else EXIT_FAILED
