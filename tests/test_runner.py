@@ -72,6 +72,28 @@ def test_short_protocol_end_to_end_and_report_from_mcap(short_run, repo):
     assert html and "data:image/png;base64" in html[0].read_text()
 
 
+def test_run_json_is_one_object_on_stdout_equal_to_summary_json(tmp_path, repo):
+    """`lab run --json`: stdout holds one JSON object, summary.json's document (issue 25), with
+    the run's outcome (inside, error_m) computed from its repetitions; progress on stderr."""
+    proto = _short_protocol(tmp_path, repo, repetitions=2)
+    path = tmp_path / "json.yaml"
+    path.write_text(yaml.safe_dump(proto.to_dict()))
+    r = subprocess.run([sys.executable, "-m", "lab.cli", "run", str(path), "--json", "--quiet",
+                        "--runs-dir", str(tmp_path / "runs")], capture_output=True, text=True,
+                       cwd=repo, timeout=900, stdin=subprocess.DEVNULL)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads(r.stdout)                 # the whole of stdout: exactly one object
+    assert "inside the window" in r.stderr and "run complete" in r.stderr
+    on_disk = json.loads((tmp_path / "runs" / doc["run_dir"].split("/")[-1] / "summary.json")
+                         .read_text())
+    assert doc == on_disk
+    errs = np.array([rep["error_m"] for rep in doc["repetitions"]])
+    assert len(errs) == 2 and doc["status"] == "completed"
+    assert doc["inside"] == sum(rep["within_target"] for rep in doc["repetitions"])
+    assert doc["error_m"]["mean"] == pytest.approx(errs.mean())
+    assert doc["error_m"]["std"] == pytest.approx(errs.std(ddof=1))
+
+
 def test_failing_time_scaling_step_stops_the_protocol(tmp_path, repo):
     proto = _short_protocol(tmp_path, repo, limit=[1e-5])
     runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True)
@@ -175,5 +197,7 @@ def test_summary_json_and_csvs_agree_on_every_shared_name(short_run, tmp_path):
     _same(len(doc["repetitions"]), s["repetitions"], "repetitions")
     _same(sum(r["within_target"] for r in doc["repetitions"]), s["success_count"], "success")
     _same(np.mean(errs), s["error_mean_m"], "error_mean_m")
+    _same(doc["inside"], s["success_count"], "inside")
+    _same(doc["error_m"]["mean"], s["error_mean_m"], "error_m.mean")
     _same(np.mean([r["impulse_measured_Ns"] for r in doc["repetitions"]]),
           s["impulse_measured_mean_Ns"], "impulse_measured_mean_Ns")

@@ -161,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--rig", choices=("sim", "hardware"), help="override the protocol's rig.kind")
     u.add_argument("--gui", action="store_true", help="show the simulated rig (needs a display)")
     u.add_argument("--quiet", action="store_true", help="no progress bars")
+    u.add_argument("--json", action="store_true", help="print one JSON object on stdout at the "
+                   "end (summary.json's document); progress and prompts go to stderr")
     u.add_argument("--predict", type=_predict_rows, default=0, metavar="N",
                    help="before the repetitions, predict their final error from N simulated "
                         "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")

@@ -2,6 +2,7 @@
 run ended (e-stop, fault, abort, a full disk, crash)."""
 from __future__ import annotations
 
+import json
 import os
 import sys
 from pathlib import Path
@@ -11,13 +12,8 @@ from planners.schema import ConfigError
 
 
 def cmd_run(args) -> int:
-    import signal
-    import traceback
-
-    from drivers.faults import DriveFault, EmergencyStop
     from lab.planning import preflight
     from lab.procedure.runner import RUNS_DIR_ENV, Runner
-    from lab.procedure.summary import RunAborted
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
     from lab.sim.objects import lab_task
@@ -32,7 +28,29 @@ def cmd_run(args) -> int:
         _runs_dir(os.environ[RUNS_DIR_ENV], RUNS_DIR_ENV) if os.environ.get(RUNS_DIR_ENV)
         else None)
     runner = Runner(proto, gui=args.gui, quiet=args.quiet,  # ... and robot, calibration: no folder yet
-                    predict=args.predict, no_check=args.no_check, runs_dir=runs_dir)
+                    predict=args.predict, no_check=args.no_check, runs_dir=runs_dir,
+                    ask=ask_on_stderr if args.json else input)
+    code = _carry_out(runner, proto, args.json)
+    if args.json:            # the last word on stdout whatever the outcome (summary.json's)
+        print(json.dumps(runner.summary.document(), default=float), flush=True)
+    return code
+
+
+def ask_on_stderr(prompt: str) -> str:
+    """input() with its prompt on stderr (stdout carries the one JSON object of --json)."""
+    print(prompt, end="", file=sys.stderr, flush=True)
+    line = sys.stdin.readline()
+    if not line:
+        raise EOFError("no answer: stdin is closed")
+    return line.rstrip("\n")
+
+
+def _carry_out(runner, proto, json_out: bool) -> int:
+    import signal
+    import traceback
+
+    from drivers.faults import DriveFault, EmergencyStop
+    from lab.procedure.summary import RunAborted
     try:
         runner.claim()                        # the run's own folder, locked; summary reserved
     except RunAborted as exc:                 # no space even for that
@@ -54,9 +72,10 @@ def cmd_run(args) -> int:
         _eprint(f"CRASHED: {type(exc).__name__}: {exc}; drives stopped, recorded so far: "
                 f"{runner.run_dir}")
         return EXIT_CRASHED
-    print(f"run complete: {summary.run_dir}")
+    say = _eprint if json_out else print     # stdout is the JSON object's alone under --json
+    say(f"run complete: {summary.run_dir}")
     if summary.report:
-        print(f"report: {summary.report}")
+        say(f"report: {summary.report}")
     return 0
 
 

@@ -22,7 +22,7 @@ from lab.control.tracking import track
 from lab.logs.recorder import Recorder, run_file_name
 from lab.planning import plan_cache, plan_check, preflight
 from lab.procedure.motion import min_jerk, min_jerk_duration, placement_target, solve_ik
-from lab.procedure.summary import Repetition, RunAborted
+from lab.procedure.summary import Repetition, RunAborted, outcome
 from lab.protocol.steps import Placement
 from lab.report import metrics
 from lab.sim.objects import object_spec
@@ -141,7 +141,7 @@ class Steps:
             for rep in range(1, cfg.repetitions + 1):
                 self._confirm(f"Repetition {rep}/{cfg.repetitions}: place the block and run?")
                 result = self._repetition(rep, cfg)
-                self.summary.repetitions.append(dataclasses.asdict(result))
+                self.summary.add_repetition(result)
                 self.summary.write(self.run_dir / "summary.json")   # earlier ones survive a stop
                 bar.set_postfix_str(f"error {result.error_m * 100:.1f} cm")
                 bar.update(1)
@@ -352,8 +352,8 @@ class Steps:
                          f"{r['final_position'][1]:>8.3f}  {r['error_m'] * 100:>6.1f} cm  "
                          f"{'yes' if r['within_target'] else 'NO':>9}  {r['peak_force_N']:>5.1f} N"
                          f"  {r['impulse_measured_Ns']:>5.2f}Ns  {r['impulse_plan_Ns']:>5.2f}Ns")
-        errs = [r["error_m"] for r in reps]
-        lines.append(f"error: mean {np.mean(errs) * 100:.1f} cm, std "
-                     f"{np.std(errs, ddof=1) * 100 if len(errs) > 1 else 0:.1f} cm, "
-                     f"{sum(r['within_target'] for r in reps)}/{len(reps)} inside the window")
+        out = outcome(reps)
+        lines.append(f"error: mean {out['error_m']['mean'] * 100:.1f} cm, std "
+                     f"{out['error_m']['std'] * 100:.1f} cm, "
+                     f"{out['inside']}/{out['count']} inside the window")
         self.log("\n".join(lines))

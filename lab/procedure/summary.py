@@ -19,6 +19,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from lab.system import disk
 
 #: summary.json is never smaller than this (its reserve for a full disk)
@@ -68,6 +70,14 @@ class RunSummary:
     safe_state: str = ""           # what the drives were left in when the run ended
     report: str = ""
     traceback: str = ""            # when status is "crashed"
+    inside: int | None = None      # repetitions inside the target window (set with each one)
+    error_m: dict = field(default_factory=dict)   # {mean, std} of the repetitions' final error
+
+    def add_repetition(self, rep: "Repetition") -> None:
+        """Record one execute repetition and the run's outcome so far (:func:`outcome`)."""
+        self.repetitions.append(dataclasses.asdict(rep))
+        out = outcome(self.repetitions)
+        self.inside, self.error_m = out["inside"], out["error_m"]
 
     def document(self) -> dict:
         return dataclasses.asdict(self)
@@ -115,6 +125,17 @@ class RunSummary:
             raise exc
         finally:
             os.close(fd)
+
+
+def outcome(repetitions: list[dict]) -> dict:
+    """``inside`` (repetitions inside the target window), ``error_m`` {mean, std} of the final
+    errors (std with ddof 1, 0 for one repetition) and their count: the one summary of a set of
+    repetitions that the run's table, summary.json and ``lab run --json`` all show."""
+    errs = np.array([r["error_m"] for r in repetitions], float)
+    return {"inside": int(sum(bool(r["within_target"]) for r in repetitions)),
+            "error_m": {"mean": float(errs.mean()) if errs.size else None,
+                        "std": float(errs.std(ddof=1)) if errs.size > 1 else 0.0},
+            "count": int(errs.size)}
 
 
 def _padded(doc: dict, size: int) -> bytes:

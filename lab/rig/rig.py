@@ -17,6 +17,7 @@ close — so the runner never asks which kind it has; :func:`open_rig` builds th
 """
 from __future__ import annotations
 
+import sys
 import uuid
 from typing import Callable
 
@@ -323,7 +324,7 @@ class HardwareRig(Rig):
                 x, y = (float(v) for v in text.replace(",", " ").split())
                 return np.array([x, y, np.nan])
             except ValueError:
-                print(f"  '{text}': type two numbers, e.g. 0.01 -1.22")
+                print(f"  '{text}': type two numbers, e.g. 0.01 -1.22", file=sys.stderr)
 
 
 def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
