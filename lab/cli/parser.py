@@ -5,10 +5,11 @@ import argparse
 import time
 import warnings
 
-from lab.cli import friction_id, mpc, plan, recover, report, run, sim, sweep
+from lab.cli import check_rig, friction_id, mpc, plan, recover, report, run, sim, sweep
 from lab.cli.args import (EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _milliseconds, _predict_rows,
                           _seed, max_workers, whole_number)
 from lab.planning.plan_check import PlanNotReproduced
+from lab.protocol.config import RIG_KINDS
 from lab.system import stop_signals
 from planners.constants import REPO
 from planners.plan import PlanError
@@ -158,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
     u.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
-    u.add_argument("--rig", choices=("sim", "hardware"), help="override the protocol's rig.kind")
+    u.add_argument("--rig", choices=RIG_KINDS, help="override the protocol's rig.kind")
     u.add_argument("--gui", action="store_true", help="show the simulated rig (needs a display)")
     u.add_argument("--quiet", action="store_true", help="no progress bars")
     u.add_argument("--json", action="store_true", help="print one JSON object on stdout at the "
@@ -170,6 +171,16 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--runs-dir", metavar="DIR", help="where the run folder goes (default "
                    "$LAB_RUNS_DIR, else data/runs)")
     u.set_defaults(func=run.cmd_run)
+
+    c = sub.add_parser("check-rig", help="bring-up check before a day's experiments: every "
+                       "drive read with zero gains (nothing moves), bus loads, the F/T stream, "
+                       "limits; exit 0 ready, 1 not ready")
+    c.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
+    c.add_argument("--rig", choices=RIG_KINDS, help="override the protocol's rig.kind")
+    c.add_argument("--reads", type=whole_number(2, 100000), default=50, metavar="N",
+                   help="reads of every drive (latency statistics; default 50)")
+    c.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    c.set_defaults(func=check_rig.cmd_check_rig)
     return ap
 
 

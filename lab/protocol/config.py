@@ -13,6 +13,9 @@ import numpy as np
 
 from planners.schema import option
 
+#: rig.kind: lab.rig.rig.open_rig builds each
+RIG_KINDS = ("sim", "hardware")
+
 GAZEBO_KP = (20.0, 50.0, 50.0, 50.0, 50.0)
 GAZEBO_KD = (10.0, 15.0, 15.0, 1.0, 1.0)
 
@@ -110,7 +113,7 @@ class SimConfig:
 class RigConfig:
     """Protocol section ``rig``."""
 
-    kind: str = option("sim", choices=("sim", "hardware"))
+    kind: str = option("sim", choices=RIG_KINDS)
     # drives (both kinds): MIT-mode ranges of the drive model, one CAN id per actuated joint
     drive_ids: tuple[int, ...] = option((1, 2, 3, 4, 5), lo=1, hi=127,
                                         doc="standard (11-bit) CAN ids; the drives' replies "

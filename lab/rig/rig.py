@@ -87,11 +87,21 @@ class Rig:
     # -- motion ----------------------------------------------------------------------------
     def start(self) -> None:
         """Configure the drives (read-only), start the F/T stream and tare it."""
+        self.start_reading()
+        self.ft.bias()
+        self._sensor_biased()
+
+    def start_reading(self) -> None:
+        """Configure the drives (read-only) and start the F/T stream, untared (bring-up)."""
         self.bus.configure()
         self.ft.start(reader=self.sensor_thread)
         self._sensor_streaming()
-        self.ft.bias()
-        self._sensor_biased()
+
+    def idle_read(self):
+        """One read of every drive, nothing armed (a CycleResult), and the period's wait."""
+        r = self.bus.read_states()
+        self._after_cycle()
+        return r
 
     def _sensor_streaming(self) -> None:
         self._after_cycle()                      # let the first samples arrive
