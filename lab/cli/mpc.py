@@ -5,6 +5,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from lab.cli.args import EXIT_FAILED, _eprint, _json, _out_path
+from lab.cli.live import serving
 from lab.system import stop_signals
 from lab.system.stdio import stdout_to_stderr
 from planners.constants import REPO
@@ -15,12 +16,10 @@ def cmd_mpc(args) -> int:
     """Algorithm 5.1 in closed loop with the pybullet world (lab.mpc.mpc): one JSON object."""
     from dataclasses import replace as _replace
 
-    from lab.mpc import mpc as lab_mpc
-    from lab.planning import plan_cache, plan_check, preflight
+    from lab.planning import preflight
     from lab.protocol.config import MpcConfig
     from lab.protocol.protocol import latency_problem
     from lab.sim.objects import lab_task
-    from planners.planning import PlanningProblem
     from planners.schema import check_field
 
     proto = preflight.protocol(args.protocol)
@@ -45,6 +44,15 @@ def cmd_mpc(args) -> int:
         REPO / "data" / "runs" / "mpc" / f"{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}-"
         f"{proto.name}-{cfg.mode}-{cfg.disturbance}-s{args.seed}.mcap")
     _out_path(mcap, "mpc", "--mcap")
+    with serving(args, "mpc"):
+        return _mpc(args, proto, cfg, mcap)
+
+
+def _mpc(args, proto, cfg, mcap: Path) -> int:
+    from lab.mpc import mpc as lab_mpc
+    from lab.planning import plan_cache, plan_check, preflight
+    from planners.planning import PlanningProblem
+
     preflight.for_plan(proto)                    # what `lab run` checks too, before any compile
     problem = PlanningProblem(proto.robot, proto.task, proto.solver, source=str(proto.path))
     if args.plan:

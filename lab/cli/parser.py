@@ -5,9 +5,10 @@ import argparse
 import time
 import warnings
 
-from lab.cli import friction_id, mpc, plan, recover, report, run, sim, sweep
+from lab.cli import friction_id, live, mpc, plan, recover, report, run, sim, sweep
 from lab.cli.args import (EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _milliseconds, _predict_rows,
                           _seed, max_workers, whole_number)
+from lab.logs.live import DEFAULT_PORT
 from lab.planning.plan_check import PlanNotReproduced
 from lab.system import stop_signals
 from planners.constants import REPO
@@ -32,6 +33,18 @@ def _no_check(p: argparse.ArgumentParser) -> None:
     """The flag of every command that tracks a plan (issue 22)."""
     p.add_argument("--no-check", action="store_true", help="track a plan whose physics "
                    "check failed or was skipped (and plan without the check)")
+
+
+def _live(p: argparse.ArgumentParser) -> None:
+    """The flags of every command that moves an arm (issue 26): a live view for Foxglove."""
+    p.add_argument("--live", nargs="?", const=DEFAULT_PORT, type=live.port, metavar="PORT",
+                   help=f"serve the run's recorded topics to Foxglove while it runs: a WebSocket "
+                   f"server listening on localhost only (127.0.0.1, or ${live.LIVE_HOST_ENV}), "
+                   f"port PORT (default {DEFAULT_PORT}; 0: a free one); give it after the "
+                   "protocol or as --live=PORT")
+    p.add_argument("--live-wait-s", type=live.wait_seconds, metavar="S",
+                   help="with --live: wait up to S seconds for a client to subscribe before "
+                   "going on")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -81,7 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plan without Newton's restitution law (the ablation of §6.2)")
     s.add_argument("--out", metavar="DIR", help="write the plan, the time series, the figures "
                    "and report.html into DIR (lab report DIR rebuilds them)")
+    s.add_argument("--mcap", metavar="PATH", help="also write the simulation as an MCAP "
+                   "(joint states, references, the object, Foxglove's 3D scene)")
     _no_check(s)
+    _live(s)
     s.set_defaults(func=sim.cmd_sim)
     r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
                        description="Reads only the MCAP files of each run folder; prints the "
@@ -128,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--plan", metavar="PATH", help="offline plan (default: plan or plan cache)")
     m.add_argument("--mcap", metavar="PATH", help="the run's log (default data/runs/mpc/...)")
     _no_check(m)
+    _live(m)
     m.set_defaults(func=mpc.cmd_mpc)
 
     w = sub.add_parser("sweep", help="many plan + simulate runs on Dask: predicted error "
@@ -165,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="before the repetitions, predict their final error from N simulated "
                         "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")
     _no_check(u)
+    _live(u)
     u.add_argument("--runs-dir", metavar="DIR", help="where the run folder goes (default "
                    "$LAB_RUNS_DIR, else data/runs)")
     u.set_defaults(func=run.cmd_run)

@@ -7,17 +7,13 @@ import sys
 from pathlib import Path
 
 from lab.cli.args import EXIT_CRASHED, EXIT_ESTOP, EXIT_FAILED, _eprint
+from lab.cli.live import serving
 from planners.schema import ConfigError
 
 
 def cmd_run(args) -> int:
-    import signal
-    import traceback
-
-    from drivers.faults import DriveFault, EmergencyStop
     from lab.planning import preflight
-    from lab.procedure.runner import RUNS_DIR_ENV, Runner
-    from lab.procedure.summary import RunAborted
+    from lab.procedure.runner import RUNS_DIR_ENV
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
     from lab.sim.objects import lab_task
@@ -31,6 +27,18 @@ def cmd_run(args) -> int:
     runs_dir = _runs_dir(args.runs_dir, "--runs-dir") if args.runs_dir else (
         _runs_dir(os.environ[RUNS_DIR_ENV], RUNS_DIR_ENV) if os.environ.get(RUNS_DIR_ENV)
         else None)
+    with serving(args, "run"):
+        return _run(args, proto, runs_dir)
+
+
+def _run(args, proto, runs_dir) -> int:
+    import signal
+    import traceback
+
+    from drivers.faults import DriveFault, EmergencyStop
+    from lab.procedure.runner import Runner
+    from lab.procedure.summary import RunAborted
+
     runner = Runner(proto, gui=args.gui, quiet=args.quiet,  # ... and robot, calibration: no folder yet
                     predict=args.predict, no_check=args.no_check, runs_dir=runs_dir)
     try:

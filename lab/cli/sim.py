@@ -2,9 +2,13 @@
 own forward simulation — and report what became of the object."""
 from __future__ import annotations
 
+import os
+from contextlib import contextmanager
 from pathlib import Path
 
-from lab.cli.args import EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _json, _out_dir, _Progress
+from lab.cli.args import (EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _json, _out_dir, _out_path,
+                          _Progress)
+from lab.cli.live import serving
 from lab.system.stdio import stdout_to_stderr
 from planners.schema import ConfigError
 
@@ -12,14 +16,28 @@ from planners.schema import ConfigError
 def cmd_sim(args) -> int:
     """Track a plan (given, or planned now) in pybullet — or, for a planar task, run its own
     forward simulation — and report what became of the object."""
-    from lab.planning import experiment, preflight
-    from lab.sim import sim
+    from lab.planning import preflight
     from lab.sim.objects import lab_task
 
     proto = preflight.protocol(args.protocol)
     entry = lab_task(proto.task.type, str(args.protocol))
     if args.out:
         _out_dir(Path(args.out), "sim", "--out", depth=1)   # its files regular, or new
+    for flag, given in (("--mcap", args.mcap), ("--live", args.live is not None)):
+        if given and entry.forward_sim is not None:
+            raise ConfigError("lab sim", flag, f"{proto.task.type!r} runs its own forward "
+                              f"simulation, which records nothing: {flag} is for the pybullet "
+                              "tasks")
+    if args.mcap:
+        _out_path(Path(args.mcap), "sim", "--mcap")
+    with serving(args, "sim"):
+        return _sim(args, proto, entry)
+
+
+def _sim(args, proto, entry) -> int:
+    from lab.planning import experiment, preflight
+    from lab.sim import sim
+
     model = preflight.for_plan(proto)
     if args.plan:
         if args.no_restitution:
@@ -56,9 +74,10 @@ def cmd_sim(args) -> int:
     _eprint(f"simulating {proto.name} in pybullet …")
     from lab.sim.world import WorldError
     try:
-        with stdout_to_stderr():               # pybullet's C code may print to fd 1
+        with stdout_to_stderr(), _recorder(args) as rec:   # pybullet's C code may print to fd 1
             out = sim.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
-                               seed=args.seed, gui=args.gui, source=source, robot_model=model)
+                               seed=args.seed, gui=args.gui, source=source, robot_model=model,
+                               recorder=rec)
     except WorldError as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT
@@ -88,6 +107,19 @@ def cmd_sim(args) -> int:
             print(f"  link {link} TOUCHED the object (impulse {impulse:.3f} N·s): not the tool")
         print(f"  {out.simulated_time_s:.2f} s simulated in {out.sim_wall_time_s:.2f} s")
     return 0 if out.success else EXIT_FAILED
+
+
+@contextmanager
+def _recorder(args):
+    """The simulation's MCAP (--mcap); with --live and no --mcap, a recording to the null
+    device, so that the live view gets what a file would; neither: None."""
+    if not (args.mcap or args.live is not None):
+        yield None
+        return
+    from lab.logs.recorder import Recorder
+    with Recorder(args.mcap or os.devnull, time_ns=lambda: 0, profile="cio-lab sim",
+                  compression="zstd" if args.mcap else "none") as rec:
+        yield rec
 
 
 def _forward_sim(args, entry, proto, plan, head: dict) -> int:

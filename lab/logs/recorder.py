@@ -37,6 +37,10 @@ every later message without raising (counted in ``messages_dropped``), so that t
 sequence of the drives, which logs its frames, is never interrupted by the full disk.
 :meth:`Recorder.check` raises the error again for whoever must stop on it (the runner asks
 every control cycle).
+
+Live view: a recorder made inside :func:`mirrored_to` hands every message it writes — topic,
+encoding, schema and bytes as the file gets them — to that tee as well (``lab --live``:
+:mod:`lab.logs.live`); the tee, not the recorder, keeps that from costing the loop.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Mapping, Sequence
+from typing import Any, BinaryIO, Callable, Mapping, Protocol, Sequence
 
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
@@ -123,6 +127,42 @@ class _MessageSink:
         st.message_count += 1
 
 
+class Tee(Protocol):
+    """What a recorder mirrors its messages to (:class:`lab.logs.live.LiveView`); neither
+    call may raise or block."""
+
+    def channel(self, topic: str, message_encoding: str, schema_name: str,
+                schema_encoding: str, schema_data: bytes) -> Any: ...
+
+    def message(self, channel: Any, data: bytes, t_ns: int) -> None: ...
+
+
+_tee: Tee | None = None          # the tee of the recorders made now (mirrored_to)
+
+
+@contextmanager
+def mirrored_to(tee: Tee | None):
+    """Every :class:`Recorder` made inside mirrors its messages to ``tee``."""
+    global _tee
+    before, _tee = _tee, tee
+    try:
+        yield tee
+    finally:
+        _tee = before
+
+
+def json_schema_bytes(schema: Mapping[str, Any]) -> bytes:
+    """A JSON schema as the recorder stores it (and a tee advertises it)."""
+    return json.dumps(dict(schema)).encode()
+
+
+def standard_channels() -> list[tuple[str, str, str, str, bytes]]:
+    """(topic, message encoding, schema name, schema encoding, schema bytes) of the JSON topics
+    of :data:`TOPICS`, as a recorder registers them (for a tee to announce them early)."""
+    return [(topic, "json", name, "jsonschema", json_schema_bytes(SCHEMAS[name]))
+            for topic, name in TOPICS.items()]
+
+
 def run_file_name(step: str, repetition: int | None = None, k: float = 1.0) -> str:
     """A file in a run folder (the runner's, the report's): ``<step>_rep<NN>.mcap`` per
     repetition, ``<step>_k<k>.mcap`` per time scale (``execute_rep01.mcap``,
@@ -175,6 +215,8 @@ class Recorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
+        self._tee = _tee
+        self._tee_channels: dict[int, Any] = {}      # MCAP channel id -> the tee's channel
         self._pending_bytes = 0
         self._pending_msgs = 0
         self.messages_written = 0      # added to the writer
@@ -219,6 +261,8 @@ class Recorder:
                       else self._register_channel(topic, schema))
             seq = self._seq[ch] = self._seq[ch] + 1
             self._sink.add(ch, t, data, seq)
+            if self._tee is not None:
+                self._tee.message(self._tee_channels[ch], data, t)
             self.messages_written += 1
             self._pending_msgs += 1
             self._pending_bytes += len(data) + 31
@@ -389,21 +433,27 @@ class Recorder:
         sid = self._schemas.get(schema_name)
         if sid is None:
             sid = self._w.register_schema(schema_name, "jsonschema",
-                                          json.dumps(self._schema_defs[schema_name]).encode())
+                                          json_schema_bytes(self._schema_defs[schema_name]))
             self._schemas[schema_name] = sid
-        return self._new_channel(topic, "json", sid)
+        return self._new_channel(topic, "json", sid, (schema_name, "jsonschema", lambda:
+                                 json_schema_bytes(self._schema_defs[schema_name])))
 
     def _register_protobuf(self, topic: str, schema) -> int:
         sid = self._schemas.get(schema.name)
         if sid is None:
             sid = self._schemas[schema.name] = self._w.register_schema(
                 schema.name, schema.encoding, bytes(schema.data))
-        return self._new_channel(topic, "protobuf", sid)
+        return self._new_channel(topic, "protobuf", sid,
+                                 (schema.name, schema.encoding, lambda: bytes(schema.data)))
 
-    def _new_channel(self, topic: str, encoding: str, schema_id: int) -> int:
+    def _new_channel(self, topic: str, encoding: str, schema_id: int, schema) -> int:
         ch = self._w.register_channel(topic, encoding, schema_id)
         self._channels[topic] = ch
         self._seq[ch] = 0
+        if self._tee is not None:
+            name, schema_encoding, data = schema
+            self._tee_channels[ch] = self._tee.channel(topic, encoding, name, schema_encoding,
+                                                       data())
         return ch
 
     def _flush_locked(self) -> None:
@@ -422,5 +472,5 @@ class Recorder:
 from lab.logs.recording import (MCAP_MAGIC, RecordingContents, read_messages,  # noqa: E402,F401
                                 read_recording)
 
-__all__ = ["MCAP_MAGIC", "Recorder", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
+__all__ = ["MCAP_MAGIC", "Recorder", "Tee", "json_schema_bytes", "mirrored_to", "standard_channels", "RecordingContents", "SCHEMAS", "TOPICS", "read_messages",
            "read_recording", "run_file_name", "run_file_path", "stamp"]

@@ -40,6 +40,18 @@ ROBOT_DESCRIPTION_SCHEMA = {
     "properties": {"data": {"type": "string"}}}
 
 
+def channels() -> list[tuple[str, str, str, str, bytes]]:
+    """(topic, message encoding, schema name, schema encoding, schema bytes) of this module's
+    topics, as the recorder registers them (for a live view to announce them early)."""
+    from lab.logs.recorder import json_schema_bytes
+    out = [("/robot_description", "json", ROBOT_DESCRIPTION, "jsonschema",
+            json_schema_bytes(ROBOT_DESCRIPTION_SCHEMA))]
+    for topic, message in (("/tf", fox.FrameTransforms), ("/scene", fox.SceneUpdate)):
+        schema = message.get_schema()
+        out.append((topic, "protobuf", schema.name, schema.encoding, bytes(schema.data)))
+    return out
+
+
 def _stamp(t_ns: int) -> fox.Timestamp:
     return fox.Timestamp(sec=int(t_ns) // 1_000_000_000, nsec=int(t_ns) % 1_000_000_000)
 

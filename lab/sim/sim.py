@@ -198,17 +198,24 @@ def check_plan(plan: Plan, robot_cfg, task, source: str = "<plan>", model=None) 
         raise PlanError(source, "arrays.q", refused)
 
 
+OBJECT_POSE = "lab.ObjectPose"            # the schema of a recording's /object/pose
+
+
 class DirectPlant:
     """A pybullet world as a :class:`lab.control.tracking.Plant`: the drives' law
     τ = τ_ff + k_p (q_ref − q) + k_d (q̇_ref − q̇) evaluated on the host from the world's own
     state and applied as joint torques, saturated at ±τ_max (no bus, no sensor noise)."""
 
-    def __init__(self, world, tau_max, pace: bool = False):
+    def __init__(self, world, tau_max, pace: bool = False, recorder=None, scene=None,
+                 scene_every: int = 10):
         self.world = world
         self.tau_max = np.broadcast_to(np.asarray(tau_max, float), (world.n_joints,))
         self.pace, self.t_wall = pace, time.perf_counter()
         self.normal_force: list[float] = []       # mean tool–object F_n per period [N]
         self.saturated_steps = 0
+        # a recording (lab.logs.recorder): references, joint states, and every scene_every
+        # periods the object and the 3D scene's transforms (lab.sim.replay3d), sim time
+        self.recorder, self.scene, self.scene_every, self.cycles = recorder, scene, scene_every, 0
 
     def read(self):
         return self.world.joint_state()[:2]
@@ -219,12 +226,29 @@ class DirectPlant:
         tau = cmd.tau_ff + cmd.kp * (cmd.p_ref - q) + cmd.kd * (cmd.v_ref - v)
         out = np.clip(tau, -self.tau_max, self.tau_max)
         self.saturated_steps += bool(np.any(out != tau))
+        t_cmd = w.t
         w.set_torques(out)
         w.step()
         self.normal_force.append(w.last_normal_force)
         if self.pace:                                 # watchable: pace to real time
             time.sleep(max(0.0, w.t - (time.perf_counter() - self.t_wall)))
-        return w.joint_state()
+        state = w.joint_state()
+        if self.recorder is not None:
+            self._record(cmd, t_cmd, state[0], state[1], out)
+        return state
+
+    def _record(self, cmd, t_cmd: float, q, v, tau) -> None:
+        rec, w = self.recorder, self.world
+        t_ns = int(round(w.t * 1e9))
+        rec.log_reference(w.joint_names, cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff,
+                          int(round(t_cmd * 1e9)))
+        rec.log_joint_states(w.joint_names, q, v, tau, t_ns)
+        if self.cycles % self.scene_every == 0:
+            pose = w.object_pose()
+            rec.log("/object/pose", {"t": w.t, "pose": pose.tolist()}, t_ns, OBJECT_POSE)
+            if self.scene is not None:
+                self.scene.log_state(t_ns, q, pose)          # stamped as /joint_states
+        self.cycles += 1
 
     def wrench(self) -> np.ndarray:
         return np.r_[self.world.contact_force_on_tool(), 0.0, 0.0, 0.0]
@@ -233,11 +257,13 @@ class DirectPlant:
 def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = ControllerConfig(),
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
              source: str = "<plan>", perturbation: Perturbation | None = None,
-             robot_model=None) -> SimOutcome:
+             robot_model=None, recorder=None) -> SimOutcome:
     """Track ``plan`` in pybullet until the object is at rest (or the cap); see module doc.
     ``perturbation`` gives the world's values instead of a draw from ``sim.randomization``
     (the seed then only drives the force-sensor noise); ``robot_model``: the protocol's
-    RobotModel when the caller has built it (built here otherwise)."""
+    RobotModel when the caller has built it (built here otherwise); ``recorder``: a
+    lab.logs.recorder.Recorder to log the run into (the caller closes it): the 3D scene, then
+    per control period the references and joint states, at 100 Hz the object and /tf."""
     from lab.sim.objects import object_spec
     from lab.sim.world import World
     from planners.problem import build_robot
@@ -261,7 +287,13 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
         rows["pose"].append(world.object_pose()), rows["tilt"].append(world.object_tilt())
         rows["tool"].append(world.tool_position())
     try:
-        plant = DirectPlant(world, tau_max, pace=gui)
+        scene = None
+        if recorder is not None:
+            from lab.sim.replay3d import Scene
+            recorder.register_schema(OBJECT_POSE, {"title": OBJECT_POSE, "type": "object"})
+            scene = Scene(recorder, robot_cfg, robot_model, obj, plan, 0)
+        plant = DirectPlant(world, tau_max, pace=gui, recorder=recorder, scene=scene,
+                            scene_every=max(1, int(round(controller.rate_hz / 100.0))))
         rest = settled(world.object_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
         # an object that rolls on (the ball) is measured at the horizon, as its plan is
         run = track(plant, plan, controller, tau_max, np.asarray(obj.push_direction),
