@@ -77,7 +77,7 @@ class _Blocking:
     def has_sinks(self):
         return True
 
-    def log(self, data, log_time=None):
+    def log(self, data, log_time, sink_id):
         self.entered.set()
         assert self.release.wait(30)
         self.logged.append((data, log_time))
@@ -87,10 +87,10 @@ def test_a_full_queue_drops_and_counts_and_errors_never_reach_the_caller():
     reports = []
     with LiveView(0, queue_size=3, report=reports.append) as view:
         ch = view.channel("/x", "json", "X", "jsonschema", b"{}")
-        assert not ch.fox.has_sinks()
+        assert not ch.base.has_sinks()
         view.message(ch, b"{}", 1)                  # nobody subscribed: not queued
         assert (view.stats.unwatched, view.stats.queued) == (1, 0)
-        ch.fox = stuck = _Blocking()
+        ch.base = stuck = _Blocking()
         view.message(ch, b"0", 2)
         assert stuck.entered.wait(30)              # the publisher holds message 0
         for i in range(10):
@@ -182,7 +182,6 @@ def test_lab_sim_live_serves_the_joint_states_and_transforms_it_records(tmp_path
     for topic, t_ns, msg in read_messages(mcap):
         if topic in recorded:
             recorded[topic][t_ns] = msg
-    print({k: (len(live[k]), len(recorded[k])) for k in live}, seen[-2])
     assert re.search(r"live view stopped: \d+ messages sent, \d+ unwatched, 0 dropped "
                      r"\(queue full\), 0 errors", seen[-2])
     # the run waited for the subscription: the live view saw the motion, not a moment of it
@@ -223,3 +222,24 @@ def test_live_flags_are_checked_by_the_parser():
         with pytest.raises(SystemExit) as e:
             p.parse_args(bad)
         assert e.value.code == 2
+
+
+def test_a_client_that_subscribes_late_gets_the_urdf_and_the_scene_already_logged(tmp_path):
+    from websockets.sync.client import connect
+    urdf = '{"data":"<robot name=\\"arm\\"/>"}'
+    with LiveView(0) as view, mirrored_to(view):
+        with Recorder(tmp_path / "r.mcap", time_ns=lambda: 0) as rec:
+            rec.register_schema("std_msgs/String", {"title": "std_msgs/String",
+                                                    "type": "object"})
+            rec.log("/robot_description", json.loads(urdf), 42, "std_msgs/String")
+            with connect(view.url, subprotocols=SUBPROTOCOLS, open_timeout=30) as ws:
+                channels = {}
+                while "/robot_description" not in channels:
+                    msg = json.loads(ws.recv(timeout=30))
+                    channels.update({c["topic"]: c["id"] for c in msg.get("channels", [])})
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": 3, "channelId": channels["/robot_description"]}]}))
+                frame = ws.recv(timeout=30)
+    assert MESSAGE_DATA.unpack_from(frame) == (0x01, 3, 42)
+    assert frame[MESSAGE_DATA.size:] == urdf.encode()
+    assert view.stats.unwatched == 1             # when it was logged, nobody watched

@@ -31,6 +31,7 @@ from typing import Callable
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
+PERIOD_S = 0.02                  # the publisher's batch period: the live view's added latency
 LATCHED = frozenset({"/robot_description", "/scene"})
 
 
@@ -48,10 +49,12 @@ class LiveStats:
 
 
 class _Channel:
-    __slots__ = ("fox", "topic", "last")
+    """A server channel: foxglove-sdk's ``BaseChannel`` (its ``Channel`` wrapper costs 4× more
+    a message), its topic, and its latched message."""
+    __slots__ = ("base", "last", "topic")
 
-    def __init__(self, fox, topic: str):
-        self.fox, self.topic, self.last = fox, topic, None
+    def __init__(self, base, topic: str):
+        self.base, self.topic, self.last = base, topic, None
 
 
 class LiveView:
@@ -140,7 +143,7 @@ class LiveView:
                                                               encoding=schema_encoding,
                                                               data=bytes(schema_data)),
                                        context=self._context)
-                ch = self._channels[key] = self._by_id[fox.id()] = _Channel(fox, topic)
+                ch = self._channels[key] = self._by_id[fox.id()] = _Channel(fox.base, topic)
             return ch
         except Exception as exc:             # noqa: BLE001 - never into the recorder
             self._error(exc)
@@ -153,15 +156,13 @@ class LiveView:
                 return
             if channel.topic in LATCHED:
                 channel.last = (data, t_ns)
-            if not channel.fox.has_sinks():
+            if not channel.base.has_sinks():
                 self.stats.unwatched += 1
             elif len(self._queue) >= self.queue_size:
                 self.stats.dropped += 1
             else:
                 self._queue.append((channel, data, t_ns))
                 self.stats.queued += 1
-                if len(self._queue) == 1:
-                    self._wake.set()
         except Exception as exc:             # noqa: BLE001
             self._error(exc)
 
@@ -171,7 +172,6 @@ class LiveView:
             ch = self._by_id.get(channel.id)
             if ch is not None and ch.last is not None:      # a latched message, again
                 self._queue.append((ch, *ch.last))
-                self._wake.set()
             self._subscribed.set()
         except Exception as exc:             # noqa: BLE001 - called from the server's thread
             self._error(exc)
@@ -181,18 +181,19 @@ class LiveView:
 
     # ------------------------------------------------------------------ internals
     def _publish(self) -> None:
+        # one batch a period: a wake-up (and a hand-over of the GIL to and from the loop)
+        # every PERIOD_S, not one a message
         queue = self._queue
         while True:
-            self._wake.clear()               # before draining: an append after sets it again
             while queue:
                 ch, data, t_ns = queue.popleft()
                 try:
-                    ch.fox.log(data, log_time=t_ns)
+                    ch.base.log(data, t_ns, None)
                 except Exception as exc:     # noqa: BLE001
                     self._error(exc)
             if self._stopping:
                 return
-            self._wake.wait(1.0)
+            self._wake.wait(PERIOD_S)
 
     def _error(self, exc: BaseException) -> None:
         self.stats.errors += 1
