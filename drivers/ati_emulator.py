@@ -5,7 +5,12 @@ software bias, in counts, as RDT records.  Honours start (0x0002, with sample
 count), stop (0x0000) and set-bias (0x0042).  Emission is lock-step by default
 (:meth:`AtiEmulator.emit`, e.g. as an :class:`~drivers.emulators.EmulatedRig`
 step callback) or free-running at ``rate_hz`` in its own thread.  Packet drops
-are injected by skipping rdt_sequence numbers.
+are injected by skipping rdt_sequence numbers: exactly (:meth:`AtiEmulator.drop_next`,
+``drop_every``) or as a link would (:meth:`AtiEmulator.set_link`: a seeded loss fraction
+and a delay with jitter, drawn per datagram by :class:`drivers.link_impairment.ImpairedSender`;
+delayed datagrams leave in order when due, without holding up the stream).  Counters:
+``sent`` (left the socket), ``dropped`` (never sent: injected or lost), ``delayed``.
+``python -m drivers.ati_emulator`` runs one as a process (:mod:`drivers.ati_emulator_proc`).
 
 Bad arguments raise TypeError (not a number, or a bool) or ValueError (out of range,
 non-finite), naming the parameter.
@@ -20,6 +25,7 @@ from typing import Callable
 
 import numpy as np
 
+from .link_impairment import ImpairedSender, Impairment
 from .rdt_protocol import (CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP, SEQ_MOD, U16,
                            FTCalibration, RdtRecord, int_arg, pack_record, real_arg, timeout_arg,
                            unpack_request, vector6_arg)
@@ -35,13 +41,17 @@ class AtiEmulator:
     :param port: UDP port to bind, 0..65535 (0: a free one).
     :param rate_hz: free-running emission rate, finite and > 0 (None: lock-step).
     :param first_rdt_sequence: 0..2**32-1.
+    :param loss, delay_s, jitter_s: the link's initial :class:`Impairment`.
+    :param time_s: the clock delays are on (monotonic s; a sim clock: lock-step delays,
+        released by :meth:`emit`).
     """
 
     def __init__(self, wrench_source: Callable[[], np.ndarray], *,
                  noise_std: float | np.ndarray = 0.0, sensor_bias: np.ndarray | None = None,
                  seed: int = 0, calibration: FTCalibration = FTCalibration(),
                  host: str = "127.0.0.1", port: int = 0, rate_hz: float | None = None,
-                 first_rdt_sequence: int = 1):
+                 first_rdt_sequence: int = 1, loss: float = 0.0, delay_s: float = 0.0,
+                 jitter_s: float = 0.0, time_s: Callable[[], float] = time.monotonic):
         who = "AtiEmulator"
         if not callable(wrench_source):
             raise TypeError(f"{who}: wrench_source must be callable, got {wrench_source!r}")
@@ -60,6 +70,7 @@ class AtiEmulator:
         if rate_hz is not None:
             rate_hz = real_arg(who, "rate_hz", rate_hz, gt=0.0)
         first_rdt_sequence = int_arg(who, "first_rdt_sequence", first_rdt_sequence, 0, _SEQ_MAX)
+        link = Impairment(loss, delay_s, jitter_s)
         self.wrench_source = wrench_source
         self.calibration = calibration
         self.rate_hz = rate_hz
@@ -68,6 +79,7 @@ class AtiEmulator:
         self._sock.bind((host, port))
         self._sock.settimeout(0.05)
         self.address: tuple[str, int] = self._sock.getsockname()
+        self._net = ImpairedSender(self._sock.sendto, seed, link, time_s)
         self._lock = threading.Condition()
         self._client: tuple[str, int] | None = None
         self._streaming = False
@@ -78,8 +90,7 @@ class AtiEmulator:
         self._drop_next = 0
         self._drop_every: int | None = None
         self.commands: list[tuple[int, int]] = []
-        self.sent = 0
-        self.dropped = 0
+        self._injected = 0           # drops by drop_next / drop_every
         self.bad_requests = 0
         self._stop = threading.Event()
         self._cmd_thread = threading.Thread(target=self._command_loop, name="ati-emu-cmd",
@@ -104,6 +115,50 @@ class AtiEmulator:
     @drop_every.setter
     def drop_every(self, n: int | None) -> None:
         self._drop_every = None if n is None else int_arg("AtiEmulator", "drop_every", n, 1)
+
+    @property
+    def sent(self) -> int:
+        return self._net.sent
+
+    @property
+    def dropped(self) -> int:
+        return self._injected + self._net.dropped
+
+    @property
+    def delayed(self) -> int:
+        return self._net.delayed
+
+    @property
+    def ft_sequence(self) -> int:
+        """The sensor's sample counter: the sample being made (in ``wrench_source``) or
+        the last one made; it counts dropped samples too."""
+        return self._ft_seq
+
+    @property
+    def link(self) -> Impairment:
+        return self._net.impairment
+
+    def set_link(self, loss: float | None = None, delay_s: float | None = None,
+                 jitter_s: float | None = None) -> Impairment:
+        """Change the link's loss fraction (0..1), delay and jitter (0..10 s) while it
+        runs; None keeps a value.  Bad values raise naming the field, changing nothing."""
+        old = self._net.impairment
+        new = Impairment(old.loss if loss is None else loss,
+                         old.delay_s if delay_s is None else delay_s,
+                         old.jitter_s if jitter_s is None else jitter_s)
+        self._net.impairment = new
+        return new
+
+    def counters(self) -> dict:
+        """Plain numbers for a control reply: sent, dropped, delayed, pending, the next
+        rdt_sequence, the last ft_sequence, streaming, and the link's settings."""
+        link = self._net.impairment
+        with self._lock:
+            return {"sent": self.sent, "dropped": self.dropped, "delayed": self.delayed,
+                    "pending": self._net.pending, "next_rdt_sequence": self._rdt_seq,
+                    "ft_sequence": self._ft_seq, "streaming": self._streaming,
+                    "commands": len(self.commands), "loss": link.loss,
+                    "delay_s": link.delay_s, "jitter_s": link.jitter_s}
 
     def drop_next(self, k: int = 1) -> None:
         """Skip the next ``k`` (>= 0) rdt_sequence numbers (those packets are not sent)."""
@@ -169,8 +224,10 @@ class AtiEmulator:
         return np.asarray(self.wrench_source(), dtype=float) + self.sensor_bias + noise
 
     def emit(self, n: int = 1) -> int:
-        """Produce ``n`` (>= 0) samples (if streaming); returns datagrams actually sent."""
+        """Produce ``n`` (>= 0) samples (if streaming); returns the datagrams not dropped
+        (sent, or queued by the link's delay).  First sends the delayed ones now due."""
         n = int_arg("AtiEmulator.emit", "n", n, 0)
+        self._net.pump()
         sent = 0
         for _ in range(n):
             with self._lock:
@@ -192,11 +249,9 @@ class AtiEmulator:
                         self._streaming = False
                         self._lock.notify_all()
             if drop:
-                self.dropped += 1
+                self._injected += 1
                 continue
-            self._sock.sendto(pack_record(rec), client)
-            self.sent += 1
-            sent += 1
+            sent += self._net.submit(pack_record(rec), client)
         return sent
 
     # ------------------------------------------------------------- threads
@@ -233,8 +288,19 @@ class AtiEmulator:
         while not self._stop.is_set():
             nxt += period
             self.emit(1)
-            delay = nxt - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
+            while True:            # until the next sample, send the delayed ones when due
+                wait = nxt - time.monotonic()
+                due = self._net.pump()
+                if wait <= 0:
+                    break
+                if self._stop.wait(wait if due is None else min(wait, max(due, 0.0))):
+                    return
+            if wait < -period:     # fell behind (a loaded machine): do not burst to catch up
                 nxt = time.monotonic()
+
+
+if __name__ == "__main__":      # python -m drivers.ati_emulator: see drivers.ati_emulator_proc
+    import sys
+
+    from .ati_emulator_proc import main
+    sys.exit(main())

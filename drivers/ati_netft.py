@@ -19,7 +19,14 @@ moved -- a sensor restart (sequence behind: ``stats.restarts``) or a jump
 (ahead: ``stats.jumps``) -- and both are delivered; otherwise it was a stray
 record (``stats.stray``) or a late one (``stats.out_of_order``) and is dropped.
 So one bad record never stops the good ones, and :meth:`NetFT.latest` never
-stays at a bad value.  :meth:`NetFT.age_s` says how old the newest sample is.
+stays at a bad value.
+
+Time: an RDT record carries no sensor timestamp (rdt_sequence, ft_sequence, status and
+counts only), so every time here is the client's receive time.  :meth:`NetFT.age_s` is
+how long the client has heard nothing usable (a lossy or dead link makes it grow;
+:func:`check_sample_age` turns that into a :class:`~drivers.faults.StaleSensorFault`);
+:meth:`NetFT.start_latency_s` is the one latency the client can measure, from its start
+request to the first sample: the link's round trip plus up to one sensor period.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from typing import Callable
 
 import numpy as np
 
+from .faults import DriveFault, StaleSensorFault
 from .rdt_protocol import (CMD_SET_BIAS, CMD_START_REALTIME, CMD_STOP, MAX_DATAGRAM_SIZE,
                            RDT_PORT, RECV_BUFFER_SIZE, SEQ_MOD, U32, FTCalibration, int_arg,
                            pack_request, real_arg, timeout_arg, unpack_records)
@@ -41,6 +49,23 @@ _STOP_JOIN_S = 5.0   # how long stop() waits for the reader thread
 
 class NetFTError(RuntimeError):
     pass
+
+
+def _raise(fault: DriveFault) -> None:
+    raise fault
+
+
+def check_sample_age(ft, max_age_s: float, trip: Callable[[DriveFault], None] = _raise
+                     ) -> float | None:
+    """The rig's F/T watchdog: if ``ft.age_s()`` exceeds ``max_age_s`` (rig.ft_max_age_s),
+    hand a :class:`StaleSensorFault` to ``trip`` (a drive bus's ``trip`` puts the drives in
+    the safe state first, then raises it; by default it is raised).  -> the age."""
+    age = ft.age_s()      # a silent sensor must stop the arm, not feed it stale forces
+    if age is not None and age > max_age_s:
+        trip(StaleSensorFault(f"newest F/T sample is {age:.3f} s old "
+                              f"(rig.ft_max_age_s {max_age_s:g} s)",
+                              safe_state_reached=None if trip is _raise else True))
+    return age
 
 
 # ------------------------------------------------------------ argument checks
@@ -121,6 +146,7 @@ class NetFT:
         self._candidate: FTSample | None = None
         self._candidate_counter = ""
         self._start_ns: int | None = None
+        self._first_ns: int | None = None
         self.address = (host, port)
         self.calibration = calibration
         self.time_ns = time_ns
@@ -166,6 +192,7 @@ class NetFT:
         self._error = None
         self._last_seq = None
         self._candidate = None
+        self._first_ns = None
         self._start_ns = self.time_ns()
         if reader:
             self._thread = threading.Thread(target=self._reader, name="netft-reader",
@@ -205,6 +232,22 @@ class NetFT:
     # ---------------------------------------------------------------- reading
     def latest(self) -> FTSample | None:
         return self._latest
+
+    @property
+    def lost(self) -> int:
+        """Records lost on the way (rdt_sequence gaps; a gap shows once the record after
+        it arrives)."""
+        return self.stats.lost
+
+    @property
+    def started_ns(self) -> int | None:
+        """The client's clock when the last start request was sent (None: never)."""
+        return self._start_ns
+
+    def start_latency_s(self) -> float | None:
+        """From the last start request to the first sample after it [s] (None: none yet)."""
+        f, t0 = self._first_ns, self._start_ns
+        return None if f is None or t0 is None else (f - t0) * 1e-9
 
     def age_s(self) -> float | None:
         """Age of the newest sample [s] on the client's clock (since :meth:`start`
@@ -350,6 +393,8 @@ class NetFT:
                     st.buffer_overflow += 1
                 self._buf.append(s)
             st.samples += len(new)
+            if self._first_ns is None:
+                self._first_ns = t_ns
             self._latest = new[-1]
             self._cond.notify_all()
 

@@ -22,10 +22,9 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.ati_netft import FTCalibration, NetFT
+from drivers.ati_netft import FTCalibration, NetFT, check_sample_age
 from drivers.drive_bus import BusState, DriveBus
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
-from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
 from lab.control.clock import RealTimeClock, SimClock
 from lab.control.controller import DriveCommand
@@ -294,10 +293,7 @@ class HardwareRig(Rig):
 
     def cycle(self, cmd: DriveCommand):
         out = super().cycle(cmd)
-        age = self.ft.age_s()  # a silent sensor must stop the arm, not feed it stale forces
-        if age is not None and age > self.ft_max_age_s:
-            self.bus.trip(StaleSensorFault(f"newest F/T sample is {age:.3f} s old "
-                                           f"(rig.ft_max_age_s {self.ft_max_age_s:g} s)"))
+        check_sample_age(self.ft, self.ft_max_age_s, self.bus.trip)
         return out
 
     def confirm(self, question: str, ask) -> bool:
