@@ -10,7 +10,7 @@ are injected by skipping rdt_sequence numbers: exactly (:meth:`AtiEmulator.drop_
 and a delay with jitter, drawn per datagram by :class:`drivers.link_impairment.ImpairedSender`;
 delayed datagrams leave in order when due, without holding up the stream).  Counters:
 ``sent`` (left the socket), ``dropped`` (never sent: injected or lost), ``delayed``.
-``python -m drivers.ati_emulator`` runs one as a process (:mod:`drivers.ati_emulator_proc`).
+``python -m drivers.ati_emulator_proc`` runs one as a process.
 
 Bad arguments raise TypeError (not a number, or a bool) or ValueError (out of range,
 non-finite), naming the parameter.
@@ -42,8 +42,8 @@ class AtiEmulator:
     :param rate_hz: free-running emission rate, finite and > 0 (None: lock-step).
     :param first_rdt_sequence: 0..2**32-1.
     :param loss, delay_s, jitter_s: the link's initial :class:`Impairment`.
-    :param time_s: the clock delays are on (monotonic s; a sim clock: lock-step delays,
-        released by :meth:`emit`).
+    :param time_ns: the clock delays are on, integer ns (monotonic; a sim clock's
+        ``now_ns``: lock-step delays, released by :meth:`emit`).
     """
 
     def __init__(self, wrench_source: Callable[[], np.ndarray], *,
@@ -51,7 +51,7 @@ class AtiEmulator:
                  seed: int = 0, calibration: FTCalibration = FTCalibration(),
                  host: str = "127.0.0.1", port: int = 0, rate_hz: float | None = None,
                  first_rdt_sequence: int = 1, loss: float = 0.0, delay_s: float = 0.0,
-                 jitter_s: float = 0.0, time_s: Callable[[], float] = time.monotonic):
+                 jitter_s: float = 0.0, time_ns: Callable[[], int] = time.monotonic_ns):
         who = "AtiEmulator"
         if not callable(wrench_source):
             raise TypeError(f"{who}: wrench_source must be callable, got {wrench_source!r}")
@@ -79,7 +79,7 @@ class AtiEmulator:
         self._sock.bind((host, port))
         self._sock.settimeout(0.05)
         self.address: tuple[str, int] = self._sock.getsockname()
-        self._net = ImpairedSender(self._sock.sendto, seed, link, time_s)
+        self._net = ImpairedSender(self._sock.sendto, seed, link, time_ns)
         self._lock = threading.Condition()
         self._client: tuple[str, int] | None = None
         self._streaming = False
@@ -148,6 +148,11 @@ class AtiEmulator:
                          old.jitter_s if jitter_s is None else jitter_s)
         self._net.impairment = new
         return new
+
+    def wait_link_empty(self, timeout: float = 2.0) -> bool:
+        """Wait until every delayed datagram has left (free-running: the stream thread
+        sends them; lock-step: :meth:`emit` does); False on timeout (``timeout`` >= 0 s)."""
+        return self._net.wait_empty(timeout)
 
     def counters(self) -> dict:
         """Plain numbers for a control reply: sent, dropped, delayed, pending, the next
@@ -298,9 +303,3 @@ class AtiEmulator:
             if wait < -period:     # fell behind (a loaded machine): do not burst to catch up
                 nxt = time.monotonic()
 
-
-if __name__ == "__main__":      # python -m drivers.ati_emulator: see drivers.ati_emulator_proc
-    import sys
-
-    from .ati_emulator_proc import main
-    sys.exit(main())

@@ -1,14 +1,16 @@
 """The emulated Net F/T as a process of its own (e.g. in a network namespace), and the
 parent's handle on it.
 
-``python -m drivers.ati_emulator --bind IP --port P --rate HZ --loss L --delay-ms D
+``python -m drivers.ati_emulator_proc --bind IP --port P --rate HZ --loss L --delay-ms D
 [--jitter-ms J] [--seed S] [--wave sine|constant] [--ready-fd N]`` streams
 :func:`synthetic_wrench` of the sensor's sample counter (ft_sequence), so a client can
 check every sample it gets against the one the sensor made, lost ones in between or not.
 When bound it writes one JSON line ``{"address": [ip, port], "pid": ...}`` to fd N (stdout
 without ``--ready-fd``).  Control: one JSON object a line on stdin, one JSON reply a line on
 stdout: ``{"cmd": "set", "loss": 0.3, "delay_s": 0.05, "jitter_s": 0}`` (any subset) and
-``{"cmd": "counters"}`` reply with :meth:`AtiEmulator.counters`; ``{"cmd": "quit"}`` or the
+``{"cmd": "counters"}`` reply with :meth:`AtiEmulator.counters`; ``{"cmd": "drain",
+"timeout_s": 5}`` replies once every delayed datagram has left (``"drained": false`` if
+not within the timeout, at most 60 s); ``{"cmd": "quit"}`` or the
 end of stdin ends it.  A bad request gets ``{"error": ...}`` and changes nothing.  Bad
 options exit 2 naming the option and what is allowed.
 
@@ -32,6 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .ati_emulator import AtiEmulator
 from .rdt_protocol import RDT_PORT, FTCalibration
 
 WAVES = ("sine", "constant")
@@ -76,7 +79,7 @@ def _integer(lo: int, hi: int):
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m drivers.ati_emulator",
+    p = argparse.ArgumentParser(prog="python -m drivers.ati_emulator_proc",
                                 description="Emulated ATI Net F/T streaming a synthetic wrench")
     p.add_argument("--bind", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=_integer(0, 65535), default=RDT_PORT,
@@ -115,12 +118,16 @@ def _control(emu, request: dict) -> dict:
         return emu.counters()
     if cmd == "counters":
         return emu.counters()
-    return {"error": f"unknown request {request!r}; allowed cmd: set, counters, quit"}
+    if cmd == "drain":
+        t = request.get("timeout_s", 5.0)
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t <= 60:
+            return {"error": f"drain: timeout_s must be a number in [0, 60], got {t!r}"}
+        drained = emu.wait_link_empty(t)
+        return {**emu.counters(), "drained": drained}
+    return {"error": f"unknown request {request!r}; allowed cmd: set, counters, drain, quit"}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from .ati_emulator import AtiEmulator   # here: `-m drivers.ati_emulator` is that module
-
     args = _parser().parse_args(argv)
     holder: list = []
     try:
@@ -158,7 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 # --------------------------------------------------------------- the parent's handle
 class EmulatorProcess:
-    """``python -m drivers.ati_emulator`` started as ``[*prefix, python, -m, ...]`` (e.g.
+    """``python -m drivers.ati_emulator_proc`` started as ``[*prefix, python, -m, ...]`` (e.g.
     ``RigNetns.exec_prefix()``); ready when this returns.  ``address`` is where it listens.
     RuntimeError (with its stderr) if it exits or stays silent for ``timeout_s``."""
 
@@ -171,7 +178,7 @@ class EmulatorProcess:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [root, *filter(None, [os.environ.get("PYTHONPATH")])]))
         r, w = os.pipe()
-        cmd = [*prefix, sys.executable, "-m", "drivers.ati_emulator", "--bind", bind,
+        cmd = [*prefix, sys.executable, "-m", "drivers.ati_emulator_proc", "--bind", bind,
                "--port", str(port), "--rate", repr(rate_hz), "--loss", repr(loss),
                "--delay-ms", repr(delay_s * 1e3), "--jitter-ms", repr(jitter_s * 1e3),
                "--seed", str(seed), "--wave", wave, "--ready-fd", str(w)]
@@ -214,6 +221,10 @@ class EmulatorProcess:
 
     def counters(self) -> dict:
         return self.request({"cmd": "counters"})
+
+    def drain(self, timeout_s: float = 5.0) -> bool:
+        """Wait until every delayed datagram has left the emulator; False on timeout."""
+        return bool(self.request({"cmd": "drain", "timeout_s": timeout_s})["drained"])
 
     def close(self) -> int:
         """Ask it to quit (then terminate, then kill, each bounded); -> its exit code."""
@@ -269,3 +280,7 @@ def _read_line(fd: int, timeout_s: float, stream=None) -> str:
             return ""
         buf += chunk
     return buf.decode()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -53,24 +53,24 @@ class Impairment:
 class ImpairedSender:
     """:param send: ``send(datagram, address)``, e.g. a socket's ``sendto``.
     :param seed: the draws' seed, an integer >= 0.
-    :param time_s: the clock due times are on (monotonic seconds by default; a simulated
-        clock makes the delays lock-step with the simulation).
+    :param time_ns: the clock due times are on, integer ns (monotonic by default; a
+        simulated clock's ``now_ns`` makes the delays lock-step and exact).
     """
 
     def __init__(self, send: Callable[[bytes, tuple], object], seed: int = 0,
                  impairment: Impairment = Impairment(),
-                 time_s: Callable[[], float] = time.monotonic):
-        if not callable(send) or not callable(time_s):
-            raise TypeError("ImpairedSender: send and time_s must be callable")
+                 time_ns: Callable[[], int] = time.monotonic_ns):
+        if not callable(send) or not callable(time_ns):
+            raise TypeError("ImpairedSender: send and time_ns must be callable")
         if not isinstance(impairment, Impairment):
             raise TypeError(f"ImpairedSender: impairment must be an Impairment, "
                             f"got {impairment!r}")
         self._send = send
         # a stream of its own: the same seed also drives e.g. the emulator's sensor noise
         self._rng = np.random.default_rng([int_arg("ImpairedSender", "seed", seed, 0), _STREAM])
-        self._time_s = time_s
-        self._lock = threading.Lock()
-        self._queue: deque[tuple[float, bytes, tuple]] = deque()
+        self._time_ns = time_ns
+        self._lock = threading.Condition()
+        self._queue: deque[tuple[int, bytes, tuple]] = deque()   # (due ns, datagram, to)
         self._impairment = impairment
         self.sent = 0
         self.dropped = 0
@@ -105,7 +105,7 @@ class ImpairedSender:
                 self._send(datagram, address)
                 self.sent += 1
                 return True
-            due = self._time_s() + delay
+            due = self._time_ns() + round(delay * 1e9)
             if self._queue:
                 due = max(due, self._queue[-1][0])      # in order: never before the one ahead
             if len(self._queue) >= MAX_PENDING:
@@ -122,7 +122,7 @@ class ImpairedSender:
         """Send every queued datagram that is due; -> seconds until the next one is due
         (None: the queue is empty)."""
         with self._lock:
-            now = self._time_s()
+            now = self._time_ns()
             while self._queue and self._queue[0][0] <= now:
                 _, datagram, address = self._queue.popleft()
                 try:
@@ -130,7 +130,17 @@ class ImpairedSender:
                     self.sent += 1
                 except OSError:        # the peer went away: lost, as on a wire
                     self.send_errors += 1
-            return self._queue[0][0] - now if self._queue else None
+            if not self._queue:
+                self._lock.notify_all()
+                return None
+            return (self._queue[0][0] - now) * 1e-9
+
+    def wait_empty(self, timeout: float) -> bool:
+        """Wait until every queued datagram has left (``timeout`` >= 0 s; someone must be
+        pumping, e.g. the emulator's stream thread); False on timeout."""
+        timeout = real_arg("ImpairedSender.wait_empty", "timeout", timeout, ge=0.0)
+        with self._lock:
+            return self._lock.wait_for(lambda: not self._queue, timeout)
 
     def clear(self) -> int:
         """Forget the queued datagrams (e.g. a sensor reboot); -> how many."""

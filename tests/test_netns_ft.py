@@ -244,7 +244,7 @@ def test_total_loss_puts_the_hardware_rig_in_the_safe_state(ns, emulator):
         drives.close()
 
 
-@pytest.mark.parametrize("delay_s,jitter_s", [(0.05, 0.0), (0.03, 0.03)])
+@pytest.mark.parametrize("delay_s,jitter_s", [(0.05, 0.0), (0.04, 0.04)])
 def test_delay_shows_as_latency_and_does_not_hold_up_the_stream(emulator, client, delay_s,
                                                                   jitter_s):
     p = emulator(delay_s=delay_s, jitter_s=jitter_s, seed=5)
@@ -263,12 +263,14 @@ def test_delay_shows_as_latency_and_does_not_hold_up_the_stream(emulator, client
     c = p.counters()
     assert c["delayed"] == c["sent"] + c["pending"] and c["pending"] >= 1
     assert_wrenches_right(samples)
-    # settable at run time: without the delay a fresh start answers within a few periods
+    # settable at run time: once the queued ones have left, a fresh start without the
+    # delay answers within a few periods, below the delayed bound above
     p.set_link(delay_s=0.0, jitter_s=0.0)
     ft.stop()
+    assert p.drain(WAIT_S)
     ft.start()
     assert ft.wait_for_samples(ft.stats.samples + 10, timeout=WAIT_S)
-    assert ft.start_latency_s() < delay_s - 0.01 + 0.02   # generous: mostly scheduling
+    assert ft.start_latency_s() < delay_s - 0.01
 
 
 def test_bad_link_settings_are_refused_naming_the_field(emulator):
@@ -289,13 +291,13 @@ def test_bad_link_settings_are_refused_naming_the_field(emulator):
                                          (["--wave", "square"], "--wave")])
 def test_the_process_refuses_bad_options_with_exit_2(args, option, capsys):
     with pytest.raises(SystemExit) as ei:
-        emulator_main(args)                 # what `python -m drivers.ati_emulator` runs
+        emulator_main(args)                 # what `python -m drivers.ati_emulator_proc` runs
     err = capsys.readouterr().err
     assert ei.value.code == 2 and option in err and ("must be" in err or "choice" in err)
 
 
 def test_the_module_runs_as_the_process():
-    r = subprocess.run([sys.executable, "-m", "drivers.ati_emulator", "--loss", "-1"],
+    r = subprocess.run([sys.executable, "-m", "drivers.ati_emulator_proc", "--loss", "-1"],
                        capture_output=True, text=True, timeout=WAIT_S, stdin=subprocess.DEVNULL,
                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert r.returncode == 2 and "--loss: must be a number in [0, 1]" in r.stderr
