@@ -155,15 +155,17 @@ class AtiEmulator:
         return self._net.wait_empty(timeout)
 
     def counters(self) -> dict:
-        """Plain numbers for a control reply: sent, dropped, delayed, pending, the next
-        rdt_sequence, the last ft_sequence, streaming, and the link's settings."""
+        """Plain numbers for a control reply: the link's counters
+        (:meth:`ImpairedSender.snapshot`, ``dropped`` including the injected drops), the
+        next rdt_sequence, the last ft_sequence, streaming, requests processed, and the
+        link's settings."""
         link = self._net.impairment
         with self._lock:
-            return {"sent": self.sent, "dropped": self.dropped, "delayed": self.delayed,
-                    "pending": self._net.pending, "next_rdt_sequence": self._rdt_seq,
-                    "ft_sequence": self._ft_seq, "streaming": self._streaming,
-                    "commands": len(self.commands), "loss": link.loss,
-                    "delay_s": link.delay_s, "jitter_s": link.jitter_s}
+            net = self._net.snapshot()          # sent + pending = delayed, at one instant
+            return {**net, "dropped": self._injected + net["dropped"],
+                    "next_rdt_sequence": self._rdt_seq, "ft_sequence": self._ft_seq,
+                    "streaming": self._streaming, "commands": len(self.commands),
+                    "loss": link.loss, "delay_s": link.delay_s, "jitter_s": link.jitter_s}
 
     def drop_next(self, k: int = 1) -> None:
         """Skip the next ``k`` (>= 0) rdt_sequence numbers (those packets are not sent)."""

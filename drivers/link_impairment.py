@@ -92,6 +92,14 @@ class ImpairedSender:
     def pending(self) -> int:
         return len(self._queue)
 
+    def snapshot(self) -> dict:
+        """The counters at one instant: sent, dropped, delayed, pending, overflow,
+        send_errors."""
+        with self._lock:
+            return {"sent": self.sent, "dropped": self.dropped, "delayed": self.delayed,
+                    "pending": len(self._queue), "overflow": self.overflow,
+                    "send_errors": self.send_errors}
+
     def submit(self, datagram: bytes, address: tuple) -> bool:
         """Drop, send or queue ``datagram``; False if it was dropped."""
         imp = self._impairment

@@ -129,11 +129,12 @@ def test_leftovers_of_a_dead_process_are_removed(ns):
                           capture_output=True, text=True, check=True).stdout.strip()
     name, host_if = f"ftns-{dead}-0", f"fth{dead}n0"
     ip = ns.ip
-    subprocess.run([ip, "netns", "add", name], check=True, timeout=WAIT_S)
-    subprocess.run([ip, "link", "add", host_if, "type", "veth", "peer", "name",
-                    f"ftr{dead}n0"], check=True, timeout=WAIT_S)
-    assert len(netns.ours(int(dead))) == 3
-    removed = netns.cleanup_stale(ip)
+    with netns._lock():          # another test process's open_netns would clean them too
+        subprocess.run([ip, "netns", "add", name], check=True, timeout=WAIT_S)
+        subprocess.run([ip, "link", "add", host_if, "type", "veth", "peer", "name",
+                        f"ftr{dead}n0"], check=True, timeout=WAIT_S)
+        assert len(netns.ours(int(dead))) == 3
+        removed = netns.cleanup_stale(ip)
     assert name in removed and host_if in removed
     assert netns.ours(int(dead)) == [] and ns.name in netns.ours(os.getpid())   # ours stays
 
