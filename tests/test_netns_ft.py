@@ -266,12 +266,16 @@ def test_delay_shows_as_latency_and_does_not_hold_up_the_stream(emulator, client
     assert_wrenches_right(samples)
     # settable at run time: once the queued ones have left, a fresh start without the
     # delay answers within a few periods, below the delayed bound above
+    # (the least of three starts: scheduling on a loaded machine only ever adds)
     p.set_link(delay_s=0.0, jitter_s=0.0)
-    ft.stop()
-    assert p.drain(WAIT_S)
-    ft.start()
-    assert ft.wait_for_samples(ft.stats.samples + 10, timeout=WAIT_S)
-    assert ft.start_latency_s() < delay_s - 0.01
+    fresh = []
+    for _ in range(3):
+        ft.stop()
+        assert p.drain(WAIT_S)
+        ft.start()
+        assert ft.wait_for_samples(ft.stats.samples + 10, timeout=WAIT_S)
+        fresh.append(ft.start_latency_s())
+    assert min(fresh) < delay_s - 0.01, fresh
 
 
 def test_bad_link_settings_are_refused_naming_the_field(emulator):
