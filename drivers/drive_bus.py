@@ -68,9 +68,10 @@ from typing import Callable, Mapping, Sequence
 
 import can
 
+from .bus_member import GroupMember
 from .bus_recording import BusRecorder, log_event, log_references, log_states
 from .bus_stats import CycleStats
-from .command_frames import CommandPacker, commands_from_arrays, damping_frames, safe_damping
+from .command_frames import CommandPacker, commands_from_arrays, safe_damping
 from .drive_config import DriveBusConfig, DriveSpec
 from .faults import (BusErrorFault, CycleErrorFault, DriveFault, EmergencyStop,
                      InvalidCommandFault, LifecycleError, NonFiniteCommandFault, WatchdogFault)
@@ -91,7 +92,7 @@ class BusState(enum.Enum):
     CLOSED = "closed"
 
 
-class DriveBus:
+class DriveBus(GroupMember):
     """N drives on one CAN bus.
 
     :param config: drives and bus settings.
@@ -451,10 +452,8 @@ class DriveBus:
         """Damping command (Kp=0, Kd=damping, tau_ff=0) to every drive for
         ``safe_damping_cycles`` transactions, then exit motor mode.  Best
         effort: every frame is attempted even if some fail.  True if all sent."""
-        b = self.config.bus
-        damp = damping_frames(self.drives, self._safe_kd)
         ok = True
-        for frames in [damp] * b.safe_damping_cycles + [[EXIT_MOTOR_MODE] * len(self.drives)]:
+        for frames in self.member_safe_frames():
             ok &= self._best_effort(frames)
         return ok
 

@@ -205,24 +205,44 @@ class EmulatedRig:
             raise ValueError("give exactly one of bus= or channel=")
         self.plant = plant
         self.clock = clock
-        self._owns_bus = bus is None
-        self.bus = bus if bus is not None else can.Bus(interface="virtual", channel=channel)
-        idx = list(range(len(drives))) if joint_indices is None else list(joint_indices)
-        if len(idx) != len(drives) or any(not 0 <= j < plant.n_joints for j in idx):
-            raise ValueError(f"joint indices {idx} do not fit {len(drives)} drives / "
-                             f"{plant.n_joints} joints")
         self.emulators: list[DriveEmulator] = []
-        for d, j in zip(drives, idx):
-            can_id, model = (d.can_id, d.model) if isinstance(d, DriveSpec) else d
-            length = getattr(d, "reply_length", None) or reply_length  # the drive's own, if set
-            self.emulators.append(DriveEmulator(can_id, model, j, host_id=host_id,
-                                                reply_length=length))
-        self._by_id = {e.can_id: e for e in self.emulators}
-        if len(self._by_id) != len(self.emulators):
-            raise ValueError("duplicate CAN ids")
+        self._links: list[tuple[can.BusABC, dict[int, DriveEmulator], bool]] = []
+        self._bus_of: dict[int, can.BusABC] = {}          # id(emulator) -> its bus
+        self.add_bus(drives, bus=bus, channel=channel, host_id=host_id,
+                     joint_indices=joint_indices, reply_length=reply_length)
+        self.bus = self._links[0][0]
         self.step_callbacks: list[Callable[[], None]] = []
         self.steps = 0
         self.ignored_frames = 0
+
+    def add_bus(self, drives: Sequence[DriveSpec | tuple[int, DriveModel]], *,
+                channel: str | None = None, bus: can.BusABC | None = None, host_id: int = 0,
+                joint_indices: Sequence[int] | None = None, reply_length: int = 6) -> None:
+        """Drives on one more bus, acting on the same plant (one world, several CAN
+        channels): :meth:`on_sent` reads every bus, the world steps once."""
+        if (bus is None) == (channel is None):
+            raise ValueError("give exactly one of bus= or channel=")
+        idx = list(range(len(drives))) if joint_indices is None else list(joint_indices)
+        taken = {e.joint_index for e in self.emulators}
+        if len(idx) != len(drives) or any(not 0 <= j < self.plant.n_joints or j in taken
+                                          for j in idx):
+            raise ValueError(f"joint indices {idx} do not fit {len(drives)} drives / "
+                             f"{self.plant.n_joints} joints (taken: {sorted(taken)})")
+        owns = bus is None
+        bus = bus if bus is not None else can.Bus(interface="virtual", channel=channel)
+        by_id: dict[int, DriveEmulator] = {}
+        for d, j in zip(drives, idx):
+            can_id, model = (d.can_id, d.model) if isinstance(d, DriveSpec) else d
+            length = getattr(d, "reply_length", None) or reply_length  # the drive's own, if set
+            emu = DriveEmulator(can_id, model, j, host_id=host_id, reply_length=length)
+            by_id[emu.can_id] = emu
+            self.emulators.append(emu)
+            self._bus_of[id(emu)] = bus
+        if len(by_id) != len(drives):
+            if owns:
+                bus.shutdown()
+            raise ValueError("duplicate CAN ids")
+        self._links.append((bus, by_id, owns))
 
     @classmethod
     def from_config(cls, plant: JointPlant, config: DriveBusConfig, **kw) -> "EmulatedRig":
@@ -231,18 +251,42 @@ class EmulatedRig:
             kw.setdefault("channel", config.bus.channel)
         return cls(plant, config.drives, **kw)
 
+    @classmethod
+    def from_configs(cls, plant: JointPlant, configs: Sequence[DriveBusConfig],
+                     buses: Sequence[can.BusABC] | None = None,
+                     joint_names: Sequence[str] | None = None, **kw) -> "EmulatedRig":
+        """One world behind several buses (a :class:`~drivers.drive_group.DriveGroup`'s):
+        config *k*'s drives on ``buses[k]`` (or its virtual channel), each acting on the plant
+        joint of its name's index in ``joint_names`` (default: the configs' drives in order)."""
+        names = list(joint_names) if joint_names is not None else [
+            d.name for c in configs for d in c.drives]
+        rig = None
+        for k, c in enumerate(configs):
+            where = ({"bus": buses[k]} if buses is not None else {"channel": c.bus.channel})
+            idx = [names.index(d.name) for d in c.drives]
+            if rig is None:
+                rig = cls(plant, c.drives, host_id=c.bus.host_id or 0, joint_indices=idx,
+                          **where, **kw)
+            else:
+                rig.add_bus(c.drives, host_id=c.bus.host_id or 0, joint_indices=idx,
+                            reply_length=kw.get("reply_length", 6), **where)
+        return rig
+
     def emulator(self, can_id: int) -> DriveEmulator:
-        return self._by_id[can_id]
+        found = [by_id[can_id] for _, by_id, _ in self._links if can_id in by_id]
+        if len(found) != 1:
+            raise KeyError(f"CAN id {can_id} is on {len(found)} buses")
+        return found[0]
 
     def on_sent(self) -> None:
         """The lock-step hook (see class doc)."""
-        bus = self.bus
-        while (msg := bus.recv(timeout=0)) is not None:
-            emu = self._by_id.get(msg.arbitration_id)
-            if emu is None or msg.is_error_frame:
-                self.ignored_frames += 1
-                continue
-            emu.handle(bytes(msg.data))
+        for bus, by_id, _ in self._links:
+            while (msg := bus.recv(timeout=0)) is not None:
+                emu = by_id.get(msg.arbitration_id)
+                if emu is None or msg.is_error_frame:
+                    self.ignored_frames += 1
+                    continue
+                emu.handle(bytes(msg.data))
         self.step()
 
     def step(self) -> None:
@@ -251,8 +295,9 @@ class EmulatedRig:
         tau = np.zeros(self.plant.n_joints)
         for emu in self.emulators:
             j = emu.joint_index
+            bus = self._bus_of[id(emu)]
             for m in emu.take_replies(float(q[j]), float(v[j]), float(tau_applied[j])):
-                self.bus.send(m)
+                bus.send(m)
             tau[j] = emu.torque(float(q[j]), float(v[j]))
             emu.step_index = self.steps + 1
         self.plant.set_torques(tau)
@@ -267,8 +312,9 @@ class EmulatedRig:
         return all(e.in_safe_state for e in self.emulators)
 
     def close(self) -> None:
-        if self._owns_bus:
-            self.bus.shutdown()
+        for bus, _, owns in self._links:
+            if owns:
+                bus.shutdown()
 
     def __enter__(self) -> "EmulatedRig":
         return self

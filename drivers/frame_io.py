@@ -69,6 +69,16 @@ class FrameIO:
         """Send frames[i] to drive i, run the hook, collect replies.
         Returns ({drive index: (reply, t_ns)}, t_ns at send, latency ns or None).
         A send error is counted and raised (:class:`can.CanError`)."""
+        t_ns, t0 = self.send(bus, frames)
+        if hook is not None:
+            hook()
+        replies, latency = self.collect(bus, t0, hooked=hook is not None)
+        return replies, t_ns, latency
+
+    def send(self, bus: can.BusABC, frames: Sequence[bytes]) -> tuple[int, int]:
+        """The first half of :meth:`transact` (a :class:`~drivers.drive_group.DriveGroup`
+        sends on every bus before it collects): drain stale frames, send frames[i] to drive
+        i.  Returns (t_ns at send, wall-clock monotonic ns at send)."""
         rec = self.recorder
         fr = self.counters
         self.drain(bus)
@@ -84,11 +94,16 @@ class FrameIO:
             fr.sent += 1
             if rec is not None:
                 rec.log_can_frame("tx", d.can_id, data, t_ns)
+        return t_ns, t0
+
+    def collect(self, bus: can.BusABC, t0: int, hooked: bool) -> tuple[Replies, int | None]:
+        """The second half of :meth:`transact`: the replies (``hooked``: what is queued now,
+        the lock-step hook has run; else until every drive answered or ``reply_timeout_s``
+        after ``t0``) and the latency from ``t0`` to the last one (None if one is missing)."""
         replies: Replies = {}
         n = len(self.drives)
         t_last = None
-        if hook is not None:
-            hook()
+        if hooked:
             while True:
                 msg = bus.recv(timeout=0)
                 if msg is None:
@@ -107,7 +122,7 @@ class FrameIO:
                 if self.accept(msg, replies):
                     t_last = time.monotonic_ns()
         latency = None if t_last is None or len(replies) < n else t_last - t0
-        return replies, t_ns, latency
+        return replies, latency
 
     def accept(self, msg: can.Message, replies: dict) -> bool:
         """Classify one received frame; store it if it is a valid reply."""
@@ -149,6 +164,17 @@ class FrameIO:
         """Send frames[i] to drive i, every one even if some fail, then take what
         replies come (run the hook, or wait up to ``reply_timeout_s``); errors while
         receiving are ignored.  True if every frame was sent."""
+        ok = self.send_all(bus, frames)
+        try:
+            if hook is not None:
+                hook()
+        except Exception:  # noqa: BLE001 - replies are optional here
+            pass
+        self.collect_any(bus, hooked=hook is not None)
+        return ok
+
+    def send_all(self, bus: can.BusABC, frames: Sequence[bytes]) -> bool:
+        """The sending half of :meth:`send_best_effort`: every frame attempted."""
         ok = True
         t_ns = self._time_ns()
         for d, data in zip(self.drives, frames):
@@ -160,10 +186,14 @@ class FrameIO:
             except Exception:  # noqa: BLE001 - keep trying the other drives
                 self.counters.send_errors += 1
                 ok = False
+        return ok
+
+    def collect_any(self, bus: can.BusABC, hooked: bool) -> None:
+        """The receiving half of :meth:`send_best_effort`: replies taken and counted if
+        they come, errors ignored."""
         got: dict = {}
         try:
-            if hook is not None:
-                hook()
+            if hooked:
                 while (msg := bus.recv(timeout=0)) is not None:
                     self.accept(msg, got)
             else:
@@ -175,4 +205,3 @@ class FrameIO:
                     self.accept(msg, got)
         except Exception:  # noqa: BLE001 - replies are optional here
             pass
-        return ok

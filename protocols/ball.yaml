@@ -70,3 +70,8 @@ mpc:
   # every deadline (bench/RESULTS.md, issue 11; ipopt_branch stays the simulated-clock choice)
   solver: sqp_rti_gn
   horizon_stages: 12
+
+rig:                                # the drives (lab run): 5 at 1 kHz need two 1 Mbit/s channels
+  buses:
+    - {channel: can0, drives: [J1, J2, J3]}
+    - {channel: can1, drives: [J4, J5]}

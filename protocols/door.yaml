@@ -60,3 +60,8 @@ sim:
   # constant I/c = 1.07 s: from 0.35 rad/s to the rest speed (1 mm/s at the free edge) takes
   # ≈ 6 s, so the settle cap is raised from 3 s
   max_settle_s: 8.0
+
+rig:                                # the drives (lab run): 5 at 1 kHz need two 1 Mbit/s channels
+  buses:
+    - {channel: can0, drives: [J1, J2, J3]}
+    - {channel: can1, drives: [J4, J5]}

@@ -47,7 +47,9 @@ rig:
   kind: sim                         # sim: pybullet behind emulated CAN drives + F/T; or hardware
   drive_ids: [1, 2, 3, 4, 5]        # CAN id per actuated joint
   can_interface: socketcan          # hardware only
-  can_channel: can0
+  buses:                            # 5 drives at 1 kHz need two 1 Mbit/s channels (bus load)
+    - {channel: can0, drives: [J1, J2, J3]}
+    - {channel: can1, drives: [J4, J5]}
   ft_address: 192.168.1.1           # ATI Net F/T (hardware only)
 
 calibration: data/calibration/friction.yaml   # μ_s of the block on this table (§6.1)

@@ -56,7 +56,9 @@ rig:
   drive_ids: [1, 2, 3, 4, 5]
   t_range: 200.0                    # MIT torque range ± [N·m]: must cover the 150 N·m joints
   can_interface: socketcan
-  can_channel: can0
+  buses:                            # 5 drives at 1 kHz need two 1 Mbit/s channels (bus load)
+    - {channel: can0, drives: [shoulder_pan_joint, shoulder_lift_joint, elbow_joint]}
+    - {channel: can1, drives: [wrist_1_joint, wrist_2_joint]}
   ft_address: 192.168.1.1
 
 calibration: data/calibration/friction.yaml

@@ -14,6 +14,7 @@ from drivers.faults import StaleSensorFault
 from drivers.plant import IdealJointPlant
 from drivers.testing import unique_channel
 from lab.control.controller import DriveCommand
+from lab.protocol.config import BusGroupConfig
 from lab.rig.rig import HardwareRig, RigConfig
 
 # what bus_config reads of a robot model (no URDF needed for the drive side)
@@ -28,11 +29,12 @@ def test_rig_config_default_age_is_sane():
 
 
 def test_stale_ft_sample_faults_the_hardware_rig():
-    cfg = RigConfig(kind="hardware", drive_ids=(1, 2), can_interface="virtual",
-                    can_channel=unique_channel(), ft_address="127.0.0.1", ft_max_age_s=0.25)
+    buses = (BusGroupConfig(unique_channel(), ("j1",)), BusGroupConfig(unique_channel(), ("j2",)))
+    cfg = RigConfig(kind="hardware", drive_ids=(1, 2), can_interface="virtual", buses=buses,
+                    ft_address="127.0.0.1", ft_max_age_s=0.25)
     rig = HardwareRig(ROBOT, cfg, rate_hz=500.0)
     emu = AtiEmulator(lambda: np.zeros(6))
-    drives = EmulatedRig.from_config(IdealJointPlant(2), rig.bus.config)
+    drives = EmulatedRig.from_configs(IdealJointPlant(2), [m.config for m in rig.bus.members])
     rig.bus.on_sent = drives.on_sent          # drives answer in lock-step, no reply deadline
     rig.ft = NetFT(*emu.address, time_ns=rig.clock.now_ns)
     try:
@@ -61,5 +63,7 @@ def test_stale_ft_sample_faults_the_hardware_rig():
 def test_rig_limits_reach_the_drive_bus():
     cfg = RigConfig(drive_ids=(3, 4), max_temperature_c=65.0, damping_kd=1.0)
     from lab.rig.rig import bus_config
-    bus = bus_config(ROBOT, cfg, 500.0, unique_channel(), "virtual")
-    assert bus.bus.max_temperature_c == 65.0 and [d.can_id for d in bus.drives] == [3, 4]
+    buses = bus_config(ROBOT, cfg, 500.0, "virtual")      # the default split: j1 | j2
+    assert [b.bus.channel for b in buses] == ["can0", "can1"]
+    assert all(b.bus.max_temperature_c == 65.0 for b in buses)
+    assert [[d.can_id for d in b.drives] for b in buses] == [[3], [4]]

@@ -32,6 +32,9 @@ def _fields(cls, prefix):
         sub = _config(hints[f.name])
         if sub is not None:
             yield from _fields(sub, f"{prefix}.{f.name}")
+        args = typing.get_args(hints[f.name])     # a list of mappings: rig.buses[i].channel, ...
+        if typing.get_origin(hints[f.name]) is tuple and args and _config(args[0]) is not None:
+            yield from _fields(args[0], f"{prefix}.{f.name}[i]")
 
 
 def _chunks(text, marker):

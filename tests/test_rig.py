@@ -21,7 +21,7 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
     try:
         rig.start()
         q0, v0 = rig.read()
-        np.testing.assert_allclose(q0, plan.q[0], atol=rig.bus.config.drives[0].model.p_step)
+        np.testing.assert_allclose(q0, plan.q[0], atol=rig.bus.drives[0].model.p_step)
         rig.arm()
         run = track(rig, plan, proto.controller, problem.robot.tau_max,
                     push_normal(proto.task.block.yaw), extra_s=0.5,
@@ -30,7 +30,7 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
         force = run.force
         final = rig.world.block_pose()
         delivered = rig.world.impulse              # what pybullet's tool contact delivered
-        stats = rig.bus.stats
+        stats = rig.bus_stats()
     finally:
         rig.close()
     # the block ends within 1.5 cm of where the direct pybullet run leaves it (MIT-encoded
@@ -46,5 +46,7 @@ def test_exp2_through_emulated_rig_matches_direct_pybullet(solved_plans):
     print(f"F/T {measured:.4f} N·s, delivered {delivered:.4f}, direct {direct.impulse_sim_Ns:.4f}")
     assert measured == pytest.approx(delivered, rel=0.05)
     assert delivered == pytest.approx(direct.impulse_sim_Ns, rel=0.1)
-    assert set(stats.missed_replies.values()) == {0}
+    assert sorted(stats) == ["can0", "can1"]            # exp2's two channels, both ran the motion
+    assert len({s["cycles"] for s in stats.values()}) == 1 and stats["can0"]["cycles"] > 100
+    assert all(set(s["missed_replies"].values()) == {0} for s in stats.values())
     print(f"rig vs direct: {np.linalg.norm(final[:2] - direct.final_object_pose[:2]) * 1e3:.2f} mm")

@@ -11,6 +11,7 @@ Topics (schema name in brackets; Foxglove schemas where one fits), JSON-encoded:
 ``/block/pose``            block centre and yaw, 100 Hz (simulated rig) [lab.BlockPose]
 ``/outcome``               one repetition's result, once [lab.Outcome]
 ``/drives/status``         drive temperature, error code on change [lab.DriveStatus]
+``/bus/stats``             each CAN channel's statistics, end of a motion [lab.BusStats]
 =========================  ==========================================
 
 and, for Foxglove's 3D panel (:mod:`lab.sim.replay3d`), ``/robot_description`` (JSON) and the
@@ -265,6 +266,17 @@ class Recorder:
                    "error_code": None if e is None else int(e)}
                   for n, t, e in zip(names, temperatures_c, error_codes)]
         self.log("/drives/status", {"timestamp": stamp(t_ns), "drives": drives}, t_ns)
+
+    def log_bus_stats(self, channel: str, summary: Mapping[str, Any], t_ns: int) -> None:
+        """One CAN channel's statistics (drivers.bus_stats.CycleStats.summary)."""
+        msg = {"timestamp": stamp(t_ns), "channel": str(channel),
+               "cycles": int(summary.get("cycles", 0)),
+               **{k: summary.get(k) for k in ("latency_median_ns", "latency_p99_ns",
+                                              "latency_max_ns")},
+               "missed_replies": [{"name": str(n), "count": int(c)} for n, c in
+                                  dict(summary.get("missed_replies", {})).items()],
+               "frames": {str(k): int(v) for k, v in dict(summary.get("frames", {})).items()}}
+        self.log("/bus/stats", msg, t_ns)
 
     def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
                    ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:

@@ -54,6 +54,24 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "type": "object", "properties": {"name": {"type": "string"},
                                              "temperature_c": {"type": ["number", "null"]},
                                              "error_code": {"type": ["integer", "null"]}}}}}},
+    "lab.BusStats": {
+        "title": "lab.BusStats", "type": "object",
+        "description": "One CAN channel's statistics, cumulative since the rig started "
+                       "(drivers.bus_stats.CycleStats.summary): control cycles, each drive's "
+                       "missed replies, reply latency (first command sent to last reply "
+                       "collected) [ns], frame counters; written at the end of each motion",
+        "properties": {
+            "timestamp": _TIME, "channel": {"type": "string"},
+            "cycles": {"type": "integer", "minimum": 0},
+            "latency_median_ns": {"type": ["number", "null"]},
+            "latency_p99_ns": {"type": ["number", "null"]},
+            "latency_max_ns": {"type": ["number", "null"]},
+            "missed_replies": {"type": "array", "items": {
+                "type": "object", "properties": {"name": {"type": "string"},
+                                                 "count": {"type": "integer", "minimum": 0}}}},
+            "frames": {"type": "object", "description": "frame counters by kind "
+                                                        "(drivers.bus_stats.FrameCounters)",
+                       "additionalProperties": {"type": "integer", "minimum": 0}}}},
     "lab.BlockPose": {
         "title": "lab.BlockPose", "type": "object",
         "description": "Block footprint centre x, y [m] and yaw [rad] in {I} (simulation ground truth)",
@@ -95,5 +113,6 @@ TOPICS: dict[str, str] = {
     "/events": "foxglove.Log",
     "/drives/status": "lab.DriveStatus",
     "/block/pose": "lab.BlockPose",
+    "/bus/stats": "lab.BusStats",
     "/outcome": "lab.Outcome",
 }

@@ -64,7 +64,7 @@ def _drive_ranges(proto: Protocol, model) -> None:
                               f"or widen rig.{rng}")
     from lab.rig.rig import bus_config
     try:
-        bus_config(model, rig, proto.controller.rate_hz, rig.can_channel, rig.can_interface)
+        bus_config(model, rig, proto.controller.rate_hz, rig.can_interface)
     except ValueError as exc:          # drivers' ConfigError and ProtocolError are ValueErrors
         raise ConfigError(src, "rig", f"the drives cannot be configured: {exc}") from None
 

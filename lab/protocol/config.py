@@ -106,6 +106,52 @@ class SimConfig:
     randomization: Randomization = option(default_factory=Randomization)
 
 
+#: classic CAN bit rates [bit/s]: ISO 11898 runs to 1 Mbit/s, few transceivers below 10 kbit/s
+CAN_BITRATE_RANGE = (10_000.0, 1_000_000.0)
+#: the default split (``rig.buses`` not given): the actuated joints in order over these channels
+DEFAULT_CHANNELS = ("can0", "can1")
+
+
+@dataclass(frozen=True)
+class BusGroupConfig:
+    """One CAN channel of the rig (``rig.buses[i]``) and the drives on it."""
+
+    channel: str = option(doc="the CAN channel (SocketCAN: can0, …; slcan: the serial port)")
+    drives: tuple[str, ...] = option(doc="the actuated joints whose drives are on this channel, "
+                                         "by name (robot.actuated_joints)")
+    bitrate: float = option(1_000_000.0, lo=CAN_BITRATE_RANGE[0], hi=CAN_BITRATE_RANGE[1],
+                            doc="the channel's bit rate, classic CAN [bit/s]")
+    reply_bytes: int = option(6, lo=6, hi=8, doc="the drives' reply length: 6 (position, "
+                                                 "velocity, torque) or 8 (+ temperature, error "
+                                                 "code); sets the bus load and what is a reply")
+
+    def validate(self):
+        if not self.channel or not self.channel.isprintable() or len(self.channel) > 256:
+            return "channel", f"{self.channel[:40]!r}: expected a channel name (e.g. can0)"
+        if not self.drives:
+            return "drives", "an empty bus: name at least one actuated joint, or drop the bus"
+        if self.reply_bytes not in (6, 8):
+            return "reply_bytes", f"{self.reply_bytes}: MIT drives reply with 6 or 8 bytes"
+        twice = sorted({d for d in self.drives if self.drives.count(d) > 1})
+        if twice:
+            return "drives", f"joint {twice[0]!r} is listed twice"
+        return None
+
+
+def bus_groups(rig: "RigConfig", joint_names) -> tuple[BusGroupConfig, ...]:
+    """The rig's CAN channels with their drives: ``rig.buses`` as written, or (not given) the
+    default split — the first ⌈n/2⌉ of the n actuated joints on can0, the rest on can1, at
+    1 Mbit/s (one channel when n = 1).  No checks here: lab.protocol.protocol.check_sections
+    refuses a split that misses a joint or overloads a bus."""
+    if rig.buses:
+        return rig.buses
+    names = tuple(joint_names)
+    half = -(-len(names) // 2)
+    parts = (names[:half], names[half:])
+    return tuple(BusGroupConfig(channel=ch, drives=part)
+                 for ch, part in zip(DEFAULT_CHANNELS, parts) if part)
+
+
 @dataclass(frozen=True)
 class RigConfig:
     """Protocol section ``rig``."""
@@ -128,9 +174,15 @@ class RigConfig:
     damping_kd: float = option(2.0, lo=0.0, hi=100.0, doc="Kd of the safe (damping) state")
     max_temperature_c: float = option(80.0, lo=0.0, hi=200.0,
                                       doc="a drive reporting more (8-byte replies) faults the bus")
+    buses: tuple[BusGroupConfig, ...] = option(
+        (), doc="the CAN channels and the drives on each (e.g. can0 with J1, J2, J3 and can1 "
+                "with J4, J5; protocols/exp2.yaml): every actuated joint on exactly "
+                "one channel, each channel's bus load at controller.rate_hz (worst-case bit "
+                "stuffing) at most 80 % (drivers.can_timing.MAX_LOAD); not given: the "
+                "actuated joints in order, the first ⌈n/2⌉ on can0 and the rest on can1, at "
+                "1 Mbit/s")
     # hardware only
-    can_interface: str = option("socketcan")
-    can_channel: str = option("can0")
+    can_interface: str = option("socketcan", doc="python-can interface of every channel")
     ft_address: str = option("192.168.1.1", doc="ATI Net F/T address")
     # the Net F/T sends int32 counts: beyond 2³¹ counts per unit, 1 N (1 N·m) is out of range
     ft_counts_per_force: float = option(1e6, lo=1.0, hi=2.0**31,

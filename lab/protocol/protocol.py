@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lab.protocol.config import ControllerConfig, MpcConfig, RigConfig, SimConfig
+from lab.protocol.config import ControllerConfig, MpcConfig, RigConfig, SimConfig, bus_groups
 from lab.protocol.steps import Step, parse_steps
 from planners.config import REPO, RobotConfig, SolverConfig
 from planners.constants import WORKSPACE_M
@@ -182,6 +182,7 @@ def check_sections(proto: Protocol, src: str) -> None:
     _per_joint(rig.drive_ids, n, src, "rig.drive_ids", "CAN id")
     if len(set(rig.drive_ids)) != len(rig.drive_ids):
         raise ConfigError(src, "rig.drive_ids", "CAN ids must be distinct")
+    _check_buses(rig, robot.actuated_joints, ctrl.rate_hz, src)
     ratio = proto.sim.physics_rate_hz / ctrl.rate_hz
     if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
         raise ConfigError(src, "sim.physics_rate_hz", f"{proto.sim.physics_rate_hz} Hz must be a "
@@ -200,3 +201,51 @@ def check_sections(proto: Protocol, src: str) -> None:
         if limits is not None:
             _per_joint(limits, n, src, f"steps[{i}].{step.name}.max_tracking_error_rad",
                        "limit", one_for_all=True)
+
+
+#: bytes of an MIT-mode command frame (drivers.mit_protocol.COMMAND_LENGTH)
+COMMAND_BYTES = 8
+
+
+def _check_buses(rig: RigConfig, joints: tuple[str, ...], rate_hz: float, src: str) -> None:
+    """Every actuated joint's drive on exactly one channel, channels distinct, and each
+    channel's wire time per control period within drivers.can_timing.MAX_LOAD (one command
+    and one reply per drive and cycle, worst-case bit stuffing)."""
+    from drivers.can_timing import MAX_LOAD, bus_load, cycle_bits   # pure math, lazy: python-can
+    groups = bus_groups(rig, joints)
+    where: dict[str, int] = {}
+    channels: dict[str, int] = {}
+    for i, g in enumerate(groups):
+        if g.channel in channels:
+            raise ConfigError(src, f"rig.buses[{i}].channel", f"{g.channel!r} is already "
+                              f"rig.buses[{channels[g.channel]}]: one entry per channel")
+        channels[g.channel] = i
+        for name in g.drives:
+            if name not in joints:
+                raise ConfigError(src, f"rig.buses[{i}].drives", f"{name[:40]!r} is not an "
+                                  "actuated joint; allowed: " + ", ".join(joints))
+            if name in where:
+                raise ConfigError(src, f"rig.buses[{i}].drives", f"joint {name!r} is already on "
+                                  f"rig.buses[{where[name]}] ({groups[where[name]].channel}): "
+                                  "each drive is on exactly one channel")
+            where[name] = i
+    missing = [j for j in joints if j not in where]
+    if missing:
+        raise ConfigError(src, "rig.buses", f"joint {missing[0]!r} is on no channel: every "
+                          "actuated joint's drive is on one of rig.buses")
+    for i, g in enumerate(groups):
+        n = len(g.drives)
+        load = bus_load(n, rate_hz, g.bitrate, COMMAND_BYTES, g.reply_bytes, "worst")
+        if load <= MAX_LOAD:
+            continue
+        per_drive = cycle_bits(1, COMMAND_BYTES, g.reply_bytes, "worst")
+        fit = int(MAX_LOAD * g.bitrate / (per_drive * rate_hz))
+        split = (f"split the drives over more channels ({fit} per channel at most at this "
+                 "rate)" if fit >= 1 else "no drive fits one channel at this rate")
+        raise ConfigError(src, f"rig.buses[{i}]", f"{g.channel}: {load:.2f} of the wire at "
+                          f"{rate_hz:g} Hz ({n} drives × ({COMMAND_BYTES}-byte command + "
+                          f"{g.reply_bytes}-byte reply), {n * per_drive} bits per cycle with "
+                          f"worst-case bit stuffing at {g.bitrate / 1e6:g} Mbit/s) is above "
+                          f"{MAX_LOAD:g} (drivers.can_timing.MAX_LOAD). Ways out: {split}; "
+                          f"lower controller.rate_hz to {MAX_LOAD * g.bitrate / (n * per_drive):.0f}"
+                          " Hz or less; or CAN FD (a faster data phase), if the drives have it")

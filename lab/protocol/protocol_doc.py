@@ -158,7 +158,16 @@ def config_rows(cls: type, prefix: str, names: typing.Collection[str] | None = N
         sub = nested(hints[f.name])
         if sub is not None:
             rows.extend(config_rows(sub, path))
+        elif (item := list_item(hints[f.name])) is not None:   # a list of mappings
+            rows.extend(config_rows(item, f"{path}[i]"))
     return rows
+
+
+def list_item(tp: Any) -> type | None:
+    """The config dataclass each item of a list field holds (e.g. rig.buses), or None."""
+    tp = _strip_none(tp)
+    args = typing.get_args(tp)
+    return nested(args[0]) if typing.get_origin(tp) in (tuple, list) and args else None
 
 
 def _same_field(a: dataclasses.Field, b: dataclasses.Field, ta: Any, tb: Any) -> bool:

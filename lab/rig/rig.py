@@ -4,10 +4,11 @@ Like python-can's Bus in front of its backends, :class:`Rig` is one class with t
 back-ends chosen by the protocol's ``rig.kind``:
 
 * ``sim`` (default) — the pybullet :class:`lab.sim.world.World` behind emulated MIT-mode drives on
-  an in-process python-can link (:mod:`drivers.loopback_bus`) and an emulated ATI Net F/T on UDP
-  loopback, all in lock-step with a simulated clock: every byte of a hardware run is packed,
+  one in-process python-can link per CAN channel (:mod:`drivers.loopback_bus`) and an emulated
+  ATI Net F/T on UDP loopback, all in lock-step with a simulated clock: every byte of a hardware run is packed,
   sent and decoded, deterministically and faster than real time;
-* ``hardware`` — the same :class:`drivers.drive_bus.DriveBus` on SocketCAN, the same
+* ``hardware`` — the same :class:`drivers.drive_group.DriveGroup` (one DriveBus per CAN
+  channel of ``rig.buses``) on SocketCAN, the same
   :class:`drivers.ati_netft.NetFT` client on the sensor's address, a fixed-rate real-time clock,
   and the operator for what only a person can do (placing and measuring the block).
 
@@ -17,41 +18,57 @@ close — so the runner never asks which kind it has; :func:`open_rig` builds th
 """
 from __future__ import annotations
 
-import uuid
 from typing import Callable
 
 import numpy as np
 
 from drivers.ati_netft import FTCalibration, NetFT
-from drivers.drive_bus import BusState, DriveBus
+from drivers.drive_bus import BusState
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
+from drivers.drive_group import DriveGroup
 from drivers.faults import StaleSensorFault
 from drivers.mit_protocol import DriveModel
 from lab.control.clock import RealTimeClock, SimClock
 from lab.control.controller import DriveCommand
 from lab.logs.recorder import stamp
-from lab.protocol.config import RigConfig
+from lab.protocol.config import RigConfig, bus_groups
 from planners.config import RobotConfig
 from planners.robot import RobotModel
 
 
-def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
-               interface: str) -> DriveBusConfig:
-    """Drive-bus configuration from the robot's limits and the rig's drive model."""
-    if len(rig.drive_ids) != robot_model.nq:
+def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float,
+               interface: str) -> tuple[DriveBusConfig, ...]:
+    """One drive-bus configuration per CAN channel (lab.protocol.config.bus_groups: the
+    protocol's ``rig.buses`` or the default split), from the robot's limits and the rig's
+    drive model; each bus's drives in the order the channel lists them."""
+    names = tuple(robot_model.joint_names)
+    if len(rig.drive_ids) != len(names):
         raise ValueError(f"rig.drive_ids has {len(rig.drive_ids)} ids, the robot "
-                         f"{robot_model.nq} actuated joints")
+                         f"{len(names)} actuated joints")
     model = DriveModel("arm_drive", -rig.p_range, rig.p_range, -rig.v_range, rig.v_range,
                        0.0, rig.kp_max, 0.0, rig.kd_max, -rig.t_range, rig.t_range)
-    drives = tuple(
-        DriveSpec(name, can_id, model, JointLimits(float(lo), float(hi), float(vm), float(tm)))
-        for name, can_id, lo, hi, vm, tm in zip(robot_model.joint_names, rig.drive_ids,
-                                                robot_model.q_lower, robot_model.q_upper,
-                                                robot_model.v_max, robot_model.tau_max))
-    bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
-                    reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
-                    damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c)
-    return DriveBusConfig(bus=bus, drives=drives)
+    joint = {name: (can_id, JointLimits(float(lo), float(hi), float(vm), float(tm)))
+             for name, can_id, lo, hi, vm, tm in zip(names, rig.drive_ids, robot_model.q_lower,
+                                                     robot_model.q_upper, robot_model.v_max,
+                                                     robot_model.tau_max)}
+    configs = []
+    for i, group in enumerate(bus_groups(rig, names)):
+        unknown = [n for n in group.drives if n not in joint]
+        if unknown:
+            raise ValueError(f"rig.buses[{i}] names {unknown[0]!r}, not an actuated joint "
+                             f"({', '.join(names)})")
+        drives = tuple(DriveSpec(n, joint[n][0], model, joint[n][1],
+                                 reply_length=group.reply_bytes) for n in group.drives)
+        bus = BusConfig(interface=interface, channel=group.channel, period_s=1.0 / rate_hz,
+                        reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
+                        damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c,
+                        bitrate=int(group.bitrate))
+        configs.append(DriveBusConfig(bus=bus, drives=drives))
+    placed = [n for c in configs for n in (d.name for d in c.drives)]
+    if sorted(placed) != sorted(names):
+        raise ValueError(f"rig.buses must put every actuated joint ({', '.join(names)}) on "
+                         f"exactly one channel, got {placed}")
+    return tuple(configs)
 
 
 SAMPLE_EVERY = 10       # control cycles between block poses and 3D transforms (100 Hz at 1 kHz)
@@ -63,7 +80,7 @@ class Rig:
     kind = "abstract"
     sensor_thread = True      # the F/T client reads datagrams in its own thread (live rigs)
 
-    def __init__(self, bus: DriveBus, ft: NetFT, clock, joint_names):
+    def __init__(self, bus: DriveGroup, ft: NetFT, clock, joint_names):
         self.bus, self.ft, self.clock = bus, ft, clock
         self.joint_names = tuple(joint_names)
         self.recorder = None
@@ -75,9 +92,15 @@ class Rig:
     def attach(self, recorder, scene=None) -> None:
         """Route frames, states, references, F/T samples and events to ``recorder`` (or None),
         and the 3D scene's transforms to ``scene`` (a :class:`lab.sim.replay3d.Scene`)."""
+        if self.recorder is not None:
+            self.bus.log_stats()                 # each bus's statistics at the end of a motion
         self.recorder, self.scene = recorder, scene
         self.bus.recorder = recorder
         self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
+
+    def bus_stats(self) -> dict[str, dict]:
+        """Each CAN channel's statistics (cycles, missed replies, reply latency, frames)."""
+        return self.bus.bus_stats()
 
     def event(self, kind: str, message: str, level: str = "info") -> None:
         if self.recorder is not None:
@@ -204,11 +227,13 @@ class SimRig(Rig):
                            solver_iterations=sim.solver_iterations, block_model=sim.block_model,
                            gui=gui, tau_max=robot_model.tau_max)
         clock = SimClock(rate_hz)
-        channel = f"sim-{uuid.uuid4().hex}"
-        cfg = bus_config(robot_model, rig, rate_hz, channel, "loopback")
-        host_end, drive_end = self._link = loopback_pair(channel)   # in-process, no copies
-        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
-        bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
+        cfgs = bus_config(robot_model, rig, rate_hz, "loopback")
+        # one in-process link per channel, no copies; one world steps once per cycle for all
+        self._links = [loopback_pair(c.bus.channel) for c in cfgs]
+        self.emulated = EmulatedRig.from_configs(self.world, cfgs, [d for _, d in self._links],
+                                                 robot_model.joint_names, clock=clock)
+        bus = DriveGroup(cfgs, [h for h, _ in self._links], joint_names=robot_model.joint_names,
+                         on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
         sigma = sim.randomization.force_noise
         noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
         self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
@@ -268,7 +293,8 @@ class SimRig(Rig):
 
     def close(self) -> None:
         super().close()
-        for closer in (self.ati.close, self.emulated.close, *(end.shutdown for end in self._link),
+        ends = [end for link in self._links for end in link]
+        for closer in (self.ati.close, self.emulated.close, *(end.shutdown for end in ends),
                        self.world.close):
             try:
                 closer()
@@ -282,9 +308,9 @@ class HardwareRig(Rig):
     kind = "hardware"
 
     def __init__(self, robot_model: RobotModel, rig: RigConfig, rate_hz: float):
-        cfg = bus_config(robot_model, rig, rate_hz, rig.can_channel, rig.can_interface)
+        cfgs = bus_config(robot_model, rig, rate_hz, rig.can_interface)
         clock = RealTimeClock(rate_hz)
-        bus = DriveBus(cfg, time_ns=clock.now_ns)
+        bus = DriveGroup(cfgs, joint_names=robot_model.joint_names, time_ns=clock.now_ns)
         ft = NetFT(rig.ft_address, calibration=FTCalibration(rig.ft_counts_per_force,
                                                               rig.ft_counts_per_torque),
                    time_ns=clock.now_ns)
