@@ -43,7 +43,10 @@ def test_bad_field_is_named(tmp_path, repo, edit, field, words):
 def test_robot_errors_are_config_errors(tmp_path, repo):
     from planners.problem import build_robot
 
-    path = _write(tmp_path, repo, lambda d: d["robot"].update(actuated_joints=["J1", "J2", "J3", "J4", "J9"]))
+    def j9(d):                     # a joint the URDF does not have (its drive on can1 too)
+        d["robot"].update(actuated_joints=["J1", "J2", "J3", "J4", "J9"])
+        d["rig"]["buses"][1]["drives"] = ["J4", "J9"]
+    path = _write(tmp_path, repo, j9)
     proto = P.load(path)
     with pytest.raises(ConfigError) as info:
         build_robot(proto.robot, str(path))
