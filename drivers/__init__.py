@@ -8,6 +8,8 @@
   :mod:`drivers.command_frames`, :mod:`drivers.frame_io`,
   :mod:`drivers.bus_recording`, :mod:`drivers.bus_stats` and
   :mod:`drivers.sigint_estop`.
+* :mod:`drivers.drive_group` -- drives on several CAN buses as one (one
+  DriveBus per channel, one safe state for all; :mod:`drivers.bus_member`).
 * :mod:`drivers.rdt_protocol` -- the ATI Net F/T RDT wire format;
   :mod:`drivers.ati_netft` -- its client over UDP.
 * :mod:`drivers.plant`, :mod:`drivers.emulators`, :mod:`drivers.ati_emulator`
@@ -25,6 +27,7 @@ from .ati_netft import FTCalibration, FTSample, FTStats, NetFT
 from .drive_bus import BusState, DriveBus
 from .drive_config import (BusConfig, ConfigError, DriveBusConfig, DriveSpec, JointLimits,
                            ReplyMargin)
+from .drive_group import DriveGroup
 from .faults import (BusErrorFault, BusSilentFault, CycleErrorFault, DriveErrorFault, DriveFault,
                      EmergencyStop, InvalidCommandFault, LifecycleError, NonFiniteCommandFault,
                      OutOfRangeFault, OverTemperatureFault, StaleSensorFault, WatchdogFault)
@@ -37,7 +40,8 @@ from .plant import IdealJointPlant, JointPlant
 
 __all__ = [
     "BusConfig", "BusErrorFault", "BusSilentFault", "BusState", "ConfigError", "CycleErrorFault",
-    "CycleResult", "DriveBus", "DriveBusConfig", "DriveErrorFault", "DriveFault", "DriveModel",
+    "CycleResult", "DriveBus", "DriveBusConfig", "DriveErrorFault", "DriveFault", "DriveGroup",
+    "DriveModel",
     "DriveSpec", "EmergencyStop", "InvalidCommandFault", "OverTemperatureFault",
     "StaleSensorFault",
     "FTCalibration", "FTSample", "FTStats", "IdealJointPlant", "JointCommand", "JointLimits",
