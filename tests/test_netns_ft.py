@@ -28,6 +28,7 @@ from drivers.plant import IdealJointPlant
 from drivers.rdt_protocol import RDT_PORT
 from drivers.testing import unique_channel
 from lab.control.controller import DriveCommand
+from lab.protocol.config import BusGroupConfig
 from lab.rig.rig import HardwareRig, RigConfig
 
 WAIT_S = 10.0
@@ -222,9 +223,10 @@ def test_total_loss_puts_the_hardware_rig_in_the_safe_state(ns, emulator):
     hold = DriveCommand(p_ref=np.zeros(2), v_ref=np.zeros(2), kp=np.full(2, 20.0),
                         kd=np.full(2, 1.0), tau_ff=np.zeros(2))
     cfg = RigConfig(kind="hardware", drive_ids=(1, 2), can_interface="virtual",
-                    can_channel=unique_channel(), ft_address=ns.rig_ip, ft_max_age_s=0.25)
+                    buses=(BusGroupConfig(unique_channel(), ("j1", "j2")),),
+                    ft_address=ns.rig_ip, ft_max_age_s=0.25)
     rig = HardwareRig(robot, cfg, rate_hz=500.0)     # its NetFT: rig_ip, port 49152
-    drives = EmulatedRig.from_config(IdealJointPlant(2), rig.bus.config)
+    drives = EmulatedRig.from_configs(IdealJointPlant(2), [m.config for m in rig.bus.members])
     rig.bus.on_sent = drives.on_sent
     try:
         rig.start()

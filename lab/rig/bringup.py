@@ -98,10 +98,11 @@ def limits(proto, model) -> list[LimitReport]:
     return out
 
 
-def bus_reports(groups, rate_hz: float, reply_bytes: int = 6) -> list[BusReport]:
-    """Each bus's load at the control rate (8-byte commands, ``reply_bytes`` replies)."""
+def bus_reports(groups, rate_hz: float) -> list[BusReport]:
+    """Each bus's load at the control rate (8-byte commands, the group's reply length), as
+    the protocol check computes it."""
     return [BusReport(g.channel, float(g.bitrate), list(g.drives),
-                      bus_load(len(g.drives), rate_hz, g.bitrate, 8, reply_bytes, "worst"))
+                      bus_load(len(g.drives), rate_hz, g.bitrate, 8, g.reply_bytes, "worst"))
             for g in groups]
 
 
