@@ -8,7 +8,7 @@ import json
 import os
 import struct
 from dataclasses import dataclass, field
-from typing import Any, BinaryIO, Iterator
+from typing import Any, BinaryIO, Iterable, Iterator
 
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Chunk, Footer, Metadata
@@ -108,7 +108,7 @@ def _iter_records(path: str | os.PathLike, state: dict) -> Iterator[Any]:
                 yield rec
 
 
-def _decode_stream(path) -> Iterator[tuple[str, Any]]:
+def _decode_stream(path, topics: frozenset[str] | None = None) -> Iterator[tuple[str, Any]]:
     state: dict = {}
     schemas: dict[int, McapSchema] = {}
     channels: dict[int, McapChannel] = {}
@@ -120,8 +120,8 @@ def _decode_stream(path) -> Iterator[tuple[str, Any]]:
             channels[rec.id] = rec
         elif isinstance(rec, McapMessage):
             ch = channels.get(rec.channel_id)
-            if ch is None:
-                continue
+            if ch is None or (topics is not None and ch.topic not in topics):
+                continue                # (a topic not asked for is never decoded)
             if ch.message_encoding == "json":
                 yield "message", (ch.topic, rec.log_time, json.loads(rec.data))
             elif ch.message_encoding == "protobuf" and ch.schema_id in schemas:
@@ -148,11 +148,12 @@ def read_messages(path: str | os.PathLike) -> Iterator[tuple[str, int, dict]]:
             yield payload
 
 
-def read_recording(path: str | os.PathLike) -> RecordingContents:
-    """Everything readable in one pass: messages, metadata, attachments and
-    whether the file is complete (closed properly)."""
+def read_recording(path: str | os.PathLike,
+                   topics: Iterable[str] | None = None) -> RecordingContents:
+    """Everything readable in one pass: messages (of ``topics`` only, if given), metadata,
+    attachments and whether the file is complete (closed properly)."""
     out = RecordingContents()
-    for kind, payload in _decode_stream(path):
+    for kind, payload in _decode_stream(path, None if topics is None else frozenset(topics)):
         if kind == "message":
             out.messages.append(payload)
         elif kind == "metadata":
