@@ -28,7 +28,7 @@ from calibration.identify_fits import (Estimate, NotIdentified, least_squares, m
 from planners.constants import GRAVITY
 
 #: a slide counts from this speed up [m/s] (below it the block is stopping: static friction)
-SLIDE_MIN_SPEED = 0.02
+SLIDE_MIN_SPEED = 0.05
 #: fewest speed samples of a slide segment (100 Hz poses: 50 ms)
 SLIDE_MIN_SAMPLES = 5
 #: joint samples slower than this carry no sign for Coulomb friction [rad/s]
@@ -66,12 +66,11 @@ def mu_k_from_slides(slides: list[Slide], g: float = GRAVITY) -> Estimate | NotI
     rows_t, rows_v, rows_g = [], [], []
     for sl in slides:
         tm, v = _speeds(sl)
-        keep = v > SLIDE_MIN_SPEED
-        if not keep.any():
-            continue
-        last = int(np.flatnonzero(keep)[-1])        # up to the stop, not beyond it
-        keep[last + 1:] = False
-        keep[:last + 1] &= v[:last + 1] > SLIDE_MIN_SPEED
+        # up to the first speed below the threshold: the stop (a later noisy sample above it
+        # is no slide — keeping those would flatten the line)
+        below = np.flatnonzero(v <= SLIDE_MIN_SPEED)
+        keep = np.zeros(len(v), bool)
+        keep[:below[0] if len(below) else len(v)] = True
         if keep.sum() < SLIDE_MIN_SAMPLES:
             continue
         rows_t.append(tm[keep]), rows_v.append(v[keep])
@@ -170,16 +169,18 @@ def restitution(tool_before, tool_after, obj_before, obj_after,
 # ============================================================================ the arm
 def joint_friction(tau_model: np.ndarray, tau_reported: np.ndarray, v: np.ndarray,
                    names: tuple[str, ...], t: np.ndarray | None = None,
-                   groups: np.ndarray | None = None,
+                   groups: np.ndarray | None = None, sign: np.ndarray | None = None,
                    ) -> tuple[list[Estimate], list[NotIdentified]]:
     """Per joint j, least squares of RNEA_j = s_j τ_j − τ_c,j sign(q̇_j) − b_j q̇_j over the
     samples moving faster than :data:`JOINT_MIN_SPEED` (all arrays (n, nj), already filtered
-    alike).  Gives ``torque_scale.<j>`` [1], ``joint_coulomb.<j>`` [N m], ``joint_viscous.<j>``
+    alike; ``sign``: the Coulomb regressor sign(q̇) filtered like the torque, default sign(v)).
+    Gives ``torque_scale.<j>`` [1], ``joint_coulomb.<j>`` [N m], ``joint_viscous.<j>``
     [N m s/rad]."""
     tau_model, tau_reported, v = (np.asarray(x, float) for x in (tau_model, tau_reported, v))
     n = len(v)
     t = np.arange(n, dtype=float) if t is None else np.asarray(t, float)
     groups = np.zeros(n, int) if groups is None else np.asarray(groups)
+    sign = np.sign(v) if sign is None else np.asarray(sign, float)
     found, missing = [], []
     for j, name in enumerate(names):
         m = (np.abs(v[:, j]) > JOINT_MIN_SPEED) & np.isfinite(tau_model[:, j]) & \
@@ -190,7 +191,7 @@ def joint_friction(tau_model: np.ndarray, tau_reported: np.ndarray, v: np.ndarra
                                              f"faster than {JOINT_MIN_SPEED} rad/s: need "
                                              f"{JOINT_MIN_SAMPLES} (no free motion of {name})"))
             continue
-        X = np.column_stack([tau_reported[m, j], -np.sign(v[m, j]), -v[m, j]])
+        X = np.column_stack([tau_reported[m, j], -sign[m, j], -v[m, j]])
         try:
             fit = least_squares(X, tau_model[m, j], groups[m])
         except ValueError as exc:

@@ -4,7 +4,8 @@ the exit codes of errors and stop signals), what the commands share (:mod:`~lab.
 exit codes, argparse types, output paths, the JSON of stdout, the progress bar) and one module
 per command, its work apart from the parsing of its arguments: :mod:`~lab.cli.plan`,
 :mod:`~lab.cli.sim`, :mod:`~lab.cli.mpc`, :mod:`~lab.cli.sweep`, :mod:`~lab.cli.run`,
-:mod:`~lab.cli.report`, :mod:`~lab.cli.recover`, :mod:`~lab.cli.friction_id`.
+:mod:`~lab.cli.report`, :mod:`~lab.cli.identify`, :mod:`~lab.cli.recover`,
+:mod:`~lab.cli.friction_id`.
 
 The top of lab/: may import every other package of lab/ (and calibration/, drivers/,
 planners/); none imports it.  Re-exports ``main`` and the exit codes.

@@ -1,11 +1,11 @@
-"""`lab` command line: plan, sim, mpc, run, report, friction-id (README: Using it)."""
+"""`lab` command line: plan, sim, mpc, run, report, identify, friction-id (README: Using it)."""
 from __future__ import annotations
 
 import argparse
 import time
 import warnings
 
-from lab.cli import friction_id, mpc, plan, recover, report, run, sim, sweep
+from lab.cli import friction_id, identify, mpc, plan, recover, report, run, sim, sweep
 from lab.cli.args import (EXIT_BAD_INPUT, EXIT_FAILED, _eprint, _milliseconds, _predict_rows,
                           _seed, max_workers, whole_number)
 from lab.planning.plan_check import PlanNotReproduced
@@ -97,6 +97,18 @@ def build_parser() -> argparse.ArgumentParser:
                    "(no recovery; the report goes to --out or a new temporary folder); also "
                    "while `lab run` is writing one")
     r.set_defaults(func=report.cmd_report)
+
+    i = sub.add_parser("identify", help="estimate μ_k, μ_s, ε, joint friction, torque scale "
+                       "and latency from run folders' MCAP files",
+                       description="Exit 0: μ_k identified; 1: too little data (nothing "
+                                   "written); 2: bad input (not a run folder, no MCAP).")
+    i.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="data/runs/<UTC>-<protocol>/")
+    i.add_argument("--write", action="store_true", help="write a new calibration version "
+                   "(data/calibration/identified/<protocol>-<UTC>.yaml, or into --out)")
+    i.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    i.add_argument("--out", metavar="DIR", help="folder for the calibration and the residual "
+                   "figures")
+    i.set_defaults(func=identify.cmd_identify)
     c = sub.add_parser("recover", help="make the MCAP files of a crashed run readable by any "
                                        "MCAP tool (`lab report` does this by itself)",
                        description="Rewrites each truncated *.mcap of RUN_DIR as a complete, "

@@ -24,6 +24,8 @@ from lab.report.force import force_estimate
 from planners.objects.block import push_normal
 
 LOWPASS_HZ = 20.0
+#: samples this many filter time constants (1 / LOWPASS_HZ) from a recording's ends are left out
+EDGE_PERIODS = 3.0
 #: joint samples within this of a contact window are not free motion [s]
 CONTACT_GUARD_S = 0.05
 #: the tracked trajectory plus the tracking's extra time [s]
@@ -142,6 +144,7 @@ class JointSamples:
     tau: np.ndarray              # reported, equally smoothed [N m]
     v: np.ndarray                # filtered q̇ [rad/s]
     groups: np.ndarray
+    sign: np.ndarray             # sign(q̇) through the same low-pass
 
 
 def joint_samples(files: list[Recorded], model, d_state: float, period: float,
@@ -161,17 +164,22 @@ def joint_samples(files: list[Recorded], model, d_state: float, period: float,
         qf, tauf = _lowpass(q, dt), _lowpass(tau, dt)
         vf = np.gradient(qf, t, axis=0)
         af = np.gradient(vf, t, axis=0)
+        # Coulomb friction switches with the sign of q̇: the torque saw it unfiltered, so its
+        # regressor is that switch passed through the same low-pass
+        sgn = _lowpass(np.sign(vf), dt)
         ts = t - d_state + 0.5 * period
-        keep = (t >= 0.0) & (t <= f.t_end + AFTER_END_S) & (ts >= t[0]) & (ts <= t[-1])
+        edge = EDGE_PERIODS / LOWPASS_HZ        # the filter's and the differences' start-up
+        keep = (t >= 0.0) & (t <= f.t_end + AFTER_END_S) & (ts >= t[0] + edge) & \
+            (ts <= t[-1] - edge)
         for a, b in (windows or {}).get(f.path, []):
             keep &= (t < a - CONTACT_GUARD_S) | (t > b + CONTACT_GUARD_S)
         if keep.sum() < 10:
             continue
         interp = [np.column_stack([np.interp(ts[keep], t, x[:, j]) for j in range(x.shape[1])])
-                  for x in (qf, vf, af)]
-        qs, vs, as_ = interp
+                  for x in (qf, vf, af, sgn)]
+        qs, vs, as_, ss = interp
         tm = np.array([model.rnea(qs[i], vs[i], as_[i]) for i in range(len(qs))])
-        rows.append((t[keep], tm, tauf[keep], vs, np.full(int(keep.sum()), g)))
+        rows.append((t[keep], tm, tauf[keep], vs, np.full(int(keep.sum()), g), ss))
     if not rows:
         return None
     return JointSamples(*(np.concatenate(c) for c in zip(*rows)))

@@ -164,7 +164,8 @@ def identify(run_dirs: list[str | Path]) -> Identification:
                                 "time-scaling ladder, no repetition with joint states)"))
     else:
         found, missing = est.joint_friction(samples.tau_model, samples.tau, samples.v,
-                                            ident.joint_names, samples.t, samples.groups)
+                                            ident.joint_names, samples.t, samples.groups,
+                                            samples.sign)
         for e in found:
             e.method += f", {source}"
         for x in found + missing:
