@@ -114,7 +114,8 @@ def mu_s_from_breakaway(t_force: np.ndarray, force: np.ndarray, t_pose: np.ndarr
     """F_s = μ_s m g at the block's first motion (its position along the push more than 1 mm
     from the start): the normal force over the pose interval in which it first moved.  Not
     identified when the force rises by more than :data:`BREAKAWAY_MAX_RISE` of itself within
-    that interval (an impact: the force at first motion is not the breakaway force)."""
+    that interval or since the interval before (an impact: the force at first motion is then
+    not the breakaway force but whatever the strike reached)."""
     t_pose, s_pose = np.asarray(t_pose, float), np.asarray(s_pose, float)
     moved = np.flatnonzero(np.abs(s_pose - s_pose[0]) > BREAKAWAY_MOTION_M)
     if len(moved) == 0 or moved[0] == 0:
@@ -125,6 +126,13 @@ def mu_s_from_breakaway(t_force: np.ndarray, force: np.ndarray, t_pose: np.ndarr
         return NotIdentified("mu_s", f"{label}: no force samples in the first-motion interval")
     f = np.asarray(force, float)[m]
     lo, hi = float(np.min(f)), float(np.max(f))
+    # a breakaway: the block stood still one pose interval earlier under nearly this force
+    before = (t_force >= 2 * a - b) & (t_force < a)
+    held = float(np.mean(np.asarray(force, float)[before])) if before.any() else 0.0
+    if held < (1.0 - BREAKAWAY_MAX_RISE) * float(np.mean(f)):
+        return NotIdentified("mu_s", f"{label}: the force rises from {held:.2f} N to "
+                             f"{np.mean(f):.2f} N over the pose interval before the block "
+                             "moves (an impact, not a breakaway pull)")
     if hi <= 0 or (hi - lo) > BREAKAWAY_MAX_RISE * hi:
         return NotIdentified("mu_s", f"{label}: the force goes from {lo:.2f} to {hi:.2f} N within "
                              f"the {1e3 * (b - a):.0f} ms in which the block starts to move (an "

@@ -102,9 +102,11 @@ def repetition(f: Recorded, model) -> RepetitionData | None:
         return None
     n = normal_of(f.plan)
     label = f.path.name
-    s = (f.block[:, :2] - f.block[:1, :2]) @ n[:2] if len(f.block) else np.zeros(0)
-    ok = np.isfinite(s)
-    tp, s = f.t_block[ok], s[ok]
+    # from the trajectory start on: before it the block is being placed (or off the table)
+    on = (f.t_block >= 0.0) & np.all(np.isfinite(f.block[:, :2]), axis=1) if len(f.block) else \
+        np.zeros(0, bool)
+    tp, xy = f.t_block[on], f.block[on, :2]
+    s = (xy - xy[:1]) @ n[:2] if len(xy) else np.zeros(0)
     planned = planned_contacts(f.plan) if f.plan is not None else []
     used: set[int] = set()
     contacts = []
