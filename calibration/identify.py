@@ -38,6 +38,8 @@ JOINT_MIN_SAMPLES = 100
 #: pose interval in which the block first moves
 BREAKAWAY_MAX_RISE = 0.2
 BREAKAWAY_MOTION_M = 1e-3
+#: an ε whose 95 % interval is wider than this says nothing about ε ∈ [0, 1]
+EPS_MAX_WIDTH = 0.5
 
 
 # ============================================================================ the object
@@ -169,6 +171,11 @@ def restitution(tool_before, tool_after, obj_before, obj_after,
         return NotIdentified("eps_n", f"{int(ok.sum())} contact(s) approaching faster than "
                              f"{min_approach} m/s with the speeds after it: need 2")
     fit = least_squares(approach[ok][:, None], sep[ok])
+    lo, hi = fit.ci95(0)
+    if hi - lo > EPS_MAX_WIDTH:
+        return NotIdentified("eps_n", f"ε = {fit.coef[0]:.3g} with a 95 % interval [{lo:.3g}, "
+                             f"{hi:.3g}] wider than {EPS_MAX_WIDTH} ({int(ok.sum())} contacts "
+                             "that disagree: the tool keeps pushing, no free impact)")
     return Estimate("eps_n", float(fit.coef[0]), fit.ci95(0), "1", fit.rms,
                     np.arange(1, int(ok.sum()) + 1, dtype=float), fit.residual, "m/s",
                     int(ok.sum()), "separation / approach speed along the push (4.19)")

@@ -3,8 +3,9 @@
 identified values under the planner's field names — ``block_mass``, ``mu_s`` as in
 ``data/calibration/friction.yaml``, and ``mu_k``, ``eps_n``, ``joint_coulomb``,
 ``joint_viscous``, ``torque_scale`` (per joint, in the model's joint order), ``latency_s`` —
-and the provenance (runs, date, intervals, residuals, the calibration it started from) as the
-file's leading comment, so that the calibration parser reads the values alone.
+and the provenance (runs, date, raw values, intervals, residuals, the calibration it started
+from) as the file's leading comment, so that the calibration parser reads the values alone.
+Values are written within their physical range (:data:`RANGES`).
 
 A value not identified is taken from the calibration the runs started from; a per-joint field
 is written only when every joint's value was identified (the others keep the started-from
@@ -25,6 +26,15 @@ SCALARS = ("mu_s", "mu_k", "eps_n", "latency_s")
 PER_JOINT = ("joint_coulomb", "joint_viscous", "torque_scale")
 #: the fields of today's friction calibration, kept as the started-from file has them
 KEPT = ("block_mass", "mu_s", "mu_s_std", "readings_N", "date", "source", "operator_note")
+#: the physical range each field is written within (an estimate of a zero friction or latency
+#: comes out a little negative as often as positive; the raw value is in the provenance)
+RANGES = {"mu_s": (0.0, 5.0), "mu_k": (0.0, 5.0), "eps_n": (0.0, 1.0), "latency_s": (0.0, 1.0),
+          "joint_coulomb": (0.0, 1e3), "joint_viscous": (0.0, 1e3), "torque_scale": (0.0, 10.0)}
+
+
+def _clip(field: str, x: float) -> float:
+    lo, hi = RANGES[field]
+    return round(min(max(float(x), lo), hi), 9)
 
 
 def values(ident: Identification, when: datetime) -> dict:
@@ -36,14 +46,14 @@ def values(ident: Identification, when: datetime) -> dict:
     for name in SCALARS:
         e = ident.get(name)
         if e is not None:
-            doc[name] = round(float(e.value), 9)
+            doc[name] = _clip(name, e.value)
     if ident.get("mu_s") is not None:
         doc["mu_s_std"] = None          # (an interval, not pulls: see the provenance)
         doc["readings_N"] = []
     for field in PER_JOINT:
         es = [ident.get(f"{field}.{j}") for j in ident.joint_names]
         if es and all(e is not None for e in es):
-            doc[field] = [round(float(e.value), 9) for e in es]
+            doc[field] = [_clip(field, e.value) for e in es]
     doc["date"] = when.strftime("%Y-%m-%dT%H:%M:%SZ")
     doc["operator_note"] = (f"identified by `lab identify` from {len(ident.runs)} run "
                             f"folder(s) of {ident.protocol}; provenance in the comment above")
