@@ -113,35 +113,41 @@ def mu_k_from_displacement(v_after: list[float], distance: list[float],
 def mu_s_from_breakaway(t_force: np.ndarray, force: np.ndarray, t_pose: np.ndarray,
                         s_pose: np.ndarray, mass: float, g: float = GRAVITY,
                         label: str = "") -> Estimate | NotIdentified:
-    """F_s = μ_s m g at the block's first motion (its position along the push more than 1 mm
-    from the start): the normal force over the pose interval in which it first moved.  Not
-    identified when the force rises by more than :data:`BREAKAWAY_MAX_RISE` of itself within
-    that interval or since the interval before (an impact: the force at first motion is then
-    not the breakaway force but whatever the strike reached)."""
+    """F_s = μ_s m g at the block's first motion.  The onset t_on is dated back from the first
+    two poses past :data:`BREAKAWAY_MOTION_M` assuming a start from rest at constant
+    acceleration (s = a (t − t_on)² / 2: √s is linear in t), and F_s is the normal force there.
+    Not identified when the force changes by more than :data:`BREAKAWAY_MAX_RISE` of itself
+    within one pose interval around t_on (an impact), or when more than that share of it
+    accelerates the block (m a: a push — the force then is μ_k m g + m a, not F_s)."""
     t_pose, s_pose = np.asarray(t_pose, float), np.asarray(s_pose, float)
-    moved = np.flatnonzero(np.abs(s_pose - s_pose[0]) > BREAKAWAY_MOTION_M)
-    if len(moved) == 0 or moved[0] == 0:
+    t_force, force = np.asarray(t_force, float), np.asarray(force, float)
+    d = np.abs(s_pose - s_pose[0]) if len(s_pose) else s_pose
+    moved = np.flatnonzero(d > BREAKAWAY_MOTION_M)
+    if len(moved) == 0 or moved[0] == 0 or moved[0] + 1 >= len(d):
         return NotIdentified("mu_s", f"{label}: the block never moved (or moved at once)")
-    a, b = t_pose[moved[0] - 1], t_pose[moved[0]]
-    m = (t_force >= a) & (t_force <= b)
+    i = int(moved[0])
+    r1, r2 = math.sqrt(d[i]), math.sqrt(d[i + 1])
+    dt = t_pose[i + 1] - t_pose[i]
+    t_on = float(t_pose[i] - r1 * dt / (r2 - r1)) if r2 > r1 else float(t_pose[i - 1])
+    t_on = min(max(t_on, float(t_pose[0])), float(t_pose[i]))
+    m = np.abs(t_force - t_on) <= 0.5 * dt
     if m.sum() < 2:
-        return NotIdentified("mu_s", f"{label}: no force samples in the first-motion interval")
-    f = np.asarray(force, float)[m]
+        return NotIdentified("mu_s", f"{label}: no force samples at the first motion")
+    f = force[m]
     lo, hi = float(np.min(f)), float(np.max(f))
-    # a breakaway: the block stood still one pose interval earlier under nearly this force
-    before = (t_force >= 2 * a - b) & (t_force < a)
-    held = float(np.mean(np.asarray(force, float)[before])) if before.any() else 0.0
-    if held < (1.0 - BREAKAWAY_MAX_RISE) * float(np.mean(f)):
-        return NotIdentified("mu_s", f"{label}: the force rises from {held:.2f} N to "
-                             f"{np.mean(f):.2f} N over the pose interval before the block "
-                             "moves (an impact, not a breakaway pull)")
     if hi <= 0 or (hi - lo) > BREAKAWAY_MAX_RISE * hi:
         return NotIdentified("mu_s", f"{label}: the force goes from {lo:.2f} to {hi:.2f} N within "
-                             f"the {1e3 * (b - a):.0f} ms in which the block starts to move (an "
+                             f"the {1e3 * dt:.0f} ms around the block's first motion (an "
                              "impact, not a breakaway pull)")
+    accel = 2.0 * ((r2 - r1) / dt) ** 2          # of s = a (t − t_on)² / 2
+    if mass * accel > BREAKAWAY_MAX_RISE * float(np.mean(f)):
+        return NotIdentified("mu_s", f"{label}: the block starts at {accel:.2f} m/s²: m a = "
+                             f"{mass * accel:.2f} N of the {np.mean(f):.2f} N at first motion "
+                             "accelerates it (a push, not a slow breakaway pull)")
     mg = mass * g
     return Estimate("mu_s", float(np.mean(f)) / mg, (lo / mg, hi / mg), "1", float(np.std(f)),
-                    t_force[m], f - np.mean(f), "N", int(m.sum()), "force at first motion / m g")
+                    t_force[m], f - np.mean(f), "N", int(m.sum()),
+                    "force at the first motion (dated back from the poses) / m g")
 
 
 def impulse_ratio(measured: list[float], planned: list[float]) -> Estimate | NotIdentified:

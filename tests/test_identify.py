@@ -86,12 +86,15 @@ def test_breakaway_seen_only_when_the_force_is_resolved():
     ramp = 2.0 * t_f                                             # a slow pull: 2 N/s
     t_p = np.arange(0, 2, 0.01)
     start = mu_s * m * GRAVITY / 2.0                             # breaks away here
-    s = np.where(t_p > start, 0.5 * (t_p - start) ** 2, 0.0)
+    s = np.where(t_p > start, 0.5 * 0.05 * (t_p - start) ** 2, 0.0)      # creeping off
     r = est.mu_s_from_breakaway(t_f, ramp, t_p, s, m)
     assert isinstance(r, Estimate) and abs(r.value - mu_s) < 0.02
     impact = np.where((t_f > 0.5) & (t_f < 0.505), 80.0, 0.0)
     s2 = np.where(t_p > 0.505, t_p - 0.505, 0.0)
     assert isinstance(est.mu_s_from_breakaway(t_f, impact, t_p, s2, m), NotIdentified)
+    pushed = np.where(t_p > start, 0.5 * 4.0 * (t_p - start) ** 2, 0.0)   # m a ≫ 0.2 F
+    r = est.mu_s_from_breakaway(t_f, ramp, t_p, pushed, m)
+    assert isinstance(r, NotIdentified) and "accelerates" in r.why
 
 
 # ============================================================================ the arm
