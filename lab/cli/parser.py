@@ -194,6 +194,12 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--quiet", action="store_true", help="no progress bars")
     u.add_argument("--json", action="store_true", help="print one JSON object on stdout at the "
                    "end (summary.json's document); progress and prompts go to stderr")
+    u.add_argument("--iterate", type=whole_number(0, 10), default=0, metavar="K",
+                   help="after the run, K times: identify from its MCAP files (lab identify), "
+                        "re-plan with the new calibration and run again; beside it the "
+                        "run-to-run baseline (the target shifted by the mean error)")
+    u.add_argument("--no-baseline", action="store_true",
+                   help="with --iterate: skip the run-to-run baseline's runs")
     u.add_argument("--predict", type=_predict_rows, default=0, metavar="N",
                    help="before the repetitions, predict their final error from N simulated "
                         "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")

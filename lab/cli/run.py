@@ -29,7 +29,75 @@ def cmd_run(args) -> int:
         _runs_dir(os.environ[RUNS_DIR_ENV], RUNS_DIR_ENV) if os.environ.get(RUNS_DIR_ENV)
         else None)
     with serving(args, "run"):
+        if args.iterate:
+            return _iterate(args, proto, runs_dir)
         return _run(args, proto, runs_dir)
+
+
+def _iterate(args, proto, runs_dir) -> int:
+    """`--iterate K`: the identify → re-plan loop and the run-to-run baseline
+    (lab.procedure.iterate), every iteration a whole run in the loop's own folder."""
+    from datetime import datetime, timezone
+
+    from lab.identify import calibration_out
+    from lab.identify.identify_runs import identify
+    from lab.procedure.iterate import iterate, write
+    from lab.procedure.runner import Runner, runs_folder
+    from lab.report.iterations import figure
+
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    folder = runs_folder(runs_dir) / f"{stamp}-{proto.name}-iterate{args.iterate}"
+    folder.mkdir(parents=True)
+    calibrations = folder / "calibrations"
+    failed: list[int] = []
+
+    def run_one(p) -> dict:
+        runner = Runner(p, gui=args.gui, quiet=args.quiet, no_check=args.no_check,
+                        runs_dir=folder, ask=ask_on_stderr if args.json else input)
+        code = _carry_out(runner, p, True)
+        if code:
+            failed.append(code)
+            raise _LoopStopped(code)
+        return runner.summary.document()
+
+    def identify_one(run_dirs, cal):
+        ident = identify(run_dirs)
+        if ident.get("mu_k") is None:
+            _eprint("identify: μ_k not identified (too little data): the calibration stays")
+            return None, ident.document(None, [])
+        path = calibration_out.write(ident, calibrations)
+        return path, ident.document(str(path), [])
+
+    try:
+        doc = iterate(proto, args.iterate, run=run_one, identify=identify_one,
+                      baseline=not args.no_baseline, log=_eprint)
+    except _LoopStopped as stop:
+        _eprint(f"the loop stopped: a run ended with exit {stop.code}; its folder is in {folder}")
+        if args.json:
+            print(json.dumps({"protocol": proto.name, "folder": str(folder), "iterations": None,
+                              "stopped": stop.code}))
+        return stop.code
+    doc["folder"] = str(folder)
+    doc["figure"] = str(figure(doc, folder / "iterations.png"))
+    write(doc, folder)
+    if args.json:
+        print(json.dumps(doc, default=float), flush=True)
+    else:
+        for it in doc["iterations"]:
+            b = it["baseline"]
+            print(f"iteration {it['iteration']}: {it['inside']}/{it['repetitions']} inside, "
+                  f"error {it['error_m']['mean'] * 100:.1f} cm" + (
+                      "" if not b or not it["iteration"] else
+                      f"; run-to-run: {b['inside']}/{b['repetitions']}, "
+                      f"{b['error_m']['mean'] * 100:.1f} cm"))
+        print(f"loop: {folder}")
+    return 0
+
+
+class _LoopStopped(Exception):
+    def __init__(self, code: int):
+        super().__init__(code)
+        self.code = code
 
 
 def _run(args, proto, runs_dir) -> int:
