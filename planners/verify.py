@@ -11,6 +11,8 @@ and checks the plan against it without trusting anything the file says about its
   (``task.parameters``: target, window, object, h, μ, weights, ...) equal to the problem's,
   except those the caller allows to differ (``allow``: a warm start at another target); the
   plan's own ``target`` and ``window`` fields equal to its parameters;
+  a parameter the plan lacks takes the value the task says its absence meant
+  (``task.implied_parameters(given)``, if the task has it: μ_k = μ_s, the ideal drive);
 * the protocol's time grid: t_k = k·h, h = T/(N − 1), times the plan's time scale k ≥ 1
   (planners.plan.time_scaled; undone before the residuals);
 * its residuals, recomputed from its arrays with the problem's transcription functions, at the
@@ -137,6 +139,9 @@ def _same_parameters(problem, plan: Plan, src: str, allowed: set[str]) -> dict[s
     if not isinstance(given, dict):
         raise PlanError(src, "task.parameters", "missing: the NLP parameters the plan was "
                         "solved with are needed to verify it")
+    implied = getattr(task, "implied_parameters", None)
+    if implied is not None:     # a plan from before a parameter existed: what its absence meant
+        given = {**implied(given), **given}
     expected = _problem_values(problem)
     names = list(task.params.names) + [n for n in expected if n not in task.params.names]
     for name in given:

@@ -110,11 +110,13 @@ def _object_in_reach(proto: Protocol, model) -> None:
 
 
 def calibrated_task(proto: Protocol):
-    """(calibration, task with the calibrated block) — the calibration file must exist, parse
-    and lie inside the task's ranges."""
+    """(calibration, task with the calibrated block, restitution and drives) — the calibration
+    file must exist, parse and lie inside the task's ranges, its per-joint lists one value per
+    actuated joint of the protocol's robot."""
     path = proto.calibration_path()
     cal = friction.load(path)
-    return cal, friction.calibrated_task(proto.task, cal, str(path))
+    n_joints = len(proto.robot.actuated_joints) if proto.robot is not None else None
+    return cal, friction.calibrated_task(proto.task, cal, str(path), n_joints)
 
 
 def plan(path: str | Path, proto: Protocol, model=None, no_check: bool = False,

@@ -12,6 +12,11 @@ from planners.contact import plane_axes
 
 from planners.constants import GRAVITY
 
+#: the block speed over which the friction coefficient passes from μ_s (at rest) to μ_k
+#: (sliding) [m/s]: μ_k to within 4e-9 (μ_s − μ_k) above 10 v_ε = 0.1 m/s (a pushed block
+#: slides at ~1 m/s); the first interval of a slide from rest is at μ_s: the breakaway
+SLIDE_V_EPS = 0.01
+
 
 def push_normal(yaw: float) -> np.ndarray:
     """x_O of a block at ``yaw`` in {I}: the direction it is pushed in (Fig 5.5), numerically."""
@@ -66,6 +71,13 @@ class Block:
     def breakaway_force(mu_s, mass):
         """F_s = μ_s m g (§6.1)."""
         return mu_s * mass * GRAVITY
+
+    @staticmethod
+    def friction_coefficient(mu_s, mu_k, v_dir):
+        """The bound on F_f / (m g) over an interval that starts at speed ``v_dir`` (≥ 0) along
+        the push: μ_s from rest (breakaway), μ_k once sliding, blended by tanh(v/v_ε)
+        (:data:`SLIDE_V_EPS`).  μ_k = μ_s gives μ_s − 0·tanh(…) = μ_s exactly."""
+        return mu_s - (mu_s - mu_k) * ca.tanh(v_dir / SLIDE_V_EPS)
 
     def acceleration(self, q_o, v_o, contact_force, friction, mass):
         """Translational rows of (6.1): m q̈_o = n (J_N,oᵀλ along n) − n F_f.

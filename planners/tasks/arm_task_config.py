@@ -32,3 +32,30 @@ class ArmTaskConfig:
         if len(self.torque_weights) != len(self.velocity_weights):
             return "velocity_weights", "needs as many entries as torque_weights"
         return None
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """The drives between the planned (commanded) torque τ and the torque on the joints:
+
+        τ_applied = s ⊙ τ − τ_c ⊙ tanh(q̇ / v_ε) − b ⊙ q̇        (planners.tasks.drive)
+
+    per actuated joint; an empty list is the ideal drive (s = 1, τ_c = b = 0: the model of the
+    thesis, where the plan's τ is the joint torque).  Usually filled in from the calibration
+    (calibration.friction: joint_coulomb, joint_viscous, torque_scale)."""
+
+    joint_coulomb: tuple[float, ...] = option((), lo=0.0, hi=1000.0,
+                                              doc="Coulomb friction τ_c per joint [N·m]")
+    joint_viscous: tuple[float, ...] = option((), lo=0.0, hi=1000.0,
+                                              doc="viscous friction b per joint [N·m·s/rad]")
+    torque_scale: tuple[float, ...] = option((), lo=0.01, hi=100.0,
+                                             doc="torque scale s per joint (applied/commanded)")
+
+    def lengths_error(self, n_joints: int):
+        """(field, message) of the first list that is neither empty nor one value per joint."""
+        for name in ("joint_coulomb", "joint_viscous", "torque_scale"):
+            n = len(getattr(self, name))
+            if n not in (0, n_joints):
+                return name, (f"{n} values: expected one per actuated joint ({n_joints}) or "
+                              "none (the ideal drive)")
+        return None

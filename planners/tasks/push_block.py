@@ -2,6 +2,9 @@
 
 Stage vector z_k = [q_r, q_o, q̇_r, q̇_o, τ (robot), λ, F_f].  The constraints are those of
 §5.2 and §6.1; complementarity products are declared as such and relaxed by the transcription.
+Beyond the thesis (issue 25): two friction coefficients, μ_s at breakaway and μ_k sliding, and
+a drive model (planners.tasks.drive), so τ is the commanded torque; both as run-time
+parameters whose defaults (μ_k = μ_s, the ideal drive) give today's constraint values exactly.
 """
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ from planners.objects.block import GRAVITY, Block, push_normal
 from planners.ocp import (INF, Constraint, Goal, Layout, ParamSet, Stage, bounded,
                           complementarity, eq, stack_bounds)
 from planners.robot import RobotModel
-from planners.tasks import arm_cost
+from planners.tasks import arm_cost, drive
 from planners.tasks.arm import ArmTask
 from planners.tasks.push_block_config import BlockConfig, PushBlockConfig  # noqa: F401
 
@@ -50,7 +53,9 @@ class PushBlock(ArmTask):
             ("mu_s", "mass", "eps_n", "restitution", "target_x", "target_y", "window",
              "terminal_weight", "h", "length", "width", "height", "tool_radius",
              "min_tool_height")
-            + arm_cost.param_names(nr))
+            + arm_cost.param_names(nr)
+            # appended, so the vector of a plan without them is a prefix of today's
+            + ("mu_k",) + drive.param_names(nr))
         q, p = ca.SX.sym("q", nr + 3), self.params.symbols()
         self.gap_p = ca.Function("phi", [q, p], [self._gap(q, p)])
         self.gap_fn = ca.Function("phi", [q], [self.gap_p(q, self.params.vector(
@@ -81,12 +86,18 @@ class PushBlock(ArmTask):
         return ca.mtimes(self.jn_fn(q), v)
 
     # -- Task protocol ---------------------------------------------------------------------
+    def applied_torque(self, tau, v_r, p):
+        """What the drives put on the joints for the commanded τ (planners.tasks.drive)."""
+        return drive.applied_torque(self.params, self.nr, tau, v_r, p)
+
     def acceleration(self, s: Stage, p):
-        """(5.15): arm by the articulated-body algorithm, block by (6.1), coupled by J_Nᵀλ."""
+        """(5.15): arm by the articulated-body algorithm, block by (6.1), coupled by J_Nᵀλ;
+        the arm's joint torque is the drives' response to the commanded τ."""
         q_r, q_o = self._split_q(s.q)
         v_r, v_o = s.v[:self.nr], s.v[self.nr:]
         gen_force = ca.mtimes(self.jn_fn(s.q).T, s.lam)          # J_Nᵀ λ on [q_r; q_o]
-        a_r = self.robot.cs_aba(q_r, v_r, s.tau + gen_force[:self.nr])
+        a_r = self.robot.cs_aba(q_r, v_r, self.applied_torque(s.tau, v_r, p)
+                                + gen_force[:self.nr])
         mass = p[self.params.index("mass")]
         a_o = self.block.acceleration(q_o, v_o, gen_force[self.nr:], s.extra[0], mass)
         return ca.vertcat(a_r, a_o)
@@ -135,15 +146,22 @@ class PushBlock(ArmTask):
         q_r, q_o = self._split_q(s.q)
         lam, f_f = s.lam[0], s.extra[0]
         ix = self.params.index
-        mu, mass = p[ix("mu_s")], p[ix("mass")]
+        mass = p[ix("mass")]
         # Newton's restitution law through the transition function (4.19): γ_{k+1} = J_N(c_1) c_2.
         gamma_next = self.normal_velocity(nxt.q, nxt.v)
         gamma_now = self.normal_velocity(s.q, s.v)
         # Coulomb friction (6.3) on the velocity at the end of the interval, the time-stepping form:
-        # the block either ends the interval sliding with F_f = F_s, or at rest with F_f fixed by
-        # the dynamics (F_f = λ + m v_k / h ≤ F_s, so the fourth product of (6.3) is implied).
+        # the block either ends the interval sliding with F_f = μ m g, or at rest with F_f fixed
+        # by the dynamics (F_f = λ + m v_k / h ≤ μ m g, so the fourth product of (6.3) is
+        # implied).  With two coefficients μ is the one of the interval's start: μ_s from rest
+        # (the breakaway of §6.1), μ_k once sliding (Block.friction_coefficient, smoothed over
+        # v_ε); so a block at rest breaks away at μ_s m g and then slides at μ_k m g, and a
+        # sliding block stops when the force to stop it within h is at most μ_k m g.  The rows,
+        # factors and bounds are (6.3)'s as before; μ_k = μ_s gives their values exactly.
         n, t = self.block.axes(q_o)
+        v_dir = ca.dot(n[:2], s.v[self.nr:self.nr + 2])
         v_dir_next = ca.dot(n[:2], nxt.v[self.nr:self.nr + 2])
+        mu = self.block.friction_coefficient(p[ix("mu_s")], p[ix("mu_k")], v_dir)
         slack = self.block.breakaway_force(mu, mass) - f_f
         # No tangential tool motion while in contact (6.5), along z and along the face.
         v_tool = ca.mtimes(self.robot.cs_jac_tool(q_r), s.v[:self.nr])
@@ -169,7 +187,9 @@ class PushBlock(ArmTask):
         return [
             bounded("window_low", offset + window, 0.0, INF),                # relaxed terminal
             bounded("window_high", window - offset, 0.0, INF),               # conditions §5.3.1
-            eq("holding_torque", s.tau - self.robot.cs_gravity(q_r)),        # arm at rest, held
+            # arm at rest (q̇_N = 0 by its bounds: no drive friction), held by the drives
+            eq("holding_torque", self.applied_torque(s.tau, ca.DM.zeros(self.nr), p)
+               - self.robot.cs_gravity(q_r)),
         ]
 
     def stage_cost(self, s: Stage, p):
@@ -209,8 +229,18 @@ class PushBlock(ArmTask):
                   "height": self.block.height, "tool_radius": self.contact.radius,
                   "min_tool_height": c.min_tool_height}
         values.update(arm_cost.values(c, r))
+        values["mu_k"] = c.block.kinetic
+        values.update(drive.values(c.drive, self.nr))
         values.update(overrides)
         return values
+
+    def implied_parameters(self, given: dict) -> dict[str, float]:
+        """The values a plan written before μ_k and the drive model were parameters was solved
+        with (planners.verify fills in what such a plan lacks): μ_k = its μ_s, the ideal drive."""
+        out = drive.ideal(self.nr)
+        if "mu_s" in given:
+            out["mu_k"] = given["mu_s"]
+        return out
 
     def initial_state(self) -> np.ndarray:
         return np.concatenate([self.q_start, self.face_start(), np.zeros(self.nr + 3)])
