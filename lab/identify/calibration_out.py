@@ -5,7 +5,8 @@ identified values under the planner's field names — ``block_mass``, ``mu_s`` a
 ``joint_viscous``, ``torque_scale`` (per joint, in the model's joint order), ``latency_s`` —
 and the provenance (runs, date, raw values, intervals, residuals, the calibration it started
 from) as the file's leading comment, so that the calibration parser reads the values alone.
-Values are written within their physical range (:data:`RANGES`).
+Values are written within their physical range (:data:`RANGES`); an identified μ_k above the
+μ_s written raises μ_s to it (the planner's calibration requires μ_k ≤ μ_s).
 
 A value not identified is taken from the calibration the runs started from; a per-joint field
 is written only when every joint's value was identified (the others keep the started-from
@@ -54,6 +55,10 @@ def values(ident: Identification, when: datetime) -> dict:
         es = [ident.get(f"{field}.{j}") for j in ident.joint_names]
         if es and all(e is not None for e in es):
             doc[field] = [_clip(field, e.value) for e in es]
+    if "mu_k" in doc and "mu_s" in doc and doc["mu_k"] > doc["mu_s"]:
+        # a slide slower than the static μ allows: the block breaks away at least at μ_k
+        # (μ_s was not identified here, or identified lower within its noise)
+        doc["mu_s"] = doc["mu_k"]
     doc["date"] = when.strftime("%Y-%m-%dT%H:%M:%SZ")
     doc["operator_note"] = (f"identified by `lab identify` from {len(ident.runs)} run "
                             f"folder(s) of {ident.protocol}; provenance in the comment above")
