@@ -289,7 +289,8 @@ def test_cli_identifies_mu_k_and_writes_two_versions(runs, tmp_path):
     assert sorted(out.glob("*.yaml")) == sorted(written)
     cal = yaml.safe_load(written[0].read_text())
     assert cal["mu_k"] == pytest.approx(mu["value"]) and cal["block_mass"] == 1.4
-    assert cal["mu_s"] == 0.13                                 # kept: not identified here
+    # not identified here: kept (0.13), but never below the identified μ_k (μ_k ≤ μ_s)
+    assert cal["mu_s"] == max(0.13, cal["mu_k"])
     assert "runs:" in written[0].read_text() and str(slide) in written[0].read_text()
     assert docs[0]["figures"] and all(Path(p).is_file() for p in docs[0]["figures"])
 
