@@ -23,7 +23,7 @@ def cmd_mpc(args) -> int:
     from planners.planning import PlanningProblem
     from planners.schema import check_field
 
-    proto = preflight.protocol(args.protocol)
+    proto = preflight.protocol(args.protocol, reality=args.reality)
     entry = lab_task(proto.task.type, str(args.protocol))
     if entry.sim_object is None:
         raise ConfigError(str(args.protocol), "task.type", f"{proto.task.type!r} has no "

@@ -34,6 +34,12 @@ def _no_check(p: argparse.ArgumentParser) -> None:
                    "check failed or was skipped (and plan without the check)")
 
 
+def _reality(p: argparse.ArgumentParser) -> None:
+    """The flag of every command that plays a simulated world (issue 25)."""
+    p.add_argument("--reality", metavar="FILE", help="the world the simulation plays instead "
+                   "of the planner's model (protocols/realities/*.yaml; overrides sim.reality)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="lab", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -82,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", metavar="DIR", help="write the plan, the time series, the figures "
                    "and report.html into DIR (lab report DIR rebuilds them)")
     _no_check(s)
+    _reality(s)
     s.set_defaults(func=sim.cmd_sim)
     r = sub.add_parser("report", help="figures, statistics and an HTML report from run folders",
                        description="Reads only the MCAP files of each run folder; prints the "
@@ -128,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--plan", metavar="PATH", help="offline plan (default: plan or plan cache)")
     m.add_argument("--mcap", metavar="PATH", help="the run's log (default data/runs/mpc/...)")
     _no_check(m)
+    _reality(m)
     m.set_defaults(func=mpc.cmd_mpc)
 
     w = sub.add_parser("sweep", help="many plan + simulate runs on Dask: predicted error "
@@ -154,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
     _no_check(w)
+    _reality(w)
     w.set_defaults(func=sweep.cmd_sweep)
 
     u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
@@ -165,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="before the repetitions, predict their final error from N simulated "
                         "rows (`lab sweep --mode predict`); 0: use such a sweep if one exists")
     _no_check(u)
+    _reality(u)
     u.add_argument("--runs-dir", metavar="DIR", help="where the run folder goes (default "
                    "$LAB_RUNS_DIR, else data/runs)")
     u.set_defaults(func=run.cmd_run)

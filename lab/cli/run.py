@@ -19,7 +19,7 @@ def cmd_run(args) -> int:
     from lab.procedure.runner import RUNS_DIR_ENV, Runner
     from lab.procedure.summary import RunAborted
 
-    proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything
+    proto = preflight.protocol(args.protocol, args.rig, reality=args.reality)   # every field checked before anything
     from lab.sim.objects import lab_task
     if not lab_task(proto.task.type, str(args.protocol)).procedure:
         raise ConfigError(str(args.protocol), "task.type", f"{proto.task.type!r}: lab run runs "

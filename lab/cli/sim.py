@@ -16,7 +16,7 @@ def cmd_sim(args) -> int:
     from lab.sim import sim
     from lab.sim.objects import lab_task
 
-    proto = preflight.protocol(args.protocol)
+    proto = preflight.protocol(args.protocol, reality=args.reality)
     entry = lab_task(proto.task.type, str(args.protocol))
     if args.out:
         _out_dir(Path(args.out), "sim", "--out", depth=1)   # its files regular, or new
@@ -54,11 +54,13 @@ def cmd_sim(args) -> int:
     if entry.forward_sim is not None:
         return _forward_sim(args, entry, proto, plan, head)
     _eprint(f"simulating {proto.name} in pybullet …")
+    from lab.sim.reality import of_protocol
     from lab.sim.world import WorldError
     try:
         with stdout_to_stderr():               # pybullet's C code may print to fd 1
             out = sim.simulate(plan, proto.robot, proto.task, proto.controller, proto.sim,
-                               seed=args.seed, gui=args.gui, source=source, robot_model=model)
+                               seed=args.seed, gui=args.gui, source=source, robot_model=model,
+                               reality=of_protocol(proto))
     except WorldError as exc:
         _eprint(f"error: {exc}")
         return EXIT_BAD_INPUT

@@ -11,7 +11,7 @@ def cmd_sweep(args) -> int:
     from lab.sweep import sweep as W
     from lab.sweep import sweep_spec as SP
 
-    proto = preflight.protocol(args.protocol)
+    proto = preflight.protocol(args.protocol, reality=args.reality)
     sweeps_dir = _out_dir(Path(args.sweeps_dir) if args.sweeps_dir else W.SWEEPS_DIR, "sweep",
                           "--sweeps-dir", depth=1)
     preflight.for_plan(proto)                              # URDF and limits, before any cluster

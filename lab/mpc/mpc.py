@@ -290,11 +290,14 @@ def run(proto, problem, plan: Plan, *, mode: str | None = None, disturbance: str
     pert = disturbed(spec_cls.draw(proto.task, proto.sim, rng), cfg, disturbance, rng)
     push = impulse_force(cfg, rng)
     obj = spec_cls.from_task(proto.task, proto.sim, pert)
-    world = World(proto.robot, obj, q0=plan.q[0], v0=plan.v[0],
-                  physics_dt=1.0 / proto.sim.physics_rate_hz, control_dt=dt,
-                  tool_friction=proto.sim.tool_friction,
-                  solver_iterations=proto.sim.solver_iterations,
-                  block_model=proto.sim.block_model, source=str(proto.path), tau_max=tau_max)
+    from lab.sim import reality as R
+    reality = R.of_protocol(proto)              # sim.reality: the world as it is (issue 25)
+    world = R.drives_plant(World(proto.robot, obj, q0=plan.q[0], v0=plan.v[0],
+                                 physics_dt=1.0 / proto.sim.physics_rate_hz, control_dt=dt,
+                                 tool_friction=proto.sim.tool_friction,
+                                 solver_iterations=proto.sim.solver_iterations,
+                                 block_model=proto.sim.block_model, source=str(proto.path),
+                                 tau_max=tau_max, reality=reality), reality)
     L, nr = problem.task.layout, problem.task.nr
     lead = TrackingController.reference_lead(plan, ctrl.timing)
     lag = int(round(lead / dt))
@@ -457,7 +460,8 @@ def _recorder(path, world, plan, proto, robot_model, mode, disturbance, seed):
                  "lab.MpcStopped"):
         rec.register_schema(name, {"title": name, "type": "object"})
     rec.add_metadata("mpc", {"protocol": proto.name, "mode": mode, "disturbance": disturbance,
-                             "seed": str(seed), "config": json.dumps(
+                             "seed": str(seed), "reality": proto.sim.reality or "",
+                             "config": json.dumps(
                                  {k: getattr(proto.mpc, k) for k in
                                   proto.mpc.__dataclass_fields__})})
     rec.add_attachment("plan.json", "application/json", plan_file.dumps(plan).encode())

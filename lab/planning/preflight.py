@@ -20,12 +20,16 @@ from lab.protocol.protocol import Protocol, load as load_protocol
 from planners.plan import Plan, PlanError
 
 
-def protocol(path: str | Path, rig_kind: str | None = None) -> Protocol:
-    """The protocol, with ``rig_kind`` (``lab run --rig``) in place of its rig.kind."""
+def protocol(path: str | Path, rig_kind: str | None = None,
+             reality: str | None = None) -> Protocol:
+    """The protocol, with ``rig_kind`` (``lab run --rig``) in place of its rig.kind and
+    ``reality`` (``--reality``) in place of its sim.reality; the reality file checked too
+    (lab.sim.reality)."""
+    from lab.sim.reality import with_override
     proto = load_protocol(path)
     if rig_kind:
         proto = dataclasses.replace(proto, rig=dataclasses.replace(proto.rig, kind=rig_kind))
-    return proto
+    return with_override(proto, reality)
 
 
 def robot_model(proto: Protocol):

@@ -66,7 +66,8 @@ class Runner(Steps):
                  ask: Callable[[str], str] = input, quiet: bool = False, gui: bool = False,
                  on_cycle: Callable[["Runner", str, int], None] | None = None,
                  log: Callable[[str], None] | None = None, predict: int = 0,
-                 no_check: bool = False):
+                 no_check: bool = False, reality=None):
+        from lab.sim import reality as R
         self.proto = protocol
         self.no_check = no_check              # plan without the physics check, and track anyway
         self.predict = predict                # rows of a predicted distribution (0: look one up)
@@ -81,7 +82,12 @@ class Runner(Steps):
         self._lock: ownership.Lock | None = None
         # validation before anything: robot model, calibration (a ConfigError, no folder yet)
         self.robot_model = preflight.for_run(protocol)
+        # the world the simulated rig plays (sim.reality, checked here: no folder yet); none on
+        # the hardware, where the world is what it is
+        self.reality = (R.NOMINAL if protocol.rig.kind != "sim" else
+                        reality if reality is not None else R.of_protocol(protocol))
         self.summary = RunSummary(str(self.run_dir), protocol.name, protocol.rig.kind)
+        self.summary.reality = self.reality.record()
         self.rig = None
         self.plan: Plan | None = None
         self.task_cfg = protocol.task
@@ -106,6 +112,10 @@ class Runner(Steps):
             self.summary.write(self.run_dir / "summary.json")
             (self.run_dir / "protocol.yaml").write_text(
                 yaml.safe_dump(self.proto.to_dict(), sort_keys=False, allow_unicode=True))
+            if self.reality.path is not None:         # the reality as it was read
+                from lab.sim.reality import resolve
+                (self.run_dir / "reality.yaml").write_bytes(resolve(self.reality.path)
+                                                            .read_bytes())
         except (OSError, ownership.FolderBusy) as exc:
             if self._lock is not None:
                 self._lock.release()

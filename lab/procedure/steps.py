@@ -163,7 +163,8 @@ class Steps:
     def _rig(self):
         if self.rig is None:
             from lab.rig.rig import open_rig
-            self.rig = open_rig(self.proto, self.robot_model, self.task_cfg, gui=self.gui)
+            self.rig = open_rig(self.proto, self.robot_model, self.task_cfg, gui=self.gui,
+                                reality=self.reality)
             self.rig.start()
         return self.rig
 
@@ -228,7 +229,9 @@ class Steps:
                    plan: Plan | None = None):
         name = run_file_name(step, repetition, k)
         meta = {"protocol": self.proto.name, "step": step, "repetition": repetition or "",
-                "k": k, "rig": self.proto.rig.kind}
+                "k": k, "rig": self.proto.rig.kind,
+                # the world the simulated rig played (lab.sim.reality): file and hash
+                "reality": self.reality.path or "", "reality_sha256": self.reality.sha256 or ""}
         return self._Recording(self, self.run_dir / name, meta, plan or self.plan)
 
     # motion primitives --------------------------------------------------------------------

@@ -58,6 +58,7 @@ class RunSummary:
     protocol: str
     rig: str
     calibration: dict = field(default_factory=dict)
+    reality: dict = field(default_factory=dict)        # lab.sim.reality.Reality.record
     plan: dict = field(default_factory=dict)
     time_scaling: list = field(default_factory=list)
     repetitions: list = field(default_factory=list)

@@ -104,6 +104,10 @@ class SimConfig:
     upright_tilt: float = option(0.1, lo=0.0, hi=math.pi,
                                  doc="the block counts as upright below this tilt [rad]")
     randomization: Randomization = option(default_factory=Randomization)
+    reality: str | None = option(None, doc="reality file the simulated world plays instead of "
+                                           "the planner's model (lab.sim.reality; relative to "
+                                           "the repository; `--reality` overrides); default "
+                                           "none: the planner's parameters")
 
 
 @dataclass(frozen=True)

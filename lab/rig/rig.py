@@ -192,22 +192,27 @@ class SimRig(Rig):
     sensor_thread = False     # lock-step: each sample is received in the loop's thread
 
     def __init__(self, robot_cfg: RobotConfig, robot_model: RobotModel, block, rig: RigConfig,
-                 sim, rate_hz: float, seed: int = 0, gui: bool = False):
+                 sim, rate_hz: float, seed: int = 0, gui: bool = False, reality=None):
         from drivers.ati_emulator import AtiEmulator
         from drivers.emulators import EmulatedRig
         from drivers.loopback_bus import loopback_pair
         from lab.sim.world import World
 
+        from lab.sim import reality as R
         self.sim = sim
+        # the world as it is (lab.sim.reality; NOMINAL: the planner's model)
+        self.reality = R.NOMINAL if reality is None else reality
         self.world = World(robot_cfg, block, physics_dt=1.0 / sim.physics_rate_hz,
                            control_dt=1.0 / rate_hz, tool_friction=sim.tool_friction,
                            solver_iterations=sim.solver_iterations, block_model=sim.block_model,
-                           gui=gui, tau_max=robot_model.tau_max)
-        clock = SimClock(rate_hz)
+                           gui=gui, tau_max=robot_model.tau_max, reality=self.reality)
+        # the drives between the emulators and the world (drivers.real_drives)
+        self.plant = R.drives_plant(self.world, self.reality)
+        clock = self._sim_clock = SimClock(rate_hz)
         channel = f"sim-{uuid.uuid4().hex}"
         cfg = bus_config(robot_model, rig, rate_hz, channel, "loopback")
         host_end, drive_end = self._link = loopback_pair(channel)   # in-process, no copies
-        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
+        self.emulated = EmulatedRig.from_config(self.plant, cfg, clock=clock, bus=drive_end)
         bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
         sigma = sim.randomization.force_noise
         noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
@@ -216,10 +221,12 @@ class SimRig(Rig):
         super().__init__(bus, ft, clock, robot_model.joint_names)
 
     def _tool_wrench(self) -> np.ndarray:
-        """What the sensor on the tool feels: the contact force (normal) on the tool."""
+        """What the sensor on the tool feels: the contact force (normal) on the tool, as the
+        reality's sensor reads it (bias, scale, drift since the rig's clock started)."""
+        from lab.sim.reality import measured_wrench
         wrench = np.zeros(6)
         wrench[:3] = self.world.contact_force_on_tool()
-        return wrench
+        return measured_wrench(wrench, self.reality, self._sim_clock.now_ns() * 1e-9)
 
     def _sensor_streaming(self) -> None:
         self.ati.wait_streaming()
@@ -326,11 +333,12 @@ class HardwareRig(Rig):
                 print(f"  '{text}': type two numbers, e.g. 0.01 -1.22")
 
 
-def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
-    """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated)."""
+def open_rig(proto, robot_model: RobotModel, task, gui: bool = False, reality=None) -> Rig:
+    """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated); ``reality``
+    (lab.sim.reality.Reality) is the world the simulated rig plays."""
     rate_hz = proto.controller.rate_hz
     if proto.rig.kind == "sim":
         from lab.sim.objects.block import BlockSpec
         return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
-                      rate_hz, seed=proto.seed, gui=gui)
+                      rate_hz, seed=proto.seed, gui=gui, reality=reality)
     return HardwareRig(robot_model, proto.rig, rate_hz)

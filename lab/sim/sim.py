@@ -233,11 +233,13 @@ class DirectPlant:
 def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = ControllerConfig(),
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
              source: str = "<plan>", perturbation: Perturbation | None = None,
-             robot_model=None) -> SimOutcome:
+             robot_model=None, reality=None) -> SimOutcome:
     """Track ``plan`` in pybullet until the object is at rest (or the cap); see module doc.
     ``perturbation`` gives the world's values instead of a draw from ``sim.randomization``
     (the seed then only drives the force-sensor noise); ``robot_model``: the protocol's
-    RobotModel when the caller has built it (built here otherwise)."""
+    RobotModel when the caller has built it (built here otherwise); ``reality``: the
+    lab.sim.reality.Reality the world plays (None: the planner's model — the physics check
+    inside planning never passes one)."""
     from lab.sim.objects import object_spec
     from lab.sim.world import World
     from planners.problem import build_robot
@@ -254,14 +256,15 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
     world = World(robot_cfg, obj, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
                   control_dt=controller.dt, tool_friction=sim.tool_friction,
                   solver_iterations=sim.solver_iterations, block_model=sim.block_model, gui=gui,
-                  source=source, tau_max=tau_max)
+                  source=source, tau_max=tau_max, reality=reality)
     rows: dict[str, list] = {"pose": [], "tilt": [], "tool": []}
 
     def observe(i: int) -> None:                     # the object and the tool at t_i
         rows["pose"].append(world.object_pose()), rows["tilt"].append(world.object_tilt())
         rows["tool"].append(world.tool_position())
     try:
-        plant = DirectPlant(world, tau_max, pace=gui)
+        from lab.sim.reality import NOMINAL, drives_plant
+        plant = DirectPlant(drives_plant(world, reality or NOMINAL), tau_max, pace=gui)
         rest = settled(world.object_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
         # an object that rolls on (the ball) is measured at the horizon, as its plan is
         run = track(plant, plan, controller, tau_max, np.asarray(obj.push_direction),
@@ -293,5 +296,6 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
         first_contact_s=metrics.first_contact_s(plan),
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
                   "control_rate_hz": controller.rate_hz, "mu_s": pert.mu_s, "mass": pert.mass,
-                  "tool_friction": sim.tool_friction},
+                  "tool_friction": sim.tool_friction,
+                  **({"reality": reality.record()} if reality is not None else {})},
         other_link_contacts=others)

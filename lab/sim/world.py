@@ -146,7 +146,17 @@ class World:
                  physics_dt: float = 1e-3, control_dt: float | None = None,
                  tool_friction: float = 0.0, solver_iterations: int = 50,
                  block_model: str = "free", gui: bool = False, source: str = "<protocol>",
-                 tau_max=None):
+                 tau_max=None, reality=None):
+        # reality: a lab.sim.reality.Reality the world plays (floor, tool, object, table);
+        # None or nominal: the planner's world, untouched
+        if reality is not None and not reality.nominal:
+            from lab.sim.world_reality import WorldReality
+            self._reality = WorldReality(reality)
+            if reality.changes("object") and hasattr(obj, "com_offset"):
+                from dataclasses import replace
+                obj = replace(obj, com_offset=tuple(reality.object.com_offset))
+        else:
+            self._reality = None
         # tau_max: the robot model's per-joint limits when the caller has the model already
         self._tau_max = tau_max
         control_dt = physics_dt if control_dt is None else control_dt
@@ -222,6 +232,10 @@ class World:
           forces=[0.0] * self.n_joints)
         # the task's object: the body and link the tool touches
         self.body, self.link = self.obj.build(self)
+        if self._reality is not None:
+            if self._reality.object:
+                self.set_block_properties()          # the real mass and inertia
+            self._reality.built(self)
 
     def reset(self, q=None, v=None) -> None:
         """Arm to (q, v) (default: the protocol's q_start at rest), torques, clock and impulse
@@ -257,6 +271,13 @@ class World:
             raise ValueError(f"non-finite torque {tau}")
         self._tau = np.clip(tau, -self.tau_max, self.tau_max)
 
+    def set_joint_friction(self, coulomb) -> None:
+        """Coulomb friction τ_c per actuated joint [N·m]: velocity-zero motors bounded by τ_c,
+        which pybullet solves with the contacts (a joint sticks exactly; drivers.real_drives)."""
+        self.call(pb.setJointMotorControlArray, self.robot, self.joint_ids, pb.VELOCITY_CONTROL,
+                  targetVelocities=[0.0] * self.n_joints,
+                  forces=[float(x) for x in np.broadcast_to(coulomb, (self.n_joints,))])
+
     def step(self) -> None:
         """Advance one control period (``substeps`` physics steps), accumulating ∫F_n dt."""
         force, vec = 0.0, np.zeros(3)
@@ -264,6 +285,8 @@ class World:
             # TORQUE_CONTROL forces are consumed by each stepSimulation: send them every step
             self.call(pb.setJointMotorControlArray, self.robot, self.joint_ids,
                        pb.TORQUE_CONTROL, forces=self._tau.tolist())
+            if self._reality is not None:
+                self._reality.before_step(self)
             self.call(pb.stepSimulation)
             fn, fv = self._contact_force_now()
             force, vec = force + fn, vec + fv
@@ -341,8 +364,10 @@ class World:
         half_h = self.obj.size[2] / 2
         if self.link < 0:
             orn = pb.getQuaternionFromEuler((0.0, 0.0, body_yaw(yaw)))
-            self.call(pb.resetBasePositionAndOrientation, self.body,
-                       (float(centre[0]), float(centre[1]), half_h), orn)
+            pos = np.array([float(centre[0]), float(centre[1]), half_h])
+            if any(getattr(self.obj, "com_offset", ())):       # pybullet places the COM
+                pos = pos + self.obj.com_shift(orn)
+            self.call(pb.resetBasePositionAndOrientation, self.body, tuple(pos), orn)
             self.call(pb.resetBaseVelocity, self.body, (0, 0, 0), (0, 0, 0))
         else:
             for j, x in enumerate(self._block_joint_targets(centre, yaw)):
@@ -364,12 +389,20 @@ class World:
             raise WorldError(f"block needs μ ≥ 0 and mass > 0, got μ = {b.mu}, m = {b.mass}")
         self.obj = b
         L, W, H = b.size
-        inertia = [b.mass / 12 * (W * W + H * H), b.mass / 12 * (L * L + H * H),
-                   b.mass / 12 * (L * L + W * W)]
-        self.call(pb.changeDynamics, self.body, self.link, mass=b.mass,
+        real = self._reality if self._reality is not None and self._reality.object else None
+        mass = b.mass if real is None else real.object_mass(b.mass)   # the world's, as it is
+        if mass <= 0:
+            raise WorldError(f"the reality's object mass is {mass:g} kg for a {b.mass:g} kg "
+                             "block: object.mass_scale, object.mass_offset must leave it > 0")
+        inertia = [mass / 12 * (W * W + H * H), mass / 12 * (L * L + H * H),
+                   mass / 12 * (L * L + W * W)]
+        inertia = inertia if real is None else real.inertia(inertia)
+        self.call(pb.changeDynamics, self.body, self.link, mass=mass,
                    localInertiaDiagonal=inertia, lateralFriction=b.mu)
         if self.link >= 0:
-            b.set_planar_friction(self, self.body)
+            b.set_planar_friction(self, self.body, mass=mass)
+        if self._reality is not None:
+            self._reality.built(self)
 
     def set_block_velocity(self, v_xy, omega: float = 0.0) -> None:
         """Give the block a planar velocity [m/s] in {I} and a yaw rate [rad/s] (for tests and

@@ -192,9 +192,11 @@ def simulate_row(proto, task_cfg, plan, row: Row, perturbation: Perturbation) ->
         return replace(row, status=f"plan_{plan.status}", task_s=time.perf_counter() - t0)
     try:
         from lab.sim import sim as S
+        from lab.sim.reality import of_protocol
         out = S.simulate(plan, proto.robot, task_cfg, proto.controller, proto.sim,
                          seed=row.seed, source=f"sweep row {row.row}", perturbation=perturbation,
-                         robot_model=robot_model(proto.robot))
+                         robot_model=robot_model(proto.robot),
+                         reality=of_protocol(proto))      # sim.reality (issue 25)
         row = replace(row, **_outcome_fields(out, task_cfg))
     except Exception as exc:                               # a row, not a lost task
         row = replace(row, status="error", message=f"{type(exc).__name__}: {exc}"[:500])

@@ -39,6 +39,8 @@ class BlockSpec(ObjectSpec):
     mu: float
     centre: tuple[float, float]
     yaw: float
+    #: centre of mass from the box's centre, body axes [m] (a reality's; lab.sim.reality)
+    com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_field = "task.block.start"
     replay_name = "block"
     replay_signals = ("block_x", "block_y")
@@ -106,9 +108,11 @@ class BlockSpec(ObjectSpec):
         vis = c(pb.createVisualShape, pb.GEOM_BOX, halfExtents=half, rgbaColor=(0.8, 0.6, 0.3, 1))
         orn = pb.getQuaternionFromEuler((0, 0, body_yaw(self.yaw)))
         if world.block_model == "free":
+            extra = ({"baseInertialFramePosition": self.com_offset} if any(self.com_offset)
+                     else {})
             body = c(pb.createMultiBody, baseMass=self.mass, baseCollisionShapeIndex=box,
                      baseVisualShapeIndex=vis, baseOrientation=orn,
-                     basePosition=(self.centre[0], self.centre[1], half[2]))
+                     basePosition=(self.centre[0], self.centre[1], half[2]), **extra)
             link, links = -1, [-1]
         else:
             eps = 1e-4 * self.mass                 # carriage links: negligible but non-zero mass
@@ -130,20 +134,33 @@ class BlockSpec(ObjectSpec):
               jointDamping=0.0)
         return body, link
 
-    def set_planar_friction(self, world, body: int) -> None:
+    def set_planar_friction(self, world, body: int, mu: float | None = None,
+                            mass: float | None = None) -> None:
         """Coulomb friction of the planar block, (6.1)–(6.3): F_s = μ m g on each carriage axis,
-        F_s r̄ on yaw, as velocity-zero motors bounded by those forces."""
-        f_s = self.mu * self.mass * GRAVITY
+        F_s r̄ on yaw, as velocity-zero motors bounded by those forces (``mu``, ``mass``: a
+        reality's values instead of the spec's)."""
+        mu = self.mu if mu is None else mu
+        mass = self.mass if mass is None else mass
+        f_s = mu * mass * GRAVITY
         world.call(pb.setJointMotorControlArray, body, [0, 1, 2], pb.VELOCITY_CONTROL,
                    targetVelocities=[0.0] * 3,
                    forces=[f_s, f_s, f_s * mean_footprint_radius(self.size[0], self.size[1])])
 
     # -- measurements --------------------------------------------------------------------------
-    @staticmethod
-    def frame(world):
+    def com_shift(self, orn) -> np.ndarray:
+        """{I} vector from the body frame to the centre of mass at orientation ``orn``
+        (pybullet places and reports a base by its centre of mass)."""
+        if not any(self.com_offset):
+            return np.zeros(3)
+        return np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3) @ self.com_offset
+
+    def frame(self, world):
         """Position and orientation of the block's body frame {O}."""
         if world.link < 0:
-            return world.call(pb.getBasePositionAndOrientation, world.body)
+            pos, orn = world.call(pb.getBasePositionAndOrientation, world.body)
+            if any(self.com_offset):
+                pos = tuple(np.asarray(pos) - self.com_shift(orn))
+            return pos, orn
         st = world.call(pb.getLinkState, world.body, world.link, computeForwardKinematics=1)
         return st[4], st[5]
 
