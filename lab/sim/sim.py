@@ -257,13 +257,15 @@ class DirectPlant:
 def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = ControllerConfig(),
              sim: SimConfig = SimConfig(), *, seed: int = 0, gui: bool = False,
              source: str = "<plan>", perturbation: Perturbation | None = None,
-             robot_model=None, recorder=None) -> SimOutcome:
+             robot_model=None, recorder=None, reality=None) -> SimOutcome:
     """Track ``plan`` in pybullet until the object is at rest (or the cap); see module doc.
     ``perturbation`` gives the world's values instead of a draw from ``sim.randomization``
     (the seed then only drives the force-sensor noise); ``robot_model``: the protocol's
     RobotModel when the caller has built it (built here otherwise); ``recorder``: a
     lab.logs.recorder.Recorder to log the run into (the caller closes it): the 3D scene, then
-    per control period the references and joint states, at 100 Hz the object and /tf."""
+    per control period the references and joint states, at 100 Hz the object and /tf;
+    ``reality``: the lab.sim.reality.Reality the world plays (None: the planner's model — the
+    physics check inside planning never passes one)."""
     from lab.sim.objects import object_spec
     from lab.sim.world import World
     from planners.problem import build_robot
@@ -280,19 +282,21 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
     world = World(robot_cfg, obj, q0=plan.q[0], v0=plan.v[0], physics_dt=1.0 / sim.physics_rate_hz,
                   control_dt=controller.dt, tool_friction=sim.tool_friction,
                   solver_iterations=sim.solver_iterations, block_model=sim.block_model, gui=gui,
-                  source=source, tau_max=tau_max)
+                  source=source, tau_max=tau_max, reality=reality)
     rows: dict[str, list] = {"pose": [], "tilt": [], "tool": []}
 
     def observe(i: int) -> None:                     # the object and the tool at t_i
         rows["pose"].append(world.object_pose()), rows["tilt"].append(world.object_tilt())
         rows["tool"].append(world.tool_position())
     try:
+        from lab.sim.reality import NOMINAL, drives_plant
         scene = None
         if recorder is not None:
             from lab.sim.replay3d import Scene
             recorder.register_schema(OBJECT_POSE, {"title": OBJECT_POSE, "type": "object"})
             scene = Scene(recorder, robot_cfg, robot_model, obj, plan, 0)
-        plant = DirectPlant(world, tau_max, pace=gui, recorder=recorder, scene=scene,
+        plant = DirectPlant(drives_plant(world, reality or NOMINAL), tau_max, pace=gui,
+                            recorder=recorder, scene=scene,
                             scene_every=max(1, int(round(controller.rate_hz / 100.0))))
         rest = settled(world.object_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
         # an object that rolls on (the ball) is measured at the horizon, as its plan is
@@ -325,5 +329,6 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
         first_contact_s=metrics.first_contact_s(plan),
         settings={"block_model": sim.block_model, "physics_rate_hz": sim.physics_rate_hz,
                   "control_rate_hz": controller.rate_hz, "mu_s": pert.mu_s, "mass": pert.mass,
-                  "tool_friction": sim.tool_friction},
+                  "tool_friction": sim.tool_friction,
+                  **({"reality": reality.record()} if reality is not None else {})},
         other_link_contacts=others)
