@@ -60,7 +60,8 @@ class DriveEmulator:
 
     State machine: at rest (torque 0, commands ignored but answered) until the
     enter-motor-mode frame; in motor mode the last command is applied with
-    eq. (4.13), saturated to the model torque range; exit -> rest, zero torque,
+    eq. (4.13), saturated to the model torque range and the drive's configured limit
+    (``torque_limit``: the joint's effort limit when built from a DriveSpec); exit -> rest, zero torque,
     command cleared; zero-position makes the current position read 0.
     Every frame addressed to the drive is answered (like the reference firmware)
     with the state measured when it was received.
@@ -70,9 +71,15 @@ class DriveEmulator:
 
     def __init__(self, can_id: int, model: DriveModel, joint_index: int, *, host_id: int = 0,
                  reply_length: int = 6, temperature_raw: int = 65, error_code: int = 0,
-                 log_size: int = 100000):
+                 log_size: int = 100000, torque_limit: float | None = None):
         self.can_id = int(can_id)
         self.model = model
+        # the drive's configured current limit as a joint torque (a rig sets it to the
+        # joint's effort limit at bring-up): the output never exceeds it, whatever the
+        # PD law asks; None: the model's torque range alone
+        lim = (model.t_min, model.t_max) if torque_limit is None else (
+            max(model.t_min, -abs(torque_limit)), min(model.t_max, abs(torque_limit)))
+        self.torque_range = lim
         self.joint_index = int(joint_index)
         self.host_id = int(host_id)
         self.reply_length = int(reply_length)
@@ -137,7 +144,7 @@ class DriveEmulator:
             self.last_torque = 0.0
             return 0.0
         tau = drive_torque(self.command, q - self.position_offset, v)
-        self.last_torque = min(max(tau, self.model.t_min), self.model.t_max)
+        self.last_torque = min(max(tau, self.torque_range[0]), self.torque_range[1])
         return self.last_torque
 
     def take_replies(self, q: float, v: float, tau: float) -> list[can.Message]:
@@ -234,7 +241,9 @@ class EmulatedRig:
         for d, j in zip(drives, idx):
             can_id, model = (d.can_id, d.model) if isinstance(d, DriveSpec) else d
             length = getattr(d, "reply_length", None) or reply_length  # the drive's own, if set
-            emu = DriveEmulator(can_id, model, j, host_id=host_id, reply_length=length)
+            limit = d.limits.tau_max if isinstance(d, DriveSpec) else None
+            emu = DriveEmulator(can_id, model, j, host_id=host_id, reply_length=length,
+                                torque_limit=limit)
             by_id[emu.can_id] = emu
             self.emulators.append(emu)
             self._bus_of[id(emu)] = bus

@@ -161,3 +161,30 @@ def test_a_nan_from_the_controller_faults_the_rig_to_the_safe_state(make):
                        kd=np.full(2, 1.0), tau_ff=np.zeros(2))
     f = _refused(s, NonFiniteCommandFault, r"non-finite position=nan", lambda: rig.cycle(bad))
     assert f.drive == "j2"
+
+
+# ------------------------------------------------ the drive's own limit: the URDF's effort
+def test_a_drive_built_from_its_spec_never_outputs_more_than_the_joints_effort_limit():
+    """A URDF is taken at its word: a PD law asking for more than the joint's effort limit
+    (12 N·m here, the model encoding ±18) gets the limit from the drive, as a drive whose
+    current limit the rig set at bring-up; without a spec only the model's range applies."""
+    from drivers.drive_config import DriveSpec, JointLimits
+    from drivers.emulators import EmulatedRig
+    from drivers.mit_protocol import MINI_CHEETAH, MitCommand
+    from drivers.plant import IdealJointPlant
+
+    spec = DriveSpec("j1", 1, MINI_CHEETAH, JointLimits(-3.0, 3.0, 20.0, 12.0))
+    rig = EmulatedRig(IdealJointPlant(1), [spec], channel="limit-test")
+    try:
+        emu = rig.emulators[0]
+        emu.motor_mode = True
+        for p_ref, expect in ((2.0, 12.0), (-2.0, -12.0), (0.05, 0.05 * 100.0)):
+            emu.command = MitCommand(position=p_ref, velocity=0.0, kp=100.0, kd=0.0)
+            assert emu.torque(0.0, 0.0) == pytest.approx(expect)
+    finally:
+        rig.close()
+    from drivers.emulators import DriveEmulator
+    free = DriveEmulator(1, MINI_CHEETAH, 0)
+    free.motor_mode = True
+    free.command = MitCommand(position=2.0, velocity=0.0, kp=100.0, kd=0.0)
+    assert free.torque(0.0, 0.0) == pytest.approx(MINI_CHEETAH.t_max)
