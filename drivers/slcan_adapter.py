@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import errno
 import gc
 import json
 import os
@@ -45,17 +44,15 @@ import select
 import signal
 import socket
 import sys
-import termios
 import time
-import tty
 from dataclasses import replace
 from typing import Any
 
-from .can_wire import CanWire, WireFrame
 from .emulators import FaultMode
+from .ft_side import FtSide
 from .plant import JointPlant
 from .slcan_drives import AdapterConfig, AdapterDrive, DriveSide, make_plant
-from .slcan_protocol import FLAG_DATA_OVERRUN, SlcanChannel, format_frame
+from .slcan_port import SlcanPort
 
 __all__ = ["AdapterConfig", "AdapterDrive", "SlcanAdapter", "main", "tune_scheduling"]
 
@@ -78,7 +75,8 @@ def tune_scheduling(realtime_priority: int | None = None) -> str:
 
 
 class SlcanAdapter:
-    """The adapter process' state and event loop (see module doc)."""
+    """The adapter process' state and event loop (see module doc): one
+    :class:`~drivers.slcan_port.SlcanPort` per bus, one drive side, one plant."""
 
     def __init__(self, cfg: AdapterConfig, control: socket.socket | None = None,
                  plant: JointPlant | None = None):
@@ -86,140 +84,45 @@ class SlcanAdapter:
         self.control = control
         now = time.monotonic()
         self.drive_side = DriveSide(cfg, plant if plant is not None else make_plant(cfg), now)
-        self.channel = SlcanChannel(cfg.bitrate)
-        self.wire = CanWire(cfg.bitrate, cfg.stuffing, self._delivered, cfg.tx_queue)
-        self.wire.reset_stats(now)
-        self.master, slave = os.openpty()
-        tty.setraw(slave)                   # no echo, no line editing: bytes as they are
-        self.slave_path = os.ttyname(slave)
-        os.close(slave)                     # the host's open is the only one: EIO when it closes
-        os.set_blocking(self.master, False)
-        self.connected = False
-        self._inbuf = bytearray()
-        self._outbuf = bytearray()
+        ds = self.drive_side
+        self.ports = [SlcanPort(i, cfg.bus_bitrate(i), stuffing=cfg.stuffing,
+                                tx_queue=cfg.tx_queue, tx_ack=cfg.tx_ack,
+                                out_buffer=cfg.out_buffer,
+                                on_command=lambda bus, f: ds.receive(f, bus),
+                                steps=lambda: ds.steps)
+                      for i in range(cfg.n_buses)]
+        self.slave_path = self.ports[0].slave_path
+        self.ft = FtSide(ds.plant, cfg.ft) if cfg.ft is not None else None
+        if self.ft is not None:
+            ds.on_step = self.ft.sample
         self._ctlbuf = bytearray()
         self._syncs: list[Any] = []
-        self._step_at_delivery = 0
-        self.counters = {"frames_from_host": 0, "frames_to_host": 0, "dropped_closed": 0,
-                         "dropped_tx_queue": 0, "bytes_in": 0, "bytes_out": 0, "hangups": 0,
-                         "opens": 0, "out_overrun_bytes": 0,
-                         "delivery_lag_sum_s": 0.0, "delivery_lag_max_s": 0.0}
         self.stop_reason: str | None = None
 
-    # --------------------------------------------------------------- the wire
-    def _delivered(self, f: WireFrame) -> None:
-        self._step_at_delivery = self.drive_side.steps
-        if f.source == "host":
-            for r in self.drive_side.receive(f):
-                self.wire.submit(r)
-            return
-        if not self.channel.is_open:
-            self.counters["dropped_closed"] += 1
-            return
-        ts = int(f.t_end * 1000) if self.channel.timestamps else None
-        self._send(format_frame(f, ts))
-        c = self.counters
-        c["frames_to_host"] += 1
-        lag = time.monotonic() - f.t_end   # how much later than the wire the host gets it
-        c["delivery_lag_sum_s"] += lag
-        c["delivery_lag_max_s"] = max(c["delivery_lag_max_s"], lag)
-
-    def _transmit(self, f: WireFrame) -> bool:
-        f.t_ready = time.monotonic()
-        if not self.wire.submit(f):
-            self.counters["dropped_tx_queue"] += 1
-            return False
-        self.counters["frames_from_host"] += 1
-        return True
-
-    def _set_bitrate(self, rate: float) -> None:
-        self.wire.bitrate = rate
-
-    # ---------------------------------------------------------------- the pty
-    def _send(self, data: bytes) -> None:
-        if not self.connected:
-            return
-        if len(self._outbuf) + len(data) > self.cfg.out_buffer:
-            self.counters["out_overrun_bytes"] += len(data)
-            self.channel.flags |= FLAG_DATA_OVERRUN
-            return
-        self._outbuf += data
-
-    def _flush(self) -> None:
-        while self._outbuf and self.connected:
-            try:
-                n = os.write(self.master, self._outbuf)
-            except BlockingIOError:
-                return
-            except OSError:
-                self._hangup()
-                return
-            self.counters["bytes_out"] += n
-            del self._outbuf[:n]
-
-    def _read_pty(self) -> None:
-        try:
-            data = os.read(self.master, 65536)
-        except BlockingIOError:
-            if not self.connected:         # the slave is open again
-                self.connected = True
-                self.counters["opens"] += 1
-            return
-        except OSError as e:
-            if e.errno == errno.EIO:       # no process has the slave open
-                if self.connected:
-                    self._hangup()
-                return
-            raise
-        if not self.connected:
-            self.connected = True
-            self.counters["opens"] += 1
-        self.counters["bytes_in"] += len(data)
-        buf = self._inbuf
-        buf += data
-        while True:
-            i = buf.find(b"\r")
-            if i < 0:
-                break
-            line = buf[:i].replace(b"\n", b"").decode("ascii", "replace")
-            del buf[:i + 1]
-            ans = self.channel.command(line, self._transmit, self._set_bitrate)
-            if ans == b"z\r" or ans == b"Z\r":
-                ans = ans if self.cfg.tx_ack else b"\r"
-            self._send(ans)
-
-    def _hangup(self) -> None:
-        self.connected = False
-        self.counters["hangups"] += 1
-        self.channel.reset()
-        self.wire.clear()
-        self._inbuf.clear()
-        self._outbuf.clear()
-        try:
-            termios.tcflush(self.master, termios.TCIOFLUSH)
-        except termios.error:
-            pass
-
-    def close_pty(self) -> None:
-        if self.master >= 0:
-            os.close(self.master)
-            self.master = -1
-            self.connected = False
+    def _port(self, req: dict) -> list[SlcanPort]:
+        """The request's ``bus`` (an index), all ports when it names none."""
+        bus = req.get("bus")
+        return self.ports if bus is None else [self.ports[int(bus)]]
 
     # ---------------------------------------------------------------- control
     def stats(self) -> dict:
         now = time.monotonic()
-        return {"pid": os.getpid(), "module": __file__, "slave": self.slave_path,
-                "connected": self.connected,
-                "wire": self.wire.stats_dict(now), "slcan": self.channel.stats(),
-                "adapter": dict(self.counters), "physics": self.drive_side.stats()}
+        buses = [p.stats(now) for p in self.ports]
+        first = buses[0]
+        out = {"pid": os.getpid(), "module": __file__, "slave": first["slave"],
+               "connected": first["connected"], "wire": first["wire"],
+               "slcan": first["slcan"], "adapter": first["adapter"],
+               "buses": buses, "physics": self.drive_side.stats()}
+        if self.ft is not None:
+            out["ft"] = self.ft.stats()
+        return out
 
     def _reply(self, msg: dict) -> None:
         if self.control is None:
             return
         try:
             self.control.setblocking(True)
-            self.control.sendall((json.dumps(msg) + "\n").encode())
+            self.control.sendall((json.dumps(msg, default=_jsonable) + "\n").encode())
             self.control.setblocking(False)
         except OSError:
             self.control = None
@@ -252,32 +155,46 @@ class SlcanAdapter:
     def _handle(self, req: dict) -> dict | None:
         op = req.get("op")
         ds = self.drive_side
+        bus = req.get("bus")
         if op == "stats":
             return {"ok": True, "stats": self.stats()}
         if op == "reset_stats":
-            self.wire.reset_stats(time.monotonic())
+            now = time.monotonic()
+            for p in self._port(req):
+                p.wire.reset_stats(now)
             return {"ok": True}
         if op == "frames":
-            frames = list(ds.received)
+            frames = [f for f in ds.received if bus is None or f[3] == int(bus)]
             if req.get("clear", True):
                 ds.received.clear()
             return {"ok": True, "frames": frames}
         if op == "drives":
             return {"ok": True, "drives": ds.drives()}
         if op == "set_status":
-            ds.set_status(int(req["can_id"]), req.get("temperature_c"), req.get("error_code"))
+            ds.set_status(int(req["can_id"]), req.get("temperature_c"), req.get("error_code"),
+                          bus=bus)
             return {"ok": True}
         if op == "heat":
-            ds.heat(int(req["can_id"]), req["rate_c_per_s"], req["to_c"])
+            ds.heat(int(req["can_id"]), req["rate_c_per_s"], req["to_c"], bus=bus)
             return {"ok": True}
         if op == "inject":
-            ds.by_id[int(req["can_id"])].inject(FaultMode(req["mode"]), req.get("count"))
+            ds.drive(int(req["can_id"]), bus).inject(FaultMode(req["mode"]), req.get("count"))
             return {"ok": True}
+        if op == "plant":               # the plant's own questions (a world: its block)
+            control = getattr(ds.plant, "control", None)
+            if control is None:
+                raise ValueError(f"{type(ds.plant).__name__} answers no plant requests")
+            return {"ok": True, "result": control(str(req["method"]), req.get("args") or {})}
+        if op == "ft":
+            if self.ft is None:
+                raise ValueError("no F/T sensor in this adapter")
+            return {"ok": True, "result": self.ft.control(req)}
         if op == "sync":
             self._syncs.append(req)
             return None
         if op == "close_pty":
-            self.close_pty()
+            for p in self._port(req):
+                p.close_pty()
             return {"ok": True}
         if op == "quit":
             self.stop_reason = "quit"
@@ -287,46 +204,71 @@ class SlcanAdapter:
     # ------------------------------------------------------------------- loop
     def run(self, wakeup_fd: int | None = None) -> dict:
         """The event loop until SIGTERM / quit / control closed; returns the stats."""
-        self.counters["scheduling"] = tune_scheduling(self.cfg.realtime_priority)
+        self.ports[0].counters["scheduling"] = tune_scheduling(self.cfg.realtime_priority)
         gc.collect()
         gc.freeze()      # start-up objects out of the collector's way: shorter gen-2 pauses
-        self.drive_side.t_next = time.monotonic() + self.drive_side.dt  # the world starts now
+        ds = self.drive_side
+        ds.t_next = time.monotonic() + ds.dt  # the world starts now
         if self.control is not None:
             self.control.setblocking(False)
-        while self.stop_reason is None:
-            now = time.monotonic()
-            nxt = self.wire.next_event()
-            deadline = self.drive_side.t_next if nxt is None else min(nxt,
-                                                                      self.drive_side.t_next)
-            rlist = [fd for fd in (wakeup_fd, self.control) if fd is not None]
-            if self.connected:
-                rlist.append(self.master)
-            wlist = [self.master] if self._outbuf and self.connected else []
-            timeout = max(0.0, deadline - now)
-            try:
-                r, _, _ = select.select(rlist, wlist, [], timeout)
-            except InterruptedError:
-                r = []
-            if wakeup_fd is not None and wakeup_fd in r:
-                os.read(wakeup_fd, 512)
-            if self.master >= 0 and (self.master in r or not self.connected):
-                self._read_pty()             # not connected: probe for the next open
-            now = time.monotonic()
-            self.wire.advance(now)
-            self.drive_side.step_until(now)
-            self._flush()
-            if self.control is not None and self.control in r:
-                self._read_control()
-            if self._syncs and self.wire.idle and not self._outbuf \
-                    and self.drive_side.steps > self._step_at_delivery:  # torques updated
-                for req in self._syncs:
-                    self._reply({"ok": True, "t_ns": time.monotonic_ns()})
-                self._syncs.clear()
-        stats = self.stats()
-        stats["stop_reason"] = self.stop_reason
-        self._reply({"event": "exit", "stats": stats})
-        self.close_pty()
+        ports = self.ports
+        try:
+            while self.stop_reason is None:
+                self._once(ports, ds, wakeup_fd)
+        finally:
+            stats = self.stats()
+            stats["stop_reason"] = self.stop_reason
+            self._reply({"event": "exit", "stats": stats})
+            for p in ports:
+                p.close_pty()
+            if self.ft is not None:
+                self.ft.close()
         return stats
+
+    def _once(self, ports: list[SlcanPort], ds: DriveSide, wakeup_fd: int | None) -> None:
+        now = time.monotonic()
+        deadline = ds.t_next
+        for p in ports:
+            nxt = p.wire.next_event()
+            if nxt is not None and nxt < deadline:
+                deadline = nxt
+        rlist = [fd for fd in (wakeup_fd, self.control) if fd is not None]
+        rlist += [p.master for p in ports if p.connected]
+        wlist = [p.master for p in ports if p.outbuf and p.connected]
+        try:
+            r, _, _ = select.select(rlist, wlist, [], max(0.0, deadline - now))
+        except InterruptedError:
+            r = []
+        if wakeup_fd is not None and wakeup_fd in r:
+            os.read(wakeup_fd, 512)
+        for p in ports:
+            if p.master >= 0 and (p.master in r or not p.connected):
+                p.read()                     # not connected: probe for the next open
+        now = time.monotonic()
+        for p in ports:
+            p.wire.advance(now)
+        ds.step_until(now)
+        for p in ports:
+            p.flush()
+        if self.control is not None and self.control in r:
+            self._read_control()
+        if self._syncs and all(p.quiet for p in ports) \
+                and ds.steps > max(p.step_at_delivery for p in ports):  # torques updated
+            for _ in self._syncs:
+                self._reply({"ok": True, "t_ns": time.monotonic_ns()})
+            self._syncs.clear()
+
+
+def _jsonable(x):
+    """numpy values in control answers (a plant's poses and forces)."""
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    raise TypeError(f"{type(x).__name__} is not JSON serialisable")
+
+
+def _drive_arg(text: str) -> AdapterDrive:
+    bus, _, can_id = text.rpartition(":")
+    return AdapterDrive(int(can_id), bus=int(bus) if bus else 0)
 
 
 def _parse_args(argv: list[str] | None) -> tuple[AdapterConfig, argparse.Namespace]:
@@ -336,6 +278,8 @@ def _parse_args(argv: list[str] | None) -> tuple[AdapterConfig, argparse.Namespa
     p.add_argument("--drives", help="CAN ids, comma separated (mini-cheetah model)")
     p.add_argument("--reply-length", type=int, choices=(6, 8))
     p.add_argument("--bitrate", type=float)
+    p.add_argument("--bus-bitrates", help="one bitrate per bus (pty), comma separated; "
+                   "--drives then takes bus:id items (e.g. 0:1,0:2,1:3)")
     p.add_argument("--stuffing", choices=("exact", "worst", "none"))
     p.add_argument("--physics-dt", type=float)
     p.add_argument("--q0", help="initial joint positions [rad], comma separated")
@@ -347,7 +291,7 @@ def _parse_args(argv: list[str] | None) -> tuple[AdapterConfig, argparse.Namespa
         with open(a.config) as fh:
             cfg = AdapterConfig.from_json(fh.read())
     elif a.drives:
-        cfg = AdapterConfig(drives=tuple(AdapterDrive(int(x)) for x in a.drives.split(",")))
+        cfg = AdapterConfig(drives=tuple(_drive_arg(x) for x in a.drives.split(",")))
     else:
         p.error("give --config or --drives")
     if a.drives and a.config:
@@ -358,6 +302,8 @@ def _parse_args(argv: list[str] | None) -> tuple[AdapterConfig, argparse.Namespa
                                         for d in cfg.drives))
     if a.bitrate:
         kw["bitrate"] = a.bitrate
+    if a.bus_bitrates:
+        kw["bus_bitrates"] = tuple(float(x) for x in a.bus_bitrates.split(","))
     if a.stuffing:
         kw["stuffing"] = a.stuffing
     if a.physics_dt:
@@ -381,7 +327,10 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, on_term)
-    ready = {"event": "ready", "slave": adapter.slave_path, "pid": os.getpid()}
+    ready = {"event": "ready", "slave": adapter.slave_path, "pid": os.getpid(),
+             "slaves": [p.slave_path for p in adapter.ports]}
+    if adapter.ft is not None:
+        ready["ft"] = list(adapter.ft.address)
     if a.ready_fd is not None:
         os.write(a.ready_fd, (json.dumps(ready) + "\n").encode())
         os.close(a.ready_fd)

@@ -13,7 +13,7 @@ import importlib
 import json
 from collections import deque
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -36,6 +36,7 @@ class AdapterDrive:
     reply_length: int = 6
     joint_index: int | None = None
     temperature_c: float | None = None  # None: the emulator's default (25 °C)
+    bus: int = 0                        # which of the adapter's channels (pty) it is on
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,7 @@ class AdapterConfig:
 
     drives: tuple[AdapterDrive, ...]
     bitrate: float = 1_000_000          # until the host's S / s command
+    bus_bitrates: tuple[float, ...] = ()  # per channel (one pty each); () : every bus `bitrate`
     host_id: int = 0                    # arbitration id of the replies
     stuffing: str = "exact"             # wire model: "exact", "worst" or "none"
     physics_dt_s: float = 1e-3          # fixed plant step on the monotonic clock
@@ -57,6 +59,14 @@ class AdapterConfig:
     emulator_log: int = 1000            # DriveEmulator.log size (GC-tracked objects: small)
     out_buffer: int = 65536             # bytes to the host kept while it does not read
     realtime_priority: int | None = None  # SCHED_FIFO priority (Linux, needs the right)
+    ft: dict | None = None              # an emulated Net F/T in the process: FTSettings fields
+
+    @property
+    def n_buses(self) -> int:
+        return max([len(self.bus_bitrates)] + [d.bus + 1 for d in self.drives] + [1])
+
+    def bus_bitrate(self, bus: int) -> float:
+        return float(self.bus_bitrates[bus]) if bus < len(self.bus_bitrates) else self.bitrate
 
     @classmethod
     def from_bus_config(cls, cfg: DriveBusConfig, **overrides: Any) -> "AdapterConfig":
@@ -80,6 +90,7 @@ class AdapterConfig:
             m = x.pop("model")
             model = m if isinstance(m, DriveModel) else DriveModel.from_dict(m["name"], m)
             drives.append(AdapterDrive(model=model, **x))
+        d["bus_bitrates"] = tuple(d.get("bus_bitrates", ()))
         return cls(drives=tuple(drives), **d)
 
 
@@ -109,19 +120,23 @@ class DriveSide:
         self.plant = plant
         self.dt = cfg.physics_dt_s
         self.emulators: list[DriveEmulator] = []
-        self.temperature: dict[int, float] = {}
-        self._heat: dict[int, tuple[float, float]] = {}
+        self.buses: list[int] = []              # each emulator's bus (channel)
+        self.temperature: dict[tuple[int, int], float] = {}
+        self._heat: dict[tuple[int, int], tuple[float, float]] = {}
         for i, d in enumerate(cfg.drives):
             j = i if d.joint_index is None else d.joint_index
             emu = DriveEmulator(d.can_id, d.model, j, host_id=cfg.host_id,
                                 reply_length=d.reply_length, log_size=cfg.emulator_log)
             temp = 25.0 if d.temperature_c is None else d.temperature_c
             emu.set_status(temperature_c=temp)
-            self.temperature[d.can_id] = temp
+            self.temperature[(d.bus, d.can_id)] = temp
             self.emulators.append(emu)
-        self.by_id = {e.can_id: e for e in self.emulators}
-        if len(self.by_id) != len(self.emulators):
-            raise ValueError("duplicate CAN ids")
+            self.buses.append(d.bus)
+        # one CAN id per bus: two buses may each have a drive 1
+        self.by_key = {(b, e.can_id): e for b, e in zip(self.buses, self.emulators)}
+        if len(self.by_key) != len(self.emulators):
+            raise ValueError("duplicate CAN ids on one bus")
+        self.on_step: Callable[[], None] | None = None   # after each plant step (F/T sample)
         self.t_next = t0 + self.dt
         self.steps = 0
         self.stalls = 0
@@ -129,14 +144,25 @@ class DriveSide:
         self.stall_log: list[tuple[float, float]] = []  # (monotonic s, lag s) of the first ones
         self.max_lag_s = 0.0
         self.ignored_frames = 0
-        self.received: deque[tuple[int, int, str]] = deque(maxlen=cfg.frame_log)
+        self.received: deque[tuple[int, int, str, int]] = deque(maxlen=cfg.frame_log)
 
-    def receive(self, f: WireFrame) -> list[WireFrame]:
-        emu = self.by_id.get(f.can_id)
+    def key(self, can_id: int, bus: int | None = None) -> tuple[int, int]:
+        """(bus, can_id) of a drive; ``bus`` None: the one drive with that id on any bus."""
+        keys = [k for k in self.by_key if k[1] == int(can_id) and bus in (None, k[0])]
+        if len(keys) != 1:
+            raise KeyError(f"drive {can_id}" + ("" if bus is None else f" on bus {bus}") +
+                           (": on several buses, name the bus" if keys else ": none"))
+        return keys[0]
+
+    def drive(self, can_id: int, bus: int | None = None) -> DriveEmulator:
+        return self.by_key[self.key(can_id, bus)]
+
+    def receive(self, f: WireFrame, bus: int = 0) -> list[WireFrame]:
+        emu = self.by_key.get((bus, f.can_id))
         if emu is None or f.extended or f.remote:
             self.ignored_frames += 1
             return []
-        self.received.append((int(f.t_end * 1e9), f.can_id, f.data.hex()))
+        self.received.append((int(f.t_end * 1e9), f.can_id, f.data.hex(), bus))
         emu.handle(f.data)
         q, v, tau = self.plant.joint_state()
         j = emu.joint_index
@@ -160,12 +186,12 @@ class DriveSide:
             self.t_next += self.dt
 
     def _step(self) -> None:
-        for can_id, (rate, to_c) in list(self._heat.items()):
-            t = self.temperature[can_id] + rate * self.dt
+        for key, (rate, to_c) in list(self._heat.items()):
+            t = self.temperature[key] + rate * self.dt
             t = min(t, to_c) if rate >= 0 else max(t, to_c)
-            self.set_status(can_id, temperature_c=t)
+            self.set_status(key[1], temperature_c=t, bus=key[0])
             if t == to_c:
-                del self._heat[can_id]
+                del self._heat[key]
         q, v, _ = self.plant.joint_state()
         tau = np.zeros(self.plant.n_joints)
         for emu in self.emulators:
@@ -175,26 +201,28 @@ class DriveSide:
         self.plant.set_torques(tau)
         self.plant.step()
         self.steps += 1
+        if self.on_step is not None:
+            self.on_step()
 
     def set_status(self, can_id: int, temperature_c: float | None = None,
-                   error_code: int | None = None) -> None:
-        self.by_id[can_id].set_status(temperature_c, error_code)
+                   error_code: int | None = None, bus: int | None = None) -> None:
+        key = self.key(can_id, bus)
+        self.by_key[key].set_status(temperature_c, error_code)
         if temperature_c is not None:
-            self.temperature[can_id] = float(temperature_c)
+            self.temperature[key] = float(temperature_c)
 
-    def heat(self, can_id: int, rate_c_per_s: float, to_c: float) -> None:
+    def heat(self, can_id: int, rate_c_per_s: float, to_c: float,
+             bus: int | None = None) -> None:
         """Temperature ramp of one drive, ``rate_c_per_s`` [°C/s] until ``to_c``."""
-        if can_id not in self.by_id:
-            raise KeyError(can_id)
-        self._heat[can_id] = (float(rate_c_per_s), float(to_c))
+        self._heat[self.key(can_id, bus)] = (float(rate_c_per_s), float(to_c))
 
     def drives(self) -> list[dict]:
         q, v, _ = self.plant.joint_state()
-        return [{"can_id": e.can_id, "motor_mode": e.motor_mode, "in_safe_state": e.in_safe_state,
+        return [{"can_id": e.can_id, "bus": b, "motor_mode": e.motor_mode, "in_safe_state": e.in_safe_state,
                  "command": asdict(e.command), "torque": e.last_torque,
                  "q": float(q[e.joint_index]), "v": float(v[e.joint_index]),
-                 "temperature_c": self.temperature[e.can_id], "error_code": e.error_code,
-                 "frames": len(e.log)} for e in self.emulators]
+                 "temperature_c": self.temperature[(b, e.can_id)], "error_code": e.error_code,
+                 "frames": len(e.log)} for b, e in zip(self.buses, self.emulators)]
 
     def stats(self) -> dict:
         return {"steps": self.steps, "dt_s": self.dt, "stalls": self.stalls,

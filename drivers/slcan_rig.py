@@ -18,6 +18,7 @@ python-can bus on its pty.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import select
@@ -51,7 +52,9 @@ class AdapterProcess:
     def __init__(self, proc: subprocess.Popen, sock: socket.socket):
         self.proc = proc
         self.pid = proc.pid
-        self.slave_path: str | None = None  # set by the ready line
+        self.slave_path: str | None = None  # set by the ready line (bus 0)
+        self.slave_paths: list[str] = []    # one pty per bus
+        self.ft_address: tuple[str, int] | None = None  # the emulated Net F/T, if any
         self.exit_stats: dict | None = None
         self._sock = sock
         self._buf = bytearray()
@@ -101,34 +104,44 @@ class AdapterProcess:
         adapter counters, physics."""
         return self.request("stats")["stats"]
 
-    def reset_stats(self) -> None:
-        self.request("reset_stats")
+    def reset_stats(self, bus: int | None = None) -> None:
+        """Restart the wire statistics (of one bus; all by default)."""
+        self.request("reset_stats", bus=bus)
 
-    def frames(self, clear: bool = True) -> list[tuple[int, int, bytes]]:
-        """Frames the drives received: (t_ns on the wire, CAN id, data)."""
-        return [(t, i, bytes.fromhex(h)) for t, i, h in self.request("frames", clear=clear)
-                ["frames"]]
+    def frames(self, clear: bool = True, bus: int | None = None
+               ) -> list[tuple[int, int, bytes]]:
+        """Frames the drives received (on ``bus``, or on all): (t_ns on the wire, CAN id,
+        data); ``clear`` empties the log (of every bus)."""
+        return [(t, i, bytes.fromhex(h)) for t, i, h, _ in
+                self.request("frames", clear=clear, bus=bus)["frames"]]
 
     def drives(self) -> list[dict]:
         return self.request("drives")["drives"]
 
     def set_status(self, can_id: int, temperature_c: float | None = None,
-                   error_code: int | None = None) -> None:
+                   error_code: int | None = None, bus: int | None = None) -> None:
         self.request("set_status", can_id=can_id, temperature_c=temperature_c,
-                     error_code=error_code)
+                     error_code=error_code, bus=bus)
 
-    def heat(self, can_id: int, rate_c_per_s: float, to_c: float) -> None:
-        self.request("heat", can_id=can_id, rate_c_per_s=rate_c_per_s, to_c=to_c)
+    def heat(self, can_id: int, rate_c_per_s: float, to_c: float,
+             bus: int | None = None) -> None:
+        self.request("heat", can_id=can_id, rate_c_per_s=rate_c_per_s, to_c=to_c, bus=bus)
 
-    def inject(self, can_id: int, mode: str, count: int | None = None) -> None:
-        self.request("inject", can_id=can_id, mode=mode, count=count)
+    def inject(self, can_id: int, mode: str, count: int | None = None,
+               bus: int | None = None) -> None:
+        self.request("inject", can_id=can_id, mode=mode, count=count, bus=bus)
+
+    def plant(self, method: str, timeout: float = 5.0, **args: Any) -> Any:
+        """A request to the plant (its ``control(method, args)``; a world: the block)."""
+        return self.request("plant", timeout=timeout, method=method, args=args)["result"]
 
     def sync(self, timeout: float = 5.0) -> None:
         """Wait until the adapter has put every queued frame through the wire."""
         self.request("sync", timeout=timeout)
 
-    def close_pty(self) -> None:
-        self.request("close_pty")
+    def close_pty(self, bus: int | None = None) -> None:
+        """Close the pty of ``bus`` (all by default): the USB adapter unplugged."""
+        self.request("close_pty", bus=bus)
 
     # --------------------------------------------------------------- process
     def send_signal(self, sig: int) -> None:
@@ -185,21 +198,34 @@ class AdapterProcess:
         self.close()
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the parent dies (no orphan adapter even if the
+    host is SIGKILLed; the closed control socket would end it too, unless it is stopped)."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def start_adapter_process(config: AdapterConfig, *, timeout: float = 30.0,
                           python: str = sys.executable,
-                          extra_args: tuple[str, ...] = ()) -> AdapterProcess:
+                          extra_args: tuple[str, ...] = (),
+                          prefix: tuple[str, ...] = ()) -> AdapterProcess:
     """Spawn the adapter for ``config`` and wait for its ready line (no sleep:
-    a bounded read on the control socket).  Raises AdapterError on failure."""
+    a bounded read on the control socket).  ``prefix`` goes before the interpreter
+    (e.g. ``("ip", "netns", "exec", "rig")``: the process, hence its F/T sensor's UDP
+    socket, in a network namespace; it must exec the command, keeping the passed fds).
+    Raises AdapterError on failure."""
     parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
     cfg_r, cfg_w = os.pipe()
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(_ROOT)] + [p for p in
                                         env.get("PYTHONPATH", "").split(os.pathsep) if p])
-    cmd = [python, "-m", "drivers.slcan_adapter", "--config", f"/dev/fd/{cfg_r}",
+    cmd = [*prefix, python, "-m", "drivers.slcan_adapter", "--config", f"/dev/fd/{cfg_r}",
            "--control-fd", str(child.fileno()), *extra_args]
     try:
         proc = subprocess.Popen(cmd, pass_fds=(child.fileno(), cfg_r), cwd=str(_ROOT), env=env,
-                                stdin=subprocess.DEVNULL)
+                                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
     finally:
         child.close()
         os.close(cfg_r)
@@ -215,6 +241,9 @@ def start_adapter_process(config: AdapterConfig, *, timeout: float = 30.0,
         parent.close()
         raise
     ap.slave_path = ready["slave"]
+    ap.slave_paths = list(ready.get("slaves", [ready["slave"]]))
+    if ready.get("ft"):
+        ap.ft_address = (str(ready["ft"][0]), int(ready["ft"][1]))
     return ap
 
 
