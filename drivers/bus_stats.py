@@ -66,6 +66,38 @@ class CycleStats:
         """Next cycle does not count a period (after arm/pauses)."""
         self._last_start_ns = None
 
+    def mark(self) -> tuple[int, int]:
+        """Where the period and latency records are now (for :meth:`since`)."""
+        return self._n_period, self._n_latency
+
+    def since(self, mark: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """The periods and latencies [ns] recorded after ``mark`` (at most ``window`` each)."""
+        out = []
+        for arr, n, m in ((self._period, self._n_period, mark[0]),
+                          (self._latency, self._n_latency, mark[1])):
+            k = min(n - m, self.window)
+            idx = np.arange(n - k, n) % self.window
+            out.append(arr[idx].copy())
+        return out[0], out[1]
+
+    def timing(self, mark: tuple[int, int] = (0, 0)) -> dict:
+        """Period [ms] p50 / p99 / max, missed cycles (control periods in which no cycle
+        started: Σ max(0, round(period / nominal) − 1)) and latency [ms] p50 / p99, since
+        ``mark``."""
+        p, lat = self.since(mark)
+        nominal = self.nominal_period_ns
+        out: dict = {"cycles": int(p.size + (1 if p.size else 0)),
+                     "nominal_period_ms": nominal * 1e-6}
+        if p.size:
+            out["period_ms"] = {"p50": float(np.percentile(p, 50)) * 1e-6,
+                                "p99": float(np.percentile(p, 99)) * 1e-6,
+                                "max": float(p.max()) * 1e-6}
+            out["missed_cycles"] = int(np.maximum(0, np.rint(p / nominal) - 1).sum())
+        if lat.size:
+            out["latency_ms"] = {"p50": float(np.percentile(lat, 50)) * 1e-6,
+                                 "p99": float(np.percentile(lat, 99)) * 1e-6}
+        return out
+
     def periods_ns(self) -> np.ndarray:
         return self._period[: min(self._n_period, self.window)].copy()
 

@@ -158,7 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     u = sub.add_parser("run", help="carry out a protocol's procedure on a rig (§6.1–6.2)")
     u.add_argument("protocol", help="protocol YAML, e.g. protocols/exp2.yaml")
-    u.add_argument("--rig", choices=("sim", "hardware"), help="override the protocol's rig.kind")
+    u.add_argument("--rig", choices=("sim", "emulated", "hardware"),
+                   help="override the protocol's rig.kind")
     u.add_argument("--gui", action="store_true", help="show the simulated rig (needs a display)")
     u.add_argument("--quiet", action="store_true", help="no progress bars")
     u.add_argument("--predict", type=_predict_rows, default=0, metavar="N",

@@ -135,7 +135,7 @@ class Steps:
             lo, hi = self.summary.predicted["band_m"]
             self.log(f"predicted: final error within {lo * 100:.1f}–{hi * 100:.1f} cm (90 %), "
                      f"{self.summary.predicted['sweep_dir']}")
-        self._rig()
+        self._rig().mark_bus_stats()
         bar = _bar(cfg.repetitions, "repetitions", self.quiet)
         try:
             for rep in range(1, cfg.repetitions + 1):
@@ -147,6 +147,10 @@ class Steps:
                 bar.update(1)
         finally:
             bar.close()
+            try:
+                self.summary.buses = self.rig.bus_report()
+            except Exception as exc:  # noqa: BLE001 - the statistics must not mask the outcome
+                self.summary.buses = {"error": repr(exc)}
         self._print_table()
 
     def step_report(self, cfg) -> None:

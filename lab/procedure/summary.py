@@ -63,6 +63,7 @@ class RunSummary:
     repetitions: list = field(default_factory=list)
     predicted: dict = field(default_factory=dict)      # lab.sweep.sweep.prediction_for_run
     step_times_s: dict = field(default_factory=dict)
+    buses: dict = field(default_factory=dict)      # per channel: timing over the execute step
     status: str = "running"
     message: str = ""
     safe_state: str = ""           # what the drives were left in when the run ended

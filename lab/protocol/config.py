@@ -110,7 +110,10 @@ class SimConfig:
 class RigConfig:
     """Protocol section ``rig``."""
 
-    kind: str = option("sim", choices=("sim", "hardware"))
+    kind: str = option("sim", choices=("sim", "emulated", "hardware"),
+                       doc="sim: lock-step pybullet; emulated: the pybullet world behind slcan "
+                           "adapters and a Net F/T in another process, in wall-clock time "
+                           "(lab.rig.emulated); hardware: the arm")
     # drives (both kinds): MIT-mode ranges of the drive model, one CAN id per actuated joint
     drive_ids: tuple[int, ...] = option((1, 2, 3, 4, 5), lo=1, hi=127,
                                         doc="standard (11-bit) CAN ids; the drives' replies "
@@ -139,6 +142,11 @@ class RigConfig:
                                          doc="the sensor's counts per N·m")
     ft_max_age_s: float = option(0.1, lo=0.001, hi=10.0,
                                  doc="fault (safe state) when the newest F/T sample is older [s]")
+    # emulated only (lab.rig.emulated)
+    realtime_priority: int = option(10, lo=0, hi=99,
+                                    doc="SCHED_FIFO priority of the emulated rig's host loop "
+                                        "and emulator process (Linux; where refused, normal "
+                                        "scheduling); 0: normal scheduling")
     # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are
     #  the protocol's `sim` section, SimConfig above; the loop rate is controller.rate_hz)
 

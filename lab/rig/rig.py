@@ -54,6 +54,19 @@ def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float, channel:
     return DriveBusConfig(bus=bus, drives=drives)
 
 
+def ft_client(rig: RigConfig, host: str, port: int | None = None, **kw) -> NetFT:
+    """The Net F/T client with the rig's calibration."""
+    cal = FTCalibration(rig.ft_counts_per_force, rig.ft_counts_per_torque)
+    return NetFT(host, **({} if port is None else {"port": port}), calibration=cal, **kw)
+
+
+def ft_noise(sim) -> np.ndarray:
+    """σ of the simulated sensor's noise per axis: the protocol's force noise, 5 % of it on the
+    torques."""
+    sigma = sim.randomization.force_noise
+    return np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
+
+
 SAMPLE_EVERY = 10       # control cycles between block poses and 3D transforms (100 Hz at 1 kHz)
 
 
@@ -136,6 +149,16 @@ class Rig:
     def _after_cycle(self) -> None:
         self.clock.wait_next()
 
+    def mark_bus_stats(self) -> None:
+        """Start the window of :meth:`bus_report` (the execute step's)."""
+        self._stats_mark = self.bus.stats.mark()
+
+    def bus_report(self) -> dict:
+        """Per bus, keyed by channel: the cycles' timing since :meth:`mark_bus_stats`
+        (:meth:`drivers.bus_stats.CycleStats.timing`; wall clock)."""
+        mark = getattr(self, "_stats_mark", None) or (0, 0)
+        return {self.bus.config.bus.channel: self.bus.stats.timing(mark)}
+
     def wrench(self) -> np.ndarray:
         s = self.ft.latest()
         return np.zeros(6) if s is None else np.asarray(s.wrench, float)
@@ -185,7 +208,42 @@ class Rig:
         raise NotImplementedError
 
 
-class SimRig(Rig):
+class WorldBlock:
+    """The block handled by a simulated world (``self.world``: the :class:`lab.sim.world.World`
+    here, or the emulated rig's world in its own process, over the control socket), shared by
+    :class:`SimRig` and :class:`lab.rig.emulated.EmulatedRig`; ``self.sim`` is the protocol's
+    ``sim`` section."""
+
+    def _log_block(self, t_ns: int, pose) -> None:
+        x, y, yaw = pose
+        self.recorder.log("/block/pose", {"timestamp": stamp(t_ns), "x": float(x),
+                                          "y": float(y), "yaw": float(yaw)}, t_ns)
+
+    def confirm(self, question: str, ask=None) -> bool:
+        return True                       # nobody to ask: the simulated procedure runs through
+
+    def perturb(self, randomization, rng, mu_s, mass):
+        p = randomization.sample(rng, self.sim.block_mu(mu_s), mass)
+        self.world.set_block_properties(mu=p.mu_s, mass=p.mass)
+        return p
+
+    def place_block(self, centre, yaw, ask=None) -> None:
+        self.world.place_block(centre, yaw)
+        self.event("block_placed", f"block at ({centre[0]:.4f}, {centre[1]:.4f}) m, "
+                                   f"yaw {yaw:.4f} rad")
+
+    def remove_block(self, ask=None) -> None:
+        self.world.remove_block()
+
+    def block_pose(self) -> np.ndarray | None:
+        return self.world.block_pose()          # ground truth (off the table when removed)
+
+    def block_final_pose(self, ask=None) -> np.ndarray:
+        """Ground truth (the runner has waited until the block is at rest)."""
+        return self.world.block_pose()
+
+
+class SimRig(WorldBlock, Rig):
     """pybullet world behind emulated devices, stepped in lock-step with a simulated clock."""
 
     kind = "sim"
@@ -209,9 +267,7 @@ class SimRig(Rig):
         host_end, drive_end = self._link = loopback_pair(channel)   # in-process, no copies
         self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
         bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
-        sigma = sim.randomization.force_noise
-        noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
-        self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
+        self.ati = AtiEmulator(self._tool_wrench, noise_std=ft_noise(sim), seed=seed)
         ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot_model.joint_names)
 
@@ -234,37 +290,9 @@ class SimRig(Rig):
         if not self.ft.wait_for_samples(self._ft_count, timeout=2.0):
             raise RuntimeError("the emulated F/T sensor stopped answering")
 
-    def _log_block(self, t_ns: int, pose) -> None:
-        x, y, yaw = pose
-        self.recorder.log("/block/pose", {"timestamp": stamp(t_ns), "x": float(x),
-                                          "y": float(y), "yaw": float(yaw)}, t_ns)
-
-    def confirm(self, question: str, ask=None) -> bool:
-        return True                       # nobody to ask: the simulated procedure runs through
-
-    def perturb(self, randomization, rng, mu_s, mass):
-        p = randomization.sample(rng, self.sim.block_mu(mu_s), mass)
-        self.world.set_block_properties(mu=p.mu_s, mass=p.mass)
-        return p
-
     def rest_check(self, rest_speed, rest_time):
         from lab.control.tracking import settled
         return settled(self.world.block_speed, rest_speed, rest_time, 1e9 / self.clock.period_ns)
-
-    def place_block(self, centre, yaw, ask=None) -> None:
-        self.world.place_block(centre, yaw)
-        self.event("block_placed", f"block at ({centre[0]:.4f}, {centre[1]:.4f}) m, "
-                                   f"yaw {yaw:.4f} rad")
-
-    def remove_block(self, ask=None) -> None:
-        self.world.remove_block()
-
-    def block_pose(self) -> np.ndarray | None:
-        return self.world.block_pose()          # ground truth (off the table when removed)
-
-    def block_final_pose(self, ask=None) -> np.ndarray:
-        """Ground truth (the runner has waited until the block is at rest)."""
-        return self.world.block_pose()
 
     def close(self) -> None:
         super().close()
@@ -285,10 +313,12 @@ class HardwareRig(Rig):
         cfg = bus_config(robot_model, rig, rate_hz, rig.can_channel, rig.can_interface)
         clock = RealTimeClock(rate_hz)
         bus = DriveBus(cfg, time_ns=clock.now_ns)
-        ft = NetFT(rig.ft_address, calibration=FTCalibration(rig.ft_counts_per_force,
-                                                              rig.ft_counts_per_torque),
-                   time_ns=clock.now_ns)
-        super().__init__(bus, ft, clock, robot_model.joint_names)
+        self._live(bus, ft_client(rig, rig.ft_address, time_ns=clock.now_ns), clock,
+                   robot_model, rig)
+
+    def _live(self, bus, ft: NetFT, clock, robot_model: RobotModel, rig: RigConfig) -> None:
+        """The host side of a live rig on these devices (also the emulated rig's)."""
+        Rig.__init__(self, bus, ft, clock, robot_model.joint_names)
         self.ft_max_age_s = rig.ft_max_age_s
         self._placed: np.ndarray | None = None
 
@@ -333,4 +363,7 @@ def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
         from lab.sim.objects.block import BlockSpec
         return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
                       rate_hz, seed=proto.seed, gui=gui)
+    if proto.rig.kind == "emulated":
+        from lab.rig.emulated import EmulatedRig
+        return EmulatedRig(proto, robot_model, task)
     return HardwareRig(robot_model, proto.rig, rate_hz)

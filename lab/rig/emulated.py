@@ -1,0 +1,210 @@
+"""The emulated rig (``rig.kind: emulated``): the hardware rig's host side, unchanged, against
+the pybullet world in another process over real transports, in wall-clock time.
+
+The other process is :mod:`drivers.slcan_adapter` with the protocol's world as its plant
+(:mod:`lab.rig.emulated_world`) and a Net F/T emulator fed by the world's contact force on the
+tool, one sample per physics step (:mod:`drivers.ft_side`).  The host opens each bus' pty with
+python-can's ``slcan`` interface (:class:`drivers.slcan_rig.ChunkedSlcanBus`), runs the same
+:class:`drivers.drive_bus.DriveBus`, :class:`drivers.ati_netft.NetFT` client on the emulator's
+UDP address and :class:`lab.control.clock.RealTimeClock` as :class:`lab.rig.rig.HardwareRig`
+(its code: the stale-F/T check, the cycle), and nothing waits for the controller: the world
+moves on at the physics rate whether or not a command came.
+
+The block questions (place, perturb, rest, pose) are answered by the other process over its
+control socket (:class:`RemoteWorld`); the at-rest watch runs there at every physics step.
+:meth:`EmulatedRig.close` stops the process (SIGTERM, its exit statistics); the process also
+ends when this one dies (the control socket closes; PR_SET_PDEATHSIG).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from drivers.drive_bus import DriveBus
+from drivers.slcan_drives import AdapterConfig
+from drivers.slcan_rig import AdapterProcess, open_host_bus, start_adapter_process
+from lab.control.clock import RealTimeClock
+from lab.rig.rig import HardwareRig, WorldBlock, bus_config, ft_client, ft_noise
+
+WORLD_FACTORY = "lab.rig.emulated_world:make_world"
+REST_POLL_EVERY = 10      # control cycles between two questions "at rest yet?" to the process
+
+
+class RemoteWorld:
+    """The world in the emulator process, as far as the block procedure asks it."""
+
+    def __init__(self, adapter: AdapterProcess):
+        self.adapter = adapter
+
+    def place_block(self, centre, yaw) -> None:
+        self.adapter.plant("place_block", centre=[float(c) for c in centre], yaw=float(yaw))
+
+    def remove_block(self) -> None:
+        self.adapter.plant("remove_block")
+
+    def set_block_properties(self, mu=None, mass=None) -> None:
+        self.adapter.plant("set_block_properties", mu=mu, mass=mass)
+
+    def block_pose(self) -> np.ndarray:
+        return np.asarray(self.adapter.plant("block_pose"), float)
+
+    def block_speed(self) -> float:
+        return float(self.adapter.plant("block_speed"))
+
+    def contact_force_on_tool(self) -> np.ndarray:
+        return np.asarray(self.adapter.plant("contact_force"), float)
+
+    def state(self) -> dict:
+        return self.adapter.plant("state")
+
+
+class RemoteRest:
+    """:func:`lab.control.tracking.track`'s ``until``: the first call starts the process' rest
+    watch (as :class:`lab.control.tracking.settled` starts counting then), later calls ask it
+    every ``every`` calls; ``done`` once it said so."""
+
+    def __init__(self, adapter: AdapterProcess, rest_speed: float, rest_time: float,
+                 every: int = REST_POLL_EVERY):
+        self.adapter, self.every = adapter, max(1, int(every))
+        self.rest_speed, self.rest_time = float(rest_speed), float(rest_time)
+        self.calls, self.done = 0, False
+
+    def __call__(self) -> bool:
+        if self.calls == 0:
+            self.adapter.plant("watch_rest", rest_speed=self.rest_speed, rest_time=self.rest_time)
+        elif not self.done and self.calls % self.every == 0:
+            self.done = bool(self.adapter.plant("rest")["done"])
+        self.calls += 1
+        return self.done
+
+
+def adapter_config(proto, robot_model, task, *, ft_host: str = "127.0.0.1", ft_port: int = 0,
+                   realtime_priority: int | None = None) -> AdapterConfig:
+    """What the emulator process emulates for ``proto``: the rig's drives (the bus
+    configuration :func:`lab.rig.rig.bus_config` makes), the world at the physics rate, the
+    sensor with the protocol's noise and the rig's calibration."""
+    from lab.sim.objects.block import BlockSpec
+    rig, sim = proto.rig, proto.sim
+    cfg = bus_config(robot_model, rig, proto.controller.rate_hz, "(pty)", "slcan")
+    block = dataclasses.asdict(BlockSpec.from_task(task))
+    world = {"protocol": proto.to_dict(), "block": block,
+             "tau_max": np.asarray(robot_model.tau_max, float).tolist(),
+             "source": str(proto.path or proto.name)}
+    ft = {"host": ft_host, "port": int(ft_port), "noise_std": ft_noise(sim).tolist(),
+          "seed": int(proto.seed), "counts_per_force": rig.ft_counts_per_force,
+          "counts_per_torque": rig.ft_counts_per_torque}
+    return AdapterConfig.from_bus_config(cfg, physics_dt_s=1.0 / sim.physics_rate_hz,
+                                         plant=WORLD_FACTORY, plant_kwargs=world, ft=ft,
+                                         realtime_priority=realtime_priority)
+
+
+class _Scheduling:
+    """SCHED_FIFO for this thread while the rig is open (threads started meanwhile inherit it:
+    the F/T reader), the policy before restored at close."""
+
+    def __init__(self, priority: int):
+        import os
+        self.before = None
+        if priority and hasattr(os, "sched_getscheduler"):
+            before = (os.sched_getscheduler(0), os.sched_getparam(0))
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+                self.before = before
+            except OSError:
+                pass
+
+    def restore(self) -> None:
+        import os
+        if self.before is not None:
+            os.sched_setscheduler(0, self.before[0], self.before[1])
+            self.before = None
+
+
+class EmulatedRig(WorldBlock, HardwareRig):
+    """:class:`HardwareRig`'s host side on the emulator process (see module doc).
+
+    :param prefix: command before the emulator's interpreter (e.g. ``ip netns exec NAME``).
+    :param ft_host: the address the emulated sensor binds (the client sends to it).
+    :param realtime_priority: SCHED_FIFO priority of the emulator process and of this
+        thread while the rig is open (default ``rig.realtime_priority``; 0: normal).
+    """
+
+    kind = "emulated"
+
+    def __init__(self, proto, robot_model, task, *, prefix: tuple[str, ...] = (),
+                 ft_host: str = "127.0.0.1", realtime_priority: int | None = None,
+                 start_timeout_s: float = 60.0):
+        rate_hz = proto.controller.rate_hz
+        self.sim = proto.sim
+        prio = proto.rig.realtime_priority if realtime_priority is None else realtime_priority
+        acfg = adapter_config(proto, robot_model, task, ft_host=ft_host,
+                              realtime_priority=prio or None)
+        self.adapter = start_adapter_process(acfg, prefix=tuple(prefix), timeout=start_timeout_s)
+        self._host = None
+        try:
+            cfg = bus_config(robot_model, proto.rig, rate_hz, self.adapter.slave_path, "slcan")
+            bitrate = int(acfg.bus_bitrate(0))
+            self._host = open_host_bus(self.adapter.slave_path, bitrate, chunked=True)
+            clock = RealTimeClock(rate_hz)
+            bus = DriveBus(cfg, bus=self._host, time_ns=clock.now_ns)
+            host, port = self.adapter.ft_address
+            ft = ft_client(proto.rig, host, port, time_ns=clock.now_ns)
+            self._live(bus, ft, clock, robot_model, proto.rig)
+            self.world = RemoteWorld(self.adapter)
+            self.channels = (self.adapter.slave_path,)
+            self._scheduling = _Scheduling(prio)
+        except BaseException:
+            self._stop_process()
+            raise
+
+    def start(self) -> None:
+        super().start()
+        # the first transaction on a fresh pty can miss its deadline: the arm starts from
+        # where the drives say it is, so ask until all have answered (bounded)
+        for _ in range(20):
+            if not self.bus.read_states().missing:
+                return
+        raise RuntimeError("the emulated drives did not answer 20 read cycles")
+
+    def rest_check(self, rest_speed, rest_time):
+        return RemoteRest(self.adapter, rest_speed, rest_time)
+
+    # -- the buses' timing ---------------------------------------------------------------
+    def mark_bus_stats(self) -> None:
+        super().mark_bus_stats()
+        self.adapter.reset_stats()
+
+    def bus_report(self) -> dict:
+        """Per bus (keyed by channel): period [ms] p50/p99/max, missed cycles, latency [ms]
+        p50/p99 and the wire's load (busy fraction) since :meth:`mark_bus_stats`."""
+        out = super().bus_report()
+        try:
+            wires = [b["wire"] for b in self.adapter.stats()["buses"]]
+        except Exception:  # noqa: BLE001 - the process is gone (a fault): timing only
+            return out
+        for channel, wire in zip(self.channels, wires):
+            out.setdefault(channel, {}).update(load=wire["busy_fraction"],
+                                              frames=wire["frames"], bitrate=wire["bitrate"])
+        return out
+
+    # -- lifetime ------------------------------------------------------------------------
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self._stop_process()
+            sched = getattr(self, "_scheduling", None)
+            if sched is not None:
+                sched.restore()
+
+    def _stop_process(self) -> None:
+        for closer in ((self._host.shutdown if self._host is not None else None),
+                       self.adapter.close):
+            if closer is None:
+                continue
+            try:
+                closer()
+            except Exception:  # noqa: BLE001 - closing must not mask what brought us here
+                pass
+        self._host = None
