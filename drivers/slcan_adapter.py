@@ -82,6 +82,9 @@ class SlcanAdapter:
                  plant: JointPlant | None = None):
         self.cfg = cfg
         self.control = control
+        # before any thread starts (the F/T's): they inherit it, and a normal-priority thread
+        # holding the GIL would stall the real-time loop behind the machine's other load
+        self.scheduling = tune_scheduling(cfg.realtime_priority)
         now = time.monotonic()
         self.drive_side = DriveSide(cfg, plant if plant is not None else make_plant(cfg), now)
         ds = self.drive_side
@@ -143,14 +146,15 @@ class SlcanAdapter:
         while (i := self._ctlbuf.find(b"\n")) >= 0:
             line = bytes(self._ctlbuf[:i])
             del self._ctlbuf[:i + 1]
+            req: dict = {}
             try:
                 req = json.loads(line)
                 out = self._handle(req)
             except Exception as e:  # noqa: BLE001 - a bad request must not end the world
-                self._reply({"ok": False, "error": repr(e)})
+                self._reply(_answer(req, {"ok": False, "error": repr(e)}))
                 continue
             if out is not None:
-                self._reply(out)
+                self._reply(_answer(req, out))
 
     def _handle(self, req: dict) -> dict | None:
         op = req.get("op")
@@ -204,7 +208,7 @@ class SlcanAdapter:
     # ------------------------------------------------------------------- loop
     def run(self, wakeup_fd: int | None = None) -> dict:
         """The event loop until SIGTERM / quit / control closed; returns the stats."""
-        self.ports[0].counters["scheduling"] = tune_scheduling(self.cfg.realtime_priority)
+        self.ports[0].counters["scheduling"] = self.scheduling
         gc.collect()
         gc.freeze()      # start-up objects out of the collector's way: shorter gen-2 pauses
         ds = self.drive_side
@@ -254,9 +258,16 @@ class SlcanAdapter:
             self._read_control()
         if self._syncs and all(p.quiet for p in ports) \
                 and ds.steps > max(p.step_at_delivery for p in ports):  # torques updated
-            for _ in self._syncs:
-                self._reply({"ok": True, "t_ns": time.monotonic_ns()})
+            for req in self._syncs:
+                self._reply(_answer(req, {"ok": True, "t_ns": time.monotonic_ns()}))
             self._syncs.clear()
+
+
+def _answer(req, out: dict) -> dict:
+    """The answer carries the request's ``id`` (the host drops answers it stopped waiting for)."""
+    if isinstance(req, dict) and "id" in req:
+        out["id"] = req["id"]
+    return out
 
 
 def _jsonable(x):

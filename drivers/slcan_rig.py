@@ -19,6 +19,7 @@ python-can bus on its pty.
 from __future__ import annotations
 
 import ctypes
+import itertools
 import json
 import os
 import select
@@ -36,7 +37,7 @@ from can.interfaces.slcan import slcanBus
 
 from .slcan_drives import AdapterConfig
 
-__all__ = ["AdapterError", "AdapterProcess", "ChunkedSlcanBus", "open_host_bus",
+__all__ = ["AdapterError", "AdapterProcess", "AdapterTimeout", "ChunkedSlcanBus", "open_host_bus",
            "start_adapter_process"]
 
 _ROOT = Path(__file__).resolve().parent.parent
@@ -44,6 +45,10 @@ _ROOT = Path(__file__).resolve().parent.parent
 
 class AdapterError(RuntimeError):
     """The adapter process failed to start, refused a request or went away."""
+
+
+class AdapterTimeout(AdapterError):
+    """No answer in time (the process may be stopped); a late answer is dropped."""
 
 
 class AdapterProcess:
@@ -59,6 +64,7 @@ class AdapterProcess:
         self._sock = sock
         self._buf = bytearray()
         self._lock = threading.Lock()
+        self._ids = itertools.count(1)
 
     # --------------------------------------------------------------- control
     def _read_line(self, timeout: float) -> dict:
@@ -66,7 +72,7 @@ class AdapterProcess:
         while (i := self._buf.find(b"\n")) < 0:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise AdapterError(f"adapter {self.pid}: no answer within {timeout} s")
+                raise AdapterTimeout(f"adapter {self.pid}: no answer within {timeout} s")
             self._sock.settimeout(left)
             try:
                 data = self._sock.recv(65536)
@@ -85,12 +91,16 @@ class AdapterProcess:
     def request(self, op: str, timeout: float = 5.0, **args: Any) -> dict:
         """Send one request and return its answer (AdapterError if refused)."""
         with self._lock:
+            rid = next(self._ids)
             try:
-                self._sock.sendall((json.dumps({"op": op, **args}) + "\n").encode())
+                self._sock.sendall((json.dumps({"op": op, "id": rid, **args}) + "\n").encode())
             except OSError as e:
                 raise AdapterError(f"adapter {self.pid}: control socket: {e}") from e
+            deadline = time.monotonic() + timeout
             while True:
-                msg = self._read_line(timeout)
+                msg = self._read_line(max(0.0, deadline - time.monotonic()))
+                if "id" in msg and msg["id"] != rid:
+                    continue                 # the late answer of a request that timed out
                 if msg.get("event") == "exit":
                     self.exit_stats = msg["stats"]
                     raise AdapterError(f"adapter {self.pid} exited "

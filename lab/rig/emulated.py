@@ -21,9 +21,11 @@ import dataclasses
 
 import numpy as np
 
-from drivers.drive_bus import DriveBus
+from drivers.drive_bus import BusState, DriveBus
+from drivers.faults import WatchdogFault
 from drivers.slcan_drives import AdapterConfig
-from drivers.slcan_rig import AdapterProcess, open_host_bus, start_adapter_process
+from drivers.slcan_rig import (AdapterProcess, AdapterTimeout, open_host_bus,
+                               start_adapter_process)
 from lab.control.clock import RealTimeClock
 from lab.rig.rig import HardwareRig, WorldBlock, bus_config, ft_client, ft_noise
 
@@ -65,8 +67,8 @@ class RemoteRest:
     every ``every`` calls; ``done`` once it said so."""
 
     def __init__(self, adapter: AdapterProcess, rest_speed: float, rest_time: float,
-                 every: int = REST_POLL_EVERY):
-        self.adapter, self.every = adapter, max(1, int(every))
+                 every: int = REST_POLL_EVERY, timeout_s: float = 0.05):
+        self.adapter, self.every, self.timeout_s = adapter, max(1, int(every)), timeout_s
         self.rest_speed, self.rest_time = float(rest_speed), float(rest_time)
         self.calls, self.done = 0, False
 
@@ -74,13 +76,16 @@ class RemoteRest:
         if self.calls == 0:
             self.adapter.plant("watch_rest", rest_speed=self.rest_speed, rest_time=self.rest_time)
         elif not self.done and self.calls % self.every == 0:
-            self.done = bool(self.adapter.plant("rest")["done"])
+            try:      # bounded: a stopped process is the drive bus' watchdog's to catch
+                self.done = bool(self.adapter.plant("rest", timeout=self.timeout_s)["done"])
+            except AdapterTimeout:
+                pass
         self.calls += 1
         return self.done
 
 
 def adapter_config(proto, robot_model, task, *, ft_host: str = "127.0.0.1", ft_port: int = 0,
-                   realtime_priority: int | None = None) -> AdapterConfig:
+                   realtime_priority: int | None = None, reply_length: int = 6) -> AdapterConfig:
     """What the emulator process emulates for ``proto``: the rig's drives (the bus
     configuration :func:`lab.rig.rig.bus_config` makes), the world at the physics rate, the
     sensor with the protocol's noise and the rig's calibration."""
@@ -94,9 +99,11 @@ def adapter_config(proto, robot_model, task, *, ft_host: str = "127.0.0.1", ft_p
     ft = {"host": ft_host, "port": int(ft_port), "noise_std": ft_noise(sim).tolist(),
           "seed": int(proto.seed), "counts_per_force": rig.ft_counts_per_force,
           "counts_per_torque": rig.ft_counts_per_torque}
-    return AdapterConfig.from_bus_config(cfg, physics_dt_s=1.0 / sim.physics_rate_hz,
+    acfg = AdapterConfig.from_bus_config(cfg, physics_dt_s=1.0 / sim.physics_rate_hz,
                                          plant=WORLD_FACTORY, plant_kwargs=world, ft=ft,
                                          realtime_priority=realtime_priority)
+    return dataclasses.replace(acfg, drives=tuple(dataclasses.replace(d, reply_length=reply_length)
+                                                  for d in acfg.drives))
 
 
 class _Scheduling:
@@ -124,6 +131,8 @@ class _Scheduling:
 class EmulatedRig(WorldBlock, HardwareRig):
     """:class:`HardwareRig`'s host side on the emulator process (see module doc).
 
+    :param reply_length: the emulated drives' replies, 6 or 8 bytes (8: temperature and error
+        code, which the bus checks).
     :param prefix: command before the emulator's interpreter (e.g. ``ip netns exec NAME``).
     :param ft_host: the address the emulated sensor binds (the client sends to it).
     :param realtime_priority: SCHED_FIFO priority of the emulator process and of this
@@ -134,12 +143,12 @@ class EmulatedRig(WorldBlock, HardwareRig):
 
     def __init__(self, proto, robot_model, task, *, prefix: tuple[str, ...] = (),
                  ft_host: str = "127.0.0.1", realtime_priority: int | None = None,
-                 start_timeout_s: float = 60.0):
+                 start_timeout_s: float = 60.0, reply_length: int = 6):
         rate_hz = proto.controller.rate_hz
         self.sim = proto.sim
         prio = proto.rig.realtime_priority if realtime_priority is None else realtime_priority
         acfg = adapter_config(proto, robot_model, task, ft_host=ft_host,
-                              realtime_priority=prio or None)
+                              realtime_priority=prio or None, reply_length=reply_length)
         self.adapter = start_adapter_process(acfg, prefix=tuple(prefix), timeout=start_timeout_s)
         self._host = None
         try:
@@ -154,6 +163,8 @@ class EmulatedRig(WorldBlock, HardwareRig):
             self.world = RemoteWorld(self.adapter)
             self.channels = (self.adapter.slave_path,)
             self._scheduling = _Scheduling(prio)
+            self._period_s = 1.0 / rate_hz
+            self._pose = np.full(3, np.nan)
         except BaseException:
             self._stop_process()
             raise
@@ -167,8 +178,31 @@ class EmulatedRig(WorldBlock, HardwareRig):
                 return
         raise RuntimeError("the emulated drives did not answer 20 read cycles")
 
+    def arm(self) -> None:
+        """Enter motor mode; on a shared machine a reply to enter-motor-mode can miss its
+        deadline: that arming (no motion commanded yet; the bus has put every drive back in
+        the safe state) is tried again, twice at most, each retry an event."""
+        for attempt in range(3):
+            try:
+                return super().arm()
+            except WatchdogFault as exc:
+                if attempt == 2 or self.bus.state is not BusState.FAULTED:
+                    raise
+                self.event("arm_retry", f"arming again after: {exc}", level="warning")
+                self.bus.reset_fault()
+
     def rest_check(self, rest_speed, rest_time):
-        return RemoteRest(self.adapter, rest_speed, rest_time)
+        return RemoteRest(self.adapter, rest_speed, rest_time, timeout_s=self._period_s)
+
+    def _sample_pose(self):
+        """Within half a control period, else the last pose: a stopped emulator must meet the
+        drive bus' watchdog, not a 5 s wait on the control socket."""
+        try:
+            self._pose = np.asarray(self.adapter.plant("block_pose", timeout=self._period_s / 2),
+                                    float)
+        except AdapterTimeout:
+            pass
+        return self._pose
 
     # -- the buses' timing ---------------------------------------------------------------
     def mark_bus_stats(self) -> None:

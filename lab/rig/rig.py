@@ -132,7 +132,7 @@ class Rig:
     def cycle(self, cmd: DriveCommand):
         """One control period: send the commands, collect the replies (q, q̇, τ)."""
         sample = self.recorder is not None and self._cycles % SAMPLE_EVERY == 0
-        pose = self.block_pose() if sample else None          # at t, with the q sent back
+        pose = self._sample_pose() if sample else None        # at t, with the q sent back
         # the bus checks the arrays (a NaN faults it to the safe state, nothing is sent)
         r = self.bus.cycle_arrays(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff)
         self._cycles += 1
@@ -142,6 +142,10 @@ class Rig:
                 self.scene.log_state(r.t_ns, r.q, pose)      # stamped as /joint_states
         self._after_cycle()
         return r.q, r.v, r.tau
+
+    def _sample_pose(self):
+        """The block pose logged with a cycle (a live rig: never holding up the loop)."""
+        return self.block_pose()
 
     def _log_block(self, t_ns: int, pose) -> None:
         pass

@@ -1,0 +1,276 @@
+"""The emulated rig (rig.kind emulated): HardwareRig's host side (DriveBus on python-can's slcan
+interface, NetFT, RealTimeClock) against the pybullet world in another process, in wall-clock
+time.  Waits are bounded: the bus' reply timeout and watchdog, the control socket's timeouts,
+the loop clock's periods; the physics is asserted with generous bounds (wall clock)."""
+
+import dataclasses
+import os
+import select
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from drivers.faults import BusErrorFault, BusSilentFault, OverTemperatureFault
+from lab.control.controller import DriveCommand
+from lab.logs.recorder import Recorder
+from lab.planning import preflight
+from lab.procedure.motion import min_jerk, placement_target, solve_ik
+from lab.protocol.steps import Placement
+from lab.rig.emulated import EmulatedRig
+from planners.objects.block import push_normal
+
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
+
+RATE_HZ = 250.0           # one 1 Mbit/s bus carries 5 drives' cycle in ~1.1 ms (of 4 ms)
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _protocol(**rig):
+    proto = preflight.protocol(os.path.join(REPO, "protocols", "exp2.yaml"), "emulated")
+    return dataclasses.replace(
+        proto, controller=dataclasses.replace(proto.controller, rate_hz=RATE_HZ),
+        rig=dataclasses.replace(proto.rig, **rig))
+
+
+@pytest.fixture(scope="module")
+def model():
+    return preflight.robot_model(_protocol())
+
+
+@pytest.fixture
+def make(model):
+    made = []
+
+    def factory(reply_length=6, **rig):
+        proto = _protocol(**rig)
+        r = EmulatedRig(proto, model, proto.task, reply_length=reply_length)
+        made.append(r)
+        r.start()
+        return r, proto
+
+    yield factory
+    for r in made:
+        r.close()
+        assert r.adapter.proc.poll() is not None          # reaped: no orphan
+
+
+def _hold(rig, proto, model, q, n):
+    c = proto.controller
+    out = []
+    for _ in range(n):
+        out.append(rig.cycle(DriveCommand(np.asarray(q, float), np.zeros(5), np.asarray(c.kp),
+                                          np.asarray(c.kd), model.gravity(q)))[0])
+    return np.array(out)
+
+
+# ------------------------------------------------------------------------------- physics
+def test_pd_with_gravity_holds_the_arm_and_without_torque_it_falls_as_gravity_says(make, model):
+    rig, proto = make()
+    q0 = np.asarray(proto.robot.q_start)
+    q_read, _ = rig.read()
+    rig.arm()
+    qs = _hold(rig, proto, model, q0, 300)            # 1.2 s in wall-clock time
+    assert np.abs(qs[-50:] - q0).max() < 0.01        # held against gravity in the other process
+    phys = rig.adapter.stats()["physics"]
+    assert phys["steps"] >= 1000                      # the world ran at its own 1 kHz meanwhile
+    rig.disarm()                                      # zero torque: the arm falls
+    q_start, _ = rig.read()
+    for _ in range(25):                               # 0.1 s of reads, paced by the loop clock
+        q_now, v_now = rig.read()
+        rig.clock.wait_next()
+    dq = q_now - q_start
+    # the first motion of a free fall from rest is along q'' = -M(q)^-1 g(q)
+    a = -np.linalg.solve(model.mass(q_start), model.gravity(q_start))
+    assert np.linalg.norm(dq) > 0.02
+    assert dq @ a / (np.linalg.norm(dq) * np.linalg.norm(a)) > 0.8
+
+
+def test_a_tracked_motion_pushes_the_block_and_the_sensor_feels_it(make, model):
+    rig, proto = make()
+    task = proto.task
+    n = push_normal(task.block.yaw)
+    q0 = np.asarray(proto.robot.q_start)
+    rig.arm()
+    _hold(rig, proto, model, q0, 25)
+    rig.place_block(task.block.start, task.block.yaw)
+    before = rig.block_pose()
+    touch = placement_target(proto.robot, task, Placement())
+    q1 = solve_ik(model, touch + 0.08 * n, q0).q      # 8 cm beyond touching: a push
+    c, forces, T = proto.controller, [], 1.5
+    n0 = rig.ft.stats.samples
+    for i in range(1, int(T * RATE_HZ) + 1):
+        q, v = min_jerk(q0, q1, T, i / RATE_HZ)
+        rig.cycle(DriveCommand(q, v, np.asarray(c.kp), np.asarray(c.kd), model.gravity(q)))
+        forces.append(-n[:3] @ rig.wrench()[:3])
+    _hold(rig, proto, model, q1, 50)
+    after = rig.block_pose()
+    moved = (after[:2] - before[:2]) @ n[:2]
+    assert 0.01 < moved < 0.2                         # pushed along the normal, not thrown
+    assert abs((after[:2] - before[:2]) @ np.array([-n[1], n[0]])) < 0.5 * moved
+    assert max(forces) > 2.0                          # the F/T stream carried the contact
+    # the sensor streams at the physics rate (1 kHz), not the loop's (generous: wall clock)
+    assert rig.ft.stats.samples - n0 > 0.5 * T * proto.sim.physics_rate_hz
+
+
+# -------------------------------------------------------------------------------- faults
+def _recorded(rig, tmp_path):
+    rec = Recorder(tmp_path / "fault.mcap", time_ns=rig.clock.now_ns)
+    rig.attach(rec)
+    return rec
+
+
+def _read_mcap(path):
+    topics = {}
+    with open(path, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages():
+            topics.setdefault(channel.topic, []).append(message)
+    return topics
+
+
+def _closed_recording(rig, rec, path, fault=True):
+    """The MCAP is readable up to the end: the states, and the fault's event if one came."""
+    rig.attach(None)
+    rec.close()
+    topics = _read_mcap(path)
+    assert len(topics["/joint_states"]) >= 20
+    if fault:
+        assert any(rig.bus.fault.kind.encode() in m.data for m in topics.get("/events", []))
+    return topics
+
+
+@pytest.mark.parametrize("watchdog, stop_s", [(5, 0.05), (100, 0.05), (5, 1.0)])
+def test_sigstop_of_the_emulator_against_the_watchdog(make, model, tmp_path, watchdog, stop_s):
+    rig, proto = make(watchdog_cycles=watchdog)
+    q0 = np.asarray(proto.robot.q_start)
+    rig.arm()
+    rec = _recorded(rig, tmp_path)
+    _hold(rig, proto, model, q0, 25)
+    period = 1.0 / RATE_HZ
+    # the bus faults when K cycles pass without a frame; each cycle takes at least its period
+    must_fault = stop_s > watchdog * period
+    rig.adapter.stop()
+    t0, cycles = time.monotonic(), 0
+    try:
+        while time.monotonic() - t0 < stop_s:
+            _hold(rig, proto, model, q0, 1)
+            cycles += 1
+        rig.adapter.cont()
+        _hold(rig, proto, model, q0, 25)              # and the loop goes on
+        fault = None
+    except BusSilentFault as exc:
+        fault = exc
+    finally:
+        rig.adapter.cont()
+    if must_fault:
+        # the K-th silent cycle faults (the first after the stop may still get a reply the
+        # adapter wrote before it stopped)
+        assert fault is not None and watchdog - 1 <= cycles <= watchdog
+        assert fault.safe_state_reached is True        # written to the pty, read after SIGCONT
+        rig.adapter.sync()
+        assert all(d["in_safe_state"] for d in rig.adapter.drives())
+    else:
+        assert fault is None and rig.armed
+        assert rig.adapter.stats()["physics"]["stalls"] >= 1
+    _closed_recording(rig, rec, tmp_path / "fault.mcap", fault=must_fault)
+
+
+def test_sigkill_of_the_emulator_is_a_bus_error_within_the_watchdog_cycles(make, model,
+                                                                          tmp_path):
+    rig, proto = make()
+    q0 = np.asarray(proto.robot.q_start)
+    rig.arm()
+    rec = _recorded(rig, tmp_path)
+    _hold(rig, proto, model, q0, 25)
+    rig.adapter.kill()
+    with pytest.raises(BusErrorFault) as ei:
+        _hold(rig, proto, model, q0, proto.rig.watchdog_cycles)
+    assert ei.value.safe_state_reached is False        # the port went with the process
+    topics = _closed_recording(rig, rec, tmp_path / "fault.mcap")
+    assert any(b"bus_error" in m.data for m in topics["/events"])
+
+
+def test_the_emulator_closing_its_ptys_is_a_bus_error(make, model, tmp_path):
+    rig, proto = make()
+    q0 = np.asarray(proto.robot.q_start)
+    rig.arm()
+    rec = _recorded(rig, tmp_path)
+    _hold(rig, proto, model, q0, 25)
+    rig.adapter.close_pty()
+    with pytest.raises(BusErrorFault):
+        _hold(rig, proto, model, q0, proto.rig.watchdog_cycles)
+    assert rig.adapter.stats()["connected"] is False   # the process and its world live on
+    _closed_recording(rig, rec, tmp_path / "fault.mcap")
+
+
+def test_a_drive_heating_past_the_limit_ends_in_the_safe_state(make, model, tmp_path):
+    rig, proto = make(reply_length=8, max_temperature_c=60.0)
+    q0 = np.asarray(proto.robot.q_start)
+    rig.arm()
+    rec = _recorded(rig, tmp_path)
+    _hold(rig, proto, model, q0, 25)
+    rig.adapter.heat(3, rate_c_per_s=200.0, to_c=100.0)   # 25 -> 60 °C in ~0.18 s
+    with pytest.raises(OverTemperatureFault) as ei:
+        _hold(rig, proto, model, q0, int(2.0 * RATE_HZ))
+    assert ei.value.drive == "J3" and ei.value.safe_state_reached is True
+    rig.adapter.sync()
+    assert all(d["in_safe_state"] for d in rig.adapter.drives())
+    _closed_recording(rig, rec, tmp_path / "fault.mcap")
+
+
+# ------------------------------------------------------------------------------ lifetime
+_HOST = textwrap.dedent("""
+    import dataclasses, sys, time
+    from lab.planning import preflight
+    from lab.rig.emulated import EmulatedRig
+    proto = preflight.protocol("protocols/exp2.yaml", "emulated")
+    model = preflight.robot_model(proto)
+    rig = EmulatedRig(proto, model, proto.task)
+    print(rig.adapter.pid, flush=True)
+    sys.stdin.read()            # until killed
+""")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_the_emulator_does_not_outlive_its_host(sig):
+    host = subprocess.Popen([sys.executable, "-c", _HOST], cwd=REPO, stdout=subprocess.PIPE,
+                            stdin=subprocess.PIPE, env=dict(os.environ, PYTHONPATH=REPO))
+    try:
+        pid = int(host.stdout.readline())
+        fd = os.pidfd_open(pid)                       # readable once that process has exited
+        try:
+            assert not select.select([fd], [], [], 0)[0]
+            host.send_signal(sig)                     # no clean-up code runs on the host
+            host.wait(timeout=30)
+            assert select.select([fd], [], [], 10.0)[0], "the emulator outlived its host"
+        finally:
+            os.close(fd)
+    finally:
+        if host.poll() is None:
+            host.kill()
+            host.wait()
+
+
+def test_a_failure_after_the_emulator_started_stops_it(model, monkeypatch):
+    import lab.rig.emulated as emulated
+    started = []
+    real = emulated.start_adapter_process
+
+    def spy(*a, **kw):
+        started.append(real(*a, **kw))
+        return started[-1]
+
+    def broken(*a, **kw):
+        raise OSError("no such port")
+
+    monkeypatch.setattr(emulated, "start_adapter_process", spy)
+    monkeypatch.setattr(emulated, "open_host_bus", broken)
+    proto = _protocol()
+    with pytest.raises(OSError):
+        EmulatedRig(proto, model, proto.task)
+    assert started and started[0].proc.poll() == 0    # SIGTERM: a clean exit, reaped
