@@ -343,3 +343,59 @@ def test_start_failure_is_reported(monkeypatch):
     bad = AdapterConfig(drives=(), plant="no_such_module:nothing")
     with pytest.raises(AdapterError):
         start_adapter_process(bad, timeout=30.0)
+
+
+# ------------------------------------------------------------------ several buses
+def test_two_buses_in_one_process_each_its_own_wire_on_one_plant():
+    """Drives 1-3 on bus 0 at 1 Mbit/s, drives 1-2 (the same ids) on bus 1 at 500 kbit/s: one
+    pty and one wire each, all five on one plant's joints 0..4."""
+    from drivers.slcan_drives import AdapterDrive
+    drives = (AdapterDrive(1, bus=0), AdapterDrive(2, bus=0), AdapterDrive(3, bus=0),
+              AdapterDrive(1, bus=1), AdapterDrive(2, bus=1))
+    q0 = [0.1, 0.2, 0.3, 0.4, 0.5]
+    acfg = AdapterConfig(drives=drives, bus_bitrates=(1_000_000, 500_000), stuffing="worst",
+                         plant_kwargs={"q0": q0})
+    ad = start_adapter_process(acfg)
+    hosts = []
+    try:
+        assert len(ad.slave_paths) == 2 and ad.slave_paths[0] == ad.slave_path
+        rates = (1_000_000, 500_000)
+        cfgs = [example_config(n, channel=p, interface="slcan", bitrate=r,
+                               reply_timeout_s=REPLY_TIMEOUT)
+                for n, p, r in zip((3, 2), ad.slave_paths, rates)]
+        hosts = [open_host_bus(p, r, chunked=True) for p, r in zip(ad.slave_paths, rates)]
+        buses = [DriveBus(c, bus=h) for c, h in zip(cfgs, hosts)]
+        for b in buses:
+            b.configure()
+        states = [b.read_states() for b in buses]
+        # each bus reads its own joints of the one plant
+        assert states[0].q == pytest.approx(q0[:3], abs=MINI_CHEETAH.p_step)
+        assert states[1].q == pytest.approx(q0[3:], abs=MINI_CHEETAH.p_step)
+        for b in buses:
+            b.arm()
+        ref = [-0.2] * 5
+        for _ in range(40):
+            buses[0].cycle([JointCommand(p, 0.0, 20.0, 1.0, 0.0) for p in ref[:3]])
+            buses[1].cycle([JointCommand(p, 0.0, 20.0, 1.0, 0.0) for p in ref[3:]])
+        for b in buses:
+            b.disarm()
+        ad.sync()
+        s = ad.stats()["buses"]
+        assert [w["wire"]["bitrate"] for w in s] == list(rates)
+        # 44 transactions per bus (exit, enter, 40 commands, damping, exit): frames per wire
+        assert s[0]["wire"]["frames_by_source"]["host"] == 3 * 44
+        assert s[1]["wire"]["frames_by_source"]["host"] == 2 * 44
+        # the same CAN id on both buses is two drives: each bus' frames reached its own
+        per = {bus: frames_by_drive(ad.frames(clear=False, bus=bus), [1, 2]) for bus in (0, 1)}
+        assert len(per[0][1]) == len(per[1][1]) == 44
+        # worst-case stuffing: each wire's busy time is its own frames' bits at its own rate
+        frame8, frame6 = (34 + 64) + 13 + (34 + 64 - 1) // 4, (34 + 48) + 13 + (34 + 48 - 1) // 4
+        for w, n, r in zip(s, (3, 2), rates):
+            assert w["wire"]["bits"] == 44 * n * (frame8 + frame6)
+            assert w["wire"]["busy_s"] == pytest.approx(44 * n * (frame8 + frame6) / r, rel=1e-6)
+        # the drives moved the plant toward the reference on both buses
+        assert all(d["q"] < 0.0 for d in ad.drives())
+    finally:
+        for h in hosts:
+            h.shutdown()
+        ad.close()
