@@ -33,7 +33,7 @@ def rig_speed(name: str, plan_path: Path, repeats: int = 3) -> None:
 
     from lab.control.tracking import track
     from lab.logs.recorder import Recorder
-    from lab.rig.rig import open_rig
+    from lab.rig.kinds import open_rig
     from lab.sim.objects.block import BlockSpec
     from lab.sim.replay3d import Scene
     from planners import plan as plan_file

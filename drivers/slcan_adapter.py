@@ -1,7 +1,9 @@
-"""An emulated slcan USB-CAN adapter with MIT-mode drives behind it, run as its own
-process in wall-clock time: the hardware path of the rig, over a pseudo-terminal.
+"""Emulated slcan USB-CAN adapters with MIT-mode drives behind them, run as one
+process in wall-clock time: the hardware path of the rig, over pseudo-terminals.
 
-The process holds the master side of a pty (``os.openpty()``); the host opens the
+The process holds one pty per bus (:class:`~drivers.slcan_port.SlcanPort`: its own
+channel and wire at its own bitrate, ``AdapterConfig.bus_bitrates``; a drive's
+``bus`` says which), all drives acting on one plant.  For each, the host opens the
 slave path with python-can's ``slcan`` interface, as it would a CANable.  Lines
 are answered by :class:`~drivers.slcan_protocol.SlcanChannel`; frames the host
 transmits go on the emulated wire (:class:`~drivers.can_wire.CanWire`: arbitration
@@ -15,13 +17,17 @@ the monotonic clock (:class:`~drivers.slcan_drives.DriveSide`); the plant is mad
 pybullet world can take its place.
 
 Control: a JSON-lines socket (``--control-fd``; :mod:`drivers.slcan_rig` is the
-host's end): ``stats``, ``reset_stats``, ``frames`` (what the drives received),
-``drives``, ``set_status`` / ``heat`` (temperature, error code), ``inject``
-(:class:`~drivers.emulators.FaultMode`), ``sync`` (answered once the wire is
-idle, everything written to the pty and a physics step has followed the last
-frame), ``close_pty``, ``quit``.  The first line is ``{"event": "ready", "slave":
-path}`` (also written to ``--ready-fd``), the last ``{"event": "exit", "stats":
-...}``.
+host's end): ``stats`` (per bus in ``buses``; bus 0's at the top), ``reset_stats``,
+``frames`` (what the drives received), ``drives``, ``set_status`` / ``heat``
+(temperature, error code), ``inject`` (:class:`~drivers.emulators.FaultMode`),
+``plant`` (the plant's ``control(method, args)``: a world's block), ``ft`` (the
+in-process Net F/T, :mod:`drivers.ft_side`, when ``AdapterConfig.ft`` is set),
+``sync`` (answered once every wire is idle, everything written to the ptys and a
+physics step has followed the last frame), ``close_pty``, ``quit``; ``bus`` (an
+index) selects one bus where it matters (a CAN id alone must then be unique), and
+an answer carries its request's ``id``.  The first line is ``{"event": "ready",
+"slave": path, "slaves": [paths], "ft": [host, port]}`` (also written to
+``--ready-fd``), the last ``{"event": "exit", "stats": ...}``.
 
 Lifecycle: the host closing the port closes the channel and the adapter waits for
 the next open (the drives and the plant go on); SIGSTOP freezes the whole emulated

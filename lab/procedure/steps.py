@@ -166,7 +166,7 @@ class Steps:
 
     def _rig(self):
         if self.rig is None:
-            from lab.rig.rig import open_rig
+            from lab.rig.kinds import open_rig
             self.rig = open_rig(self.proto, self.robot_model, self.task_cfg, gui=self.gui)
             self.rig.start()
         return self.rig

@@ -1,7 +1,8 @@
 """The rig: the one interface the lab procedure talks to (drives, F/T sensor, block, clock).
 
-Like python-can's Bus in front of its backends, :class:`Rig` is one class with two
-back-ends chosen by the protocol's ``rig.kind``:
+Like python-can's Bus in front of its backends, :class:`Rig` is one class with back-ends chosen
+by the protocol's ``rig.kind`` (the third, ``emulated``, is :mod:`lab.rig.emulated`: the
+hardware rig's host side against the world in another process):
 
 * ``sim`` (default) — the pybullet :class:`lab.sim.world.World` behind emulated MIT-mode drives on
   an in-process python-can link (:mod:`drivers.loopback_bus`) and an emulated ATI Net F/T on UDP
@@ -13,7 +14,7 @@ back-ends chosen by the protocol's ``rig.kind``:
 
 Everything the runner needs is a method here — start, arm, confirm, perturb (a repetition's
 seeded variation), rest_check (the block at rest), place/remove the block, its pose, e-stop,
-close — so the runner never asks which kind it has; :func:`open_rig` builds the protocol's.
+close — so the runner never asks which kind it has; :func:`lab.rig.kinds.open_rig` builds the protocol's.
 """
 from __future__ import annotations
 
@@ -358,16 +359,3 @@ class HardwareRig(Rig):
                 return np.array([x, y, np.nan])
             except ValueError:
                 print(f"  '{text}': type two numbers, e.g. 0.01 -1.22")
-
-
-def open_rig(proto, robot_model: RobotModel, task, gui: bool = False) -> Rig:
-    """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated)."""
-    rate_hz = proto.controller.rate_hz
-    if proto.rig.kind == "sim":
-        from lab.sim.objects.block import BlockSpec
-        return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
-                      rate_hz, seed=proto.seed, gui=gui)
-    if proto.rig.kind == "emulated":
-        from lab.rig.emulated import EmulatedRig
-        return EmulatedRig(proto, robot_model, task)
-    return HardwareRig(robot_model, proto.rig, rate_hz)
