@@ -23,6 +23,23 @@ class FrameCounters:
     send_errors: int = 0
 
 
+class _Tape:
+    """A growing int64 record (doubling, amortised O(1) per value)."""
+
+    def __init__(self, capacity: int = 4096):
+        self._a = np.zeros(capacity, dtype=np.int64)
+        self.n = 0
+
+    def append(self, value: int) -> None:
+        if self.n == self._a.size:
+            self._a = np.concatenate([self._a, np.zeros_like(self._a)])
+        self._a[self.n] = value
+        self.n += 1
+
+    def values(self) -> np.ndarray:
+        return self._a[: self.n].copy()
+
+
 class CycleStats:
     """Ring buffers of the last ``window`` cycles (wall-clock, monotonic ns):
 
@@ -48,16 +65,22 @@ class CycleStats:
         self._n_latency = 0
         self._n_duration = 0
         self._last_start_ns: int | None = None
+        self._tape: tuple[_Tape, _Tape] | None = None
+        self._marks = 0
 
     def record_cycle(self, start_ns: int, end_ns: int, latency_ns: int | None) -> None:
         w = self.window
         if self._last_start_ns is not None:
             self._period[self._n_period % w] = start_ns - self._last_start_ns
             self._n_period += 1
+            if self._tape is not None:
+                self._tape[0].append(start_ns - self._last_start_ns)
         self._last_start_ns = start_ns
         if latency_ns is not None:
             self._latency[self._n_latency % w] = latency_ns
             self._n_latency += 1
+            if self._tape is not None:
+                self._tape[1].append(latency_ns)
         self._duration[self._n_duration % w] = end_ns - start_ns
         self._n_duration += 1
         self.cycles += 1
@@ -66,21 +89,21 @@ class CycleStats:
         """Next cycle does not count a period (after arm/pauses)."""
         self._last_start_ns = None
 
-    def mark(self) -> tuple[int, int]:
-        """Where the period and latency records are now (for :meth:`since`)."""
-        return self._n_period, self._n_latency
+    def mark(self) -> int:
+        """Start a tape: from here every period and latency is kept (not only the last
+        ``window``) until the next mark; returns its id for :meth:`since` / :meth:`timing`."""
+        self._tape = (_Tape(), _Tape())
+        self._marks += 1
+        return self._marks
 
-    def since(self, mark: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """The periods and latencies [ns] recorded after ``mark`` (at most ``window`` each)."""
-        out = []
-        for arr, n, m in ((self._period, self._n_period, mark[0]),
-                          (self._latency, self._n_latency, mark[1])):
-            k = min(n - m, self.window)
-            idx = np.arange(n - k, n) % self.window
-            out.append(arr[idx].copy())
-        return out[0], out[1]
+    def since(self, mark: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """The periods and latencies [ns] recorded after ``mark`` (all of them while it is the
+        newest mark; None or an older mark: the ring buffers' last ``window``)."""
+        if mark is not None and mark == self._marks and self._tape is not None:
+            return self._tape[0].values(), self._tape[1].values()
+        return self.periods_ns(), self.latencies_ns()
 
-    def timing(self, mark: tuple[int, int] = (0, 0)) -> dict:
+    def timing(self, mark: int | None = None) -> dict:
         """Period [ms] p50 / p99 / max, missed cycles (control periods in which no cycle
         started: Σ max(0, round(period / nominal) − 1)) and latency [ms] p50 / p99, since
         ``mark``."""

@@ -10,7 +10,12 @@ plant.  Settings (the ``ft`` field of :class:`~drivers.slcan_drives.AdapterConfi
 ``host`` (default 127.0.0.1; e.g. a veth address inside a network namespace), ``port`` (0: an
 ephemeral one, reported in the adapter's ready line), ``noise_std`` (σ, one or 6 values),
 ``seed``, ``counts_per_force`` / ``counts_per_torque`` (the sensor's calibration), ``options``
-(further :class:`AtiEmulator` keyword arguments, passed as they are).
+(further :class:`AtiEmulator` keyword arguments, passed as they are: e.g. ``loss``,
+``delay_s``, ``jitter_s``).
+
+Control requests (the adapter's ``ft`` op, ``what``): ``drop_next`` (``k``), ``set_link``
+(``loss`` 0..1, ``delay_s``, ``jitter_s``; None keeps a value: the link impaired while the
+rig runs) and ``stats`` (the emulator's counters: sent, dropped, delayed, pending, the link).
 """
 
 from __future__ import annotations
@@ -50,14 +55,18 @@ class FtSide:
         if what == "drop_next":
             self.ati.drop_next(int(req.get("k", 1)))
             return None
+        if what == "set_link":
+            link = self.ati.set_link(loss=req.get("loss"), delay_s=req.get("delay_s"),
+                                     jitter_s=req.get("jitter_s"))
+            return {"loss": link.loss, "delay_s": link.delay_s, "jitter_s": link.jitter_s}
         if what == "stats":
             return self.stats()
         raise ValueError(f"unknown F/T request {what!r}")
 
     def stats(self) -> dict:
         a = self.ati
-        return {"address": list(self.address), "streaming": a.streaming, "sent": a.sent,
-                "dropped": a.dropped, "samples": self.samples, "bad_requests": a.bad_requests}
+        return {**a.counters(), "address": list(self.address), "samples": self.samples,
+                "bad_requests": a.bad_requests}
 
     def close(self) -> None:
         self.ati.close()

@@ -145,6 +145,11 @@ class AdapterProcess:
         """A request to the plant (its ``control(method, args)``; a world: the block)."""
         return self.request("plant", timeout=timeout, method=method, args=args)["result"]
 
+    def ft(self, what: str, timeout: float = 5.0, **args: Any) -> Any:
+        """A request to the in-process Net F/T (:mod:`drivers.ft_side`): ``stats``,
+        ``drop_next`` (k), ``set_link`` (loss, delay_s, jitter_s)."""
+        return self.request("ft", timeout=timeout, what=what, **args)["result"]
+
     def sync(self, timeout: float = 5.0) -> None:
         """Wait until the adapter has put every queued frame through the wire."""
         self.request("sync", timeout=timeout)

@@ -5,54 +5,72 @@ by the protocol's ``rig.kind`` (the third, ``emulated``, is :mod:`lab.rig.emulat
 hardware rig's host side against the world in another process):
 
 * ``sim`` (default) — the pybullet :class:`lab.sim.world.World` behind emulated MIT-mode drives on
-  an in-process python-can link (:mod:`drivers.loopback_bus`) and an emulated ATI Net F/T on UDP
-  loopback, all in lock-step with a simulated clock: every byte of a hardware run is packed,
+  one in-process python-can link per CAN channel (:mod:`drivers.loopback_bus`) and an emulated
+  ATI Net F/T on UDP loopback, all in lock-step with a simulated clock: every byte of a hardware run is packed,
   sent and decoded, deterministically and faster than real time;
-* ``hardware`` — the same :class:`drivers.drive_bus.DriveBus` on SocketCAN, the same
+* ``hardware`` — the same :class:`drivers.drive_group.DriveGroup` (one DriveBus per CAN
+  channel of ``rig.buses``) on SocketCAN, the same
   :class:`drivers.ati_netft.NetFT` client on the sensor's address, a fixed-rate real-time clock,
   and the operator for what only a person can do (placing and measuring the block).
 
 Everything the runner needs is a method here — start, arm, confirm, perturb (a repetition's
 seeded variation), rest_check (the block at rest), place/remove the block, its pose, e-stop,
-close — so the runner never asks which kind it has; :func:`lab.rig.kinds.open_rig` builds the protocol's.
+close — so the runner never asks which kind it has; :func:`lab.rig.kinds.open_rig` builds
+the protocol's.
 """
 from __future__ import annotations
 
-import uuid
+import sys
 from typing import Callable
 
 import numpy as np
 
-from drivers.ati_netft import FTCalibration, NetFT
-from drivers.drive_bus import BusState, DriveBus
+from drivers.ati_netft import FTCalibration, NetFT, check_sample_age
+from drivers.drive_bus import BusState
 from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
-from drivers.faults import StaleSensorFault
+from drivers.drive_group import DriveGroup
 from drivers.mit_protocol import DriveModel
 from lab.control.clock import RealTimeClock, SimClock
 from lab.control.controller import DriveCommand
 from lab.logs.recorder import stamp
-from lab.protocol.config import RigConfig
+from lab.protocol.config import RigConfig, bus_groups
 from planners.config import RobotConfig
 from planners.robot import RobotModel
 
 
-def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float, channel: str,
-               interface: str) -> DriveBusConfig:
-    """Drive-bus configuration from the robot's limits and the rig's drive model."""
-    if len(rig.drive_ids) != robot_model.nq:
+def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float,
+               interface: str) -> tuple[DriveBusConfig, ...]:
+    """One drive-bus configuration per CAN channel (lab.protocol.config.bus_groups: the
+    protocol's ``rig.buses`` or the default split), from the robot's limits and the rig's
+    drive model; each bus's drives in the order the channel lists them."""
+    names = tuple(robot_model.joint_names)
+    if len(rig.drive_ids) != len(names):
         raise ValueError(f"rig.drive_ids has {len(rig.drive_ids)} ids, the robot "
-                         f"{robot_model.nq} actuated joints")
+                         f"{len(names)} actuated joints")
     model = DriveModel("arm_drive", -rig.p_range, rig.p_range, -rig.v_range, rig.v_range,
                        0.0, rig.kp_max, 0.0, rig.kd_max, -rig.t_range, rig.t_range)
-    drives = tuple(
-        DriveSpec(name, can_id, model, JointLimits(float(lo), float(hi), float(vm), float(tm)))
-        for name, can_id, lo, hi, vm, tm in zip(robot_model.joint_names, rig.drive_ids,
-                                                robot_model.q_lower, robot_model.q_upper,
-                                                robot_model.v_max, robot_model.tau_max))
-    bus = BusConfig(interface=interface, channel=channel, period_s=1.0 / rate_hz,
-                    reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
-                    damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c)
-    return DriveBusConfig(bus=bus, drives=drives)
+    joint = {name: (can_id, JointLimits(float(lo), float(hi), float(vm), float(tm)))
+             for name, can_id, lo, hi, vm, tm in zip(names, rig.drive_ids, robot_model.q_lower,
+                                                     robot_model.q_upper, robot_model.v_max,
+                                                     robot_model.tau_max)}
+    configs = []
+    for i, group in enumerate(bus_groups(rig, names)):
+        unknown = [n for n in group.drives if n not in joint]
+        if unknown:
+            raise ValueError(f"rig.buses[{i}] names {unknown[0]!r}, not an actuated joint "
+                             f"({', '.join(names)})")
+        drives = tuple(DriveSpec(n, joint[n][0], model, joint[n][1],
+                                 reply_length=group.reply_bytes) for n in group.drives)
+        bus = BusConfig(interface=interface, channel=group.channel, period_s=1.0 / rate_hz,
+                        reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
+                        damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c,
+                        bitrate=int(group.bitrate))
+        configs.append(DriveBusConfig(bus=bus, drives=drives))
+    placed = [n for c in configs for n in (d.name for d in c.drives)]
+    if sorted(placed) != sorted(names):
+        raise ValueError(f"rig.buses must put every actuated joint ({', '.join(names)}) on "
+                         f"exactly one channel, got {placed}")
+    return tuple(configs)
 
 
 def ft_client(rig: RigConfig, host: str, port: int | None = None, **kw) -> NetFT:
@@ -77,7 +95,7 @@ class Rig:
     kind = "abstract"
     sensor_thread = True      # the F/T client reads datagrams in its own thread (live rigs)
 
-    def __init__(self, bus: DriveBus, ft: NetFT, clock, joint_names):
+    def __init__(self, bus: DriveGroup, ft: NetFT, clock, joint_names):
         self.bus, self.ft, self.clock = bus, ft, clock
         self.joint_names = tuple(joint_names)
         self.recorder = None
@@ -89,9 +107,15 @@ class Rig:
     def attach(self, recorder, scene=None) -> None:
         """Route frames, states, references, F/T samples and events to ``recorder`` (or None),
         and the 3D scene's transforms to ``scene`` (a :class:`lab.sim.replay3d.Scene`)."""
+        if self.recorder is not None:
+            self.bus.log_stats()                 # each bus's statistics at the end of a motion
         self.recorder, self.scene = recorder, scene
         self.bus.recorder = recorder
         self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
+
+    def bus_stats(self) -> dict[str, dict]:
+        """Each CAN channel's statistics (cycles, missed replies, reply latency, frames)."""
+        return self.bus.bus_stats()
 
     def event(self, kind: str, message: str, level: str = "info") -> None:
         if self.recorder is not None:
@@ -100,11 +124,21 @@ class Rig:
     # -- motion ----------------------------------------------------------------------------
     def start(self) -> None:
         """Configure the drives (read-only), start the F/T stream and tare it."""
+        self.start_reading()
+        self.ft.bias()
+        self._sensor_biased()
+
+    def start_reading(self) -> None:
+        """Configure the drives (read-only) and start the F/T stream, untared (bring-up)."""
         self.bus.configure()
         self.ft.start(reader=self.sensor_thread)
         self._sensor_streaming()
-        self.ft.bias()
-        self._sensor_biased()
+
+    def idle_read(self):
+        """One read of every drive, nothing armed (a CycleResult), and the period's wait."""
+        r = self.bus.read_states()
+        self._after_cycle()
+        return r
 
     def _sensor_streaming(self) -> None:
         self._after_cycle()                      # let the first samples arrive
@@ -155,14 +189,26 @@ class Rig:
         self.clock.wait_next()
 
     def mark_bus_stats(self) -> None:
-        """Start the window of :meth:`bus_report` (the execute step's)."""
-        self._stats_mark = self.bus.stats.mark()
+        """Start the window of :meth:`bus_report` (the execute step's): from here every
+        cycle's period and latency is kept, however long the step."""
+        self._stats_marks = {ch: st.mark() for ch, st in self.bus.stats.items()}
 
-    def bus_report(self) -> dict:
+    def bus_report(self) -> dict[str, dict]:
         """Per bus, keyed by channel: the cycles' timing since :meth:`mark_bus_stats`
-        (:meth:`drivers.bus_stats.CycleStats.timing`; wall clock)."""
-        mark = getattr(self, "_stats_mark", None) or (0, 0)
-        return {self.bus.config.bus.channel: self.bus.stats.timing(mark)}
+        (:meth:`drivers.bus_stats.CycleStats.timing`: period p50/p99/max, missed cycles,
+        latency p50/p99, late replies) and ``load``: the control loop's share of the wire
+        (:func:`drivers.can_timing.bus_load`, worst-case stuffing; a rig that measures its
+        wire replaces it)."""
+        from drivers.can_timing import bus_load
+        marks = getattr(self, "_stats_marks", {})
+        out = {}
+        for m in self.bus.members:
+            b, reply = m.config.bus, max(d.reply_length or 6 for d in m.drives)
+            out[m.channel] = {**m.stats.timing(marks.get(m.channel)),
+                              "load": bus_load(len(m.drives), 1.0 / b.period_s,
+                                               float(b.bitrate or 1e6), 8, reply, "worst"),
+                              "load_source": "computed"}
+        return out
 
     def wrench(self) -> np.ndarray:
         s = self.ft.latest()
@@ -267,11 +313,13 @@ class SimRig(WorldBlock, Rig):
                            solver_iterations=sim.solver_iterations, block_model=sim.block_model,
                            gui=gui, tau_max=robot_model.tau_max)
         clock = SimClock(rate_hz)
-        channel = f"sim-{uuid.uuid4().hex}"
-        cfg = bus_config(robot_model, rig, rate_hz, channel, "loopback")
-        host_end, drive_end = self._link = loopback_pair(channel)   # in-process, no copies
-        self.emulated = EmulatedRig.from_config(self.world, cfg, clock=clock, bus=drive_end)
-        bus = DriveBus(cfg, host_end, on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
+        cfgs = bus_config(robot_model, rig, rate_hz, "loopback")
+        # one in-process link per channel, no copies; one world steps once per cycle for all
+        self._links = [loopback_pair(c.bus.channel) for c in cfgs]
+        self.emulated = EmulatedRig.from_configs(self.world, cfgs, [d for _, d in self._links],
+                                                 robot_model.joint_names, clock=clock)
+        bus = DriveGroup(cfgs, [h for h, _ in self._links], joint_names=robot_model.joint_names,
+                         on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
         self.ati = AtiEmulator(self._tool_wrench, noise_std=ft_noise(sim), seed=seed)
         ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot_model.joint_names)
@@ -301,7 +349,8 @@ class SimRig(WorldBlock, Rig):
 
     def close(self) -> None:
         super().close()
-        for closer in (self.ati.close, self.emulated.close, *(end.shutdown for end in self._link),
+        ends = [end for link in self._links for end in link]
+        for closer in (self.ati.close, self.emulated.close, *(end.shutdown for end in ends),
                        self.world.close):
             try:
                 closer()
@@ -315,13 +364,14 @@ class HardwareRig(Rig):
     kind = "hardware"
 
     def __init__(self, robot_model: RobotModel, rig: RigConfig, rate_hz: float):
-        cfg = bus_config(robot_model, rig, rate_hz, rig.can_channel, rig.can_interface)
+        cfgs = bus_config(robot_model, rig, rate_hz, rig.can_interface)
         clock = RealTimeClock(rate_hz)
-        bus = DriveBus(cfg, time_ns=clock.now_ns)
+        bus = DriveGroup(cfgs, joint_names=robot_model.joint_names, time_ns=clock.now_ns)
         self._live(bus, ft_client(rig, rig.ft_address, time_ns=clock.now_ns), clock,
                    robot_model, rig)
 
-    def _live(self, bus, ft: NetFT, clock, robot_model: RobotModel, rig: RigConfig) -> None:
+    def _live(self, bus: DriveGroup, ft: NetFT, clock, robot_model: RobotModel,
+              rig: RigConfig) -> None:
         """The host side of a live rig on these devices (also the emulated rig's)."""
         Rig.__init__(self, bus, ft, clock, robot_model.joint_names)
         self.ft_max_age_s = rig.ft_max_age_s
@@ -329,10 +379,7 @@ class HardwareRig(Rig):
 
     def cycle(self, cmd: DriveCommand):
         out = super().cycle(cmd)
-        age = self.ft.age_s()  # a silent sensor must stop the arm, not feed it stale forces
-        if age is not None and age > self.ft_max_age_s:
-            self.bus.trip(StaleSensorFault(f"newest F/T sample is {age:.3f} s old "
-                                           f"(rig.ft_max_age_s {self.ft_max_age_s:g} s)"))
+        check_sample_age(self.ft, self.ft_max_age_s, self.bus.trip)
         return out
 
     def confirm(self, question: str, ask) -> bool:
@@ -358,4 +405,4 @@ class HardwareRig(Rig):
                 x, y = (float(v) for v in text.replace(",", " ").split())
                 return np.array([x, y, np.nan])
             except ValueError:
-                print(f"  '{text}': type two numbers, e.g. 0.01 -1.22")
+                print(f"  '{text}': type two numbers, e.g. 0.01 -1.22", file=sys.stderr)
