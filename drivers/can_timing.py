@@ -39,6 +39,7 @@ planning limit; :func:`check_bus_load` says what to do when it is exceeded.
 
 from __future__ import annotations
 
+import functools
 import math
 
 __all__ = [
@@ -147,15 +148,25 @@ def _frame_bitstream(can_id: int, data: bytes, extended: bool, remote: bool,
     return bits
 
 
-def stuff_bits_exact(can_id: int, data: bytes = b"", *, extended: bool = False,
-                     remote: bool = False, dlc: int | None = None) -> int:
-    """Stuff bits the transmitter inserts into this concrete frame (SOF .. CRC)."""
-    data = bytes(data)
-    _check_n(len(data))
-    if not 0 <= can_id < (1 << (29 if extended else 11)):
-        raise ValueError(f"CAN id {can_id:#x} does not fit {'29' if extended else '11'} bits")
-    count, run, last = 0, 0, -1
-    for b in _frame_bitstream(can_id, data, extended, remote, dlc):
+def _crc15_table() -> tuple[int, ...]:
+    """CRC-15/CAN of one byte from a register whose top 8 bits it meets (MSB first)."""
+    out = []
+    for byte in range(256):
+        crc = byte << 7
+        for _ in range(8):
+            crc = ((crc << 1) ^ _CRC15_POLY if crc & 0x4000 else crc << 1) & 0x7FFF
+        out.append(crc)
+    return tuple(out)
+
+
+_CRC15_TABLE = _crc15_table()
+
+
+def _stuff_run(last: int, run: int, bits) -> tuple[int, int, int]:
+    """The stuffing rule over ``bits`` from a run of ``run`` bits equal to ``last``:
+    (last, run, stuff bits inserted)."""
+    count = 0
+    for b in bits:
         if b == last:
             run += 1
         else:
@@ -163,7 +174,83 @@ def stuff_bits_exact(can_id: int, data: bytes = b"", *, extended: bool = False,
         if run == 5:                      # insert the complement; it starts a new run
             count += 1
             last, run = 1 - b, 1
+    return last, run, count
+
+
+def _stuff_tables() -> tuple:
+    """Per chunk width w (1..8): [state][w-bit chunk] -> (state, stuff bits), a state being
+    last * 4 + run - 1 (run 1..4: a fifth equal bit is always stuffed)."""
+    out = [None]
+    for w in range(1, 9):
+        tab = []
+        for state in range(8):
+            row = []
+            for v in range(1 << w):
+                last, run, n = _stuff_run(state // 4, state % 4 + 1,
+                                          ((v >> (w - 1 - i)) & 1 for i in range(w)))
+                row.append((last * 4 + run - 1, n))
+            tab.append(tuple(row))
+        out.append(tuple(tab))
+    return tuple(out)
+
+
+_STUFF_TABLES = _stuff_tables()
+
+
+def _stuffable(can_id: int, data: bytes, extended: bool, remote: bool,
+               dlc: int | None) -> tuple[int, int]:
+    """SOF .. end of CRC as (an integer, its width in bits; SOF the top bit): the bits of
+    :func:`_frame_bitstream`, the CRC a byte at a time through a table."""
+    dlc = len(data) if dlc is None else dlc
+    if extended:
+        # SOF 0 on top; id 11, SRR 1, IDE 1, id 18, RTR, r1 r0 0, DLC 4
+        head = ((can_id >> 18) << 27 | 0b11 << 25 | (can_id & 0x3FFFF) << 7
+                | (1 if remote else 0) << 6 | dlc, 39)
+    else:
+        head = (can_id << 7 | (1 if remote else 0) << 6 | dlc, 19)   # id, RTR, IDE r0 0, DLC
+    value, width = head
+    crc, table = 0, _CRC15_TABLE
+    for i in range(width - 1, width - 1 - width % 8, -1):   # the odd bits bit by bit
+        nxt = ((value >> i) & 1) ^ (crc >> 14)
+        crc = (crc << 1) & 0x7FFF
+        if nxt:
+            crc ^= _CRC15_POLY
+    for i in range(width // 8 - 1, -1, -1):                # then the header's bytes
+        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ (value >> 8 * i)) & 0xFF]
+    if not remote:
+        for byte in data:
+            crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
+        value = value << 8 * len(data) | int.from_bytes(data, "big")
+        width += 8 * len(data)
+    return value << 15 | crc, width + 15
+
+
+@functools.lru_cache(maxsize=4096)       # a held arm sends the same commands every cycle
+def _stuff_count(can_id: int, data: bytes, extended: bool, remote: bool,
+                 dlc: int | None) -> int:
+    value, width = _stuffable(can_id, data, extended, remote, dlc)
+    tables = _STUFF_TABLES
+    state, count = 4, 0                   # as after a recessive bit: SOF starts a run
+    lead = width % 8
+    if lead:
+        state, count = tables[lead][state][value >> (width - lead)]
+    tab8 = tables[8]
+    for i in range(8 * (width // 8 - 1), -8, -8):
+        state, n = tab8[state][(value >> i) & 0xFF]
+        count += n
     return count
+
+
+def stuff_bits_exact(can_id: int, data: bytes = b"", *, extended: bool = False,
+                     remote: bool = False, dlc: int | None = None) -> int:
+    """Stuff bits the transmitter inserts into this concrete frame (SOF .. CRC): after five
+    equal bits their complement, which counts towards the next run (run by run: the wire
+    model computes this for every frame it carries)."""
+    data = bytes(data)
+    _check_n(len(data))
+    if not 0 <= can_id < (1 << (29 if extended else 11)):
+        raise ValueError(f"CAN id {can_id:#x} does not fit {'29' if extended else '11'} bits")
+    return _stuff_count(can_id, data, bool(extended), bool(remote), dlc)
 
 
 def frame_bits_exact(can_id: int, data: bytes = b"", *, extended: bool = False,

@@ -110,8 +110,11 @@ class ImpairedSender:
                 return False
             delay = imp.delay_s + u_jitter * imp.jitter_s
             if delay <= 0.0 and not self._queue:
-                self._send(datagram, address)
-                self.sent += 1
+                try:
+                    self._send(datagram, address)
+                    self.sent += 1
+                except OSError:        # no route / the peer went away: lost, as on a wire
+                    self.send_errors += 1
                 return True
             due = self._time_ns() + round(delay * 1e9)
             if self._queue:

@@ -190,3 +190,20 @@ def test_slcan_channel_answers_python_cans_open_sequence():
         t = can.BitTiming.from_sample_point(f_clock=8_000_000, bitrate=rate, sample_point=75)
         assert btr_bitrate(f"{t.btr0:02X}{t.btr1:02X}") == rate
     assert ch.bells == 4 and ch.bell_reasons["O while open"] == 1
+
+
+def test_the_table_driven_stuff_count_is_the_bit_by_bit_rule_on_random_frames():
+    """stuff_bits_exact (CRC a byte at a time, stuffing 8 bits a step from tables) against
+    the rule applied bit by bit to _frame_bitstream (SOF .. CRC, bit-wise CRC)."""
+    import random
+    rng = random.Random(7)
+    for _ in range(3000):
+        ext, rem = rng.random() < 0.3, rng.random() < 0.1
+        can_id = rng.randrange(1 << (29 if ext else 11))
+        data = bytes(rng.choice([0x00, 0xFF, 0x55, rng.randrange(256)])
+                     for _ in range(rng.randrange(9)))
+        bits = T._frame_bitstream(can_id, data, ext, rem, None)
+        value, width = T._stuffable(can_id, data, ext, rem, None)
+        assert format(value, f"0{width}b") == "".join(map(str, bits))
+        assert T.stuff_bits_exact(can_id, data, extended=ext, remote=rem) == \
+            T._stuff_run(-1, 0, bits)[2]
