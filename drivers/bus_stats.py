@@ -19,6 +19,7 @@ class FrameCounters:
     remote_frames: int = 0      # remote-transmission request: carries no reply
     duplicates: int = 0         # second reply of one drive within a cycle
     stale: int = 0              # frames already queued when a cycle started
+    early: int = 0              # replies sooner than the wire can carry them: an earlier cycle's
     clamped: int = 0            # commands changed by the per-joint clamps
     send_errors: int = 0
 

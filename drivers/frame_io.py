@@ -12,6 +12,11 @@ and classified.
   :class:`~drivers.bus_stats.FrameCounters` and ignored;
 * :meth:`~FrameIO.drain` -- frames queued before a transaction are counted as
   stale and never taken as its replies;
+* early replies -- MIT replies carry no sequence number, so the late reply of the
+  previous cycle, arriving after this cycle's commands went out, looks like this
+  cycle's; one that comes sooner than the wire could carry the commands up to its
+  drive and the reply (no stuffing, at ``bitrate``) cannot be this cycle's: it is
+  counted (``FrameCounters.early``) and kept (its state is one period old);
 * :meth:`~FrameIO.send_best_effort` -- the safe-state frames: every frame is
   attempted even if some fail, replies are optional.
 
@@ -29,6 +34,7 @@ import can
 
 from .bus_recording import BusRecorder
 from .bus_stats import FrameCounters
+from .can_timing import frame_bits
 from .drive_config import BusConfig, DriveSpec
 from .mit_protocol import REPLY_LENGTHS, MitReply, unpack_reply
 
@@ -56,6 +62,12 @@ class FrameIO:
         self._by_id = {d.can_id: i for i, d in enumerate(self.drives)}
         self._lengths = [REPLY_LENGTHS if d.reply_length is None else (d.reply_length,)
                          for d in self.drives]
+        #: the earliest a reply of this cycle can arrive after the first command was sent:
+        #: the commands up to its drive, then its reply, on the wire (no stuffing)
+        rate = bus_config.bitrate
+        self._earliest_ns = None if not rate else [
+            int(((i + 1) * frame_bits(8) + frame_bits(min(self._lengths[i]))) / rate * 1e9)
+            for i in range(len(self.drives))]
 
     def drain(self, bus: can.BusABC) -> None:
         """Frames queued before a transaction (late replies, other nodes) are
@@ -112,6 +124,7 @@ class FrameIO:
                     t_last = time.monotonic_ns()
         else:
             deadline = t0 + int(self._timeout_s * 1e9)
+            earliest = self._earliest_ns
             while len(replies) < n:
                 left = (deadline - time.monotonic_ns()) * 1e-9
                 if left <= 0:
@@ -121,6 +134,9 @@ class FrameIO:
                     break
                 if self.accept(msg, replies):
                     t_last = time.monotonic_ns()
+                    i = self._by_id.get(msg.data[0]) if earliest is not None else None
+                    if i is not None and t_last - t0 < earliest[i]:
+                        self.counters.early += 1
         latency = None if t_last is None or len(replies) < n else t_last - t0
         return replies, latency
 

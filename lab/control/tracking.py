@@ -6,6 +6,13 @@ which a :class:`lab.rig.rig.Rig` has (MIT-mode drives close the PD loop) and whi
 :class:`lab.sim.sim.DirectPlant` gives a bare pybullet world (the same law evaluated on the host,
 torques applied directly).  It returns the time series as :class:`Tracked`.
 
+The plan's time: on a lock-step plant the reference of cycle i is read at t = i / rate (the
+simulated clock's time, exactly); on a real-time rig (``plant.realtime``: the drives and the
+world move on in wall-clock time) it is read at the rig clock's time since the motion started,
+so a late cycle skips ahead in the plan as the arm has moved on — it does not replay the plan
+slowed down — and the periods no cycle started in are counted (:attr:`Tracked.missed_cycles`);
+the horizon then ends by that clock too.
+
 :func:`settled` is the one "object at rest" test: speed below a bound for a hold time.
 """
 from __future__ import annotations
@@ -45,6 +52,7 @@ class Tracked:
     q_ref: np.ndarray
     tau: np.ndarray
     force: np.ndarray
+    missed_cycles: int = 0      # control periods in which no cycle started (real-time rigs)
 
     @property
     def max_tracking_error(self) -> np.ndarray:
@@ -65,11 +73,13 @@ def track(plant: Plant, plan: Plan, controller: ControllerConfig, tau_max,
     n3 = -np.asarray(normal, float)[:3]
     q, v = plant.read()
     rows: dict[str, list] = {k: [] for k in ("t", "q", "v", "q_ref", "tau", "force")}
+    clock = plant.clock if getattr(plant, "realtime", False) else None
+    live = _LiveTime(clock, rate) if clock is not None else None
     i = 0
     while True:
         if on_cycle is not None:
             on_cycle(i)
-        t = i / rate
+        t = i / rate if live is None else live.now()
         cmd = ctrl.drive_command(t, q)
         rows["t"].append(t), rows["q"].append(q), rows["v"].append(v)
         rows["q_ref"].append(cmd.p_ref)
@@ -77,9 +87,34 @@ def track(plant: Plant, plan: Plan, controller: ControllerConfig, tau_max,
         rows["tau"].append(tau)
         rows["force"].append(float(n3 @ plant.wrench()[:3]))
         i += 1
-        if i >= steps and (until is None or until() or i >= cap):
+        done = i if live is None else live.cycles_elapsed()   # periods since the start
+        if done >= steps and (until is None or until() or done >= cap):
             break
-    return Tracked(**{k: np.asarray(x, float) for k, x in rows.items()})
+    return Tracked(**{k: np.asarray(x, float) for k, x in rows.items()},
+                   missed_cycles=0 if live is None else live.missed)
+
+
+class _LiveTime:
+    """The plan's time on a real-time rig: the clock's time since the first cycle, and the
+    periods skipped between two cycles (Σ round(Δt / period) − 1)."""
+
+    def __init__(self, clock, rate_hz: float):
+        self.clock, self.period_ns = clock, 1e9 / rate_hz
+        self.t0_ns = self.last_ns = None
+        self.missed = 0
+
+    def now(self) -> float:
+        now = self.clock.now_ns()
+        if self.t0_ns is None:
+            self.t0_ns = now
+        else:
+            self.missed += max(0, int(round((now - self.last_ns) / self.period_ns)) - 1)
+        self.last_ns = now
+        return (now - self.t0_ns) * 1e-9
+
+    def cycles_elapsed(self) -> int:
+        """Whole periods since the first cycle started (the cycle just done included)."""
+        return int(round((self.clock.now_ns() - self.t0_ns) / self.period_ns))
 
 
 class settled:

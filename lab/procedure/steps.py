@@ -147,6 +147,11 @@ class Steps:
                 bar.update(1)
         finally:
             bar.close()
+            if self.rig is not None and self.rig.realtime:
+                try:
+                    self.rig.disarm()
+                except Exception:  # noqa: BLE001 - a fault already put the drives in safe state
+                    pass
             try:
                 self.summary.buses = self.rig.bus_report()
             except Exception as exc:  # noqa: BLE001 - the statistics must not mask the outcome
@@ -306,7 +311,9 @@ class Steps:
         out = track(self.rig, plan, self.proto.controller, self.robot_model.tau_max,
                     push_normal(self.task_cfg.block.yaw), extra_s=0.5, until=until,
                     timeout_s=timeout_s, on_cycle=lambda i: self._each_cycle(step, i))
-        rec.log_event("trajectory_end", f"{plan.horizon:g} s plan", self.rig.clock.now_ns())
+        missed = f", {out.missed_cycles} missed cycles" if self.rig.realtime else ""
+        rec.log_event("trajectory_end", f"{plan.horizon:g} s plan{missed}",
+                      self.rig.clock.now_ns())
         return out
 
     def _repetition(self, rep: int, cfg) -> Repetition:
@@ -327,7 +334,8 @@ class Steps:
             plan = self.plan
             planned = plan.final_object_position
             target = np.asarray(plan.target)
-            t_force = np.arange(1, len(force) + 1) / self.rate_hz    # from the trajectory start
+            t_force = (run.t + 1.0 / self.rate_hz if rig.realtime     # at each cycle's end
+                       else np.arange(1, len(force) + 1) / self.rate_hz)
             result = Repetition(
                 repetition=rep, final_position=final[:2].tolist(),
                 planned_final_position=planned.tolist(), target=target.tolist(),
@@ -342,7 +350,8 @@ class Steps:
                                  **{k: getattr(result, k) for k in metrics.OUTCOME_FIELDS}},
                     rig.clock.now_ns())
             self._move(rig.read()[0], np.asarray(self.proto.robot.q_start), 0.1)
-            rig.disarm()
+            if not rig.realtime:
+                rig.disarm()         # (a live arm stays armed, holding: unbraked, it would fall)
         return result
 
     def _print_table(self) -> None:

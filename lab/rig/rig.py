@@ -94,6 +94,9 @@ class Rig:
 
     kind = "abstract"
     sensor_thread = True      # the F/T client reads datagrams in its own thread (live rigs)
+    #: the drives and the world move on in wall-clock time (lab.control.tracking reads the
+    #: plan at the clock's time); the arm stays armed, holding, between repetitions
+    realtime = False
 
     def __init__(self, bus: DriveGroup, ft: NetFT, clock, joint_names):
         self.bus, self.ft, self.clock = bus, ft, clock
@@ -191,20 +194,28 @@ class Rig:
     def mark_bus_stats(self) -> None:
         """Start the window of :meth:`bus_report` (the execute step's): from here every
         cycle's period and latency is kept, however long the step."""
-        self._stats_marks = {ch: st.mark() for ch, st in self.bus.stats.items()}
+        self._stats_marks = {ch: (st.mark(), st.frames.early, st.frames.stale,
+                                  sum(st.missed_replies.values()))
+                             for ch, st in self.bus.stats.items()}
 
     def bus_report(self) -> dict[str, dict]:
         """Per bus, keyed by channel: the cycles' timing since :meth:`mark_bus_stats`
         (:meth:`drivers.bus_stats.CycleStats.timing`: period p50/p99/max, missed cycles,
-        latency p50/p99, late replies) and ``load``: the control loop's share of the wire
-        (:func:`drivers.can_timing.bus_load`, worst-case stuffing; a rig that measures its
-        wire replaces it)."""
+        latency p50/p99), the replies missed, stale (queued before a cycle) and early (an
+        earlier cycle's, :mod:`drivers.frame_io`) meanwhile, and ``load``: the control loop's
+        share of the wire (:func:`drivers.can_timing.bus_load`, worst-case stuffing; a rig
+        that measures its wire replaces it)."""
         from drivers.can_timing import bus_load
         marks = getattr(self, "_stats_marks", {})
         out = {}
         for m in self.bus.members:
             b, reply = m.config.bus, max(d.reply_length or 6 for d in m.drives)
-            out[m.channel] = {**m.stats.timing(marks.get(m.channel)),
+            st = m.stats
+            mark, early, stale, missed = marks.get(m.channel, (None, 0, 0, 0))
+            out[m.channel] = {**st.timing(mark),
+                              "missed_replies": sum(st.missed_replies.values()) - missed,
+                              "stale_frames": st.frames.stale - stale,
+                              "early_replies": st.frames.early - early,
                               "load": bus_load(len(m.drives), 1.0 / b.period_s,
                                                float(b.bitrate or 1e6), 8, reply, "worst"),
                               "load_source": "computed"}
@@ -362,6 +373,7 @@ class HardwareRig(Rig):
     """SocketCAN drives, the Net F/T on the network, the operator for the block."""
 
     kind = "hardware"
+    realtime = True
 
     def __init__(self, robot_model: RobotModel, rig: RigConfig, rate_hz: float):
         cfgs = bus_config(robot_model, rig, rate_hz, rig.can_interface)
