@@ -257,6 +257,7 @@ class SlcanAdapter:
         now = time.monotonic()
         for p in ports:
             p.wire.advance(now)
+            p.flush()                        # the replies out before the physics step's time
         ds.step_until(now)
         for p in ports:
             p.flush()

@@ -274,3 +274,141 @@ def test_a_failure_after_the_emulator_started_stops_it(model, monkeypatch):
     with pytest.raises(OSError):
         EmulatedRig(proto, model, proto.task)
     assert started and started[0].proc.poll() == 0    # SIGTERM: a clean exit, reaped
+
+
+# ------------------------------------------------------------------------ the F/T link
+def _hold_for(rig, proto, model, q, seconds):
+    return _hold(rig, proto, model, q, int(round(seconds * RATE_HZ)))
+
+
+def _events(topics):
+    return [m.data.decode(errors="replace") for m in topics.get("/events", [])]
+
+
+def test_ft_packets_lost_30_percent_the_run_goes_on_and_the_losses_are_counted(make, model,
+                                                                              tmp_path):
+    rig, proto = make()
+    assert rig.netns.isolated == (os.geteuid() == 0 and os.environ.get("LAB_NETNS") != "off")
+    q0 = np.asarray(proto.robot.q_start)
+    rig.arm()
+    rec = _recorded(rig, tmp_path)
+    rig.mark_bus_stats()
+    before = rig.adapter.ft("stats")
+    rig.set_ft_link(loss=0.3)
+    _hold_for(rig, proto, model, q0, 1.5)             # ~1500 samples at the physics rate
+    assert rig.armed and rig.bus.fault is None        # 30 % loss never leaves a 0.1 s gap
+    after = rig.adapter.ft("stats")
+    made = after["sent"] + after["dropped"] - before["sent"] - before["dropped"]
+    dropped = after["dropped"] - before["dropped"]
+    assert made > 500
+    assert 0.3 - 5 * np.sqrt(0.21 / made) < dropped / made < 0.3 + 5 * np.sqrt(0.21 / made)
+    report = rig.ft_report()
+    # the client sees each drop as a gap in rdt_sequence (the last ones once a sample follows)
+    assert dropped - 5 <= report["lost"] <= dropped
+    assert report["age_max_s"] < proto.rig.ft_max_age_s
+    topics = _closed_recording(rig, rec, tmp_path / "fault.mcap", fault=False)
+    assert any("ft_link" in e and "loss 0.3" in e for e in _events(topics))
+    import re                                         # counted in the file (a bit later)
+    logged = [int(m.group(1)) for e in _events(topics) if (m := re.search(r"(\d+) lost", e))]
+    assert logged and report["lost"] <= logged[-1] <= report["lost"] + 0.5 * made
+
+
+def test_ft_link_dead_is_a_stale_sensor_fault_within_the_max_age(make, model, tmp_path):
+    from drivers.faults import StaleSensorFault
+    rig, proto = make()
+    q0 = np.asarray(proto.robot.q_start)
+    rig.arm()
+    rec = _recorded(rig, tmp_path)
+    _hold_for(rig, proto, model, q0, 0.2)
+    rig.set_ft_link(loss=1.0)
+    t0 = time.monotonic()
+    with pytest.raises(StaleSensorFault) as ei:
+        _hold_for(rig, proto, model, q0, 2.0)
+    waited = time.monotonic() - t0
+    max_age, period = proto.rig.ft_max_age_s, 1.0 / RATE_HZ
+    # not before the newest sample is that old, and within a few periods after (wall clock)
+    assert max_age - period <= waited <= max_age + 0.15
+    assert ei.value.safe_state_reached is True
+    rig.adapter.sync()
+    assert all(d["in_safe_state"] for d in rig.adapter.drives())
+    topics = _closed_recording(rig, rec, tmp_path / "fault.mcap")
+    assert any("sensor_stale" in e for e in _events(topics))
+
+
+def test_ft_delay_is_recorded_as_the_samples_age_and_past_the_max_age_faults(make, model,
+                                                                            tmp_path):
+    from drivers.faults import StaleSensorFault
+    rig, proto = make()
+    q0 = np.asarray(proto.robot.q_start)
+    max_age = proto.rig.ft_max_age_s
+    rig.arm()
+    rec = _recorded(rig, tmp_path)
+    rig.mark_bus_stats()
+    _hold_for(rig, proto, model, q0, 0.2)
+    quiet = rig.ft_report()["age_max_s"]
+    rig.set_ft_link(delay_s=0.5 * max_age)            # the stream pauses that long, then goes on
+    _hold_for(rig, proto, model, q0, 0.6)
+    assert rig.armed
+    stats = rig.adapter.ft("stats")
+    assert stats["delayed"] > 100 and stats["delay_s"] == pytest.approx(0.5 * max_age)
+    age = rig.ft_report()["age_max_s"]
+    assert quiet < 0.4 * max_age and 0.4 * max_age < age < max_age
+    rig.set_ft_link(delay_s=3.0 * max_age)            # later than the rig accepts
+    with pytest.raises(StaleSensorFault):
+        _hold_for(rig, proto, model, q0, 2.0)
+    assert rig.ft_report()["age_max_s"] > max_age
+    topics = _closed_recording(rig, rec, tmp_path / "fault.mcap")
+    assert len(topics["/ft/wrench"]) > 300
+    assert any("sensor_stale" in e for e in _events(topics))
+
+
+# ------------------------------------------------------------- a fault in a lab run
+def _emulated_protocol(tmp_path, repo):
+    import yaml
+    from lab.protocol import protocol as P
+    data = yaml.safe_load((repo / "protocols" / "exp3.yaml").read_text())
+    data["rig"]["kind"] = "emulated"
+    data["controller"]["rate_hz"] = RATE_HZ
+    data["steps"] = ["friction", "plan", {"execute": {"repetitions": 1}}]
+    path = tmp_path / "emulated.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return P.load(path)
+
+
+@pytest.mark.parametrize("fault", ["drive", "ft"])
+def test_a_fault_during_execute_is_named_in_summary_json_with_its_channel(tmp_path, repo,
+                                                                          fault):
+    import json
+
+    from drivers.faults import DriveFault
+    from lab.procedure.runner import Runner
+    proto = _emulated_protocol(tmp_path, repo)
+    last = proto.rig.buses[-1]
+    joint = last.drives[0]
+    can_id = proto.rig.drive_ids[list(proto.robot.actuated_joints).index(joint)]
+
+    def on_cycle(runner, step, i):
+        if step == "execute" and i == 50:
+            if fault == "drive":             # that drive stops answering
+                runner.rig.adapter.inject(can_id, "silent", bus=len(proto.rig.buses) - 1)
+            else:                            # the F/T link dies
+                runner.rig.set_ft_link(loss=1.0)
+
+    runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True, on_cycle=on_cycle)
+    with pytest.raises(DriveFault):
+        runner.run()
+    doc = json.loads((runner.run_dir / "summary.json").read_text())
+    assert doc["status"] == "fault" and doc["rig"] == "emulated"
+    if fault == "drive":
+        assert doc["fault"]["kind"] == "watchdog"
+        assert doc["fault"]["channel"] == last.channel and doc["fault"]["drive"] == joint
+    else:
+        assert doc["fault"]["kind"] == "sensor_stale" and doc["fault"]["device"] == "ft"
+    assert doc["fault"]["safe_state_reached"] is True and "damped" in doc["safe_state"]
+    # per bus over the execute step, up to the fault
+    assert set(doc["buses"]) == {g.channel for g in proto.rig.buses}
+    assert all(b["cycles"] > 40 and "load" in b for b in doc["buses"].values())
+    # the recording is complete up to the fault and readable
+    topics = _read_mcap(runner.run_dir / "execute_rep01.mcap")
+    assert len(topics["/joint_states"]) > 50
+    assert any(doc["fault"]["kind"] in e for e in _events(topics))

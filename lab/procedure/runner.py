@@ -180,6 +180,7 @@ class Runner(Steps):
             s.status, s.message = "estop", str(exc)
         elif isinstance(exc, DriveFault):
             s.status, s.message = "fault", str(exc)
+            s.set_fault(exc)
         elif isinstance(exc, RunAborted):
             s.status, s.message = "aborted", str(exc)
         elif isinstance(exc, KeyboardInterrupt):  # Ctrl-C, or a stop signal a solver reported

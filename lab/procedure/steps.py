@@ -153,6 +153,7 @@ class Steps:
                 except Exception:  # noqa: BLE001 - a fault already put the drives in safe state
                     pass
             try:
+                self.summary.ft = self.rig.ft_report()
                 self.summary.buses = self.rig.bus_report()
             except Exception as exc:  # noqa: BLE001 - the statistics must not mask the outcome
                 self.summary.buses = {"error": repr(exc)}

@@ -66,6 +66,8 @@ class RunSummary:
     predicted: dict = field(default_factory=dict)      # lab.sweep.sweep.prediction_for_run
     step_times_s: dict = field(default_factory=dict)
     buses: dict = field(default_factory=dict)      # per channel: timing over the execute step
+    ft: dict = field(default_factory=dict)         # the F/T link over the execute step (live rigs)
+    fault: dict = field(default_factory=dict)      # a drive fault's kind, drive, channel (fault_record)
     status: str = "running"
     message: str = ""
     safe_state: str = ""           # what the drives were left in when the run ended
@@ -73,6 +75,10 @@ class RunSummary:
     traceback: str = ""            # when status is "crashed"
     inside: int | None = None      # repetitions inside the target window (set with each one)
     error_m: dict = field(default_factory=dict)   # {mean, std} of the repetitions' final error
+
+    def set_fault(self, fault) -> None:
+        """The fault that ended the run, as fields (:func:`fault_record`)."""
+        self.fault = fault_record(fault)
 
     def add_repetition(self, rep: "Repetition") -> None:
         """Record one execute repetition and the run's outcome so far (:func:`outcome`)."""
@@ -143,3 +149,14 @@ def _padded(doc: dict, size: int) -> bytes:
     """``doc`` as JSON, padded with spaces and a newline to ``size`` bytes if it is shorter."""
     raw = json.dumps(doc, indent=1, default=float).encode()
     return raw + b" " * max(0, size - len(raw) - 1) + b"\n"
+
+
+def fault_record(fault) -> dict:
+    """A :class:`drivers.faults.DriveFault` as fields: ``kind`` (watchdog, sensor_stale, …),
+    ``drive``, ``channel`` (the CAN channel its reason names, ``on can0: …``; None for a fault
+    not of one bus, e.g. the F/T sensor's), ``safe_state_reached`` and ``reason``."""
+    import re
+    m = re.match(r"on (\S+?): ", fault.reason)
+    return {"kind": fault.kind, "drive": fault.drive, "channel": m.group(1) if m else None,
+            "device": "ft" if fault.kind == "sensor_stale" else "drives",
+            "safe_state_reached": fault.safe_state_reached, "reason": fault.reason}

@@ -112,6 +112,7 @@ class Rig:
         and the 3D scene's transforms to ``scene`` (a :class:`lab.sim.replay3d.Scene`)."""
         if self.recorder is not None:
             self.bus.log_stats()                 # each bus's statistics at the end of a motion
+            self._log_ft_link()
         self.recorder, self.scene = recorder, scene
         self.bus.recorder = recorder
         self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
@@ -190,6 +191,15 @@ class Rig:
 
     def _after_cycle(self) -> None:
         self.clock.wait_next()
+
+    def _log_ft_link(self) -> None:
+        """The F/T link at the end of a motion, as an event (live rigs; a lock-step sensor
+        loses nothing)."""
+
+    def ft_report(self) -> dict:
+        """The F/T link since :meth:`mark_bus_stats` (live rigs: samples, lost, newest-sample
+        age max); {} on a lock-step rig."""
+        return {}
 
     def mark_bus_stats(self) -> None:
         """Start the window of :meth:`bus_report` (the execute step's): from here every
@@ -388,11 +398,36 @@ class HardwareRig(Rig):
         Rig.__init__(self, bus, ft, clock, robot_model.joint_names)
         self.ft_max_age_s = rig.ft_max_age_s
         self._placed: np.ndarray | None = None
+        self._ft_mark = (0, 0)
+        self.ft_age_max_s = 0.0          # the newest sample's age, its largest since the mark
 
     def cycle(self, cmd: DriveCommand):
         out = super().cycle(cmd)
-        check_sample_age(self.ft, self.ft_max_age_s, self.bus.trip)
+        age = check_sample_age(self.ft, self.ft_max_age_s, self._ft_stale)
+        if age is not None and age > self.ft_age_max_s:
+            self.ft_age_max_s = age
         return out
+
+    def _ft_stale(self, fault) -> None:
+        self.ft_age_max_s = max(self.ft_age_max_s, self.ft.age_s() or 0.0)
+        self.bus.trip(fault)
+
+    def mark_bus_stats(self) -> None:
+        super().mark_bus_stats()
+        self._ft_mark = (self.ft.stats.samples, self.ft.lost)
+        self.ft_age_max_s = 0.0
+
+    def ft_report(self) -> dict:
+        samples, lost = self.ft.stats.samples - self._ft_mark[0], self.ft.lost - self._ft_mark[1]
+        return {"samples": samples, "lost": lost,
+                "lost_fraction": lost / (samples + lost) if samples + lost else 0.0,
+                "age_max_s": self.ft_age_max_s, "max_age_s": self.ft_max_age_s}
+
+    def _log_ft_link(self) -> None:
+        r = self.ft_report()
+        self.event("ft_link", f"F/T: {r['samples']} samples, {r['lost']} lost "
+                              f"({r['lost_fraction']:.1%}), newest-sample age up to "
+                              f"{r['age_max_s'] * 1e3:.1f} ms")
 
     def confirm(self, question: str, ask) -> bool:
         return ask(question + " [y/N] ").strip().lower() in ("y", "yes")
