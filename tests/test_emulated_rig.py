@@ -368,7 +368,7 @@ def _emulated_protocol(tmp_path, repo):
     from lab.protocol import protocol as P
     data = yaml.safe_load((repo / "protocols" / "exp3.yaml").read_text())
     data["rig"]["kind"] = "emulated"
-    data["controller"]["rate_hz"] = RATE_HZ
+    data.setdefault("controller", {})["rate_hz"] = RATE_HZ
     data["steps"] = ["friction", "plan", {"execute": {"repetitions": 1}}]
     path = tmp_path / "emulated.yaml"
     path.write_text(yaml.safe_dump(data))
