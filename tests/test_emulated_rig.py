@@ -412,3 +412,43 @@ def test_a_fault_during_execute_is_named_in_summary_json_with_its_channel(tmp_pa
     topics = _read_mcap(runner.run_dir / "execute_rep01.mcap")
     assert len(topics["/joint_states"]) > 50
     assert any(doc["fault"]["kind"] in e for e in _events(topics))
+
+
+# ---------------------------------------------------------------------------- bring-up
+def test_check_rig_on_the_emulated_rig_reads_every_drive_bus_and_the_sensor(tmp_path, repo):
+    """`lab check-rig --rig emulated --json`: each drive by id and bus with its position,
+    temperature and error code (8-byte replies), its reply latency; each bus's load; the F/T
+    stream's rate, age and bias; the limits — from the emulator process, nothing armed."""
+    import json
+
+    import yaml
+
+    from drivers.can_timing import bus_load
+    data = yaml.safe_load((repo / "protocols" / "exp2.yaml").read_text())
+    data.setdefault("controller", {})["rate_hz"] = RATE_HZ
+    for b in data["rig"]["buses"]:
+        b["reply_bytes"] = 8
+    path = tmp_path / "bringup.yaml"
+    path.write_text(yaml.safe_dump(data))
+    r = subprocess.run([sys.executable, "-m", "lab.cli", "check-rig", str(path), "--rig",
+                        "emulated", "--json"], capture_output=True, text=True, cwd=repo,
+                       timeout=120, env=dict(os.environ, PYTHONPATH=REPO))
+    doc = json.loads(r.stdout)
+    assert r.returncode == 0 and doc["ready"] and doc["rig"] == "emulated", doc["problems"]
+    groups = {d: b["channel"] for b in data["rig"]["buses"] for d in b["drives"]}
+    ids = dict(zip(groups, data["rig"].get("drive_ids", [1, 2, 3, 4, 5])))
+    assert [d["name"] for d in doc["drives"]] == list(groups)
+    for d in doc["drives"]:
+        assert d["bus"] == groups[d["name"]] and d["can_id"] == ids[d["name"]]
+        lo, hi = d["range_rad"]
+        assert lo <= d["position_rad"] <= hi
+        assert d["temperature_c"] == pytest.approx(25.0, abs=0.5) and d["error_code"] == 0
+        assert d["answered"] == d["reads"] and 0 < d["latency_ms"]["p50"] < 1e3 / RATE_HZ
+    for b in data["rig"]["buses"]:
+        got = doc["buses"][b["channel"]]
+        assert got["drives"] == b["drives"]
+        assert got["load"] == pytest.approx(bus_load(len(b["drives"]), RATE_HZ, 1e6, 8, 8))
+    ft = doc["ft"]                                    # one sample per physics step (1 kHz)
+    assert 500 < ft["rate_hz"] < 2000 and ft["age_s"] < data["rig"].get("ft_max_age_s", 0.1)
+    assert np.all(np.isfinite(ft["bias"]["force_N"])) and ft["lost"] == 0
+    assert doc["limits"] and all(x["ok"] for x in doc["limits"])

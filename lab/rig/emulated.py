@@ -220,10 +220,10 @@ class EmulatedRig(WorldBlock, HardwareRig):
         out["client_samples"] = self.ft.stats.samples
         return out
 
-    def start(self) -> None:
-        super().start()
-        # the first transaction on a fresh pty can miss its deadline: the arm starts from
-        # where the drives say it is, so ask until all have answered (bounded)
+    def start_reading(self) -> None:
+        super().start_reading()
+        # the first transactions on a fresh pty can miss their deadline: the arm starts from
+        # where the drives say it is (and a bring-up reads them), so ask until all answered
         for _ in range(20):
             if not self.bus.read_states().missing:
                 return
