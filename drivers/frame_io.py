@@ -126,9 +126,10 @@ class FrameIO:
             deadline = t0 + int(self._timeout_s * 1e9)
             earliest = self._earliest_ns
             while len(replies) < n:
-                left = (deadline - time.monotonic_ns()) * 1e-9
-                if left <= 0:
-                    break
+                # past the deadline still take what is queued already: a group collects its
+                # buses one after the other, and the replies a later bus got in time wait in
+                # its queue while an earlier bus is read
+                left = max(0.0, (deadline - time.monotonic_ns()) * 1e-9)
                 msg = bus.recv(timeout=left)
                 if msg is None:
                     break

@@ -43,6 +43,7 @@ from lab.rig.rig import HardwareRig, WorldBlock, bus_config, ft_client, ft_noise
 
 WORLD_FACTORY = "lab.rig.emulated_world:make_world"
 REST_POLL_EVERY = 10      # control cycles between two questions "at rest yet?" to the process
+ARM_TRIES = 10          # enter-motor-mode transactions before arming gives up (a loaded machine)
 
 
 class RemoteWorld:
@@ -224,20 +225,23 @@ class EmulatedRig(WorldBlock, HardwareRig):
         super().start_reading()
         # the first transactions on a fresh pty can miss their deadline: the arm starts from
         # where the drives say it is (and a bring-up reads them), so ask until all answered
-        for _ in range(20):
-            if not self.bus.read_states().missing:
+        # (each drive once: at 1 kHz on a loaded machine one read rarely has all five)
+        silent = set(self.joint_names)
+        for _ in range(50):
+            silent &= set(self.bus.read_states().missing)
+            if not silent:
                 return
-        raise RuntimeError("the emulated drives did not answer 20 read cycles")
+        raise RuntimeError(f"the emulated drives {sorted(silent)} did not answer 50 reads")
 
     def arm(self) -> None:
         """Enter motor mode; on a shared machine a reply to enter-motor-mode can miss its
         deadline: that arming (no motion commanded yet; the bus has put every drive back in
-        the safe state) is tried again, twice at most, each retry an event."""
-        for attempt in range(3):
+        the safe state) is tried again, ARM_TRIES times in all, each retry an event."""
+        for attempt in range(ARM_TRIES):
             try:
                 return super().arm()
             except WatchdogFault as exc:
-                if attempt == 2 or self.bus.state is not BusState.FAULTED:
+                if attempt == ARM_TRIES - 1 or self.bus.state is not BusState.FAULTED:
                     raise
                 self.event("arm_retry", f"arming again after: {exc}", level="warning")
                 self.bus.reset_fault()

@@ -1,0 +1,177 @@
+"""The emulated rig in real time (issue 26): control-loop timing per setting, and exp2 on the
+emulated rig against the lock-step sim rig with the same plan.
+
+    python bench/bench_realtime.py [--seconds 60] [--rates 1000,500] [--skip-exp2]
+
+Part 1, per rate: exp2's rig (its two-bus split, each bus its own pty and wire in the emulator
+process) holds the start pose, then tracks a slow minimum-jerk swing of every joint and back,
+for ``--seconds`` of control; the watchdog is widened (rig.watchdog_cycles 1000) so a run of
+missed replies is measured, not stopped.  Reported: cycle period p50/p99/max and jitter
+(|period − nominal| p99), missed cycles (periods no cycle started in), command-to-reply
+latency p50/p99 per bus, replies missed / early (an earlier cycle's) per bus, and CPU per cycle
+of the host process (time.process_time) and of the emulator process (resource, its children's
+usage once reaped).
+
+Part 2: `lab run protocols/exp2.yaml --json` with ``--rig sim`` and ``--rig emulated`` (the same
+cached plan: the plan key does not depend on the rig) — tracking error, final error, impulse
+ratio (measured / planned), inside the window.  If the emulated run at the protocol's rate
+stops with a fault, the comparison is repeated at 500 Hz with rig.watchdog_cycles 25 (both
+rigs, a temporary protocol).  Prints markdown tables.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+
+def control_timing(rate_hz: float, seconds: float) -> dict:
+    from lab.control.controller import DriveCommand
+    from lab.planning import preflight
+    from lab.procedure.motion import min_jerk
+    from lab.rig.emulated import EmulatedRig
+    proto = preflight.protocol(str(REPO / "protocols" / "exp2.yaml"), "emulated")
+    proto = dataclasses.replace(
+        proto, controller=dataclasses.replace(proto.controller, rate_hz=rate_hz),
+        rig=dataclasses.replace(proto.rig, watchdog_cycles=1000))
+    model = preflight.robot_model(proto)
+    c = proto.controller
+    kp, kd = np.asarray(c.kp, float), np.asarray(c.kd, float)
+    q0 = np.asarray(proto.robot.q_start, float)
+    q1 = q0 + np.array([0.3, 0.2, -0.2, 0.3, 0.3])
+    swing = 4.0                                     # s out, 4 s back
+    n = int(round(seconds * rate_hz))
+    rig = EmulatedRig(proto, model, proto.task)
+    try:
+        rig.start()
+        rig.arm()
+        rig.mark_bus_stats()
+        cpu0, t0 = time.process_time(), time.monotonic()
+        for i in range(n):
+            t = (i / rate_hz) % (2 * swing)
+            if t < 1.0:
+                q, v = q0, np.zeros(5)                       # hold
+            elif t < 1.0 + swing - 1.0:
+                q, v = min_jerk(q0, q1, swing - 1.0, t - 1.0)
+            else:
+                q, v = min_jerk(q1, q0, swing + 1.0, t - (swing - 1.0) - 1.0)
+            rig.cycle(DriveCommand(q, v, kp, kd, model.gravity(q)))
+        cpu, wall = time.process_time() - cpu0, time.monotonic() - t0
+        buses = rig.bus_report()
+        periods = [st.since(rig._stats_marks[ch][0])[0] for ch, st in rig.bus.stats.items()]
+        adapter = rig.adapter
+    finally:
+        rig.close()
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
+    p = periods[0] * 1e-6
+    return {"rate_hz": rate_hz, "cycles": n, "wall_s": wall,
+            "period_ms": buses[next(iter(buses))]["period_ms"],
+            "jitter_p99_ms": float(np.percentile(np.abs(p - 1e3 / rate_hz), 99)),
+            "missed_cycles": buses[next(iter(buses))].get("missed_cycles", 0),
+            "buses": {ch: {k: b.get(k) for k in ("latency_ms", "missed_replies",
+                                                 "early_replies", "stale_frames", "load")}
+                      for ch, b in buses.items()},
+            "host_cpu_us_per_cycle": 1e6 * cpu / n,
+            "emulator_cpu_us_per_cycle": 1e6 * (child.ru_utime + child.ru_stime) / n,
+            "emulator_pid": adapter.pid}
+
+
+def lab_run(protocol: Path, rig: str, runs: Path) -> dict:
+    r = subprocess.run([sys.executable, "-m", "lab.cli", "run", str(protocol), "--rig", rig,
+                        "--json", "--quiet"], capture_output=True, text=True, cwd=REPO,
+                       env=dict(os.environ, LAB_RUNS_DIR=str(runs)), timeout=3600)
+    try:
+        return json.loads(r.stdout)
+    except json.JSONDecodeError:
+        return {"status": f"no JSON (exit {r.returncode})", "message": r.stderr[-500:]}
+
+
+def outcome(doc: dict) -> dict:
+    reps = doc.get("repetitions") or []
+    col = lambda k: np.array([float(x[k]) for x in reps]) if reps else np.array([np.nan])
+    return {"status": doc.get("status"), "message": doc.get("message", "")[:160],
+            "tracking_rad": float(np.nanmean(col("max_tracking_error_rad"))),
+            "final_error_cm": 100 * float(np.nanmean(col("error_m"))),
+            "final_error_std_cm": 100 * float(np.nanstd(col("error_m"))),
+            "impulse_ratio": float(np.nanmean(col("impulse_measured_Ns")
+                                               / col("impulse_plan_Ns"))),
+            "inside": f"{doc.get('inside')}/{len(reps)}", "buses": doc.get("buses", {})}
+
+
+def exp2_comparison(runs: Path) -> list[tuple[str, dict]]:
+    import yaml
+    base = REPO / "protocols" / "exp2.yaml"
+    out = [("sim 1 kHz", outcome(lab_run(base, "sim", runs))),
+           ("emulated 1 kHz", outcome(lab_run(base, "emulated", runs)))]
+    if out[-1][1]["status"] != "completed":
+        data = yaml.safe_load(base.read_text())
+        data.setdefault("controller", {})["rate_hz"] = 500.0
+        data["rig"]["watchdog_cycles"] = 25
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "exp2.yaml"
+            path.write_text(yaml.safe_dump(data))
+            cal = REPO / "data" / "calibration"
+            (Path(tmp) / "data").mkdir()
+            os.symlink(cal, Path(tmp) / "data" / "calibration")
+            out += [("sim 500 Hz, watchdog 25", outcome(lab_run(path, "sim", runs))),
+                    ("emulated 500 Hz, watchdog 25", outcome(lab_run(path, "emulated", runs)))]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--rates", default="1000,500")
+    ap.add_argument("--skip-exp2", action="store_true")
+    a = ap.parse_args()
+    print("| rate | period p50 / p99 / max [ms] | jitter p99 [ms] | missed cycles | bus | "
+          "latency p50 / p99 [ms] | replies missed / early | load | CPU host / emulator "
+          "[µs/cycle] |\n|---|---|---|---|---|---|---|---|---|")
+    for rate in (float(x) for x in a.rates.split(",")):
+        r = control_timing(rate, a.seconds)
+        p = r["period_ms"]
+        for k, (ch, b) in enumerate(r["buses"].items()):
+            lat = b["latency_ms"] or {"p50": float("nan"), "p99": float("nan")}
+            head = (f"| {rate:g} Hz ({r['cycles']} cycles, {r['wall_s']:.0f} s) | "
+                    f"{p['p50']:.3f} / {p['p99']:.3f} / {p['max']:.2f} | "
+                    f"{r['jitter_p99_ms']:.3f} | {r['missed_cycles']} |" if k == 0
+                    else "| | | | |")
+            cpu = (f"{r['host_cpu_us_per_cycle']:.0f} / {r['emulator_cpu_us_per_cycle']:.0f}"
+                   if k == 0 else "")
+            print(f"{head} {ch} | {lat['p50']:.3f} / {lat['p99']:.3f} | "
+                  f"{b['missed_replies']} / {b['early_replies']} | {b['load']:.2f} | {cpu} |",
+                  flush=True)
+    if a.skip_exp2:
+        return
+    with tempfile.TemporaryDirectory() as runs:
+        rows = exp2_comparison(Path(runs))
+    print("\n| exp2 | status | max tracking error [rad] | final error [cm] | impulse ratio | "
+          "inside |\n|---|---|---|---|---|---|")
+    for name, o in rows:
+        print(f"| {name} | {o['status']} | {o['tracking_rad']:.3f} | "
+              f"{o['final_error_cm']:.1f} ± {o['final_error_std_cm']:.1f} | "
+              f"{o['impulse_ratio']:.2f} | {o['inside']} |")
+    for name, o in rows:
+        if o["status"] != "completed":
+            print(f"\n{name}: {o['message']}")
+        for ch, b in (o["buses"] or {}).items():
+            if isinstance(b, dict) and "period_ms" in b:
+                print(f"{name} {ch}: period p99 {b['period_ms']['p99']:.3f} ms, missed cycles "
+                      f"{b.get('missed_cycles')}, replies missed {b.get('missed_replies')}, "
+                      f"early {b.get('early_replies')}, load {b.get('load', float('nan')):.2f}")
+
+
+if __name__ == "__main__":
+    main()
