@@ -53,6 +53,7 @@ def control_timing(rate_hz: float, seconds: float) -> dict:
     q1 = q0 + np.array([0.3, 0.2, -0.2, 0.3, 0.3])
     swing = 4.0                                     # s out, 4 s back
     n = int(round(seconds * rate_hz))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)   # cumulative: this run's share
     rig = EmulatedRig(proto, model, proto.task)
     try:
         rig.start()
@@ -84,7 +85,8 @@ def control_timing(rate_hz: float, seconds: float) -> dict:
                                                  "early_replies", "stale_frames", "load")}
                       for ch, b in buses.items()},
             "host_cpu_us_per_cycle": 1e6 * cpu / n,
-            "emulator_cpu_us_per_cycle": 1e6 * (child.ru_utime + child.ru_stime) / n,
+            "emulator_cpu_us_per_cycle": 1e6 * (child.ru_utime + child.ru_stime
+                                                - before.ru_utime - before.ru_stime) / n,
             "emulator_pid": adapter.pid}
 
 
