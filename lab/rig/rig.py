@@ -229,6 +229,8 @@ class Rig:
                               "load": bus_load(len(m.drives), 1.0 / b.period_s,
                                                float(b.bitrate or 1e6), 8, reply, "worst"),
                               "load_source": "computed"}
+            if not self.realtime:        # wall-clock periods of a lock-step run: no deadlines
+                out[m.channel]["missed_cycles"] = None
         return out
 
     def wrench(self) -> np.ndarray:
