@@ -12,7 +12,7 @@ def cmd_check_rig(args) -> int:
     from lab.planning import preflight
     from lab.protocol.config import bus_groups
     from lab.rig import bringup
-    from lab.rig.rig import open_rig
+    from lab.rig.kinds import open_rig
     from lab.sim.objects import lab_task
 
     proto = preflight.protocol(args.protocol, args.rig)   # every field checked before anything

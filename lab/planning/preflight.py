@@ -29,7 +29,13 @@ def protocol(path: str | Path, rig_kind: str | None = None,
     proto = load_protocol(path)
     if rig_kind:
         proto = dataclasses.replace(proto, rig=dataclasses.replace(proto.rig, kind=rig_kind))
-    return with_override(proto, reality)
+    proto = with_override(proto, reality)
+    if proto.sim.reality and proto.rig.kind != "sim":
+        from planners.schema import ConfigError
+        raise ConfigError(str(reality or proto.path), "sim.reality" if reality is None
+                          else "--reality", f"a reality is played by the simulated rig only; "
+                          f"the {proto.rig.kind} rig has its own world: drop it or use --rig sim")
+    return proto
 
 
 def robot_model(proto: Protocol):

@@ -13,8 +13,8 @@ import numpy as np
 
 from planners.schema import option
 
-#: rig.kind: lab.rig.rig.open_rig builds each
-RIG_KINDS = ("sim", "hardware")
+#: rig.kind: lab.rig.kinds.open_rig builds each
+RIG_KINDS = ("sim", "emulated", "hardware")
 
 GAZEBO_KP = (20.0, 50.0, 50.0, 50.0, 50.0)
 GAZEBO_KD = (10.0, 15.0, 15.0, 1.0, 1.0)
@@ -163,7 +163,10 @@ def bus_groups(rig: "RigConfig", joint_names) -> tuple[BusGroupConfig, ...]:
 class RigConfig:
     """Protocol section ``rig``."""
 
-    kind: str = option("sim", choices=RIG_KINDS)
+    kind: str = option("sim", choices=RIG_KINDS,
+                       doc="sim: lock-step pybullet; emulated: the pybullet world behind slcan "
+                           "adapters and a Net F/T in another process, in wall-clock time "
+                           "(lab.rig.emulated); hardware: the arm")
     # drives (both kinds): MIT-mode ranges of the drive model, one CAN id per actuated joint
     drive_ids: tuple[int, ...] = option((1, 2, 3, 4, 5), lo=1, hi=127,
                                         doc="standard (11-bit) CAN ids; the drives' replies "
@@ -198,6 +201,11 @@ class RigConfig:
                                          doc="the sensor's counts per N·m")
     ft_max_age_s: float = option(0.1, lo=0.001, hi=10.0,
                                  doc="fault (safe state) when the newest F/T sample is older [s]")
+    # emulated only (lab.rig.emulated)
+    realtime_priority: int = option(10, lo=0, hi=99,
+                                    doc="SCHED_FIFO priority of the emulated rig's host loop "
+                                        "and emulator process (Linux; where refused, normal "
+                                        "scheduling); 0: normal scheduling")
     # (simulation settings — physics rate, block model, sensor noise, repetition spreads — are
     #  the protocol's `sim` section, SimConfig above; the loop rate is controller.rate_hz)
 

@@ -1,7 +1,8 @@
 """The rig: the one interface the lab procedure talks to (drives, F/T sensor, block, clock).
 
-Like python-can's Bus in front of its backends, :class:`Rig` is one class with two
-back-ends chosen by the protocol's ``rig.kind``:
+Like python-can's Bus in front of its backends, :class:`Rig` is one class with back-ends chosen
+by the protocol's ``rig.kind`` (the third, ``emulated``, is :mod:`lab.rig.emulated`: the
+hardware rig's host side against the world in another process):
 
 * ``sim`` (default) — the pybullet :class:`lab.sim.world.World` behind emulated MIT-mode drives on
   one in-process python-can link per CAN channel (:mod:`drivers.loopback_bus`) and an emulated
@@ -14,7 +15,8 @@ back-ends chosen by the protocol's ``rig.kind``:
 
 Everything the runner needs is a method here — start, arm, confirm, perturb (a repetition's
 seeded variation), rest_check (the block at rest), place/remove the block, its pose, e-stop,
-close — so the runner never asks which kind it has; :func:`open_rig` builds the protocol's.
+close — so the runner never asks which kind it has; :func:`lab.rig.kinds.open_rig` builds
+the protocol's.
 """
 from __future__ import annotations
 
@@ -71,6 +73,19 @@ def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float,
     return tuple(configs)
 
 
+def ft_client(rig: RigConfig, host: str, port: int | None = None, **kw) -> NetFT:
+    """The Net F/T client with the rig's calibration."""
+    cal = FTCalibration(rig.ft_counts_per_force, rig.ft_counts_per_torque)
+    return NetFT(host, **({} if port is None else {"port": port}), calibration=cal, **kw)
+
+
+def ft_noise(sim) -> np.ndarray:
+    """σ of the simulated sensor's noise per axis: the protocol's force noise, 5 % of it on the
+    torques."""
+    sigma = sim.randomization.force_noise
+    return np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
+
+
 SAMPLE_EVERY = 10       # control cycles between block poses and 3D transforms (100 Hz at 1 kHz)
 
 
@@ -79,6 +94,9 @@ class Rig:
 
     kind = "abstract"
     sensor_thread = True      # the F/T client reads datagrams in its own thread (live rigs)
+    #: the drives and the world move on in wall-clock time (lab.control.tracking reads the
+    #: plan at the clock's time); the arm stays armed, holding, between repetitions
+    realtime = False
 
     def __init__(self, bus: DriveGroup, ft: NetFT, clock, joint_names):
         self.bus, self.ft, self.clock = bus, ft, clock
@@ -94,6 +112,7 @@ class Rig:
         and the 3D scene's transforms to ``scene`` (a :class:`lab.sim.replay3d.Scene`)."""
         if self.recorder is not None:
             self.bus.log_stats()                 # each bus's statistics at the end of a motion
+            self._log_ft_link()
         self.recorder, self.scene = recorder, scene
         self.bus.recorder = recorder
         self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
@@ -152,7 +171,7 @@ class Rig:
     def cycle(self, cmd: DriveCommand):
         """One control period: send the commands, collect the replies (q, q̇, τ)."""
         sample = self.recorder is not None and self._cycles % SAMPLE_EVERY == 0
-        pose = self.block_pose() if sample else None          # at t, with the q sent back
+        pose = self._sample_pose() if sample else None        # at t, with the q sent back
         # the bus checks the arrays (a NaN faults it to the safe state, nothing is sent)
         r = self.bus.cycle_arrays(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff)
         self._cycles += 1
@@ -163,11 +182,56 @@ class Rig:
         self._after_cycle()
         return r.q, r.v, r.tau
 
+    def _sample_pose(self):
+        """The block pose logged with a cycle (a live rig: never holding up the loop)."""
+        return self.block_pose()
+
     def _log_block(self, t_ns: int, pose) -> None:
         pass
 
     def _after_cycle(self) -> None:
         self.clock.wait_next()
+
+    def _log_ft_link(self) -> None:
+        """The F/T link at the end of a motion, as an event (live rigs; a lock-step sensor
+        loses nothing)."""
+
+    def ft_report(self) -> dict:
+        """The F/T link since :meth:`mark_bus_stats` (live rigs: samples, lost, newest-sample
+        age max); {} on a lock-step rig."""
+        return {}
+
+    def mark_bus_stats(self) -> None:
+        """Start the window of :meth:`bus_report` (the execute step's): from here every
+        cycle's period and latency is kept, however long the step."""
+        self._stats_marks = {ch: (st.mark(), st.frames.early, st.frames.stale,
+                                  sum(st.missed_replies.values()))
+                             for ch, st in self.bus.stats.items()}
+
+    def bus_report(self) -> dict[str, dict]:
+        """Per bus, keyed by channel: the cycles' timing since :meth:`mark_bus_stats`
+        (:meth:`drivers.bus_stats.CycleStats.timing`: period p50/p99/max, missed cycles,
+        latency p50/p99), the replies missed, stale (queued before a cycle) and early (an
+        earlier cycle's, :mod:`drivers.frame_io`) meanwhile, and ``load``: the control loop's
+        share of the wire (:func:`drivers.can_timing.bus_load`, worst-case stuffing; a rig
+        that measures its wire replaces it)."""
+        from drivers.can_timing import bus_load
+        marks = getattr(self, "_stats_marks", {})
+        out = {}
+        for m in self.bus.members:
+            b, reply = m.config.bus, max(d.reply_length or 6 for d in m.drives)
+            st = m.stats
+            mark, early, stale, missed = marks.get(m.channel, (None, 0, 0, 0))
+            out[m.channel] = {**st.timing(mark),
+                              "missed_replies": sum(st.missed_replies.values()) - missed,
+                              "stale_frames": st.frames.stale - stale,
+                              "early_replies": st.frames.early - early,
+                              "load": bus_load(len(m.drives), 1.0 / b.period_s,
+                                               float(b.bitrate or 1e6), 8, reply, "worst"),
+                              "load_source": "computed"}
+            if not self.realtime:        # wall-clock periods of a lock-step run: no deadlines
+                out[m.channel]["missed_cycles"] = None
+        return out
 
     def wrench(self) -> np.ndarray:
         s = self.ft.latest()
@@ -218,7 +282,42 @@ class Rig:
         raise NotImplementedError
 
 
-class SimRig(Rig):
+class WorldBlock:
+    """The block handled by a simulated world (``self.world``: the :class:`lab.sim.world.World`
+    here, or the emulated rig's world in its own process, over the control socket), shared by
+    :class:`SimRig` and :class:`lab.rig.emulated.EmulatedRig`; ``self.sim`` is the protocol's
+    ``sim`` section."""
+
+    def _log_block(self, t_ns: int, pose) -> None:
+        x, y, yaw = pose
+        self.recorder.log("/block/pose", {"timestamp": stamp(t_ns), "x": float(x),
+                                          "y": float(y), "yaw": float(yaw)}, t_ns)
+
+    def confirm(self, question: str, ask=None) -> bool:
+        return True                       # nobody to ask: the simulated procedure runs through
+
+    def perturb(self, randomization, rng, mu_s, mass):
+        p = randomization.sample(rng, self.sim.block_mu(mu_s), mass)
+        self.world.set_block_properties(mu=p.mu_s, mass=p.mass)
+        return p
+
+    def place_block(self, centre, yaw, ask=None) -> None:
+        self.world.place_block(centre, yaw)
+        self.event("block_placed", f"block at ({centre[0]:.4f}, {centre[1]:.4f}) m, "
+                                   f"yaw {yaw:.4f} rad")
+
+    def remove_block(self, ask=None) -> None:
+        self.world.remove_block()
+
+    def block_pose(self) -> np.ndarray | None:
+        return self.world.block_pose()          # ground truth (off the table when removed)
+
+    def block_final_pose(self, ask=None) -> np.ndarray:
+        """Ground truth (the runner has waited until the block is at rest)."""
+        return self.world.block_pose()
+
+
+class SimRig(WorldBlock, Rig):
     """pybullet world behind emulated devices, stepped in lock-step with a simulated clock."""
 
     kind = "sim"
@@ -249,9 +348,7 @@ class SimRig(Rig):
                                                  robot_model.joint_names, clock=clock)
         bus = DriveGroup(cfgs, [h for h, _ in self._links], joint_names=robot_model.joint_names,
                          on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
-        sigma = sim.randomization.force_noise
-        noise = np.r_[np.full(3, sigma), np.full(3, 0.05 * sigma)]
-        self.ati = AtiEmulator(self._tool_wrench, noise_std=noise, seed=seed)
+        self.ati = AtiEmulator(self._tool_wrench, noise_std=ft_noise(sim), seed=seed)
         ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot_model.joint_names)
 
@@ -276,37 +373,9 @@ class SimRig(Rig):
         if not self.ft.wait_for_samples(self._ft_count, timeout=2.0):
             raise RuntimeError("the emulated F/T sensor stopped answering")
 
-    def _log_block(self, t_ns: int, pose) -> None:
-        x, y, yaw = pose
-        self.recorder.log("/block/pose", {"timestamp": stamp(t_ns), "x": float(x),
-                                          "y": float(y), "yaw": float(yaw)}, t_ns)
-
-    def confirm(self, question: str, ask=None) -> bool:
-        return True                       # nobody to ask: the simulated procedure runs through
-
-    def perturb(self, randomization, rng, mu_s, mass):
-        p = randomization.sample(rng, self.sim.block_mu(mu_s), mass)
-        self.world.set_block_properties(mu=p.mu_s, mass=p.mass)
-        return p
-
     def rest_check(self, rest_speed, rest_time):
         from lab.control.tracking import settled
         return settled(self.world.block_speed, rest_speed, rest_time, 1e9 / self.clock.period_ns)
-
-    def place_block(self, centre, yaw, ask=None) -> None:
-        self.world.place_block(centre, yaw)
-        self.event("block_placed", f"block at ({centre[0]:.4f}, {centre[1]:.4f}) m, "
-                                   f"yaw {yaw:.4f} rad")
-
-    def remove_block(self, ask=None) -> None:
-        self.world.remove_block()
-
-    def block_pose(self) -> np.ndarray | None:
-        return self.world.block_pose()          # ground truth (off the table when removed)
-
-    def block_final_pose(self, ask=None) -> np.ndarray:
-        """Ground truth (the runner has waited until the block is at rest)."""
-        return self.world.block_pose()
 
     def close(self) -> None:
         super().close()
@@ -323,22 +392,51 @@ class HardwareRig(Rig):
     """SocketCAN drives, the Net F/T on the network, the operator for the block."""
 
     kind = "hardware"
+    realtime = True
 
     def __init__(self, robot_model: RobotModel, rig: RigConfig, rate_hz: float):
         cfgs = bus_config(robot_model, rig, rate_hz, rig.can_interface)
         clock = RealTimeClock(rate_hz)
         bus = DriveGroup(cfgs, joint_names=robot_model.joint_names, time_ns=clock.now_ns)
-        ft = NetFT(rig.ft_address, calibration=FTCalibration(rig.ft_counts_per_force,
-                                                              rig.ft_counts_per_torque),
-                   time_ns=clock.now_ns)
-        super().__init__(bus, ft, clock, robot_model.joint_names)
+        self._live(bus, ft_client(rig, rig.ft_address, time_ns=clock.now_ns), clock,
+                   robot_model, rig)
+
+    def _live(self, bus: DriveGroup, ft: NetFT, clock, robot_model: RobotModel,
+              rig: RigConfig) -> None:
+        """The host side of a live rig on these devices (also the emulated rig's)."""
+        Rig.__init__(self, bus, ft, clock, robot_model.joint_names)
         self.ft_max_age_s = rig.ft_max_age_s
         self._placed: np.ndarray | None = None
+        self._ft_mark = (0, 0)
+        self.ft_age_max_s = 0.0          # the newest sample's age, its largest since the mark
 
     def cycle(self, cmd: DriveCommand):
         out = super().cycle(cmd)
-        check_sample_age(self.ft, self.ft_max_age_s, self.bus.trip)
+        age = check_sample_age(self.ft, self.ft_max_age_s, self._ft_stale)
+        if age is not None and age > self.ft_age_max_s:
+            self.ft_age_max_s = age
         return out
+
+    def _ft_stale(self, fault) -> None:
+        self.ft_age_max_s = max(self.ft_age_max_s, self.ft.age_s() or 0.0)
+        self.bus.trip(fault)
+
+    def mark_bus_stats(self) -> None:
+        super().mark_bus_stats()
+        self._ft_mark = (self.ft.stats.samples, self.ft.lost)
+        self.ft_age_max_s = 0.0
+
+    def ft_report(self) -> dict:
+        samples, lost = self.ft.stats.samples - self._ft_mark[0], self.ft.lost - self._ft_mark[1]
+        return {"samples": samples, "lost": lost,
+                "lost_fraction": lost / (samples + lost) if samples + lost else 0.0,
+                "age_max_s": self.ft_age_max_s, "max_age_s": self.ft_max_age_s}
+
+    def _log_ft_link(self) -> None:
+        r = self.ft_report()
+        self.event("ft_link", f"F/T: {r['samples']} samples, {r['lost']} lost "
+                              f"({r['lost_fraction']:.1%}), newest-sample age up to "
+                              f"{r['age_max_s'] * 1e3:.1f} ms")
 
     def confirm(self, question: str, ask) -> bool:
         return ask(question + " [y/N] ").strip().lower() in ("y", "yes")
@@ -364,14 +462,3 @@ class HardwareRig(Rig):
                 return np.array([x, y, np.nan])
             except ValueError:
                 print(f"  '{text}': type two numbers, e.g. 0.01 -1.22", file=sys.stderr)
-
-
-def open_rig(proto, robot_model: RobotModel, task, gui: bool = False, reality=None) -> Rig:
-    """The protocol's rig (``rig.kind``), for ``task`` (its block as calibrated); ``reality``
-    (lab.sim.reality.Reality) is the world the simulated rig plays."""
-    rate_hz = proto.controller.rate_hz
-    if proto.rig.kind == "sim":
-        from lab.sim.objects.block import BlockSpec
-        return SimRig(proto.robot, robot_model, BlockSpec.from_task(task), proto.rig, proto.sim,
-                      rate_hz, seed=proto.seed, gui=gui, reality=reality)
-    return HardwareRig(robot_model, proto.rig, rate_hz)
