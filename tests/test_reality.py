@@ -294,6 +294,31 @@ def test_planner_never_reads_a_reality(proto, monkeypatch):
     assert seen.get("reality") is None
 
 
+def test_the_check_plays_the_planners_own_kinetic_friction_and_drives(proto, monkeypatch):
+    """A plan made with an identified μ_k and drive model is checked in a world that has them
+    (lab.sim.reality.of_model), never the lab's reality."""
+    from lab.planning import plan_check
+    from lab.sim import sim as S
+    seen = {}
+
+    def fake(plan, *args, **kw):
+        seen.update(kw)
+        raise RuntimeError("stop here")
+    monkeypatch.setattr(S, "simulate", fake)
+    t = proto.task
+    drive = replace(t.drive, joint_coulomb=(0.3,) * 5, joint_viscous=(0.1,) * 5,
+                    torque_scale=(0.97,) * 5)
+    task = replace(t, block=replace(t.block, mu_s=0.15, mu_k=0.12), drive=drive)
+    p = replace(proto, sim=replace(proto.sim, reality="protocols/realities/thesis_hardware.yaml"))
+    with pytest.raises(RuntimeError):
+        plan_check.checker(p, task)(None)
+    world = seen["reality"]
+    assert world.floor.mu_k_ratio == pytest.approx(0.8) and world.floor.mu_s_scale == 1.0
+    assert world.drives.coulomb == (0.3,) * 5 and world.drives.viscous == (0.1,) * 5
+    assert world.drives.torque_error == pytest.approx((-0.03,) * 5)
+    assert not world.changes("tool") and not world.changes("object")     # not the lab's
+
+
 def test_runner_records_the_reality(tmp_path, proto):
     """summary.json says which reality, the file is copied into the run folder, and the plan's
     parameters stay the calibration's."""

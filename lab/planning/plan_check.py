@@ -60,10 +60,14 @@ def checker(proto, task_cfg=None, robot_model=None, seed: int = 0) -> Callable[[
     model = robot_model if robot_model is not None else build_robot(proto.robot,
                                                                     str(proto.path))
 
+    from lab.sim.reality import of_model
+    model_world = of_model(task_cfg)             # μ_k and the drive model the plan assumes
+
     def check(plan: Plan) -> dict:
         with stdout_to_stderr():                 # pybullet's C code may print to fd 1
             out = sim.simulate(plan, proto.robot, task_cfg, proto.controller, proto.sim,
-                               seed=seed, source="the planner's check", robot_model=model)
+                               seed=seed, source="the planner's check", robot_model=model,
+                               reality=model_world)
         return _record("pybullet", bool(out.success), out.summary(), seed)
     return check
 

@@ -324,6 +324,10 @@ class Steps:
         rig = self.rig
         sim = self.proto.sim
         mu, mass = self.task_cfg.block.mu_s, self.task_cfg.block.mass
+        if self.reality is not None and self.reality.changes("floor"):
+            # a reality's floor is the real table: relative to the protocol's own μ_s, never to
+            # a calibration (identification must not move the table it measures)
+            mu = self.proto.task.block.mu_s
         perturbation = rig.perturb(cfg.randomization, self.rng, mu, mass)
         if perturbation is not None:
             mu, mass = perturbation.mu_s, perturbation.mass

@@ -23,6 +23,8 @@ so a reality composes with the randomisation: μ_s,real = ``mu_s_scale`` · μ_s
 """
 from __future__ import annotations
 
+import dataclasses
+
 import hashlib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -39,7 +41,9 @@ class Floor:
     above it.  Set on the object every physics step from its slip speed."""
 
     mu_s_scale: float = option(1.0, lo=0.1, hi=10.0,
-                               doc="real static μ_s over the world's μ_s (task or repetition)")
+                               doc="real static μ_s over the protocol's task.block.mu_s (a "
+                                   "calibration never moves the real table; the repetition's "
+                                   "randomization applies around it)")
     mu_k_ratio: float = option(1.0, lo=0.0, hi=10.0,
                                doc="kinetic μ_k over the real μ_s; at most 1 (1: one Coulomb μ, "
                                    "as planned)")
@@ -157,6 +161,27 @@ class Reality:
 
 
 NOMINAL = Reality()
+
+
+def of_model(task_cfg) -> Reality | None:
+    """The planner's own model as a world, for the physics check inside planning: the task's
+    kinetic friction (block.mu_k, a calibration's) and drive model (task.drive), which the
+    pybullet world does not have by itself; None when they are the thesis's (one μ, ideal
+    drives) — the world as it always was.  Not a reality of the lab: a check of the plan
+    against what the plan assumes."""
+    from planners.objects.block import SLIDE_V_EPS     # the planner's μ(v) scale (casadi)
+    block, drive = getattr(task_cfg, "block", None), getattr(task_cfg, "drive", None)
+    mu_k = getattr(block, "mu_k", None)
+    floor = Floor() if mu_k is None or block.mu_s <= 0 or mu_k >= block.mu_s else \
+        dataclasses.replace(Floor(), mu_k_ratio=mu_k / block.mu_s, stribeck_speed=SLIDE_V_EPS)
+    drives = Drives()
+    if drive is not None and (drive.joint_coulomb or drive.joint_viscous or drive.torque_scale):
+        drives = Drives(coulomb=tuple(drive.joint_coulomb), viscous=tuple(drive.joint_viscous),
+                        torque_error=tuple(s - 1.0 for s in drive.torque_scale))
+    if floor == Floor() and drives == Drives():
+        return None
+    return dataclasses.replace(NOMINAL, description="the planner's model (calibration)",
+                               floor=floor, drives=drives)
 MAX_REALITY_BYTES = 64 * 1024
 
 
