@@ -80,6 +80,7 @@ class DriveEmulator:
         lim = (model.t_min, model.t_max) if torque_limit is None else (
             max(model.t_min, -abs(torque_limit)), min(model.t_max, abs(torque_limit)))
         self.torque_range = lim
+        self._delayed: deque[MitCommand] | None = None   # set_latency: commands in flight
         self.joint_index = int(joint_index)
         self.host_id = int(host_id)
         self.reply_length = int(reply_length)
@@ -136,6 +137,16 @@ class DriveEmulator:
             self.log.append(ReceivedFrame(self.step_index, "command", cmd, self.motor_mode))
         self._pending += 1
 
+    def set_latency(self, steps: int) -> None:
+        """Apply every command ``steps`` torque evaluations (plant steps) after it arrived —
+        the latency of the command path (bus, firmware) — while the PD law (4.13) acts on the
+        current state, as a drive's inner loop does; 0: at once.  Zero gains and torque until
+        the first delayed command is due."""
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"latency steps must be ≥ 0, got {steps}")
+        self._delayed = deque([MitCommand()] * steps, maxlen=steps + 1) if steps else None
+
     def torque(self, q: float, v: float) -> float:
         """Drive output torque for plant joint state (q, v): thesis eq. (4.13)
         tau = Kp (p_ref - q) + Kd (v_ref - v) + tau_ff in the drive's (zeroed)
@@ -143,7 +154,11 @@ class DriveEmulator:
         if not self.motor_mode:
             self.last_torque = 0.0
             return 0.0
-        tau = drive_torque(self.command, q - self.position_offset, v)
+        cmd = self.command
+        if self._delayed is not None:
+            self._delayed.append(cmd)
+            cmd = self._delayed[0]
+        tau = drive_torque(cmd, q - self.position_offset, v)
         self.last_torque = min(max(tau, self.torque_range[0]), self.torque_range[1])
         return self.last_torque
 

@@ -336,3 +336,23 @@ def test_runner_records_the_reality(tmp_path, proto):
         assert runner.task_cfg.block.mass == proto.task.block.mass
     finally:
         runner._lock.release()
+
+
+def test_command_latency_applies_each_command_late_with_the_law_on_the_current_state():
+    """drives.latency_steps: the drive applies the command of d periods ago, its PD law (4.13)
+    on the state of now (a command path's latency; what `lab identify` measures as latency)."""
+    from drivers.emulators import DriveEmulator
+    from drivers.mit_protocol import MINI_CHEETAH, MitCommand
+    emu = DriveEmulator(1, MINI_CHEETAH, 0)
+    emu.motor_mode = True
+    emu.set_latency(2)
+    out = []
+    for k in range(5):
+        emu.command = MitCommand(position=0.1 * (k + 1), kp=10.0, torque=float(k))
+        out.append(emu.torque(0.05, 0.0))           # q = 0.05 now, every period
+    # periods 0, 1: nothing due yet; then command k − 2 on the current q
+    expect = [0.0, 0.0] + [10.0 * (0.1 * (k - 1) - 0.05) + (k - 2) for k in range(2, 5)]
+    assert out == pytest.approx(expect)
+    emu.set_latency(0)
+    emu.command = MitCommand(position=0.3, kp=10.0)
+    assert emu.torque(0.05, 0.0) == pytest.approx(2.5)

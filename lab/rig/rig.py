@@ -348,6 +348,8 @@ class SimRig(WorldBlock, Rig):
                                                  robot_model.joint_names, clock=clock)
         bus = DriveGroup(cfgs, [h for h, _ in self._links], joint_names=robot_model.joint_names,
                          on_sent=self.emulated.on_sent, time_ns=clock.now_ns)
+        for emu in self.emulated.emulators:
+            emu.set_latency(R.command_latency(self.reality))
         self.ati = AtiEmulator(self._tool_wrench, noise_std=ft_noise(sim), seed=seed)
         ft = NetFT(self.ati.address[0], self.ati.address[1], time_ns=clock.now_ns)
         super().__init__(bus, ft, clock, robot_model.joint_names)

@@ -102,7 +102,9 @@ class Drives:
                                                  "= (1 + e)·commanded")
     latency_steps: int = option(0, lo=0, hi=1000,
                                 doc="command-to-torque delay in plant steps (control periods; "
-                                    "= physics steps at sim.physics_rate_hz = controller.rate_hz)")
+                                    "= physics steps at sim.physics_rate_hz = controller.rate_hz): "
+                                    "each command is applied that late, the drive's PD law on "
+                                    "the current state")
     encoder_resolution: float = option(0.0, lo=0.0, hi=0.1,
                                        doc="quantum of the reported joint positions [rad]; 0: "
                                            "exact (the MIT reply's 16 bits still apply)")
@@ -249,8 +251,15 @@ def drives_plant(plant, reality: Reality):
         return plant
     from drivers.real_drives import RealDrives
     d = reality.drives
+    # (the latency is the command path's: command_latency, in the drives' law, not here)
     return RealDrives(plant, coulomb=d.coulomb, viscous=d.viscous, torque_error=d.torque_error,
-                      latency_steps=d.latency_steps, encoder_resolution=d.encoder_resolution)
+                      encoder_resolution=d.encoder_resolution)
+
+
+def command_latency(reality: Reality | None) -> int:
+    """Control periods from a command's arrival to the drive applying it (the drives' law acts
+    on the current state meanwhile: drivers.emulators.DriveEmulator.set_latency)."""
+    return 0 if reality is None else int(reality.drives.latency_steps)
 
 
 def measured_wrench(wrench, reality: Reality, t_s: float):

@@ -14,6 +14,8 @@ pybullet is imported only when a world is built, so loading protocols stays ligh
 """
 from __future__ import annotations
 
+from collections import deque
+
 import functools
 import math
 import time
@@ -207,8 +209,10 @@ class DirectPlant:
     state and applied as joint torques, saturated at ±τ_max (no bus, no sensor noise)."""
 
     def __init__(self, world, tau_max, pace: bool = False, recorder=None, scene=None,
-                 scene_every: int = 10):
+                 scene_every: int = 10, latency_steps: int = 0):
         self.world = world
+        # commands in flight (a reality's command latency): applied latency_steps periods late
+        self._delayed = deque([None] * latency_steps, maxlen=latency_steps + 1)
         self.tau_max = np.broadcast_to(np.asarray(tau_max, float), (world.n_joints,))
         self.pace, self.t_wall = pace, time.perf_counter()
         self.normal_force: list[float] = []       # mean tool–object F_n per period [N]
@@ -223,7 +227,10 @@ class DirectPlant:
     def cycle(self, cmd):
         w = self.world
         q, v, _ = w.joint_state()
-        tau = cmd.tau_ff + cmd.kp * (cmd.p_ref - q) + cmd.kd * (cmd.v_ref - v)
+        self._delayed.append(cmd)
+        late = self._delayed[0]
+        tau = (np.zeros(w.n_joints) if late is None else
+               late.tau_ff + late.kp * (late.p_ref - q) + late.kd * (late.v_ref - v))
         out = np.clip(tau, -self.tau_max, self.tau_max)
         self.saturated_steps += bool(np.any(out != tau))
         t_cmd = w.t
@@ -289,7 +296,7 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
         rows["pose"].append(world.object_pose()), rows["tilt"].append(world.object_tilt())
         rows["tool"].append(world.tool_position())
     try:
-        from lab.sim.reality import NOMINAL, drives_plant
+        from lab.sim.reality import NOMINAL, command_latency, drives_plant
         scene = None
         if recorder is not None:
             from lab.sim.replay3d import Scene
@@ -297,7 +304,8 @@ def simulate(plan: Plan, robot_cfg, task, controller: ControllerConfig = Control
             scene = Scene(recorder, robot_cfg, robot_model, obj, plan, 0)
         plant = DirectPlant(drives_plant(world, reality or NOMINAL), tau_max, pace=gui,
                             recorder=recorder, scene=scene,
-                            scene_every=max(1, int(round(controller.rate_hz / 100.0))))
+                            scene_every=max(1, int(round(controller.rate_hz / 100.0))),
+                            latency_steps=command_latency(reality))
         rest = settled(world.object_speed, sim.rest_speed, sim.rest_time, controller.rate_hz)
         # an object that rolls on (the ball) is measured at the horizon, as its plan is
         run = track(plant, plan, controller, tau_max, np.asarray(obj.push_direction),
