@@ -356,3 +356,21 @@ def test_command_latency_applies_each_command_late_with_the_law_on_the_current_s
     emu.set_latency(0)
     emu.command = MitCommand(position=0.3, kp=10.0)
     assert emu.torque(0.05, 0.0) == pytest.approx(2.5)
+
+
+def test_drawn_realities_are_valid_files_inside_the_issues_ranges(tmp_path):
+    import numpy as np
+    import yaml
+
+    from lab.sim import reality as R
+    from lab.sim.reality_draws import RANGES, draw
+    rng = np.random.default_rng(7)
+    for i in range(20):
+        path = tmp_path / f"d{i}.yaml"
+        path.write_text(yaml.safe_dump(draw(rng, f"draw {i}")))
+        r = R.load(path)
+        assert RANGES["mu_k_ratio"][0] <= r.floor.mu_k_ratio <= RANGES["mu_k_ratio"][1]
+        assert 0 <= r.tool.friction <= 0.3 and 0 <= r.tool.restitution <= 0.3
+        assert 0.85 <= r.object.mass_scale <= 1.15 and 0 <= r.drives.latency_steps <= 3
+        assert len(r.drives.coulomb) == 5 and max(r.drives.coulomb) <= 1.0
+        assert all(-0.1 <= e <= 0.1 for e in r.drives.torque_error)
