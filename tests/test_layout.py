@@ -165,3 +165,18 @@ def test_the_graph_sees_the_imports():
     assert "planners.plan" in GRAPH["lab.planning.plan_check"]          # module level
     assert "lab.sim.objects" in GRAPH["lab.planning.plan_check"]        # inside a function
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_no_symlink_and_no_ignored_path_is_tracked():
+    """A committed link (a worktree's .cache → elsewhere) replaces the folder on every clone;
+    nothing the .gitignore names belongs in the repository."""
+    import subprocess
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run(["git", "ls-files", "-s"], capture_output=True, text=True, cwd=root)
+    if r.returncode != 0:
+        pytest.skip("not a git checkout")
+    links = [line.split("\t", 1)[1] for line in r.stdout.splitlines() if line.startswith("120000")]
+    assert not links, links
+    ignored = subprocess.run(["git", "ls-files", "-ci", "--exclude-standard"], capture_output=True,
+                             text=True, cwd=root).stdout.split()
+    assert not ignored, ignored
