@@ -14,7 +14,8 @@ the world steps once for all buses), then collects every bus's replies — the w
 their frames concurrently, so a cycle takes about as long as the slowest bus, not the sum.
 
 As in python-can's ``BusABC`` and in :class:`~drivers.drive_bus.DriveBus`, the public
-methods own the policy, here over all buses: any fault on any bus (watchdog, bad reply,
+methods own the policy (:class:`~drivers.drive_lifecycle.DriveLifecycle`, shared with
+:class:`~drivers.drive_bus.DriveBus`), here over all buses: any fault on any bus (watchdog, bad reply,
 send error, a bad command, an e-stop, :meth:`DriveGroup.trip`) puts *every* drive of every
 bus in the safe state together — damping (Kp=0, Kd=damping, tau_ff=0) on all buses, then
 exit motor mode on all — and raises the fault, its reason naming the channel.  The member
@@ -28,24 +29,19 @@ later bus's latency includes the wait for the earlier ones.
 """
 from __future__ import annotations
 
-import threading
 import time
-from contextlib import contextmanager
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Sequence
 
 import can
 
-from .bus_recording import BusRecorder, log_event, log_references, log_states
+from .bus_recording import BusRecorder, log_references, log_states
 from .bus_stats import CycleStats
-from .command_frames import CommandPacker, commands_from_arrays
-from .drive_bus import BusState, DriveBus
+from .command_frames import CommandPacker
+from .drive_bus import DriveBus
 from .drive_config import DriveBusConfig, DriveSpec
-from .faults import (BusErrorFault, CycleErrorFault, DriveFault, EmergencyStop,
-                     InvalidCommandFault, LifecycleError, NonFiniteCommandFault, WatchdogFault)
-from .joint_command import JointCommand
+from .drive_lifecycle import BusState, DriveLifecycle
+from .faults import DriveFault, InvalidCommandFault, NonFiniteCommandFault
 from .joint_states import CycleResult, JointState
-from .mit_protocol import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE
-from .sigint_estop import SigintEstop
 
 __all__ = ["DriveGroup", "on_channel"]
 
@@ -56,7 +52,7 @@ def on_channel(fault: DriveFault, channel: str) -> DriveFault:
                        safe_state_reached=fault.safe_state_reached)
 
 
-class DriveGroup:
+class DriveGroup(DriveLifecycle):
     """Drives on several CAN buses, one :class:`DriveBus` per channel.
 
     :param configs: one :class:`DriveBusConfig` per bus (distinct channels, distinct drive
@@ -70,6 +66,8 @@ class DriveGroup:
     :param recorder: optional :class:`BusRecorder` (frames of every bus, the states and
         references of all joints at once, events, ``/bus/stats``).
     """
+
+    _noun = "drive group"
 
     def __init__(self, configs: Sequence[DriveBusConfig],
                  buses: Sequence[can.BusABC | None] | None = None, *,
@@ -100,16 +98,8 @@ class DriveGroup:
         #: per member, the joint index of each of its drives
         self._slots = tuple(tuple(index[d.name] for d in m.drives) for m in self.members)
         self._packer = CommandPacker(self.drives)
-        self.on_sent = on_sent
-        self._time_ns = time_ns
         self._recorder = recorder
-        self._state = BusState.UNCONFIGURED
-        self._fault: DriveFault | None = None
-        self._lock = threading.RLock()
-        self._io_thread: int | None = None
-        self._estop_pending: str | None = None
-        self._sigint = SigintEstop(lambda: self.estop("SIGINT"), lambda: (
-            self._estop_pending is not None or self._state is BusState.FAULTED))
+        self._init_lifecycle(on_sent, time_ns)
 
     # ------------------------------------------------------------------ state
     @property
@@ -125,14 +115,6 @@ class DriveGroup:
         self._recorder = recorder
         for m in self.members:
             m.recorder = recorder
-
-    @property
-    def state(self) -> BusState:
-        return self._state
-
-    @property
-    def fault(self) -> DriveFault | None:
-        return self._fault
 
     @property
     def last_states(self) -> tuple[JointState, ...]:
@@ -160,156 +142,34 @@ class DriveGroup:
             except Exception:  # noqa: BLE001 - statistics must never stop the arm
                 pass
 
-    # ------------------------------------------------------------- lifecycle
-    def configure(self) -> None:
+    # ------------------------------------------------------------------ hooks
+    def _buses(self) -> tuple[DriveBus, ...]:
+        return self.members
+
+    def _open(self) -> None:
         """Configure every bus (each opens its python-can bus if none was given)."""
-        with self._operation():
-            self._require(BusState.UNCONFIGURED, action="configure")
-            if self._estop_pending is not None:
-                raise LifecycleError(f"e-stop pending ({self._estop_pending}); reset_fault() first")
-            for m in self.members:
-                try:
-                    m.configure()
-                except DriveFault as f:
-                    raise on_channel(f, m.channel) from f
-            self._set_state(BusState.CONFIGURED)
+        for m in self.members:
+            try:
+                m.configure()
+            except DriveFault as f:
+                raise on_channel(f, m.channel) from f
 
-    def read_states(self) -> CycleResult:
-        """CONFIGURED only: query every drive on every bus (exit motor mode, a no-op at
-        rest); missing replies are reported, not faults."""
-        with self._operation():
-            self._require(BusState.CONFIGURED, action="read states")
-            results = self._transact([[EXIT_MOTOR_MODE] * len(m.drives) for m in self.members])
-            return self._book(results, check=False)
+    def _close_io(self) -> None:
+        for m in self.members:
+            m.member_mark(BusState.CONFIGURED if m.member_open else BusState.UNCONFIGURED)
+            try:
+                m.close()
+            except Exception:  # noqa: BLE001 - close the other buses too
+                pass
 
-    def arm(self) -> CycleResult:
-        """CONFIGURED -> ARMED: motor mode on every drive of every bus; every drive must
-        answer inside its limits, else every bus goes to the safe state."""
-        with self._operation():
-            self._require(BusState.CONFIGURED, action="arm")
-            self._check_estop_pending()
-            for m in self.members:
-                m.member_reset_watchdog()
-            with self._faults_to_safe_state():
-                results = self._transact([[ENTER_MOTOR_MODE] * len(m.drives)
-                                          for m in self.members])
-                self._set_state(BusState.ARMED)
-                for m, (replies, _, _) in zip(self.members, results):
-                    missing = [d.name for i, d in enumerate(m.drives) if i not in replies]
-                    if missing:
-                        self._fail(WatchdogFault(f"on {m.channel}: no reply to enter-motor-mode "
-                                                 f"(missing: {missing})", missing[0]))
-                self._event("armed", "motor mode entered on all drives of "
-                            + ", ".join(self.channels))
-                for m in self.members:
-                    m.stats.break_period()
-                result = self._book(results, check=True)
-                self._check_estop_pending()
-                return result
+    def _named(self, fault: DriveFault, member: DriveBus) -> DriveFault:
+        return on_channel(fault, member.channel)
 
-    def cycle(self, commands: Sequence[JointCommand] | Mapping[str, JointCommand],
-              on_sent: Callable[[], None] | None = None) -> CycleResult:
-        """ARMED only: one command per joint (joint order, or by name) to every bus, the
-        hook once, every bus's replies; the states in joint order.  Any fault: every bus
-        to the safe state, then the fault (and again on every call while FAULTED)."""
-        with self._operation():
-            start = time.monotonic_ns()
-            self._check_estop_pending()
-            if self._state is BusState.FAULTED and self._fault is not None:
-                raise self._fault.again()
-            self._require(BusState.ARMED, action="send commands")
-            with self._faults_to_safe_state():
-                frames = self._command_frames(commands)
-                self._check_estop_pending()  # last chance before the frames go out
-                results = self._transact(frames, on_sent)
-                self._check_estop_pending()
-                result = self._book(results, check=True)
-                end = time.monotonic_ns()
-                for m, (_, _, latency) in zip(self.members, results):
-                    m.stats.record_cycle(start, end, latency)
-                return result
+    def _send_error(self, member: DriveBus, error: can.CanError):
+        raise can.CanOperationError(f"send failed on {member.channel}: {error}") from error
 
-    def cycle_arrays(self, position, velocity=0.0, kp=0.0, kd=0.0, torque_ff=0.0,
-                     on_sent: Callable[[], None] | None = None) -> CycleResult:
-        """:meth:`cycle` from arrays in joint order (or scalars for all joints); arrays that
-        do not fit or hold a non-number, NaN / inf or a negative gain fault every bus."""
-        if self._state is not BusState.ARMED:  # cycle() says why
-            return self.cycle([JointCommand()] * len(self.drives), on_sent)
-        try:
-            cmds = commands_from_arrays(self.drives, position, velocity, kp, kd, torque_ff)
-        except (InvalidCommandFault, NonFiniteCommandFault) as f:
-            with self._operation():
-                self._fail(f)
-        return self.cycle(cmds, on_sent)
-
-    def trip(self, fault: DriveFault) -> None:
-        """Every bus to the safe state because of ``fault`` (from a layer above), then raise it."""
-        with self._operation():
-            if self._state is BusState.FAULTED and self._fault is not None:
-                raise self._fault.again()
-            self._fail(fault)
-
-    def disarm(self) -> None:
-        """ARMED -> CONFIGURED through the safe sequence on every bus."""
-        with self._operation():
-            self._require(BusState.ARMED, action="disarm")
-            ok = self._safe_sequence()
-            self._set_state(BusState.CONFIGURED)
-            self._event("disarmed", "damped and motor mode exited" if ok
-                        else "disarmed; some safe-state frames failed",
-                        level="info" if ok else "warning")
-
-    def estop(self, reason: str = "software e-stop") -> None:
-        """Software e-stop of every bus (see :meth:`DriveBus.estop`): thread safe; from
-        inside a cycle (hook, signal handler) the cycle raises :class:`EmergencyStop`."""
-        if self._estop_pending is None:
-            self._estop_pending = reason
-        if self._io_thread == threading.get_ident():
-            return
-        with self._lock:
-            self._check_estop_pending(raise_=False)
-
-    def reset_fault(self) -> None:
-        """FAULTED -> CONFIGURED on every bus (drives out of motor mode; re-arm to use)."""
-        with self._lock:
-            if self._state is not BusState.FAULTED and self._estop_pending is None:
-                raise LifecycleError(f"no fault to reset (state {self._state.name})")
-            self._fault = None
-            self._estop_pending = None
-            opened = all(m.member_open for m in self.members)
-            self._set_state(BusState.CONFIGURED if opened else BusState.UNCONFIGURED)
-            self._event("fault_reset", "fault cleared by operator")
-
-    def close(self) -> None:
-        """Safe-stop every bus if armed, then close every bus."""
-        with self._lock:
-            if self._state is BusState.ARMED:
-                self._safe_sequence()
-                self._event("disarmed", "closed while armed: damped and motor mode exited",
-                            level="warning")
-            self.uninstall_sigint_handler()
-            for m in self.members:
-                m.member_mark(BusState.CONFIGURED if m.member_open else BusState.UNCONFIGURED)
-                try:
-                    m.close()
-                except Exception:  # noqa: BLE001 - close the other buses too
-                    pass
-            self._state = BusState.CLOSED
-
-    def __enter__(self) -> "DriveGroup":
-        if self._state is BusState.UNCONFIGURED:
-            self.configure()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def install_sigint_handler(self) -> None:
-        """First Ctrl-C: :meth:`estop` ('SIGINT') of every bus.  Main thread only."""
-        self._sigint.install()
-
-    def uninstall_sigint_handler(self) -> None:
-        self._sigint.uninstall()
+    def _where(self) -> str:
+        return " of " + ", ".join(self.channels)
 
     # ------------------------------------------------------------- internals
     def _in_joint_order(self, per_member: Sequence[Sequence]) -> tuple:
@@ -323,50 +183,6 @@ class DriveGroup:
         self._state = state
         for m in self.members:
             m.member_mark(state, self._fault)
-
-    def _require(self, *states: BusState, action: str) -> None:
-        if self._state in states:
-            return
-        if self._state is BusState.FAULTED and self._fault is not None:
-            raise LifecycleError(f"cannot {action}: drive group is FAULTED ({self._fault}); "
-                                 "call reset_fault() first")
-        allowed = " or ".join(s.name for s in states)
-        raise LifecycleError(f"cannot {action} in state {self._state.name} (needs {allowed})")
-
-    @contextmanager
-    def _operation(self):
-        """Hold the group for one public operation (an e-stop from this thread meanwhile
-        only sets the pending flag, checked after the I/O and on the way out)."""
-        with self._lock:
-            prev = self._io_thread
-            self._io_thread = threading.get_ident()
-            try:
-                yield
-            finally:
-                self._io_thread = prev
-            if prev is None:
-                self._check_estop_pending()
-
-    @contextmanager
-    def _faults_to_safe_state(self):
-        """Whatever goes wrong inside a transaction ends with every bus in the safe state."""
-        try:
-            yield
-        except DriveFault:
-            raise
-        except can.CanError as e:
-            self._fail_from(BusErrorFault(f"CAN error during cycle: {e}"), e)
-        except Exception as e:  # the hook (simulated world), the recorder, a bug
-            self._fail_from(CycleErrorFault(f"unexpected error during cycle: {e!r}"), e)
-        except BaseException as e:  # KeyboardInterrupt, SystemExit: safe first, then go on
-            self._enter_fault(CycleErrorFault(f"interrupted during cycle: {e!r}"))
-            raise
-
-    def _fail_from(self, fault: DriveFault, cause: BaseException):
-        try:
-            self._fail(fault)
-        except DriveFault as f:
-            raise f from cause
 
     def _command_frames(self, commands) -> list[list[bytes]]:
         """Each bus's frames of one cycle (checked, clamped, packed; a bad command faults
@@ -384,30 +200,6 @@ class DriveGroup:
             log_references(self._recorder, self.names, self._in_joint_order(refs),
                            self._time_ns())
         return frames
-
-    def _transact(self, frames: Sequence[Sequence[bytes]],
-                  on_sent: Callable[[], None] | None = None) -> list[tuple[dict, int, int | None]]:
-        """Send on every bus, run the hook once, collect every bus's replies:
-        [(replies, t_ns at send, latency ns or None)] per member.  A send error is raised
-        as a can.CanError naming the channel."""
-        hook = on_sent if on_sent is not None else self.on_sent
-        prev, self._io_thread = self._io_thread, threading.get_ident()
-        try:
-            sent = []
-            for m, f in zip(self.members, frames):
-                try:
-                    sent.append(m.member_send(f))
-                except can.CanError as e:
-                    raise can.CanOperationError(f"send failed on {m.channel}: {e}") from e
-            if hook is not None:
-                hook()
-            out = []
-            for m, (t_ns, t0) in zip(self.members, sent):
-                replies, latency = m.member_collect(t0, hooked=hook is not None)
-                out.append((replies, t_ns, latency))
-            return out
-        finally:
-            self._io_thread = prev
 
     def _book(self, results, check: bool) -> CycleResult:
         """Book every bus's replies, record the states of all joints; with ``check`` the
@@ -427,62 +219,3 @@ class DriveGroup:
         if fault is not None:
             self._fail(fault)
         return CycleResult(t_ns, joint_states, tuple(n for n in self.names if n in missing))
-
-    def _check_estop_pending(self, raise_: bool = True) -> None:
-        reason = self._estop_pending
-        if reason is None or self._state is BusState.CLOSED:
-            return
-        if self._state is BusState.FAULTED:
-            if raise_ and self._fault is not None:
-                raise self._fault.again()
-            return
-        fault = EmergencyStop(reason)
-        if raise_:
-            self._fail(fault)
-        else:
-            self._enter_fault(fault)
-
-    def _fail(self, fault: DriveFault):
-        self._enter_fault(fault)
-        raise self._fault.again() if self._fault is not fault else fault
-
-    def _enter_fault(self, fault: DriveFault) -> None:
-        """Safe state on every open bus, then FAULTED (every member too).  Idempotent."""
-        if self._state is BusState.FAULTED:
-            return
-        ok = True
-        if self._state in (BusState.CONFIGURED, BusState.ARMED):
-            ok = self._safe_sequence()
-        if not ok:
-            fault = type(fault)(fault.reason, fault.drive, safe_state_reached=False)
-        self._fault = fault
-        self._set_state(BusState.FAULTED)
-        self._event(fault.kind, str(fault), drive=fault.drive, level="error")
-
-    def _safe_sequence(self) -> bool:
-        """Damping on every bus, then exit motor mode on every bus, each step sent on all
-        buses before the hook runs once and the replies are taken.  Best effort: every
-        frame attempted.  True if all were sent."""
-        members = [m for m in self.members if m.member_open]
-        steps = [m.member_safe_frames() for m in members]
-        hook, ok = self.on_sent, True
-        prev, self._io_thread = self._io_thread, threading.get_ident()
-        try:
-            for k in range(max((len(s) for s in steps), default=0)):
-                now = [(m, s[k]) for m, s in zip(members, steps) if k < len(s)]
-                for m, frames in now:
-                    ok &= m.member_send_all(frames)
-                if hook is not None:
-                    try:
-                        hook()
-                    except Exception:  # noqa: BLE001 - the safe state goes on
-                        pass
-                for m, _ in now:
-                    m.member_collect_any(hooked=hook is not None)
-        finally:
-            self._io_thread = prev
-        return ok
-
-    def _event(self, kind: str, message: str, drive: str | None = None,
-               level: str = "info") -> None:
-        log_event(self._recorder, self._time_ns, kind, message, drive=drive, level=level)
