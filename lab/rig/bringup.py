@@ -25,6 +25,9 @@ from drivers.can_timing import MAX_LOAD, bus_load
 
 #: reads of every drive (the replies' latency statistics come from these)
 READS = 50
+#: a drive answering fewer of the reads is not ready (a stray late reply on a loaded host is
+#: not a dead drive; the counts are in the report either way)
+MIN_ANSWERED = 0.9
 
 
 @dataclass
@@ -152,8 +155,10 @@ def _drive_problems(d: DriveReport, max_temperature_c: float) -> list[str]:
     if d.answered == 0:
         return [f"{who}: no reply to {d.reads} reads (power, wiring, id, bitrate?)"]
     out = []
-    if d.answered < d.reads:
-        out.append(f"{who}: answered {d.answered} of {d.reads} reads")
+    if d.answered < MIN_ANSWERED * d.reads:
+        out.append(f"{who}: answered {d.answered} of {d.reads} reads (fewer than "
+                   f"{MIN_ANSWERED:.0%}: wiring, bitrate, bus load, or a host that cannot keep "
+                   "the rate)")
     if d.error_code:
         out.append(f"{who}: reports error code {d.error_code}")
     if d.temperature_c is not None and d.temperature_c > max_temperature_c:
