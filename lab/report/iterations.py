@@ -50,8 +50,10 @@ def figure(doc: dict, path: Path) -> Path:
 def _parameters(ax, it: dict) -> None:
     ax.axis("off")
     ident = it.get("identified") or {}
-    lines = [f"{k}: {_fmt(v.get('value') if isinstance(v, dict) else v)}"
-             for k, v in sorted(ident.items())][:8]
+    first = ("mu_k", "mu_s", "latency_s", "impulse_ratio", "eps_n")   # what decides the landing
+    order = sorted(ident, key=lambda k: (first.index(k) if k in first else len(first), k))
+    lines = [f"{k}: {_fmt(ident[k].get('value') if isinstance(ident[k], dict) else ident[k])}"
+             for k in order][:8]
     ax.text(0, 1, "identified before this plan:\n" + "\n".join(lines) if lines
             else "the protocol's calibration", va="top", fontsize=7, family="monospace",
             transform=ax.transAxes)
