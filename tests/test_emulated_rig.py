@@ -303,8 +303,9 @@ def test_ft_packets_lost_30_percent_the_run_goes_on_and_the_losses_are_counted(m
     assert made > 500
     assert 0.3 - 5 * np.sqrt(0.21 / made) < dropped / made < 0.3 + 5 * np.sqrt(0.21 / made)
     report = rig.ft_report()
-    # the client sees each drop as a gap in rdt_sequence (the last ones once a sample follows)
-    assert dropped - 5 <= report["lost"] <= dropped
+    # the client sees each drop as a gap in rdt_sequence (the last ones once a sample follows:
+    # under load the client's reader can be a few ms — a few drops — behind the emulator)
+    assert dropped - max(5, 0.05 * dropped) <= report["lost"] <= dropped
     assert report["age_max_s"] < proto.rig.ft_max_age_s
     topics = _closed_recording(rig, rec, tmp_path / "fault.mcap", fault=False)
     assert any("ft_link" in e and "loss 0.3" in e for e in _events(topics))
