@@ -88,10 +88,9 @@ def test_no_baseline_runs_only_the_model_loop(repo, tmp_path):
 
 
 # ------------------------------------------------------------------ end to end (slow)
-#: the reality of the end-to-end test: what identify must find (no joint Coulomb friction:
-#: with a 0.5 N·m one identified, the re-plan of exp3 ended at max_iterations in all 8 starts —
-#: the drive model's tanh makes the MPCC harder; an open problem, see the issue's note)
-MU_K_RATIO, TORQUE_ERROR, LATENCY_STEPS = 0.8, -0.05, 2
+#: the reality of the end-to-end test: what identify must find (with planners.tasks.drive's
+#: v_ε = 0.05 rad/s the re-plan under the identified 0.5 N·m ended at max_iterations)
+MU_K_RATIO, COULOMB, TORQUE_ERROR, LATENCY_STEPS = 0.8, 0.5, -0.05, 2
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +104,8 @@ def loop(tmp_path_factory, repo):
     (tmp / "reality.yaml").write_text(yaml.safe_dump({
         "description": "test: known kinetic friction and drives",
         "floor": {"mu_k_ratio": MU_K_RATIO},
-        "drives": {"torque_error": [TORQUE_ERROR], "latency_steps": LATENCY_STEPS}}))
+        "drives": {"coulomb": [COULOMB], "torque_error": [TORQUE_ERROR],
+                   "latency_steps": LATENCY_STEPS}}))
     r = subprocess.run([sys.executable, "-m", "lab.cli", "run", str(tmp / "short.yaml"),
                         "--reality", str(tmp / "reality.yaml"), "--iterate", "1",
                         "--no-baseline", "--json", "--quiet", "--runs-dir", str(tmp / "runs")],
@@ -130,6 +130,8 @@ def test_identification_recovers_the_realitys_parameters(loop):
     for j in data["robot"]["actuated_joints"]:
         s = found[f"torque_scale.{j}"]
         assert s["ci95"][0] - 0.01 <= 1 + TORQUE_ERROR <= s["ci95"][1] + 0.01, (j, s)
+        c = found[f"joint_coulomb.{j}"]
+        assert abs(c["value"] - COULOMB) <= 0.1 * COULOMB, (j, c)
     lat = found["latency_s"]
     assert abs(lat["value"] - LATENCY_STEPS * 1e-3) <= 1e-3, lat          # the issue's ±1 ms
     assert lat["ci95"][0] - 2e-4 <= LATENCY_STEPS * 1e-3 <= lat["ci95"][1] + 2e-4, lat

@@ -15,10 +15,12 @@ import casadi as ca
 import numpy as np
 
 #: the velocity over which Coulomb friction's sign is smoothed [rad/s]: tanh(q̇/v_ε) is within
-#: 0.1 % of sign(q̇) above 4 v_ε = 0.2 rad/s (planned joint speeds reach 12 rad/s), and its
-#: slope τ_c/v_ε stays a few hundred N·m·s/rad for τ_c of a few N·m.  `lab identify` fits τ_c
-#: with this same v_ε.
-V_EPS = 0.05
+#: 0.1 % of sign(q̇) above 4 v_ε = 0.8 rad/s (planned joint speeds reach 12 rad/s).  0.05 made
+#: the MPCC stiff: exp2 re-planned with thesis_hardware's identified drives (τ_c ≈ 0.3 N·m) hit
+#: max_iterations in 8 of 8 starts; with 0.2 it solved (64 s) and its check passed (3.8 cm).
+#: Below v_ε the plan assumes less friction than there is; the pybullet check (true Coulomb
+#: friction, lab.sim.reality.of_model) judges whether that matters.
+V_EPS = 0.2
 
 KINDS = ("scale", "coulomb", "viscous")
 
