@@ -19,7 +19,7 @@ import numpy as np
 #: the MPCC stiff: exp2 re-planned with thesis_hardware's identified drives (τ_c ≈ 0.3 N·m) hit
 #: max_iterations in 8 of 8 starts; with 0.2 it solved (64 s) and its check passed (3.8 cm).
 #: Below v_ε the plan assumes less friction than there is; the pybullet check (true Coulomb
-#: friction, lab.sim.reality.of_model) judges whether that matters.
+#: friction: the physics check inside planning) judges whether that matters.
 V_EPS = 0.2
 
 KINDS = ("scale", "coulomb", "viscous")
