@@ -57,7 +57,7 @@ def _realities(out: Path, draws: int, seed: int) -> dict[str, Path]:
     return found
 
 
-def _one(protocol: Path, reality: Path, k: int, runs: Path) -> dict:
+def _one(protocol: Path, reality: Path, k: int, runs: Path, dest: Path) -> dict:
     cmd = [sys.executable, "-m", "lab.cli", "run", str(protocol), "--reality", str(reality),
            "--iterate", str(k), "--json", "--quiet", "--runs-dir", str(runs)]
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, stdin=subprocess.DEVNULL)
@@ -66,6 +66,7 @@ def _one(protocol: Path, reality: Path, k: int, runs: Path) -> dict:
     except json.JSONDecodeError:
         doc = {"error": r.stderr[-2000:]}
     doc["exit"] = r.returncode
+    dest.write_text(json.dumps(doc, indent=1, default=float))  # each cell as it ends
     return doc
 
 
@@ -105,7 +106,8 @@ def main() -> int:
     jobs = {(p, r): (_protocol(p, a.out, a.fast), path) for p in a.protocols
             for r, path in realities.items()}
     with ThreadPoolExecutor(a.jobs) as pool:
-        futures = {key: pool.submit(_one, proto, real, a.k, a.out / "runs")
+        futures = {key: pool.submit(_one, proto, real, a.k, a.out / "runs",
+                                   a.out / f"cell-{key[0]}-{key[1]}.json")
                    for key, (proto, real) in jobs.items()}
         results = {key: f.result() for key, f in futures.items()}
     (a.out / "results.json").write_text(json.dumps({f"{p}|{r}": d for (p, r), d in

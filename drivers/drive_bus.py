@@ -182,6 +182,9 @@ class DriveBus(GroupMember, DriveLifecycle):
             log_references(self.recorder, self.names, refs, self._time_ns())
         return [frames]
 
+    def _pipelined(self) -> bool:
+        return self.config.bus.pipelined
+
     def _book(self, results, check: bool) -> CycleResult:
         """Book the replies, record them; with ``check`` fault on a bad reply, a
         silent bus or a drive that missed K replies in a row."""

@@ -12,6 +12,7 @@ Example (YAML)::
       host_id: 0                # arbitration id the drives reply on (null: any)
       period_s: 0.001           # nominal control period (jitter statistics)
       reply_timeout_s: 0.0008   # reply deadline after the last command is sent
+      pipelined: false          # true: a live cycle books the last cycle's replies, then sends
       watchdog_cycles: 5        # K: consecutive missed replies -> fault
       damping_kd: 1.0           # safe state: Kp=0, Kd=damping_kd, tau_ff=0
       safe_damping_cycles: 1
@@ -145,6 +146,9 @@ class BusConfig:
     reply_margin: ReplyMargin = field(default_factory=ReplyMargin)
     bitrate: int | None = None  # passed to can.Bus when given (socketcan: set with ip link)
     max_temperature_c: float = 80.0  # a drive reporting more (8-byte replies) faults the bus
+    #: without a lock-step hook, a cycle books the previous cycle's replies before it sends
+    #: (drivers.drive_lifecycle.DriveLifecycle.cycle): the wire's time overlaps the host's
+    pipelined: bool = False
 
     def __post_init__(self) -> None:
         if self.watchdog_cycles < 1 or self.safe_damping_cycles < 0:
@@ -153,6 +157,8 @@ class BusConfig:
         _number("bus", "reply_timeout_s", self.reply_timeout_s, lo=0.0, strict=True)
         _number("bus", "damping_kd", self.damping_kd, lo=0.0)
         _number("bus", "max_temperature_c", self.max_temperature_c)
+        if not isinstance(self.pipelined, bool):
+            raise ConfigError(f"bus: pipelined must be true or false, got {self.pipelined!r}")
 
     @property
     def k_silent(self) -> int:

@@ -162,6 +162,9 @@ class DriveGroup(DriveLifecycle):
             except Exception:  # noqa: BLE001 - close the other buses too
                 pass
 
+    def _pipelined(self) -> bool:
+        return all(m.config.bus.pipelined for m in self.members)
+
     def _named(self, fault: DriveFault, member: DriveBus) -> DriveFault:
         return on_channel(fault, member.channel)
 

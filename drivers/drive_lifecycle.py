@@ -12,6 +12,8 @@ own that policy and each backend overrides a few small hooks:
 * :meth:`_open` / :meth:`_close_io` -- open / release the python-can bus(es);
 * :meth:`_command_frames` -- one cycle's commands checked, clamped, packed (per bus);
 * :meth:`_book` -- book a transaction's replies into a :class:`CycleResult`;
+* :meth:`_pipelined` -- whether a live cycle books the previous cycle's replies before it
+  sends (``BusConfig.pipelined``, see :meth:`DriveLifecycle.cycle`);
 * :meth:`_named`, :meth:`_send_error`, :meth:`_send_failed`, :meth:`_where` -- how a fault,
   a send error and the "armed" event name the bus they come from.
 """
@@ -66,6 +68,8 @@ class DriveLifecycle:
         self._lock = threading.RLock()
         self._io_thread: int | None = None
         self._estop_pending: str | None = None
+        #: pipelined cycles: per bus (t_ns, monotonic ns) of the last send, replies not booked
+        self._inflight: list[tuple[int, int]] | None = None
         self._sigint = SigintEstop(lambda: self.estop("SIGINT"), lambda: (
             self._estop_pending is not None or self._state is BusState.FAULTED))
 
@@ -88,6 +92,10 @@ class DriveLifecycle:
 
     def _book(self, results: Results, check: bool) -> CycleResult:
         raise NotImplementedError
+
+    def _pipelined(self) -> bool:
+        """Live cycles (no lock-step hook) book the previous cycle's replies, then send."""
+        return False
 
     def _named(self, fault: DriveFault, member: GroupMember) -> DriveFault:
         """``fault`` of ``member`` as this object reports it."""
@@ -192,14 +200,23 @@ class DriveLifecycle:
                 return result
 
     def cycle(self, commands: Sequence[JointCommand] | Mapping[str, JointCommand],
-              on_sent: Callable[[], None] | None = None) -> CycleResult:
+              on_sent: Callable[[], None] | None = None,
+              before_send: Callable[[], object] | None = None) -> CycleResult:
         """ARMED only: send one command per drive (in drive order, or by name), call the
         lock-step hook once, collect the replies.  Returns the decoded states.
 
         ``on_sent`` overrides the hook given at construction for this cycle only; in
         simulation give the hook to the constructor so that the safe-state transactions
         after a fault step the emulators too.  Raises a :class:`DriveFault` (after the
-        safe state) on any fault, and the same fault again on every call while FAULTED."""
+        safe state) on any fault, and the same fault again on every call while FAULTED.
+
+        Pipelined (:meth:`_pipelined`, a live bus without a hook): the cycle first books the
+        replies to the previous cycle's commands (waiting for them until ``reply_timeout_s``
+        after they were sent; the watchdog and the reply checks act on them), then calls
+        ``before_send`` (the loop's clock: commands leave on its tick) and sends; it returns
+        the booked states, one period old.  The replies are in flight while the caller
+        computes the next command, so a period must hold the larger of the wire's time and
+        the host's computation, not their sum (3 drives on 1 Mbit/s take ~0.7 ms of wire)."""
         with self._operation():
             start = time.monotonic_ns()
             self._check_estop_pending()
@@ -208,6 +225,11 @@ class DriveLifecycle:
             self._require(BusState.ARMED, action="send commands")
             with self._faults_to_safe_state():
                 frames = self._command_frames(commands)
+                if (on_sent if on_sent is not None else self.on_sent) is None \
+                        and self._pipelined():
+                    return self._pipelined_cycle(frames, before_send)
+                if before_send is not None:
+                    before_send()
                 self._check_estop_pending()  # last chance before the frames go out
                 try:
                     results = self._transact(frames, on_sent)
@@ -220,19 +242,56 @@ class DriveLifecycle:
                     m.stats.record_cycle(start, end, latency)
                 return result
 
+    def _pipelined_cycle(self, frames, before_send) -> CycleResult:
+        result = self._book_inflight(check=True)
+        if before_send is not None:
+            before_send()
+        self._check_estop_pending()  # last chance before the frames go out
+        with self._doing_io():
+            sent = []
+            try:
+                for m, f in zip(self._buses(), frames):
+                    try:
+                        sent.append(m.member_send(f))
+                    except can.CanError as e:
+                        self._send_error(m, e)
+            except can.CanError as e:
+                self._send_failed(e, "send failed")
+        self._inflight = sent
+        return result
+
+    def _book_inflight(self, check: bool) -> CycleResult:
+        """Collect and book the replies to the last pipelined send (the last states, nothing
+        missing, if none is in flight: the first cycle after arming)."""
+        inflight, self._inflight = self._inflight, None
+        if inflight is None:
+            return CycleResult(self._time_ns(), tuple(self.last_states), ())
+        with self._doing_io():
+            results = []
+            for m, (t_ns, t0) in zip(self._buses(), inflight):
+                replies, latency = m.member_collect(t0, hooked=False)
+                results.append((replies, t_ns, latency))
+        self._check_estop_pending()
+        result = self._book(results, check=check)
+        end = time.monotonic_ns()
+        for m, (_, _, latency), (_, t0) in zip(self._buses(), results, inflight):
+            m.stats.record_cycle(t0, end, latency)   # periods between sends: the ticks
+        return result
+
     def cycle_arrays(self, position, velocity=0.0, kp=0.0, kd=0.0, torque_ff=0.0,
-                     on_sent: Callable[[], None] | None = None) -> CycleResult:
+                     on_sent: Callable[[], None] | None = None,
+                     before_send: Callable[[], object] | None = None) -> CycleResult:
         """:meth:`cycle` from arrays (or scalars broadcast to all joints).  Arrays that do
         not fit, or hold a bool, a string, NaN / inf or a negative gain fault the bus(es)
         as a bad command in :meth:`cycle` does (nothing of the cycle is sent)."""
         if self._state is not BusState.ARMED:  # cycle() says why
-            return self.cycle([JointCommand()] * len(self.drives), on_sent)
+            return self.cycle([JointCommand()] * len(self.drives), on_sent, before_send)
         try:
             cmds = commands_from_arrays(self.drives, position, velocity, kp, kd, torque_ff)
         except (InvalidCommandFault, NonFiniteCommandFault) as f:
             with self._operation():
                 self._fail(f)
-        return self.cycle(cmds, on_sent)
+        return self.cycle(cmds, on_sent, before_send)
 
     def trip(self, fault: DriveFault) -> None:
         """Put every drive in the safe state because of ``fault`` (raised by a layer above:
@@ -246,6 +305,8 @@ class DriveLifecycle:
         """ARMED -> CONFIGURED through the safe sequence (damping, exit)."""
         with self._operation():
             self._require(BusState.ARMED, action="disarm")
+            if self._inflight is not None:     # the last commands' replies, not stale frames
+                self._book_inflight(check=False)
             ok = self._safe_sequence()
             self._set_state(BusState.CONFIGURED)
             self._event("disarmed", "damped and motor mode exited" if ok
@@ -372,6 +433,7 @@ class DriveLifecycle:
         if self._state is BusState.FAULTED:
             return
         ok = True
+        self._inflight = None            # their replies are drained (stale) by the safe sequence
         if self._state in (BusState.CONFIGURED, BusState.ARMED):
             ok = self._safe_sequence()
         if not ok:

@@ -96,16 +96,23 @@ class FrameIO:
         self.drain(bus)
         t_ns = self._time_ns()
         t0 = time.monotonic_ns()
-        for d, data in zip(self.drives, frames):
-            msg = can.Message(arbitration_id=d.can_id, data=data, is_extended_id=False)
-            try:
-                bus.send(msg)
-            except can.CanError:
-                fr.send_errors += 1
-                raise
-            fr.sent += 1
-            if rec is not None:
-                rec.log_can_frame("tx", d.can_id, data, t_ns)
+        msgs = [can.Message(arbitration_id=d.can_id, data=data, is_extended_id=False)
+                for d, data in zip(self.drives, frames)]
+        many = getattr(bus, "send_many", None)  # one write for them all (ChunkedSlcanBus)
+        batches = [msgs] if many is not None else [[m] for m in msgs]
+        try:
+            for batch in batches:
+                if many is not None:
+                    many(batch)
+                else:
+                    bus.send(batch[0])
+                fr.sent += len(batch)
+                if rec is not None:
+                    for m in batch:
+                        rec.log_can_frame("tx", m.arbitration_id, bytes(m.data), t_ns)
+        except can.CanError:
+            fr.send_errors += 1
+            raise
         return t_ns, t0
 
     def collect(self, bus: can.BusABC, t0: int, hooked: bool) -> tuple[Replies, int | None]:

@@ -194,7 +194,9 @@ class SlcanAdapter:
             control = getattr(ds.plant, "control", None)
             if control is None:
                 raise ValueError(f"{type(ds.plant).__name__} answers no plant requests")
-            return {"ok": True, "result": control(str(req["method"]), req.get("args") or {})}
+            result = control(str(req["method"]), req.get("args") or {})
+            ds.changed()
+            return {"ok": True, "result": result}
         if op == "ft":
             if self.ft is None:
                 raise ValueError("no F/T sensor in this adapter")

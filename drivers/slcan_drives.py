@@ -145,6 +145,7 @@ class DriveSide:
         self.max_lag_s = 0.0
         self.ignored_frames = 0
         self.received: deque[tuple[int, int, str, int]] = deque(maxlen=cfg.frame_log)
+        self._state = None   # the plant's joint state since its last step (see joint_state)
 
     def key(self, can_id: int, bus: int | None = None) -> tuple[int, int]:
         """(bus, can_id) of a drive; ``bus`` None: the one drive with that id on any bus."""
@@ -164,12 +165,23 @@ class DriveSide:
             return []
         self.received.append((int(f.t_end * 1e9), f.can_id, f.data.hex(), bus))
         emu.handle(f.data)
-        q, v, tau = self.plant.joint_state()
+        q, v, tau = self.joint_state()
         j = emu.joint_index
         t = f.t_end + self.cfg.drive_latency_s
         return [WireFrame(m.arbitration_id, bytes(m.data), m.is_extended_id, False, None,
                           source=emu.can_id, t_ready=t)
                 for m in emu.take_replies(float(q[j]), float(v[j]), float(tau[j]))]
+
+    def joint_state(self):
+        """The plant's (q, q̇, τ), read once per physics step: a cycle's five replies and the
+        next step's torques see the same state, and pybullet is asked once, not six times."""
+        if self._state is None:
+            self._state = self.plant.joint_state()
+        return self._state
+
+    def changed(self) -> None:
+        """The plant was changed from outside (a control request): read its state afresh."""
+        self._state = None
 
     def step_until(self, now: float) -> None:
         lag = now - self.t_next
@@ -192,7 +204,7 @@ class DriveSide:
             self.set_status(key[1], temperature_c=t, bus=key[0])
             if t == to_c:
                 del self._heat[key]
-        q, v, _ = self.plant.joint_state()
+        q, v, _ = self.joint_state()
         tau = np.zeros(self.plant.n_joints)
         for emu in self.emulators:
             j = emu.joint_index
@@ -200,6 +212,7 @@ class DriveSide:
             emu.step_index = self.steps + 1
         self.plant.set_torques(tau)
         self.plant.step()
+        self._state = None
         self.steps += 1
         if self.on_step is not None:
             self.on_step()

@@ -264,34 +264,69 @@ def start_adapter_process(config: AdapterConfig, *, timeout: float = 30.0,
 
 class ChunkedSlcanBus(slcanBus):
     """python-can's slcan bus with a receive path that reads every waiting byte in
-    one call and waits in ``select`` for exactly the time left (see module doc)."""
+    one call and waits in ``select`` for exactly the time left, and :meth:`send_many`:
+    a cycle's frames in one write (see module doc)."""
+
+    _batch: list[bytes] | None = None
+
+    def _write(self, string: str) -> None:
+        if self._batch is not None:      # inside send_many: python-can encodes, we collect
+            self._batch.append(string.encode() + self.LINE_TERMINATOR)
+            return
+        super()._write(string)
+
+    def send_many(self, msgs) -> None:
+        """Send ``msgs`` in one write to the adapter, in order (python-can's encoding of each;
+        a USB adapter parses the lines as they come).  The stock send writes and drains the
+        port once per frame: four system calls a frame."""
+        self._batch = []
+        try:
+            for m in msgs:
+                self.send(m)
+            data = b"".join(self._batch)
+        finally:
+            self._batch = None
+        fd = self.serialPortOrig.fileno()
+        view = memoryview(data)
+        try:
+            while view:
+                try:
+                    view = view[os.write(fd, view):]
+                except BlockingIOError:
+                    select.select([], [fd], [], self.serialPortOrig.write_timeout)
+        except (OSError, ValueError) as e:
+            raise can.CanOperationError(f"Could not write to serial device: {e}") from e
 
     def _read(self, timeout: float | None) -> str | None:
         buf = self._buffer
-        port = self.serialPortOrig
+        fd = self.serialPortOrig.fileno()
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            for i, b in enumerate(buf):
-                if b == 13 or b == 7:        # \r (OK / end of line) or \a (BELL)
-                    line = buf[:i + 1].decode()
-                    del buf[:i + 1]
-                    return line
+            i = _line_end(buf)                # \r (OK / end of line) or \a (BELL)
+            if i >= 0:
+                line = buf[:i + 1].decode()
+                del buf[:i + 1]
+                return line
             try:
-                n = port.in_waiting
-                if n:
-                    buf += port.read(n)
-                    continue
                 left = None if deadline is None else deadline - time.monotonic()
-                if left is not None and left <= 0:
+                r, _, _ = select.select([fd], [], [], None if left is None else max(0.0, left))
+                if not r:
                     return None
-                r, _, _ = select.select([port.fileno()], [], [], left)
-                if r:
-                    chunk = port.read(max(1, port.in_waiting))
-                    if not chunk:
-                        raise can.CanOperationError("slcan port closed (no data on ready)")
-                    buf += chunk
+                try:
+                    chunk = os.read(fd, 4096)
+                except BlockingIOError:       # woken without data: wait again
+                    continue
+                if not chunk:
+                    raise can.CanOperationError("slcan port closed (no data on ready)")
+                buf += chunk
             except (OSError, ValueError) as e:  # serial.SerialException is an OSError
                 raise can.CanOperationError(f"Could not read from serial device: {e}") from e
+
+
+def _line_end(buf: bytearray) -> int:
+    """Index of the first \\r or \\a in ``buf``, −1 if neither."""
+    i, j = buf.find(13), buf.find(7)
+    return j if i < 0 else (i if j < 0 else min(i, j))
 
 
 def open_host_bus(slave_path: str, bitrate: int = 1_000_000, *, chunked: bool = False,

@@ -449,3 +449,51 @@ def test_deadline_without_hook_reports_missing(make):
     dt = time.perf_counter() - t0
     assert set(r.missing) == set(s.bus.names)
     assert 0.003 <= dt < 0.2
+
+
+# ------------------------------------------------------------ pipelined cycles (live rigs)
+def test_pipelined_cycle_books_last_cycles_replies_before_it_sends(make):
+    """A live bus (no hook; BusConfig.pipelined): cycle k books the replies to cycle k-1's
+    commands, calls before_send, then sends; the replies fly while the caller computes."""
+    s = make(n=3, reply_timeout_s=0.003, pipelined=True).armed()
+    s.bus.on_sent = None                      # the drives answer between cycles, as on a wire
+    s.host_frames()
+    seen = []
+
+    def before_send():                        # the clock's tick: last replies in, nothing sent
+        seen.append((s.bus.stats.frames.received, s.host_frames()))
+
+    r0 = s.bus.cycle(s.hold(kp=30.0), before_send=before_send)
+    assert r0.missing == ()                   # first after arming: the arm's states
+    assert seen[-1][1] == []                  # before_send ran before the commands went out
+    sent = s.host_frames()
+    assert [i for i, _ in sent] == s.ids
+    assert all(unpack_command(d, MINI_CHEETAH).kp == pytest.approx(30.0, abs=0.2)
+               for _, d in sent)
+    received = s.bus.stats.frames.received
+    s.rig.on_sent()                           # the drives take the commands and reply
+    r1 = s.bus.cycle(s.hold(kp=40.0), before_send=before_send)
+    assert r1.missing == ()                   # booked: the replies to the kp=30 commands
+    assert seen[-1][0] == received + 3 and seen[-1][1] == []
+    # no answer before the next cycle: missed, counted, the watchdog's count grows
+    r2 = s.bus.cycle(s.hold(kp=40.0))
+    assert set(r2.missing) == set(s.bus.names)
+    assert sum(s.bus.stats.missed_replies.values()) == 3
+    s.rig.on_sent()
+    s.bus.disarm()                            # books the last replies: none is called stale
+    assert s.bus.stats.frames.stale == 0
+
+
+def test_pipelined_watchdog_counts_cycles_without_replies(make):
+    s = make(n=2, reply_timeout_s=0.002, pipelined=True, watchdog_cycles=3,
+             silent_cycles=3).armed()
+    s.bus.on_sent = None
+    s.host_frames()
+    s.bus.cycle(s.hold())                     # nothing in flight yet: no miss
+    s.bus.cycle(s.hold())                     # 1st cycle without replies
+    s.bus.cycle(s.hold())                     # 2nd
+    with pytest.raises((WatchdogFault, BusSilentFault)):
+        s.bus.cycle(s.hold())                 # 3rd: the safe state, nothing more is sent
+    assert s.bus.state is BusState.FAULTED
+    frames = s.host_frames()
+    assert_only_safe_sequence(frames[-2 * 2:], s.ids)

@@ -38,6 +38,12 @@ from planners.config import RobotConfig
 from planners.robot import RobotModel
 
 
+#: replies are due within this fraction of a period after their commands: live rigs book them
+#: in the next cycle, just before its commands leave on the clock's tick (pipelined cycles,
+#: drivers.drive_lifecycle); a lock-step rig takes them as its hook returns
+REPLY_WINDOW = 0.95
+
+
 def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float,
                interface: str) -> tuple[DriveBusConfig, ...]:
     """One drive-bus configuration per CAN channel (lab.protocol.config.bus_groups: the
@@ -62,7 +68,8 @@ def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float,
         drives = tuple(DriveSpec(n, joint[n][0], model, joint[n][1],
                                  reply_length=group.reply_bytes) for n in group.drives)
         bus = BusConfig(interface=interface, channel=group.channel, period_s=1.0 / rate_hz,
-                        reply_timeout_s=0.8 / rate_hz, watchdog_cycles=rig.watchdog_cycles,
+                        reply_timeout_s=REPLY_WINDOW / rate_hz, pipelined=True,
+                        watchdog_cycles=rig.watchdog_cycles,
                         damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c,
                         bitrate=int(group.bitrate))
         configs.append(DriveBusConfig(bus=bus, drives=drives))
@@ -169,17 +176,22 @@ class Rig:
         return r.q, r.v
 
     def cycle(self, cmd: DriveCommand):
-        """One control period: send the commands, collect the replies (q, q̇, τ)."""
+        """One control period: send the commands, collect the replies (q, q̇, τ).  A live rig's
+        cycle returns the replies to the previous cycle's commands (pipelined: they fly while
+        the caller computes the next command; drivers.drive_lifecycle.DriveLifecycle.cycle)."""
         sample = self.recorder is not None and self._cycles % SAMPLE_EVERY == 0
         pose = self._sample_pose() if sample else None        # at t, with the q sent back
-        # the bus checks the arrays (a NaN faults it to the safe state, nothing is sent)
-        r = self.bus.cycle_arrays(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff)
+        # the bus checks the arrays (a NaN faults it to the safe state, nothing is sent); a
+        # live rig's commands leave on the clock's tick, after last cycle's replies are booked
+        r = self.bus.cycle_arrays(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff,
+                                  before_send=self.clock.wait_next if self.realtime else None)
         self._cycles += 1
         if sample:
             self._log_block(r.t_ns, pose)
             if self.scene is not None:
                 self.scene.log_state(r.t_ns, r.q, pose)      # stamped as /joint_states
-        self._after_cycle()
+        if not self.realtime:
+            self._after_cycle()
         return r.q, r.v, r.tau
 
     def _sample_pose(self):
@@ -190,7 +202,8 @@ class Rig:
         pass
 
     def _after_cycle(self) -> None:
-        self.clock.wait_next()
+        if not self.realtime:                 # (a live rig waited for its tick before sending)
+            self.clock.wait_next()
 
     def _log_ft_link(self) -> None:
         """The F/T link at the end of a motion, as an event (live rigs; a lock-step sensor
