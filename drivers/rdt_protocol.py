@@ -19,6 +19,7 @@ bound is the IPv4 UDP payload limit rounded down to whole records
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import struct
@@ -121,6 +122,11 @@ class RdtRecord:
     counts: tuple[int, int, int, int, int, int]  # Fx Fy Fz Tx Ty Tz
 
 
+@functools.lru_cache(maxsize=8)
+def _scale(counts_per_force: float, counts_per_torque: float) -> np.ndarray:
+    return np.array([counts_per_force] * 3 + [counts_per_torque] * 3)
+
+
 def pack_record(r: RdtRecord) -> bytes:
     """The 36-byte record; sequences wrap modulo 2**32, ``status`` is a uint32 and
     the six counts int32 (TypeError for a non-integer or a bool, ValueError out of range)."""
@@ -197,7 +203,11 @@ class FTCalibration:
     def to_counts(self, wrench) -> tuple[int, ...]:
         """Wrench (6 finite values, N and N m) -> int32 counts, saturating at the int32
         range as the sensor's counts do."""
-        w = vector6_arg("FTCalibration.to_counts", "wrench", wrench)
-        scale = np.array([self.counts_per_force] * 3 + [self.counts_per_torque] * 3)
-        c = np.clip(np.rint(w * scale), -(1 << 31), (1 << 31) - 1).astype(np.int64)
-        return tuple(int(x) for x in c)
+        w = wrench
+        if not (type(w) is np.ndarray and w.dtype == np.float64 and w.shape == (6,)
+                and math.isfinite(w.sum())):        # fast path: the emulator's 1 kHz stream
+            w = vector6_arg("FTCalibration.to_counts", "wrench", wrench)
+        lo, hi = _I32
+        return tuple(lo if c < lo else hi if c > hi else int(c)
+                     for c in np.rint(w * _scale(self.counts_per_force,
+                                                 self.counts_per_torque)).tolist())

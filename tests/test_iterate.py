@@ -87,6 +87,35 @@ def test_no_baseline_runs_only_the_model_loop(repo, tmp_path):
     assert doc["iterations"][1]["calibration"] == str(proto.calibration_path())  # none written
 
 
+def test_a_run_that_does_not_complete_ends_the_loop_keeping_what_was_done(repo, tmp_path):
+    """A fault in iteration 1's re-planned run (e.g. a drive's velocity out of range): the loop
+    stops there, iteration 0 and the faulted one are in the document, nothing runs after."""
+    proto = _exp3(repo)
+    start = np.asarray(proto.task.block.start, float)
+    normal = it.requested(proto)[2]
+    runs = []
+
+    def run(p):
+        runs.append(p)
+        s = _summary(tmp_path / f"run{len(runs)}", [start + 0.9 * p.task.displacement * normal])
+        if len(runs) == 2:
+            s.update(status="fault", message="[out_of_range] drive 'J4': reply velocity")
+            s["repetitions"].append({"final_position": None})     # the repetition it stopped
+        return s
+
+    doc = it.iterate(proto, 2, run=run, identify=lambda d, c: (None, {"parameters": {}}),
+                     log=lambda m: None)
+    assert len(runs) == 2                                         # no baseline, no iteration 2
+    assert [e["iteration"] for e in doc["iterations"]] == [0, 1]
+    assert doc["iterations"][1]["status"] == "fault"
+    assert doc["iterations"][1]["repetitions"] == 1               # the one that ended
+    assert doc["stopped"]["iteration"] == 1 and doc["stopped"]["loop"] == "identify + re-plan"
+    assert "out_of_range" in doc["stopped"]["message"]
+    full = it.iterate(proto, 1, run=lambda p: _summary(tmp_path / "ok", []),
+                      identify=lambda d, c: (None, {"parameters": {}}), log=lambda m: None)
+    assert full["stopped"] is None
+
+
 # ------------------------------------------------------------------ end to end (slow)
 #: the reality of the end-to-end test: what identify must find (with planners.tasks.drive's
 #: v_ε = 0.05 rad/s the re-plan under the identified 0.5 N·m ended at max_iterations)

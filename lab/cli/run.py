@@ -56,8 +56,7 @@ def _iterate(args, proto, runs_dir) -> int:
                         runs_dir=folder, ask=ask_on_stderr if args.json else input)
         code = _carry_out(runner, p, True)
         if code:
-            failed.append(code)
-            raise _LoopStopped(code)
+            failed.append(code)      # the loop stops there, keeping what it has (iterate doc)
         return runner.summary.document()
 
     def identify_one(run_dirs, cal):
@@ -68,36 +67,27 @@ def _iterate(args, proto, runs_dir) -> int:
         path = calibration_out.write(ident, calibrations)
         return path, ident.document(str(path), [])
 
-    try:
-        doc = iterate(proto, args.iterate, run=run_one, identify=identify_one,
-                      baseline=not args.no_baseline, log=_eprint)
-    except _LoopStopped as stop:
-        _eprint(f"the loop stopped: a run ended with exit {stop.code}; its folder is in {folder}")
-        if args.json:
-            print(json.dumps({"protocol": proto.name, "folder": str(folder), "iterations": None,
-                              "stopped": stop.code}))
-        return stop.code
+    doc = iterate(proto, args.iterate, run=run_one, identify=identify_one,
+                  baseline=not args.no_baseline, log=_eprint)
     doc["folder"] = str(folder)
     doc["figure"] = str(figure(doc, folder / "iterations.png"))
     write(doc, folder)
     if args.json:
         print(json.dumps(doc, default=float), flush=True)
     else:
+        def cm(e):
+            return "—" if e["mean"] is None else f"{e['mean'] * 100:.1f} cm"
         for it in doc["iterations"]:
             b = it["baseline"]
             print(f"iteration {it['iteration']}: {it['inside']}/{it['repetitions']} inside, "
-                  f"error {it['error_m']['mean'] * 100:.1f} cm" + (
+                  f"error {cm(it['error_m'])}" + (
                       "" if not b or not it["iteration"] else
-                      f"; run-to-run: {b['inside']}/{b['repetitions']}, "
-                      f"{b['error_m']['mean'] * 100:.1f} cm"))
+                      f"; run-to-run: {b['inside']}/{b['repetitions']}, {cm(b['error_m'])}"))
+        if doc["stopped"]:
+            st = doc["stopped"]
+            print(f"stopped at iteration {st['iteration']} ({st['loop']}): {st['message']}")
         print(f"loop: {folder}")
-    return 0
-
-
-class _LoopStopped(Exception):
-    def __init__(self, code: int):
-        super().__init__(code)
-        self.code = code
+    return failed[-1] if failed else 0
 
 
 def _run(args, proto, runs_dir) -> int:

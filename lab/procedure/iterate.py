@@ -8,6 +8,9 @@ baseline, on the same rig and reality.
   measured error along the push (the displacement asked for changes by −mean error), the
   calibration staying the protocol's — K times, from the same iteration 0.
 
+A run that does not complete (a fault, a failed step, an operator's stop) ends the loop there:
+its iteration is kept with its ``status`` and ``message``, and the document says ``stopped``.
+
 Every iteration is a whole `lab run` (its own run folder under the loop's folder, its own report);
 the errors here are measured against the target the experimenter asked for (not the shifted one
 the baseline commands), so both loops are judged by one yardstick.  ``iterations.json`` in the
@@ -37,7 +40,8 @@ def judged(summary: dict, target, window: float, normal) -> dict:
     """The repetitions of one run judged against ``target`` ± ``window``: ``error_m`` {mean,
     std} of ‖final − target‖, ``inside`` (count), ``repetitions`` (count), ``errors_m`` and the
     signed error along the push ``along_m`` per repetition (negative: short)."""
-    finals = np.array([r["final_position"][:2] for r in summary["repetitions"]], float)
+    finals = np.array([r["final_position"][:2] for r in summary["repetitions"]
+                       if r.get("final_position") is not None], float).reshape(-1, 2)
     if finals.size == 0:
         return {"error_m": {"mean": None, "std": None}, "inside": 0, "repetitions": 0,
                 "errors_m": [], "along_m": []}
@@ -78,7 +82,10 @@ def iterate(proto, k: int, *, run: Callable[[object], dict],
                                      displacement=float(proto.task.displacement))
     cal = proto.calibration_path()
     model_summary, base_proto, base_summary = first, proto, first
+    stopped = _stopped(0, "iteration 0", first)
     for i in range(1, k + 1):
+        if stopped is not None:
+            break
         log(f"iteration {i}/{k}: identify {model_summary['run_dir']}")
         new_cal, ident = identify([Path(model_summary["run_dir"])], cal)
         if new_cal is not None:
@@ -88,19 +95,35 @@ def iterate(proto, k: int, *, run: Callable[[object], dict],
         model_summary = run(p_model)
         entry = _entry(i, model_summary, p_model, target, window, normal, ident)
         entry["calibration_written"] = None if new_cal is None else str(new_cal)
-        if baseline:
-            along = float(np.mean(judged(base_summary, target, window, normal)["along_m"]))
+        stopped = _stopped(i, "identify + re-plan", model_summary)
+        if baseline and stopped is None:
+            done = judged(base_summary, target, window, normal)["along_m"]
+            along = float(np.mean(done)) if done else 0.0     # nothing measured: no shift
             base_proto = shifted(base_proto, along)
             log(f"iteration {i}/{k}: baseline asks for {base_proto.task.displacement:.4f} m")
             base_summary = run(base_proto)
             b = judged(base_summary, target, window, normal)
             entry["baseline"] = dict(_brief(b), run_dir=base_summary["run_dir"],
-                                     displacement=float(base_proto.task.displacement))
+                                     displacement=float(base_proto.task.displacement),
+                                     status=base_summary["status"])
+            stopped = _stopped(i, "run-to-run shift", base_summary)
         else:
             entry["baseline"] = None
         iterations.append(entry)
+    if stopped is not None:
+        log(f"the loop stopped at iteration {stopped['iteration']} ({stopped['loop']}): "
+            f"{stopped['status']}: {stopped['message']}")
     return {"protocol": proto.name, "target": target.tolist(), "window": window,
-            "reality": _reality(proto), "k": int(k), "iterations": iterations}
+            "reality": _reality(proto), "k": int(k), "iterations": iterations,
+            "stopped": stopped}
+
+
+def _stopped(i: int, loop: str, summary: dict) -> dict | None:
+    """None if the run completed, else where and why the loop stops."""
+    if summary.get("status") == "completed":
+        return None
+    return {"iteration": i, "loop": loop, "status": summary.get("status"),
+            "message": summary.get("message", ""), "run_dir": summary.get("run_dir")}
 
 
 def _brief(j: dict) -> dict:
@@ -111,6 +134,7 @@ def _brief(j: dict) -> dict:
 def _entry(i, summary, proto, target, window, normal, ident) -> dict:
     j = judged(summary, target, window, normal)
     return {"iteration": i, "run_dir": summary["run_dir"], "status": summary["status"],
+            "message": summary.get("message", ""),
             "calibration": str(proto.calibration_path()),
             "parameters": summary.get("plan", {}).get("parameters")
             or summary.get("calibration", {}),
