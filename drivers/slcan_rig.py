@@ -65,8 +65,24 @@ class AdapterProcess:
         self._buf = bytearray()
         self._lock = threading.Lock()
         self._ids = itertools.count(1)
+        self._posted: dict[int, dict | None] = {}  # posted request id -> its answer, once read
 
     # --------------------------------------------------------------- control
+    def _pump(self) -> bool:
+        """Take what waits on the control socket, without blocking; True if a line is in."""
+        self._sock.settimeout(0.0)
+        try:
+            data = self._sock.recv(65536)
+        except (BlockingIOError, TimeoutError):
+            return False
+        except OSError as e:
+            raise AdapterError(f"adapter {self.pid}: control socket: {e}") from e
+        if not data:
+            raise AdapterError(f"adapter {self.pid}: control socket closed "
+                               f"(exit status {self.proc.poll()})")
+        self._buf += data
+        return self._buf.find(b"\n") >= 0
+
     def _read_line(self, timeout: float) -> dict:
         deadline = time.monotonic() + timeout
         while (i := self._buf.find(b"\n")) < 0:
@@ -100,14 +116,51 @@ class AdapterProcess:
             while True:
                 msg = self._read_line(max(0.0, deadline - time.monotonic()))
                 if "id" in msg and msg["id"] != rid:
-                    continue                 # the late answer of a request that timed out
+                    self._keep(msg)          # a posted request's, or a late one's (dropped)
+                    continue
+                return self._answer_of(op, msg)
+
+    def _answer_of(self, op: str, msg: dict) -> dict:
+        if msg.get("event") == "exit":
+            self.exit_stats = msg["stats"]
+            raise AdapterError(f"adapter {self.pid} exited ({msg['stats'].get('stop_reason')})")
+        if not msg.get("ok"):
+            raise AdapterError(f"adapter {self.pid}: {op}: {msg.get('error')}")
+        return msg
+
+    def _keep(self, msg: dict) -> None:
+        if msg.get("id") in self._posted:
+            self._posted[msg["id"]] = msg
+        elif msg.get("event") == "exit":
+            self.exit_stats = msg["stats"]
+
+    def post(self, op: str, **args: Any) -> int:
+        """Send a request without waiting (a control loop's question): its id, for
+        :meth:`answer`."""
+        with self._lock:
+            rid = next(self._ids)
+            self._posted[rid] = None
+            try:
+                self._sock.sendall((json.dumps({"op": op, "id": rid, **args}) + "\n").encode())
+            except OSError as e:
+                del self._posted[rid]
+                raise AdapterError(f"adapter {self.pid}: control socket: {e}") from e
+            return rid
+
+    def answer(self, rid: int, op: str = "request") -> dict | None:
+        """The answer to posted request ``rid`` if it has come (reads what is waiting, never
+        blocks), else None; AdapterError if it was refused or the process exited."""
+        with self._lock:
+            while self._posted.get(rid) is None:
+                if self._buf.find(b"\n") < 0 and not self._pump():
+                    return None
+                msg = self._read_line(0.0)
                 if msg.get("event") == "exit":
                     self.exit_stats = msg["stats"]
                     raise AdapterError(f"adapter {self.pid} exited "
                                        f"({msg['stats'].get('stop_reason')})")
-                if not msg.get("ok"):
-                    raise AdapterError(f"adapter {self.pid}: {op}: {msg.get('error')}")
-                return msg
+                self._keep(msg)
+            return self._answer_of(op, self._posted.pop(rid))
 
     def stats(self) -> dict:
         """Wire (frames, bytes, busy fraction since the last reset), slcan commands,

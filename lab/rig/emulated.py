@@ -36,10 +36,11 @@ from drivers.drive_group import DriveGroup
 from drivers.faults import WatchdogFault
 from drivers.netns import RigNetns, open_netns
 from drivers.slcan_drives import AdapterConfig, AdapterDrive
-from drivers.slcan_rig import (AdapterProcess, AdapterTimeout, open_host_bus,
+from drivers.slcan_rig import (AdapterProcess, open_host_bus,
                                start_adapter_process)
 from lab.control.clock import RealTimeClock
-from lab.rig.rig import HardwareRig, WorldBlock, bus_config, ft_client, ft_noise
+from lab.rig.rig import (SAMPLE_EVERY, HardwareRig, WorldBlock, bus_config, ft_client,
+                         ft_noise)
 
 WORLD_FACTORY = "lab.rig.emulated_world:make_world"
 REST_POLL_EVERY = 10      # control cycles between two questions "at rest yet?" to the process
@@ -80,19 +81,24 @@ class RemoteRest:
     every ``every`` calls; ``done`` once it said so."""
 
     def __init__(self, adapter: AdapterProcess, rest_speed: float, rest_time: float,
-                 every: int = REST_POLL_EVERY, timeout_s: float = 0.05):
-        self.adapter, self.every, self.timeout_s = adapter, max(1, int(every)), timeout_s
+                 every: int = REST_POLL_EVERY):
+        self.adapter, self.every = adapter, max(1, int(every))
         self.rest_speed, self.rest_time = float(rest_speed), float(rest_time)
         self.calls, self.done = 0, False
+        self._asked: int | None = None       # the posted question's id, not answered yet
 
     def __call__(self) -> bool:
         if self.calls == 0:
             self.adapter.plant("watch_rest", rest_speed=self.rest_speed, rest_time=self.rest_time)
         elif not self.done and self.calls % self.every == 0:
-            try:      # bounded: a stopped process is the drive bus' watchdog's to catch
-                self.done = bool(self.adapter.plant("rest", timeout=self.timeout_s)["done"])
-            except AdapterTimeout:
-                pass
+            # posted, its answer taken a poll later: the loop never waits on the process (a
+            # stopped one is the drive bus' watchdog's to catch)
+            if self._asked is not None:
+                a = self.adapter.answer(self._asked, "plant")
+                if a is not None:
+                    self.done, self._asked = bool(a["result"]["done"]), None
+            if self._asked is None and not self.done:
+                self._asked = self.adapter.post("plant", method="rest", args={})
         self.calls += 1
         return self.done
 
@@ -202,6 +208,7 @@ class EmulatedRig(WorldBlock, HardwareRig):
             self._scheduling = _Scheduling(prio)
             self._period_s = 1.0 / rate_hz
             self._pose = np.full(3, np.nan)
+            self._pose_asked: int | None = None
         except BaseException:
             self._stop_process()
             raise
@@ -247,16 +254,23 @@ class EmulatedRig(WorldBlock, HardwareRig):
                 self.bus.reset_fault()
 
     def rest_check(self, rest_speed, rest_time):
-        return RemoteRest(self.adapter, rest_speed, rest_time, timeout_s=self._period_s)
+        return RemoteRest(self.adapter, rest_speed, rest_time)
+
+    def cycle(self, cmd):
+        # the block's pose for the next cycle's sample is asked now and answered meanwhile:
+        # the loop never waits on the control socket (a stopped emulator is the drive bus'
+        # watchdog's to catch)
+        if (self.recorder is not None and self._pose_asked is None
+                and (self._cycles + 1) % SAMPLE_EVERY == 0):
+            self._pose_asked = self.adapter.post("plant", method="block_pose", args={})
+        return super().cycle(cmd)
 
     def _sample_pose(self):
-        """Within half a control period, else the last pose: a stopped emulator must meet the
-        drive bus' watchdog, not a 5 s wait on the control socket."""
-        try:
-            self._pose = np.asarray(self.adapter.plant("block_pose", timeout=self._period_s / 2),
-                                    float)
-        except AdapterTimeout:
-            pass
+        """The pose asked a cycle ago, if answered (else the last one)."""
+        if self._pose_asked is not None:
+            a = self.adapter.answer(self._pose_asked, "plant")
+            if a is not None:
+                self._pose, self._pose_asked = np.asarray(a["result"], float), None
         return self._pose
 
     # -- the buses' timing ---------------------------------------------------------------
