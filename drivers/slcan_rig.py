@@ -68,9 +68,10 @@ class AdapterProcess:
         self._posted: dict[int, dict | None] = {}  # posted request id -> its answer, once read
 
     # --------------------------------------------------------------- control
-    def _pump(self) -> bool:
-        """Take what waits on the control socket, without blocking; True if a line is in."""
-        self._sock.settimeout(0.0)
+    def _recv(self, timeout: float) -> bool:
+        """Take what comes on the control socket within ``timeout`` (0: what waits now);
+        False if nothing came."""
+        self._sock.settimeout(timeout)
         try:
             data = self._sock.recv(65536)
         except (BlockingIOError, TimeoutError):
@@ -81,6 +82,11 @@ class AdapterProcess:
             raise AdapterError(f"adapter {self.pid}: control socket closed "
                                f"(exit status {self.proc.poll()})")
         self._buf += data
+        return True
+
+    def _pump(self) -> bool:
+        """Take what waits on the control socket, without blocking; True if a line is in."""
+        self._recv(0.0)
         return self._buf.find(b"\n") >= 0
 
     def _read_line(self, timeout: float) -> dict:
@@ -89,17 +95,7 @@ class AdapterProcess:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise AdapterTimeout(f"adapter {self.pid}: no answer within {timeout} s")
-            self._sock.settimeout(left)
-            try:
-                data = self._sock.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError as e:
-                raise AdapterError(f"adapter {self.pid}: control socket: {e}") from e
-            if not data:
-                raise AdapterError(f"adapter {self.pid}: control socket closed "
-                                   f"(exit status {self.proc.poll()})")
-            self._buf += data
+            self._recv(left)
         line = bytes(self._buf[:i])
         del self._buf[:i + 1]
         return json.loads(line)
