@@ -74,7 +74,11 @@ class RealTimeClock:
     ``time_ns``/``sleep`` are injectable for tests.
     """
 
-    def __init__(self, rate_hz: float = 1000.0, *, spin_ns: int = 200_000,
+    #: a SCHED_FIFO thread's sleep overshoots by < 85 µs on these machines (p99, 0 timer
+    #: slack): spinning longer only burns CPU another process of the rig may need
+    SPIN_NS = 100_000
+
+    def __init__(self, rate_hz: float = 1000.0, *, spin_ns: int = SPIN_NS,
                  time_ns: Callable[[], int] = time.monotonic_ns,
                  sleep: Callable[[float], None] = time.sleep):
         if rate_hz <= 0:
