@@ -169,8 +169,8 @@ def test_sigstop_of_the_emulator_against_the_watchdog(make, model, tmp_path, wat
         rig.adapter.cont()
     if must_fault:
         # the K-th silent cycle faults (the first after the stop may still get a reply the
-        # adapter wrote before it stopped)
-        assert fault is not None and watchdog - 1 <= cycles <= watchdog
+        # adapter wrote before it stopped; a live cycle books its replies in the next one)
+        assert fault is not None and watchdog - 1 <= cycles <= watchdog + 1
         assert fault.safe_state_reached is True        # written to the pty, read after SIGCONT
         rig.adapter.sync()
         assert all(d["in_safe_state"] for d in rig.adapter.drives())
