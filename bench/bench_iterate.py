@@ -91,6 +91,60 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def truth(reality: Path, mu_s: float, physics_dt: float = 1e-3) -> dict:
+    """μ_k and latency of a reality file (the real table's μ_s: the protocol's × mu_s_scale)."""
+    r = yaml.safe_load(Path(reality).read_text()) or {}
+    floor, drives = r.get("floor") or {}, r.get("drives") or {}
+    mu = mu_s * float(floor.get("mu_s_scale", 1.0))
+    return {"mu_k": mu * float(floor.get("mu_k_ratio", 1.0)),
+            "latency_s": float(drives.get("latency_steps", 0)) * physics_dt}
+
+
+def _ident(it: dict, name: str) -> float | None:
+    e = (it.get("identified") or {}).get(name)
+    return e.get("value") if isinstance(e, dict) else None
+
+
+def full_table(cells: dict, realities: dict, mu_s: float = 0.13) -> str:
+    """The RESULTS table: per protocol × reality × iteration both loops, and what
+    identification found against the reality's values."""
+    lines = ["| protocol | reality (μ_k, latency) | it. | identify + re-plan | run-to-run shift | "
+             "identified μ_k, latency |", "|---|---|---|---|---|---|"]
+    for (proto, real), doc in sorted(cells.items()):
+        t = truth(realities[real], mu_s)
+        head = f"{real} ({t['mu_k']:.4f}, {t['latency_s'] * 1e3:.0f} ms)"
+        its = doc.get("iterations") or []
+        if not its:
+            lines.append(f"| {proto} | {head} | — | exit {doc.get('exit')}: "
+                         f"{str(doc.get('error', ''))[-80:]} | | |")
+        for it in its:
+            mu, lat = _ident(it, "mu_k"), _ident(it, "latency_s")
+            found = "—" if mu is None else (f"{mu:.4f} ({100 * (mu / t['mu_k'] - 1):+.1f} %), "
+                                           f"{(lat or 0) * 1e3:.1f} ms")
+            cell = _cell(it) if it.get("status") == "completed" else \
+                f"{it.get('status')}: {str(it.get('message', ''))[:60]}"
+            base = it.get("baseline")
+            bcell = "(same run)" if not it["iteration"] else (
+                "not run" if not base else _cell(base) if base.get("status", "completed")
+                == "completed" else f"{base.get('status')}")
+            lines.append(f"| {proto} | {head} | {it['iteration']} | {cell} | {bcell} | {found} |")
+    return "\n".join(lines)
+
+
+def _load(dirs: list[Path]) -> tuple[dict, dict]:
+    cells, realities = {}, {"thesis_hardware": REPO / "protocols" / "realities" /
+                            "thesis_hardware.yaml"}
+    for d in dirs:
+        for f in sorted(Path(d).glob("draw*.yaml")):
+            realities[f.stem] = f
+        for f in sorted(Path(d).glob("cell-*.json")):
+            proto, real = f.stem[len("cell-"):].split("-", 1)
+            doc = json.loads(f.read_text())
+            if doc.get("iterations") or (proto, real) not in cells:
+                cells[(proto, real)] = doc        # a later complete cell wins over a failed one
+    return cells, realities
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--protocols", nargs="+", default=["exp1", "exp2", "exp3"])
@@ -100,7 +154,12 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--fast", action="store_true")
     ap.add_argument("--out", type=Path, default=Path("/tmp/bench_iterate"))
+    ap.add_argument("--table", type=Path, nargs="+", metavar="DIR",
+                    help="print the table of the cells saved in these folders, run nothing")
     a = ap.parse_args()
+    if a.table:
+        print(full_table(*_load(a.table)))
+        return 0
     a.out.mkdir(parents=True, exist_ok=True)
     realities = _realities(a.out, a.draws, a.seed)
     jobs = {(p, r): (_protocol(p, a.out, a.fast), path) for p in a.protocols
