@@ -136,6 +136,12 @@ class FrameIO:
         else:
             deadline = t0 + int(self._timeout_s * 1e9)
             earliest = self._earliest_ns
+            # first all that is queued: in a pipelined cycle a late reply of the cycle before
+            # may wait ahead of this cycle's, and the newest per drive must win (a queue read
+            # only until every drive answered once would fall behind for good)
+            while (msg := bus.recv(timeout=0)) is not None:
+                if self.accept(msg, replies):
+                    t_last = time.monotonic_ns()
             while len(replies) < n:
                 # past the deadline still take what is queued already: a group collects its
                 # buses one after the other, and the replies a later bus got in time wait in

@@ -189,7 +189,7 @@ class EmulatedRig(WorldBlock, HardwareRig):
             cfgs = _with_reply_length(bus_config(robot_model, proto.rig, rate_hz, "slcan"),
                                       reply_length)
             acfg = adapter_config(proto, robot_model, task, cfgs, ft_host=self.netns.rig_ip,
-                                  realtime_priority=(min(99, prio + 1) if prio else None), ft_options=ft_options)
+                                  realtime_priority=prio or None, ft_options=ft_options)
             self.adapter = start_adapter_process(
                 acfg, prefix=(*self.netns.exec_prefix(), *prefix), timeout=start_timeout_s)
             # channel i of the protocol is the process' pty i, at that channel's bitrate
