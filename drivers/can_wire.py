@@ -5,9 +5,9 @@ order at a bitrate, each taking its frame time (:mod:`drivers.can_timing`).
 *wire time* (seconds of a monotonic clock, the same one the caller uses): a
 frame that becomes ready while the bus is busy waits for the end of the frame
 on the bus (whose bit count includes the 3-bit interframe space); when the bus
-goes idle, the ready frame with the highest priority (lowest identifier, see
-:func:`arbitration_key`) wins; a frame becoming ready while the bus is idle
-starts at once.  The frame's wire time is ``bits / bitrate`` with stuffing
+goes idle, each node offers its oldest ready frame and the one with the highest
+priority (lowest identifier, see :func:`arbitration_key`) wins; a frame becoming
+ready while the bus is idle starts at once.  The frame's wire time is ``bits / bitrate`` with stuffing
 ``"exact"`` (this frame's own stuff bits), ``"worst"`` or ``"none"``.
 
 :meth:`CanWire.advance` plays the wire forward to ``now``: each completed
@@ -150,16 +150,27 @@ class CanWire:
             self._start(t_start)
 
     def _start(self, t_start: float) -> None:
-        """Arbitration at ``t_start`` among the frames ready by then."""
+        """Arbitration at ``t_start`` among the nodes' frames ready by then: each node
+        (``source``) offers the oldest frame it queued (its controller transmits in the order
+        written: a FIFO, as bxCAN with TXFP=1), a frame without a source is a node of its own;
+        the lowest identifier wins.  (With identifier priority inside one node, a backlog after
+        a stall would starve its highest id behind the next cycles' lower ones.)"""
         ready = []
         while self._pending and self._pending[0][0] <= t_start:
             ready.append(heapq.heappop(self._pending))
-        ready.sort(key=lambda e: (arbitration_key(e[2]), e[1]))
-        winner = ready[0][2]
-        if len(ready) > 1 and arbitration_key(ready[1][2]) == arbitration_key(winner):
+        heads: dict = {}
+        for e in ready:                       # e = (t_ready, seq, frame): the oldest per node
+            key = e[1] if e[2].source is None else ("node", e[2].source)
+            if key not in heads or e[1] < heads[key][1]:
+                heads[key] = e
+        offers = sorted(heads.values(), key=lambda e: (arbitration_key(e[2]), e[1]))
+        win = offers[0]
+        winner = win[2]
+        if len(offers) > 1 and arbitration_key(offers[1][2]) == arbitration_key(winner):
             self.stats.same_id_contention += 1
-        for e in ready[1:]:
-            heapq.heappush(self._pending, e)
+        for e in ready:
+            if e is not win:
+                heapq.heappush(self._pending, e)
         winner.t_start = t_start
         winner.bits = self.bits_of(winner)
         winner.t_end = t_start + winner.bits / self.bitrate

@@ -108,8 +108,8 @@ def test_exact_stuffing_of_an_all_zero_frame():
 def test_wire_serialises_in_arbitration_order_with_frame_times():
     done = []
     wire = CanWire(1e6, "none", done.append)
-    for i in (5, 3, 4):
-        wire.submit(WireFrame(i, bytes(8), source="host", t_ready=0.0))
+    for i in (5, 3, 4):                          # three nodes, ready together
+        wire.submit(WireFrame(i, bytes(8), source=f"node{i}", t_ready=0.0))
     wire.submit(WireFrame(1, bytes(8), source="late", t_ready=1e-3))
     assert wire.advance(10.0) == 4
     assert [f.can_id for f in done] == [3, 4, 5, 1]
@@ -136,6 +136,22 @@ def test_wire_reply_beats_the_next_command_and_queues_behind_the_frame_on_the_bu
     assert [(f.can_id, f.source) for f in done] == [
         (1, "host"), (0, 1), (2, "host"), (0, 2), (3, "host"), (0, 3)]
     assert done[-1].t_end == pytest.approx(3 * (111 + 95) * 1e-6)
+
+
+def test_one_node_transmits_in_the_order_it_wrote_and_competes_with_its_oldest_frame():
+    """The host's adapter after a stall: two cycles' commands queued at once go out cycle by
+    cycle (J3 of cycle 1 before J1 of cycle 2); another node's lower id still wins against
+    the host's oldest frame."""
+    done = []
+    wire = CanWire(1e6, "none", done.append)
+    for cycle in (1, 2):
+        for i in (1, 2, 3):
+            wire.submit(WireFrame(i, bytes([cycle] * 8), source="host", t_ready=0.0))
+    wire.submit(WireFrame(0, bytes(6), source="drive", t_ready=100e-6))   # during the 1st
+    wire.advance(1.0)
+    assert [(f.can_id, f.data[:1]) for f in done if f.source == "host"] == [
+        (1, b"\x01"), (2, b"\x01"), (3, b"\x01"), (1, b"\x02"), (2, b"\x02"), (3, b"\x02")]
+    assert [f.source for f in done][:2] == ["host", "drive"]   # id 0 beats the host's next
 
 
 def test_wire_delivers_nothing_before_its_time_and_refuses_a_full_queue():
