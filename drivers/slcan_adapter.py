@@ -63,7 +63,7 @@ from .slcan_port import SlcanPort
 __all__ = ["AdapterConfig", "AdapterDrive", "SlcanAdapter", "main", "tune_scheduling"]
 
 
-def tune_scheduling(realtime_priority: int | None = None) -> str:
+def tune_scheduling(realtime_priority: int | None = None, cpu: int | None = None) -> str:
     """Linux: 1 ns timer slack, so select() wakes at a frame's delivery time rather
     than up to 50 µs later; with ``realtime_priority``, SCHED_FIFO (the emulated
     wire keeps its timing on a loaded machine).  Returns the policy in force."""
@@ -71,6 +71,11 @@ def tune_scheduling(realtime_priority: int | None = None) -> str:
         ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
     except (OSError, AttributeError):
         pass
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {int(cpu)})
+        except OSError:
+            pass
     if realtime_priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(realtime_priority)))
@@ -90,7 +95,7 @@ class SlcanAdapter:
         self.control = control
         # before any thread starts (the F/T's): they inherit it, and a normal-priority thread
         # holding the GIL would stall the real-time loop behind the machine's other load
-        self.scheduling = tune_scheduling(cfg.realtime_priority)
+        self.scheduling = tune_scheduling(cfg.realtime_priority, cfg.cpu)
         now = time.monotonic()
         self.drive_side = DriveSide(cfg, plant if plant is not None else make_plant(cfg), now)
         ds = self.drive_side

@@ -59,6 +59,7 @@ class AdapterConfig:
     emulator_log: int = 1000            # DriveEmulator.log size (GC-tracked objects: small)
     out_buffer: int = 65536             # bytes to the host kept while it does not read
     realtime_priority: int | None = None  # SCHED_FIFO priority (Linux, needs the right)
+    cpu: int | None = None              # the one CPU the process runs on (None: any)
     ft: dict | None = None              # an emulated Net F/T in the process: FTSettings fields
 
     @property

@@ -106,7 +106,7 @@ class RemoteRest:
 def adapter_config(proto, robot_model, task, cfgs: tuple[DriveBusConfig, ...], *,
                    ft_host: str = "127.0.0.1", ft_port: int = 0,
                    realtime_priority: int | None = None,
-                   ft_options: dict | None = None) -> AdapterConfig:
+                   ft_options: dict | None = None, cpu: int | None = None) -> AdapterConfig:
     """What the emulator process emulates for ``proto``: the rig's drives, bus ``i`` of the
     process being ``cfgs[i]`` (:func:`lab.rig.rig.bus_config`: its drives, their reply
     length, its bitrate), each drive acting on its joint of the world; the world at the physics
@@ -128,7 +128,8 @@ def adapter_config(proto, robot_model, task, cfgs: tuple[DriveBusConfig, ...], *
                          bus_bitrates=tuple(float(c.bus.bitrate or 1e6) for c in cfgs),
                          host_id=cfgs[0].bus.host_id or 0,
                          physics_dt_s=1.0 / sim.physics_rate_hz, plant=WORLD_FACTORY,
-                         plant_kwargs=world, ft=ft, realtime_priority=realtime_priority)
+                         plant_kwargs=world, ft=ft, realtime_priority=realtime_priority,
+                         cpu=cpu)
 
 
 def _with_reply_length(cfgs, reply_length: int | None):
@@ -138,13 +139,32 @@ def _with_reply_length(cfgs, reply_length: int | None):
         dataclasses.replace(d, reply_length=reply_length) for d in c.drives)) for c in cfgs)
 
 
+def _cpus(priority) -> tuple[int | None, int | None]:
+    """(host loop's CPU, emulator's CPU) under SCHED_FIFO on a machine with two or more: apart,
+    each real-time process below the kernel's real-time share of its CPU (95 %: above it every
+    real-time task is throttled for the rest of the second, the "RT throttling activated" of
+    dmesg, tens of ms of silent drives).  None, None: anywhere."""
+    import os
+    if not priority or not hasattr(os, "sched_getaffinity"):
+        return None, None
+    cpus = sorted(os.sched_getaffinity(0))
+    return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (None, None)
+
+
 class _Scheduling:
     """SCHED_FIFO for this thread while the rig is open (threads started meanwhile inherit it:
-    the F/T reader), the policy before restored at close."""
+    the F/T reader), and its CPU (``cpu``); the policy and CPUs before restored at close."""
 
-    def __init__(self, priority: int):
+    def __init__(self, priority: int, cpu: int | None = None):
         import os
         self.before = None
+        self.cpus_before = None
+        if cpu is not None:
+            try:
+                self.cpus_before = os.sched_getaffinity(0)
+                os.sched_setaffinity(0, {cpu})
+            except OSError:
+                self.cpus_before = None
         if priority and hasattr(os, "sched_getscheduler"):
             before = (os.sched_getscheduler(0), os.sched_getparam(0))
             try:
@@ -158,6 +178,9 @@ class _Scheduling:
         if self.before is not None:
             os.sched_setscheduler(0, self.before[0], self.before[1])
             self.before = None
+        if self.cpus_before is not None:
+            os.sched_setaffinity(0, self.cpus_before)
+            self.cpus_before = None
 
 
 class EmulatedRig(WorldBlock, HardwareRig):
@@ -189,7 +212,8 @@ class EmulatedRig(WorldBlock, HardwareRig):
             cfgs = _with_reply_length(bus_config(robot_model, proto.rig, rate_hz, "slcan"),
                                       reply_length)
             acfg = adapter_config(proto, robot_model, task, cfgs, ft_host=self.netns.rig_ip,
-                                  realtime_priority=prio or None, ft_options=ft_options)
+                                  realtime_priority=prio or None, ft_options=ft_options,
+                                  cpu=_cpus(prio)[1])
             self.adapter = start_adapter_process(
                 acfg, prefix=(*self.netns.exec_prefix(), *prefix), timeout=start_timeout_s)
             # channel i of the protocol is the process' pty i, at that channel's bitrate
@@ -205,7 +229,7 @@ class EmulatedRig(WorldBlock, HardwareRig):
             self.world = RemoteWorld(self.adapter)
             #: channel -> the process' pty carrying it
             self.ptys = dict(zip(bus.channels, self.adapter.slave_paths))
-            self._scheduling = _Scheduling(prio)
+            self._scheduling = _Scheduling(prio, _cpus(prio)[0])
             self._period_s = 1.0 / rate_hz
             self._pose = np.full(3, np.nan)
             self._pose_asked: int | None = None
