@@ -224,6 +224,9 @@ class SlcanAdapter:
         self.ports[0].counters["scheduling"] = self.scheduling
         gc.collect()
         gc.freeze()      # start-up objects out of the collector's way: shorter gen-2 pauses
+        # and no automatic full collection in the wire's loop (a pass over the frame log alone
+        # takes ~2 ms): what the loop allocates (frames, replies) is freed by reference count
+        gc.set_threshold(gc.get_threshold()[0], gc.get_threshold()[1], 1_000_000)
         ds = self.drive_side
         ds.t_next = time.monotonic() + ds.dt  # the world starts now
         if self.control is not None:

@@ -20,6 +20,8 @@ the protocol's.
 """
 from __future__ import annotations
 
+import gc
+
 import sys
 from typing import Callable
 
@@ -160,6 +162,15 @@ class Rig:
     def arm(self) -> None:
         """Enter motor mode (once: the arm stays armed and held between motions)."""
         if self.bus.state is not BusState.ARMED:
+            if self.realtime:
+                # everything alive now (the plan, the model, the solver's modules) out of the
+                # collector's way: a full collection of this process takes ~25 ms, twenty-five
+                # periods without a command; later ones see only what the loop allocates
+                gc.collect()
+                gc.freeze()
+                # no automatic full collection while the arm moves (the loop's garbage is freed
+                # by reference count; a cycle left over waits for the process' end)
+                gc.set_threshold(gc.get_threshold()[0], gc.get_threshold()[1], 1_000_000)
             self.bus.arm()
             self.event("arm", "drives armed")
 
