@@ -114,6 +114,7 @@ class Rig:
         self.scene = None                 # lab.sim.replay3d.Scene while a recording is attached
         self._ft_count = 0
         self._cycles = 0
+        self._gc_before: tuple | None = None   # the collector's thresholds while armed live
 
     # -- recording -------------------------------------------------------------------------
     def attach(self, recorder, scene=None) -> None:
@@ -162,15 +163,15 @@ class Rig:
     def arm(self) -> None:
         """Enter motor mode (once: the arm stays armed and held between motions)."""
         if self.bus.state is not BusState.ARMED:
-            if self.realtime:
+            if self.realtime and self._gc_before is None:
                 # everything alive now (the plan, the model, the solver's modules) out of the
                 # collector's way: a full collection of this process takes ~25 ms, twenty-five
-                # periods without a command; later ones see only what the loop allocates
+                # periods without a command; and no automatic full collection while the rig is
+                # open (the loop's garbage is freed by reference count; close() collects)
+                self._gc_before = gc.get_threshold()
                 gc.collect()
                 gc.freeze()
-                # no automatic full collection while the arm moves (the loop's garbage is freed
-                # by reference count; a cycle left over waits for the process' end)
-                gc.set_threshold(gc.get_threshold()[0], gc.get_threshold()[1], 1_000_000)
+                gc.set_threshold(self._gc_before[0], self._gc_before[1], 1_000_000)
             self.bus.arm()
             self.event("arm", "drives armed")
 
@@ -275,6 +276,10 @@ class Rig:
                 closer()
             except Exception:            # closing must not mask the error that brought us here
                 pass
+        if self._gc_before is not None:  # the collector as it was (see arm)
+            gc.unfreeze()
+            gc.set_threshold(*self._gc_before)
+            self._gc_before = None
 
     # -- the procedure's questions and the block ---------------------------------------------
     def confirm(self, question: str, ask: Callable[[str], str]) -> bool:
