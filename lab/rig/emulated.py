@@ -139,32 +139,27 @@ def _with_reply_length(cfgs, reply_length: int | None):
         dataclasses.replace(d, reply_length=reply_length) for d in c.drives)) for c in cfgs)
 
 
-def _cpus(priority) -> tuple[int | None, int | None]:
-    """(host loop's CPU, emulator's CPU) under SCHED_FIFO on a machine with two or more: apart,
-    each real-time process below the kernel's real-time share of its CPU (95 %: above it every
-    real-time task is throttled for the rest of the second, the "RT throttling activated" of
-    dmesg, tens of ms of silent drives).  None, None: anywhere."""
+def _emulator_cpu(priority) -> int | None:
+    """Under SCHED_FIFO on a machine with two or more CPUs, the emulator's own (the last): alone
+    there it stays below the kernel's real-time share of a CPU (95 %: above it every real-time
+    task is throttled for the rest of the second — "sched: RT throttling activated" in dmesg
+    here, tens of ms of silent drives).  The host is not pinned: its F/T reader thread must be
+    able to run beside a busy control loop (pinned with it, the sensor went 100 ms stale).
+    None: anywhere."""
     import os
     if not priority or not hasattr(os, "sched_getaffinity"):
-        return None, None
+        return None
     cpus = sorted(os.sched_getaffinity(0))
-    return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (None, None)
+    return cpus[-1] if len(cpus) >= 2 else None
 
 
 class _Scheduling:
     """SCHED_FIFO for this thread while the rig is open (threads started meanwhile inherit it:
-    the F/T reader), and its CPU (``cpu``); the policy and CPUs before restored at close."""
+    the F/T reader), the policy before restored at close."""
 
-    def __init__(self, priority: int, cpu: int | None = None):
+    def __init__(self, priority: int):
         import os
         self.before = None
-        self.cpus_before = None
-        if cpu is not None:
-            try:
-                self.cpus_before = os.sched_getaffinity(0)
-                os.sched_setaffinity(0, {cpu})
-            except OSError:
-                self.cpus_before = None
         if priority and hasattr(os, "sched_getscheduler"):
             before = (os.sched_getscheduler(0), os.sched_getparam(0))
             try:
@@ -178,9 +173,6 @@ class _Scheduling:
         if self.before is not None:
             os.sched_setscheduler(0, self.before[0], self.before[1])
             self.before = None
-        if self.cpus_before is not None:
-            os.sched_setaffinity(0, self.cpus_before)
-            self.cpus_before = None
 
 
 class EmulatedRig(WorldBlock, HardwareRig):
@@ -213,7 +205,7 @@ class EmulatedRig(WorldBlock, HardwareRig):
                                       reply_length)
             acfg = adapter_config(proto, robot_model, task, cfgs, ft_host=self.netns.rig_ip,
                                   realtime_priority=prio or None, ft_options=ft_options,
-                                  cpu=_cpus(prio)[1])
+                                  cpu=_emulator_cpu(prio))
             self.adapter = start_adapter_process(
                 acfg, prefix=(*self.netns.exec_prefix(), *prefix), timeout=start_timeout_s)
             # channel i of the protocol is the process' pty i, at that channel's bitrate
@@ -229,7 +221,7 @@ class EmulatedRig(WorldBlock, HardwareRig):
             self.world = RemoteWorld(self.adapter)
             #: channel -> the process' pty carrying it
             self.ptys = dict(zip(bus.channels, self.adapter.slave_paths))
-            self._scheduling = _Scheduling(prio, _cpus(prio)[0])
+            self._scheduling = _Scheduling(prio)
             self._period_s = 1.0 / rate_hz
             self._pose = np.full(3, np.nan)
             self._pose_asked: int | None = None
