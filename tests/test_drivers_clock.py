@@ -63,3 +63,29 @@ def test_real_time_clock_runs_at_rate():
     dt = time.monotonic_ns() - t0
     assert 20_000_000 <= dt < 200_000_000
     assert c.cycles == 20 and c.overruns >= 0
+
+
+def test_next_ns_is_the_deadline_a_live_command_leaves_on():
+    """lab.control.tracking evaluates a live rig's reference at the tick its command leaves on
+    (the pipelined cycle waits for it), not at the time it was computed."""
+    ft = FakeTime()
+    c = RealTimeClock(1000, time_ns=ft.time_ns, sleep=ft.sleep)
+    before = ft.t
+    assert before + 1_000_000 <= c.next_ns() <= before + 1_010_000   # not started: a period on
+    t0 = c.start()
+    assert c.next_ns() == t0 + 1_000_000
+    d = c.wait_next()
+    assert d == t0 + 1_000_000 and c.next_ns() == d + 1_000_000
+
+
+def test_a_live_tracks_plan_time_is_the_next_tick():
+    from lab.control import tracking
+
+    ft = FakeTime()
+    c = RealTimeClock(1000, time_ns=ft.time_ns, sleep=ft.sleep)
+    c.start()
+    live = tracking._LiveTime(c, 1000)
+    first = live.now()
+    assert first == pytest.approx((c.next_ns() - live.t0_ns) * 1e-9)
+    c.wait_next()
+    assert live.now() == pytest.approx(first + 1e-3, abs=2e-5)

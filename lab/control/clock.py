@@ -96,6 +96,11 @@ class RealTimeClock:
     def now_ns(self) -> int:
         return self._time_ns()
 
+    def next_ns(self) -> int:
+        """The next deadline (one period from now before the first wait): when a command that
+        waits for the tick will leave."""
+        return self._next if self._next is not None else self._time_ns() + self.period_ns
+
     def start(self) -> int:
         """(Re)anchor the schedule at now; the first deadline is one period later."""
         now = self._time_ns()

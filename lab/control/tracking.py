@@ -79,7 +79,7 @@ def track(plant: Plant, plan: Plan, controller: ControllerConfig, tau_max,
     while True:
         if on_cycle is not None:
             on_cycle(i)
-        t = i / rate if live is None else live.now()
+        t = i / rate if live is None else live.now()   # live: the tick the command leaves on
         cmd = ctrl.drive_command(t, q)
         rows["t"].append(t), rows["q"].append(q), rows["v"].append(v)
         rows["q_ref"].append(cmd.p_ref)
@@ -90,8 +90,19 @@ def track(plant: Plant, plan: Plan, controller: ControllerConfig, tau_max,
         done = i if live is None else live.cycles_elapsed()   # periods since the start
         if done >= steps and (until is None or until() or done >= cap):
             break
+    if live is not None and len(rows["q_ref"]) > LIVE_STATE_LAG:
+        # a live cycle returns the state the drives measured when the command two cycles back
+        # reached them (pipelined booking: drivers.drive_lifecycle), so row j's q is compared
+        # with the reference sent two cycles before it, not with the one computed from it
+        refs = rows["q_ref"]
+        rows["q_ref"] = [refs[0]] * LIVE_STATE_LAG + refs[:-LIVE_STATE_LAG]
     return Tracked(**{k: np.asarray(x, float) for k, x in rows.items()},
                    missed_cycles=0 if live is None else live.missed)
+
+
+#: cycles between a live rig's command and the state it returns: its replies are booked by the
+#: next cycle, and appear as the measured state of the one after
+LIVE_STATE_LAG = 2
 
 
 class _LiveTime:
@@ -104,13 +115,16 @@ class _LiveTime:
         self.missed = 0
 
     def now(self) -> float:
+        """The plan's time of the command being computed: the clock's next tick, when a live
+        cycle sends it (it books the last replies and waits for the tick first)."""
         now = self.clock.now_ns()
         if self.t0_ns is None:
             self.t0_ns = now
         else:
             self.missed += max(0, int(round((now - self.last_ns) / self.period_ns)) - 1)
         self.last_ns = now
-        return (now - self.t0_ns) * 1e-9
+        leaves = getattr(self.clock, "next_ns", None)
+        return ((leaves() if leaves is not None else now) - self.t0_ns) * 1e-9
 
     def cycles_elapsed(self) -> int:
         """Whole periods since the first cycle started (the cycle just done included)."""
