@@ -75,10 +75,16 @@ def test_pd_with_gravity_holds_the_arm_and_without_torque_it_falls_as_gravity_sa
     q0 = np.asarray(proto.robot.q_start)
     q_read, _ = rig.read()
     rig.arm()
+    armed_at = rig.adapter.stats()["physics"]["steps"]
     qs = _hold(rig, proto, model, q0, 300)            # 1.2 s in wall-clock time
+    # the world runs at its own 1 kHz in the other process and skips what it could not run (a
+    # stall on a loaded machine): hold until it has run 1.2 s of physics since arming, then judge
+    for _ in range(12):
+        if rig.adapter.stats()["physics"]["steps"] - armed_at >= 1200:
+            break
+        qs = np.concatenate([qs, _hold(rig, proto, model, q0, 50)])
+    assert rig.adapter.stats()["physics"]["steps"] - armed_at >= 1000
     assert np.abs(qs[-50:] - q0).max() < 0.01        # held against gravity in the other process
-    phys = rig.adapter.stats()["physics"]
-    assert phys["steps"] >= 1000                      # the world ran at its own 1 kHz meanwhile
     rig.disarm()                                      # zero torque: the arm falls
     q_start, _ = rig.read()
     for _ in range(25):                               # 0.1 s of reads, paced by the loop clock
