@@ -40,10 +40,10 @@ class GroupMember:
         self.stats.frames.clamped += clamped
         return frames, refs
 
-    def member_send(self, frames: Sequence[bytes], drain: bool = True) -> tuple[int, int]:
+    def member_send(self, frames: Sequence[bytes]) -> tuple[int, int]:
         """Send frames[i] to drive i: (t_ns at send, monotonic ns at send); raises
-        can.CanError on a send error (``drain``: see :meth:`drivers.frame_io.FrameIO.send`)."""
-        return self._frames.send(self._bus, frames, drain)
+        can.CanError on a send error."""
+        return self._frames.send(self._bus, frames)
 
     def member_collect(self, t0: int, hooked: bool) -> tuple[Replies, int | None]:
         return self._frames.collect(self._bus, t0, hooked)

@@ -252,7 +252,7 @@ class DriveLifecycle:
             try:
                 for m, f in zip(self._buses(), frames):
                     try:
-                        sent.append(m.member_send(f, drain=False))  # a late reply: next booking's
+                        sent.append(m.member_send(f))
                     except can.CanError as e:
                         self._send_error(m, e)
             except can.CanError as e:

@@ -87,17 +87,15 @@ class FrameIO:
         replies, latency = self.collect(bus, t0, hooked=hook is not None)
         return replies, t_ns, latency
 
-    def send(self, bus: can.BusABC, frames: Sequence[bytes], drain: bool = True
-             ) -> tuple[int, int]:
+    def send(self, bus: can.BusABC, frames: Sequence[bytes]) -> tuple[int, int]:
         """The first half of :meth:`transact` (a :class:`~drivers.drive_group.DriveGroup`
         sends on every bus before it collects): drain stale frames, send frames[i] to drive
-        i.  Returns (t_ns at send, wall-clock monotonic ns at send).  Without ``drain`` (a
-        pipelined cycle) a reply that came after its cycle's booking stays queued for the next
-        one: late, not lost (the next booking counts it early and keeps the newest per drive)."""
+        i.  Returns (t_ns at send, wall-clock monotonic ns at send).  (Keeping late replies
+        for the next booking instead made exp2's emulated time scaling track 0.3–0.9 rad off:
+        the drain stays.)"""
         rec = self.recorder
         fr = self.counters
-        if drain:
-            self.drain(bus)
+        self.drain(bus)
         t_ns = self._time_ns()
         t0 = time.monotonic_ns()
         msgs = [can.Message(arbitration_id=d.can_id, data=data, is_extended_id=False)
