@@ -78,9 +78,11 @@ def test_pd_with_gravity_holds_the_arm_and_without_torque_it_falls_as_gravity_sa
     armed_at = rig.adapter.stats()["physics"]["steps"]
     qs = _hold(rig, proto, model, q0, 300)            # 1.2 s in wall-clock time
     # the world runs at its own 1 kHz in the other process and skips what it could not run (a
-    # stall on a loaded machine): hold until it has run 1.2 s of physics since arming, then judge
-    for _ in range(12):
-        if rig.adapter.stats()["physics"]["steps"] - armed_at >= 1200:
+    # stall on a loaded machine); unarmed, the arm sagged meanwhile (longer inside a big test
+    # process: arming first runs a full garbage collection), and J2's PD (kp 50, kd 15) closes
+    # the gap with a 0.3 s time constant: hold until 2.5 s of physics since arming, then judge
+    for _ in range(30):
+        if rig.adapter.stats()["physics"]["steps"] - armed_at >= 2500:
             break
         qs = np.concatenate([qs, _hold(rig, proto, model, q0, 50)])
     assert rig.adapter.stats()["physics"]["steps"] - armed_at >= 1000
