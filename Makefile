@@ -19,7 +19,7 @@ test: $(STAMP)
 	@command -v chromium >/dev/null || { [ "$$(id -u)" = 0 ] && apt-get update -q && \
 	  apt-get install -y -q chromium; } || echo "chromium not installed (needs root and apt):" \
 	  "the report's browser test will be skipped"
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=30
 
 bench: $(STAMP)
 	$(PY) bench/bench_planner.py

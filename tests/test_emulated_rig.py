@@ -141,6 +141,11 @@ def _read_mcap(path):
     return topics
 
 
+#: cycles held before a fault is made: the MCAP must then hold >= 20 joint states (a cycle
+#: whose replies all came too late logs none: CI's loaded machine lost 9 of 25)
+BEFORE_FAULT = 100
+
+
 def _closed_recording(rig, rec, path, fault=True):
     """The MCAP is readable up to the end: the states, and the fault's event if one came."""
     rig.attach(None)
@@ -158,7 +163,7 @@ def test_sigstop_of_the_emulator_against_the_watchdog(make, model, tmp_path, wat
     q0 = np.asarray(proto.robot.q_start)
     rig.arm()
     rec = _recorded(rig, tmp_path)
-    _hold(rig, proto, model, q0, 25)
+    _hold(rig, proto, model, q0, BEFORE_FAULT)
     period = 1.0 / RATE_HZ
     # the bus faults when K cycles pass without a frame; each cycle takes at least its period
     must_fault = stop_s > watchdog * period
@@ -194,7 +199,7 @@ def test_sigkill_of_the_emulator_is_a_bus_error_within_the_watchdog_cycles(make,
     q0 = np.asarray(proto.robot.q_start)
     rig.arm()
     rec = _recorded(rig, tmp_path)
-    _hold(rig, proto, model, q0, 25)
+    _hold(rig, proto, model, q0, BEFORE_FAULT)
     rig.adapter.kill()
     with pytest.raises(BusErrorFault) as ei:
         _hold(rig, proto, model, q0, proto.rig.watchdog_cycles)
@@ -208,7 +213,7 @@ def test_the_emulator_closing_its_ptys_is_a_bus_error(make, model, tmp_path):
     q0 = np.asarray(proto.robot.q_start)
     rig.arm()
     rec = _recorded(rig, tmp_path)
-    _hold(rig, proto, model, q0, 25)
+    _hold(rig, proto, model, q0, BEFORE_FAULT)
     rig.adapter.close_pty()
     with pytest.raises(BusErrorFault):
         _hold(rig, proto, model, q0, proto.rig.watchdog_cycles)
@@ -221,7 +226,7 @@ def test_a_drive_heating_past_the_limit_ends_in_the_safe_state(make, model, tmp_
     q0 = np.asarray(proto.robot.q_start)
     rig.arm()
     rec = _recorded(rig, tmp_path)
-    _hold(rig, proto, model, q0, 25)
+    _hold(rig, proto, model, q0, BEFORE_FAULT)
     rig.adapter.heat(3, rate_c_per_s=200.0, to_c=100.0)   # 25 -> 60 °C in ~0.18 s
     with pytest.raises(OverTemperatureFault) as ei:
         _hold(rig, proto, model, q0, int(2.0 * RATE_HZ))
