@@ -19,8 +19,8 @@ delivery is never earlier than the wire allows, however late the caller runs.
 
 from __future__ import annotations
 
-import heapq
 import itertools
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -93,7 +93,11 @@ class CanWire:
         self.on_delivered = on_delivered
         self.max_pending = int(max_pending)
         self.stats = WireStats()
-        self._pending: list[tuple[float, int, WireFrame]] = []  # heap by t_ready
+        # one FIFO per node (its frames in the order queued), (t_ready, seq, frame) each: only
+        # the heads take part in arbitration, so a start costs the number of nodes, not of
+        # frames waiting (a backlog must not make the emulator slower still)
+        self._queues: dict[object, deque] = {}
+        self._n_pending = 0
         self._seq = itertools.count()
         self._on_bus: WireFrame | None = None
         self._t_idle = float("-inf")
@@ -110,24 +114,34 @@ class CanWire:
     def submit(self, f: WireFrame) -> bool:
         """Queue ``f`` for the bus from ``f.t_ready`` on.  False (dropped) if the
         transmit queue is full."""
-        if len(self._pending) >= self.max_pending:
+        if self._n_pending >= self.max_pending:
             return False
-        heapq.heappush(self._pending, (f.t_ready, next(self._seq), f))
-        self.stats.max_pending = max(self.stats.max_pending, len(self._pending))
+        seq = next(self._seq)
+        key = ("seq", seq) if f.source is None else ("node", f.source)  # None: a node of its own
+        q = self._queues.get(key)
+        if q is None:
+            q = self._queues[key] = deque()
+        q.append((f.t_ready, seq, f))
+        self._n_pending += 1
+        if self._n_pending > self.stats.max_pending:
+            self.stats.max_pending = self._n_pending
         return True
 
     @property
     def idle(self) -> bool:
         """Nothing on the bus and nothing waiting."""
-        return self._on_bus is None and not self._pending
+        return self._on_bus is None and not self._n_pending
+
+    def _first_ready(self) -> float | None:
+        """The earliest time a node's oldest frame is ready (None: nothing waits)."""
+        return min((q[0][0] for q in self._queues.values()), default=None)
 
     def next_event(self) -> float | None:
         """Wire time of the next thing :meth:`advance` would do (None: nothing)."""
         if self._on_bus is not None:
             return self._on_bus.t_end
-        if self._pending:
-            return max(self._t_idle, self._pending[0][0])
-        return None
+        t = self._first_ready()
+        return None if t is None else max(self._t_idle, t)
 
     def advance(self, now: float) -> int:
         """Play the wire up to ``now``; returns how many frames were delivered."""
@@ -142,9 +156,10 @@ class CanWire:
                 delivered += 1
                 if self.on_delivered is not None:
                     self.on_delivered(f)   # may submit frames ready at >= f.t_end
-            if not self._pending:
+            t_ready = self._first_ready()
+            if t_ready is None:
                 return delivered
-            t_start = max(self._t_idle, self._pending[0][0])
+            t_start = max(self._t_idle, t_ready)
             if t_start > now:
                 return delivered
             self._start(t_start)
@@ -155,22 +170,17 @@ class CanWire:
         written: a FIFO, as bxCAN with TXFP=1), a frame without a source is a node of its own;
         the lowest identifier wins.  (With identifier priority inside one node, a backlog after
         a stall would starve its highest id behind the next cycles' lower ones.)"""
-        ready = []
-        while self._pending and self._pending[0][0] <= t_start:
-            ready.append(heapq.heappop(self._pending))
-        heads: dict = {}
-        for e in ready:                       # e = (t_ready, seq, frame): the oldest per node
-            key = e[1] if e[2].source is None else ("node", e[2].source)
-            if key not in heads or e[1] < heads[key][1]:
-                heads[key] = e
-        offers = sorted(heads.values(), key=lambda e: (arbitration_key(e[2]), e[1]))
-        win = offers[0]
-        winner = win[2]
-        if len(offers) > 1 and arbitration_key(offers[1][2]) == arbitration_key(winner):
+        offers = [(arbitration_key(q[0][2]), q[0][1], key) for key, q in self._queues.items()
+                  if q[0][0] <= t_start]
+        offers.sort()
+        _, _, key = offers[0]
+        if len(offers) > 1 and offers[1][0] == offers[0][0]:
             self.stats.same_id_contention += 1
-        for e in ready:
-            if e is not win:
-                heapq.heappush(self._pending, e)
+        q = self._queues[key]
+        winner = q.popleft()[2]
+        if not q:
+            del self._queues[key]
+        self._n_pending -= 1
         winner.t_start = t_start
         winner.bits = self.bits_of(winner)
         winner.t_end = t_start + winner.bits / self.bitrate
@@ -188,8 +198,9 @@ class CanWire:
     def clear(self) -> int:
         """Drop everything waiting (channel closed); the frame on the bus finishes.
         Returns how many frames were dropped."""
-        n = len(self._pending)
-        self._pending.clear()
+        n = self._n_pending
+        self._queues.clear()
+        self._n_pending = 0
         return n
 
     # ------------------------------------------------------------------ stats
@@ -200,5 +211,5 @@ class CanWire:
     def stats_dict(self, now: float) -> dict:
         t0 = now if self._stats_t0 is None else self._stats_t0
         d = self.stats.as_dict(now - t0)
-        d.update(bitrate=self.bitrate, stuffing=self.stuffing, pending=len(self._pending))
+        d.update(bitrate=self.bitrate, stuffing=self.stuffing, pending=self._n_pending)
         return d

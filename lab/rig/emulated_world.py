@@ -37,7 +37,9 @@ class EmulatedWorld(World):
     def tool_wrench(self) -> np.ndarray:
         """Force on the tool over the last step, no torque: the tool contact is a point at the
         sensor's axis line (as SimRig's sensor)."""
-        return np.r_[self.last_contact_force, 0.0, 0.0, 0.0]
+        w = np.zeros(6)                      # (np.r_ costs this 1 kHz loop 20 µs a sample)
+        w[:3] = self.last_contact_force
+        return w
 
     # -- the control socket's `plant` requests --------------------------------------------
     def control(self, method: str, args: dict):
