@@ -50,6 +50,10 @@ class FrameIO:
     :param time_ns: clock of the frame timestamps.
     """
 
+    #: a collect that reaches its deadline with replies missing waits this much longer, once
+    #: [s] (see :meth:`collect`)
+    grace_s: float = 50e-6
+
     def __init__(self, drives: Sequence[DriveSpec], bus_config: BusConfig,
                  counters: FrameCounters, time_ns: Callable[[], int],
                  recorder: BusRecorder | None = None):
@@ -140,11 +144,17 @@ class FrameIO:
             while (msg := bus.recv(timeout=0)) is not None:
                 if self.accept(msg, replies):
                     t_last = time.monotonic_ns()
+            graced = False
             while len(replies) < n:
                 # past the deadline still take what is queued already: a group collects its
                 # buses one after the other, and the replies a later bus got in time wait in
                 # its queue while an earlier bus is read
                 left = max(0.0, (deadline - time.monotonic_ns()) * 1e-9)
+                if left < self.grace_s and not graced:
+                    # and wait a little once: a serial port's bytes reach the reader through a
+                    # kernel worker that a real-time loop which has not blocked since its
+                    # send has kept from running (the replies are there, not readable yet)
+                    left, graced = self.grace_s, True
                 msg = bus.recv(timeout=left)
                 if msg is None:
                     break

@@ -317,6 +317,12 @@ class ChunkedSlcanBus(slcanBus):
     a cycle's frames in one write (see module doc)."""
 
     _batch: list[bytes] | None = None
+    #: after a write from a real-time thread, sleep this long [s]: a pty hands written bytes
+    #: on from a kernel worker of normal priority, which a SCHED_FIFO loop starves until it
+    #: blocks.  Measured here (2 cores, a reader at SCHED_FIFO on the other): a line written
+    #: before 0.3 ms of computing reached the reader after 0.33 ms (p50), with this nap
+    #: after 0.04 ms.  0: never.
+    handoff_s: float = 30e-6
 
     def _write(self, string: str) -> None:
         if self._batch is not None:      # inside send_many: python-can encodes, we collect
@@ -345,6 +351,8 @@ class ChunkedSlcanBus(slcanBus):
                     select.select([], [fd], [], self.serialPortOrig.write_timeout)
         except (OSError, ValueError) as e:
             raise can.CanOperationError(f"Could not write to serial device: {e}") from e
+        if self.handoff_s > 0 and _realtime_thread():
+            time.sleep(self.handoff_s)
 
     def _read(self, timeout: float | None) -> str | None:
         buf = self._buffer
@@ -370,6 +378,14 @@ class ChunkedSlcanBus(slcanBus):
                 buf += chunk
             except (OSError, ValueError) as e:  # serial.SerialException is an OSError
                 raise can.CanOperationError(f"Could not read from serial device: {e}") from e
+
+
+def _realtime_thread() -> bool:
+    """The calling thread runs under SCHED_FIFO or SCHED_RR (Linux; elsewhere False)."""
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+    except (AttributeError, OSError):
+        return False
 
 
 def _line_end(buf: bytearray) -> int:

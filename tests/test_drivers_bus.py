@@ -497,3 +497,32 @@ def test_pipelined_watchdog_counts_cycles_without_replies(make):
     assert s.bus.state is BusState.FAULTED
     frames = s.host_frames()
     assert_only_safe_sequence(frames[-2 * 2:], s.ids)
+
+
+class _PolledBus:
+    """A python-can bus stand-in that answers nothing and keeps the timeouts it was asked."""
+
+    def __init__(self):
+        self.timeouts = []
+
+    def recv(self, timeout=None):
+        self.timeouts.append(timeout)
+        return None
+
+
+def test_a_collect_past_its_deadline_waits_the_grace_once_then_books_the_misses():
+    # a real-time loop that reaches its collect late has not blocked since its send: the
+    # serial port's replies may sit in the kernel until it does, so it waits grace_s once
+    from drivers.bus_stats import FrameCounters
+    from drivers.frame_io import FrameIO
+    cfg = example_config(3)
+    io = FrameIO(cfg.drives, cfg.bus, FrameCounters(), time.monotonic_ns)
+    bus = _PolledBus()
+    t0 = time.monotonic_ns() - int(10 * cfg.bus.reply_timeout_s * 1e9)   # long past
+    replies, latency = io.collect(bus, t0, hooked=False)
+    assert replies == {} and latency is None
+    assert bus.timeouts == [0, pytest.approx(FrameIO.grace_s)]
+    assert 0 < FrameIO.grace_s <= 1e-4                  # a tenth of a 1 kHz period at most
+    bus.timeouts.clear()
+    io.collect(bus, t0, hooked=True)                    # lock-step: what is queued, no wait
+    assert bus.timeouts == [0]

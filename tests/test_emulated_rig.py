@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from drivers.faults import BusErrorFault, BusSilentFault, OverTemperatureFault
+from drivers.faults import BusErrorFault, BusSilentFault, OverTemperatureFault, WatchdogFault
 from lab.control.controller import DriveCommand
 from lab.logs.recorder import Recorder
 from lab.planning import preflight
@@ -176,7 +176,10 @@ def test_sigstop_of_the_emulator_against_the_watchdog(make, model, tmp_path, wat
         rig.adapter.cont()
         _hold(rig, proto, model, q0, 25)              # and the loop goes on
         fault = None
-    except BusSilentFault as exc:
+    except (BusSilentFault, WatchdogFault) as exc:
+        # all drives fall silent: the bus is (BusSilentFault) — unless the adapter wrote one
+        # drive's reply just before it stopped and the host read it in the first silent cycle:
+        # then the others' watchdogs reach K a cycle before the bus' count (WatchdogFault)
         fault = exc
     finally:
         rig.adapter.cont()

@@ -250,3 +250,47 @@ def test_direct_message_path_writes_what_the_public_writer_writes(tmp_path):
     public = write(tmp_path / "public.mcap", False)
     assert fast[0] == public[0] and len(fast[0]) == 1000
     assert fast[1] == public[1] and fast[2] == public[2] > 1
+
+
+def test_deferred_messages_are_written_in_order_when_asked_and_at_close(tmp_path):
+    """A live loop queues its per-cycle messages (defer) and encodes them after its send: the
+    file then holds exactly what an undeferred recorder writes, in the same order."""
+    plain, deferred = tmp_path / "plain.mcap", tmp_path / "deferred.mcap"
+    _write_sample(plain, n=30)
+    t = [1_000_000_000]
+    rec = Recorder(deferred, time_ns=lambda: t[0])
+    rec.add_metadata("protocol", {"name": "exp2", "repetition": "3"})
+    rec.add_attachment("plan.json", "application/json", b'{"knots": [1, 2, 3]}')
+    rec.defer(True)
+    for k in range(30):
+        t[0] += 1_000_000
+        before = rec.messages_written
+        rec.log_can_frame("tx", 1 + k % 5, bytes.fromhex("7fff7ff0000007ff"), t[0])
+        rec.log_joint_states(["j1", "j2"], [0.1 * k, 0.2], [0.0, -1.0], [0.5, 0.25], t[0])
+        rec.log_reference(["j1", "j2"], [0.1, 0.2], [0, 0], [50, 50], [1, 1], [0, 0.1], t[0])
+        rec.log_wrench(t[0], [1, 2, 3, 0.1, 0.2, 0.3], rdt_sequence=k + 1)
+        assert rec.messages_written == before                # queued, nothing encoded
+        if k % 2:
+            assert rec.write_deferred() == 8                 # two cycles' four messages
+    with pytest.raises(ValueError, match="direction"):
+        rec.log_can_frame("up", 1, b"", t[0])                # still refused where it is made
+    rec.log_event("armed", "motor mode entered", t[0])       # events are not deferred
+    rec.close()                                              # writes the queue first
+    strip = lambda p: [(topic, lt, m) for topic, lt, m in read_messages(p)]  # noqa: E731
+    assert strip(deferred) == strip(plain)
+    with pytest.raises(ValueError, match="closed"):
+        rec.log_joint_states(["j1"], [0.0], [0.0], [0.0], t[0])   # closed: no silent queue
+
+
+def test_defer_off_and_flush_write_the_queue(tmp_path):
+    rec = Recorder(tmp_path / "r.mcap", time_ns=lambda: 5)
+    rec.defer(True)
+    rec.log_can_frame("rx", 3, b"\x03" * 6, 5)
+    rec.flush()
+    assert rec.messages_written == 1
+    rec.log_can_frame("rx", 3, b"\x03" * 6, 6)
+    rec.defer(False)
+    assert rec.messages_written == 2
+    rec.log_can_frame("rx", 3, b"\x03" * 6, 7)                # at once again
+    assert rec.messages_written == 3
+    rec.close()

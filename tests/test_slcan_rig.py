@@ -399,3 +399,26 @@ def test_two_buses_in_one_process_each_its_own_wire_on_one_plant():
         for h in hosts:
             h.shutdown()
         ad.close()
+
+
+@pytest.mark.parametrize("realtime", [True, False])
+def test_a_real_time_writer_naps_after_a_write_so_the_pty_hands_the_bytes_on(make, monkeypatch,
+                                                                             realtime):
+    # a pty passes written bytes on from a kernel worker of normal priority: a SCHED_FIFO loop
+    # that computes on after writing starves it (bench/bench_pty_handoff.py); a normal thread
+    # is preempted by it and must not pay the nap
+    import drivers.slcan_rig as slcan_rig
+    r = make(chunked=True).armed()
+    naps = []
+    monkeypatch.setattr(slcan_rig, "_realtime_thread", lambda: realtime)
+    monkeypatch.setattr(slcan_rig.time, "sleep", naps.append)
+    frames = [pack_command(MitCommand(0.0, 0.0, 5.0, 0.5, 0.0), MINI_CHEETAH)] * 5
+    r.host.send_many([can.Message(arbitration_id=i, data=f, is_extended_id=False)
+                      for i, f in zip(r.ids, frames)])
+    monkeypatch.undo()
+    assert naps == ([ChunkedSlcanBus.handoff_s] if realtime else [])
+    assert 0 < ChunkedSlcanBus.handoff_s <= 1e-4       # far below a 1 kHz period
+    r.adapter.sync()
+    per = frames_by_drive(r.adapter.frames(), r.ids)
+    assert all(fs[-1] == frames[0] for fs in per.values())   # one write, all five delivered
+

@@ -39,6 +39,14 @@ sequence of the drives, which logs its frames, is never interrupted by the full 
 :meth:`Recorder.check` raises the error again for whoever must stop on it (the runner asks
 every control cycle).
 
+Deferred writes (a real-time loop, :meth:`Recorder.defer`): the per-cycle messages (CAN frames,
+joint states, references, F/T samples) are queued as their arguments and encoded by
+:meth:`Recorder.write_deferred`, which the loop calls where it waits anyway (its commands on the
+wire, the replies not due); ``flush``, ``close`` and ``defer(False)`` write the queue first.
+Encoding them where they happen cost the 1 kHz emulated loop ~0.2 ms of its period (bench/
+RESULTS.md, issue 26).  A process killed meanwhile loses at most the queue (one cycle), as it
+loses the open chunk anyway.
+
 Live view: a recorder made inside :func:`mirrored_to` hands every message it writes — topic,
 encoding, schema and bytes as the file gets them — to that tee as well (``lab --live``:
 :mod:`lab.logs.live`); the tee, not the recorder, keeps that from costing the loop.
@@ -51,6 +59,7 @@ import os
 import struct
 import threading
 import time
+from collections import deque
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -220,6 +229,7 @@ class Recorder:
         self._tee_channels: dict[int, Any] = {}      # MCAP channel id -> the tee's channel
         self._pending_bytes = 0
         self._pending_msgs = 0
+        self._deferred: deque | None = None   # (method, args) queued by defer(); thread safe
         self.messages_written = 0      # added to the writer
         self.messages_flushed = 0      # in complete chunks on disk
         self.chunks_written = 0
@@ -277,15 +287,31 @@ class Recorder:
             self._schema_defs[name] = dict(schema)
 
     # ------------------------------------------------------------ typed API
+    # the per-cycle messages: deferred (queued as their arguments) while defer() is on; the
+    # callers pass values they do not change afterwards (fresh lists, bytes)
     def log_can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
         if direction not in ("tx", "rx"):
             raise ValueError(f"CAN direction {direction!r}: 'tx' or 'rx'")
+        if self._deferred is not None:
+            self._deferred.append((Recorder._can_frame, (direction, arbitration_id, data, t_ns)))
+            return
+        self._can_frame(direction, arbitration_id, data, t_ns)
+
+    def _can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
         self._log_text(f"/can/{direction}", t_ns, f'"direction":"{direction}",'
                        f'"id":{int(arbitration_id)},"dlc":{len(data)},'
                        f'"data":"{bytes(data).hex()}"')
 
     def log_joint_states(self, names: Sequence[str], positions: Sequence[float],
                          velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
+        if self._deferred is not None:
+            self._deferred.append((Recorder._joint_states,
+                                   (names, positions, velocities, efforts, t_ns)))
+            return
+        self._joint_states(names, positions, velocities, efforts, t_ns)
+
+    def _joint_states(self, names: Sequence[str], positions: Sequence[float],
+                      velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
         # foxglove.JointState: position/velocity/effort are optional -> omitted if NaN
         joints = ",".join(
             "{" + ",".join([f'"name":{n}'] + [f'"{k}":{x!r}' for k, x in
@@ -297,6 +323,15 @@ class Recorder:
     def log_reference(self, names: Sequence[str], positions: Sequence[float],
                       velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
                       torque_ff: Sequence[float], t_ns: int) -> None:
+        if self._deferred is not None:
+            self._deferred.append((Recorder._reference,
+                                   (names, positions, velocities, kp, kd, torque_ff, t_ns)))
+            return
+        self._reference(names, positions, velocities, kp, kd, torque_ff, t_ns)
+
+    def _reference(self, names: Sequence[str], positions: Sequence[float],
+                   velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
+                   torque_ff: Sequence[float], t_ns: int) -> None:
         joints = ",".join(
             f'{{"name":{n},"position":{_jf(p)},"velocity":{_jf(v)},"kp":{_jf(a)},'
             f'"kd":{_jf(b)},"effort":{_jf(e)}}}'
@@ -324,6 +359,14 @@ class Recorder:
 
     def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
                    ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
+        if self._deferred is not None:
+            self._deferred.append((Recorder._wrench, (t_ns, tuple(wrench), rdt_sequence,
+                                                      ft_sequence, status, frame_id)))
+            return
+        self._wrench(t_ns, wrench, rdt_sequence, ft_sequence, status, frame_id)
+
+    def _wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
+                ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
         w = ["null" if x is None else repr(x) for x in (_num(x) for x in wrench)]
         self._log_text("/ft/wrench", t_ns,
                        f'"frame_id":{json.dumps(frame_id)},'
@@ -382,14 +425,38 @@ class Recorder:
                     self._fh.flush()
 
     # ------------------------------------------------------------ lifecycle
+    def defer(self, on: bool = True) -> None:
+        """Queue the per-cycle messages until :meth:`write_deferred` (see the module doc);
+        ``False``: write the queue and log at once again."""
+        if on:
+            if self._deferred is None:
+                self._deferred = deque()
+            return
+        self.write_deferred()
+        self._deferred = None
+
+    def write_deferred(self) -> int:
+        """Encode and write the queued messages, oldest first; returns how many."""
+        q = self._deferred
+        n = 0
+        while q:
+            fn, args = q.popleft()
+            fn(self, *args)
+            n += 1
+        return n
+
     def flush(self) -> None:
         """Close the current chunk and push it to the OS."""
+        self.write_deferred()
         with held(), self._lock:
             if not self._closed:
                 self._flush_locked()
 
     def close(self) -> None:
         """Finish the file (summary, footer).  Idempotent."""
+        if not self._closed:
+            self.write_deferred()
+            self._deferred = None
         with held(), self._lock:
             if self._closed:
                 return

@@ -44,6 +44,9 @@ from planners.robot import RobotModel
 #: in the next cycle, just before its commands leave on the clock's tick (pipelined cycles,
 #: drivers.drive_lifecycle); a lock-step rig takes them as its hook returns
 REPLY_WINDOW = 0.95
+#: the interpreter's thread switch interval while a live rig is armed [s] (Python's 5 ms lets the
+#: F/T reader thread keep the lock that long from a control thread that wants it back)
+SWITCH_INTERVAL_S = 1e-4
 
 
 def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float,
@@ -106,6 +109,8 @@ class Rig:
     #: the drives and the world move on in wall-clock time (lab.control.tracking reads the
     #: plan at the clock's time); the arm stays armed, holding, between repetitions
     realtime = False
+    _write_deferred = None        # the attached recorder's, on a live rig (attach)
+    defer_recording = True        # a live rig encodes a cycle's messages after its send
 
     def __init__(self, bus: DriveGroup, ft: NetFT, clock, joint_names):
         self.bus, self.ft, self.clock = bus, ft, clock
@@ -115,6 +120,7 @@ class Rig:
         self._ft_count = 0
         self._cycles = 0
         self._gc_before: tuple | None = None   # the collector's thresholds while armed live
+        self._switch_before: float | None = None  # the interpreter's switch interval, likewise
 
     # -- recording -------------------------------------------------------------------------
     def attach(self, recorder, scene=None) -> None:
@@ -123,7 +129,15 @@ class Rig:
         if self.recorder is not None:
             self.bus.log_stats()                 # each bus's statistics at the end of a motion
             self._log_ft_link()
+        if self._write_deferred is not None:
+            self.recorder.defer(False)
         self.recorder, self.scene = recorder, scene
+        # a live cycle's messages are encoded after its send, while the commands and replies
+        # are on the wire (Rig.cycle), not between a reply and the next tick
+        self._write_deferred = getattr(recorder, "write_deferred", None) \
+            if self.realtime and self.defer_recording else None
+        if self._write_deferred is not None:
+            recorder.defer(True)
         self.bus.recorder = recorder
         self.ft.on_sample = recorder.log_ft_sample if recorder is not None else None
 
@@ -172,6 +186,11 @@ class Rig:
                 gc.collect()
                 gc.freeze()
                 gc.set_threshold(self._gc_before[0], self._gc_before[1], 1_000_000)
+                # the F/T reader thread shares the interpreter lock: a control thread waking
+                # from a sleep or a select waited up to the 5 ms switch interval for it while
+                # queued datagrams kept it busy (a 30 µs sleep took 150 µs on average)
+                self._switch_before = sys.getswitchinterval()
+                sys.setswitchinterval(SWITCH_INTERVAL_S)
             self.bus.arm()
             self.event("arm", "drives armed")
 
@@ -198,6 +217,8 @@ class Rig:
         r = self.bus.cycle_arrays(cmd.p_ref, cmd.v_ref, cmd.kp, cmd.kd, cmd.tau_ff,
                                   before_send=self.clock.wait_next if self.realtime else None)
         self._cycles += 1
+        if self._write_deferred is not None:
+            self._write_deferred()
         if sample:
             self._log_block(r.t_ns, pose)
             if self.scene is not None:
@@ -276,6 +297,9 @@ class Rig:
                 closer()
             except Exception:            # closing must not mask the error that brought us here
                 pass
+        if self._switch_before is not None:
+            sys.setswitchinterval(self._switch_before)
+            self._switch_before = None
         if self._gc_before is not None:  # the collector as it was (see arm)
             gc.unfreeze()
             gc.set_threshold(*self._gc_before)
