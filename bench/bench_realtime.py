@@ -1,7 +1,8 @@
 """The emulated rig in real time (issue 26): control-loop timing per setting, and exp2 on the
 emulated rig against the lock-step sim rig with the same plan.
 
-    python bench/bench_realtime.py [--seconds 60] [--rates 1000,500] [--skip-exp2]
+    python bench/bench_realtime.py [--seconds 60] [--rates 1000,500] [--skip-exp2] [--record]
+    python bench/bench_realtime.py --variants 2 --seconds 20 --rates 1000 --record
 
 Part 1, per rate: exp2's rig (its two-bus split, each bus its own pty and wire in the emulator
 process) holds the start pose, then tracks a slow minimum-jerk swing of every joint and back,
@@ -37,8 +38,36 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 
-def control_timing(rate_hz: float, seconds: float) -> dict:
+#: the live loop's remedies of 2026-12-24 (bench/RESULTS.md, issue 26), and their absence
+VARIANTS = {
+    "without": {"handoff_s": 0.0, "grace_s": 0.0, "switch_s": 5e-3, "defer": False},
+    "with": {},            # as the code ships
+}
+
+
+def _variant(name: str | None):
+    """Set one variant's knobs; returns a function restoring the shipped ones."""
+    import drivers.frame_io as frame_io
+    import lab.rig.rig as rig_mod
+    from drivers.slcan_rig import ChunkedSlcanBus
+    saved = (ChunkedSlcanBus.handoff_s, frame_io.FrameIO.grace_s, rig_mod.SWITCH_INTERVAL_S,
+             rig_mod.Rig.defer_recording)
+    v = VARIANTS.get(name or "with", {})
+    ChunkedSlcanBus.handoff_s = v.get("handoff_s", saved[0])
+    frame_io.FrameIO.grace_s = v.get("grace_s", saved[1])
+    rig_mod.SWITCH_INTERVAL_S = v.get("switch_s", saved[2])
+    rig_mod.Rig.defer_recording = v.get("defer", saved[3])
+
+    def restore():
+        (ChunkedSlcanBus.handoff_s, frame_io.FrameIO.grace_s, rig_mod.SWITCH_INTERVAL_S,
+         rig_mod.Rig.defer_recording) = saved
+    return restore
+
+
+def control_timing(rate_hz: float, seconds: float, record: bool = False,
+                   variant: str | None = None) -> dict:
     from lab.control.controller import DriveCommand
+    from lab.logs.recorder import Recorder
     from lab.planning import preflight
     from lab.procedure.motion import min_jerk
     from lab.rig.emulated import EmulatedRig
@@ -54,9 +83,15 @@ def control_timing(rate_hz: float, seconds: float) -> dict:
     swing = 4.0                                     # s out, 4 s back
     n = int(round(seconds * rate_hz))
     before = resource.getrusage(resource.RUSAGE_CHILDREN)   # cumulative: this run's share
+    restore = _variant(variant)
     rig = EmulatedRig(proto, model, proto.task)
+    rec = None
+    tmp = tempfile.TemporaryDirectory()
     try:
         rig.start()
+        if record:                                  # as a procedure's step records
+            rec = Recorder(Path(tmp.name) / "hold.mcap", time_ns=rig.clock.now_ns)
+            rig.attach(rec)
         rig.arm()
         rig.mark_bus_stats()
         cpu0, t0 = time.process_time(), time.monotonic()
@@ -74,7 +109,12 @@ def control_timing(rate_hz: float, seconds: float) -> dict:
         periods = [st.since(rig._stats_marks[ch][0])[0] for ch, st in rig.bus.stats.items()]
         adapter = rig.adapter
     finally:
+        if rec is not None:
+            rig.attach(None)
+            rec.close()
         rig.close()
+        restore()
+        tmp.cleanup()
     child = resource.getrusage(resource.RUSAGE_CHILDREN)
     p = periods[0] * 1e-6
     return {"rate_hz": rate_hz, "cycles": n, "wall_s": wall,
@@ -132,12 +172,45 @@ def exp2_comparison(runs: Path) -> list[tuple[str, dict]]:
     return out
 
 
+def _compare_variants(rate: float, seconds: float, n: int, record: bool) -> None:
+    runs = {name: [] for name in VARIANTS}
+    for _ in range(n):
+        for name in VARIANTS:
+            runs[name].append(control_timing(rate, seconds, record, name))
+    print(f"{rate:g} Hz, {n} × {seconds:g} s per variant, alternating, recorded: {record}\n")
+    print("| variant | run | period p50 / p99 / max [ms] | missed cycles | replies missed "
+          "can0 / can1 | latency p50 / p99 can0 [ms] | CPU host / emulator [µs/cycle] |\n"
+          "|---|---|---|---|---|---|---|")
+    for name, rs in runs.items():
+        for k, r in enumerate(rs):
+            p, b = r["period_ms"], r["buses"]
+            lat = b["can0"]["latency_ms"] or {"p50": float("nan"), "p99": float("nan")}
+            print(f"| {name} | {k + 1} | {p['p50']:.3f} / {p['p99']:.3f} / {p['max']:.2f} | "
+                  f"{r['missed_cycles']} ({100 * r['missed_cycles'] / r['cycles']:.2f} %) | "
+                  f"{b['can0']['missed_replies']} / {b['can1']['missed_replies']} | "
+                  f"{lat['p50']:.3f} / {lat['p99']:.3f} | "
+                  f"{r['host_cpu_us_per_cycle']:.0f} / {r['emulator_cpu_us_per_cycle']:.0f} |")
+    med = {name: float(np.median([r["period_ms"]["p99"] for r in rs])) for name, rs in runs.items()}
+    miss = {name: float(np.median([r["missed_cycles"] for r in rs])) for name, rs in runs.items()}
+    print(f"\nratio without / with: period p99 {med['without'] / med['with']:.2f}, missed "
+          f"cycles {miss['without'] / max(miss['with'], 1):.1f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rates", default="1000,500")
     ap.add_argument("--skip-exp2", action="store_true")
+    ap.add_argument("--record", action="store_true",
+                    help="record the hold in an MCAP, as a procedure's step does")
+    ap.add_argument("--variants", type=int, default=0, metavar="N",
+                    help="part 1 only: N alternations of the hold without and with the live "
+                         "loop's remedies (pty hand-off nap, collect grace, 0.1 ms switch "
+                         "interval, deferred recording), side by side")
     a = ap.parse_args()
+    if a.variants:
+        _compare_variants(float(a.rates.split(",")[0]), a.seconds, a.variants, a.record)
+        return
     print("| rate | period p50 / p99 / max [ms] | jitter p99 [ms] | missed cycles | bus | "
           "latency p50 / p99 [ms] | replies missed / early | load | CPU host / emulator "
           "[µs/cycle] |\n|---|---|---|---|---|---|---|---|---|")

@@ -50,10 +50,8 @@ def finger(repo) -> Solved:
 
 
 @pytest.fixture(scope="module")
-def exp2(repo) -> Solved:
-    proto = P.load(repo / "protocols" / "exp2.yaml")
-    problem = PlanningProblem(proto.robot, proto.task, proto.solver)
-    plan = problem.plan(seed=0)
+def exp2(protocol_plans) -> Solved:
+    _, problem, plan = protocol_plans.plan("exp2")      # the session's: one exp2 solve in all
     assert plan.status == "solved"
     return Solved("exp2", problem, plan_file.dumps(plan), "mu_s")
 
