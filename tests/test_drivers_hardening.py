@@ -286,6 +286,9 @@ def test_bus_and_drive_config_refuse_bad_numbers():
         BusConfig(period_s=-0.001)
     with pytest.raises(ConfigError, match="'max_temperature_c'"):
         BusConfig(max_temperature_c=math.nan)
+    for careless in ("yes", 1, None):                  # a YAML typo must not mean "true"
+        with pytest.raises(ConfigError, match="pipelined must be true or false"):
+            BusConfig(pipelined=careless)
     with pytest.raises(ConfigError, match="reply_margin: field 'torque'"):
         ReplyMargin(torque=-1.0)
     d = example_config(1).drives[0]

@@ -71,7 +71,11 @@ def _hold(rig, proto, model, q, n):
 
 # ------------------------------------------------------------------------------- physics
 def test_pd_with_gravity_holds_the_arm_and_without_torque_it_falls_as_gravity_says(make, model):
+    import gc
     rig, proto = make()
+    # the heap was frozen before the world started: arming runs no full collection while the
+    # unarmed arm falls (inside the whole suite that collection let J3 reach 20 rad/s)
+    assert gc.get_freeze_count() > 0
     q0 = np.asarray(proto.robot.q_start)
     q_read, _ = rig.read()
     rig.arm()

@@ -62,7 +62,7 @@ def test_stale_ft_sample_faults_the_hardware_rig():
 
 def test_rig_limits_reach_the_drive_bus():
     cfg = RigConfig(drive_ids=(3, 4), max_temperature_c=65.0, damping_kd=1.0)
-    from lab.rig.rig import bus_config
+    from lab.rig.buses import bus_config
     buses = bus_config(ROBOT, cfg, 500.0, "virtual")      # the default split: j1 | j2
     assert [b.bus.channel for b in buses] == ["can0", "can1"]
     assert all(b.bus.max_temperature_c == 65.0 for b in buses)

@@ -126,7 +126,7 @@ def test_estop_during_a_repetition_keeps_earlier_ones(tmp_path, repo):
     # after the e-stop only the safe sequence left the host — damping (Kp = 0, τ_ff = 0), then
     # exit motor mode on every drive — and the trajectory's commands stopped within one cycle
     from drivers.mit_protocol import special_frame_kind, unpack_command
-    from lab.rig.rig import bus_config
+    from lab.rig.buses import bus_config
     model = bus_config(runner.robot_model, proto.rig, proto.controller.rate_hz,
                        "virtual")[0].drives[0].model
     tx = [(lt, m["id"], bytes.fromhex(m["data"])) for t, lt, m in partial.messages

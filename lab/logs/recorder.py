@@ -39,13 +39,10 @@ sequence of the drives, which logs its frames, is never interrupted by the full 
 :meth:`Recorder.check` raises the error again for whoever must stop on it (the runner asks
 every control cycle).
 
-Deferred writes (a real-time loop, :meth:`Recorder.defer`): the per-cycle messages (CAN frames,
-joint states, references, F/T samples) are queued as their arguments and encoded by
-:meth:`Recorder.write_deferred`, which the loop calls where it waits anyway (its commands on the
-wire, the replies not due); ``flush``, ``close`` and ``defer(False)`` write the queue first.
-Encoding them where they happen cost the 1 kHz emulated loop ~0.2 ms of its period (bench/
-RESULTS.md, issue 26).  A process killed meanwhile loses at most the queue (one cycle), as it
-loses the open chunk anyway.
+Deferred writes (:meth:`Recorder.defer`, a live loop): the per-cycle messages are queued as
+their arguments and encoded by :meth:`Recorder.write_deferred`, which the loop calls while its
+frames are on the wire (in the cycle they cost ~0.2 ms of a 1 kHz period); ``flush`` and
+``close`` write the queue first.  A killed process loses the queue, as it loses the open chunk.
 
 Live view: a recorder made inside :func:`mirrored_to` hands every message it writes — topic,
 encoding, schema and bytes as the file gets them — to that tee as well (``lab --live``:
@@ -56,7 +53,6 @@ from __future__ import annotations
 
 import json
 import os
-import struct
 import threading
 import time
 from collections import deque
@@ -65,9 +61,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, BinaryIO, Callable, Mapping, Protocol, Sequence
 
-from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
+from lab.logs.mcap_sink import MessageSink
 from lab.logs.schemas import SCHEMAS, TOPICS
 from lab.system.stop_signals import held
 
@@ -94,47 +90,18 @@ def stamp(t_ns: int) -> dict[str, int]:
     return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
 
 
-_MESSAGE = struct.Struct("<BQHIQQ")     # MCAP message record: opcode, length, channel, seq, times
-
-
-class _MessageSink:
-    """``Writer.add_message`` at a fraction of its cost: the message record packed with one
-    ``struct`` call into the open chunk, chunk and file statistics kept as the writer keeps
-    them.  It relies on the mcap 1.x writer's internals (checked here); without them every
-    message goes through the public call."""
-
-    def __init__(self, writer: Writer):
-        self.w = writer
-        cb = getattr(writer, "_Writer__chunk_builder", None)
-        self.fast = (cb is not None and hasattr(getattr(cb, "record_writer", None), "_buffer")
-                     and hasattr(cb, "message_indices")
-                     and hasattr(getattr(writer, "_Writer__statistics", None),
-                                 "channel_message_counts"))
-
-    def add(self, ch: int, t: int, data: bytes, seq: int) -> None:
-        w = self.w
-        if not self.fast:
-            w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=seq)
-            return
-        cb, st = w._Writer__chunk_builder, w._Writer__statistics
-        buf = cb.record_writer._buffer
-        index = cb.message_indices.get(ch)
-        if index is None:
-            index = cb.message_indices[ch] = MessageIndex(channel_id=ch, records=[])
-        index.records.append((t, buf.tell()))
-        buf.write(_MESSAGE.pack(0x05, 22 + len(data), ch, seq, t, t))
-        buf.write(data)
-        if cb.num_messages == 0 or t < cb.message_start_time:
-            cb.message_start_time = t
-        if t > cb.message_end_time:
-            cb.message_end_time = t
-        cb.num_messages += 1
-        if st.message_count == 0 or t < st.message_start_time:
-            st.message_start_time = t
-        if t > st.message_end_time:
-            st.message_end_time = t
-        st.channel_message_counts[ch] += 1
-        st.message_count += 1
+def _deferrable(encode):
+    """A per-cycle message: queued as its arguments while :meth:`Recorder.defer` is on (the
+    callers pass values they do not change afterwards: fresh lists, arrays, bytes), else
+    encoded at once."""
+    def log(self, *args, **kw):
+        if self._deferred is not None:
+            self._deferred.append((encode, args, kw))
+        else:
+            encode(self, *args, **kw)
+    log.__name__, log.__qualname__, log.__doc__ = encode.__name__, encode.__qualname__, \
+        encode.__doc__
+    return log
 
 
 class Tee(Protocol):
@@ -213,7 +180,7 @@ class Recorder:
         # The writer's own chunking is disabled in favour of ours (it finalises a
         # chunk only when full but never flushes the file object).
         self._w = Writer(self._fh, chunk_size=1 << 62, compression=comp)
-        self._sink = _MessageSink(self._w)
+        self._sink = MessageSink(self._w)
         self._names: dict[tuple, list[str]] = {}
         self.chunk_size = int(chunk_size)
         self.flush_every = flush_every
@@ -287,31 +254,21 @@ class Recorder:
             self._schema_defs[name] = dict(schema)
 
     # ------------------------------------------------------------ typed API
-    # the per-cycle messages: deferred (queued as their arguments) while defer() is on; the
-    # callers pass values they do not change afterwards (fresh lists, bytes)
+    # the per-cycle messages are @_deferrable: queued as their arguments while defer() is on
     def log_can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
         if direction not in ("tx", "rx"):
             raise ValueError(f"CAN direction {direction!r}: 'tx' or 'rx'")
-        if self._deferred is not None:
-            self._deferred.append((Recorder._can_frame, (direction, arbitration_id, data, t_ns)))
-            return
         self._can_frame(direction, arbitration_id, data, t_ns)
 
+    @_deferrable
     def _can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
         self._log_text(f"/can/{direction}", t_ns, f'"direction":"{direction}",'
                        f'"id":{int(arbitration_id)},"dlc":{len(data)},'
                        f'"data":"{bytes(data).hex()}"')
 
+    @_deferrable
     def log_joint_states(self, names: Sequence[str], positions: Sequence[float],
                          velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
-        if self._deferred is not None:
-            self._deferred.append((Recorder._joint_states,
-                                   (names, positions, velocities, efforts, t_ns)))
-            return
-        self._joint_states(names, positions, velocities, efforts, t_ns)
-
-    def _joint_states(self, names: Sequence[str], positions: Sequence[float],
-                      velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
         # foxglove.JointState: position/velocity/effort are optional -> omitted if NaN
         joints = ",".join(
             "{" + ",".join([f'"name":{n}'] + [f'"{k}":{x!r}' for k, x in
@@ -320,18 +277,10 @@ class Recorder:
             for n, p, v, e in zip(self._json_names(names), positions, velocities, efforts))
         self._log_text("/joint_states", t_ns, '"joints":[' + joints + "]")
 
+    @_deferrable
     def log_reference(self, names: Sequence[str], positions: Sequence[float],
                       velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
                       torque_ff: Sequence[float], t_ns: int) -> None:
-        if self._deferred is not None:
-            self._deferred.append((Recorder._reference,
-                                   (names, positions, velocities, kp, kd, torque_ff, t_ns)))
-            return
-        self._reference(names, positions, velocities, kp, kd, torque_ff, t_ns)
-
-    def _reference(self, names: Sequence[str], positions: Sequence[float],
-                   velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
-                   torque_ff: Sequence[float], t_ns: int) -> None:
         joints = ",".join(
             f'{{"name":{n},"position":{_jf(p)},"velocity":{_jf(v)},"kp":{_jf(a)},'
             f'"kd":{_jf(b)},"effort":{_jf(e)}}}'
@@ -357,16 +306,9 @@ class Recorder:
                "frames": {str(k): int(v) for k, v in dict(summary.get("frames", {})).items()}}
         self.log("/bus/stats", msg, t_ns)
 
+    @_deferrable
     def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
                    ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
-        if self._deferred is not None:
-            self._deferred.append((Recorder._wrench, (t_ns, tuple(wrench), rdt_sequence,
-                                                      ft_sequence, status, frame_id)))
-            return
-        self._wrench(t_ns, wrench, rdt_sequence, ft_sequence, status, frame_id)
-
-    def _wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
-                ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
         w = ["null" if x is None else repr(x) for x in (_num(x) for x in wrench)]
         self._log_text("/ft/wrench", t_ns,
                        f'"frame_id":{json.dumps(frame_id)},'
@@ -440,8 +382,8 @@ class Recorder:
         q = self._deferred
         n = 0
         while q:
-            fn, args = q.popleft()
-            fn(self, *args)
+            fn, args, kw = q.popleft()
+            fn(self, *args, **kw)
             n += 1
         return n
 

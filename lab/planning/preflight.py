@@ -52,7 +52,7 @@ def _drive_ranges(proto: Protocol, model) -> None:
     """The limits may come from the URDF (not written in the protocol): the drives must still
     be able to encode them — a saturated MIT field would silently cap the torque, and a joint
     range beyond rig.p_range stops the rig at start.  Then the rig's own bus configuration
-    (lab.rig.rig.bus_config: what `lab run` builds at rig start), so that nothing it refuses
+    (lab.rig.buses.bus_config: what `lab run` builds at rig start), so that nothing it refuses
     gets past validation."""
     from planners.schema import ConfigError
     src, rig = str(proto.path), proto.rig
@@ -72,7 +72,7 @@ def _drive_ranges(proto: Protocol, model) -> None:
                               f"unless the protocol sets it) is beyond what the drives encode "
                               f"(rig.{rng} = ±{getattr(rig, rng):g} {unit}): ask for less "
                               f"or widen rig.{rng}")
-    from lab.rig.rig import bus_config
+    from lab.rig.buses import bus_config
     try:
         bus_config(model, rig, proto.controller.rate_hz, rig.can_interface)
     except ValueError as exc:          # drivers' ConfigError and ProtocolError are ValueErrors

@@ -39,8 +39,8 @@ from drivers.slcan_drives import AdapterConfig, AdapterDrive
 from drivers.slcan_rig import (AdapterProcess, open_host_bus,
                                start_adapter_process)
 from lab.control.clock import RealTimeClock
-from lab.rig.rig import (SAMPLE_EVERY, HardwareRig, WorldBlock, bus_config, ft_client,
-                         ft_noise)
+from lab.rig.buses import bus_config
+from lab.rig.rig import SAMPLE_EVERY, HardwareRig, WorldBlock, ft_client, ft_noise
 
 WORLD_FACTORY = "lab.rig.emulated_world:make_world"
 REST_POLL_EVERY = 10      # control cycles between two questions "at rest yet?" to the process
@@ -108,7 +108,7 @@ def adapter_config(proto, robot_model, task, cfgs: tuple[DriveBusConfig, ...], *
                    realtime_priority: int | None = None,
                    ft_options: dict | None = None, cpu: int | None = None) -> AdapterConfig:
     """What the emulator process emulates for ``proto``: the rig's drives, bus ``i`` of the
-    process being ``cfgs[i]`` (:func:`lab.rig.rig.bus_config`: its drives, their reply
+    process being ``cfgs[i]`` (:func:`lab.rig.buses.bus_config`: its drives, their reply
     length, its bitrate), each drive acting on its joint of the world; the world at the physics
     rate; the sensor with the protocol's noise and the rig's calibration (``ft_options``:
     further :class:`drivers.ati_emulator.AtiEmulator` arguments, e.g. a lossy link)."""
@@ -220,6 +220,10 @@ class EmulatedRig(WorldBlock, HardwareRig):
         self.adapter = None
         self.netns = open_netns() if netns is None else netns
         try:
+            # the heap frozen before the world starts: unarmed, the arm falls from its start
+            # pose until the drives hold it, and arming's full collection of a big process
+            # (0.5 s inside the test session) let it reach 20 rad/s (an out-of-range fault)
+            self._quiet_interpreter()
             prio = proto.rig.realtime_priority if realtime_priority is None else realtime_priority
             cfgs = _with_reply_length(bus_config(robot_model, proto.rig, rate_hz, "slcan"),
                                       reply_length)
@@ -247,6 +251,7 @@ class EmulatedRig(WorldBlock, HardwareRig):
             self._pose_asked: int | None = None
         except BaseException:
             self._stop_process()
+            self._loud_interpreter()
             raise
 
     def set_ft_link(self, loss: float | None = None, delay_s: float | None = None,

@@ -21,7 +21,6 @@ the protocol's.
 from __future__ import annotations
 
 import gc
-
 import sys
 from typing import Callable
 
@@ -29,60 +28,19 @@ import numpy as np
 
 from drivers.ati_netft import FTCalibration, NetFT, check_sample_age
 from drivers.drive_bus import BusState
-from drivers.drive_config import BusConfig, DriveBusConfig, DriveSpec, JointLimits
 from drivers.drive_group import DriveGroup
-from drivers.mit_protocol import DriveModel
 from lab.control.clock import RealTimeClock, SimClock
 from lab.control.controller import DriveCommand
 from lab.logs.recorder import stamp
-from lab.protocol.config import RigConfig, bus_groups
+from lab.protocol.config import RigConfig
+from lab.rig.buses import bus_config
 from planners.config import RobotConfig
 from planners.robot import RobotModel
 
 
-#: replies are due within this fraction of a period after their commands: live rigs book them
-#: in the next cycle, just before its commands leave on the clock's tick (pipelined cycles,
-#: drivers.drive_lifecycle); a lock-step rig takes them as its hook returns
-REPLY_WINDOW = 0.95
 #: the interpreter's thread switch interval while a live rig is armed [s] (Python's 5 ms lets the
 #: F/T reader thread keep the lock that long from a control thread that wants it back)
 SWITCH_INTERVAL_S = 1e-4
-
-
-def bus_config(robot_model: RobotModel, rig: RigConfig, rate_hz: float,
-               interface: str) -> tuple[DriveBusConfig, ...]:
-    """One drive-bus configuration per CAN channel (lab.protocol.config.bus_groups: the
-    protocol's ``rig.buses`` or the default split), from the robot's limits and the rig's
-    drive model; each bus's drives in the order the channel lists them."""
-    names = tuple(robot_model.joint_names)
-    if len(rig.drive_ids) != len(names):
-        raise ValueError(f"rig.drive_ids has {len(rig.drive_ids)} ids, the robot "
-                         f"{len(names)} actuated joints")
-    model = DriveModel("arm_drive", -rig.p_range, rig.p_range, -rig.v_range, rig.v_range,
-                       0.0, rig.kp_max, 0.0, rig.kd_max, -rig.t_range, rig.t_range)
-    joint = {name: (can_id, JointLimits(float(lo), float(hi), float(vm), float(tm)))
-             for name, can_id, lo, hi, vm, tm in zip(names, rig.drive_ids, robot_model.q_lower,
-                                                     robot_model.q_upper, robot_model.v_max,
-                                                     robot_model.tau_max)}
-    configs = []
-    for i, group in enumerate(bus_groups(rig, names)):
-        unknown = [n for n in group.drives if n not in joint]
-        if unknown:
-            raise ValueError(f"rig.buses[{i}] names {unknown[0]!r}, not an actuated joint "
-                             f"({', '.join(names)})")
-        drives = tuple(DriveSpec(n, joint[n][0], model, joint[n][1],
-                                 reply_length=group.reply_bytes) for n in group.drives)
-        bus = BusConfig(interface=interface, channel=group.channel, period_s=1.0 / rate_hz,
-                        reply_timeout_s=REPLY_WINDOW / rate_hz, pipelined=True,
-                        watchdog_cycles=rig.watchdog_cycles,
-                        damping_kd=rig.damping_kd, max_temperature_c=rig.max_temperature_c,
-                        bitrate=int(group.bitrate))
-        configs.append(DriveBusConfig(bus=bus, drives=drives))
-    placed = [n for c in configs for n in (d.name for d in c.drives)]
-    if sorted(placed) != sorted(names):
-        raise ValueError(f"rig.buses must put every actuated joint ({', '.join(names)}) on "
-                         f"exactly one channel, got {placed}")
-    return tuple(configs)
 
 
 def ft_client(rig: RigConfig, host: str, port: int | None = None, **kw) -> NetFT:
@@ -110,6 +68,10 @@ class Rig:
     #: plan at the clock's time); the arm stays armed, holding, between repetitions
     realtime = False
     _write_deferred = None        # the attached recorder's, on a live rig (attach)
+    # the collector's thresholds and the switch interval while the interpreter is quiet
+    # (_quiet_interpreter; lab.rig.emulated quietens it before its world starts)
+    _gc_before: tuple | None = None
+    _switch_before: float | None = None
     defer_recording = True        # a live rig encodes a cycle's messages after its send
 
     def __init__(self, bus: DriveGroup, ft: NetFT, clock, joint_names):
@@ -119,8 +81,6 @@ class Rig:
         self.scene = None                 # lab.sim.replay3d.Scene while a recording is attached
         self._ft_count = 0
         self._cycles = 0
-        self._gc_before: tuple | None = None   # the collector's thresholds while armed live
-        self._switch_before: float | None = None  # the interpreter's switch interval, likewise
 
     # -- recording -------------------------------------------------------------------------
     def attach(self, recorder, scene=None) -> None:
@@ -177,22 +137,36 @@ class Rig:
     def arm(self) -> None:
         """Enter motor mode (once: the arm stays armed and held between motions)."""
         if self.bus.state is not BusState.ARMED:
-            if self.realtime and self._gc_before is None:
-                # everything alive now (the plan, the model, the solver's modules) out of the
-                # collector's way: a full collection of this process takes ~25 ms, twenty-five
-                # periods without a command; and no automatic full collection while the rig is
-                # open (the loop's garbage is freed by reference count; close() collects)
-                self._gc_before = gc.get_threshold()
-                gc.collect()
-                gc.freeze()
-                gc.set_threshold(self._gc_before[0], self._gc_before[1], 1_000_000)
-                # the F/T reader thread shares the interpreter lock: a control thread waking
-                # from a sleep or a select waited up to the 5 ms switch interval for it while
-                # queued datagrams kept it busy (a 30 µs sleep took 150 µs on average)
-                self._switch_before = sys.getswitchinterval()
-                sys.setswitchinterval(SWITCH_INTERVAL_S)
+            if self.realtime:
+                self._quiet_interpreter()
             self.bus.arm()
             self.event("arm", "drives armed")
+
+    def _quiet_interpreter(self) -> None:
+        """For a live loop, once until close: everything alive now (the plan, the model, the
+        solver's modules) out of the collector's way — a full collection of this process takes
+        25 ms to 0.5 s (inside a test session), periods without a command — and no automatic
+        full collection (the loop's garbage is freed by reference count; close() collects);
+        and a 0.1 ms thread switch interval: the F/T reader thread shares the interpreter lock,
+        and a control thread waking from a sleep or a select waited up to the default 5 ms for
+        it while queued datagrams kept it busy (a 30 µs sleep took 150 µs on average)."""
+        if self._gc_before is None:
+            self._gc_before = gc.get_threshold()
+            gc.collect()
+            gc.freeze()
+            gc.set_threshold(self._gc_before[0], self._gc_before[1], 1_000_000)
+            self._switch_before = sys.getswitchinterval()
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
+
+    def _loud_interpreter(self) -> None:
+        """The collector and the switch interval as they were (see _quiet_interpreter)."""
+        if self._switch_before is not None:
+            sys.setswitchinterval(self._switch_before)
+            self._switch_before = None
+        if self._gc_before is not None:
+            gc.unfreeze()
+            gc.set_threshold(*self._gc_before)
+            self._gc_before = None
 
     @property
     def armed(self) -> bool:
@@ -297,13 +271,7 @@ class Rig:
                 closer()
             except Exception:            # closing must not mask the error that brought us here
                 pass
-        if self._switch_before is not None:
-            sys.setswitchinterval(self._switch_before)
-            self._switch_before = None
-        if self._gc_before is not None:  # the collector as it was (see arm)
-            gc.unfreeze()
-            gc.set_threshold(*self._gc_before)
-            self._gc_before = None
+        self._loud_interpreter()
 
     # -- the procedure's questions and the block ---------------------------------------------
     def confirm(self, question: str, ask: Callable[[str], str]) -> bool:
