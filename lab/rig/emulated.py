@@ -221,8 +221,8 @@ class EmulatedRig(WorldBlock, HardwareRig):
         self.netns = open_netns() if netns is None else netns
         try:
             # the heap frozen before the world starts: unarmed, the arm falls from its start
-            # pose until the drives hold it, and arming's full collection of a big process
-            # (0.5 s inside the test session) let it reach 20 rad/s (an out-of-range fault)
+            # pose until the drives hold it, and arming's full collection of a big process (a
+            # test session's) let it reach 17-21 rad/s first (an out-of-range fault)
             self._quiet_interpreter()
             prio = proto.rig.realtime_priority if realtime_priority is None else realtime_priority
             cfgs = _with_reply_length(bus_config(robot_model, proto.rig, rate_hz, "slcan"),

@@ -38,8 +38,8 @@ from planners.config import RobotConfig
 from planners.robot import RobotModel
 
 
-#: the interpreter's thread switch interval while a live rig is armed [s] (Python's 5 ms lets the
-#: F/T reader thread keep the lock that long from a control thread that wants it back)
+#: the interpreter's thread switch interval while a live rig is armed (the emulated rig: open)
+#: [s]; Python's 5 ms let the F/T reader thread keep the lock that long from the control thread
 SWITCH_INTERVAL_S = 1e-4
 
 
@@ -145,7 +145,7 @@ class Rig:
     def _quiet_interpreter(self) -> None:
         """For a live loop, once until close: everything alive now (the plan, the model, the
         solver's modules) out of the collector's way — a full collection of this process takes
-        25 ms to 0.5 s (inside a test session), periods without a command — and no automatic
+        25 ms, far longer in a test session: periods without a command — and no automatic
         full collection (the loop's garbage is freed by reference count; close() collects);
         and a 0.1 ms thread switch interval: the F/T reader thread shares the interpreter lock,
         and a control thread waking from a sleep or a select waited up to the default 5 ms for
