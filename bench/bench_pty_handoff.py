@@ -61,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lines", type=int, default=3000)
     p.add_argument("--compute-us", type=float, default=300.0)
     a = p.parse_args(argv)
+    if a.lines < 2 or a.compute_us < 0:
+        p.error("--lines must be >= 2 and --compute-us >= 0")
     if not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2:
         print("bench_pty_handoff: needs Linux and two CPUs", file=sys.stderr)
         return 2

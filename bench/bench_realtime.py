@@ -208,6 +208,8 @@ def main() -> None:
                          "loop's remedies (pty hand-off nap, collect grace, 0.1 ms switch "
                          "interval, deferred recording), side by side")
     a = ap.parse_args()
+    if a.variants < 0 or a.seconds <= 0:
+        ap.error("--variants must be >= 0 and --seconds > 0")
     if a.variants:
         _compare_variants(float(a.rates.split(",")[0]), a.seconds, a.variants, a.record)
         return

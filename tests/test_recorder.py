@@ -294,3 +294,18 @@ def test_defer_off_and_flush_write_the_queue(tmp_path):
     rec.log_can_frame("rx", 3, b"\x03" * 6, 7)                # at once again
     assert rec.messages_written == 3
     rec.close()
+
+
+def test_another_threads_messages_are_not_queued_by_the_loops_deferral(tmp_path):
+    # the F/T reader logs from its own thread while the loop may wait minutes (an operator's
+    # prompt): its samples are written at once, never piled up for the loop's next cycle
+    import threading
+    rec = Recorder(tmp_path / "r.mcap", time_ns=lambda: 5)
+    rec.defer(True)
+    t = threading.Thread(target=lambda: [rec.log_wrench(5 + k, [0.0] * 6) for k in range(50)])
+    t.start()
+    t.join()
+    assert rec.messages_written == 50 and rec.write_deferred() == 0
+    rec.log_wrench(99, [0.0] * 6)                          # the loop's own: queued
+    assert rec.messages_written == 50 and rec.write_deferred() == 1
+    rec.close()

@@ -91,11 +91,11 @@ def stamp(t_ns: int) -> dict[str, int]:
 
 
 def _deferrable(encode):
-    """A per-cycle message: queued as its arguments while :meth:`Recorder.defer` is on (the
-    callers pass values they do not change afterwards: fresh lists, arrays, bytes), else
-    encoded at once."""
+    """A per-cycle message: queued as its arguments (values the callers do not change after)
+    while :meth:`Recorder.defer` is on, if the thread that turned it on logs; else encoded at
+    once: the F/T reader's samples never pile up while the loop waits (an operator's prompt)."""
     def log(self, *args, **kw):
-        if self._deferred is not None:
+        if self._deferred is not None and threading.get_ident() == self._defer_thread:
             self._deferred.append((encode, args, kw))
         else:
             encode(self, *args, **kw)
@@ -196,7 +196,8 @@ class Recorder:
         self._tee_channels: dict[int, Any] = {}      # MCAP channel id -> the tee's channel
         self._pending_bytes = 0
         self._pending_msgs = 0
-        self._deferred: deque | None = None   # (method, args) queued by defer(); thread safe
+        self._deferred: deque | None = None   # (encode, args, kwargs) queued by defer()
+        self._defer_thread: int | None = None  # the thread whose messages are queued
         self.messages_written = 0      # added to the writer
         self.messages_flushed = 0      # in complete chunks on disk
         self.chunks_written = 0
@@ -373,6 +374,7 @@ class Recorder:
         if on:
             if self._deferred is None:
                 self._deferred = deque()
+            self._defer_thread = threading.get_ident()
             return
         self.write_deferred()
         self._deferred = None
