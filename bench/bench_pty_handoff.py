@@ -16,7 +16,6 @@ SCHED_FIFO (root); otherwise says so and exits 2.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import os
 import pty
 import select
@@ -26,6 +25,7 @@ import tty
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from drivers.realtime import timer_slack  # noqa: E402
 from drivers.slcan_rig import ChunkedSlcanBus  # noqa: E402
 
 METHODS = ("no nap", "hand-off nap")
@@ -34,7 +34,7 @@ METHODS = ("no nap", "hand-off nap")
 def _fifo(cpu: int) -> None:
     os.sched_setaffinity(0, {cpu})
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-    ctypes.CDLL(None).prctl(29, 1, 0, 0, 0)       # PR_SET_TIMERSLACK 1 ns, as the rig
+    timer_slack(1)                                # 1 ns, as the rig
 
 
 def _reader(master: int, n: int, out_w: int) -> None:

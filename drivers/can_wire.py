@@ -29,7 +29,7 @@ from .can_timing import STUFFING_MODES, frame_bits, frame_bits_exact
 __all__ = ["CanWire", "WireFrame", "WireStats", "arbitration_key"]
 
 
-@dataclass
+@dataclass(slots=True)
 class WireFrame:
     """One frame on the emulated wire.  ``source`` says who sent it (e.g.
     ``"host"`` or a drive's CAN id); times are wire times [s]."""
@@ -105,11 +105,10 @@ class CanWire:
 
     # ----------------------------------------------------------------- frames
     def bits_of(self, f: WireFrame) -> int:
-        n = 0 if f.remote else len(f.data)
-        if self.stuffing == "exact":
+        if self.stuffing == "exact":     # (its stuff count is cached: a held arm's frames repeat)
             return frame_bits_exact(f.can_id, f.data, extended=f.extended, remote=f.remote,
                                     dlc=f.dlc)
-        return frame_bits(n, self.stuffing, f.extended)
+        return frame_bits(0 if f.remote else len(f.data), self.stuffing, f.extended)
 
     def submit(self, f: WireFrame) -> bool:
         """Queue ``f`` for the bus from ``f.t_ready`` on.  False (dropped) if the
@@ -170,13 +169,17 @@ class CanWire:
         written: a FIFO, as bxCAN with TXFP=1), a frame without a source is a node of its own;
         the lowest identifier wins.  (With identifier priority inside one node, a backlog after
         a stall would starve its highest id behind the next cycles' lower ones.)"""
-        offers = [(arbitration_key(q[0][2]), q[0][1], key) for key, q in self._queues.items()
-                  if q[0][0] <= t_start]
-        offers.sort()
-        _, _, key = offers[0]
-        if len(offers) > 1 and offers[1][0] == offers[0][0]:
-            self.stats.same_id_contention += 1
-        q = self._queues[key]
+        queues = self._queues
+        if len(queues) == 1:                 # one node waiting (most starts): no arbitration
+            key = next(iter(queues))
+        else:
+            offers = [(arbitration_key(q[0][2]), q[0][1], key) for key, q in queues.items()
+                      if q[0][0] <= t_start]
+            offers.sort()
+            _, _, key = offers[0]
+            if len(offers) > 1 and offers[1][0] == offers[0][0]:
+                self.stats.same_id_contention += 1
+        q = queues[key]
         winner = q.popleft()[2]
         if not q:
             del self._queues[key]

@@ -24,8 +24,8 @@ import numpy as np
 
 from .ati_emulator import AtiEmulator
 from .drive_config import DriveBusConfig, DriveSpec
-from .mit_protocol import (COMMAND_LENGTH, DriveModel, MitCommand, MitReply, drive_torque,
-                           pack_reply, special_frame_kind, unpack_command)
+from .mit_protocol import (COMMAND_LENGTH, DriveModel, MitCommand, drive_torque,
+                           pack_reply_values, special_frame_kind, unpack_command)
 from .plant import IdealJointPlant, JointPlant
 
 __all__ = ["AtiEmulator", "DriveEmulator", "EmulatedRig", "FaultMode", "IdealJointPlant",
@@ -165,11 +165,16 @@ class DriveEmulator:
     def take_replies(self, q: float, v: float, tau: float) -> list[can.Message]:
         """One reply per frame ingested since the last call, with the state
         (q, v, applied torque) measured at reception, after fault injection."""
+        return [self._msg(data, extended) for data, extended in self.take_reply_data(q, v, tau)]
+
+    def take_reply_data(self, q: float, v: float, tau: float) -> list[tuple[bytes, bool]]:
+        """:meth:`take_replies` as (data, extended id) pairs, sent from ``host_id`` (the
+        emulated rig's process makes its own wire frames of them)."""
         if self._zero_requested:
             self.position_offset = q
             self._zero_requested = False
         n, self._pending = self._pending, 0
-        out: list[can.Message] = []
+        out: list[tuple[bytes, bool]] = []
         for _ in range(n):
             mode = self._fault
             if mode is not FaultMode.NONE and self._fault_left is not None:
@@ -178,19 +183,19 @@ class DriveEmulator:
                     self._fault, self._fault_left = FaultMode.NONE, None
             if mode is FaultMode.SILENT:
                 continue
-            rep = MitReply(self.can_id, q - self.position_offset, v, tau,
-                           self.temperature_raw, self.error_code)
-            data = pack_reply(rep, self.model, self.reply_length)
+            data = pack_reply_values(self.can_id, q - self.position_offset, v, tau,
+                                     self.temperature_raw, self.error_code, self.model,
+                                     self.reply_length)
             if mode is FaultMode.WRONG_LENGTH:
                 data = data[:4]
             elif mode is FaultMode.GARBAGE_ID:
                 data = bytes((self.GARBAGE_DRIVE_ID,)) + data[1:]
             elif mode is FaultMode.EXTRA_GARBAGE:
-                out.append(self._msg(data[:3]))
-                out.append(self._msg(bytes((self.GARBAGE_DRIVE_ID,)) + data[1:]))
+                out.append((data[:3], False))
+                out.append((bytes((self.GARBAGE_DRIVE_ID,)) + data[1:], False))
             elif mode is FaultMode.WRONG_DLC:
                 data = data + b"\x00"
-            out.append(self._msg(data, extended=mode is FaultMode.EXTENDED_ID))
+            out.append((data, mode is FaultMode.EXTENDED_ID))
         return out
 
     def _msg(self, data: bytes, extended: bool = False) -> can.Message:

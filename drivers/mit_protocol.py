@@ -243,31 +243,37 @@ def unpack_command(data: bytes, model: DriveModel) -> MitCommand:
     kp = ((data[3] & 0xF) << 8) | data[4]
     kd = (data[5] << 4) | (data[6] >> 4)
     t = ((data[6] & 0xF) << 8) | data[7]
-    return MitCommand(
-        position=uint_to_float(p, m.p_min, m.p_max, P_BITS),
-        velocity=uint_to_float(v, m.v_min, m.v_max, V_BITS),
-        kp=uint_to_float(kp, m.kp_min, m.kp_max, KP_BITS),
-        kd=uint_to_float(kd, m.kd_min, m.kd_max, KD_BITS),
-        torque=uint_to_float(t, m.t_min, m.t_max, T_BITS),
-    )
+    # uint_to_float's expression inlined (the emulated drives decode 5000 frames a second)
+    return MitCommand(p * (m.p_max - m.p_min) / 65535 + m.p_min,
+                      v * (m.v_max - m.v_min) / 4095 + m.v_min,
+                      kp * (m.kp_max - m.kp_min) / 4095 + m.kp_min,
+                      kd * (m.kd_max - m.kd_min) / 4095 + m.kd_min,
+                      t * (m.t_max - m.t_min) / 4095 + m.t_min)
 
 
 def pack_reply(reply: MitReply, model: DriveModel, length: int = 6) -> bytes:
     """Encode a reply (what a drive does).  ``length`` 6, or 8 with the
     temperature and error-code bytes (0 when None)."""
+    return pack_reply_values(reply.drive_id, reply.position, reply.velocity, reply.torque,
+                             reply.temperature_raw, reply.error_code, model, length)
+
+
+def pack_reply_values(drive_id: int, position: float, velocity: float, torque: float,
+                      temperature_raw: int | None, error_code: int | None, model: DriveModel,
+                      length: int = 6) -> bytes:
+    """:func:`pack_reply` from the values (an emulated drive: no :class:`MitReply` made)."""
     if length not in REPLY_LENGTHS:
         raise ProtocolError(f"reply length must be 6 or 8, got {length}")
-    if not 0 <= reply.drive_id <= 0xFF:
-        raise ProtocolError(f"drive id {reply.drive_id} does not fit in one byte")
+    if not 0 <= drive_id <= 0xFF:
+        raise ProtocolError(f"drive id {drive_id} does not fit in one byte")
     m = model
-    p = float_to_uint(reply.position, m.p_min, m.p_max, P_BITS)
-    v = float_to_uint(reply.velocity, m.v_min, m.v_max, V_BITS)
-    t = float_to_uint(reply.torque, m.t_min, m.t_max, T_BITS)
-    out = bytes((reply.drive_id, p >> 8, p & 0xFF, v >> 4,
-                 ((v & 0xF) << 4) | (t >> 8), t & 0xFF))
+    p = float_to_uint(position, m.p_min, m.p_max, P_BITS)
+    v = float_to_uint(velocity, m.v_min, m.v_max, V_BITS)
+    t = float_to_uint(torque, m.t_min, m.t_max, T_BITS)
     if length == 8:
-        out += bytes(((reply.temperature_raw or 0) & 0xFF, (reply.error_code or 0) & 0xFF))
-    return out
+        return bytes((drive_id, p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (t >> 8), t & 0xFF,
+                      (temperature_raw or 0) & 0xFF, (error_code or 0) & 0xFF))
+    return bytes((drive_id, p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (t >> 8), t & 0xFF))
 
 
 def unpack_reply(data: bytes, model: DriveModel) -> MitReply:

@@ -42,8 +42,6 @@ Run: ``python -m drivers.slcan_adapter --drives 1,2,3,4,5 --bitrate 1000000
 from __future__ import annotations
 
 import argparse
-import ctypes
-import gc
 import json
 import os
 import select
@@ -57,6 +55,7 @@ from typing import Any
 from .emulators import FaultMode
 from .ft_side import FtSide
 from .plant import JointPlant
+from .realtime import QuietCollector, timer_slack
 from .slcan_drives import AdapterConfig, AdapterDrive, DriveSide, make_plant
 from .slcan_port import SlcanPort
 
@@ -67,10 +66,7 @@ def tune_scheduling(realtime_priority: int | None = None, cpu: int | None = None
     """Linux: 1 ns timer slack, so select() wakes at a frame's delivery time rather
     than up to 50 µs later; with ``realtime_priority``, SCHED_FIFO (the emulated
     wire keeps its timing on a loaded machine).  Returns the policy in force."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
-    except (OSError, AttributeError):
-        pass
+    timer_slack(1)
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
             os.sched_setaffinity(0, {int(cpu)})
@@ -179,10 +175,7 @@ class SlcanAdapter:
                 p.wire.reset_stats(now)
             return {"ok": True}
         if op == "frames":
-            frames = [f for f in ds.received if bus is None or f[3] == int(bus)]
-            if req.get("clear", True):
-                ds.received.clear()
-            return {"ok": True, "frames": frames}
+            return {"ok": True, "frames": ds.frame_log(bus, req.get("clear", True))}
         if op == "drives":
             return {"ok": True, "drives": ds.drives()}
         if op == "set_status":
@@ -222,11 +215,8 @@ class SlcanAdapter:
     def run(self, wakeup_fd: int | None = None) -> dict:
         """The event loop until SIGTERM / quit / control closed; returns the stats."""
         self.ports[0].counters["scheduling"] = self.scheduling
-        gc.collect()
-        gc.freeze()      # start-up objects out of the collector's way: shorter gen-2 pauses
-        # and no automatic full collection in the wire's loop (a pass over the frame log alone
-        # takes ~2 ms): what the loop allocates (frames, replies) is freed by reference count
-        gc.set_threshold(gc.get_threshold()[0], gc.get_threshold()[1], 1_000_000)
+        collector = QuietCollector()        # no collector pauses in the wire's loop
+        collector.quiet()
         ds = self.drive_side
         ds.t_next = time.monotonic() + ds.dt  # the world starts now
         if self.control is not None:
@@ -238,6 +228,7 @@ class SlcanAdapter:
         finally:
             stats = self.stats()
             stats["stop_reason"] = self.stop_reason
+            stats["cyclic_garbage"] = collector.loud()
             self._reply({"event": "exit", "stats": stats})
             for p in ports:
                 p.close_pty()
@@ -247,11 +238,10 @@ class SlcanAdapter:
 
     def _once(self, ports: list[SlcanPort], ds: DriveSide, wakeup_fd: int | None) -> None:
         now = time.monotonic()
-        deadline = ds.t_next
-        for p in ports:
-            nxt = p.wire.next_event()
-            if nxt is not None and nxt < deadline:
-                deadline = nxt
+        frame = _next_frame(ports)
+        deadline = ds.step_due(now, frame)
+        if frame is not None and frame < deadline:
+            deadline = frame
         rlist = [fd for fd in (wakeup_fd, self.control) if fd is not None]
         rlist += [p.master for p in ports if p.connected]
         wlist = [p.master for p in ports if p.outbuf and p.connected]
@@ -268,7 +258,7 @@ class SlcanAdapter:
         for p in ports:
             p.wire.advance(now)
             p.flush()                        # the replies out before the physics step's time
-        ds.step_until(now)
+        ds.step_until(now, _next_frame(ports))
         for p in ports:
             p.flush()
         if self.control is not None and self.control in r:
@@ -278,6 +268,16 @@ class SlcanAdapter:
             for req in self._syncs:
                 self._reply(_answer(req, {"ok": True, "t_ns": time.monotonic_ns()}))
             self._syncs.clear()
+
+
+def _next_frame(ports: list[SlcanPort]) -> float | None:
+    """When the next frame on any wire ends or starts (None: every wire idle)."""
+    t = None
+    for p in ports:
+        nxt = p.wire.next_event()
+        if nxt is not None and (t is None or nxt < t):
+            t = nxt
+    return t
 
 
 def _answer(req, out: dict) -> dict:

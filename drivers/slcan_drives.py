@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
@@ -116,6 +117,9 @@ class DriveSide:
     runs the physics steps due by ``now`` (each: every drive's torque from its
     last command and the joint state, then one plant step)."""
 
+    #: how late a due step may run to let a frame be delivered first, in steps
+    DEFER_FRACTION = 0.75
+
     def __init__(self, cfg: AdapterConfig, plant: JointPlant, t0: float):
         self.cfg = cfg
         self.plant = plant
@@ -144,6 +148,8 @@ class DriveSide:
         self.stall_s = 0.0
         self.stall_log: list[tuple[float, float]] = []  # (monotonic s, lag s) of the first ones
         self.max_lag_s = 0.0
+        self.step_cost_s = 1e-4        # what a physics step costs (see step_until)
+        self.deferred = 0              # steps put after a frame's delivery
         self.ignored_frames = 0
         self.received: deque[tuple[int, int, str, int]] = deque(maxlen=cfg.frame_log)
         self._state = None   # the plant's joint state since its last step (see joint_state)
@@ -164,27 +170,46 @@ class DriveSide:
         if emu is None or f.extended or f.remote:
             self.ignored_frames += 1
             return []
-        self.received.append((int(f.t_end * 1e9), f.can_id, f.data.hex(), bus))
+        self.received.append((f.t_end, f.can_id, f.data, bus))   # as `frames` wants: frame_log
         emu.handle(f.data)
         q, v, tau = self.joint_state()
         j = emu.joint_index
         t = f.t_end + self.cfg.drive_latency_s
-        return [WireFrame(m.arbitration_id, bytes(m.data), m.is_extended_id, False, None,
-                          source=emu.can_id, t_ready=t)
-                for m in emu.take_replies(float(q[j]), float(v[j]), float(tau[j]))]
+        host = emu.host_id
+        return [WireFrame(host, data, extended, False, None, emu.can_id, t)
+                for data, extended in emu.take_reply_data(q[j], v[j], tau[j])]
+
+    def frame_log(self, bus: int | None = None, clear: bool = True) -> list[tuple]:
+        """The frames the drives received (on ``bus``, None: all): (wire time [ns], CAN id,
+        data as hex, bus) each, oldest first; ``clear``: forget them."""
+        out = [(int(t * 1e9), can_id, data.hex(), b) for t, can_id, data, b in self.received
+               if bus is None or b == int(bus)]
+        if clear:
+            self.received.clear()
+        return out
 
     def joint_state(self):
         """The plant's (q, q̇, τ), read once per physics step: a cycle's five replies and the
         next step's torques see the same state, and pybullet is asked once, not six times."""
-        if self._state is None:
-            self._state = self.plant.joint_state()
+        if self._state is None:     # as lists: a drive's reply packs floats, not numpy scalars
+            q, v, tau = self.plant.joint_state()
+            self._state = (np.asarray(q, float).tolist(), np.asarray(v, float).tolist(),
+                           np.asarray(tau, float).tolist())
         return self._state
 
     def changed(self) -> None:
         """The plant was changed from outside (a control request): read its state afresh."""
         self._state = None
 
-    def step_until(self, now: float) -> None:
+    def step_until(self, now: float, next_frame: float | None = None) -> None:
+        """Run the physics steps due by ``now``.  ``next_frame``: when the wire next delivers
+        something; a step that would still be running then waits until after it (up to
+        ``DEFER_FRACTION`` of a step late): a step costs 0.05-0.3 ms here, and a reply due
+        while one runs reached the host that much late -- with the host's period and the
+        physics' both 1 ms, in the same phase for many cycles in a row, a burst of missed
+        replies (exp2 through the emulated rig stopped on the watchdog).  A step a fraction of
+        a step late changes nothing the drives measure: their replies carry the last step's
+        state either way."""
         lag = now - self.t_next
         if lag > self.cfg.max_lag_s:      # stopped (SIGSTOP) or starved: resume from here
             self.stalls += 1
@@ -194,29 +219,57 @@ class DriveSide:
             self.t_next = now
         elif lag > self.max_lag_s:
             self.max_lag_s = lag
+        clock = time.monotonic
         while self.t_next <= now:
+            if next_frame is not None and self._waits(clock(), next_frame):
+                self.deferred += 1
+                return
+            t0 = clock()
             self._step()
+            cost = clock() - t0
+            # the estimate follows a dearer step at once and a cheaper one slowly
+            self.step_cost_s = max(cost, self.step_cost_s * 0.99)
             self.t_next += self.dt
 
+    def step_due(self, now: float, next_frame: float | None) -> float:
+        """When the event loop must next call :meth:`step_until`: the next step's time, or, a
+        due step waiting for a frame (see there), the frame's time or the latest the step may
+        wait, whichever comes first."""
+        t = self.t_next
+        if t > now or not self._waits(now, next_frame):
+            return t
+        return min(next_frame, t + self.DEFER_FRACTION * self.dt)
+
+    def _waits(self, now: float, next_frame: float | None) -> bool:
+        """A step due at ``now`` waits for the frame: it ends within the step's cost and the
+        step is not yet a DEFER_FRACTION late."""
+        return (next_frame is not None and next_frame - now < self.step_cost_s
+                and now - self.t_next < self.DEFER_FRACTION * self.dt)
+
     def _step(self) -> None:
-        for key, (rate, to_c) in list(self._heat.items()):
-            t = self.temperature[key] + rate * self.dt
-            t = min(t, to_c) if rate >= 0 else max(t, to_c)
-            self.set_status(key[1], temperature_c=t, bus=key[0])
-            if t == to_c:
-                del self._heat[key]
+        if self._heat:
+            self._heat_step()
         q, v, _ = self.joint_state()
-        tau = np.zeros(self.plant.n_joints)
+        tau = [0.0] * self.plant.n_joints
+        step = self.steps + 1
         for emu in self.emulators:
             j = emu.joint_index
-            tau[j] = emu.torque(float(q[j]), float(v[j]))
-            emu.step_index = self.steps + 1
+            tau[j] = emu.torque(q[j], v[j])
+            emu.step_index = step
         self.plant.set_torques(tau)
         self.plant.step()
         self._state = None
         self.steps += 1
         if self.on_step is not None:
             self.on_step()
+
+    def _heat_step(self) -> None:
+        for key, (rate, to_c) in list(self._heat.items()):
+            t = self.temperature[key] + rate * self.dt
+            t = min(t, to_c) if rate >= 0 else max(t, to_c)
+            self.set_status(key[1], temperature_c=t, bus=key[0])
+            if t == to_c:
+                del self._heat[key]
 
     def set_status(self, can_id: int, temperature_c: float | None = None,
                    error_code: int | None = None, bus: int | None = None) -> None:
@@ -240,5 +293,6 @@ class DriveSide:
 
     def stats(self) -> dict:
         return {"steps": self.steps, "dt_s": self.dt, "stalls": self.stalls,
+                "deferred": self.deferred, "step_cost_s": self.step_cost_s,
                 "stall_s": self.stall_s, "max_lag_s": self.max_lag_s, "stall_log": self.stall_log,
                 "ignored_frames": self.ignored_frames}

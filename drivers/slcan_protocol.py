@@ -34,6 +34,7 @@ forwarded as ``tiiil…[tttt]\\r`` (:func:`format_frame`).
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from typing import Callable
 
@@ -74,25 +75,28 @@ def btr_bitrate(btr: str, f_clock: float = 8e6) -> float:
     return f_clock / (brp * (1 + tseg1 + tseg2))
 
 
+_FRAME_LINE = re.compile(r"([tr])([0-9A-Fa-f]{3})([0-9])([0-9A-Fa-f]*)|"
+                         r"([TR])([0-9A-Fa-f]{8})([0-9])([0-9A-Fa-f]*)")
+
+
 def parse_frame(line: str) -> WireFrame | None:
     """A ``t``/``T``/``r``/``R`` line (without ``\\r``) as a frame; None if malformed."""
-    kind = line[:1]
+    m = _FRAME_LINE.fullmatch(line)
+    if m is None:
+        return None
+    g = m.groups()
+    kind, head, digit, body = g[:4] if g[0] else g[4:]
     extended = kind in ("T", "R")
     remote = kind in ("r", "R")
-    w = 8 if extended else 3
-    head = line[1:1 + w]
-    if len(line) < 2 + w or not set(head) <= _HEX or not line[1 + w].isdigit():
-        return None
     can_id = int(head, 16)
-    dlc = int(line[1 + w])
+    dlc = int(digit)
     if dlc > 8 or can_id >= (1 << (29 if extended else 11)):
         return None
-    body = line[2 + w:]
     if remote:
         if body:
             return None
         return WireFrame(can_id, b"", extended, True, dlc, source="host")
-    if len(body) != 2 * dlc or not set(body) <= _HEX:
+    if len(body) != 2 * dlc:
         return None
     return WireFrame(can_id, bytes.fromhex(body), extended, False, dlc, source="host")
 

@@ -296,16 +296,36 @@ def test_defer_off_and_flush_write_the_queue(tmp_path):
     rec.close()
 
 
-def test_another_threads_messages_are_not_queued_by_the_loops_deferral(tmp_path):
-    # the F/T reader logs from its own thread while the loop may wait minutes (an operator's
-    # prompt): its samples are written at once, never piled up for the loop's next cycle
+def test_another_threads_messages_are_written_a_few_per_cycle_and_never_pile_up(tmp_path):
+    # the F/T reader logs from its own thread: while the loop defers, its samples wait in a
+    # queue of their own, written a few per loop cycle (the reader no longer takes the
+    # interpreter lock to encode them); a loop that waits (an operator's prompt) never lets
+    # more than OTHERS_QUEUED_MAX pile up: the reader then writes them itself
     import threading
+
+    from lab.logs.deferral import OTHERS_PER_WRITE, OTHERS_QUEUED_MAX
     rec = Recorder(tmp_path / "r.mcap", time_ns=lambda: 5)
     rec.defer(True)
-    t = threading.Thread(target=lambda: [rec.log_wrench(5 + k, [0.0] * 6) for k in range(50)])
-    t.start()
-    t.join()
-    assert rec.messages_written == 50 and rec.write_deferred() == 0
-    rec.log_wrench(99, [0.0] * 6)                          # the loop's own: queued
-    assert rec.messages_written == 50 and rec.write_deferred() == 1
+
+    def reader(n):
+        t = threading.Thread(target=lambda: [rec.log_wrench(5 + k, [0.0] * 6) for k in range(n)])
+        t.start()
+        t.join()
+
+    reader(10)
+    assert rec.messages_written == 0
+    rec.log_wrench(99, [0.0] * 6)                          # the loop's own
+    assert rec.write_deferred() == 1 + OTHERS_PER_WRITE    # its own, and a few of the reader's
+    assert rec.messages_written == 1 + OTHERS_PER_WRITE
+    reader(OTHERS_QUEUED_MAX)                              # the loop is not cycling
+    total = 1 + 10 + OTHERS_QUEUED_MAX
+    assert rec.messages_written > 1 + OTHERS_PER_WRITE     # the reader wrote them itself
+    assert total - rec.messages_written <= OTHERS_QUEUED_MAX   # never more than that waiting
+    before = rec.messages_written
+    assert rec.write_deferred(None) == total - before and rec.messages_written == total
+    reader(3)
+    rec.defer(False)                                       # the loop ends: everything written
+    assert rec.messages_written == 1 + 10 + OTHERS_QUEUED_MAX + 3
     rec.close()
+    assert sum(t == "/ft/wrench" for t, _, _ in read_messages(tmp_path / "r.mcap")) == \
+        1 + 10 + OTHERS_QUEUED_MAX + 3

@@ -39,10 +39,9 @@ sequence of the drives, which logs its frames, is never interrupted by the full 
 :meth:`Recorder.check` raises the error again for whoever must stop on it (the runner asks
 every control cycle).
 
-Deferred writes (:meth:`Recorder.defer`, a live loop): the per-cycle messages are queued as
-their arguments and encoded by :meth:`Recorder.write_deferred`, which the loop calls while its
-frames are on the wire (in the cycle they cost ~0.2 ms of a 1 kHz period); ``flush`` and
-``close`` write the queue first.  A killed process loses the queue, as it loses the open chunk.
+Deferred writes (:meth:`Recorder.defer`, a live loop; :mod:`lab.logs.deferral`): the per-cycle
+messages are queued and encoded while the loop's frames are on the wire; ``flush`` and
+``close`` write the queues first.  A killed process loses them, as it loses the open chunk.
 
 Live view: a recorder made inside :func:`mirrored_to` hands every message it writes — topic,
 encoding, schema and bytes as the file gets them — to that tee as well (``lab --live``:
@@ -55,7 +54,6 @@ import json
 import os
 import threading
 import time
-from collections import deque
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -63,6 +61,7 @@ from typing import Any, BinaryIO, Callable, Mapping, Protocol, Sequence
 
 from mcap.writer import CompressionType, Writer
 
+from lab.logs.deferral import Deferral, deferrable
 from lab.logs.mcap_sink import MessageSink
 from lab.logs.schemas import SCHEMAS, TOPICS
 from lab.system.stop_signals import held
@@ -88,20 +87,6 @@ def stamp(t_ns: int) -> dict[str, int]:
     """ns -> Foxglove ``{sec, nsec}``."""
     t = int(t_ns)
     return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
-
-
-def _deferrable(encode):
-    """A per-cycle message: queued as its arguments (values the callers do not change after)
-    while :meth:`Recorder.defer` is on, if the thread that turned it on logs; else encoded at
-    once: the F/T reader's samples never pile up while the loop waits (an operator's prompt)."""
-    def log(self, *args, **kw):
-        if self._deferred is not None and threading.get_ident() == self._defer_thread:
-            self._deferred.append((encode, args, kw))
-        else:
-            encode(self, *args, **kw)
-    log.__name__, log.__qualname__, log.__doc__ = encode.__name__, encode.__qualname__, \
-        encode.__doc__
-    return log
 
 
 class Tee(Protocol):
@@ -157,7 +142,7 @@ def run_file_path(directory: str | os.PathLike, run: str, repetition: int | None
     return Path(directory) / f"{run}{rep}_{when.strftime('%Y%m%dT%H%M%S%fZ')}.mcap"
 
 
-class Recorder:
+class Recorder(Deferral):
     """Incremental MCAP writer (thread safe: the F/T reader thread and the
     control loop may log concurrently).
 
@@ -196,8 +181,7 @@ class Recorder:
         self._tee_channels: dict[int, Any] = {}      # MCAP channel id -> the tee's channel
         self._pending_bytes = 0
         self._pending_msgs = 0
-        self._deferred: deque | None = None   # (encode, args, kwargs) queued by defer()
-        self._defer_thread: int | None = None  # the thread whose messages are queued
+        Deferral.__init__(self)
         self.messages_written = 0      # added to the writer
         self.messages_flushed = 0      # in complete chunks on disk
         self.chunks_written = 0
@@ -255,19 +239,19 @@ class Recorder:
             self._schema_defs[name] = dict(schema)
 
     # ------------------------------------------------------------ typed API
-    # the per-cycle messages are @_deferrable: queued as their arguments while defer() is on
+    # the per-cycle messages are @deferrable: queued as their arguments while defer() is on
     def log_can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
         if direction not in ("tx", "rx"):
             raise ValueError(f"CAN direction {direction!r}: 'tx' or 'rx'")
         self._can_frame(direction, arbitration_id, data, t_ns)
 
-    @_deferrable
+    @deferrable
     def _can_frame(self, direction: str, arbitration_id: int, data: bytes, t_ns: int) -> None:
         self._log_text(f"/can/{direction}", t_ns, f'"direction":"{direction}",'
                        f'"id":{int(arbitration_id)},"dlc":{len(data)},'
                        f'"data":"{bytes(data).hex()}"')
 
-    @_deferrable
+    @deferrable
     def log_joint_states(self, names: Sequence[str], positions: Sequence[float],
                          velocities: Sequence[float], efforts: Sequence[float], t_ns: int) -> None:
         # foxglove.JointState: position/velocity/effort are optional -> omitted if NaN
@@ -278,7 +262,7 @@ class Recorder:
             for n, p, v, e in zip(self._json_names(names), positions, velocities, efforts))
         self._log_text("/joint_states", t_ns, '"joints":[' + joints + "]")
 
-    @_deferrable
+    @deferrable
     def log_reference(self, names: Sequence[str], positions: Sequence[float],
                       velocities: Sequence[float], kp: Sequence[float], kd: Sequence[float],
                       torque_ff: Sequence[float], t_ns: int) -> None:
@@ -307,7 +291,7 @@ class Recorder:
                "frames": {str(k): int(v) for k, v in dict(summary.get("frames", {})).items()}}
         self.log("/bus/stats", msg, t_ns)
 
-    @_deferrable
+    @deferrable
     def log_wrench(self, t_ns: int, wrench: Sequence[float], rdt_sequence: int = 0,
                    ft_sequence: int = 0, status: int = 0, frame_id: str = "ft_sensor") -> None:
         w = ["null" if x is None else repr(x) for x in (_num(x) for x in wrench)]
@@ -368,30 +352,9 @@ class Recorder:
                     self._fh.flush()
 
     # ------------------------------------------------------------ lifecycle
-    def defer(self, on: bool = True) -> None:
-        """Queue the per-cycle messages until :meth:`write_deferred` (see the module doc);
-        ``False``: write the queue and log at once again."""
-        if on:
-            if self._deferred is None:
-                self._deferred = deque()
-            self._defer_thread = threading.get_ident()
-            return
-        self.write_deferred()
-        self._deferred = None
-
-    def write_deferred(self) -> int:
-        """Encode and write the queued messages, oldest first; returns how many."""
-        q = self._deferred
-        n = 0
-        while q:
-            fn, args, kw = q.popleft()
-            fn(self, *args, **kw)
-            n += 1
-        return n
-
     def flush(self) -> None:
         """Close the current chunk and push it to the OS."""
-        self.write_deferred()
+        self.write_deferred(None)
         with held(), self._lock:
             if not self._closed:
                 self._flush_locked()
@@ -399,7 +362,7 @@ class Recorder:
     def close(self) -> None:
         """Finish the file (summary, footer).  Idempotent."""
         if not self._closed:
-            self.write_deferred()
+            self.write_deferred(None)
             self._deferred = None
         with held(), self._lock:
             if self._closed:

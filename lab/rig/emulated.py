@@ -35,6 +35,7 @@ from drivers.drive_config import DriveBusConfig
 from drivers.drive_group import DriveGroup
 from drivers.faults import WatchdogFault
 from drivers.netns import RigNetns, open_netns
+from drivers.realtime import timer_slack
 from drivers.slcan_drives import AdapterConfig, AdapterDrive
 from drivers.slcan_rig import (AdapterProcess, open_host_bus,
                                start_adapter_process)
@@ -169,7 +170,7 @@ class _Scheduling:
                 pass
         # 1 ns timer slack while real-time: the short sleeps (the clock's, the slcan bus'
         # hand-off after a write) end when asked, not up to 50 µs later
-        self.slack_before = _timer_slack(1) if self.before is not None else None
+        self.slack_before = timer_slack(1) if self.before is not None else None
 
     def restore(self) -> None:
         import os
@@ -177,22 +178,8 @@ class _Scheduling:
             os.sched_setscheduler(0, self.before[0], self.before[1])
             self.before = None
         if self.slack_before is not None:
-            _timer_slack(self.slack_before)
+            timer_slack(self.slack_before)
             self.slack_before = None
-
-
-def _timer_slack(ns: int) -> int | None:
-    """Set this thread's timer slack [ns] (Linux prctl); returns the one before (None: not
-    available)."""
-    import ctypes
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        before = libc.prctl(30, 0, 0, 0, 0)              # PR_GET_TIMERSLACK
-        if before < 0 or libc.prctl(29, int(ns), 0, 0, 0) != 0:   # PR_SET_TIMERSLACK
-            return None
-        return int(before)
-    except (OSError, AttributeError):
-        return None
 
 
 class EmulatedRig(WorldBlock, HardwareRig):

@@ -20,7 +20,6 @@ the protocol's.
 """
 from __future__ import annotations
 
-import gc
 import sys
 from typing import Callable
 
@@ -29,6 +28,7 @@ import numpy as np
 from drivers.ati_netft import FTCalibration, NetFT, check_sample_age
 from drivers.drive_bus import BusState
 from drivers.drive_group import DriveGroup
+from drivers.realtime import QuietCollector
 from lab.control.clock import RealTimeClock, SimClock
 from lab.control.controller import DriveCommand
 from lab.logs.recorder import stamp
@@ -70,7 +70,8 @@ class Rig:
     _write_deferred = None        # the attached recorder's, on a live rig (attach)
     # the collector's thresholds and the switch interval while the interpreter is quiet
     # (_quiet_interpreter; lab.rig.emulated quietens it before its world starts)
-    _gc_before: tuple | None = None
+    _collector: QuietCollector | None = None
+    cyclic_garbage: int | None = None   # what the collector found after the loop (0: none)
     _switch_before: float | None = None
     defer_recording = True        # a live rig encodes a cycle's messages after its send
 
@@ -146,15 +147,14 @@ class Rig:
         """For a live loop, once until close: everything alive now (the plan, the model, the
         solver's modules) out of the collector's way — a full collection of this process takes
         25 ms, far longer in a test session: periods without a command — and no automatic
-        full collection (the loop's garbage is freed by reference count; close() collects);
+        collection at all (:class:`drivers.realtime.QuietCollector`: a young-generation pass
+        cost 0.25 ms, a middle one 2 ms; the loop's garbage is freed by reference count);
         and a 0.1 ms thread switch interval: the F/T reader thread shares the interpreter lock,
         and a control thread waking from a sleep or a select waited up to the default 5 ms for
         it while queued datagrams kept it busy (a 30 µs sleep took 150 µs on average)."""
-        if self._gc_before is None:
-            self._gc_before = gc.get_threshold()
-            gc.collect()
-            gc.freeze()
-            gc.set_threshold(self._gc_before[0], self._gc_before[1], 1_000_000)
+        if self._collector is None:
+            self._collector = QuietCollector()
+            self._collector.quiet()
             self._switch_before = sys.getswitchinterval()
             sys.setswitchinterval(SWITCH_INTERVAL_S)
 
@@ -163,10 +163,9 @@ class Rig:
         if self._switch_before is not None:
             sys.setswitchinterval(self._switch_before)
             self._switch_before = None
-        if self._gc_before is not None:
-            gc.unfreeze()
-            gc.set_threshold(*self._gc_before)
-            self._gc_before = None
+        if self._collector is not None:
+            self.cyclic_garbage = self._collector.loud()
+            self._collector = None
 
     @property
     def armed(self) -> bool:

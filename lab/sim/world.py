@@ -245,6 +245,7 @@ class World:
         for j, qi, vi in zip(self.joint_ids, q, v):
             self.call(pb.resetJointState, self.robot, j, float(qi), float(vi))
         self._tau = np.zeros(self.n_joints)
+        self._tau_list = self._tau.tolist()           # what pybullet is sent each step
         self._tau_applied = np.zeros(self.n_joints)
         self.t = 0.0
         self.steps = 0
@@ -270,6 +271,7 @@ class World:
         if not np.all(np.isfinite(tau)):
             raise ValueError(f"non-finite torque {tau}")
         self._tau = np.clip(tau, -self.tau_max, self.tau_max)
+        self._tau_list = self._tau.tolist()
 
     def set_joint_friction(self, coulomb) -> None:
         """Coulomb friction τ_c per actuated joint [N·m]: velocity-zero motors bounded by τ_c,
@@ -280,20 +282,26 @@ class World:
 
     def step(self) -> None:
         """Advance one control period (``substeps`` physics steps), accumulating ∫F_n dt."""
-        force, vec = 0.0, np.zeros(3)
+        force, fx, fy, fz = 0.0, 0.0, 0.0, 0.0
+        c, robot, client = self.call, self.robot, self.client
         for _ in range(self.substeps):
             # TORQUE_CONTROL forces are consumed by each stepSimulation: send them every step
-            self.call(pb.setJointMotorControlArray, self.robot, self.joint_ids,
-                       pb.TORQUE_CONTROL, forces=self._tau.tolist())
+            c(pb.setJointMotorControlArray, robot, self.joint_ids, pb.TORQUE_CONTROL,
+              forces=self._tau_list)
             if self._reality is not None:
                 self._reality.before_step(self)
-            self.call(pb.stepSimulation)
-            fn, fv = self._contact_force_now()
-            force, vec = force + fn, vec + fv
-            self._record_other_contacts()
-        self._tau_applied = self._tau.copy()
-        self.last_normal_force = force / self.substeps
-        self.last_contact_force = vec / self.substeps
+            pb.stepSimulation(physicsClientId=client)
+            # one query for the tool's contact and the other links' (the emulated rig steps
+            # this at 1 kHz in wall-clock time: every call counts)
+            pts = pb.getContactPoints(bodyA=robot, bodyB=self.body, physicsClientId=client)
+            if pts:
+                fn, fv = self._tool_force(pts)
+                force, fx, fy, fz = force + fn, fx + fv[0], fy + fv[1], fz + fv[2]
+                self._record_other_contacts(pts)
+        self._tau_applied = self._tau
+        n = self.substeps
+        self.last_normal_force = force / n
+        self.last_contact_force = np.array((fx / n, fy / n, fz / n))
         self.impulse += force * self.physics_dt
         self.steps += 1
         self.t = self.steps * self.dt
@@ -333,17 +341,24 @@ class World:
         return self.last_contact_force.copy()
 
     def _contact_force_now(self) -> tuple[float, np.ndarray]:
-        pts = self.call(pb.getContactPoints, bodyA=self.robot, bodyB=self.body,
-                         linkIndexA=self.tool_link, linkIndexB=self.link)
-        fn = sum(p[9] for p in pts)
-        # contactNormalOnB points from the object to the tool: the push on the tool
-        vec = sum((p[9] * np.asarray(p[7]) for p in pts), np.zeros(3))
+        return self._tool_force(self.call(pb.getContactPoints, bodyA=self.robot,
+                                          bodyB=self.body))
+
+    def _tool_force(self, pts) -> tuple[float, np.ndarray]:
+        """Normal force [N] and force vector {I} of the tool's contact points among ``pts``
+        (the robot's contacts with the object)."""
+        fn, vec = 0.0, np.zeros(3)
+        for p in pts:
+            if p[3] == self.tool_link and p[4] == self.link:
+                fn += p[9]
+                # contactNormalOnB points from the object to the tool: the push on the tool
+                vec += p[9] * np.asarray(p[7])
         return float(fn), vec
 
-    def _record_other_contacts(self) -> None:
+    def _record_other_contacts(self, pts) -> None:
         """Every contact of the object with a link other than the tool: the plan never has one,
         so each is a failure of the run, kept by link name with its impulse."""
-        for p in self.call(pb.getContactPoints, bodyA=self.robot, bodyB=self.body):
+        for p in pts:
             if p[3] != self.tool_link:
                 name = self.link_names.get(p[3], str(p[3]))
                 self.other_link_impulse[name] = (self.other_link_impulse.get(name, 0.0)

@@ -1,0 +1,66 @@
+"""What a wall-clock control loop asks of the interpreter and the kernel, for the host's loop
+(:class:`lab.rig.rig.HardwareRig`) and the emulated rig's process
+(:mod:`drivers.slcan_adapter`) alike.
+
+* :func:`timer_slack` -- this thread's timer slack (Linux prctl): 1 ns makes a short sleep or a
+  select end when asked, not up to 50 µs later.
+* :class:`QuietCollector` -- the cyclic garbage collector out of the loop's way: everything alive
+  when the loop starts frozen (never scanned again), automatic collection off while it runs,
+  one collection of what the loop allocated when it ends (its count of unreachable objects
+  says whether the loop made cyclic garbage at all; tests/test_realtime.py checks that the
+  loops make none).  Measured in
+  the emulated rig's process at 1 kHz: a young-generation pass every ~4 ms took 0.25 ms (up to
+  0.9) and a middle-generation pass every ~40 ms 2.2 ms (up to 4.4): replies that late, five
+  cycles in a row now and then, stopped exp2 on the drives' watchdog.  The loops' objects are
+  freed by reference count.
+"""
+from __future__ import annotations
+
+import ctypes
+import gc
+
+__all__ = ["QuietCollector", "timer_slack"]
+
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
+
+
+def timer_slack(ns: int) -> int | None:
+    """Set this thread's timer slack [ns]; returns the one before (None: not available)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        before = libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0)
+        if before < 0 or libc.prctl(_PR_SET_TIMERSLACK, int(ns), 0, 0, 0) != 0:
+            return None
+        return int(before)
+    except (OSError, AttributeError):
+        return None
+
+
+class QuietCollector:
+    """:meth:`quiet` before a loop, :meth:`loud` after it (idempotent, see the module doc)."""
+
+    def __init__(self) -> None:
+        self._enabled: bool | None = None     # the collector's state before quiet()
+        self.collected: int | None = None     # unreachable objects the last loud() found
+
+    @property
+    def is_quiet(self) -> bool:
+        return self._enabled is not None
+
+    def quiet(self) -> None:
+        if self._enabled is None:
+            self._enabled = gc.isenabled()
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+
+    def loud(self) -> int | None:
+        """The collector as it was, and one collection: the cyclic garbage the loop left."""
+        if self._enabled is None:
+            return None
+        self.collected = gc.collect()         # the loop's objects only: the rest is frozen
+        gc.unfreeze()
+        if self._enabled:
+            gc.enable()
+        self._enabled = None
+        return self.collected
