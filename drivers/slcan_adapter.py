@@ -81,6 +81,10 @@ def tune_scheduling(realtime_priority: int | None = None, cpu: int | None = None
     return "other"
 
 
+#: how long a control request may wait for the wire to leave it time [s]
+CONTROL_WAIT_MAX_S = 2e-3
+
+
 class SlcanAdapter:
     """The adapter process' state and event loop (see module doc): one
     :class:`~drivers.slcan_port.SlcanPort` per bus, one drive side, one plant."""
@@ -106,6 +110,8 @@ class SlcanAdapter:
         if self.ft is not None:
             ds.on_step = self.ft.sample
         self._ctlbuf = bytearray()
+        self._control_since: float | None = None  # a request waits since (_control_waits)
+        self._control_cost_s = 2e-4               # what answering one costs, estimated
         self._syncs: list[Any] = []
         self.stop_reason: str | None = None
 
@@ -162,6 +168,15 @@ class SlcanAdapter:
                 continue
             if out is not None:
                 self._reply(_answer(req, out))
+
+    def _control_waits(self, now: float, frame: float | None) -> bool:
+        """A waiting control request is left for later: a frame is due before answering it
+        would end (a block's pose, an at-rest question: JSON and pybullet, 0.1-0.3 ms), and it
+        has waited less than ``CONTROL_WAIT_MAX_S`` (the host asks them every few cycles; a
+        reply held up behind one, five cycles in a row, stopped exp2 on the watchdog)."""
+        return (self._control_since is not None and frame is not None
+                and frame - now < self._control_cost_s
+                and now - self._control_since < CONTROL_WAIT_MAX_S)
 
     def _handle(self, req: dict) -> dict | None:
         op = req.get("op")
@@ -242,7 +257,8 @@ class SlcanAdapter:
         deadline = ds.step_due(now, frame)
         if frame is not None and frame < deadline:
             deadline = frame
-        rlist = [fd for fd in (wakeup_fd, self.control) if fd is not None]
+        control = None if self._control_waits(now, frame) else self.control
+        rlist = [fd for fd in (wakeup_fd, control) if fd is not None]
         rlist += [p.master for p in ports if p.connected]
         wlist = [p.master for p in ports if p.outbuf and p.connected]
         try:
@@ -261,8 +277,15 @@ class SlcanAdapter:
         ds.step_until(now, _next_frame(ports))
         for p in ports:
             p.flush()
-        if self.control is not None and self.control in r:
-            self._read_control()
+        if self.control is not None and (self.control in r or self._control_since is not None):
+            now = time.monotonic()
+            if self._control_since is None:
+                self._control_since = now
+            if not self._control_waits(now, _next_frame(ports)):
+                self._read_control()
+                # the estimate follows a dearer request at once and a cheaper one slowly
+                self._control_cost_s = max(time.monotonic() - now, self._control_cost_s * 0.99)
+                self._control_since = None
         if self._syncs and all(p.quiet for p in ports) \
                 and ds.steps > max(p.step_at_delivery for p in ports):  # torques updated
             for req in self._syncs:

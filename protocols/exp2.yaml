@@ -50,6 +50,9 @@ rig:
   buses:                            # 5 drives at 1 kHz need two 1 Mbit/s channels (bus load)
     - {channel: can0, drives: [J1, J2, J3]}
     - {channel: can1, drives: [J4, J5]}
+  watchdog_cycles: 20               # replies missed in a row before the safe state (20 ms at
+                                    # 1 kHz): the emulated rig on this 2-vCPU VM misses 5 in a
+                                    # row now and then (bench/RESULTS.md, 2026-12-24)
   ft_address: 192.168.1.1           # ATI Net F/T (hardware only)
 
 calibration: data/calibration/friction.yaml   # μ_s of the block on this table (§6.1)

@@ -136,3 +136,20 @@ def test_a_reply_is_packed_from_its_values_as_from_a_reply():
     back = unpack_reply(pack_reply(r, MINI_CHEETAH, 8), MINI_CHEETAH)
     assert back.temperature_raw == 70 and back.error_code == 4
     assert abs(back.position - 0.5) <= MINI_CHEETAH.p_step
+
+
+def test_a_control_request_waits_for_a_frame_due_before_its_answer_would_end_but_not_long():
+    from drivers.slcan_adapter import CONTROL_WAIT_MAX_S, SlcanAdapter
+    ad = SlcanAdapter(AdapterConfig(drives=(AdapterDrive(1),)))
+    try:
+        now = time.monotonic()
+        assert not ad._control_waits(now, now + 1e-5)        # nothing waiting
+        ad._control_since, ad._control_cost_s = now, 2e-4
+        assert ad._control_waits(now, now + 1e-4)            # a frame within the answer: wait
+        assert not ad._control_waits(now, now + 1e-3)        # time enough
+        assert not ad._control_waits(now, None)              # the wires idle
+        late = now + CONTROL_WAIT_MAX_S
+        assert not ad._control_waits(late, late + 1e-5)      # waited long enough: answer now
+    finally:
+        for p in ad.ports:
+            p.close_pty()
