@@ -4,6 +4,10 @@
 
 * :func:`timer_slack` -- this thread's timer slack (Linux prctl): 1 ns makes a short sleep or a
   select end when asked, not up to 50 µs later.
+* :func:`normal_priority` -- the calling thread back to SCHED_OTHER: a helper thread of a
+  SCHED_FIFO loop inherits its policy, and a computing FIFO thread of the same priority is
+  never preempted by the loop's thread when it wakes (exp2's force estimate in a helper thread
+  held the loop off its CPU for 9-21 ms).
 * :class:`QuietCollector` -- the cyclic garbage collector out of the loop's way: everything alive
   when the loop starts frozen (never scanned again), automatic collection off while it runs,
   one collection of what the loop allocated when it ends (its count of unreachable objects
@@ -18,8 +22,9 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import os
 
-__all__ = ["QuietCollector", "timer_slack"]
+__all__ = ["QuietCollector", "normal_priority", "timer_slack"]
 
 _PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
 
@@ -34,6 +39,17 @@ def timer_slack(ns: int) -> int | None:
         return int(before)
     except (OSError, AttributeError):
         return None
+
+
+def normal_priority() -> bool:
+    """Put the calling thread under SCHED_OTHER if it runs real-time; True if it did."""
+    try:
+        if os.sched_getscheduler(0) not in (os.SCHED_FIFO, os.SCHED_RR):
+            return False
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return True
+    except (AttributeError, OSError):
+        return False
 
 
 class QuietCollector:

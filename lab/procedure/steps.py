@@ -23,6 +23,7 @@ from lab.logs.recorder import Recorder, run_file_name
 from lab.planning import plan_cache, plan_check, preflight
 from lab.procedure.motion import min_jerk, min_jerk_duration, placement_target, solve_ik
 from lab.procedure.summary import Repetition, RunAborted, outcome
+from lab.rig.holding import while_holding
 from lab.protocol.steps import Placement
 from lab.report import metrics
 from lab.sim.objects import object_spec
@@ -102,7 +103,7 @@ class Steps:
         rig = self._rig()
         limits = np.broadcast_to(np.asarray(cfg.max_tracking_error_rad, float),
                                  (self.robot_model.nq,))
-        rig.remove_block(self.ask)
+        rig.remove_block(self._ask)
         bar = _bar(len(cfg.ladder), "time scaling", self.quiet)
         try:
             for k in cfg.ladder:
@@ -136,6 +137,7 @@ class Steps:
             self.log(f"predicted: final error within {lo * 100:.1f}–{hi * 100:.1f} cm (90 %), "
                      f"{self.summary.predicted['sweep_dir']}")
         self._rig().mark_bus_stats()
+        self._contacts = {}          # repetition -> its force samples (a live rig's, see there)
         bar = _bar(cfg.repetitions, "repetitions", self.quiet)
         try:
             for rep in range(1, cfg.repetitions + 1):
@@ -157,7 +159,17 @@ class Steps:
                 self.summary.buses = self.rig.bus_report()
             except Exception as exc:  # noqa: BLE001 - the statistics must not mask the outcome
                 self.summary.buses = {"error": repr(exc)}
+            self._estimate_contacts()
         self._print_table()
+
+    def _estimate_contacts(self) -> None:
+        """The force estimates a live rig's repetitions left for after disarming."""
+        for rep in self.summary.repetitions:
+            contact = self._contacts.pop(rep["repetition"], None)
+            if contact is not None:
+                rep.update(metrics.contact(*contact))
+        if self.summary.repetitions:
+            self.summary.write(self.run_dir / "summary.json")
 
     def step_report(self, cfg) -> None:
         from lab import report
@@ -179,7 +191,7 @@ class Steps:
         return self.rig
 
     def _confirm(self, question: str) -> None:
-        if self.rig is not None and not self.rig.confirm(question, self.ask):
+        if self.rig is not None and not self.rig.confirm(question, self._ask):
             raise RunAborted(f"the operator declined: {question}")
 
     class _Recording:
@@ -264,6 +276,19 @@ class Steps:
         if self.on_cycle is not None:
             self.on_cycle(self, step, i)
 
+    def _ask(self, question: str) -> str:
+        """The operator's answer, the arm held meanwhile if a live rig has it armed."""
+        return self._holding(lambda: self.ask(question))
+
+    def _holding(self, work):
+        """``work()`` while a live, armed arm holds where it is (lab.rig.holding)."""
+        rig = self.rig
+        if rig is None or not (rig.realtime and rig.armed):
+            return work()
+        q = rig.read()[0]
+        hold = self._command(q, np.zeros_like(q), self.robot_model.gravity(q))
+        return while_holding(rig, work, hold, lambda i: self._each_cycle("hold", i))
+
     def _hold(self, q, seconds: float, step: str = "hold"):
         n = int(round(seconds * self.rate_hz))
         g = self.robot_model.gravity(q)
@@ -299,13 +324,13 @@ class Steps:
         q_start = np.asarray(self.proto.robot.q_start)
         ik = solve_ik(self.robot_model, tool, q_start)
         self._confirm(f"Move the tool to the block's start face {np.round(tool, 3).tolist()} m?")
-        self.rig.remove_block(self.ask)
+        self.rig.remove_block(self._ask)
         self._move(q_start, ik.q, placement.speed_fraction, "place")
         centre, yaw = np.asarray(b.start, float), float(b.yaw)
         if perturbation is not None:                     # the rig's seeded placement error
             centre = centre + np.asarray(perturbation.offset)
             yaw = yaw + perturbation.yaw_offset
-        self.rig.place_block(centre, yaw, self.ask)
+        self.rig.place_block(centre, yaw, self._ask)
         self._hold(ik.q, 0.2, "place")
         self._move(ik.q, q_start, placement.speed_fraction, "place")
 
@@ -338,19 +363,26 @@ class Steps:
                               until=rig.rest_check(sim.rest_speed, sim.rest_time),
                               timeout_s=sim.max_settle_s)
             err, force = run.max_tracking_error, run.force
-            final = rig.block_final_pose(self.ask)
+            final = rig.block_final_pose(self._ask)
             plan = self.plan
             planned = plan.final_object_position
             target = np.asarray(plan.target)
             t_force = (run.t + 1.0 / self.rate_hz if rig.realtime     # at each cycle's end
                        else np.arange(1, len(force) + 1) / self.rate_hz)
+            contact = (t_force, force, metrics.first_contact_s(plan))
+            if rig.realtime:
+                # the force estimate (a Kalman smoother in Python: seconds on a 2-core machine)
+                # waits until the arm is disarmed: a live arm must not go uncommanded that long
+                self._contacts[rep] = contact
+                estimate = {"peak_force_N": None, "impulse_measured_Ns": None}   # (until then)
+            else:
+                estimate = metrics.contact(*contact)
             result = Repetition(
                 repetition=rep, final_position=final[:2].tolist(),
                 planned_final_position=planned.tolist(), target=target.tolist(),
                 error_m=metrics.final_error(final, planned),
                 within_target=metrics.within_target(final, target, plan.window),
-                **metrics.contact(t_force, force, metrics.first_contact_s(plan)),
-                impulse_plan_Ns=plan.impulse(),
+                **estimate, impulse_plan_Ns=plan.impulse(),
                 **metrics.tracking(err), mcap=run_file_name("execute", rep), mu_s=mu, mass=mass)
             rec.log("/outcome", {"final_position": result.final_position,
                                  "planned_final_position": result.planned_final_position,
