@@ -435,6 +435,29 @@ def test_a_fault_during_execute_is_named_in_summary_json_with_its_channel(tmp_pa
     assert any(doc["fault"]["kind"] in e for e in _events(topics))
 
 
+@pytest.mark.slow
+def test_a_live_repetition_is_commanded_throughout_and_its_force_estimate_comes_after(
+        tmp_path, repo):
+    # the force estimate (seconds of Kalman smoothing) once ran between the trajectory and the
+    # move back, the live arm armed and uncommanded for 0.5-1.7 s: now every period of the
+    # repetition's recording is a few cycles at most, and summary.json has the estimate
+    import json
+
+    from lab.procedure.runner import Runner
+    proto = _emulated_protocol(tmp_path, repo)
+    runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True)
+    runner.run()
+    doc = json.loads((runner.run_dir / "summary.json").read_text())
+    assert doc["status"] == "completed", doc["message"]
+    rep = doc["repetitions"][0]
+    assert rep["impulse_measured_Ns"] is not None and rep["impulse_measured_Ns"] > 0
+    assert rep["peak_force_N"] is not None and rep["peak_force_N"] > 0
+    topics = _read_mcap(runner.run_dir / "execute_rep01.mcap")
+    sent = np.unique([m.log_time for m in topics["/can/tx"]]) * 1e-9
+    period = 1.0 / proto.controller.rate_hz
+    assert len(sent) > 1000 and np.max(np.diff(sent)) < 25 * period
+
+
 # ---------------------------------------------------------------------------- bring-up
 def test_check_rig_on_the_emulated_rig_reads_every_drive_bus_and_the_sensor(tmp_path, repo):
     """`lab check-rig --rig emulated --json`: each drive by id and bus with its position,
