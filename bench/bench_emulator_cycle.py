@@ -55,13 +55,8 @@ def measure(cycles: int) -> dict:
     def feed(data_of) -> None:
         """The host's lines on every port, answered as SlcanPort.read answers them."""
         for b, p in enumerate(ports):
-            p._inbuf += "".join(f"t{d.can_id:03X}{len(data_of(b, d))}"
-                                f"{data_of(b, d).hex().upper()}\r" for d in by_bus[b]).encode()
-            buf = p._inbuf
-            while (i := buf.find(b"\r")) >= 0:
-                line = buf[:i].decode()
-                del buf[:i + 1]
-                p._send(p.channel.command(line, p._transmit, p._set_bitrate))
+            p.take("".join(f"t{d.can_id:03X}{len(data_of(b, d))}"
+                           f"{data_of(b, d).hex().upper()}\r" for d in by_bus[b]).encode())
 
     def play_out() -> None:
         for p in ports:                      # every frame of the cycle delivered, in wire time

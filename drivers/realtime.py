@@ -24,7 +24,7 @@ import ctypes
 import gc
 import os
 
-__all__ = ["QuietCollector", "normal_priority", "timer_slack"]
+__all__ = ["QuietCollector", "gives_way", "normal_priority", "timer_slack", "track_cost"]
 
 _PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
 
@@ -80,3 +80,16 @@ class QuietCollector:
             gc.enable()
         self._enabled = None
         return self.collected
+
+
+def gives_way(now: float, frame: float | None, cost_s: float, waiting_s: float,
+              max_wait_s: float) -> bool:
+    """Work due at ``now`` that costs ``cost_s`` waits for a frame the wire delivers at
+    ``frame`` (None: none) if it would still be running then, unless it has waited
+    ``max_wait_s`` already (the emulated rig's physics steps and control requests)."""
+    return frame is not None and frame - now < cost_s and waiting_s < max_wait_s
+
+
+def track_cost(estimate_s: float, measured_s: float) -> float:
+    """A work's cost estimate: a dearer run at once, a cheaper one slowly."""
+    return max(measured_s, estimate_s * 0.99)

@@ -55,7 +55,7 @@ from typing import Any
 from .emulators import FaultMode
 from .ft_side import FtSide
 from .plant import JointPlant
-from .realtime import QuietCollector, timer_slack
+from .realtime import QuietCollector, gives_way, timer_slack, track_cost
 from .slcan_drives import AdapterConfig, AdapterDrive, DriveSide, make_plant
 from .slcan_port import SlcanPort
 
@@ -174,9 +174,8 @@ class SlcanAdapter:
         would end (a block's pose, an at-rest question: JSON and pybullet, 0.1-0.3 ms), and it
         has waited less than ``CONTROL_WAIT_MAX_S`` (the host asks them every few cycles; a
         reply held up behind one, five cycles in a row, stopped exp2 on the watchdog)."""
-        return (self._control_since is not None and frame is not None
-                and frame - now < self._control_cost_s
-                and now - self._control_since < CONTROL_WAIT_MAX_S)
+        return self._control_since is not None and gives_way(
+            now, frame, self._control_cost_s, now - self._control_since, CONTROL_WAIT_MAX_S)
 
     def _handle(self, req: dict) -> dict | None:
         op = req.get("op")
@@ -274,17 +273,17 @@ class SlcanAdapter:
         for p in ports:
             p.wire.advance(now)
             p.flush()                        # the replies out before the physics step's time
-        ds.step_until(now, _next_frame(ports))
+        frame = _next_frame(ports)           # (neither a step nor a flush adds one)
+        ds.step_until(now, frame)
         for p in ports:
             p.flush()
         if self.control is not None and (self.control in r or self._control_since is not None):
             now = time.monotonic()
             if self._control_since is None:
                 self._control_since = now
-            if not self._control_waits(now, _next_frame(ports)):
+            if not self._control_waits(now, frame):
                 self._read_control()
-                # the estimate follows a dearer request at once and a cheaper one slowly
-                self._control_cost_s = max(time.monotonic() - now, self._control_cost_s * 0.99)
+                self._control_cost_s = track_cost(self._control_cost_s, time.monotonic() - now)
                 self._control_since = None
         if self._syncs and all(p.quiet for p in ports) \
                 and ds.steps > max(p.step_at_delivery for p in ports):  # torques updated

@@ -23,6 +23,7 @@ from .drive_config import DriveBusConfig
 from .emulators import DriveEmulator
 from .mit_protocol import MINI_CHEETAH, DriveModel
 from .plant import JointPlant
+from .realtime import gives_way, track_cost
 
 __all__ = ["AdapterConfig", "AdapterDrive", "DriveSide", "make_plant"]
 
@@ -151,7 +152,7 @@ class DriveSide:
         self.step_cost_s = 1e-4        # what a physics step costs (see step_until)
         self.deferred = 0              # steps put after a frame's delivery
         self.ignored_frames = 0
-        self.received: deque[tuple[int, int, str, int]] = deque(maxlen=cfg.frame_log)
+        self.received: deque[tuple[float, int, bytes, int]] = deque(maxlen=cfg.frame_log)
         self._state = None   # the plant's joint state since its last step (see joint_state)
 
     def key(self, can_id: int, bus: int | None = None) -> tuple[int, int]:
@@ -226,9 +227,7 @@ class DriveSide:
                 return
             t0 = clock()
             self._step()
-            cost = clock() - t0
-            # the estimate follows a dearer step at once and a cheaper one slowly
-            self.step_cost_s = max(cost, self.step_cost_s * 0.99)
+            self.step_cost_s = track_cost(self.step_cost_s, clock() - t0)
             self.t_next += self.dt
 
     def step_due(self, now: float, next_frame: float | None) -> float:
@@ -243,8 +242,8 @@ class DriveSide:
     def _waits(self, now: float, next_frame: float | None) -> bool:
         """A step due at ``now`` waits for the frame: it ends within the step's cost and the
         step is not yet a DEFER_FRACTION late."""
-        return (next_frame is not None and next_frame - now < self.step_cost_s
-                and now - self.t_next < self.DEFER_FRACTION * self.dt)
+        return gives_way(now, next_frame, self.step_cost_s, now - self.t_next,
+                         self.DEFER_FRACTION * self.dt)
 
     def _step(self) -> None:
         if self._heat:

@@ -132,6 +132,10 @@ class SlcanPort:
             self.connected = True
             self.counters["opens"] += 1
         self.counters["bytes_in"] += len(data)
+        self.take(data)
+
+    def take(self, data: bytes) -> None:
+        """Answer the complete lines in what the host wrote (the rest waits for more)."""
         buf = self._inbuf
         buf += data
         while True:

@@ -90,9 +90,8 @@ def test_the_emulated_drives_wire_loop_makes_no_cyclic_garbage():
         port.connected = True
 
         def feed(frames) -> None:
-            for can_id, data in frames:
-                port._send(port.channel.command(f"t{can_id:03X}{len(data)}{data.hex().upper()}",
-                                                port._transmit, port._set_bitrate))
+            port.take("".join(f"t{can_id:03X}{len(data)}{data.hex().upper()}\r"
+                              for can_id, data in frames).encode())
             while (t := port.wire.next_event()) is not None:
                 port.wire.advance(t)
             port.outbuf.clear()

@@ -68,7 +68,7 @@ class Rig:
     #: plan at the clock's time); the arm stays armed, holding, between repetitions
     realtime = False
     _write_deferred = None        # the attached recorder's, on a live rig (attach)
-    # the collector's thresholds and the switch interval while the interpreter is quiet
+    # the collector and the switch interval as they were while the interpreter is quiet
     # (_quiet_interpreter; lab.rig.emulated quietens it before its world starts)
     _collector: QuietCollector | None = None
     cyclic_garbage: int | None = None   # what the collector found after the loop (0: none)
