@@ -125,8 +125,11 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory() as tmp:
         old = Path(tmp) / "old"
-        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(old),
-                        a.against], check=True, capture_output=True)
+        made = subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(old),
+                               a.against], capture_output=True, text=True)
+        if made.returncode:
+            why = (made.stderr.strip().splitlines() or ["git failed"])[-1]
+            ap.error(f"--against {a.against!r}: not a revision of this repository ({why})")
         try:
             (old / "data").exists() or os.symlink(REPO / "data", old / "data")
             runs = {"old": [], "new": []}
