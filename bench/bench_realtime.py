@@ -3,6 +3,7 @@ emulated rig against the lock-step sim rig with the same plan.
 
     python bench/bench_realtime.py [--seconds 60] [--rates 1000,500] [--skip-exp2] [--record]
     python bench/bench_realtime.py --variants 2 --seconds 20 --rates 1000 --record
+    python bench/bench_realtime.py --variants 2 --seconds 20 --rates 1000 --record --compare spin
 
 Part 1, per rate: exp2's rig (its two-bus split, each bus its own pty and wire in the emulator
 process) holds the start pose, then tracks a slow minimum-jerk swing of every joint and back,
@@ -38,11 +39,15 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 
-#: the live loop's remedies of 2026-12-24 (bench/RESULTS.md, issue 26), and their absence
-VARIANTS = {
-    "without": {"handoff_s": 0.0, "grace_s": 0.0, "switch_s": 5e-3, "defer": False},
-    "with": {},            # as the code ships
+#: variants compared side by side (``--compare SET``), each: knob -> value, {} as the code ships
+VARIANT_SETS = {
+    # the live loop's remedies of 2026-12-24 (bench/RESULTS.md, issue 26), and their absence
+    "remedies": {"without": {"handoff_s": 0.0, "grace_s": 0.0, "switch_s": 5e-3, "defer": False},
+                 "with": {}},
+    # how long the host's clock busy-waits before each tick (RealTimeClock.SPIN_NS)
+    "spin": {"spin 100 us": {"spin_ns": 100_000}, "spin 30 us": {"spin_ns": 30_000}},
 }
+VARIANTS = {name: v for vs in VARIANT_SETS.values() for name, v in vs.items()}
 
 
 def _variant(name: str | None):
@@ -50,17 +55,19 @@ def _variant(name: str | None):
     import drivers.frame_io as frame_io
     import lab.rig.rig as rig_mod
     from drivers.slcan_rig import ChunkedSlcanBus
+    from lab.control.clock import RealTimeClock
     saved = (ChunkedSlcanBus.handoff_s, frame_io.FrameIO.grace_s, rig_mod.SWITCH_INTERVAL_S,
-             rig_mod.Rig.defer_recording)
+             rig_mod.Rig.defer_recording, RealTimeClock.SPIN_NS)
     v = VARIANTS.get(name or "with", {})
     ChunkedSlcanBus.handoff_s = v.get("handoff_s", saved[0])
     frame_io.FrameIO.grace_s = v.get("grace_s", saved[1])
     rig_mod.SWITCH_INTERVAL_S = v.get("switch_s", saved[2])
     rig_mod.Rig.defer_recording = v.get("defer", saved[3])
+    RealTimeClock.SPIN_NS = v.get("spin_ns", saved[4])
 
     def restore():
         (ChunkedSlcanBus.handoff_s, frame_io.FrameIO.grace_s, rig_mod.SWITCH_INTERVAL_S,
-         rig_mod.Rig.defer_recording) = saved
+         rig_mod.Rig.defer_recording, RealTimeClock.SPIN_NS) = saved
     return restore
 
 
@@ -127,7 +134,18 @@ def control_timing(rate_hz: float, seconds: float, record: bool = False,
             "host_cpu_us_per_cycle": 1e6 * cpu / n,
             "emulator_cpu_us_per_cycle": 1e6 * (child.ru_utime + child.ru_stime
                                                 - before.ru_utime - before.ru_stime) / n,
-            "emulator_pid": adapter.pid}
+            "emulator_pid": adapter.pid,
+            # each loop's largest share of its CPU in a second (the kernel stops a real-time
+            # thread past rt_share_limit for the rest of that second)
+            "cpu_share_max": {k: buses[next(iter(buses))].get(k) for k in
+                              ("host_cpu_share_max", "emulator_cpu_share_max", "rt_share_limit")}}
+
+
+def _shares(b: dict) -> str:
+    """'0.81 / 0.88 (0.95)': the loops' largest CPU share in a second and the kernel's limit."""
+    f = lambda x: "—" if x is None else f"{x:.2f}"
+    return (f"{f(b.get('host_cpu_share_max'))} / {f(b.get('emulator_cpu_share_max'))} "
+            f"({f(b.get('rt_share_limit'))})")
 
 
 def lab_run(protocol: Path, rig: str, runs: Path) -> dict:
@@ -172,15 +190,17 @@ def exp2_comparison(runs: Path) -> list[tuple[str, dict]]:
     return out
 
 
-def _compare_variants(rate: float, seconds: float, n: int, record: bool) -> None:
-    runs = {name: [] for name in VARIANTS}
+def _compare_variants(rate: float, seconds: float, n: int, record: bool,
+                      which: str = "remedies") -> None:
+    variants = VARIANT_SETS[which]
+    runs = {name: [] for name in variants}
     for _ in range(n):
-        for name in VARIANTS:
+        for name in variants:
             runs[name].append(control_timing(rate, seconds, record, name))
     print(f"{rate:g} Hz, {n} × {seconds:g} s per variant, alternating, recorded: {record}\n")
     print("| variant | run | period p50 / p99 / max [ms] | missed cycles | replies missed "
-          "can0 / can1 | latency p50 / p99 can0 [ms] | CPU host / emulator [µs/cycle] |\n"
-          "|---|---|---|---|---|---|---|")
+          "can0 / can1 | latency p50 / p99 can0 [ms] | CPU host / emulator [µs/cycle] | "
+          "CPU share max host / emulator (limit) |\n|---|---|---|---|---|---|---|---|")
     for name, rs in runs.items():
         for k, r in enumerate(rs):
             p, b = r["period_ms"], r["buses"]
@@ -189,11 +209,15 @@ def _compare_variants(rate: float, seconds: float, n: int, record: bool) -> None
                   f"{r['missed_cycles']} ({100 * r['missed_cycles'] / r['cycles']:.2f} %) | "
                   f"{b['can0']['missed_replies']} / {b['can1']['missed_replies']} | "
                   f"{lat['p50']:.3f} / {lat['p99']:.3f} | "
-                  f"{r['host_cpu_us_per_cycle']:.0f} / {r['emulator_cpu_us_per_cycle']:.0f} |")
+                  f"{r['host_cpu_us_per_cycle']:.0f} / {r['emulator_cpu_us_per_cycle']:.0f} | "
+                  f"{_shares(r['cpu_share_max'])} |")
     med = {name: float(np.median([r["period_ms"]["p99"] for r in rs])) for name, rs in runs.items()}
     miss = {name: float(np.median([r["missed_cycles"] for r in rs])) for name, rs in runs.items()}
-    print(f"\nratio without / with: period p99 {med['without'] / med['with']:.2f}, missed "
-          f"cycles {miss['without'] / max(miss['with'], 1):.1f}")
+    first, second = variants
+    cpu = {name: float(np.median([r["host_cpu_us_per_cycle"] for r in rs]))
+           for name, rs in runs.items()}
+    print(f"\nratio {first} / {second}: period p99 {med[first] / med[second]:.2f}, missed "
+          f"cycles {miss[first] / max(miss[second], 1):.1f}, host CPU {cpu[first] / cpu[second]:.2f}")
 
 
 def main() -> None:
@@ -204,18 +228,23 @@ def main() -> None:
     ap.add_argument("--record", action="store_true",
                     help="record the hold in an MCAP, as a procedure's step does")
     ap.add_argument("--variants", type=int, default=0, metavar="N",
-                    help="part 1 only: N alternations of the hold without and with the live "
-                         "loop's remedies (pty hand-off nap, collect grace, 0.1 ms switch "
-                         "interval, deferred recording), side by side")
+                    help="part 1 only: N alternations of the hold in each variant of --compare, "
+                         "side by side")
+    ap.add_argument("--compare", choices=sorted(VARIANT_SETS), default="remedies",
+                    help="remedies: without and with the live loop's remedies (pty hand-off "
+                         "nap, collect grace, 0.1 ms switch interval, deferred recording); "
+                         "spin: the clock's busy-wait before each tick, 100 vs 30 us")
     a = ap.parse_args()
     if a.variants < 0 or a.seconds <= 0:
         ap.error("--variants must be >= 0 and --seconds > 0")
     if a.variants:
-        _compare_variants(float(a.rates.split(",")[0]), a.seconds, a.variants, a.record)
+        _compare_variants(float(a.rates.split(",")[0]), a.seconds, a.variants, a.record,
+                          a.compare)
         return
     print("| rate | period p50 / p99 / max [ms] | jitter p99 [ms] | missed cycles | bus | "
           "latency p50 / p99 [ms] | replies missed / early | load | CPU host / emulator "
-          "[µs/cycle] |\n|---|---|---|---|---|---|---|---|---|")
+          "[µs/cycle] | CPU share max host / emulator (limit) |\n"
+          "|---|---|---|---|---|---|---|---|---|---|")
     for rate in (float(x) for x in a.rates.split(",")):
         r = control_timing(rate, a.seconds)
         p = r["period_ms"]
@@ -226,7 +255,7 @@ def main() -> None:
                     f"{r['jitter_p99_ms']:.3f} | {r['missed_cycles']} |" if k == 0
                     else "| | | | |")
             cpu = (f"{r['host_cpu_us_per_cycle']:.0f} / {r['emulator_cpu_us_per_cycle']:.0f}"
-                   if k == 0 else "")
+                   f" | {_shares(r['cpu_share_max'])}" if k == 0 else " |")
             print(f"{head} {ch} | {lat['p50']:.3f} / {lat['p99']:.3f} | "
                   f"{b['missed_replies']} / {b['early_replies']} | {b['load']:.2f} | {cpu} |",
                   flush=True)
@@ -247,7 +276,9 @@ def main() -> None:
             if isinstance(b, dict) and "period_ms" in b:
                 print(f"{name} {ch}: period p99 {b['period_ms']['p99']:.3f} ms, missed cycles "
                       f"{b.get('missed_cycles')}, replies missed {b.get('missed_replies')}, "
-                      f"early {b.get('early_replies')}, load {b.get('load', float('nan')):.2f}")
+                      f"early {b.get('early_replies')}, load {b.get('load', float('nan')):.2f}"
+                      + (f", CPU share max host / emulator (limit) {_shares(b)}"
+                         if "host_cpu_share_max" in b else ""))
 
 
 if __name__ == "__main__":

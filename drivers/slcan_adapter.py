@@ -55,7 +55,8 @@ from typing import Any
 from .emulators import FaultMode
 from .ft_side import FtSide
 from .plant import JointPlant
-from .realtime import QuietCollector, gives_way, timer_slack, track_cost
+from .realtime import (QuietCollector, ShareMeter, gives_way, rt_share_limit, timer_slack,
+                       track_cost)
 from .slcan_drives import AdapterConfig, AdapterDrive, DriveSide, make_plant
 from .slcan_port import SlcanPort
 
@@ -114,6 +115,7 @@ class SlcanAdapter:
         self._control_cost_s = 2e-4               # what answering one costs, estimated
         self._syncs: list[Any] = []
         self.stop_reason: str | None = None
+        self.cpu_share = ShareMeter()   # the loop's share of its CPU per second (reset_stats)
 
     def _port(self, req: dict) -> list[SlcanPort]:
         """The request's ``bus`` (an index), all ports when it names none."""
@@ -128,7 +130,9 @@ class SlcanAdapter:
         out = {"pid": os.getpid(), "module": __file__, "slave": first["slave"],
                "connected": first["connected"], "wire": first["wire"],
                "slcan": first["slcan"], "adapter": first["adapter"],
-               "buses": buses, "physics": self.drive_side.stats()}
+               "buses": buses, "physics": self.drive_side.stats(),
+               "cpu_share_max": self.cpu_share.peak(), "cpu_share_windows": self.cpu_share.windows,
+               "rt_share_limit": rt_share_limit()}
         if self.ft is not None:
             out["ft"] = self.ft.stats()
         return out
@@ -187,6 +191,8 @@ class SlcanAdapter:
             now = time.monotonic()
             for p in self._port(req):
                 p.wire.reset_stats(now)
+            if req.get("bus") is None:
+                self.cpu_share.reset()
             return {"ok": True}
         if op == "frames":
             return {"ok": True, "frames": ds.frame_log(bus, req.get("clear", True))}
@@ -236,9 +242,12 @@ class SlcanAdapter:
         if self.control is not None:
             self.control.setblocking(False)
         ports = self.ports
+        share = self.cpu_share
+        share.reset()
         try:
             while self.stop_reason is None:
                 self._once(ports, ds, wakeup_fd)
+                share.tick()
         finally:
             stats = self.stats()
             stats["stop_reason"] = self.stop_reason

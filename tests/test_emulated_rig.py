@@ -429,6 +429,11 @@ def test_a_fault_during_execute_is_named_in_summary_json_with_its_channel(tmp_pa
     # per bus over the execute step, up to the fault
     assert set(doc["buses"]) == {g.channel for g in proto.rig.buses}
     assert all(b["cycles"] > 40 and "load" in b for b in doc["buses"].values())
+    # each loop's share of its CPU (a real-time thread past the kernel's limit is stopped)
+    from drivers.realtime import rt_share_limit
+    for b in doc["buses"].values():
+        assert 0 < b["host_cpu_share_max"] <= 1.05 and 0 < b["emulator_cpu_share_max"] <= 1.05
+        assert b["rt_share_limit"] == rt_share_limit()
     # the recording is complete up to the fault and readable
     topics = _read_mcap(runner.run_dir / "execute_rep01.mcap")
     assert len(topics["/joint_states"]) > 50

@@ -10,7 +10,7 @@ import pytest
 
 from drivers.can_wire import WireFrame
 from drivers.mit_protocol import MINI_CHEETAH, ENTER_MOTOR_MODE, MitCommand, pack_command
-from drivers.realtime import QuietCollector, timer_slack
+from drivers.realtime import QuietCollector, ShareMeter, rt_share_limit, timer_slack
 from drivers.slcan_drives import AdapterConfig, AdapterDrive, DriveSide, make_plant
 from drivers.slcan_port import SlcanPort
 
@@ -152,3 +152,39 @@ def test_a_control_request_waits_for_a_frame_due_before_its_answer_would_end_but
     finally:
         for p in ad.ports:
             p.close_pty()
+
+
+class _Clocks:
+    """A wall clock and a thread CPU clock the test advances."""
+
+    def __init__(self):
+        self.wall = self.cpu = 0.0
+
+
+def test_the_share_meter_reports_the_busiest_whole_second():
+    c = _Clocks()
+    m = ShareMeter(1.0, clock=lambda: c.wall, cpu=lambda: c.cpu)
+    m.tick()                                   # the first window starts here
+    dt = 1 / 1024                               # (exact in binary: whole windows stay whole)
+    for busy in (0.5, 0.97, 0.3):              # three seconds of ~1 ms cycles
+        for _ in range(1024):
+            c.wall += dt
+            c.cpu += busy * dt
+            m.tick()
+    assert m.windows == 3 and m.max == pytest.approx(0.97)
+    assert m.peak() == m.max
+    m.reset()
+    assert m.max == 0.0 and m.peak() == 0.0    # nothing since the reset
+    m.tick()
+    c.wall += 0.2                              # no whole window yet: the share so far
+    c.cpu += 0.16
+    assert m.windows == 0 and m.peak() == pytest.approx(0.8)
+
+
+def test_the_real_time_limit_is_read_from_the_kernel(tmp_path):
+    (tmp_path / "sched_rt_runtime_us").write_text("950000\n")
+    (tmp_path / "sched_rt_period_us").write_text("1000000\n")
+    assert rt_share_limit(str(tmp_path)) == pytest.approx(0.95)
+    (tmp_path / "sched_rt_runtime_us").write_text("-1\n")          # unlimited
+    assert rt_share_limit(str(tmp_path)) is None
+    assert rt_share_limit(str(tmp_path / "missing")) is None

@@ -78,13 +78,13 @@ class RealTimeClock:
     #: slack): spinning longer only burns CPU another process of the rig may need
     SPIN_NS = 100_000
 
-    def __init__(self, rate_hz: float = 1000.0, *, spin_ns: int = SPIN_NS,
+    def __init__(self, rate_hz: float = 1000.0, *, spin_ns: int | None = None,
                  time_ns: Callable[[], int] = time.monotonic_ns,
                  sleep: Callable[[float], None] = time.sleep):
         if rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
         self.period_ns = int(round(1e9 / rate_hz))
-        self.spin_ns = int(spin_ns)
+        self.spin_ns = int(self.SPIN_NS if spin_ns is None else spin_ns)
         self._time_ns = time_ns
         self._sleep = sleep
         self.overruns = 0

@@ -308,15 +308,18 @@ class EmulatedRig(WorldBlock, HardwareRig):
 
     def bus_report(self) -> dict:
         """Per bus (keyed by channel): period [ms] p50/p99/max, missed cycles, latency [ms]
-        p50/p99 and the wire's load (busy fraction) since :meth:`mark_bus_stats`."""
+        p50/p99, the wire's load (busy fraction) and the emulator loop's largest share of its
+        CPU in a second (as the host loop's, ``host_cpu_share_max``) since :meth:`mark_bus_stats`."""
         out = super().bus_report()
         try:
-            wires = [b["wire"] for b in self.adapter.stats()["buses"]]
+            stats = self.adapter.stats()
         except Exception:  # noqa: BLE001 - the process is gone (a fault): timing only
             return out
-        for channel, wire in zip(self.bus.channels, wires):
+        for channel, bus in zip(self.bus.channels, stats["buses"]):
+            wire = bus["wire"]
             out.setdefault(channel, {}).update(load=wire["busy_fraction"], load_source="wire",
-                                              frames=wire["frames"], bitrate=wire["bitrate"])
+                                              frames=wire["frames"], bitrate=wire["bitrate"],
+                                              emulator_cpu_share_max=stats["cpu_share_max"])
         return out
 
     # -- lifetime ------------------------------------------------------------------------

@@ -28,7 +28,7 @@ import numpy as np
 from drivers.ati_netft import FTCalibration, NetFT, check_sample_age
 from drivers.drive_bus import BusState
 from drivers.drive_group import DriveGroup
-from drivers.realtime import QuietCollector
+from drivers.realtime import QuietCollector, ShareMeter, rt_share_limit
 from lab.control.clock import RealTimeClock, SimClock
 from lab.control.controller import DriveCommand
 from lab.logs.recorder import stamp
@@ -431,9 +431,11 @@ class HardwareRig(Rig):
         self._placed: np.ndarray | None = None
         self._ft_mark = (0, 0)
         self.ft_age_max_s = 0.0          # the newest sample's age, its largest since the mark
+        self.cpu_share = ShareMeter()    # the loop's CPU per second, its largest since the mark
 
     def cycle(self, cmd: DriveCommand):
         out = super().cycle(cmd)
+        self.cpu_share.tick()
         age = check_sample_age(self.ft, self.ft_max_age_s, self._ft_stale)
         if age is not None and age > self.ft_age_max_s:
             self.ft_age_max_s = age
@@ -447,6 +449,15 @@ class HardwareRig(Rig):
         super().mark_bus_stats()
         self._ft_mark = (self.ft.stats.samples, self.ft.lost)
         self.ft_age_max_s = 0.0
+        self.cpu_share.reset()
+
+    def bus_report(self) -> dict:
+        """With the loop's largest share of its CPU in a second since the mark and the kernel's
+        limit for real-time threads (drivers.realtime), on each bus: one loop serves them all."""
+        out = super().bus_report()
+        for b in out.values():
+            b.update(host_cpu_share_max=self.cpu_share.peak(), rt_share_limit=rt_share_limit())
+        return out
 
     def ft_report(self) -> dict:
         samples, lost = self.ft.stats.samples - self._ft_mark[0], self.ft.lost - self._ft_mark[1]
