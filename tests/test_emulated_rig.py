@@ -384,13 +384,13 @@ def test_ft_delay_is_recorded_as_the_samples_age_and_past_the_max_age_faults(mak
 
 
 # ------------------------------------------------------------- a fault in a lab run
-def _emulated_protocol(tmp_path, repo):
+def _emulated_protocol(tmp_path, repo, steps=None):
     import yaml
     from lab.protocol import protocol as P
     data = yaml.safe_load((repo / "protocols" / "exp3.yaml").read_text())
     data["rig"]["kind"] = "emulated"
     data.setdefault("controller", {})["rate_hz"] = RATE_HZ
-    data["steps"] = ["friction", "plan", {"execute": {"repetitions": 1}}]
+    data["steps"] = steps or ["friction", "plan", {"execute": {"repetitions": 1}}]
     path = tmp_path / "emulated.yaml"
     path.write_text(yaml.safe_dump(data))
     return P.load(path)
@@ -461,6 +461,34 @@ def test_a_live_repetition_is_commanded_throughout_and_its_force_estimate_comes_
     sent = np.unique([m.log_time for m in topics["/can/tx"]]) * 1e-9
     period = 1.0 / proto.controller.rate_hz
     assert len(sent) > 1000 and np.max(np.diff(sent)) < 25 * period
+
+
+@pytest.mark.slow
+def test_the_arm_time_scaling_left_armed_is_held_while_the_prediction_is_looked_up(
+        tmp_path, repo, monkeypatch):
+    # after time scaling the live arm stays armed; the execute step then looked up its
+    # predicted distribution in data/sweeps (0.3 s here) with no cycle running: a real drive
+    # with a CAN timeout drops out meanwhile.  The lookup is made slow on purpose here.
+    import json
+
+    from lab.procedure.runner import Runner
+    from lab.sweep import sweep
+    slow_s = 0.6
+
+    def slow_lookup(*args, **kw):
+        time.sleep(slow_s)                    # stands for the file reads of a real lookup
+        return None
+
+    monkeypatch.setattr(sweep, "prediction_for_run", slow_lookup)
+    proto = _emulated_protocol(tmp_path, repo, steps=[
+        "friction", "plan", {"time_scaling": {"ladder": [1.0], "max_tracking_error_rad": [0.25]}},
+        {"execute": {"repetitions": 1}}])
+    runner = Runner(proto, runs_dir=tmp_path / "runs", quiet=True)
+    runner.run()
+    doc = json.loads((runner.run_dir / "summary.json").read_text())
+    assert doc["status"] == "completed", doc["message"]
+    for ch, b in doc["buses"].items():     # the execute step's longest period, from its start
+        assert b["period_ms"]["max"] < 0.4 * slow_s * 1e3, (ch, b["period_ms"])
 
 
 # ---------------------------------------------------------------------------- bring-up

@@ -128,10 +128,7 @@ class Steps:
             bar.close()
 
     def step_execute(self, cfg) -> None:
-        from lab.sweep import sweep
-        self.summary.predicted = sweep.prediction_for_run(
-            self.proto, self.task_cfg, self.plan, self.summary.plan["cache_key"], self.predict,
-            quiet=self.quiet) or {}
+        self.summary.predicted = self._prediction() or {}
         if self.summary.predicted:
             lo, hi = self.summary.predicted["band_m"]
             self.log(f"predicted: final error within {lo * 100:.1f}–{hi * 100:.1f} cm (90 %), "
@@ -161,6 +158,20 @@ class Steps:
                 self.summary.buses = {"error": repr(exc)}
             self._estimate_contacts()
         self._print_table()
+
+    def _prediction(self) -> dict | None:
+        """The execute step's predicted distribution (lab.sweep).  A live arm time scaling left
+        armed is held meanwhile (looking one up in data/sweeps took 0.3 s, the arm uncommanded);
+        before a predict sweep (minutes of simulation) it is disarmed, and re-armed by the
+        first repetition on the operator's word."""
+        from lab.sweep import sweep
+        rig = self.rig
+        if self.predict and rig is not None and rig.realtime and rig.armed:
+            self.log(f"drives disarmed while {self.predict} predict rows are simulated")
+            rig.disarm()
+        return self._holding(lambda: sweep.prediction_for_run(
+            self.proto, self.task_cfg, self.plan, self.summary.plan["cache_key"], self.predict,
+            quiet=self.quiet))
 
     def _estimate_contacts(self) -> None:
         """The force estimates a live rig's repetitions left for after disarming."""
