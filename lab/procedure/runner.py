@@ -144,7 +144,9 @@ class Runner(Steps):
         failed = True
         try:
             for step in self.proto.steps:
-                self._check_space(step)
+                # (its budget solves each placement's IK: 0.36 s for exp2's execute step, with
+                # the arm time scaling left armed held meanwhile)
+                self._holding(lambda: self._check_space(step))
                 t0 = time.perf_counter()
                 getattr(self, f"step_{step.name}")(step.config)
                 s.step_times_s[step.name] = time.perf_counter() - t0

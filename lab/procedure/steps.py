@@ -108,7 +108,8 @@ class Steps:
         try:
             for k in cfg.ladder:
                 self._confirm(f"Run the plan without the block at time scale k = {k:g}?")
-                scaled = plan_file.time_scaled(self.plan, k, self.robot_model.gravity)
+                scaled = self._holding(lambda: plan_file.time_scaled(   # (0.1 s: held)
+                    self.plan, k, self.robot_model.gravity))
                 with self._recording("time_scaling", None, k=k, plan=scaled) as rec:
                     self._arm_at_start()
                     err = self._track(scaled, rec, "time_scaling").max_tracking_error
@@ -164,14 +165,17 @@ class Steps:
         armed is held meanwhile (looking one up in data/sweeps took 0.3 s, the arm uncommanded);
         before a predict sweep (minutes of simulation) it is disarmed, and re-armed by the
         first repetition on the operator's word."""
-        from lab.sweep import sweep
         rig = self.rig
         if self.predict and rig is not None and rig.realtime and rig.armed:
             self.log(f"drives disarmed while {self.predict} predict rows are simulated")
             rig.disarm()
-        return self._holding(lambda: sweep.prediction_for_run(
-            self.proto, self.task_cfg, self.plan, self.summary.plan["cache_key"], self.predict,
-            quiet=self.quiet))
+
+        def look_up():
+            from lab.sweep import sweep      # (its first import, Dask's, took 0.25 s)
+            return sweep.prediction_for_run(self.proto, self.task_cfg, self.plan,
+                                            self.summary.plan["cache_key"], self.predict,
+                                            quiet=self.quiet)
+        return self._holding(look_up)
 
     def _estimate_contacts(self) -> None:
         """The force estimates a live rig's repetitions left for after disarming."""
@@ -215,25 +219,34 @@ class Steps:
             rig = r.rig
             try:
                 with stop_signals.held():    # a stop signal waits until the file is consistent
-                    self.rec = Recorder(self.path, time_ns=rig.clock.now_ns)
-                    self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
-                    self.rec.add_attachment("protocol.yaml", "application/yaml",
-                                            (r.run_dir / "protocol.yaml").read_bytes())
-                    cal = r.run_dir / "calibration.yaml"
-                    if cal.is_file():
-                        self.rec.add_attachment("calibration.yaml", "application/yaml",
-                                                cal.read_bytes())
-                    if self.plan is not None:
-                        self.rec.add_attachment("plan.json", "application/json",
-                                                plan_file.dumps(self.plan).encode())
-                    obj = object_spec(r.task_cfg.type).from_task(r.task_cfg)
-                    rig.attach(self.rec, Scene(self.rec, r.proto.robot, r.robot_model, obj,
-                                               self.plan, rig.clock.now_ns()))
+                    # (a live arm left armed is held while the file is made: 20-40 ms at 1 kHz;
+                    # the rig's recorder is switched in the loop's own thread)
+                    scene = r._holding(self._open)
+                    rig.attach(self.rec, scene)
             except BaseException as exc:     # the held signal's EmergencyStop, or a real error
                 if self.rec is not None:
                     self.__exit__(type(exc), exc, exc.__traceback__)
                 raise
             return self.rec
+
+        def _open(self):
+            """The file with its metadata and attachments, and its 3D scene."""
+            r = self.runner
+            clock = r.rig.clock
+            self.rec = Recorder(self.path, time_ns=clock.now_ns)
+            self.rec.add_metadata("run", {k: str(v) for k, v in self.meta.items()})
+            self.rec.add_attachment("protocol.yaml", "application/yaml",
+                                    (r.run_dir / "protocol.yaml").read_bytes())
+            cal = r.run_dir / "calibration.yaml"
+            if cal.is_file():
+                self.rec.add_attachment("calibration.yaml", "application/yaml",
+                                        cal.read_bytes())
+            if self.plan is not None:
+                self.rec.add_attachment("plan.json", "application/json",
+                                        plan_file.dumps(self.plan).encode())
+            obj = object_spec(r.task_cfg.type).from_task(r.task_cfg)
+            return Scene(self.rec, r.proto.robot, r.robot_model, obj, self.plan,
+                         clock.now_ns())
 
         def __exit__(self, exc_type, exc, tb):
             rig = self.runner.rig
@@ -251,8 +264,11 @@ class Steps:
                                            rig.clock.now_ns(), level="error")
                 finally:                     # (a full disk: the recorder drops what follows)
                     rig.attach(None)
-                    try:
-                        self.rec.close()
+                    try:                     # (a live arm still armed held while it closes)
+                        if exc is None:
+                            self.runner._holding(self.rec.close)
+                        else:
+                            self.rec.close()
                     except OSError:
                         if exc is None:      # else the error that ended the recording counts
                             raise
