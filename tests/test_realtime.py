@@ -141,13 +141,15 @@ def test_a_control_request_waits_for_a_frame_due_before_its_answer_would_end_but
     from drivers.slcan_adapter import CONTROL_WAIT_MAX_S, SlcanAdapter
     ad = SlcanAdapter(AdapterConfig(drives=(AdapterDrive(1),)))
     try:
-        now = time.monotonic()
+        now = 12345.0        # (a fixed clock: (t + max) − t rounds by t's size, a machine's uptime)
         assert not ad._control_waits(now, now + 1e-5)        # nothing waiting
         ad._control_since, ad._control_cost_s = now, 2e-4
         assert ad._control_waits(now, now + 1e-4)            # a frame within the answer: wait
         assert not ad._control_waits(now, now + 1e-3)        # time enough
         assert not ad._control_waits(now, None)              # the wires idle
-        late = now + CONTROL_WAIT_MAX_S
+        almost = now + CONTROL_WAIT_MAX_S - 1e-6
+        assert ad._control_waits(almost, almost + 1e-5)      # not yet waited long enough
+        late = now + CONTROL_WAIT_MAX_S + 1e-6
         assert not ad._control_waits(late, late + 1e-5)      # waited long enough: answer now
     finally:
         for p in ad.ports:
