@@ -455,8 +455,9 @@ class HardwareRig(Rig):
         """With the loop's largest share of its CPU in a second since the mark and the kernel's
         limit for real-time threads (drivers.realtime), on each bus: one loop serves them all."""
         out = super().bus_report()
+        share, limit = self.cpu_share.peak(), rt_share_limit()
         for b in out.values():
-            b.update(host_cpu_share_max=self.cpu_share.peak(), rt_share_limit=rt_share_limit())
+            b.update(host_cpu_share_max=share, rt_share_limit=limit)
         return out
 
     def ft_report(self) -> dict:
